@@ -1,0 +1,297 @@
+"""One validated configuration for every chuteflow command.
+
+Units are those of SPEC §1: lengths in grain diameters d, masses in grain masses m, times in
+tau = sqrt(d/g), forces in m g, energies in m g d. Defaults are the paper's values (SPEC §3).
+
+A configuration is a TOML file with the sections ``[contact]``, ``[geometry]``, ``[run]``,
+``[engine]`` and ``[output]`` and an optional top-level ``preset = "name"`` whose values the file
+then overrides. Unknown keys, out-of-range values and a time step above t_c/20 are refused with a
+:class:`ConfigError` that names the key and the allowed range, before any work starts.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or out of range."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class ContactConfig(_Section):
+    """Contact law of SPEC §3 (eqs. 2-7)."""
+
+    kn: float = Field(2e5, gt=0, le=1e9, description="normal stiffness [m g / d]")
+    kt: float | None = Field(
+        None, gt=0, le=1e9, description="tangential stiffness [m g / d]; default 2/7 kn"
+    )
+    gamma_n: float = Field(50.0, ge=0, le=1e5, description="normal damping [1/tau]")
+    gamma_t: float = Field(0.0, ge=0, le=1e5, description="tangential damping [1/tau]")
+    mu: float = Field(0.5, ge=0, le=100, description="Coulomb friction coefficient")
+    A: float = Field(0.0, ge=0, le=100, description="cohesive well depth [m g d] (eq. 6)")
+    l: float = Field(0.01, gt=0, le=0.5, description="cohesive well width [d] (SPEC §3)")
+    rc: float | None = Field(
+        None, gt=0, le=2.0, description="cohesion range beyond contact [d]; default 4 l"
+    )
+
+    @property
+    def kt_value(self) -> float:
+        return self.kn * 2.0 / 7.0 if self.kt is None else self.kt
+
+    @property
+    def rc_value(self) -> float:
+        return 4.0 * self.l if self.rc is None else self.rc
+
+    def collision_time(self, m_eff: float = 0.5) -> float:
+        """Duration of a damped Hookean collision, t_c = pi / sqrt(kn/m_eff - gamma_n^2/4) [tau]."""
+        w2 = self.kn / m_eff - self.gamma_n**2 / 4.0
+        return math.pi / math.sqrt(w2) if w2 > 0 else math.inf
+
+    def restitution(self, m_eff: float = 0.5) -> float:
+        """Normal restitution e_n = exp(-gamma_n t_c / 2) (SPEC §3)."""
+        return math.exp(-self.gamma_n * self.collision_time(m_eff) / 2.0)
+
+    def peak_cohesive_force(self) -> float:
+        """Peak attraction sqrt(2) e^(-1/2) A / l [m g], at r = d + l/sqrt(2) (SPEC §3)."""
+        return math.sqrt(2.0) * math.exp(-0.5) * self.A / self.l
+
+
+class GeometryConfig(_Section):
+    """Box and bed (SPEC §2). Give either ``N`` (flowing grains) or ``H`` (bed height [d])."""
+
+    Lx: float = Field(40.0, gt=0, le=10000, description="box length along the flow [d]")
+    Ly: float = Field(10.0, gt=0, le=10000, description="box width [d]")
+    H: float | None = Field(
+        None, gt=0, le=100000, description="bed height [d], sets N; default 100 if N is unset"
+    )
+    N: int | None = Field(None, ge=1, le=100_000_000, description="number of flowing grains")
+    phi_fill: float = Field(
+        0.55, gt=0.3, lt=0.74, description="volume fraction used to turn H into N"
+    )
+    base_thickness: float = Field(
+        1.0, ge=0.5, le=5.0, description="thickness of the frozen base slice [d] (SPEC §2)"
+    )
+
+    def n_flowing(self) -> int:
+        """Number of flowing grains: N if given, else H Lx Ly phi_fill / (pi/6)."""
+        if self.N is not None:
+            return self.N
+        H = 100.0 if self.H is None else self.H
+        return int(round(H * self.Lx * self.Ly * self.phi_fill * 6.0 / math.pi))
+
+    @model_validator(mode="after")
+    def _n_or_h(self) -> GeometryConfig:
+        if self.N is not None and self.H is not None:
+            raise ValueError("geometry: give N (flowing grains) or H (bed height), not both")
+        return self
+
+
+class RunConfig(_Section):
+    """Protocol (SPEC §5): settle under normal gravity, tilt to theta, run."""
+
+    theta: float = Field(22.0, ge=0, le=89, description="inclination [deg]")
+    dt: float = Field(1e-4, gt=0, le=0.01, description="time step [tau]")
+    steps: int = Field(1_000_000, ge=0, le=10**10, description="steps after tilting")
+    settle_max_time: float = Field(
+        50.0, ge=0, le=1e5, description="longest settling under normal gravity [tau]"
+    )
+    settle_ke: float = Field(
+        1e-4, gt=0, le=10, description="settled when kinetic energy per grain is below [m g d]"
+    )
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="random seed")
+
+
+class EngineConfig(_Section):
+    """Numerical engine settings."""
+
+    device: Literal["cpu"] = Field("cpu", description="backend")
+    threads: int = Field(0, ge=0, le=4096, description="Numba threads; 0 = all cores")
+    skin: float = Field(0.15, gt=0, le=2.0, description="neighbour-list skin [d] (SPEC §4)")
+    max_overlap: float = Field(
+        0.05, gt=0, le=0.5, description="overlap that stops a run as blown up [d]"
+    )
+
+
+class OutputConfig(_Section):
+    """How often things are written (in steps)."""
+
+    thermo_every: int = Field(1000, ge=1, le=10**9, description="kinetic-energy series interval")
+    checkpoint_every: int = Field(50_000, ge=1, le=10**10, description="checkpoint interval")
+    dump_every: int = Field(50_000, ge=0, le=10**10, description="snapshot interval; 0 = none")
+
+    @model_validator(mode="after")
+    def _multiples(self) -> OutputConfig:
+        for name in ("checkpoint_every", "dump_every"):
+            v = getattr(self, name)
+            if v and v % self.thermo_every:
+                raise ValueError(
+                    f"output.{name} = {v} must be a multiple of output.thermo_every = "
+                    f"{self.thermo_every}"
+                )
+        return self
+
+
+class Config(_Section):
+    """The whole configuration. ``Config()`` is the paper's H = 100 chute at theta = 22 deg."""
+
+    preset: str | None = Field(None, description="name of the preset the file builds on")
+    contact: ContactConfig = ContactConfig()
+    geometry: GeometryConfig = GeometryConfig()
+    run: RunConfig = RunConfig()
+    engine: EngineConfig = EngineConfig()
+    output: OutputConfig = OutputConfig()
+
+    @model_validator(mode="after")
+    def _consistency(self) -> Config:
+        # SPEC §3-4: resolve a binary collision with at least 20 steps.
+        tc = self.contact.collision_time(0.5)
+        if self.run.dt > tc / 20.0:
+            raise ValueError(
+                f"run.dt = {self.run.dt:g} is above t_c/20 = {tc / 20:.4g} tau for kn = "
+                f"{self.contact.kn:g}, gamma_n = {self.contact.gamma_n:g}; allowed: "
+                f"0 < dt <= {tc / 20:.4g}"
+            )
+        cell = 1.0 + self.contact.rc_value + self.engine.skin
+        for name in ("Lx", "Ly"):
+            L = getattr(self.geometry, name)
+            if L < 3 * cell:
+                raise ValueError(
+                    f"geometry.{name} = {L:g} is too small: a periodic side must be at least "
+                    f"3 (d + rc + skin) = {3 * cell:.4g} d"
+                )
+        return self
+
+    def to_toml(self) -> str:
+        """The full configuration (every key, defaults resolved) as TOML text."""
+        lines = []
+        if self.preset is not None:
+            lines.append(f'preset = "{self.preset}"\n')
+        for section in ("contact", "geometry", "run", "engine", "output"):
+            lines.append(f"[{section}]")
+            for key, value in getattr(self, section).model_dump().items():
+                if value is None:
+                    lines.append(f"# {key} = (default)")
+                elif isinstance(value, str):
+                    lines.append(f'{key} = "{value}"')
+                elif isinstance(value, bool):
+                    lines.append(f"{key} = {str(value).lower()}")
+                else:
+                    lines.append(f"{key} = {value!r}")
+            lines.append("")
+        return "\n".join(lines)
+
+
+# --- presets -------------------------------------------------------------------------------
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The main job's default: a small cohesive chute for a 2-core laptop (about ten minutes).
+    # A = 0.08 gives eq. 11's plug w = A (1 - 1/e) / (l sin theta) = 12.4 d at 24 deg, a third
+    # of the 36 d bed (SPEC §9: beds of ~27 d arrest at A = 0.1, so keep A small and the bed
+    # thick).
+    "quick": {
+        "contact": {"A": 0.08},
+        "geometry": {"Lx": 20.0, "Ly": 10.0, "H": 36.0},
+        "run": {"theta": 24.0, "steps": 500_000, "settle_max_time": 20.0, "settle_ke": 1e-3},
+        "output": {"thermo_every": 1000, "checkpoint_every": 50_000, "dump_every": 100_000},
+    },
+    # The paper's sizes (SPEC §2), theta = 22 deg, A = 0.6, 10^7 steps after equilibration.
+    "paper-H100": {
+        "contact": {"A": 0.6},
+        "geometry": {"N": 42_000},
+        "run": {"theta": 22.0, "steps": 10_000_000},
+        "output": {"thermo_every": 1000, "checkpoint_every": 200_000, "dump_every": 1_000_000},
+    },
+    "paper-H200": {
+        "contact": {"A": 0.6},
+        "geometry": {"N": 83_000},
+        "run": {"theta": 22.0, "steps": 10_000_000},
+        "output": {"thermo_every": 1000, "checkpoint_every": 200_000, "dump_every": 1_000_000},
+    },
+    "paper-H300": {
+        "contact": {"A": 0.6},
+        "geometry": {"N": 125_000},
+        "run": {"theta": 22.0, "steps": 10_000_000},
+        "output": {"thermo_every": 1000, "checkpoint_every": 200_000, "dump_every": 1_000_000},
+    },
+}
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _format_error(err: ValidationError) -> str:
+    msgs = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"])
+        msg = e["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, ") :]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        ctx = e.get("ctx") or {}
+        bounds = ", ".join(f"{k} {v}" for k, v in ctx.items() if k in ("gt", "ge", "lt", "le"))
+        if bounds:
+            msg += f" (allowed: {bounds})"
+        msgs.append(f"{loc}: {msg}" if loc else msg)
+    return "invalid configuration:\n  " + "\n  ".join(msgs)
+
+
+def from_dict(data: dict[str, Any]) -> Config:
+    """Validate a nested dict (a TOML document), applying ``preset`` first if named."""
+    data = dict(data)
+    preset = data.get("preset")
+    if preset is not None:
+        if preset not in PRESETS:
+            raise ConfigError(
+                f"preset: unknown preset {preset!r} (allowed: {', '.join(sorted(PRESETS))})"
+            )
+        base = _merge(PRESETS[preset], {})
+        user_geo = data.get("geometry", {})
+        if isinstance(user_geo, dict) and ("N" in user_geo or "H" in user_geo):
+            base["geometry"] = {k: v for k, v in base.get("geometry", {}).items()
+                                if k not in ("N", "H")}  # fmt: skip
+        data = _merge(base, data)
+    try:
+        return Config.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(err)) from None
+
+
+def preset(name: str, **overrides: Any) -> Config:
+    """A preset configuration, e.g. ``preset("quick")``, with nested overrides."""
+    return from_dict(_merge({"preset": name}, overrides))
+
+
+def load(path: str | Path | None = None, preset_name: str | None = None) -> Config:
+    """Read a TOML configuration; with no path, the ``quick`` preset (or ``preset_name``)."""
+    if path is None:
+        return from_dict({"preset": preset_name or "quick"})
+    text = Path(path).read_text()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    if preset_name is not None:
+        data.setdefault("preset", preset_name)
+    return from_dict(data)

@@ -1,0 +1,5 @@
+"""State, neighbour list, integrator and backends."""
+
+from .simulation import BlowUpError, Simulation
+
+__all__ = ["BlowUpError", "Simulation"]

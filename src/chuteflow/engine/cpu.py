@@ -1,0 +1,209 @@
+"""CPU loop skeletons (Numba, all cores): pair forces, gather, velocity Verlet with rotation.
+
+A step (SPEC §4, the scheme of LAMMPS fix nve/sphere):
+  1. v += dt/2 (F/m + g), w += dt/2 T/I;  x += dt v          (``_gather_kick``/``kick_drift``)
+  2. rebuild the list if a grain moved more than skin/2       (the driver)
+  3. pair forces from the contact law at the new x and the half-step v, w   (``pair_pass``)
+  4. F_i, T_i gathered from the pairs; v += dt/2 (F/m + g), w += dt/2 T/I
+Step 4 is fused with step 1 of the next step. Grain mass is m = 1 and I = m d^2 / 10.
+Frozen grains are never moved; their contact forces are still computed.
+
+``params`` is the float64 array (kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ..model import pair_force_cpu
+
+INV_INERTIA = 10.0  # 1 / I for I = m d^2 / 10 (SPEC §3)
+
+GATHER_ONLY = 0
+GATHER_HALF_KICK = 1
+GATHER_KICK_DRIFT = 2
+
+
+@njit(parallel=True, cache=True)
+def pair_pass(x, v, w, frozen, row_start, nbr, hist, pf, pt, Lbox, inv_L, params):
+    """Contact law on every listed pair: force and torque on the first grain, new history."""
+    kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt = (
+        params[0], params[1], params[2], params[3], params[4], params[5], params[6],
+        params[7], params[8],
+    )  # fmt: skip
+    rcut2 = (1.0 + rc) * (1.0 + rc)
+    for i in prange(x.shape[0]):
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        for k in range(row_start[i], row_start[i + 1]):
+            j = nbr[k]
+            dx = xi0 - x[j, 0]
+            dy = xi1 - x[j, 1]
+            dz = xi2 - x[j, 2]
+            dx -= Lbox[0] * np.rint(dx * inv_L[0])
+            dy -= Lbox[1] * np.rint(dy * inv_L[1])
+            dz -= Lbox[2] * np.rint(dz * inv_L[2])
+            if dx * dx + dy * dy + dz * dz >= rcut2:
+                pf[k, 0] = 0.0
+                pf[k, 1] = 0.0
+                pf[k, 2] = 0.0
+                pt[k, 0] = 0.0
+                pt[k, 1] = 0.0
+                pt[k, 2] = 0.0
+                hist[k, 0] = 0.0
+                hist[k, 1] = 0.0
+                hist[k, 2] = 0.0
+                continue
+            # SPEC §2: against a frozen grain the effective mass is m, else m/2.
+            m_eff = 1.0 if (frozen[i] or frozen[j]) else 0.5
+            fx, fy, fz, tx, ty, tz, ux, uy, uz = pair_force_cpu(
+                dx, dy, dz,
+                v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
+                w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
+                hist[k, 0], hist[k, 1], hist[k, 2],
+                m_eff, kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt,
+            )  # fmt: skip
+            pf[k, 0] = fx
+            pf[k, 1] = fy
+            pf[k, 2] = fz
+            pt[k, 0] = tx
+            pt[k, 1] = ty
+            pt[k, 2] = tz
+            hist[k, 0] = ux
+            hist[k, 1] = uy
+            hist[k, 2] = uz
+
+
+@njit(parallel=True, cache=True)
+def gather_kick(x, v, w, f, t, frozen, row_start, pf, pt, rev_start, rev_pair, g, dt, mode,
+                x_ref, half_skin2):  # fmt: skip
+    """Sum pair forces per grain in a fixed order, then kick (and drift) per ``mode``.
+
+    Returns the number of grains that moved more than half the skin since the last rebuild
+    (only counted in mode GATHER_KICK_DRIFT).
+    """
+    h = 0.5 * dt
+    exceed = 0
+    for i in prange(x.shape[0]):
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        t0 = 0.0
+        t1 = 0.0
+        t2 = 0.0
+        for k in range(row_start[i], row_start[i + 1]):
+            f0 += pf[k, 0]
+            f1 += pf[k, 1]
+            f2 += pf[k, 2]
+            t0 += pt[k, 0]
+            t1 += pt[k, 1]
+            t2 += pt[k, 2]
+        for q in range(rev_start[i], rev_start[i + 1]):
+            k = rev_pair[q]
+            f0 -= pf[k, 0]
+            f1 -= pf[k, 1]
+            f2 -= pf[k, 2]
+            t0 += pt[k, 0]
+            t1 += pt[k, 1]
+            t2 += pt[k, 2]
+        f[i, 0] = f0
+        f[i, 1] = f1
+        f[i, 2] = f2
+        t[i, 0] = t0
+        t[i, 1] = t1
+        t[i, 2] = t2
+        if mode == GATHER_ONLY or frozen[i]:
+            continue
+        nkick = 1 if mode == GATHER_HALF_KICK else 2
+        for _ in range(nkick):  # two separate half kicks: identical rounding to unfused steps
+            v[i, 0] += h * (f0 + g[0])
+            v[i, 1] += h * (f1 + g[1])
+            v[i, 2] += h * (f2 + g[2])
+            w[i, 0] += h * t0 * INV_INERTIA
+            w[i, 1] += h * t1 * INV_INERTIA
+            w[i, 2] += h * t2 * INV_INERTIA
+        if mode == GATHER_KICK_DRIFT:
+            x[i, 0] += dt * v[i, 0]
+            x[i, 1] += dt * v[i, 1]
+            x[i, 2] += dt * v[i, 2]
+            d0 = x[i, 0] - x_ref[i, 0]
+            d1 = x[i, 1] - x_ref[i, 1]
+            d2 = x[i, 2] - x_ref[i, 2]
+            if d0 * d0 + d1 * d1 + d2 * d2 > half_skin2:
+                exceed += 1
+    return exceed
+
+
+@njit(parallel=True, cache=True)
+def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
+    """First half kick and drift of a step from stored forces; returns the rebuild count."""
+    h = 0.5 * dt
+    exceed = 0
+    for i in prange(x.shape[0]):
+        if frozen[i]:
+            continue
+        v[i, 0] += h * (f[i, 0] + g[0])
+        v[i, 1] += h * (f[i, 1] + g[1])
+        v[i, 2] += h * (f[i, 2] + g[2])
+        w[i, 0] += h * t[i, 0] * INV_INERTIA
+        w[i, 1] += h * t[i, 1] * INV_INERTIA
+        w[i, 2] += h * t[i, 2] * INV_INERTIA
+        x[i, 0] += dt * v[i, 0]
+        x[i, 1] += dt * v[i, 1]
+        x[i, 2] += dt * v[i, 2]
+        d0 = x[i, 0] - x_ref[i, 0]
+        d1 = x[i, 1] - x_ref[i, 1]
+        d2 = x[i, 2] - x_ref[i, 2]
+        if d0 * d0 + d1 * d1 + d2 * d2 > half_skin2:
+            exceed += 1
+    return exceed
+
+
+@njit(cache=True)
+def advance(x, v, w, f, t, frozen, row_start, nbr, hist, pf, pt, rev_start, rev_pair,
+            Lbox, inv_L, params, g, x_ref, half_skin2, nsteps, first_drift):  # fmt: skip
+    """Run up to ``nsteps`` velocity-Verlet steps on a fixed list.
+
+    Returns ``(done, mid)``: ``done`` full steps were completed; if ``mid`` the next step has
+    already kicked and drifted and needs a list rebuild before its forces (call again with
+    ``first_drift=False``).
+    """
+    dt = params[8]
+    if nsteps <= 0:
+        return 0, False
+    if first_drift:
+        if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2) > 0:
+            return 0, True
+    for s in range(nsteps):
+        pair_pass(x, v, w, frozen, row_start, nbr, hist, pf, pt, Lbox, inv_L, params)
+        if s == nsteps - 1:
+            gather_kick(x, v, w, f, t, frozen, row_start, pf, pt, rev_start, rev_pair, g, dt,
+                        GATHER_HALF_KICK, x_ref, half_skin2)  # fmt: skip
+            return nsteps, False
+        exceed = gather_kick(x, v, w, f, t, frozen, row_start, pf, pt, rev_start, rev_pair, g,
+                             dt, GATHER_KICK_DRIFT, x_ref, half_skin2)  # fmt: skip
+        if exceed > 0:
+            return s + 1, True
+    return nsteps, False
+
+
+@njit(parallel=True, cache=True)
+def max_overlap(x, row_start, nbr, Lbox, inv_L):
+    """Largest overlap d - r over the listed pairs [d] (0 if none touch)."""
+    n = x.shape[0]
+    best = np.zeros(n)
+    for i in prange(n):
+        m = 0.0
+        for k in range(row_start[i], row_start[i + 1]):
+            j = nbr[k]
+            dx = x[i, 0] - x[j, 0]
+            dy = x[i, 1] - x[j, 1]
+            dz = x[i, 2] - x[j, 2]
+            dx -= Lbox[0] * np.rint(dx * inv_L[0])
+            dy -= Lbox[1] * np.rint(dy * inv_L[1])
+            dz -= Lbox[2] * np.rint(dz * inv_L[2])
+            ov = 1.0 - np.sqrt(dx * dx + dy * dy + dz * dz)
+            if ov > m:
+                m = ov
+        best[i] = m
+    return best

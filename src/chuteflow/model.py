@@ -1,0 +1,119 @@
+"""The contact law of SPEC §3 (paper eqs. 2-7), written once.
+
+``pair_force`` is a plain Python function of scalars with no allocation, so that the same source
+is compiled by ``numba.njit`` for the CPU (``pair_force_cpu``) and can be compiled by
+``numba.cuda.jit(device=True)`` for the GPU. Every backend calls it; there is no second copy.
+
+Conventions (SPEC §3): r_ij = r_i - r_j, n = r_ij / r, overlap delta = d - r with d = 1.
+The force returned is the force on grain i (grain j receives its negative). The torque returned
+is the torque on grain i, which for equal radii is also the torque on grain j:
+tau = -(d/2) n x F_t.
+
+Choices where SPEC allows two (stated as the issue asks):
+- the spin term of the relative tangential velocity uses the contact radii,
+  v_t = v_ij - v_n - (d/2) (w_i + w_j) x n, as LAMMPS gran/hooke/history does (eq. 3 writes
+  |r_ij|/2; the difference is of order delta);
+- the elastic tangential displacement is kept in the tangent plane by subtracting its normal
+  component (as gran/hooke/history), without restoring its magnitude;
+- the Coulomb cap |F_t| <= mu |F_n| uses the full normal force including the cohesive force
+  (eq. 4 puts F^c inside F_n).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+
+
+def pair_force(
+    dx, dy, dz,          # r_i - r_j [d]
+    dvx, dvy, dvz,       # v_i - v_j [v0]
+    wsx, wsy, wsz,       # w_i + w_j [1/tau]
+    ux, uy, uz,          # tangential elastic displacement carried by the contact [d]
+    m_eff,               # effective mass [m]
+    kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt,
+):  # fmt: skip
+    """Force and torque on grain i from grain j, and the updated tangential history.
+
+    Returns ``(fx, fy, fz, tx, ty, tz, ux, uy, uz)``: force on i [m g], torque on i [m g d],
+    and the new elastic tangential displacement [d] (zero when the grains are not touching).
+    """
+    rsq = dx * dx + dy * dy + dz * dz
+    rcut = 1.0 + rc
+    if rsq >= rcut * rcut:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    r = math.sqrt(rsq)
+    rinv = 1.0 / r
+    nx = dx * rinv
+    ny = dy * rinv
+    nz = dz * rinv
+    delta = 1.0 - r
+
+    # Cohesion, eq. 6: F^c = (2 A delta / l^2) exp(-delta^2 / l^2) along n, for r < d + rc.
+    fc = 0.0
+    if A > 0.0:
+        fc = 2.0 * A * delta / (l * l) * math.exp(-(delta * delta) / (l * l))
+
+    if delta <= 0.0:
+        # In the gap: cohesion only, no damping, no friction; the contact's history is forgotten.
+        return fc * nx, fc * ny, fc * nz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+
+    # Normal part, eq. 2: kn delta n - m_eff gamma_n v_n.
+    vn = dvx * nx + dvy * ny + dvz * nz
+    fn = kn * delta - m_eff * gamma_n * vn + fc
+
+    # Relative tangential velocity at the contact point, eq. 3 (contact radii d/2).
+    vtx = dvx - vn * nx - 0.5 * (wsy * nz - wsz * ny)
+    vty = dvy - vn * ny - 0.5 * (wsz * nx - wsx * nz)
+    vtz = dvz - vn * nz - 0.5 * (wsx * ny - wsy * nx)
+
+    # Elastic tangential displacement: accumulate, then project onto the tangent plane.
+    ux += vtx * dt
+    uy += vty * dt
+    uz += vtz * dt
+    un = ux * nx + uy * ny + uz * nz
+    ux -= un * nx
+    uy -= un * ny
+    uz -= un * nz
+
+    # Tangential force, eq. 5, and the Coulomb cap, eq. 7.
+    ftx = -kt * ux - m_eff * gamma_t * vtx
+    fty = -kt * uy - m_eff * gamma_t * vty
+    ftz = -kt * uz - m_eff * gamma_t * vtz
+    ft = math.sqrt(ftx * ftx + fty * fty + ftz * ftz)
+    fmax = mu * abs(fn)
+    if ft > fmax:
+        if ft > 0.0:
+            s = fmax / ft
+            # Rescale u_t so that -kt u_t - m_eff gamma_t v_t has magnitude mu |F_n|.
+            c = m_eff * gamma_t / kt
+            ux = s * (ux + c * vtx) - c * vtx
+            uy = s * (uy + c * vty) - c * vty
+            uz = s * (uz + c * vtz) - c * vtz
+            ftx *= s
+            fty *= s
+            ftz *= s
+
+    # Torque on i (and on j): -(d/2) n x F_t.
+    tx = -0.5 * (ny * ftz - nz * fty)
+    ty = -0.5 * (nz * ftx - nx * ftz)
+    tz = -0.5 * (nx * fty - ny * ftx)
+
+    return (
+        fn * nx + ftx, fn * ny + fty, fn * nz + ftz,
+        tx, ty, tz,
+        ux, uy, uz,
+    )  # fmt: skip
+
+
+def cohesive_potential(r, A, l, rc):
+    """U(r) = -A exp(-(d - r)^2 / l^2) for r < d + rc, else 0 [m g d] (eq. 6)."""
+    if r >= 1.0 + rc:
+        return 0.0
+    delta = 1.0 - r
+    return -A * math.exp(-(delta * delta) / (l * l))
+
+
+pair_force_cpu = numba.njit(cache=True, fastmath=False)(pair_force)
+cohesive_potential_cpu = numba.njit(cache=True)(cohesive_potential)

@@ -1,0 +1,140 @@
+"""The main job: set up a chute, tilt it, run it with checkpoints, series and snapshots.
+
+Output directory layout::
+
+    config.toml        the resolved configuration (every key)
+    setup.json         facts about the base, filling and settling
+    thermo.csv         kinetic-energy series (units in thermo_units.json)
+    settled.npz        state after settling, before tilting
+    checkpoint.npz     last good state (atomic; --resume continues from it)
+    dumps/dump.<step>.lammpstrj   snapshots (LAMMPS text dump; OVITO, ParaView)
+    final.npz, final.lammpstrj    the state at the end
+    blowup.txt         the diagnosis, if the run blew up
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numba
+
+from .config import Config, ConfigError, from_dict
+from .engine import BlowUpError, Simulation
+from .io import THERMO_UNITS, ThermoWriter, atomic_write_text, thermo_row, write_dump
+from .setup import build_chute, tilt
+
+
+class _Progress:
+    """Progress on stderr: simulated time, kinetic energy, grain-steps/s, ETA."""
+
+    def __init__(self, total: int, n: int, label: str, enabled: bool) -> None:
+        self.total, self.n, self.label, self.enabled = total, n, label, enabled
+        self.t0 = time.perf_counter()
+        self.done0: int | None = None
+
+    def update(self, done: int, sim: Simulation, ke_per_grain: float) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if self.done0 is None:
+            self.done0, self.t0 = done, now
+            rate = 0.0
+        else:
+            rate = (done - self.done0) / max(now - self.t0, 1e-9)
+        eta = (self.total - done) / rate if rate > 0 else math.inf
+        eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
+        frac = done / self.total if self.total else 1.0
+        bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
+        sys.stderr.write(
+            f"\r{self.label} [{bar}] {100 * frac:5.1f}%  t={sim.time:9.3f} tau  "
+            f"KE/grain={ke_per_grain:10.4g}  {rate * self.n / 1e6:6.2f} M grain-steps/s  "
+            f"ETA {eta_s}   "
+        )
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def run_job(cfg: Config, outdir: str | Path, resume: bool = False,
+            progress: bool = True, stop_after: int | None = None) -> Path:  # fmt: skip
+    """Run ``cfg`` into ``outdir``. ``stop_after`` (flow steps) interrupts on purpose (tests)."""
+    out = Path(outdir)
+    if cfg.engine.threads:
+        numba.set_num_threads(min(cfg.engine.threads, numba.config.NUMBA_NUM_THREADS))
+    ck = out / "checkpoint.npz"
+    if resume:
+        if not ck.exists():
+            raise ConfigError(f"--resume: no checkpoint in {out}")
+        saved = from_dict(_toml_load(out / "config.toml"))
+        if saved.model_dump(exclude={"engine": {"threads"}}) != cfg.model_dump(
+            exclude={"engine": {"threads"}}
+        ):
+            raise ConfigError(
+                f"--resume: the configuration differs from the one in {out / 'config.toml'}"
+            )
+        sim, extra = Simulation.load(ck)
+        flow_start = int(extra["flow_start"])
+        thermo = ThermoWriter(out / "thermo.csv", resume_step=sim.step)
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "config.toml", cfg.to_toml())
+        atomic_write_text(out / "thermo_units.json", json.dumps(THERMO_UNITS, indent=1))
+        thermo = ThermoWriter(out / "thermo.csv")
+        n_flow = cfg.geometry.n_flowing()
+        bar = _Progress(int(cfg.run.settle_max_time / cfg.run.dt), n_flow, "settle", progress)
+
+        def on_settle(s: Simulation, ke: float) -> None:
+            thermo.write(thermo_row(s, "settle"))
+            bar.update(s.step, s, ke)
+
+        sim, info = build_chute(cfg, progress=on_settle)
+        bar.close()
+        atomic_write_text(out / "setup.json", json.dumps(info, indent=1))
+        tilt(sim, cfg.run.theta)
+        flow_start = sim.step
+        sim.save(out / "settled.npz", flow_start=flow_start)
+        sim.save(ck, flow_start=flow_start)
+        if cfg.output.dump_every:
+            write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
+
+    o = cfg.output
+    total = cfg.run.steps
+    bar = _Progress(total, sim.n, "flow  ", progress)
+    try:
+        while sim.step - flow_start < total:
+            done = sim.step - flow_start
+            if stop_after is not None and done >= stop_after:
+                raise KeyboardInterrupt
+            chunk = min(o.thermo_every - done % o.thermo_every, total - done)
+            sim.run(chunk)
+            sim.check()
+            done = sim.step - flow_start
+            row = thermo_row(sim, "flow")
+            thermo.write(row)
+            bar.update(done, sim, float(row["ke_per_grain"]))  # type: ignore[arg-type]
+            if done % o.checkpoint_every == 0 or done == total:
+                sim.save(ck, flow_start=flow_start)
+            if o.dump_every and (done % o.dump_every == 0):
+                write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
+    except BlowUpError as err:
+        bar.close()
+        atomic_write_text(out / "blowup.txt", str(err) + "\nlast good checkpoint: " + str(ck))
+        raise
+    finally:
+        thermo.close()
+    bar.close()
+    sim.save(out / "final.npz", flow_start=flow_start)
+    write_dump(sim, out / "final.lammpstrj")
+    return out
+
+
+def _toml_load(path: Path) -> dict:
+    from .config import tomllib
+
+    return tomllib.loads(path.read_text())
