@@ -63,8 +63,23 @@ class _Progress:
 
 def run_job(cfg: Config, outdir: str | Path, resume: bool = False,
             progress: bool = True, stop_after: int | None = None) -> Path:  # fmt: skip
-    """Run ``cfg`` into ``outdir``. ``stop_after`` (flow steps) interrupts on purpose (tests)."""
+    """Run ``cfg`` into ``outdir``. ``stop_after`` (flow steps) interrupts on purpose (tests).
+
+    A blow-up (:class:`BlowUpError`) writes ``blowup.txt`` with the diagnosis and leaves the last
+    good checkpoint in place.
+    """
     out = Path(outdir)
+    try:
+        return _run_job(cfg, out, resume, progress, stop_after)
+    except BlowUpError as err:
+        ck = out / "checkpoint.npz"
+        last = f"last good checkpoint: {ck}" if ck.exists() else "no checkpoint was written yet"
+        atomic_write_text(out / "blowup.txt", f"{err}\n{last}\n")
+        raise
+
+
+def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
+             stop_after: int | None) -> Path:  # fmt: skip
     if cfg.engine.threads:
         numba.set_num_threads(min(cfg.engine.threads, numba.config.NUMBA_NUM_THREADS))
     ck = out / "checkpoint.npz"
@@ -122,13 +137,9 @@ def run_job(cfg: Config, outdir: str | Path, resume: bool = False,
                 sim.save(ck, flow_start=flow_start)
             if o.dump_every and (done % o.dump_every == 0):
                 write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
-    except BlowUpError as err:
-        bar.close()
-        atomic_write_text(out / "blowup.txt", str(err) + "\nlast good checkpoint: " + str(ck))
-        raise
     finally:
         thermo.close()
-    bar.close()
+        bar.close()
     sim.save(out / "final.npz", flow_start=flow_start)
     write_dump(sim, out / "final.lammpstrj")
     return out

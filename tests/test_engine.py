@@ -1,0 +1,162 @@
+"""Engine: conservation laws, contact history across rebuilds and wrapping, determinism."""
+
+import numba
+import numpy as np
+import pytest
+
+from chuteflow import ConfigError, Simulation
+from chuteflow.engine import BlowUpError
+
+
+def gas(n_side=4, seed=1, speed=1.0):
+    """A dense-ish cluster of grains on a jittered lattice with random velocities and spins."""
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(*[np.arange(n_side)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    x = 1.0 + 1.02 * g + rng.uniform(-0.005, 0.005, g.shape)
+    v = rng.normal(0, speed, x.shape)
+    w = rng.normal(0, 5 * speed, x.shape)
+    return x, v, w
+
+
+def energy(sim, kn, kt, A=0.0, l=0.01, rc=0.04):
+    x, v, w = sim.positions, sim.velocities, sim.angular_velocities
+    e = 0.5 * np.sum(v * v) + 0.5 * 0.1 * np.sum(w * w)
+    d = x[:, None, :] - x[None, :, :]
+    for a in range(2):
+        if sim.periodic[a]:
+            d[..., a] -= sim.box[a] * np.rint(d[..., a] / sim.box[a])
+    r = np.sqrt((d**2).sum(-1))
+    iu = np.triu_indices(len(x), 1)
+    r = r[iu]
+    delta = 1.0 - r
+    e += 0.5 * kn * np.sum(np.where(delta > 0, delta, 0.0) ** 2)
+    e += 0.5 * kt * np.sum(sim.s["hist"] ** 2)
+    if A:
+        e += np.sum(np.where(r < 1 + rc, -A * np.exp(-(delta**2) / l**2), 0.0))
+    return e
+
+
+def test_momentum_is_conserved_to_round_off_without_gravity_and_base():
+    x, v, w = gas(5, seed=2)
+    sim = Simulation.from_grains(x, v, w, box=(6.0, 6.0), gravity=(0, 0, 0), A=0.5)
+    p0 = sim.velocities.sum(axis=0)
+    sim.run(3000)
+    p1 = sim.velocities.sum(axis=0)
+    assert sim.contact_count() > 0
+    assert np.abs(p1 - p0).max() < 1e-11 * np.abs(sim.velocities).sum()
+    # The net contact force vanishes pair by pair.
+    assert np.abs(sim.forces.sum(axis=0)).max() < 1e-9 * np.abs(sim.forces).sum()
+
+
+def _energy_error(dt, mu, A):
+    x, v, w = gas(4, seed=3, speed=0.5)
+    kw = dict(gamma_n=0.0, gamma_t=0.0, mu=mu, A=A, dt=dt)
+    sim = Simulation.from_grains(x, v, w, periodic=(False, False), gravity=(0, 0, 0), **kw)
+    kt = 2.0 / 7.0 * 2e5
+    e0 = energy(sim, 2e5, kt, A)
+    steps = int(round(0.02 / dt))
+    errs = []
+    for _ in range(20):
+        sim.run(steps // 20)
+        errs.append(abs(energy(sim, 2e5, kt, A) - e0))
+    return max(errs) / e0
+
+
+@pytest.mark.parametrize("mu,A", [(0.0, 0.0), (100.0, 0.0), (0.0, 0.2)])
+def test_energy_is_conserved_to_second_order_without_dissipation(mu, A):
+    e1 = _energy_error(1e-4, mu, A)
+    e2 = _energy_error(5e-5, mu, A)
+    assert e1 < 2e-3
+    # Velocity Verlet: the error falls as dt^2 (factor 4 for dt/2; allow 3 for noise).
+    assert e2 < e1 / 3.0
+
+
+def _pair_on_frozen(shift, skin):
+    # A grain pressed (g_z = -10) onto a frozen one and pushed along x: friction high enough that
+    # the contact sticks and rocks, so the tangential spring carries a history all along.
+    g = 10.0
+    x = np.array([[shift, 5.0, 1.0], [shift, 5.0, 1.0 + (1.0 - g / 2e5)]])
+    v = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])
+    return Simulation.from_grains(
+        x, v, frozen=np.array([True, False]), box=(8.0, 10.0), gravity=(0.5, 0.0, -g),
+        mu=10.0, skin=skin,
+    )
+
+
+def test_tangential_spring_survives_list_rebuild_and_periodic_wrap():
+    steps = 1000
+    ref = _pair_on_frozen(shift=4.0, skin=0.5).run(steps)  # no wrap, no rebuild
+    many = _pair_on_frozen(shift=4.0, skin=0.002).run(steps)  # rebuilds often
+    wrap = _pair_on_frozen(shift=8.0 - 0.003, skin=0.002).run(steps)  # crosses x = Lx
+    assert ref.n_rebuilds == 1 and many.n_rebuilds > 5
+    assert wrap.image_flags[1, 0] == 1 and wrap.positions[1, 0] < 1.0
+    assert np.all(ref.s["hist"][:, 0] != 0.0)
+    ft_ref = ref.forces[1, 0]
+    assert abs(ft_ref) > 1e-3  # a tangential spring force is present
+    for other in (many, wrap):
+        assert other.forces[1] == pytest.approx(ref.forces[1], rel=1e-9, abs=1e-12)
+        assert other.torques[1] == pytest.approx(ref.torques[1], rel=1e-9, abs=1e-12)
+        assert other.velocities[1] == pytest.approx(ref.velocities[1], rel=1e-9, abs=1e-12)
+
+
+def test_results_do_not_depend_on_thread_count():
+    x, v, w = gas(6, seed=4)
+    out = []
+    for threads in (1, numba.config.NUMBA_NUM_THREADS):
+        sim = Simulation.from_grains(x, v, w, box=(7.0, 7.0), gravity=(0.3, 0, -1), A=0.3)
+        sim.run(500, threads=threads)
+        out.append((sim.positions, sim.velocities, sim.angular_velocities, sim.forces))
+    for a, b in zip(out[0], out[1], strict=True):
+        assert np.array_equal(a, b)
+
+
+def test_public_arrays_keep_the_callers_order():
+    x, v, w = gas(4, seed=5)
+    sim = Simulation.from_grains(x, v, w, box=(6.0, 6.0), gravity=(0, 0, 0))
+    # Before any step the positions come back as given even though grains are renumbered.
+    assert np.allclose(sim.positions, np.mod(x, [6.0, 6.0, np.inf]))
+    assert not np.array_equal(sim.s["tag"], np.arange(len(x)))
+    assert np.array_equal(sim.velocities, v)
+
+
+def test_forces_exclude_gravity_and_vanish_for_isolated_grains():
+    x = np.array([[1.0, 1.0, 1.0], [4.0, 4.0, 4.0]])
+    sim = Simulation.from_grains(x, box=(8.0, 8.0), gravity=(0.2, 0.0, -1.0)).run(10)
+    assert np.all(sim.forces == 0.0)
+    assert sim.velocities[0] == pytest.approx([0.2 * 10 * 1e-4, 0.0, -10 * 1e-4])
+
+
+def test_blow_up_is_diagnosed():
+    x = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 1.9]])  # overlap 0.1 d
+    sim = Simulation.from_grains(x, box=(8.0, 8.0), gravity=(0, 0, 0))
+    with pytest.raises(BlowUpError, match="overlap 0.1000 d.*max_overlap"):
+        sim.check()
+    sim2 = Simulation.from_grains(x + [0, 0, 0.5], box=(8.0, 8.0), gravity=(0, 0, 0))
+    sim2.s["v"][0, 0] = np.nan
+    with pytest.raises(BlowUpError, match="NaN"):
+        sim2.check()
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(kn=-1.0), "kn"),
+        (dict(mu=-0.1), "mu"),
+        (dict(dt=1e-3), "dt"),
+        (dict(bogus=1.0), "bogus"),
+        (dict(box=(2.0, 8.0)), "box"),
+    ],
+)
+def test_from_grains_refuses_bad_input(kwargs, match):
+    x = np.array([[1.0, 1.0, 1.0]])
+    kw = dict(box=(8.0, 8.0))
+    kw.update(kwargs)
+    with pytest.raises(ConfigError, match=match):
+        Simulation.from_grains(x, **kw)
+
+
+def test_from_grains_refuses_bad_shapes():
+    with pytest.raises(ConfigError, match="positions"):
+        Simulation.from_grains(np.zeros((3, 2)), box=(8.0, 8.0))
+    with pytest.raises(ConfigError, match="velocities"):
+        Simulation.from_grains(np.zeros((3, 3)), velocities=np.zeros((2, 3)), box=(8.0, 8.0))

@@ -1,0 +1,186 @@
+"""The run job: configuration checks, set-up, checkpoints, resume, snapshots, determinism."""
+
+import numpy as np
+import pytest
+
+from chuteflow import ConfigError, cli, preset
+from chuteflow.config import PRESETS, load
+from chuteflow.engine import BlowUpError, Simulation
+from chuteflow.io import read_dump, read_thermo
+from chuteflow.runner import run_job
+from chuteflow.setup import build_chute, tilt
+
+
+def tiny(**over):
+    base = {
+        "contact": {"A": 0.05},
+        "geometry": {"Lx": 5.0, "Ly": 5.0, "H": 4.0},
+        "run": {"theta": 24.0, "steps": 3000, "settle_max_time": 1.0, "seed": 7},
+        "output": {"thermo_every": 500, "checkpoint_every": 1000, "dump_every": 1500},
+    }
+    for k, v in over.items():
+        base[k].update(v)
+    return preset("quick", **base)
+
+
+# --- configuration ---------------------------------------------------------------------------
+
+
+def test_defaults_are_the_papers_values():
+    c = load(None, "paper-H100")
+    assert (c.contact.kn, c.contact.kt_value, c.contact.gamma_n, c.contact.gamma_t) == (
+        2e5, pytest.approx(2e5 * 2 / 7), 50.0, 0.0,
+    )  # fmt: skip
+    assert (c.contact.mu, c.contact.l, c.run.dt, c.geometry.Lx, c.geometry.Ly) == (
+        0.5, 0.01, 1e-4, 40.0, 10.0,
+    )  # fmt: skip
+    assert c.geometry.n_flowing() == 42_000
+    assert set(PRESETS) >= {"quick", "paper-H100", "paper-H200", "paper-H300"}
+
+
+def test_quick_preset_plug_fits_inside_the_layer():
+    import math
+
+    c = load()
+    th = math.radians(c.run.theta)
+    w = c.contact.A * (1 - math.exp(-1)) / (c.contact.l * math.sin(th))  # eq. 11
+    H = c.geometry.n_flowing() / (c.geometry.Lx * c.geometry.Ly * 0.55 * 6 / math.pi)
+    assert 0.15 * H < w < 0.5 * H
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("[contact]\nkn = -5\n", r"contact\.kn.*greater than 0"),
+        ("[contact]\nmu = 200\n", r"contact\.mu.*le 100"),
+        ("[contact]\nfoo = 1\n", r"contact\.foo: unknown key"),
+        ("[run]\ndt = 0.001\n", r"run\.dt = 0\.001 is above t_c/20"),
+        ("[geometry]\nLy = 2.0\n", r"geometry\.Ly = 2 is too small"),
+        ("[geometry]\nN = 10\nH = 5\n", r"give N .* or H .*not both"),
+        ('preset = "nope"\n', r"unknown preset 'nope'"),
+        ("[output]\nthermo_every = 300\ncheckpoint_every = 1000\n", r"multiple"),
+        ("[run\n", r"not valid TOML"),
+    ],
+)
+def test_bad_configs_are_refused_with_the_key_and_range(tmp_path, text, match):
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load(p)
+
+
+def test_cli_refuses_bad_config_before_any_work(tmp_path, capsys):
+    rc = cli.main(["run", "--set", "contact.gamma_n=-1", "-o", str(tmp_path / "o")])
+    assert rc == 2
+    assert "contact.gamma_n" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_config_round_trips_through_toml(tmp_path):
+    c = tiny()
+    p = tmp_path / "c.toml"
+    p.write_text(c.to_toml())
+    assert load(p) == c
+
+
+# --- set-up ---------------------------------------------------------------------------------
+
+
+def test_setup_gives_rough_base_and_settled_bed_without_overlaps():
+    cfg = tiny()
+    sim, info = build_chute(cfg)
+    fr = sim.frozen
+    x = sim.positions
+    assert info["n_flowing"] == cfg.geometry.n_flowing() == np.count_nonzero(~fr)
+    # Base: about one diameter thick, about 1.1 grains per d^2 (a random packing's slice).
+    assert x[fr, 2].min() >= 0.0 and x[fr, 2].max() < cfg.geometry.base_thickness
+    assert 0.8 < fr.sum() / (cfg.geometry.Lx * cfg.geometry.Ly) < 1.5
+    # Nothing has fallen through the base; overlaps are small.
+    assert x[~fr, 2].min() > 0.5
+    sim.check()
+    tilt(sim, 30.0)
+    assert sim.gravity == pytest.approx([0.5, 0.0, -np.sqrt(3) / 2])
+
+
+def test_same_seed_same_run_and_different_seed_different_run():
+    a, _ = build_chute(tiny())
+    b, _ = build_chute(tiny())
+    c, _ = build_chute(tiny(run={"seed": 8}))
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.velocities, b.velocities)
+    assert a.positions.shape != c.positions.shape or not np.allclose(a.positions, c.positions)
+
+
+# --- the job -------------------------------------------------------------------------------
+
+
+def test_run_writes_series_checkpoint_and_snapshots(tmp_path):
+    cfg = tiny()
+    out = run_job(cfg, tmp_path / "r", progress=False)
+    th = read_thermo(out / "thermo.csv")
+    flow = th["phase"] == "flow"
+    assert flow.sum() == cfg.run.steps // cfg.output.thermo_every
+    assert np.all(np.isfinite(th["ke"]))
+    for f in ("checkpoint.npz", "settled.npz", "final.npz", "final.lammpstrj", "config.toml"):
+        assert (out / f).exists(), f
+    dumps = sorted((out / "dumps").glob("*.lammpstrj"))
+    assert len(dumps) == 3  # at the tilt and every 1500 steps
+    d = read_dump(out / "final.lammpstrj")
+    sim, _ = Simulation.load(out / "final.npz")
+    assert np.allclose(np.column_stack([d["x"], d["y"], d["z"]]), sim.positions, atol=1e-8)
+    assert np.allclose(np.column_stack([d["vx"], d["vy"], d["vz"]]), sim.velocities, atol=1e-8)
+    assert set(np.unique(d["type"])) == {1.0, 2.0}
+
+
+def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):
+    cfg = tiny()
+    whole = run_job(cfg, tmp_path / "whole", progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        run_job(cfg, tmp_path / "cut", progress=False, stop_after=1500)
+    cut = run_job(cfg, tmp_path / "cut", resume=True, progress=False)
+    a, _ = Simulation.load(whole / "final.npz")
+    b, _ = Simulation.load(cut / "final.npz")
+    assert a.step == b.step
+    for name in ("positions", "velocities", "angular_velocities", "forces", "torques"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert (whole / "thermo.csv").read_text() == (cut / "thermo.csv").read_text()
+
+
+def test_resume_refuses_a_changed_configuration(tmp_path):
+    cfg = tiny()
+    with pytest.raises(KeyboardInterrupt):
+        run_job(cfg, tmp_path / "r", progress=False, stop_after=1000)
+    with pytest.raises(ConfigError, match="differs"):
+        run_job(tiny(contact={"A": 0.1}), tmp_path / "r", resume=True, progress=False)
+
+
+def test_blow_up_stops_with_diagnosis_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
+    cfg = tiny()
+    calls = {"n": 0}
+    real_check = Simulation.check
+
+    def failing_check(self):
+        if self.gravity[0] > 0:  # flowing (tilted)
+            calls["n"] += 1
+        if calls["n"] > 5:  # flow step 3000, after the checkpoint at flow step 2000
+            raise BlowUpError("overlap 0.2000 d at grain 3")
+        return real_check(self)
+
+    monkeypatch.setattr(Simulation, "check", failing_check)
+    with pytest.raises(BlowUpError):
+        run_job(cfg, tmp_path / "r", progress=False)
+    out = tmp_path / "r"
+    assert "overlap 0.2000 d" in (out / "blowup.txt").read_text()
+    sim, extra = Simulation.load(out / "checkpoint.npz")
+    assert sim.step - int(extra["flow_start"]) == 2000
+    assert not (out / "final.npz").exists()
+
+
+def test_cli_run_and_resume(tmp_path):
+    cfg_path = tmp_path / "c.toml"
+    cfg_path.write_text(tiny(run={"steps": 1000}).to_toml())
+    out = tmp_path / "o"
+    assert cli.main(["run", str(cfg_path), "-o", str(out), "--quiet"]) == 0
+    assert (out / "final.lammpstrj").exists()
+    # Resume of a finished run does nothing more and keeps the result.
+    assert cli.main(["run", "-o", str(out), "--resume", "--quiet"]) == 0
