@@ -1,5 +1,10 @@
 """CPU loop skeletons (Numba, all cores): pair forces, gather, velocity Verlet with rotation.
 
+Threads share a fixed partition of the cell-sorted grains into chunks (it depends on N only);
+each chunk sums its pairs serially into its own buffer window, and each grain then adds the
+windows that cover it in chunk order. No atomics, and the result is the same for any number of
+threads.
+
 A step (SPEC §4, the scheme of LAMMPS fix nve/sphere):
   1. v += dt/2 (F/m + g), w += dt/2 T/I;  x += dt v          (``_gather_kick``/``kick_drift``)
   2. rebuild the list if a grain moved more than skin/2       (the driver)
@@ -26,58 +31,89 @@ GATHER_KICK_DRIFT = 2
 
 
 @njit(parallel=True, cache=True)
-def pair_pass(x, v, w, frozen, row_start, nbr, hist, pf, pt, Lbox, inv_L, params):
-    """Contact law on every listed pair: force and torque on the first grain, new history."""
+def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lbox, inv_L,
+              params):  # fmt: skip
+    """Contact law on every listed pair, accumulated into each chunk's window of ``wbuf``.
+
+    Chunk ``c`` owns grains ``chunk_start[c]:chunk_start[c+1]`` and the window
+    ``wbuf[woff[c]:woff[c+1]]`` for grains ``chunk_start[c]`` onward (force, torque: 6 columns),
+    which covers every j > i its rows reach. Each chunk is summed serially, so the sums do not
+    depend on how many threads share the chunks. Histories of pairs not touching are zeroed.
+    """
     kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt = (
         params[0], params[1], params[2], params[3], params[4], params[5], params[6],
         params[7], params[8],
     )  # fmt: skip
     rcut2 = (1.0 + rc) * (1.0 + rc)
-    for i in prange(x.shape[0]):
-        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
-        for k in range(row_start[i], row_start[i + 1]):
-            j = nbr[k]
-            dx = xi0 - x[j, 0]
-            dy = xi1 - x[j, 1]
-            dz = xi2 - x[j, 2]
-            dx -= Lbox[0] * np.rint(dx * inv_L[0])
-            dy -= Lbox[1] * np.rint(dy * inv_L[1])
-            dz -= Lbox[2] * np.rint(dz * inv_L[2])
-            if dx * dx + dy * dy + dz * dz >= rcut2:
-                pf[k, 0] = 0.0
-                pf[k, 1] = 0.0
-                pf[k, 2] = 0.0
-                pt[k, 0] = 0.0
-                pt[k, 1] = 0.0
-                pt[k, 2] = 0.0
-                hist[k, 0] = 0.0
-                hist[k, 1] = 0.0
-                hist[k, 2] = 0.0
-                continue
-            # SPEC §2: against a frozen grain the effective mass is m, else m/2.
-            m_eff = 1.0 if (frozen[i] or frozen[j]) else 0.5
-            fx, fy, fz, tx, ty, tz, ux, uy, uz = pair_force_cpu(
-                dx, dy, dz,
-                v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
-                w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
-                hist[k, 0], hist[k, 1], hist[k, 2],
-                m_eff, kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt,
-            )  # fmt: skip
-            pf[k, 0] = fx
-            pf[k, 1] = fy
-            pf[k, 2] = fz
-            pt[k, 0] = tx
-            pt[k, 1] = ty
-            pt[k, 2] = tz
-            hist[k, 0] = ux
-            hist[k, 1] = uy
-            hist[k, 2] = uz
+    if A == 0.0:
+        rcut2 = 1.0  # no cohesion: nothing acts beyond contact
+    for c in prange(chunk_start.shape[0] - 1):
+        s0 = chunk_start[c]
+        off = woff[c] - s0
+        for q in range(woff[c], woff[c + 1]):
+            for m in range(6):
+                wbuf[q, m] = 0.0
+        for i in range(s0, chunk_start[c + 1]):
+            xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+            f0 = 0.0
+            f1 = 0.0
+            f2 = 0.0
+            t0 = 0.0
+            t1 = 0.0
+            t2 = 0.0
+            for k in range(row_start[i], row_start[i + 1]):
+                j = nbr[k]
+                dx = xi0 - x[j, 0]
+                dy = xi1 - x[j, 1]
+                dz = xi2 - x[j, 2]
+                dx -= Lbox[0] * np.rint(dx * inv_L[0])
+                dy -= Lbox[1] * np.rint(dy * inv_L[1])
+                dz -= Lbox[2] * np.rint(dz * inv_L[2])
+                if dx * dx + dy * dy + dz * dz >= rcut2:
+                    if hist[k, 0] != 0.0 or hist[k, 1] != 0.0 or hist[k, 2] != 0.0:
+                        hist[k, 0] = 0.0
+                        hist[k, 1] = 0.0
+                        hist[k, 2] = 0.0
+                    continue
+                # SPEC §2: against a frozen grain the effective mass is m, else m/2.
+                m_eff = 1.0 if (frozen[i] or frozen[j]) else 0.5
+                fx, fy, fz, tx, ty, tz, ux, uy, uz = pair_force_cpu(
+                    dx, dy, dz,
+                    v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
+                    w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
+                    hist[k, 0], hist[k, 1], hist[k, 2],
+                    m_eff, kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt,
+                )  # fmt: skip
+                hist[k, 0] = ux
+                hist[k, 1] = uy
+                hist[k, 2] = uz
+                f0 += fx
+                f1 += fy
+                f2 += fz
+                t0 += tx
+                t1 += ty
+                t2 += tz
+                q = off + j
+                wbuf[q, 0] -= fx
+                wbuf[q, 1] -= fy
+                wbuf[q, 2] -= fz
+                wbuf[q, 3] += tx
+                wbuf[q, 4] += ty
+                wbuf[q, 5] += tz
+            q = off + i
+            wbuf[q, 0] += f0
+            wbuf[q, 1] += f1
+            wbuf[q, 2] += f2
+            wbuf[q, 3] += t0
+            wbuf[q, 4] += t1
+            wbuf[q, 5] += t2
 
 
 @njit(parallel=True, cache=True)
-def gather_kick(x, v, w, f, t, frozen, row_start, pf, pt, rev_start, rev_pair, g, dt, mode,
-                x_ref, half_skin2):  # fmt: skip
-    """Sum pair forces per grain in a fixed order, then kick (and drift) per ``mode``.
+def gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff, wbuf, g, dt,
+                mode, x_ref, half_skin2):  # fmt: skip
+    """Sum each grain's force and torque over the chunk windows that cover it (fixed order),
+    then kick (and drift) per ``mode``.
 
     Returns the number of grains that moved more than half the skin since the last rebuild
     (only counted in mode GATHER_KICK_DRIFT).
@@ -91,21 +127,14 @@ def gather_kick(x, v, w, f, t, frozen, row_start, pf, pt, rev_start, rev_pair, g
         t0 = 0.0
         t1 = 0.0
         t2 = 0.0
-        for k in range(row_start[i], row_start[i + 1]):
-            f0 += pf[k, 0]
-            f1 += pf[k, 1]
-            f2 += pf[k, 2]
-            t0 += pt[k, 0]
-            t1 += pt[k, 1]
-            t2 += pt[k, 2]
-        for q in range(rev_start[i], rev_start[i + 1]):
-            k = rev_pair[q]
-            f0 -= pf[k, 0]
-            f1 -= pf[k, 1]
-            f2 -= pf[k, 2]
-            t0 += pt[k, 0]
-            t1 += pt[k, 1]
-            t2 += pt[k, 2]
+        for c in range(first_chunk[i], chunk_of[i] + 1):
+            q = woff[c] + i - chunk_start[c]
+            f0 += wbuf[q, 0]
+            f1 += wbuf[q, 1]
+            f2 += wbuf[q, 2]
+            t0 += wbuf[q, 3]
+            t1 += wbuf[q, 4]
+            t2 += wbuf[q, 5]
         f[i, 0] = f0
         f[i, 1] = f1
         f[i, 2] = f2
@@ -160,8 +189,9 @@ def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
 
 
 @njit(cache=True)
-def advance(x, v, w, f, t, frozen, row_start, nbr, hist, pf, pt, rev_start, rev_pair,
-            Lbox, inv_L, params, g, x_ref, half_skin2, nsteps, first_drift):  # fmt: skip
+def advance(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, chunk_of,
+            first_chunk, Lbox, inv_L, params, g, x_ref, half_skin2, nsteps,
+            first_drift):  # fmt: skip
     """Run up to ``nsteps`` velocity-Verlet steps on a fixed list.
 
     Returns ``(done, mid)``: ``done`` full steps were completed; if ``mid`` the next step has
@@ -175,13 +205,14 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, pf, pt, rev_start, rev_
         if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2) > 0:
             return 0, True
     for s in range(nsteps):
-        pair_pass(x, v, w, frozen, row_start, nbr, hist, pf, pt, Lbox, inv_L, params)
+        pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lbox, inv_L,
+                  params)  # fmt: skip
         if s == nsteps - 1:
-            gather_kick(x, v, w, f, t, frozen, row_start, pf, pt, rev_start, rev_pair, g, dt,
-                        GATHER_HALF_KICK, x_ref, half_skin2)  # fmt: skip
+            gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff, wbuf,
+                        g, dt, GATHER_HALF_KICK, x_ref, half_skin2)  # fmt: skip
             return nsteps, False
-        exceed = gather_kick(x, v, w, f, t, frozen, row_start, pf, pt, rev_start, rev_pair, g,
-                             dt, GATHER_KICK_DRIFT, x_ref, half_skin2)  # fmt: skip
+        exceed = gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff,
+                             wbuf, g, dt, GATHER_KICK_DRIFT, x_ref, half_skin2)  # fmt: skip
         if exceed > 0:
             return s + 1, True
     return nsteps, False

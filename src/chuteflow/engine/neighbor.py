@@ -2,10 +2,9 @@
 
 At each rebuild the grains are renumbered in cell order (a stable counting sort), so that grains
 close in space are close in memory. The list is a half list in CSR form: row ``i`` holds the
-neighbours ``j > i`` within ``d + rc + skin`` (frozen-frozen pairs are left out). A transposed
-index (``rev_start``, ``rev_pair``) lets each grain gather the forces of the pairs where it is the
-second member, so forces are summed without atomics and in a fixed order: results do not depend
-on the number of threads.
+neighbours ``j > i`` within ``d + rc + skin`` (frozen-frozen pairs are left out). The grains are
+split into a fixed number of chunks (a function of N) whose buffer windows let threads sum
+forces without atomics and in a fixed order (see ``cpu.pair_pass``).
 
 Periodic sides use the minimum image through ``Lbox`` and ``inv_L`` (both 0 on an open side),
 so that positions may drift out of the box between rebuilds and histories survive wrapping.
@@ -54,9 +53,35 @@ def cell_sort(x, lo, inv_cs, ncell):
     return order, cell_start, cell_sorted
 
 
+@njit(cache=True, inline="always")
+def _scan_range(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, out, k):
+    # Grains ja..jb-1 (a contiguous run of cells) against grain i; returns the new row length.
+    # Neighbours beyond the scratch capacity are counted but not written.
+    for j in range(max(ja, i + 1), jb):
+        if frozen[i] and frozen[j]:
+            continue
+        dx = x[i, 0] - x[j, 0]
+        dy = x[i, 1] - x[j, 1]
+        dz = x[i, 2] - x[j, 2]
+        dx -= Lbox[0] * np.rint(dx * inv_L[0])
+        dy -= Lbox[1] * np.rint(dy * inv_L[1])
+        dz -= Lbox[2] * np.rint(dz * inv_L[2])
+        if dx * dx + dy * dy + dz * dz < rlist2:
+            if k < out.shape[1]:
+                out[i, k] = j
+            k += 1
+    return k
+
+
 @njit(parallel=True, cache=True)
 def _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist2,
-                row_start, nbr, count_only):  # fmt: skip
+                out):  # fmt: skip
+    """Each grain's half-list row into ``out[i, :count]``; returns the counts.
+
+    Cells are numbered x fastest, so the three cells cx-1..cx+1 of one (y, z) row are a
+    contiguous run of grains (two runs where a periodic x side wraps); lower cells hold only
+    j < i, which the run's start excludes. Nine runs per grain instead of 27 cells.
+    """
     n = x.shape[0]
     nx, ny, nz = ncell[0], ncell[1], ncell[2]
     counts = np.zeros(n, np.int64)
@@ -66,7 +91,6 @@ def _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L
         cy = (c // nx) % ny
         cz = c // (nx * ny)
         k = 0
-        base = 0 if count_only else row_start[i]
         for ddz in range(-1, 2):
             z = cz + ddz
             if z < 0 or z >= nz:
@@ -81,72 +105,120 @@ def _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L
                         y = (y + ny) % ny
                     else:
                         continue
-                for ddx in range(-1, 2):
-                    xx = cx + ddx
-                    if xx < 0 or xx >= nx:
-                        if periodic[0]:
-                            xx = (xx + nx) % nx
-                        else:
-                            continue
-                    cc = (z * ny + y) * nx + xx
-                    for j in range(cell_start[cc], cell_start[cc + 1]):
-                        if j <= i or (frozen[i] and frozen[j]):
-                            continue
-                        dx = x[i, 0] - x[j, 0]
-                        dy = x[i, 1] - x[j, 1]
-                        dz = x[i, 2] - x[j, 2]
-                        dx -= Lbox[0] * np.rint(dx * inv_L[0])
-                        dy -= Lbox[1] * np.rint(dy * inv_L[1])
-                        dz -= Lbox[2] * np.rint(dz * inv_L[2])
-                        if dx * dx + dy * dy + dz * dz < rlist2:
-                            if not count_only:
-                                nbr[base + k] = j
-                            k += 1
+                row = (z * ny + y) * nx
+                lo = cx - 1
+                hi = cx + 1
+                if periodic[0] and nx >= 3:
+                    if lo < 0:  # run [0, 1] plus the wrapped cell nx-1
+                        k = _scan_range(i, cell_start[row + nx - 1], cell_start[row + nx], x,
+                                        frozen, Lbox, inv_L, rlist2, out, k)  # fmt: skip
+                        lo = 0
+                    elif hi >= nx:  # run [nx-2, nx-1] plus the wrapped cell 0
+                        k = _scan_range(i, cell_start[row], cell_start[row + 1], x, frozen,
+                                        Lbox, inv_L, rlist2, out, k)  # fmt: skip
+                        hi = nx - 1
+                else:
+                    lo = max(lo, 0)
+                    hi = min(hi, nx - 1)
+                k = _scan_range(i, cell_start[row + lo], cell_start[row + hi + 1], x, frozen,
+                                Lbox, inv_L, rlist2, out, k)  # fmt: skip
         counts[i] = k
     return counts
 
 
 @njit(parallel=True, cache=True)
-def _sort_rows(row_start, nbr):
-    # Ascending j within each row: the order no longer depends on the cell stencil.
+def _permute(a, order):
+    out = np.empty_like(a)
+    for i in prange(order.shape[0]):
+        for m in range(a.shape[1]):
+            out[i, m] = a[order[i], m]
+    return out
+
+
+def permute(a: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """``a[order]`` along the first axis, in parallel (for the per-grain arrays)."""
+    return _permute(a.reshape(a.shape[0], -1), order).reshape(a.shape)
+
+
+@njit(parallel=True, cache=True)
+def _compact(out, row_start, nbr):
+    # Rows from the scratch into CSR, ascending j (insertion sort: rows are short).
     for i in prange(row_start.shape[0] - 1):
         a, b = row_start[i], row_start[i + 1]
-        nbr[a:b] = np.sort(nbr[a:b])
+        for p in range(a, b):
+            key = out[i, p - a]
+            q = p - 1
+            while q >= a and nbr[q] > key:
+                nbr[q + 1] = nbr[q]
+                q -= 1
+            nbr[q + 1] = key
+
+
+def n_chunks(n: int) -> int:
+    """Number of work chunks: a function of N only, so results do not depend on threads."""
+    return int(min(max(n // 256, 1), 128))
 
 
 @njit(cache=True)
-def _reverse(n, row_start, nbr):
-    # For each grain j, the pairs (i, j) with i < j, in increasing i: a fixed summation order.
-    rev_start = np.zeros(n + 1, np.int64)
-    for k in range(nbr.shape[0]):
-        rev_start[nbr[k] + 1] += 1
-    for j in range(n):
-        rev_start[j + 1] += rev_start[j]
-    fill = rev_start[:-1].copy()
-    rev_pair = np.empty(nbr.shape[0], np.int64)
-    for i in range(n):
-        for k in range(row_start[i], row_start[i + 1]):
-            j = nbr[k]
-            rev_pair[fill[j]] = k
-            fill[j] += 1
-    return rev_start, rev_pair
+def chunk_layout(n, nchunk, row_start, nbr):
+    """Chunks of consecutive grains and the buffer windows their pairs write to.
+
+    Returns ``(chunk_start, woff, chunk_of, first_chunk)``: chunk c owns grains
+    ``chunk_start[c]:chunk_start[c+1]``; its window covers grains ``chunk_start[c]`` to
+    ``jmax[c]`` (the farthest neighbour its rows reach, made non-decreasing over c) at buffer rows
+    ``woff[c]:woff[c+1]``; grain i is covered by chunks ``first_chunk[i]`` to ``chunk_of[i]``.
+    """
+    chunk_start = np.empty(nchunk + 1, np.int64)
+    for c in range(nchunk + 1):
+        chunk_start[c] = c * n // nchunk
+    jmax = np.empty(nchunk, np.int64)
+    run = -1
+    for c in range(nchunk):
+        m = chunk_start[c + 1] - 1
+        for k in range(row_start[chunk_start[c]], row_start[chunk_start[c + 1]]):
+            if nbr[k] > m:
+                m = nbr[k]
+        run = max(run, m)
+        jmax[c] = run
+    woff = np.zeros(nchunk + 1, np.int64)
+    for c in range(nchunk):
+        woff[c + 1] = woff[c] + jmax[c] - chunk_start[c] + 1
+    chunk_of = np.empty(n, np.int64)
+    first_chunk = np.empty(n, np.int64)
+    first = 0
+    for c in range(nchunk):
+        for i in range(chunk_start[c], chunk_start[c + 1]):
+            chunk_of[i] = c
+            while jmax[first] < i:
+                first += 1
+            first_chunk[i] = first
+    return chunk_start, woff, chunk_of, first_chunk
 
 
-def build_list(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist):
-    """Half neighbour list of cell-sorted grains: ``(row_start, nbr, rev_start, rev_pair)``."""
+def build_list(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist,
+               scratch=None):  # fmt: skip
+    """Half neighbour list of cell-sorted grains: ``(row_start, nbr, scratch)``.
+
+    One scan writes rows into ``scratch`` (N x capacity, reused between calls); a row longer
+    than the capacity makes a larger scratch and a second scan.
+    """
     n = x.shape[0]
-    dummy_rs = np.zeros(1, np.int64)
-    dummy_nbr = np.zeros(1, np.int64)
+    if scratch is None or scratch.shape[0] < n:
+        scratch = np.empty((n, 24), np.int64)
+    out = scratch[:n]
     counts = _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L,
-                         rlist * rlist, dummy_rs, dummy_nbr, True)  # fmt: skip
+                         rlist * rlist, out)  # fmt: skip
+    cmax = int(counts.max()) if n else 0
+    if cmax > out.shape[1]:
+        scratch = np.empty((n, cmax + 8), np.int64)
+        out = scratch
+        counts = _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L,
+                             rlist * rlist, out)  # fmt: skip
     row_start = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=row_start[1:])
     nbr = np.empty(row_start[-1], np.int64)
-    _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L,
-                rlist * rlist, row_start, nbr, False)  # fmt: skip
-    _sort_rows(row_start, nbr)
-    rev_start, rev_pair = _reverse(n, row_start, nbr)
-    return row_start, nbr, rev_start, rev_pair
+    _compact(out, row_start, nbr)
+    return row_start, nbr, scratch
 
 
 @njit(parallel=True, cache=True)

@@ -17,13 +17,21 @@ import numpy as np
 
 from ..config import ConfigError, ContactConfig, EngineConfig
 from . import cpu
-from .neighbor import MAX_CELLS_PER_SIDE, build_list, cell_sort, transfer_history
+from .neighbor import (
+    MAX_CELLS_PER_SIDE,
+    build_list,
+    cell_sort,
+    chunk_layout,
+    n_chunks,
+    permute,
+    transfer_history,
+)
 
 MAX_TOTAL_CELLS = 1 << 23
 
 _STATE_ARRAYS = (
     "x", "v", "w", "f", "t", "frozen", "tag", "image", "x_ref",
-    "row_start", "nbr", "hist", "pf", "pt", "rev_start", "rev_pair",
+    "row_start", "nbr", "hist", "chunk_start", "woff", "chunk_of", "first_chunk",
 )  # fmt: skip
 
 
@@ -288,30 +296,35 @@ class Simulation:
         lo, inv_cs, ncell = self._grid(x)
         order, cell_start, cell_sorted = cell_sort(x, lo, inv_cs, ncell)
         for key in ("x", "v", "w", "f", "t", "frozen", "tag", "image"):
-            s[key] = np.ascontiguousarray(s[key][order])
+            s[key] = permute(s[key], order)
         new_of_old = np.empty_like(order)
         new_of_old[order] = np.arange(order.shape[0])
-        row_start, nbr, rev_start, rev_pair = build_list(
+        row_start, nbr, s["scratch"] = build_list(
             s["x"], s["frozen"], cell_sorted, cell_start, ncell, self.periodic,
-            self._Lbox, self._inv_L, self._rlist,
+            self._Lbox, self._inv_L, self._rlist, s.get("scratch"),
         )  # fmt: skip
         hist = np.zeros((nbr.shape[0], 3))
         if s["nbr"].shape[0]:
             transfer_history(s["row_start"], s["nbr"], s["hist"], new_of_old, row_start, nbr,
                              hist)  # fmt: skip
-        s.update(row_start=row_start, nbr=nbr, rev_start=rev_start, rev_pair=rev_pair, hist=hist)
-        s["pf"] = np.zeros((nbr.shape[0], 3))
-        s["pt"] = np.zeros((nbr.shape[0], 3))
+        chunk_start, woff, chunk_of, first_chunk = chunk_layout(
+            self.n, n_chunks(self.n), row_start, nbr
+        )
+        s.update(row_start=row_start, nbr=nbr, hist=hist, chunk_start=chunk_start, woff=woff,
+                 chunk_of=chunk_of, first_chunk=first_chunk)  # fmt: skip
+        if s.get("wbuf") is None or s["wbuf"].shape[0] < woff[-1]:
+            s["wbuf"] = np.zeros((int(woff[-1] * 1.2) + 16, 6))
         s["x_ref"] = s["x"].copy()
         self.n_rebuilds += 1
 
     def _compute_forces(self) -> None:
         s = self.s
         cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
-                      s["pf"], s["pt"], self._Lbox, self._inv_L, self._params)  # fmt: skip
-        cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"],
-                        s["pf"], s["pt"], s["rev_start"], s["rev_pair"], self.gravity, self.dt,
-                        cpu.GATHER_ONLY, s["x_ref"], self._half_skin2)  # fmt: skip
+                      s["chunk_start"], s["woff"], s["wbuf"], self._Lbox, self._inv_L,
+                      self._params)  # fmt: skip
+        cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["chunk_of"],
+                        s["first_chunk"], s["chunk_start"], s["woff"], s["wbuf"], self.gravity,
+                        self.dt, cpu.GATHER_ONLY, s["x_ref"], self._half_skin2)  # fmt: skip
 
     def run(self, steps: int, threads: int | None = None) -> Simulation:
         """Advance ``steps`` velocity-Verlet steps (SPEC §4). Returns self."""
@@ -327,9 +340,9 @@ class Simulation:
             s = self.s
             k, mid = cpu.advance(
                 s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"], s["nbr"],
-                s["hist"], s["pf"], s["pt"], s["rev_start"], s["rev_pair"], self._Lbox,
-                self._inv_L, self._params, self.gravity, s["x_ref"], self._half_skin2,
-                steps - done, first_drift,
+                s["hist"], s["chunk_start"], s["woff"], s["wbuf"], s["chunk_of"],
+                s["first_chunk"], self._Lbox, self._inv_L, self._params, self.gravity,
+                s["x_ref"], self._half_skin2, steps - done, first_drift,
             )  # fmt: skip
             done += k
             self.step += k
@@ -399,6 +412,7 @@ class Simulation:
         sim.periodic = data.pop("periodic").astype(bool)
         sim._rlist = 1.0 + sim.contact.rc_value + sim.engine.skin
         sim.s = {k: np.ascontiguousarray(data.pop(k)) for k in _STATE_ARRAYS}
+        sim.s["wbuf"] = np.zeros((int(sim.s["woff"][-1] * 1.2) + 16, 6))  # scratch
         sim._update_params()
         return sim, data
 

@@ -1,0 +1,116 @@
+"""chuteflow against LAMMPS on the same state, the same cores, in one run: a ratio.
+
+    pip install lammps mpich        # optional; LD_LIBRARY_PATH must reach libmpi.so.12
+    python benchmarks/bench_vs_lammps.py [--n 6000] [--steps 2000] [--rounds 3]
+
+The state is bench_engine.py's dense flowing 40 x 10 chute at theta = 24 deg (cached). Each round
+times chuteflow (1 and 2 threads) and LAMMPS gran/hooke/history (1 and 2 MPI ranks; for A > 0 with
+the Gaussian well as a table overlay) on that state for the same number of steps, alternating, so
+that the machine's noise hits both; the table keeps each engine's best round. Grain-steps/s count
+flowing grains. LAMMPS's own "Loop time" is used for it (no start-up or file reading).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_engine import flowing_state  # noqa: E402
+
+from chuteflow.lammps import input_deck, lmp_executable, write_cohesion_table, write_data  # noqa: E402
+
+
+def lammps_env() -> dict[str, str]:
+    env = dict(os.environ)
+    libdir = Path(sys.executable).resolve().parent.parent / "lib"
+    env["LD_LIBRARY_PATH"] = f"{libdir}:{env.get('LD_LIBRARY_PATH', '')}"
+    env["OMP_NUM_THREADS"] = "1"
+    return env
+
+
+def time_lammps(workdir: Path, ranks: int) -> float:
+    cmd = [lmp_executable(), "-in", "in.bench", "-log", "none", "-screen", "out.txt"]
+    if ranks > 1:
+        cmd = ["mpirun", "-np", str(ranks)] + cmd
+    subprocess.run(cmd, cwd=workdir, env=lammps_env(), check=True, capture_output=True)
+    text = (workdir / "out.txt").read_text()
+    m = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs", text)
+    if not m:
+        raise RuntimeError(f"no loop time in LAMMPS output:\n{text[-2000:]}")
+    return float(m.group(1))
+
+
+def time_chuteflow(base, A: float, skin: float, steps: int, threads: int) -> float:
+    sim = copy.deepcopy(base)
+    sim.contact = sim.contact.model_copy(update={"A": A})
+    sim.engine = sim.engine.model_copy(update={"skin": skin})
+    sim._rlist = 1.0 + sim.contact.rc_value + skin
+    sim._update_params()
+    sim._rebuild()
+    sim._compute_forces()
+    sim.run(100, threads=threads)  # warm-up
+    t0 = time.perf_counter()
+    sim.run(steps, threads=threads)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--n", type=int, default=6000)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--A", type=float, nargs="+", default=[0.0, 0.8])
+    ap.add_argument("--cores", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--skin", type=float, default=None, help="both engines (default: ours)")
+    ap.add_argument("--cache", default="benchmarks/.cache")
+    args = ap.parse_args()
+
+    base = flowing_state(args.n, Path(args.cache) / f"flowing_{args.n}.npz")
+    skin = base.engine.skin if args.skin is None else args.skin
+    n_flow = int(np.count_nonzero(~base.s["frozen"]))
+    theta = float(np.degrees(np.arctan2(base.gravity[0], -base.gravity[2])))
+    print(f"state: {n_flow} flowing + {base.n - n_flow} base grains, 40 x 10, theta = "
+          f"{theta:.1f} deg, skin {skin} d (both engines), {args.steps} steps, best of "
+          f"{args.rounds} alternating rounds")  # fmt: skip
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        wd = Path(tmp)
+        write_data(base, wd / "state.data")
+        for A in args.A:
+            contact = base.contact.model_copy(update={"A": A})
+            table, tn = None, 0
+            if A > 0:
+                tn, _ = write_cohesion_table(contact, wd / "cohesion.table")
+                table = "cohesion.table"
+            deck = input_deck(contact, base.dt, theta, "state.data", args.steps, skin=skin,
+                              table=table, table_n=tn, thermo_every=args.steps)  # fmt: skip
+            (wd / "in.bench").write_text(deck)
+            for cores in args.cores:
+                best_c = best_l = float("inf")
+                for _ in range(args.rounds):
+                    best_c = min(best_c, time_chuteflow(base, A, skin, args.steps, cores))
+                    best_l = min(best_l, time_lammps(wd, cores))
+                rows.append((A, cores, n_flow * args.steps / best_c,
+                             n_flow * args.steps / best_l))  # fmt: skip
+                r = rows[-1]
+                print(f"  A = {A:4.2f}, {cores} core(s): chuteflow {r[2] / 1e6:6.2f} M, "
+                      f"LAMMPS {r[3] / 1e6:6.2f} M grain-steps/s, ratio {r[2] / r[3]:.2f}",
+                      flush=True)  # fmt: skip
+    print()
+    print(f"{'A':>5} {'cores':>5} {'chuteflow M/s':>14} {'LAMMPS M/s':>11} {'ratio':>6}")
+    for A, cores, c, lmp in rows:
+        print(f"{A:5.2f} {cores:5d} {c / 1e6:14.2f} {lmp / 1e6:11.2f} {c / lmp:6.2f}")
+
+
+if __name__ == "__main__":
+    main()
