@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import csv
 import io
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .engine import Simulation
+from .files import atomic_write_text
+
+__all__ = ["atomic_write_text", "dump_text", "read_dump", "read_thermo", "write_dump"]
 
 DUMP_COLUMNS = "id type x y z ix iy iz vx vy vz omegax omegay omegaz fx fy fz radius"
 
@@ -22,23 +23,6 @@ THERMO_UNITS = {
     "step": "1", "time": "tau", "phase": "settle|flow", "ke": "m g d", "ke_rot": "m g d",
     "ke_per_grain": "m g d", "vx_mean": "sqrt(g d)", "contacts": "1", "gx": "g", "gz": "g",
 }  # fmt: skip
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write a file so that readers see the old or the new content, never a part."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def dump_text(sim: Simulation) -> str:

@@ -22,12 +22,36 @@ import numpy as np
 from numba import njit, prange
 
 from ..model import pair_force_cpu
+from .space import min_image
 
 INV_INERTIA = 10.0  # 1 / I for I = m d^2 / 10 (SPEC §3)
 
 GATHER_ONLY = 0
 GATHER_HALF_KICK = 1
 GATHER_KICK_DRIFT = 2
+
+
+@njit(cache=True, inline="always")
+def _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h):
+    # v += dt/2 (F/m + g), w += dt/2 T/I, with m = 1.
+    v[i, 0] += h * (f0 + g[0])
+    v[i, 1] += h * (f1 + g[1])
+    v[i, 2] += h * (f2 + g[2])
+    w[i, 0] += h * t0 * INV_INERTIA
+    w[i, 1] += h * t1 * INV_INERTIA
+    w[i, 2] += h * t2 * INV_INERTIA
+
+
+@njit(cache=True, inline="always")
+def _drift(i, x, v, dt, x_ref, half_skin2):
+    # x += dt v; 1 if the grain is now more than skin/2 from where the list was built.
+    x[i, 0] += dt * v[i, 0]
+    x[i, 1] += dt * v[i, 1]
+    x[i, 2] += dt * v[i, 2]
+    d0 = x[i, 0] - x_ref[i, 0]
+    d1 = x[i, 1] - x_ref[i, 1]
+    d2 = x[i, 2] - x_ref[i, 2]
+    return 1 if d0 * d0 + d1 * d1 + d2 * d2 > half_skin2 else 0
 
 
 @njit(parallel=True, cache=True)
@@ -54,7 +78,6 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lb
             for m in range(6):
                 wbuf[q, m] = 0.0
         for i in range(s0, chunk_start[c + 1]):
-            xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
             f0 = 0.0
             f1 = 0.0
             f2 = 0.0
@@ -63,12 +86,7 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lb
             t2 = 0.0
             for k in range(row_start[i], row_start[i + 1]):
                 j = nbr[k]
-                dx = xi0 - x[j, 0]
-                dy = xi1 - x[j, 1]
-                dz = xi2 - x[j, 2]
-                dx -= Lbox[0] * np.rint(dx * inv_L[0])
-                dy -= Lbox[1] * np.rint(dy * inv_L[1])
-                dz -= Lbox[2] * np.rint(dz * inv_L[2])
+                dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
                 if dx * dx + dy * dy + dz * dz >= rcut2:
                     if hist[k, 0] != 0.0 or hist[k, 1] != 0.0 or hist[k, 2] != 0.0:
                         hist[k, 0] = 0.0
@@ -143,23 +161,11 @@ def gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff,
         t[i, 2] = t2
         if mode == GATHER_ONLY or frozen[i]:
             continue
-        nkick = 1 if mode == GATHER_HALF_KICK else 2
-        for _ in range(nkick):  # two separate half kicks: identical rounding to unfused steps
-            v[i, 0] += h * (f0 + g[0])
-            v[i, 1] += h * (f1 + g[1])
-            v[i, 2] += h * (f2 + g[2])
-            w[i, 0] += h * t0 * INV_INERTIA
-            w[i, 1] += h * t1 * INV_INERTIA
-            w[i, 2] += h * t2 * INV_INERTIA
+        _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
         if mode == GATHER_KICK_DRIFT:
-            x[i, 0] += dt * v[i, 0]
-            x[i, 1] += dt * v[i, 1]
-            x[i, 2] += dt * v[i, 2]
-            d0 = x[i, 0] - x_ref[i, 0]
-            d1 = x[i, 1] - x_ref[i, 1]
-            d2 = x[i, 2] - x_ref[i, 2]
-            if d0 * d0 + d1 * d1 + d2 * d2 > half_skin2:
-                exceed += 1
+            # The next step's first half kick, separate so rounding matches unfused steps.
+            _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
+            exceed += _drift(i, x, v, dt, x_ref, half_skin2)
     return exceed
 
 
@@ -171,20 +177,8 @@ def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
     for i in prange(x.shape[0]):
         if frozen[i]:
             continue
-        v[i, 0] += h * (f[i, 0] + g[0])
-        v[i, 1] += h * (f[i, 1] + g[1])
-        v[i, 2] += h * (f[i, 2] + g[2])
-        w[i, 0] += h * t[i, 0] * INV_INERTIA
-        w[i, 1] += h * t[i, 1] * INV_INERTIA
-        w[i, 2] += h * t[i, 2] * INV_INERTIA
-        x[i, 0] += dt * v[i, 0]
-        x[i, 1] += dt * v[i, 1]
-        x[i, 2] += dt * v[i, 2]
-        d0 = x[i, 0] - x_ref[i, 0]
-        d1 = x[i, 1] - x_ref[i, 1]
-        d2 = x[i, 2] - x_ref[i, 2]
-        if d0 * d0 + d1 * d1 + d2 * d2 > half_skin2:
-            exceed += 1
+        _half_kick(i, v, w, f[i, 0], f[i, 1], f[i, 2], t[i, 0], t[i, 1], t[i, 2], g, h)
+        exceed += _drift(i, x, v, dt, x_ref, half_skin2)
     return exceed
 
 
@@ -227,12 +221,7 @@ def max_overlap(x, row_start, nbr, Lbox, inv_L):
         m = 0.0
         for k in range(row_start[i], row_start[i + 1]):
             j = nbr[k]
-            dx = x[i, 0] - x[j, 0]
-            dy = x[i, 1] - x[j, 1]
-            dz = x[i, 2] - x[j, 2]
-            dx -= Lbox[0] * np.rint(dx * inv_L[0])
-            dy -= Lbox[1] * np.rint(dy * inv_L[1])
-            dz -= Lbox[2] * np.rint(dz * inv_L[2])
+            dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
             ov = 1.0 - np.sqrt(dx * dx + dy * dy + dz * dz)
             if ov > m:
                 m = ov

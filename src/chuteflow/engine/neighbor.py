@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .space import min_image
+
 MAX_CELLS_PER_SIDE = 4096
 
 
@@ -60,12 +62,7 @@ def _scan_range(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, out, k):
     for j in range(max(ja, i + 1), jb):
         if frozen[i] and frozen[j]:
             continue
-        dx = x[i, 0] - x[j, 0]
-        dy = x[i, 1] - x[j, 1]
-        dz = x[i, 2] - x[j, 2]
-        dx -= Lbox[0] * np.rint(dx * inv_L[0])
-        dy -= Lbox[1] * np.rint(dy * inv_L[1])
-        dz -= Lbox[2] * np.rint(dz * inv_L[2])
+        dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
         if dx * dx + dy * dy + dz * dz < rlist2:
             if k < out.shape[1]:
                 out[i, k] = j

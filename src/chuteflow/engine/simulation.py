@@ -6,8 +6,6 @@ original indices in ``tag``; the public arrays are always returned in the caller
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -16,6 +14,7 @@ import numba
 import numpy as np
 
 from ..config import ConfigError, ContactConfig, EngineConfig
+from ..files import atomic_savez
 from . import cpu
 from .neighbor import (
     MAX_CELLS_PER_SIDE,
@@ -37,22 +36,6 @@ _STATE_ARRAYS = (
 
 class BlowUpError(RuntimeError):
     """The integration became unphysical (NaN or an overlap above engine.max_overlap)."""
-
-
-def _atomic_savez(path: Path, **arrays: Any) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 class Simulation:
@@ -394,7 +377,7 @@ class Simulation:
 
     def save(self, path: str | Path, **extra: Any) -> None:
         """Write the state (and ``extra`` arrays) atomically to an ``.npz`` file."""
-        _atomic_savez(Path(path), **self.state_dict(), **extra)
+        atomic_savez(Path(path), **self.state_dict(), **extra)
 
     @classmethod
     def load(cls, path: str | Path) -> tuple[Simulation, dict[str, np.ndarray]]:
