@@ -120,7 +120,9 @@ class EngineConfig(_Section):
 
     device: Literal["cpu"] = Field("cpu", description="backend")
     threads: int = Field(0, ge=0, le=4096, description="Numba threads; 0 = all cores")
-    skin: float = Field(0.15, gt=0, le=2.0, description="neighbour-list skin [d] (SPEC §4)")
+    skin: float = Field(
+        0.1, gt=0, le=2.0, description="neighbour-list skin [d] (SPEC §4), set by measurement"
+    )
     max_overlap: float = Field(
         0.05, gt=0, le=0.5, description="overlap that stops a run as blown up [d]"
     )

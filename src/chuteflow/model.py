@@ -53,7 +53,8 @@ def pair_force(
     # Cohesion, eq. 6: F^c = (2 A delta / l^2) exp(-delta^2 / l^2) along n, for r < d + rc.
     fc = 0.0
     if A > 0.0:
-        fc = 2.0 * A * delta / (l * l) * math.exp(-(delta * delta) / (l * l))
+        il2 = 1.0 / (l * l)
+        fc = 2.0 * A * delta * il2 * math.exp(-(delta * delta) * il2)
 
     if delta <= 0.0:
         # In the gap: cohesion only, no damping, no friction; the contact's history is forgotten.
@@ -81,11 +82,11 @@ def pair_force(
     ftx = -kt * ux - m_eff * gamma_t * vtx
     fty = -kt * uy - m_eff * gamma_t * vty
     ftz = -kt * uz - m_eff * gamma_t * vtz
-    ft = math.sqrt(ftx * ftx + fty * fty + ftz * ftz)
+    ft2 = ftx * ftx + fty * fty + ftz * ftz
     fmax = mu * abs(fn)
-    if ft > fmax:
-        if ft > 0.0:
-            s = fmax / ft
+    if ft2 > fmax * fmax:  # compare squares: no square root for a sticking contact
+        if ft2 > 0.0:
+            s = fmax / math.sqrt(ft2)
             # Rescale u_t so that -kt u_t - m_eff gamma_t v_t has magnitude mu |F_n|.
             c = m_eff * gamma_t / kt
             ux = s * (ux + c * vtx) - c * vtx
@@ -115,5 +116,7 @@ def cohesive_potential(r, A, l, rc):
     return -A * math.exp(-(delta * delta) / (l * l))
 
 
-pair_force_cpu = numba.njit(cache=True, fastmath=False)(pair_force)
+# error_model="numpy": no zero-division checks in the hot loop (a NaN is caught by the run's
+# blow-up check instead of an exception).
+pair_force_cpu = numba.njit(cache=True, error_model="numpy")(pair_force)
 cohesive_potential_cpu = numba.njit(cache=True)(cohesive_potential)

@@ -31,7 +31,7 @@ GATHER_HALF_KICK = 1
 GATHER_KICK_DRIFT = 2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h):
     # v += dt/2 (F/m + g), w += dt/2 T/I, with m = 1.
     v[i, 0] += h * (f0 + g[0])
@@ -42,7 +42,7 @@ def _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h):
     w[i, 2] += h * t2 * INV_INERTIA
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _drift(i, x, v, dt, x_ref, half_skin2):
     # x += dt v; 1 if the grain is now more than skin/2 from where the list was built.
     x[i, 0] += dt * v[i, 0]
@@ -54,7 +54,7 @@ def _drift(i, x, v, dt, x_ref, half_skin2):
     return 1 if d0 * d0 + d1 * d1 + d2 * d2 > half_skin2 else 0
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lbox, inv_L,
               params):  # fmt: skip
     """Contact law on every listed pair, accumulated into each chunk's window of ``wbuf``.
@@ -127,7 +127,7 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lb
             wbuf[q, 5] += t2
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff, wbuf, g, dt,
                 mode, x_ref, half_skin2):  # fmt: skip
     """Sum each grain's force and torque over the chunk windows that cover it (fixed order),
@@ -169,7 +169,7 @@ def gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff,
     return exceed
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
     """First half kick and drift of a step from stored forces; returns the rebuild count."""
     h = 0.5 * dt
@@ -212,7 +212,7 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, woff, wbuf
     return nsteps, False
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def max_overlap(x, row_start, nbr, Lbox, inv_L):
     """Largest overlap d - r over the listed pairs [d] (0 if none touch)."""
     n = x.shape[0]

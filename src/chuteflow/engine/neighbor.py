@@ -55,7 +55,7 @@ def cell_sort(x, lo, inv_cs, ncell):
     return order, cell_start, cell_sorted
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _scan_range(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, out, k):
     # Grains ja..jb-1 (a contiguous run of cells) against grain i; returns the new row length.
     # Neighbours beyond the scratch capacity are counted but not written.
@@ -70,7 +70,7 @@ def _scan_range(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, out, k):
     return k
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist2,
                 out):  # fmt: skip
     """Each grain's half-list row into ``out[i, :count]``; returns the counts.
@@ -123,7 +123,7 @@ def _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L
     return counts
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def _permute(a, order):
     out = np.empty_like(a)
     for i in prange(order.shape[0]):
@@ -137,7 +137,7 @@ def permute(a: np.ndarray, order: np.ndarray) -> np.ndarray:
     return _permute(a.reshape(a.shape[0], -1), order).reshape(a.shape)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def _compact(out, row_start, nbr):
     # Rows from the scratch into CSR, ascending j (insertion sort: rows are short).
     for i in prange(row_start.shape[0] - 1):
@@ -218,7 +218,7 @@ def build_list(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L,
     return row_start, nbr, scratch
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def transfer_history(old_row_start, old_nbr, old_hist, new_of_old, row_start, nbr, hist):
     """Carry each open contact's tangential displacement from the old list to the new one.
 

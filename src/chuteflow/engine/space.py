@@ -4,7 +4,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def min_image(x, i, j, Lbox, inv_L):
     """r_i - r_j [d] by the minimum image; ``Lbox``/``inv_L`` are 0 on open sides."""
     dx = x[i, 0] - x[j, 0]
