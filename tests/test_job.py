@@ -16,7 +16,8 @@ def tiny(**over):
         "contact": {"A": 0.05},
         "geometry": {"Lx": 5.0, "Ly": 5.0, "H": 4.0},
         "run": {"theta": 24.0, "steps": 3000, "settle_max_time": 1.0, "seed": 7},
-        "output": {"thermo_every": 500, "checkpoint_every": 1000, "dump_every": 1500},
+        "output": {"thermo_every": 500, "checkpoint_every": 1000, "dump_every": 1500,
+                   "profile_window": 4},
     }
     for k, v in over.items():
         base[k].update(v)
@@ -144,6 +145,8 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):
     for name in ("positions", "velocities", "angular_velocities", "forces", "torques"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     assert (whole / "thermo.csv").read_text() == (cut / "thermo.csv").read_text()
+    prof = (whole / "profiles.csv").read_text()
+    assert prof.count("\n") > 10 and prof == (cut / "profiles.csv").read_text()
 
 
 def test_resume_refuses_a_changed_configuration(tmp_path):

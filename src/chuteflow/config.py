@@ -134,9 +134,21 @@ class OutputConfig(_Section):
     thermo_every: int = Field(1000, ge=1, le=10**9, description="kinetic-energy series interval")
     checkpoint_every: int = Field(50_000, ge=1, le=10**10, description="checkpoint interval")
     dump_every: int = Field(50_000, ge=0, le=10**10, description="snapshot interval; 0 = none")
+    sample_every: int = Field(
+        100, ge=1, le=10**9, description="profile/stress sampling interval (steps), SPEC §6"
+    )
+    profile_window: int = Field(
+        100, ge=1, le=10**9, description="samples averaged into one written profile"
+    )
+    profile_dz: float = Field(1.0, gt=0.01, le=50, description="profile bin width [d]")
 
     @model_validator(mode="after")
     def _multiples(self) -> OutputConfig:
+        if self.thermo_every % self.sample_every:
+            raise ValueError(
+                f"output.thermo_every = {self.thermo_every} must be a multiple of "
+                f"output.sample_every = {self.sample_every}"
+            )
         for name in ("checkpoint_every", "dump_every"):
             v = getattr(self, name)
             if v and v % self.thermo_every:

@@ -5,6 +5,7 @@ Output directory layout::
     config.toml        the resolved configuration (every key)
     setup.json         facts about the base, filling and settling
     thermo.csv         kinetic-energy series (units in thermo_units.json)
+    profiles.csv       z-binned profiles and stress, one block per window (profile_units.json)
     settled.npz        state after settling, before tilting
     checkpoint.npz     last good state (atomic; --resume continues from it)
     dumps/dump.<step>.lammpstrj   snapshots (LAMMPS text dump; OVITO, ParaView)
@@ -25,6 +26,7 @@ import numba
 from .config import Config, ConfigError, from_dict
 from .engine import BlowUpError, Simulation
 from .io import THERMO_UNITS, ThermoWriter, atomic_write_text, thermo_row, write_dump
+from .measure import PROFILE_UNITS, ProfileSampler
 from .setup import build_chute, tilt
 
 
@@ -96,10 +98,15 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         sim, extra = Simulation.load(ck)
         flow_start = int(extra["flow_start"])
         thermo = ThermoWriter(out / "thermo.csv", resume_step=sim.step)
+        zmax = float(extra["prof_meta"][3] * extra["prof_meta"][4])
+        sampler = _sampler(cfg, out, zmax)
+        sampler.restore(extra)
     else:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "config.toml", cfg.to_toml())
         atomic_write_text(out / "thermo_units.json", json.dumps(THERMO_UNITS, indent=1))
+        atomic_write_text(out / "profile_units.json", json.dumps(PROFILE_UNITS, indent=1))
+        (out / "profiles.csv").unlink(missing_ok=True)
         thermo = ThermoWriter(out / "thermo.csv")
         n_flow = cfg.geometry.n_flowing()
         bar = _Progress(int(cfg.run.settle_max_time / cfg.run.dt), n_flow, "settle", progress)
@@ -113,8 +120,10 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         atomic_write_text(out / "setup.json", json.dumps(info, indent=1))
         tilt(sim, cfg.run.theta)
         flow_start = sim.step
-        sim.save(out / "settled.npz", flow_start=flow_start)
-        sim.save(ck, flow_start=flow_start)
+        # Bins reach 10 d above the settled bed: flows dilate; saltating grains are left out.
+        sampler = _sampler(cfg, out, float(sim.positions[:, 2].max()) + 10.0)
+        sim.save(out / "settled.npz", flow_start=flow_start, **sampler.state())
+        sim.save(ck, flow_start=flow_start, **sampler.state())
         if cfg.output.dump_every:
             write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
 
@@ -126,23 +135,32 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
             done = sim.step - flow_start
             if stop_after is not None and done >= stop_after:
                 raise KeyboardInterrupt
-            chunk = min(o.thermo_every - done % o.thermo_every, total - done)
+            chunk = min(o.sample_every - done % o.sample_every, total - done)
             sim.run(chunk)
-            sim.check()
             done = sim.step - flow_start
+            if done % o.sample_every == 0:
+                sampler.sample(sim)
+            if done % o.thermo_every and done != total:
+                continue
+            sim.check()
             row = thermo_row(sim, "flow")
             thermo.write(row)
             bar.update(done, sim, float(row["ke_per_grain"]))  # type: ignore[arg-type]
             if done % o.checkpoint_every == 0 or done == total:
-                sim.save(ck, flow_start=flow_start)
+                sim.save(ck, flow_start=flow_start, **sampler.state())
             if o.dump_every and (done % o.dump_every == 0):
                 write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
     finally:
         thermo.close()
         bar.close()
-    sim.save(out / "final.npz", flow_start=flow_start)
+    sim.save(out / "final.npz", flow_start=flow_start, **sampler.state())
     write_dump(sim, out / "final.lammpstrj")
     return out
+
+
+def _sampler(cfg: Config, out: Path, zmax: float) -> ProfileSampler:
+    o = cfg.output
+    return ProfileSampler(zmax, o.profile_dz, o.profile_window, out / "profiles.csv")
 
 
 def _toml_load(path: Path) -> dict:

@@ -1,0 +1,268 @@
+"""Samplers that run inside a simulation (SPEC §6): z-binned profiles and the stress of eq. 8.
+
+``ProfileSampler.sample(sim)`` adds one snapshot to the running sums of the current window; every
+``window`` samples the window is closed and its averaged profile appended to ``profiles.csv``
+(one row per bin and window). All loops over grains and pairs are Numba kernels.
+
+Binning (z from the bottom of the base, bins of width ``dz`` [d]):
+- volume fraction phi: the exact sphere-slab intersection volume of each grain (not centre
+  counting); mass and momentum are shared between bins in the same proportion;
+- v (mass-weighted), granular temperature T = <m |v - vbar|^2> / (3 <m>) about the window's mean
+  velocity of the bin, coordination number (touching partners per grain, by centre);
+- stress, eq. 8, in its own sign convention (compression positive):
+  sigma_ab = (1/V) [sum_pairs r_ij^a F_ij^b + sum_i m (v_i^a - vbar^a)(v_i^b - vbar^b)],
+  F_ij = F_n + F_t + F^c the force on i from j, r_ij = r_i - r_j. Each pair's term is shared
+  between the bins its branch vector crosses, in proportion to the length inside each bin (the
+  method of planes), so that the steady momentum balance holds:
+  sigma_zz(z) = g cos(theta) int_z^top rho dz' and sigma_xz(z) = -g sin(theta) int_z^top rho dz'
+  (the shear stress tau = -sigma_xz is positive down the slope).
+The contact force is the contact law at the sampled state with the history held (dt = 0).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from numba import njit, prange
+
+from .engine import Simulation
+from .engine.space import min_image
+from .model import pair_force_cpu
+
+RHO_S = 6.0 / math.pi  # solid density [m / d^3] (SPEC §1)
+R = 0.5
+
+# Accumulator columns per bin.
+MASS, MOM, KIN, CON, NCON, NCEN = 0, 1, 4, 10, 19, 20
+NACC = 21
+KIN_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz")
+KIN_IDX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+KIN_IDX_ARR = np.array(KIN_IDX, dtype=np.int64)
+
+
+@njit(cache=True, inline="always")
+def _slab_volume(zc, a, b):
+    # Volume of the sphere of radius R at height zc between the planes z = a and z = b.
+    u1 = max(a - zc, -R)
+    u2 = min(b - zc, R)
+    if u2 <= u1:
+        return 0.0
+    return math.pi * (R * R * (u2 - u1) - (u2**3 - u1**3) / 3.0)
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def _grain_sums(x, v, frozen, dz, nbins, acc, nchunk):
+    n = x.shape[0]
+    part = np.zeros((nchunk, nbins, NACC))
+    vsph = math.pi / 6.0
+    for c in prange(nchunk):
+        for i in range(c * n // nchunk, (c + 1) * n // nchunk):
+            if frozen[i]:
+                continue
+            zc = x[i, 2]
+            b0 = max(int(math.floor((zc - R) / dz)), 0)
+            b1 = min(int(math.floor((zc + R) / dz)), nbins - 1)
+            for b in range(b0, b1 + 1):
+                frac = _slab_volume(zc, b * dz, (b + 1) * dz) / vsph
+                if frac <= 0.0:
+                    continue
+                part[c, b, MASS] += frac
+                for a in range(3):
+                    part[c, b, MOM + a] += frac * v[i, a]
+                for m in range(6):
+                    p, q = KIN_IDX_ARR[m, 0], KIN_IDX_ARR[m, 1]
+                    part[c, b, KIN + m] += frac * v[i, p] * v[i, q]
+            bc = int(math.floor(zc / dz))
+            if 0 <= bc < nbins:
+                part[c, bc, NCEN] += 1.0
+    for c in range(nchunk):
+        for b in range(nbins):
+            for m in range(NACC):
+                acc[b, m] += part[c, b, m]
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def _contact_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz, nbins, acc,
+                  nchunk):  # fmt: skip
+    kn, kt, gamma_n, gamma_t, mu, A, l, rc = (
+        params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
+    )  # fmt: skip
+    n = x.shape[0]
+    part = np.zeros((nchunk, nbins, NACC))
+    rcut2 = (1.0 + rc) ** 2 if A > 0.0 else 1.0
+    for c in prange(nchunk):
+        for i in range(c * n // nchunk, (c + 1) * n // nchunk):
+            for k in range(row_start[i], row_start[i + 1]):
+                j = nbr[k]
+                dx, dy, dz_ = min_image(x, i, j, Lbox, inv_L)
+                rsq = dx * dx + dy * dy + dz_ * dz_
+                if rsq >= rcut2:
+                    continue
+                m_eff = 1.0 if (frozen[i] or frozen[j]) else 0.5
+                fx, fy, fz, _tx, _ty, _tz, _ux, _uy, _uz = pair_force_cpu(
+                    dx, dy, dz_,
+                    v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
+                    w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
+                    hist[k, 0], hist[k, 1], hist[k, 2],
+                    m_eff, kn, kt, gamma_n, gamma_t, mu, A, l, rc, 0.0,
+                )  # fmt: skip
+                rr = (dx, dy, dz_)
+                ff = (fx, fy, fz)
+                # The branch vector runs from z_j to z_i = z_j + dz_; share it between bins.
+                zi = x[i, 2]
+                zj = zi - dz_
+                lo = min(zi, zj)
+                hi = max(zi, zj)
+                if rsq < 1.0:  # touching: coordination by centre
+                    for zz in (zi, zj):
+                        bc = int(math.floor(zz / dz))
+                        if 0 <= bc < nbins:
+                            part[c, bc, NCON] += 1.0
+                b0 = max(int(math.floor(lo / dz)), 0)
+                b1 = min(int(math.floor(hi / dz)), nbins - 1)
+                for b in range(b0, b1 + 1):
+                    if hi - lo < 1e-12:
+                        frac = 1.0 if b0 == b1 else 0.0
+                    else:
+                        frac = (min(hi, (b + 1) * dz) - max(lo, b * dz)) / (hi - lo)
+                    if frac <= 0.0:
+                        continue
+                    for p in range(3):
+                        for q in range(3):
+                            part[c, b, CON + 3 * p + q] += frac * rr[p] * ff[q]
+    for c in range(nchunk):
+        for b in range(nbins):
+            for m in range(NACC):
+                acc[b, m] += part[c, b, m]
+
+
+PROFILE_COLUMNS = (
+    "window", "t_start", "t_end", "samples", "z", "phi", "rho", "vx", "vy", "vz", "T",
+    "coordination", "sxx", "syy", "szz", "sxy", "sxz", "syz", "szx",
+    "sxx_k", "szz_k", "sxz_k", "sxx_c", "szz_c", "sxz_c", "szx_c",
+)  # fmt: skip
+PROFILE_UNITS = {
+    "window": "1", "t_start": "tau", "t_end": "tau", "samples": "1", "z": "d (bin centre)",
+    "phi": "1", "rho": "m/d^3", "vx": "sqrt(g d)", "vy": "sqrt(g d)", "vz": "sqrt(g d)",
+    "T": "g d", "coordination": "1", **{c: "m g/d^2" for c in PROFILE_COLUMNS[12:]},
+}  # fmt: skip
+
+
+def profile_table(acc: np.ndarray, samples: int, area: float, dz: float) -> dict[str, np.ndarray]:
+    """Averaged profiles of one window from its sums (mass in m; see the module docstring)."""
+    nb = acc.shape[0]
+    s = max(samples, 1)
+    vol = area * dz
+    mass = acc[:, MASS] / s
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vbar = np.where(mass[:, None] > 0, acc[:, MOM : MOM + 3] / s / mass[:, None], 0.0)
+        kin = {}
+        for m, (p, q) in enumerate(KIN_IDX):
+            kin[KIN_NAMES[m]] = (acc[:, KIN + m] / s - mass * vbar[:, p] * vbar[:, q]) / vol
+        con = {
+            a + b: acc[:, CON + 3 * p + q] / s / vol
+            for p, a in enumerate("xyz")
+            for q, b in enumerate("xyz")
+        }
+        T = np.where(mass > 0, (kin["xx"] + kin["yy"] + kin["zz"]) * vol / (3 * mass), 0.0)
+        ncen = acc[:, NCEN] / s
+        coord = np.where(ncen > 0, acc[:, NCON] / s / np.maximum(ncen, 1e-300), 0.0)
+    phi = mass / RHO_S / vol
+    out = {
+        "z": (np.arange(nb) + 0.5) * dz, "phi": phi, "rho": phi * RHO_S,
+        "vx": vbar[:, 0], "vy": vbar[:, 1], "vz": vbar[:, 2], "T": T, "coordination": coord,
+        "sxx": kin["xx"] + con["xx"], "syy": kin["yy"] + con["yy"], "szz": kin["zz"] + con["zz"],
+        "sxy": kin["xy"] + con["xy"], "sxz": kin["xz"] + con["xz"], "syz": kin["yz"] + con["yz"],
+        "szx": kin["xz"] + con["zx"],
+        "sxx_k": kin["xx"], "szz_k": kin["zz"], "sxz_k": kin["xz"],
+        "sxx_c": con["xx"], "szz_c": con["zz"], "sxz_c": con["xz"], "szx_c": con["zx"],
+    }  # fmt: skip
+    return out
+
+
+class ProfileSampler:
+    """z-binned, time-averaged profiles and stress (SPEC §6), in windows of ``window`` samples.
+
+    Parameters: ``zmax`` top of the binned range [d]; ``dz`` bin width [d]; ``window`` samples per
+    averaged profile; ``path`` the CSV the windows are appended to (None: kept in memory only).
+    """
+
+    def __init__(self, zmax: float, dz: float = 1.0, window: int = 100,
+                 path: str | Path | None = None) -> None:  # fmt: skip
+        if dz <= 0 or zmax <= dz:
+            raise ValueError(f"ProfileSampler: need 0 < dz < zmax, got dz={dz}, zmax={zmax}")
+        self.dz = float(dz)
+        self.nbins = int(math.ceil(zmax / dz))
+        self.window = int(window)
+        self.path = None if path is None else Path(path)
+        self.acc = np.zeros((self.nbins, NACC))
+        self.samples = 0
+        self.t_start = math.nan
+        self.n_windows = 0
+        self.windows: list[dict[str, np.ndarray]] = []
+
+    def sample(self, sim: Simulation) -> None:
+        """Add the current state of ``sim`` to the running window."""
+        s = sim.s
+        if self.samples == 0:
+            self.t_start = sim.time
+        nchunk = 8
+        _grain_sums(s["x"], s["v"], s["frozen"], self.dz, self.nbins, self.acc, nchunk)
+        _contact_sums(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
+                      sim._Lbox, sim._inv_L, sim._params, self.dz, self.nbins, self.acc,
+                      nchunk)  # fmt: skip
+        self.samples += 1
+        if self.samples >= self.window:
+            self._close(sim)
+
+    def _close(self, sim: Simulation) -> None:
+        area = float(sim.box[0] * sim.box[1])
+        tab = profile_table(self.acc, self.samples, area, self.dz)
+        nb = self.nbins
+        row = {
+            "window": np.full(nb, self.n_windows), "t_start": np.full(nb, self.t_start),
+            "t_end": np.full(nb, sim.time), "samples": np.full(nb, self.samples), **tab,
+        }  # fmt: skip
+        self.windows.append(row)
+        if self.path is not None:
+            self._append(row)
+        self.n_windows += 1
+        self.acc[:] = 0.0
+        self.samples = 0
+
+    def _append(self, row: dict[str, np.ndarray]) -> None:
+        assert self.path is not None
+        new = not self.path.exists()
+        data = np.column_stack([row[c] for c in PROFILE_COLUMNS])
+        with open(self.path, "a") as fh:
+            if new:
+                fh.write(",".join(PROFILE_COLUMNS) + "\n")
+            np.savetxt(fh, data, delimiter=",", fmt="%.10g")
+            fh.flush()
+
+    # Checkpointing: the partial window travels with the simulation's checkpoint.
+    def state(self) -> dict[str, np.ndarray]:
+        return {
+            "prof_acc": self.acc.copy(),
+            "prof_meta": np.array([self.samples, self.t_start, self.n_windows, self.dz,
+                                   self.nbins, self.window], dtype=np.float64),  # fmt: skip
+        }
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        meta = state["prof_meta"]
+        self.samples, self.t_start, self.n_windows = int(meta[0]), float(meta[1]), int(meta[2])
+        self.acc[:] = state["prof_acc"]
+        if self.path is not None and self.path.exists():
+            # Keep only the windows closed before the checkpoint.
+            lines = self.path.read_text().splitlines()
+            keep = [lines[0]] + [ln for ln in lines[1:] if int(float(ln.split(",")[0]))
+                                 < self.n_windows]  # fmt: skip
+            self.path.write_text("\n".join(keep) + "\n")
+
+
+def read_profiles(path: str | Path) -> dict[str, np.ndarray]:
+    """``profiles.csv`` as arrays keyed by column."""
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    return {name: np.asarray(data[name]) for name in data.dtype.names}
