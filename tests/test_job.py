@@ -1,5 +1,8 @@
 """The run job: configuration checks, set-up, checkpoints, resume, snapshots, determinism."""
 
+import json
+import math
+
 import numpy as np
 import pytest
 
@@ -131,6 +134,13 @@ def test_run_writes_series_checkpoint_and_snapshots(tmp_path):
     assert np.allclose(np.column_stack([d["x"], d["y"], d["z"]]), sim.positions, atol=1e-8)
     assert np.allclose(np.column_stack([d["vx"], d["vy"], d["vz"]]), sim.velocities, atol=1e-8)
     assert set(np.unique(d["type"])) == {1.0, 2.0}
+    # The run ends with its analysis (issue 3): summary with the paper's numbers, figures.
+    summary = json.loads((out / "analysis" / "summary.json").read_text())
+    assert summary["regime"] in ("no_flow", "steady", "unstable")
+    assert summary["plug_thickness_eq11"] == pytest.approx(
+        0.05 * (1 - math.exp(-1)) / (0.01 * math.sin(math.radians(24.0))))
+    for f in ("profiles.png", "fits.png", "kinetic_energy.png", "profile_mean.csv"):
+        assert (out / "analysis" / f).exists(), f
 
 
 def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):

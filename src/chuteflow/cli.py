@@ -72,8 +72,33 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("config", help="print the resolved configuration as TOML")
     common(c)
 
+    an = sub.add_parser("analyze", help="regime, plug, Bagnold fits, Omega, stress rheology")
+    an.add_argument("run_dir", nargs="?", help="a chuteflow run directory")
+    an.add_argument("--profile", help="analyse a profile CSV instead (columns z,phi,vx; z in d "
+                    "from the base)")
+    an.add_argument("--theta", type=float, help="inclination [deg] (with --profile)")
+    an.add_argument("--A", type=float, default=0.0, help="cohesion A (with --profile)")
+    an.add_argument("--l", type=float, default=0.01, help="well width l [d] (with --profile)")
+    an.add_argument("-o", "--output", help="output directory (default RUN_DIR/analysis)")
+
     args = p.parse_args(argv)
     try:
+        if args.command == "analyze":
+            from .analyze import analyze_profile, analyze_run
+
+            if args.profile:
+                if args.theta is None or args.output is None:
+                    raise ConfigError("analyze --profile needs --theta DEG and -o DIR")
+                summary = analyze_profile(args.profile, args.theta, args.A, args.l, args.output)
+            elif args.run_dir:
+                summary = analyze_run(args.run_dir, args.output)
+            else:
+                raise ConfigError("analyze: give a run directory or --profile FILE.csv")
+            keys = ("regime", "surface_height", "plug_thickness", "plug_thickness_err",
+                    "plug_thickness_eq11", "omega")  # fmt: skip
+            for k in keys:
+                print(f"{k}: {summary.get(k)}")
+            return 0
         if args.command == "config":
             cfg = _config_from_args(args)
             sys.stdout.write(cfg.to_toml())

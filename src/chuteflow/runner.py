@@ -63,8 +63,8 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-def run_job(cfg: Config, outdir: str | Path, resume: bool = False,
-            progress: bool = True, stop_after: int | None = None) -> Path:  # fmt: skip
+def run_job(cfg: Config, outdir: str | Path, resume: bool = False, progress: bool = True,
+            stop_after: int | None = None, analyze: bool = True) -> Path:  # fmt: skip
     """Run ``cfg`` into ``outdir``. ``stop_after`` (flow steps) interrupts on purpose (tests).
 
     A blow-up (:class:`BlowUpError`) writes ``blowup.txt`` with the diagnosis and leaves the last
@@ -72,7 +72,7 @@ def run_job(cfg: Config, outdir: str | Path, resume: bool = False,
     """
     out = Path(outdir)
     try:
-        return _run_job(cfg, out, resume, progress, stop_after)
+        return _run_job(cfg, out, resume, progress, stop_after, analyze)
     except BlowUpError as err:
         ck = out / "checkpoint.npz"
         last = f"last good checkpoint: {ck}" if ck.exists() else "no checkpoint was written yet"
@@ -81,7 +81,7 @@ def run_job(cfg: Config, outdir: str | Path, resume: bool = False,
 
 
 def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
-             stop_after: int | None) -> Path:  # fmt: skip
+             stop_after: int | None, analyze: bool) -> Path:  # fmt: skip
     if cfg.engine.threads:
         numba.set_num_threads(min(cfg.engine.threads, numba.config.NUMBA_NUM_THREADS))
     ck = out / "checkpoint.npz"
@@ -155,6 +155,14 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         bar.close()
     sim.save(out / "final.npz", flow_start=flow_start, **sampler.state())
     write_dump(sim, out / "final.lammpstrj")
+    if analyze and sampler.n_windows >= 1:
+        from .analyze import analyze_run
+
+        try:
+            analyze_run(out)
+        except Exception as err:  # the run's data stand; say why the analysis did not
+            atomic_write_text(out / "analysis_error.txt", f"{type(err).__name__}: {err}\n")
+            print(f"chuteflow: analysis failed ({err}); see analysis_error.txt", file=sys.stderr)
     return out
 
 

@@ -1,0 +1,348 @@
+"""The paper's analysis (SPEC §7) on time-averaged profiles: regime, free surface, plug, eq. 11,
+Bagnold and modified-Bagnold fits, Omega, and the rheology from the measured stress.
+
+All lengths in d, times in tau, velocities in sqrt(g d), stresses in m g / d^2. Heights ``z`` in a
+:class:`Profile` are measured from the top of the base (the bottom of the flowing layer).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import curve_fit
+
+RHO_S = 6.0 / math.pi
+
+
+# --- regime ----------------------------------------------------------------------------------
+
+#: KE per grain [m g d] below which a bed counts as arrested (a speed of about 0.014 sqrt(g d)).
+NO_FLOW_KE = 1e-4
+#: Relative change of the kinetic energy over the final window that still counts as steady.
+STEADY_TOL = 0.05
+
+
+@dataclass
+class Regime:
+    """Flow regime from the kinetic-energy series (paper §III, SPEC §5.4).
+
+    The rule, on the final ``window_frac`` of the flow time:
+    - ``no_flow`` if the mean KE per grain there is below ``NO_FLOW_KE``, or if it falls by more
+      than ``STEADY_TOL`` (relative) across the window (the bed is stopping);
+    - ``steady`` if a straight-line fit changes by less than ``STEADY_TOL`` across the window;
+    - ``unstable`` if it grows by more than that (the flow keeps accelerating).
+    """
+
+    regime: str
+    relative_change: float
+    ke_per_grain: float
+    window: tuple[float, float]
+
+    @classmethod
+    def compute(cls, time: np.ndarray, ke_per_grain: np.ndarray,
+                window_frac: float = 0.3) -> Regime:  # fmt: skip
+        t = np.asarray(time, float)
+        e = np.asarray(ke_per_grain, float)
+        if t.size < 3:
+            raise ValueError("Regime: need at least 3 points of the kinetic-energy series")
+        t0 = t[-1] - window_frac * (t[-1] - t[0])
+        sel = t >= t0
+        if sel.sum() < 3:
+            sel = np.zeros_like(sel)
+            sel[-3:] = True
+        tw, ew = t[sel], e[sel]
+        mean = float(ew.mean())
+        slope = float(np.polyfit(tw, ew, 1)[0])
+        rel = slope * (tw[-1] - tw[0]) / mean if mean > 0 else 0.0
+        if mean < NO_FLOW_KE or rel < -STEADY_TOL:
+            regime = "no_flow"
+        elif rel > STEADY_TOL:
+            regime = "unstable"
+        else:
+            regime = "steady"
+        return cls(regime, rel, mean, (float(tw[0]), float(tw[-1])))
+
+
+# --- profiles --------------------------------------------------------------------------------
+
+
+@dataclass
+class Profile:
+    """A time-averaged profile: z [d] from the top of the base, phi, v_x and optionally stress.
+
+    ``vx_err`` is the standard error of v_x per bin (from the spread between windows) and is used
+    to weight the fits; ``tau`` is the shear traction on z-planes, -sigma_zx of eq. 8 (positive
+    down the slope), ``szz`` the normal stress (both optional).
+    """
+
+    z: np.ndarray
+    phi: np.ndarray
+    vx: np.ndarray
+    vx_err: np.ndarray | None = None
+    tau: np.ndarray | None = None
+    szz: np.ndarray | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def rho(self) -> np.ndarray:
+        return self.phi * RHO_S
+
+    def shear_rate(self) -> np.ndarray:
+        """dv_x/dz by central differences [1/tau]."""
+        return np.gradient(self.vx, self.z)
+
+
+def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float) -> Profile:
+    """Mean of the windows of ``profiles.csv`` that end after ``t_from``; z from the base top."""
+    sel = prof["t_end"] > t_from + 1e-9
+    wins = np.unique(prof["window"][sel])
+    if wins.size == 0:
+        wins = np.unique(prof["window"])[-1:]
+    stack = {}
+    for key in ("phi", "vx", "szz", "szx", "sxz", "T", "coordination", "rho"):
+        stack[key] = np.array([prof[key][prof["window"] == w] for w in wins])
+    z = prof["z"][prof["window"] == wins[0]] - base_top
+    n = len(wins)
+    mean = {k: a.mean(axis=0) for k, a in stack.items()}
+    vx_err = stack["vx"].std(axis=0, ddof=1) / math.sqrt(n) if n > 1 else None
+    keep = z > 0
+    return Profile(
+        z=z[keep], phi=mean["phi"][keep], vx=mean["vx"][keep],
+        vx_err=None if vx_err is None else vx_err[keep],
+        tau=-mean["szx"][keep], szz=mean["szz"][keep],
+        extra={"T": mean["T"][keep], "coordination": mean["coordination"][keep],
+               "n_windows": np.array(n)},
+    )  # fmt: skip
+
+
+def free_surface(p: Profile) -> tuple[float, float]:
+    """Height where phi falls to half its bulk value (linear interpolation), and bulk phi."""
+    top = int(np.flatnonzero(p.phi > 0.05).max())
+    lo = max(1, int(0.1 * top))
+    phi_bulk = float(np.median(p.phi[lo : max(lo + 1, int(0.7 * top))]))
+    half = 0.5 * phi_bulk
+    for k in range(min(top + 1, p.phi.size - 1), 0, -1):
+        if p.phi[k - 1] >= half > p.phi[k]:
+            frac = (p.phi[k - 1] - half) / (p.phi[k - 1] - p.phi[k])
+            return float(p.z[k - 1] + frac * (p.z[k] - p.z[k - 1])), phi_bulk
+    return float(p.z[top]), phi_bulk
+
+
+# --- plug ------------------------------------------------------------------------------------
+
+
+def plug_eq11(A: float, l: float, theta_deg: float) -> float:
+    """Eq. 11: w = A (1 - 1/e) / (l sin theta) [d] (an upper bound, paper §III.A)."""
+    th = math.radians(theta_deg)
+    return A * (1.0 - math.exp(-1.0)) / (l * math.sin(th)) if th > 0 else math.inf
+
+
+def _step(z, lo, jump, zp, width):
+    return lo + 0.5 * jump * (1.0 + np.tanh((z - zp) / width))
+
+
+@dataclass
+class PlugFinder:
+    """The plug interface (SPEC §7).
+
+    From the volume fraction: a smooth step phi = lo + jump (1 + tanh((z - z_p)/width)) / 2 fitted
+    between 2 d above the base and 1.5 d below the surface; w = h_surface - z_p, uncertainty from
+    the step width and the fit. The step counts as resolved if jump > 0 by more than twice its
+    error. From the velocity: z_v is the lowest height above which the shear rate stays below
+    ``rate_frac`` of its maximum; w_v = h_surface - z_v. ``plug_thickness`` is the phi-based value
+    where the step is resolved, else the velocity-based one (``method`` says which).
+    """
+
+    rate_frac: float = 0.1
+    plug_thickness: float = math.nan
+    plug_thickness_err: float = math.nan
+    method: str = ""
+    phi_step: dict[str, float] = field(default_factory=dict)
+    velocity_plug: float = math.nan
+    surface_height: float = math.nan
+
+    def compute(self, p: Profile) -> PlugFinder:
+        h, phi_bulk = free_surface(p)
+        self.surface_height = h
+        sel = (p.z > 2.0) & (p.z < h - 1.5)
+        self.phi_step = {"resolved": 0.0}
+        if sel.sum() >= 6:
+            z, phi = p.z[sel], p.phi[sel]
+            try:
+                p0 = (phi[: len(phi) // 2].mean(), 0.02, 0.5 * (z[0] + z[-1]), 2.0)
+                bounds = ([0, -0.5, z[0], 0.3], [1, 0.5, z[-1], 0.5 * (z[-1] - z[0])])
+                popt, pcov = curve_fit(_step, z, phi, p0=p0, bounds=bounds, maxfev=20000)
+                err = np.sqrt(np.diag(pcov))
+                resolved = popt[1] > 2 * err[1] and np.isfinite(err).all()
+                self.phi_step = {
+                    "phi_below": float(popt[0]), "jump": float(popt[1]),
+                    "jump_err": float(err[1]), "z_p": float(popt[2]), "z_p_err": float(err[2]),
+                    "width": float(popt[3]), "resolved": float(resolved),
+                }  # fmt: skip
+            except (RuntimeError, ValueError):
+                pass
+        g = np.abs(p.shear_rate())
+        inside = p.z < h - 0.5
+        gmax = float(g[inside].max()) if inside.any() else 0.0
+        zv = h
+        if gmax > 0:
+            for k in range(int(np.flatnonzero(inside).max()), -1, -1):
+                if g[k] >= self.rate_frac * gmax:
+                    zv = float(p.z[k])
+                    break
+        self.velocity_plug = max(h - zv, 0.0)
+        if self.phi_step.get("resolved"):
+            s = self.phi_step
+            self.plug_thickness = h - s["z_p"]
+            self.plug_thickness_err = math.hypot(s["width"], s["z_p_err"])
+            self.method = "volume_fraction_step"
+        else:
+            self.plug_thickness = self.velocity_plug
+            self.plug_thickness_err = float(np.median(np.diff(p.z)))
+            self.method = "shear_rate"
+        return self
+
+
+# --- Bagnold fits ----------------------------------------------------------------------------
+
+
+def bagnold_velocity(z, kappa, c, h, v_slip=0.0):
+    """Eq. 12: v = v_slip + (2/3) sqrt(c/kappa) [h^1.5 - (h - z)^1.5], for 0 <= z <= h."""
+    zz = np.minimum(z, h)
+    return v_slip + (2.0 / 3.0) * np.sqrt(c / kappa) * (h**1.5 - (h - zz) ** 1.5)
+
+
+def modified_bagnold_velocity(z, kappa, beta, c, h, v_slip=0.0):
+    """Solution of kappa gdot^2 + beta gdot = c (h - z) with v(0) = v_slip (SPEC §7, eq. A5
+    corrected): v = 2/(3 c sqrt(kappa)) [(kappa G^2 + c h)^1.5 - (kappa G^2 + c (h-z))^1.5] - G z,
+    G = beta / (2 kappa); above h (the plug) v stays at v(h)."""
+    zz = np.minimum(z, h)
+    G = beta / (2.0 * kappa)
+    kg = kappa * G * G
+    return v_slip + (2.0 / (3.0 * c * np.sqrt(kappa))) * (
+        (kg + c * h) ** 1.5 - (kg + c * (h - zz)) ** 1.5
+    ) - G * zz
+
+
+def modified_bagnold_rate(z, kappa, beta, c, h):
+    """gdot(z) = -G + sqrt(G^2 + c (h - z) / kappa) [1/tau]."""
+    G = beta / (2.0 * kappa)
+    return -G + np.sqrt(G * G + c * np.maximum(h - z, 0.0) / kappa)
+
+
+@dataclass
+class BagnoldFit:
+    """Least-squares fits of the flowing layer's v_x(z) (SPEC §7).
+
+    ``compute(profile, theta, plug_thickness, surface_height)``: c = rho g sin(theta) with the
+    bulk density of the flowing layer; the Bagnold fit uses h = surface height (the whole bed
+    flows, eq. 12); the modified fit h = surface - w, on 0 < z < h. Both have a free slip velocity
+    at the base. Omega = beta / (kappa gdot) (eq. 14) at h/4, h/2, 3h/4 with the fit's gdot, its
+    error from the parameter covariance (Monte Carlo).
+    """
+
+    bagnold: dict[str, float] = field(default_factory=dict)
+    modified_bagnold: dict[str, float] = field(default_factory=dict)
+    omega: dict[str, float] = field(default_factory=dict)
+    omega_err: dict[str, float] = field(default_factory=dict)
+    c: float = math.nan
+    h_flow: float = math.nan
+
+    def compute(self, p: Profile, theta_deg: float, plug_thickness: float,
+                surface_height: float, seed: int = 0) -> BagnoldFit:  # fmt: skip
+        th = math.radians(theta_deg)
+        H = surface_height
+        h = max(H - (plug_thickness if np.isfinite(plug_thickness) else 0.0), 1.0)
+        layer = (p.z > 0) & (p.z < h)
+        rho = float(np.mean(p.rho[(p.z > 1.0) & (p.z < H - 1.5)])) if H > 3 else RHO_S * 0.58
+        c = rho * math.sin(th)
+        self.c, self.h_flow = c, h
+        sig = None
+        if p.vx_err is not None and np.all(p.vx_err[layer] > 0):
+            sig = np.maximum(p.vx_err, 1e-3 * np.abs(p.vx).max())
+        # Bagnold over the whole bed.
+        whole = (p.z > 0) & (p.z < H)
+        z, v = p.z[whole], p.vx[whole]
+        s = None if sig is None else sig[whole]
+        popt, pcov = curve_fit(lambda zz, k, vs: bagnold_velocity(zz, k, c, H, vs), z, v,
+                               p0=(1.0, max(v[0], 0.0)), sigma=s, bounds=([1e-8, -10], [1e8, 100]),
+                               maxfev=20000)  # fmt: skip
+        err = np.sqrt(np.diag(pcov))
+        res = v - bagnold_velocity(z, popt[0], c, H, popt[1])
+        self.bagnold = {"kappa": float(popt[0]), "kappa_err": float(err[0]),
+                        "v_slip": float(popt[1]), "v_slip_err": float(err[1]),
+                        "rms_residual": float(np.sqrt(np.mean(res**2))), "h": H}  # fmt: skip
+        # Modified Bagnold over the flowing layer below the plug.
+        z, v = p.z[layer], p.vx[layer]
+        s = None if sig is None else sig[layer]
+
+        def model(zz, k, b, vs):
+            return modified_bagnold_velocity(zz, k, b, c, h, vs)
+
+        best = None
+        for b0 in (0.0, 1.0, 10.0, 50.0):
+            try:
+                po, pc = curve_fit(
+                    model, z, v, p0=(self.bagnold["kappa"], b0, popt[1]), sigma=s,
+                    bounds=([1e-8, 0.0, -10], [1e8, 1e6, 100]), maxfev=20000,
+                )  # fmt: skip
+            except RuntimeError:
+                continue
+            r = float(np.sqrt(np.mean((v - model(z, *po)) ** 2)))
+            if best is None or r < best[2]:
+                best = (po, pc, r)
+        assert best is not None, "modified Bagnold fit failed from every start"
+        po, pc, r = best
+        e = np.sqrt(np.abs(np.diag(pc)))
+        self.modified_bagnold = {
+            "kappa": float(po[0]), "kappa_err": float(e[0]), "beta": float(po[1]),
+            "beta_err": float(e[1]), "v_slip": float(po[2]), "v_slip_err": float(e[2]),
+            "rms_residual": r, "h": h,
+        }  # fmt: skip
+        rng = np.random.default_rng(seed)
+        draws = rng.multivariate_normal(po[:2], pc[:2, :2], size=2000, check_valid="ignore")
+        draws = draws[(draws[:, 0] > 0) & (draws[:, 1] >= 0)]
+        for name, frac in (("h/4", 0.25), ("h/2", 0.5), ("3h/4", 0.75)):
+            zq = frac * h
+            g = modified_bagnold_rate(zq, po[0], po[1], c, h)
+            self.omega[name] = float(po[1] / (po[0] * g))
+            if draws.shape[0] > 10:
+                gd = modified_bagnold_rate(zq, draws[:, 0], draws[:, 1], c, h)
+                self.omega_err[name] = float(np.std(draws[:, 1] / (draws[:, 0] * gd)))
+            else:
+                self.omega_err[name] = math.nan
+        return self
+
+
+@dataclass
+class StressRheology:
+    """Rheology from the measured stress (beyond the paper, SPEC §7): a direct fit of
+    tau - tau_c = kappa gdot^2 + beta gdot in the flowing layer (tau_c = tau at the plug
+    interface), and mu = tau / sigma_zz against I = gdot d / sqrt(sigma_zz / rho_s)."""
+
+    direct: dict[str, float] = field(default_factory=dict)
+    mu_I: dict[str, list[float]] = field(default_factory=dict)
+
+    def compute(self, p: Profile, h_flow: float) -> StressRheology:
+        assert p.tau is not None and p.szz is not None
+        g = p.shear_rate()
+        sel = (p.z > 1.5) & (p.z < h_flow - 0.5) & (g > 0)
+        tau_c = float(np.interp(h_flow, p.z, p.tau))
+        if sel.sum() >= 3:
+            A = np.column_stack([g[sel] ** 2, g[sel]])
+            y = p.tau[sel] - tau_c
+            coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+            res = y - A @ coef
+            dof = max(sel.sum() - 2, 1)
+            cov = np.linalg.pinv(A.T @ A) * float(res @ res) / dof
+            e = np.sqrt(np.abs(np.diag(cov)))
+            self.direct = {"kappa": float(coef[0]), "kappa_err": float(e[0]),
+                           "beta": float(coef[1]), "beta_err": float(e[1]), "tau_c": tau_c,
+                           "rms_residual": float(np.sqrt(np.mean(res**2)))}  # fmt: skip
+        ok = sel & (p.szz > 0)
+        mu = p.tau[ok] / p.szz[ok]
+        inertial = g[ok] / np.sqrt(p.szz[ok] / RHO_S)
+        self.mu_I = {"z": p.z[ok].tolist(), "I": inertial.tolist(), "mu": mu.tolist()}
+        return self

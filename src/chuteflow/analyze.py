@@ -1,0 +1,143 @@
+"""``chuteflow analyze``: from a run directory (or a profile CSV) to ``analysis/summary.json``,
+the averaged profile as CSV, and figures."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import figures
+from .analysis import (
+    BagnoldFit,
+    PlugFinder,
+    Profile,
+    Regime,
+    StressRheology,
+    average_windows,
+    plug_eq11,
+)
+from .config import ConfigError, ContactConfig, from_dict, tomllib
+from .files import atomic_write_text
+from .io import read_thermo
+from .measure import read_profiles
+
+UNITS = {
+    "surface_height": "d", "plug_thickness": "d", "plug_thickness_err": "d",
+    "plug_thickness_eq11": "d", "kappa": "m / d (sigma = kappa gdot^2: m g/d^2 per 1/tau^2)",
+    "beta": "m / (d tau) (sigma per 1/tau)", "omega": "1", "rms_residual": "sqrt(g d)",
+    "bond_number": "1 (peak cohesive force / m g)", "time": "tau",
+}  # fmt: skip
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return None if not math.isfinite(float(x)) else float(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def summarize(p: Profile, theta: float, A: float, l: float,
+              regime: Regime | None = None) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip
+    """All the numbers of SPEC §7 for one averaged profile; returns (summary, fit objects)."""
+    plug = PlugFinder().compute(p)
+    fits = BagnoldFit().compute(p, theta, plug.plug_thickness, plug.surface_height)
+    cc = ContactConfig(A=A, l=l)
+    out: dict[str, Any] = {
+        "regime": None if regime is None else regime.regime,
+        "regime_rule": {
+            "relative_ke_change_over_window": None if regime is None else regime.relative_change,
+            "ke_per_grain": None if regime is None else regime.ke_per_grain,
+            "window": None if regime is None else list(regime.window),
+            "rule": "no_flow if KE/grain < 1e-4 or falls > 5 %; steady if |change| <= 5 %; "
+                    "unstable if it grows > 5 % over the final 30 % of the flow time",
+        },
+        "theta": theta, "A": A, "l": l,
+        "surface_height": plug.surface_height,
+        "plug_thickness": plug.plug_thickness,
+        "plug_thickness_err": plug.plug_thickness_err,
+        "plug_method": plug.method,
+        "plug_thickness_velocity": plug.velocity_plug,
+        "plug_phi_step": plug.phi_step,
+        "plug_thickness_eq11": plug_eq11(A, l, theta) if A > 0 else 0.0,
+        "bagnold": fits.bagnold,
+        "modified_bagnold": fits.modified_bagnold,
+        "omega": fits.omega,
+        "omega_err": fits.omega_err,
+        "flowing_thickness": fits.h_flow,
+        "bond_number": cc.peak_cohesive_force(),
+        "units": UNITS,
+    }  # fmt: skip
+    objs: dict[str, Any] = {"plug": plug, "fits": fits}
+    if p.tau is not None and p.szz is not None:
+        rh = StressRheology().compute(p, fits.h_flow)
+        out["stress_fit"] = rh.direct
+        out["mu_I"] = rh.mu_I
+        objs["rheology"] = rh
+        base_szz = float(np.interp(1.0, p.z, p.szz))
+        out["cohesion_number_at_base"] = cc.peak_cohesive_force() / base_szz if base_szz else None
+    return _clean(out), objs
+
+
+def _write(outdir: Path, summary: dict[str, Any], p: Profile, objs: dict[str, Any],
+           thermo: dict[str, np.ndarray] | None, theta: float) -> None:  # fmt: skip
+    outdir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(outdir / "summary.json", json.dumps(summary, indent=1))
+    cols = {"z": p.z, "phi": p.phi, "vx": p.vx, "shear_rate": p.shear_rate()}
+    if p.vx_err is not None:
+        cols["vx_err"] = p.vx_err
+    if p.tau is not None:
+        cols["tau"] = p.tau
+        cols["szz"] = p.szz
+    header = ",".join(cols)
+    body = "\n".join(",".join(f"{v:.8g}" for v in row) for row in zip(*cols.values(), strict=True))
+    atomic_write_text(outdir / "profile_mean.csv", header + "\n" + body + "\n")
+    figures.profiles(p, summary, objs, theta, outdir / "profiles.png")
+    figures.fits(p, summary, objs, outdir / "fits.png")
+    if thermo is not None:
+        figures.kinetic_energy(thermo, summary, outdir / "kinetic_energy.png")
+
+
+def analyze_run(run_dir: str | Path, outdir: str | Path | None = None) -> dict[str, Any]:
+    """Analyse a chuteflow run directory; writes ``DIR/analysis`` and returns the summary."""
+    d = Path(run_dir)
+    for f in ("config.toml", "thermo.csv", "profiles.csv", "setup.json"):
+        if not (d / f).exists():
+            raise ConfigError(f"analyze: {d / f} is missing (is {d} a chuteflow run?)")
+    cfg = from_dict(tomllib.loads((d / "config.toml").read_text()))
+    base_top = json.loads((d / "setup.json").read_text())["base_top"]
+    th = read_thermo(d / "thermo.csv")
+    flow = th["phase"] == "flow"
+    regime = Regime.compute(th["time"][flow], th["ke_per_grain"][flow])
+    prof = read_profiles(d / "profiles.csv")
+    p = average_windows(prof, regime.window[0], base_top)
+    summary, objs = summarize(p, cfg.run.theta, cfg.contact.A, cfg.contact.l, regime)
+    summary["averaged_windows"] = int(p.extra["n_windows"])
+    summary["steady_window"] = list(regime.window)
+    _write(Path(outdir) if outdir else d / "analysis", summary, p, objs, th, cfg.run.theta)
+    return summary
+
+
+def analyze_profile(csv: str | Path, theta: float, A: float, l: float,
+                    outdir: str | Path) -> dict[str, Any]:  # fmt: skip
+    """Analyse a profile from elsewhere: CSV with a header and at least ``z,phi,vx`` (z from the
+    base, in d); optional ``vx_err``, ``tau`` (shear traction) and ``szz``."""
+    data = np.genfromtxt(csv, delimiter=",", names=True)
+    names = data.dtype.names or ()
+    missing = {"z", "phi", "vx"} - set(names)
+    if missing:
+        raise ConfigError(f"--profile {csv}: missing columns {sorted(missing)} (need z,phi,vx)")
+    get = {n: np.asarray(data[n], float) for n in names}
+    p = Profile(z=get["z"], phi=get["phi"], vx=get["vx"], vx_err=get.get("vx_err"),
+                tau=get.get("tau"), szz=get.get("szz"))  # fmt: skip
+    summary, objs = summarize(p, theta, A, l)
+    _write(Path(outdir), summary, p, objs, None, theta)
+    return summary

@@ -1,0 +1,101 @@
+"""Figures (matplotlib, PNG) for the analysis; the data behind each is written beside it."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .analysis import Profile, bagnold_velocity, modified_bagnold_velocity  # noqa: E402
+
+
+def profiles(p: Profile, s: dict[str, Any], objs: dict[str, Any], theta: float,
+             path: Path) -> None:  # fmt: skip
+    """v_x, phi and stress against height, with the plug boundary and the momentum balance."""
+    ncol = 3 if p.tau is not None else 2
+    fig, ax = plt.subplots(1, ncol, figsize=(4 * ncol, 5), sharey=True)
+    h = s["surface_height"]
+    w = s["plug_thickness"]
+    ax[0].errorbar(p.vx, p.z, xerr=p.vx_err, fmt="o", ms=3, label="measured")
+    ax[0].set_xlabel(r"$v_x$ [$\sqrt{gd}$]")
+    ax[0].set_ylabel("z above base [d]")
+    ax[1].plot(p.phi, p.z, "o-", ms=3)
+    ax[1].set_xlabel(r"$\phi$")
+    for a in ax:
+        a.axhline(h, color="k", lw=0.8, ls=":", label="free surface")
+        if w is not None and w > 0:
+            a.axhline(h - w, color="r", lw=1, ls="--", label=f"plug ({s['plug_method']})")
+        if s.get("plug_thickness_eq11"):
+            a.axhline(h - s["plug_thickness_eq11"], color="g", lw=1, ls="-.", label="eq. 11")
+    if p.tau is not None:
+        th = math.radians(theta)
+        rho = p.rho
+        dz = np.gradient(p.z)
+        above = np.cumsum((rho * dz)[::-1])[::-1] - 0.5 * rho * dz
+        ax[2].plot(p.tau, p.z, "o", ms=3, label=r"$\tau=-\sigma_{zx}$")
+        ax[2].plot(p.szz, p.z, "s", ms=3, label=r"$\sigma_{zz}$")
+        ax[2].plot(math.sin(th) * above, p.z, "-", color="C0", label=r"$g\sin\theta\int\rho$")
+        ax[2].plot(math.cos(th) * above, p.z, "-", color="C1", label=r"$g\cos\theta\int\rho$")
+        ax[2].set_xlabel(r"stress [$mg/d^2$]")
+        ax[2].legend(fontsize=7)
+    ax[0].legend(fontsize=7)
+    fig.suptitle(f"theta = {theta} deg, A = {s['A']}, regime: {s['regime']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path) -> None:
+    """Bagnold and modified-Bagnold fits over the data (as the paper's Fig. 5)."""
+    f = objs["fits"]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 4.5))
+    z = np.linspace(0, s["surface_height"], 200)
+    b, m = s["bagnold"], s["modified_bagnold"]
+    ax[0].errorbar(p.z, p.vx, yerr=p.vx_err, fmt="o", ms=3, color="k", label="measured")
+    ax[0].plot(z, bagnold_velocity(z, b["kappa"], f.c, b["h"], b["v_slip"]), "b-",
+               label=f"Bagnold, rms {b['rms_residual']:.3g}")  # fmt: skip
+    ax[0].plot(z, modified_bagnold_velocity(z, m["kappa"], m["beta"], f.c, m["h"], m["v_slip"]),
+               "r--", label=f"modified, rms {m['rms_residual']:.3g}")  # fmt: skip
+    ax[0].set_xlabel("z above base [d]")
+    ax[0].set_ylabel(r"$v_x$ [$\sqrt{gd}$]")
+    ax[0].legend(fontsize=8)
+    zz = p.z[(p.z > 0) & (p.z < s["surface_height"])]
+    vv = p.vx[(p.z > 0) & (p.z < s["surface_height"])]
+    ax[1].plot(zz, vv - bagnold_velocity(zz, b["kappa"], f.c, b["h"], b["v_slip"]), "bo", ms=3,
+               label="Bagnold")  # fmt: skip
+    vm = modified_bagnold_velocity(zz, m["kappa"], m["beta"], f.c, m["h"], m["v_slip"])
+    ax[1].plot(zz, vv - vm, "rs", ms=3, label="modified")
+    ax[1].axhline(0, color="k", lw=0.5)
+    ax[1].set_xlabel("z above base [d]")
+    ax[1].set_ylabel("residual [$\\sqrt{gd}$]")
+    ax[1].legend(fontsize=8)
+    om = s["omega"]
+    fig.suptitle("Omega: " + ", ".join(f"{k} {v:.3g}" for k, v in om.items() if v is not None))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def kinetic_energy(th: dict[str, np.ndarray], s: dict[str, Any], path: Path) -> None:
+    """Kinetic energy per grain against time, settling and flow, with the steady window."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for phase, col in (("settle", "0.5"), ("flow", "C0")):
+        sel = th["phase"] == phase
+        ax.plot(th["time"][sel], th["ke_per_grain"][sel], color=col, label=phase)
+    win = s.get("steady_window")
+    if win:
+        ax.axvspan(win[0], win[1], color="C1", alpha=0.2, label="averaging window")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"t [$\tau$]")
+    ax.set_ylabel("KE per grain [m g d]")
+    ax.set_title(f"regime: {s['regime']}")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

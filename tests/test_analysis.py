@@ -1,0 +1,142 @@
+"""Analysis (SPEC §7): fits against a numerically integrated constitutive law, the plug finder on
+a known step, the regime rule, and the analyze command."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from chuteflow import cli
+from chuteflow.analysis import (
+    RHO_S,
+    BagnoldFit,
+    PlugFinder,
+    Profile,
+    Regime,
+    plug_eq11,
+)
+
+THETA = 24.0
+PHI = 0.58
+C = PHI * RHO_S * math.sin(math.radians(THETA))
+
+
+def integrate_law(kappa, beta, H, w, v_slip=0.3, dz=0.5):
+    """v(z) by integrating dv/dz = gdot, gdot the root of kappa g^2 + beta g = c (h - z)
+    (found numerically, not from the closed form), plug above h = H - w."""
+    h = H - w
+
+    def rate(z):
+        rhs = C * max(h - z, 0.0)
+        if rhs == 0.0:
+            return 0.0
+        return brentq(lambda g: kappa * g * g + beta * g - rhs, 0.0, 1e4, xtol=1e-14)
+
+    z = np.arange(0.25, H, dz)
+    sol = solve_ivp(lambda zz, v: [rate(zz)], (0.0, z[-1]), [v_slip], t_eval=z, rtol=1e-10,
+                    atol=1e-12)  # fmt: skip
+    return z, sol.y[0]
+
+
+def bed(z, H, w=0.0, jump=0.0):
+    """phi(z): bulk 0.58, a plug step of ``jump`` at H - w, a free surface at H."""
+    phi = PHI + (0.5 * jump * (1 + np.tanh((z - (H - w)) / 1.0)) if w > 0 else 0.0)
+    return phi * 0.5 * (1 - np.tanh((z - H) / 0.4))
+
+
+@pytest.mark.parametrize("kappa,beta,w", [(2.0, 0.0, 0.0), (1.5, 4.0, 0.0), (3.0, 6.0, 12.0)])
+def test_fits_recover_kappa_and_beta_from_integrated_constitutive_law(kappa, beta, w):
+    H = 40.0
+    z, v = integrate_law(kappa, beta, H, w)
+    # Extend above the surface with empty bins, as a measured profile would have.
+    zz = np.concatenate([z, np.arange(z[-1] + 0.5, H + 5, 0.5)])
+    vv = np.concatenate([v, np.full(zz.size - z.size, v[-1])])
+    p = Profile(z=zz, phi=bed(zz, H), vx=vv)
+    f = BagnoldFit().compute(p, THETA, plug_thickness=w, surface_height=H)
+    m = f.modified_bagnold
+    assert m["kappa"] == pytest.approx(kappa, rel=1e-3)
+    assert m["beta"] == pytest.approx(beta, rel=1e-3, abs=1e-3 * kappa)
+    assert m["rms_residual"] < 1e-4 * v.max()
+    if beta == 0.0 and w == 0.0:
+        assert f.bagnold["kappa"] == pytest.approx(kappa, rel=1e-3)
+    if beta > 0:
+        # Omega = beta / (kappa gdot) at h/2 against the law's own gdot there.
+        h = H - w
+        g = brentq(lambda g: kappa * g * g + beta * g - C * h / 2, 0, 1e4)
+        assert f.omega["h/2"] == pytest.approx(beta / (kappa * g), rel=1e-2)
+        # Bagnold alone cannot fit it: its residual is much larger.
+        assert f.bagnold["rms_residual"] > 10 * m["rms_residual"]
+
+
+def test_plug_finder_recovers_a_known_volume_fraction_step():
+    H, w = 40.0, 12.0
+    z = np.arange(0.5, 46, 1.0)
+    phi = bed(z, H, w=w, jump=0.025) + np.random.default_rng(0).normal(0, 0.002, z.size)
+    zl, vl = integrate_law(2.0, 3.0, H, w, dz=1.0)
+    vx = np.interp(z, zl, vl)
+    plug = PlugFinder().compute(Profile(z=z, phi=phi, vx=vx))
+    assert plug.method == "volume_fraction_step"
+    assert plug.surface_height == pytest.approx(H, abs=0.3)
+    assert plug.plug_thickness == pytest.approx(w, abs=1.0)
+    assert 0.3 < plug.plug_thickness_err < 3.0
+    assert plug.phi_step["jump"] == pytest.approx(0.025, rel=0.2)
+    # The shear-rate criterion sees the same plug.
+    assert plug.velocity_plug == pytest.approx(w, abs=2.5)
+
+
+def test_plug_finder_falls_back_to_shear_rate_without_a_step():
+    H, w = 40.0, 10.0
+    z = np.arange(0.5, 46, 1.0)
+    zl, vl = integrate_law(2.0, 3.0, H, w, dz=1.0)
+    plug = PlugFinder().compute(Profile(z=z, phi=bed(z, H), vx=np.interp(z, zl, vl)))
+    assert plug.method == "shear_rate"
+    assert plug.plug_thickness == pytest.approx(w, abs=2.5)
+
+
+def test_eq11_gives_101_d_for_A_06_at_22_deg():
+    assert plug_eq11(0.6, 0.01, 22.0) == pytest.approx(101.2, abs=0.2)
+
+
+def test_regime_rule_classifies_stopping_steady_and_accelerating_runs():
+    t = np.linspace(0, 100, 101)
+    rng = np.random.default_rng(1)
+    stopping = 0.5 * np.exp(-t / 5.0)
+    steady = 2.0 * (1 - np.exp(-t / 10.0)) + rng.normal(0, 0.01, t.size)
+    accelerating = 0.05 * t + rng.normal(0, 0.01, t.size)
+    slowing = 3.0 - 0.02 * t  # still moving, but decelerating
+    assert Regime.compute(t, stopping).regime == "no_flow"
+    assert Regime.compute(t, steady).regime == "steady"
+    assert Regime.compute(t, accelerating).regime == "unstable"
+    assert Regime.compute(t, slowing).regime == "no_flow"
+
+
+def test_analyze_profile_from_elsewhere_writes_summary_and_figures(tmp_path):
+    H, w = 40.0, 12.0
+    z = np.arange(0.5, 46, 1.0)
+    zl, vl = integrate_law(2.0, 3.0, H, w, dz=1.0)
+    csv = tmp_path / "prof.csv"
+    np.savetxt(csv, np.column_stack([z, bed(z, H, w, 0.025), np.interp(z, zl, vl)]),
+               delimiter=",", header="z,phi,vx", comments="")  # fmt: skip
+    out = tmp_path / "an"
+    assert cli.main(["analyze", "--profile", str(csv), "--theta", "24", "--A", "0.08",
+                     "-o", str(out)]) == 0  # fmt: skip
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("regime", "surface_height", "plug_thickness", "plug_thickness_err",
+                "plug_thickness_eq11"):  # fmt: skip
+        assert key in s
+    assert set(s["bagnold"]) >= {"kappa", "kappa_err", "rms_residual"}
+    assert set(s["modified_bagnold"]) >= {"kappa", "kappa_err", "beta", "beta_err",
+                                          "rms_residual"}  # fmt: skip
+    assert set(s["omega"]) == {"h/4", "h/2", "3h/4"}
+    assert s["plug_thickness_eq11"] == pytest.approx(plug_eq11(0.08, 0.01, 24.0))
+    assert (out / "profiles.png").stat().st_size > 1000 and (out / "fits.png").exists()
+
+
+def test_analyze_profile_refuses_missing_columns(tmp_path, capsys):
+    csv = tmp_path / "p.csv"
+    csv.write_text("z,vx\n1,0\n2,1\n")
+    assert cli.main(["analyze", "--profile", str(csv), "--theta", "24", "-o", str(tmp_path)]) == 2
+    assert "phi" in capsys.readouterr().err

@@ -1,0 +1,68 @@
+"""Samplers: volume fraction by sphere-slab intersection, and the stress of eq. 8 against the
+momentum balance (SPEC §6)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from chuteflow import Simulation, preset
+from chuteflow.measure import ProfileSampler
+from chuteflow.setup import build_chute, tilt
+
+
+def test_volume_fraction_is_exact_sphere_slab_intersection():
+    # One grain at z = 1.25 in a 5 x 5 box with 0.5 d bins: the exact caps (not centre counting).
+    sim = Simulation.from_grains(np.array([[2.0, 2.0, 1.25]]), box=(5.0, 5.0), gravity=(0, 0, 0))
+    sp = ProfileSampler(3.0, 0.5, 1)
+    sp.sample(sim)
+    vol = sp.windows[0]["phi"] * 25 * 0.5
+    h = 0.25  # cap of height h in [0.75, 1.0] (and in [1.5, 1.75]): pi h^2 (3R - h) / 3
+    cap = math.pi * h**2 * (3 * 0.5 - h) / 3
+    assert vol[1] == pytest.approx(cap, rel=1e-12)
+    assert vol[2] == pytest.approx(math.pi / 6 - 2 * cap, rel=1e-12)
+    assert vol[3] == pytest.approx(cap, rel=1e-12)
+    assert vol.sum() == pytest.approx(math.pi / 6, rel=1e-12)
+    assert sp.windows[0]["coordination"].sum() == 0.0
+
+
+def _settled_bed():
+    cfg = preset(
+        "quick",
+        contact={"A": 0.0},
+        geometry={"Lx": 5.0, "Ly": 5.0, "H": 8.0},
+        run={"settle_max_time": 15.0, "settle_ke": 1e-7, "seed": 3},
+    )
+    sim, _ = build_chute(cfg)
+    return sim
+
+
+def _stress_vs_weight(sim, theta):
+    sp = ProfileSampler(float(sim.positions[:, 2].max()) + 3.0, 1.0, 100)
+    for _ in range(100):
+        sim.run(20)
+        sp.sample(sim)
+    p = sp.windows[-1]
+    rho = p["rho"]
+    above = np.cumsum(rho[::-1])[::-1] - 0.5 * rho  # integral of rho from bin centre to top
+    bulk = (p["phi"] > 0.5) & (p["z"] > 2.0)
+    bulk[np.flatnonzero(bulk)[-1]] = False  # the bin under the surface is half empty
+    th = math.radians(theta)
+    return p, above, bulk, th
+
+
+@pytest.mark.slow
+def test_static_packing_stress_equals_weight_above_flat_and_tilted():
+    sim = _settled_bed()
+    p, above, bulk, th = _stress_vs_weight(sim, 0.0)
+    assert bulk.sum() >= 4
+    assert p["szz"][bulk] == pytest.approx(np.cos(th) * above[bulk], rel=0.03)
+    assert np.abs(p["szx"][bulk]).max() < 0.01 * p["szz"][bulk].max()
+    # Below the angle of repose the tilted bed comes to rest: then the traction on z-planes
+    # carries the downslope weight, sigma_zx = -g sin(theta) int rho (eq. 8 sign convention).
+    tilt(sim, 10.0)
+    sim.run(100_000)
+    assert sum(sim.kinetic_energy()) / sim.n < 1e-6
+    p, above, bulk, th = _stress_vs_weight(sim, 10.0)
+    assert p["szz"][bulk] == pytest.approx(np.cos(th) * above[bulk], rel=0.03)
+    assert -p["szx"][bulk] == pytest.approx(np.sin(th) * above[bulk], rel=0.03)
