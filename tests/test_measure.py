@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from chuteflow import Simulation, preset
-from chuteflow.measure import ProfileSampler
+from chuteflow.measure import ContactLifetimes, ProfileSampler
 from chuteflow.setup import build_chute, tilt
 
 
@@ -66,3 +66,26 @@ def test_static_packing_stress_equals_weight_above_flat_and_tilted():
     p, above, bulk, th = _stress_vs_weight(sim, 10.0)
     assert p["szz"][bulk] == pytest.approx(np.cos(th) * above[bulk], rel=0.03)
     assert -p["szx"][bulk] == pytest.approx(np.sin(th) * above[bulk], rel=0.03)
+
+
+def test_contact_lifetime_of_a_binary_collision_matches_its_kinematics():
+    # Centres within 1.01 d: approach 0.01 d at relative speed 1, the collision t_c, and the
+    # separation at e_n: 0.01 + 4.9712e-3 + 0.01 / 0.88313 = 0.02629 tau.
+    x = np.array([[5.0, 5.0, 5.0], [6.02, 5.0, 5.0]])
+    v = np.array([[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]])
+    sim = Simulation.from_grains(x, v, box=(20.0, 20.0), gravity=(0, 0, 0))
+    lt = ContactLifetimes(0.0, 10.0, 1e-4)
+    for _ in range(500):
+        sim.run(1)
+        lt.sample(sim)
+    assert lt.closed_durations == pytest.approx([0.02629], abs=2e-4)
+    assert lt.open_durations.size == 0
+    # Outside the slab nothing is recorded; a contact open at the first sample is left out.
+    lt2 = ContactLifetimes(6.0, 10.0, 1e-4)
+    sim2 = Simulation.from_grains(x, v, box=(20.0, 20.0), gravity=(0, 0, 0))
+    for _ in range(500):
+        sim2.run(1)
+        lt2.sample(sim2)
+    assert lt2.closed_durations.size == 0
+    edges, n = lt.histogram(0.01)
+    assert n.sum() == 1 and n[2] == 1  # 0.02 < 0.0263 <= 0.03

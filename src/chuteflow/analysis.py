@@ -316,6 +316,29 @@ class BagnoldFit:
         return self
 
 
+def momentum_balance(p: Profile, theta_deg: float, surface_height: float) -> dict[str, float]:
+    """Measured stress against the steady balance (SPEC §6): tau = g sin(theta) int_z rho and
+    sigma_zz = g cos(theta) int_z rho. Returns the largest and the rms relative deviation in the
+    bulk (1 d above the base to 2 d below the surface); large values mean the averaged state was
+    not steady (tau carries the inertia of an accelerating flow) or the stress is wrong."""
+    assert p.tau is not None and p.szz is not None
+    th = math.radians(theta_deg)
+    dz = np.gradient(p.z)
+    above = np.cumsum((p.rho * dz)[::-1])[::-1] - 0.5 * p.rho * dz
+    sel = (p.z > 1.0) & (p.z < surface_height - 2.0)
+    out: dict[str, float] = {}
+    for name, meas, pred in (("tau", p.tau, math.sin(th) * above),
+                             ("szz", p.szz, math.cos(th) * above)):  # fmt: skip
+        if sel.sum() == 0 or not np.all(pred[sel] > 0):
+            out[f"{name}_max_rel_dev"] = math.nan
+            out[f"{name}_rms_rel_dev"] = math.nan
+            continue
+        dev = meas[sel] / pred[sel] - 1.0
+        out[f"{name}_max_rel_dev"] = float(np.abs(dev).max())
+        out[f"{name}_rms_rel_dev"] = float(np.sqrt(np.mean(dev**2)))
+    return out
+
+
 @dataclass
 class StressRheology:
     """Rheology from the measured stress (beyond the paper, SPEC §7): a direct fit of

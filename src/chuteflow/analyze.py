@@ -18,6 +18,7 @@ from .analysis import (
     Regime,
     StressRheology,
     average_windows,
+    momentum_balance,
     plug_eq11,
 )
 from .config import ConfigError, ContactConfig, from_dict, tomllib
@@ -80,6 +81,7 @@ def summarize(p: Profile, theta: float, A: float, l: float,
     if p.tau is not None and p.szz is not None:
         rh = StressRheology().compute(p, fits.h_flow)
         out["stress_fit"] = rh.direct
+        out["momentum_balance"] = momentum_balance(p, theta, plug.surface_height)
         out["mu_I"] = rh.mu_I
         objs["rheology"] = rh
         base_szz = float(np.interp(1.0, p.z, p.szz))

@@ -141,9 +141,26 @@ class OutputConfig(_Section):
         100, ge=1, le=10**9, description="samples averaged into one written profile"
     )
     profile_dz: float = Field(1.0, gt=0.01, le=50, description="profile bin width [d]")
+    lifetime_time: float = Field(
+        10.0, ge=0, le=1e6, description="contact lifetimes over the last ... of the run [tau]"
+    )
+    lifetime_every: int = Field(
+        10, ge=1, le=10**6, description="contact-lifetime sampling interval (steps)"
+    )
+    lifetime_zlo: float | None = Field(
+        None, ge=0, description="slab bottom [d from the base bottom]; default 20 % of the bed"
+    )
+    lifetime_zhi: float | None = Field(
+        None, gt=0, description="slab top [d from the base bottom]; default 40 % of the bed"
+    )
 
     @model_validator(mode="after")
     def _multiples(self) -> OutputConfig:
+        if self.sample_every % self.lifetime_every:
+            raise ValueError(
+                f"output.sample_every = {self.sample_every} must be a multiple of "
+                f"output.lifetime_every = {self.lifetime_every}"
+            )
         if self.thermo_every % self.sample_every:
             raise ValueError(
                 f"output.thermo_every = {self.thermo_every} must be a multiple of "

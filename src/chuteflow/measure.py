@@ -266,3 +266,112 @@ def read_profiles(path: str | Path) -> dict[str, np.ndarray]:
     """``profiles.csv`` as arrays keyed by column."""
     data = np.genfromtxt(path, delimiter=",", names=True)
     return {name: np.asarray(data[name]) for name in data.dtype.names}
+
+
+# --- contact lifetimes (Fig. 8) --------------------------------------------------------------
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def _slab_contact_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
+    """Keys tag_lo * N + tag_hi of the listed pairs closer than sqrt(r2) whose midpoint lies in
+    zlo <= z <= zhi (unsorted)."""
+    n = x.shape[0]
+    counts = np.zeros(n, np.int64)
+    for i in prange(n):
+        k = 0
+        for q in range(row_start[i], row_start[i + 1]):
+            j = nbr[q]
+            dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
+            zm = x[i, 2] - 0.5 * dz
+            if dx * dx + dy * dy + dz * dz < r2 and zlo <= zm <= zhi:
+                k += 1
+        counts[i] = k
+    start = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        start[i + 1] = start[i] + counts[i]
+    keys = np.empty(start[n], np.int64)
+    for i in prange(n):
+        k = start[i]
+        for q in range(row_start[i], row_start[i + 1]):
+            j = nbr[q]
+            dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
+            zm = x[i, 2] - 0.5 * dz
+            if dx * dx + dy * dy + dz * dz < r2 and zlo <= zm <= zhi:
+                a, b = tag[i], tag[j]
+                keys[k] = min(a, b) * n + max(a, b)
+                k += 1
+    return keys
+
+
+class ContactLifetimes:
+    """Durations of contacts in a slab (SPEC §6, the paper's Fig. 8).
+
+    Two grains are in contact while their centres are within ``contact_range`` [d]; a contact
+    counts for the slab while its midpoint is in ``zlo <= z <= zhi`` (z from the bottom of the
+    base). Sampled every ``interval`` [tau]: a contact first seen at t1 and last seen at t2 lasted
+    t2 - t1 + interval. Contacts already present at the first sample (unknown start) are left out;
+    those still open at the end are kept apart as ``open_durations`` (lower bounds).
+    """
+
+    def __init__(self, zlo: float, zhi: float, interval: float,
+                 contact_range: float = 1.01) -> None:  # fmt: skip
+        if not zhi > zlo:
+            raise ValueError(f"ContactLifetimes: need zhi > zlo, got {zlo}, {zhi}")
+        self.zlo, self.zhi, self.interval = float(zlo), float(zhi), float(interval)
+        self.r2 = float(contact_range) ** 2
+        self.keys = np.zeros(0, np.int64)
+        self.first = np.zeros(0)  # first seen [tau]; -inf when open at the first sample
+        self.durations: list[np.ndarray] = []
+        self.t_last = -math.inf
+        self.samples = 0
+
+    def sample(self, sim: Simulation) -> None:
+        s = sim.s
+        now = np.sort(_slab_contact_keys(s["x"], s["tag"], s["row_start"], s["nbr"], sim._Lbox,
+                                         sim._inv_L, self.zlo, self.zhi, self.r2))  # fmt: skip
+        t = sim.time
+        if self.samples:
+            ended = ~np.isin(self.keys, now, assume_unique=True)
+            d = self.t_last - self.first[ended] + self.interval
+            self.durations.append(d[np.isfinite(d)])
+        keep = np.isin(self.keys, now, assume_unique=True)
+        new = ~np.isin(now, self.keys, assume_unique=True)
+        keys = np.concatenate([self.keys[keep], now[new]])
+        start = t if self.samples else -math.inf  # unknown start for those open at the first
+        first = np.concatenate([self.first[keep], np.full(int(new.sum()), start)])
+        order = np.argsort(keys, kind="stable")
+        self.keys, self.first = keys[order], first[order]
+        self.t_last = t
+        self.samples += 1
+
+    @property
+    def closed_durations(self) -> np.ndarray:
+        """Durations of the contacts that began and ended while sampled [tau]."""
+        return np.concatenate(self.durations) if self.durations else np.zeros(0)
+
+    @property
+    def open_durations(self) -> np.ndarray:
+        """Lower bounds for the contacts still open at the last sample [tau]."""
+        d = self.t_last - self.first + self.interval
+        return d[np.isfinite(d)]
+
+    def histogram(self, bin_width: float = 0.01, t_max: float | None = None):
+        """Counts of closed durations in bins (0, w], (w, 2w], ... [tau]; returns (edges, n)."""
+        d = self.closed_durations
+        top = t_max if t_max is not None else max(float(d.max()) if d.size else bin_width,
+                                                  bin_width)  # fmt: skip
+        edges = np.arange(0.0, top + bin_width, bin_width)
+        n, _ = np.histogram(d - 1e-12, bins=edges)
+        return edges, n
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {
+            "lt_keys": self.keys, "lt_first": self.first, "lt_durations": self.closed_durations,
+            "lt_meta": np.array([self.zlo, self.zhi, self.interval, self.r2, self.t_last,
+                                 self.samples]),
+        }  # fmt: skip
+
+    def restore(self, st: dict[str, np.ndarray]) -> None:
+        self.keys, self.first = st["lt_keys"].astype(np.int64), st["lt_first"].astype(float)
+        self.durations = [st["lt_durations"]] if st["lt_durations"].size else []
+        self.t_last, self.samples = float(st["lt_meta"][4]), int(st["lt_meta"][5])

@@ -6,6 +6,7 @@ Output directory layout::
     setup.json         facts about the base, filling and settling
     thermo.csv         kinetic-energy series (units in thermo_units.json)
     profiles.csv       z-binned profiles and stress, one block per window (profile_units.json)
+    contact_lifetimes.csv  durations of contacts in the slab over the last lifetime_time tau
     settled.npz        state after settling, before tilting
     checkpoint.npz     last good state (atomic; --resume continues from it)
     dumps/dump.<step>.lammpstrj   snapshots (LAMMPS text dump; OVITO, ParaView)
@@ -26,7 +27,7 @@ import numba
 from .config import Config, ConfigError, from_dict
 from .engine import BlowUpError, Simulation
 from .io import THERMO_UNITS, ThermoWriter, atomic_write_text, thermo_row, write_dump
-from .measure import PROFILE_UNITS, ProfileSampler
+from .measure import PROFILE_UNITS, ContactLifetimes, ProfileSampler
 from .setup import build_chute, tilt
 
 
@@ -101,6 +102,8 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         zmax = float(extra["prof_meta"][3] * extra["prof_meta"][4])
         sampler = _sampler(cfg, out, zmax)
         sampler.restore(extra)
+        lifetimes = ContactLifetimes(*extra["lt_meta"][:3], contact_range=1.01)
+        lifetimes.restore(extra)
     else:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "config.toml", cfg.to_toml())
@@ -121,23 +124,37 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         tilt(sim, cfg.run.theta)
         flow_start = sim.step
         # Bins reach 10 d above the settled bed: flows dilate; saltating grains are left out.
-        sampler = _sampler(cfg, out, float(sim.positions[:, 2].max()) + 10.0)
-        sim.save(out / "settled.npz", flow_start=flow_start, **sampler.state())
-        sim.save(ck, flow_start=flow_start, **sampler.state())
+        top = float(sim.positions[:, 2].max())
+        sampler = _sampler(cfg, out, top + 10.0)
+        o = cfg.output
+        bed = top - info["base_top"]
+        zlo = o.lifetime_zlo if o.lifetime_zlo is not None else info["base_top"] + 0.2 * bed
+        zhi = o.lifetime_zhi if o.lifetime_zhi is not None else info["base_top"] + 0.4 * bed
+        lifetimes = ContactLifetimes(zlo, zhi, o.lifetime_every * cfg.run.dt)
+        sim.save(out / "settled.npz", flow_start=flow_start, **sampler.state(), **lifetimes.state())
+        sim.save(ck, flow_start=flow_start, **sampler.state(), **lifetimes.state())
         if cfg.output.dump_every:
             write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
 
     o = cfg.output
     total = cfg.run.steps
+    # Contact lifetimes are sampled over the last lifetime_time tau of the flow.
+    lt_steps = int(round(o.lifetime_time / cfg.run.dt))
+    lt_start = max(total - lt_steps, 0) if lt_steps else total
     bar = _Progress(total, sim.n, "flow  ", progress)
     try:
         while sim.step - flow_start < total:
             done = sim.step - flow_start
             if stop_after is not None and done >= stop_after:
                 raise KeyboardInterrupt
-            chunk = min(o.sample_every - done % o.sample_every, total - done)
+            every = o.lifetime_every if done >= lt_start else o.sample_every
+            chunk = min(every - done % every, total - done)
+            if done < lt_start:
+                chunk = min(chunk, lt_start - done)
             sim.run(chunk)
             done = sim.step - flow_start
+            if done > lt_start and done % o.lifetime_every == 0:
+                lifetimes.sample(sim)
             if done % o.sample_every == 0:
                 sampler.sample(sim)
             if done % o.thermo_every and done != total:
@@ -147,14 +164,15 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
             thermo.write(row)
             bar.update(done, sim, float(row["ke_per_grain"]))  # type: ignore[arg-type]
             if done % o.checkpoint_every == 0 or done == total:
-                sim.save(ck, flow_start=flow_start, **sampler.state())
+                sim.save(ck, flow_start=flow_start, **sampler.state(), **lifetimes.state())
             if o.dump_every and (done % o.dump_every == 0):
                 write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
     finally:
         thermo.close()
         bar.close()
-    sim.save(out / "final.npz", flow_start=flow_start, **sampler.state())
+    sim.save(out / "final.npz", flow_start=flow_start, **sampler.state(), **lifetimes.state())
     write_dump(sim, out / "final.lammpstrj")
+    _write_lifetimes(out / "contact_lifetimes.csv", lifetimes)
     if analyze and sampler.n_windows >= 1:
         from .analyze import analyze_run
 
@@ -164,6 +182,17 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
             atomic_write_text(out / "analysis_error.txt", f"{type(err).__name__}: {err}\n")
             print(f"chuteflow: analysis failed ({err}); see analysis_error.txt", file=sys.stderr)
     return out
+
+
+def _write_lifetimes(path: Path, lt: ContactLifetimes) -> None:
+    closed, opened = lt.closed_durations, lt.open_durations
+    rows = [f"{d:.6g},0" for d in closed] + [f"{d:.6g},1" for d in opened]
+    atomic_write_text(
+        path,
+        f"# contacts (centres within 1.01 d) with midpoint in {lt.zlo:.3f} <= z <= {lt.zhi:.3f} d;"
+        f" sampled every {lt.interval:g} tau over {lt.samples} samples\n"
+        "duration,still_open\n" + "\n".join(rows) + "\n",
+    )
 
 
 def _sampler(cfg: Config, out: Path, zmax: float) -> ProfileSampler:
