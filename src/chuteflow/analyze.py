@@ -122,9 +122,30 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None) -> dict[s
     prof = read_profiles(d / "profiles.csv")
     p = average_windows(prof, regime.window[0], base_top)
     summary, objs = summarize(p, cfg.run.theta, cfg.contact.A, cfg.contact.l, regime)
+    lt_path = d / "contact_lifetimes.csv"
+    lifetimes = None
+    if lt_path.exists():
+        raw = np.loadtxt(lt_path, delimiter=",", skiprows=2, ndmin=2)
+        lifetimes = raw[raw[:, 1] == 0, 0] if raw.size else np.zeros(0)
+        n_open = int((raw[:, 1] == 1).sum()) if raw.size else 0
+        summary["contact_lifetimes"] = _clean({
+            "n_closed": int(lifetimes.size), "n_open": n_open,
+            "mean": float(lifetimes.mean()) if lifetimes.size else None,
+            "n_longer_than_0.3tau": int((lifetimes > 0.3).sum()),
+            "fraction_longer_than_0.3tau": float((lifetimes > 0.3).mean())
+            if lifetimes.size else None,
+        })  # fmt: skip
     summary["averaged_windows"] = int(p.extra["n_windows"])
     summary["steady_window"] = list(regime.window)
-    _write(Path(outdir) if outdir else d / "analysis", summary, p, objs, th, cfg.run.theta)
+    out = Path(outdir) if outdir else d / "analysis"
+    _write(out, summary, p, objs, th, cfg.run.theta)
+    if lifetimes is not None and lifetimes.size:
+        edges = np.arange(0.0, max(float(lifetimes.max()), 0.01) + 0.01, 0.01)
+        counts, _ = np.histogram(lifetimes - 1e-12, bins=edges)
+        body = "\n".join(f"{a:.4g},{b:.4g},{c}" for a, b, c in zip(edges[:-1], edges[1:], counts,
+                                                                   strict=True))  # fmt: skip
+        atomic_write_text(out / "contact_lifetimes_hist.csv", "t_lo,t_hi,count\n" + body + "\n")
+        figures.lifetimes(edges, counts, summary, out / "contact_lifetimes.png")
     return summary
 
 

@@ -99,3 +99,18 @@ def kinetic_energy(th: dict[str, np.ndarray], s: dict[str, Any], path: Path) -> 
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def lifetimes(edges: np.ndarray, counts: np.ndarray, s: dict[str, Any], path: Path) -> None:
+    """Histogram of contact durations, 0.01 tau bins (as the paper's Fig. 8)."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.bar(edges[:-1], counts, width=np.diff(edges), align="edge", color="C0")
+    ax.set_yscale("log")
+    ax.axvline(0.3, color="r", ls="--", lw=1, label=r"0.3 $\tau$")
+    ax.set_xlabel(r"contact duration [$\tau$]")
+    ax.set_ylabel("count")
+    ax.set_title(f"A = {s['A']}, theta = {s['theta']} deg")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
