@@ -310,7 +310,9 @@ class BagnoldFit:
             self.omega[name] = float(po[1] / (po[0] * g))
             if draws.shape[0] > 10:
                 gd = modified_bagnold_rate(zq, draws[:, 0], draws[:, 1], c, h)
-                self.omega_err[name] = float(np.std(draws[:, 1] / (draws[:, 0] * gd)))
+                q16, q84 = np.percentile(draws[:, 1] / (draws[:, 0] * gd), [16, 84])
+                # Half the 68 % range: robust to draws with kappa near 0 (Omega unbounded).
+                self.omega_err[name] = float(0.5 * (q84 - q16))
             else:
                 self.omega_err[name] = math.nan
         return self

@@ -20,6 +20,7 @@ def profiles(p: Profile, s: dict[str, Any], objs: dict[str, Any], theta: float,
     """v_x, phi and stress against height, with the plug boundary and the momentum balance."""
     ncol = 3 if p.tau is not None else 2
     fig, ax = plt.subplots(1, ncol, figsize=(4 * ncol, 5), sharey=True)
+    p = _filled(p)
     h = s["surface_height"]
     w = s["plug_thickness"]
     ax[0].errorbar(p.vx, p.z, xerr=p.vx_err, fmt="o", ms=3, label="measured")
@@ -51,9 +52,19 @@ def profiles(p: Profile, s: dict[str, Any], objs: dict[str, Any], theta: float,
     plt.close(fig)
 
 
+def _filled(p: Profile) -> Profile:
+    # Bins with grains in them (empty bins above the surface have no velocity).
+    k = p.phi > 0.02
+    return Profile(z=p.z[k], phi=p.phi[k], vx=p.vx[k],
+                   vx_err=None if p.vx_err is None else p.vx_err[k],
+                   tau=None if p.tau is None else p.tau[k],
+                   szz=None if p.szz is None else p.szz[k])  # fmt: skip
+
+
 def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path) -> None:
     """Bagnold and modified-Bagnold fits over the data (as the paper's Fig. 5)."""
     f = objs["fits"]
+    p = _filled(p)
     fig, ax = plt.subplots(1, 2, figsize=(9, 4.5))
     z = np.linspace(0, s["surface_height"], 200)
     b, m = s["bagnold"], s["modified_bagnold"]
