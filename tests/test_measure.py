@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from chuteflow import Simulation, preset
+from chuteflow.analysis import average_windows, free_surface, momentum_balance
 from chuteflow.measure import ContactLifetimes, ProfileSampler
 from chuteflow.setup import build_chute, tilt
 
@@ -89,3 +90,35 @@ def test_contact_lifetime_of_a_binary_collision_matches_its_kinematics():
     assert lt2.closed_durations.size == 0
     edges, n = lt.histogram(0.01)
     assert n.sum() == 1 and n[2] == 1  # 0.02 < 0.0263 <= 0.03
+
+
+@pytest.mark.slow
+def test_flowing_chute_stress_obeys_momentum_balance_with_inertia():
+    # A small bed flowing (and still accelerating) at 26 deg: sigma_zz carries the weight, and the
+    # shear traction carries the downslope weight minus the inertia of the accelerating layers.
+    cfg = preset(
+        "quick",
+        contact={"A": 0.0},
+        geometry={"Lx": 10.0, "Ly": 6.0, "H": 18.0},
+        run={"settle_max_time": 15.0, "settle_ke": 1e-5, "seed": 5},
+    )
+    sim, info = build_chute(cfg)
+    assert info["settle_ke_per_grain"] < 1e-5
+    tilt(sim, 26.0)
+    sim.run(60_000)  # past the start-up transient (dilation, failure of the bed)
+    sp = ProfileSampler(float(sim.positions[:, 2].max()) + 5.0, 1.0, 50)
+    for _ in range(10 * 50):
+        sim.run(40)
+        sp.sample(sim)
+    prof = {k: np.concatenate([w[k] for w in sp.windows]) for k in sp.windows[0]}
+    p = average_windows(prof, -np.inf, info["base_top"])
+    h, _ = free_surface(p)
+    mb = momentum_balance(p, 26.0, h)
+    assert p.vx.max() > 0.5  # it flows
+    # A coarse check (sign, factors, sharing between bins): this small, freshly failed bed shows
+    # 4-9 % excess stress that is not understood yet (issue 3 note); developed flows of the quick
+    # preset balance to < 1 % (tau with inertia) and 0.2 % (sigma_zz).
+    assert mb["szz_max_rel_dev"] < 0.10
+    assert mb["tau_inertial_max_rel_dev"] < 0.10
+    # Without the inertia the balance is visibly further off: the test can tell.
+    assert mb["tau_max_rel_dev"] > mb["tau_inertial_max_rel_dev"]

@@ -101,11 +101,20 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float)
     if wins.size == 0:
         wins = np.unique(prof["window"])[-1:]
     stack = {}
-    for key in ("phi", "vx", "szz", "szx", "sxz", "T", "coordination", "rho"):
+    for key in ("phi", "vx", "vz", "szz", "szx", "sxz", "T", "coordination", "rho"):
         stack[key] = np.array([prof[key][prof["window"] == w] for w in wins])
     z = prof["z"][prof["window"] == wins[0]] - base_top
     n = len(wins)
     mean = {k: a.mean(axis=0) for k, a in stack.items()}
+    # Rate of change of the momentum density rho v_x per bin: its trend across the windows (the
+    # inertia in the momentum balance of a flow that is not steady).
+    t_mid = np.array([0.5 * (prof["t_start"][prof["window"] == w][0]
+                             + prof["t_end"][prof["window"] == w][0]) for w in wins])  # fmt: skip
+    def trend(a: np.ndarray) -> np.ndarray:
+        return np.polyfit(t_mid, a, 1)[0] if n >= 2 else np.zeros(z.size)
+
+    dmom = trend(stack["rho"] * stack["vx"])
+    dmomz = trend(stack["rho"] * stack["vz"])
     vx_err = stack["vx"].std(axis=0, ddof=1) / math.sqrt(n) if n > 1 else None
     keep = z > 0
     return Profile(
@@ -113,7 +122,7 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float)
         vx_err=None if vx_err is None else vx_err[keep],
         tau=-mean["szx"][keep], szz=mean["szz"][keep],
         extra={"T": mean["T"][keep], "coordination": mean["coordination"][keep],
-               "n_windows": np.array(n)},
+               "dmom_dt": dmom[keep], "dmomz_dt": dmomz[keep], "n_windows": np.array(n)},
     )  # fmt: skip
 
 
@@ -318,19 +327,30 @@ class BagnoldFit:
         return self
 
 
+def _above(f: np.ndarray, z: np.ndarray) -> np.ndarray:
+    # int_z^top f dz' at the bin centres.
+    dz = np.gradient(z)
+    return np.cumsum((f * dz)[::-1])[::-1] - 0.5 * f * dz
+
+
 def momentum_balance(p: Profile, theta_deg: float, surface_height: float) -> dict[str, float]:
-    """Measured stress against the steady balance (SPEC §6): tau = g sin(theta) int_z rho and
-    sigma_zz = g cos(theta) int_z rho. Returns the largest and the rms relative deviation in the
-    bulk (1 d above the base to 2 d below the surface); large values mean the averaged state was
-    not steady (tau carries the inertia of an accelerating flow) or the stress is wrong."""
+    """Measured stress against the momentum balance (SPEC §6): sigma_zz = g cos(theta) int_z rho,
+    tau = g sin(theta) int_z rho in steady state, and, for a flow that is still accelerating,
+    tau = int_z [rho g sin(theta) - d(rho v_x)/dt] and sigma_zz = int_z [rho g cos(theta) +
+    d(rho v_z)/dt] (a bed that still dilates), the rates from the trends of rho v over the
+    averaged windows (``*_inertial``). Returns the largest and rms relative deviations in the
+    bulk (1 d above the base to 2 d below the surface)."""
     assert p.tau is not None and p.szz is not None
     th = math.radians(theta_deg)
-    dz = np.gradient(p.z)
-    above = np.cumsum((p.rho * dz)[::-1])[::-1] - 0.5 * p.rho * dz
+    dmom = p.extra.get("dmom_dt", np.zeros_like(p.z))
+    dmomz = p.extra.get("dmomz_dt", np.zeros_like(p.z))
     sel = (p.z > 1.0) & (p.z < surface_height - 2.0)
     out: dict[str, float] = {}
-    for name, meas, pred in (("tau", p.tau, math.sin(th) * above),
-                             ("szz", p.szz, math.cos(th) * above)):  # fmt: skip
+    for name, meas, pred in (("tau", p.tau, math.sin(th) * _above(p.rho, p.z)),
+                             ("tau_inertial", p.tau, _above(p.rho * math.sin(th) - dmom, p.z)),
+                             ("szz", p.szz, math.cos(th) * _above(p.rho, p.z)),
+                             ("szz_inertial", p.szz, _above(p.rho * math.cos(th) + dmomz, p.z)),
+                             ):  # fmt: skip
         if sel.sum() == 0 or not np.all(pred[sel] > 0):
             out[f"{name}_max_rel_dev"] = math.nan
             out[f"{name}_rms_rel_dev"] = math.nan

@@ -145,7 +145,7 @@ class OutputConfig(_Section):
         10.0, ge=0, le=1e6, description="contact lifetimes over the last ... of the run [tau]"
     )
     lifetime_every: int = Field(
-        10, ge=1, le=10**6, description="contact-lifetime sampling interval (steps)"
+        20, ge=1, le=10**6, description="contact-lifetime sampling interval (steps)"
     )
     lifetime_zlo: float | None = Field(
         None, ge=0, description="slab bottom [d from the base bottom]; default 20 % of the bed"
