@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import argparse
 import copy
-import os
 import re
-import subprocess
 import sys
 import tempfile
 import time
@@ -27,26 +25,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_engine import flowing_state  # noqa: E402
 
-from chuteflow.lammps import input_deck, lmp_executable, write_cohesion_table, write_data  # noqa: E402
-
-
-def lammps_env() -> dict[str, str]:
-    env = dict(os.environ)
-    libdir = Path(sys.executable).resolve().parent.parent / "lib"
-    env["LD_LIBRARY_PATH"] = f"{libdir}:{env.get('LD_LIBRARY_PATH', '')}"
-    env["OMP_NUM_THREADS"] = "1"
-    return env
+from chuteflow.lammps import input_deck, run_lammps, write_cohesion_table, write_data  # noqa: E402
 
 
 def time_lammps(workdir: Path, ranks: int) -> float:
-    cmd = [lmp_executable(), "-in", "in.bench", "-log", "none", "-screen", "out.txt"]
-    if ranks > 1:
-        cmd = ["mpirun", "-np", str(ranks)] + cmd
-    subprocess.run(cmd, cwd=workdir, env=lammps_env(), check=True, capture_output=True)
-    text = (workdir / "out.txt").read_text()
-    m = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs", text)
+    log = run_lammps(workdir, "in.bench", ranks)
+    m = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs", log)
     if not m:
-        raise RuntimeError(f"no loop time in LAMMPS output:\n{text[-2000:]}")
+        raise RuntimeError(f"no loop time in LAMMPS output:\n{log[-2000:]}")
     return float(m.group(1))
 
 

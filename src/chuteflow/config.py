@@ -47,6 +47,11 @@ class ContactConfig(_Section):
     rc: float | None = Field(
         None, gt=0, le=2.0, description="cohesion range beyond contact [d]; default 4 l"
     )
+    coulomb_cap: Literal["total", "lammps"] = Field(
+        "total",
+        description="normal force the Coulomb cap sees: 'total' (with cohesion, eq. 4, SPEC §3)"
+        " or 'lammps' (elastic + damping only, as a LAMMPS table overlay)",
+    )
 
     @property
     def kt_value(self) -> float:

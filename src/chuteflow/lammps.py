@@ -11,7 +11,11 @@ from __future__ import annotations
 
 import io
 import math
+import os
+import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,15 +27,58 @@ from .io import atomic_write_text
 RHO_SPHERE = 6.0 / math.pi  # density of a grain of mass 1 and diameter 1
 
 
+def _bin(name: str) -> str | None:
+    # The pip packages put their programs beside this interpreter (a venv's or pyenv's bin),
+    # which need not be on PATH.
+    here = Path(sys.prefix) / "bin" / name
+    return str(here) if here.exists() else shutil.which(name)
+
+
 def lmp_executable() -> str:
     """Path of the ``lmp`` binary of the pip ``lammps`` package, or a clear error."""
-    exe = shutil.which("lmp")
+    exe = _bin("lmp")
     if exe is None:
         raise RuntimeError(
-            "LAMMPS is not installed: pip install lammps mpich (the 'lmp' binary must be on "
-            "PATH and libmpi on the library path)"
+            "LAMMPS is not installed: pip install 'chuteflow[lammps]' (the pip packages lammps "
+            "and mpich)"
         )
     return exe
+
+
+def lammps_available() -> bool:
+    """True if the ``lmp`` binary of the pip ``lammps`` package can be found."""
+    return _bin("lmp") is not None
+
+
+def lammps_env() -> dict[str, str]:
+    """Environment for ``lmp``: the pip ``mpich`` package's libmpi on the library path."""
+    env = dict(os.environ)
+    libdir = Path(sys.prefix) / "lib"
+    env["LD_LIBRARY_PATH"] = f"{libdir}:{env.get('LD_LIBRARY_PATH', '')}"
+    env["OMP_NUM_THREADS"] = "1"
+    return env
+
+
+def run_lammps(workdir: str | Path, deck: str, ranks: int = 1) -> str:
+    """Run ``lmp -in deck`` in ``workdir`` (under ``mpirun -np ranks`` if ranks > 1); returns
+    the log text."""
+    cmd = [lmp_executable(), "-in", deck, "-log", "log.lammps", "-screen", "none"]
+    if ranks > 1:
+        cmd = [_bin("mpirun") or "mpirun", "-np", str(ranks)] + cmd
+    res = subprocess.run(cmd, cwd=workdir, env=lammps_env(), capture_output=True, text=True)
+    log = Path(workdir) / "log.lammps"
+    text = log.read_text() if log.exists() else ""
+    if res.returncode != 0:
+        raise RuntimeError(f"LAMMPS failed ({res.returncode}):\n{res.stderr[-2000:]}\n"
+                           f"{text[-2000:]}")  # fmt: skip
+    return text
+
+
+def thermo_table(log: str) -> np.ndarray:
+    """The numeric rows of a LAMMPS log's thermo output (all columns as floats)."""
+    rows = [ln.split() for ln in log.splitlines()
+            if re.match(r"^\s*\d+(\s+[-+0-9.eE]+)+\s*$", ln)]  # fmt: skip
+    return np.array([[float(v) for v in r] for r in rows])
 
 
 def write_data(sim: Simulation, path: str | Path, zpad: float = 2.0) -> None:
@@ -83,8 +130,9 @@ def write_cohesion_table(contact: ContactConfig, path: str | Path, dr: float = 2
 
 def input_deck(contact: ContactConfig, dt: float, theta: float, data: str, steps: int,
                skin: float = 0.15, table: str | None = None, table_n: int = 0,
-               thermo_every: int = 1000) -> str:  # fmt: skip
-    """LAMMPS input for the chute model on the state in ``data``."""
+               thermo_every: int = 1000, g: float = 1.0) -> str:  # fmt: skip
+    """LAMMPS input for the chute model on the state in ``data``: gravity of magnitude ``g``
+    [g] tilted by ``theta`` [deg] (g = (sin theta, 0, -cos theta) g, SPEC §2)."""
     gran = (
         f"gran/hooke/history {contact.kn:.16g} {contact.kt_value:.16g} {contact.gamma_n:.16g} "
         f"{contact.gamma_t:.16g} {contact.mu:.16g} 1"
@@ -110,9 +158,12 @@ group flow type 1
 group base type 2
 fix integ flow nve/sphere
 fix frz base freeze
-fix grav flow gravity 1.0 chute {theta:.16g}
+fix grav flow gravity {g:.16g} chute {theta:.16g}
 timestep {dt:.16g}
+compute ke_flow flow ke
+compute rot_flow flow erotate/sphere
 thermo {thermo_every}
-thermo_style custom step time ke
+thermo_style custom step c_ke_flow c_rot_flow
+thermo_modify norm no format float %.16g
 run {steps}
 """

@@ -86,8 +86,9 @@ def _grain_sums(x, v, frozen, dz, nbins, acc, nchunk):
 @njit(parallel=True, cache=True, error_model="numpy")
 def _contact_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz, nbins, acc,
                   nchunk):  # fmt: skip
-    kn, kt, gamma_n, gamma_t, mu, A, l, rc = (
+    kn, kt, gamma_n, gamma_t, mu, A, l, rc, capc = (
         params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
+        params[9],
     )  # fmt: skip
     n = x.shape[0]
     part = np.zeros((nchunk, nbins, NACC))
@@ -106,7 +107,7 @@ def _contact_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz
                     v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
                     w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
                     hist[k, 0], hist[k, 1], hist[k, 2],
-                    m_eff, kn, kt, gamma_n, gamma_t, mu, A, l, rc, 0.0,
+                    m_eff, kn, kt, gamma_n, gamma_t, mu, A, l, rc, 0.0, capc,
                 )  # fmt: skip
                 rr = (dx, dy, dz_)
                 ff = (fx, fy, fz)

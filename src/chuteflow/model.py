@@ -16,7 +16,8 @@ Choices where SPEC allows two (stated as the issue asks):
 - the elastic tangential displacement is kept in the tangent plane by subtracting its normal
   component (as gran/hooke/history), without restoring its magnitude;
 - the Coulomb cap |F_t| <= mu |F_n| uses the full normal force including the cohesive force
-  (eq. 4 puts F^c inside F_n).
+  (eq. 4 puts F^c inside F_n); ``cap_cohesion = 0`` gives LAMMPS's cap (elastic + damping only),
+  for cross-validation against a LAMMPS table overlay.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ def pair_force(
     ux, uy, uz,          # tangential elastic displacement carried by the contact [d]
     m_eff,               # effective mass [m]
     kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt,
+    cap_cohesion=1.0,    # 1: the Coulomb cap sees F_n with cohesion (eq. 4); 0: as LAMMPS
 ):  # fmt: skip
     """Force and torque on grain i from grain j, and the updated tangential history.
 
@@ -83,7 +85,7 @@ def pair_force(
     fty = -kt * uy - m_eff * gamma_t * vty
     ftz = -kt * uz - m_eff * gamma_t * vtz
     ft2 = ftx * ftx + fty * fty + ftz * ftz
-    fmax = mu * abs(fn)
+    fmax = mu * abs(fn - (1.0 - cap_cohesion) * fc)
     if ft2 > fmax * fmax:  # compare squares: no square root for a sticking contact
         if ft2 > 0.0:
             s = fmax / math.sqrt(ft2)

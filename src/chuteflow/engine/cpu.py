@@ -13,7 +13,7 @@ A step (SPEC §4, the scheme of LAMMPS fix nve/sphere):
 Step 4 is fused with step 1 of the next step. Grain mass is m = 1 and I = m d^2 / 10.
 Frozen grains are never moved; their contact forces are still computed.
 
-``params`` is the float64 array (kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt).
+``params`` is the float64 array (kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt, cap_cohesion).
 """
 
 from __future__ import annotations
@@ -64,9 +64,9 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lb
     which covers every j > i its rows reach. Each chunk is summed serially, so the sums do not
     depend on how many threads share the chunks. Histories of pairs not touching are zeroed.
     """
-    kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt = (
+    kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt, capc = (
         params[0], params[1], params[2], params[3], params[4], params[5], params[6],
-        params[7], params[8],
+        params[7], params[8], params[9],
     )  # fmt: skip
     rcut2 = (1.0 + rc) * (1.0 + rc)
     if A == 0.0:
@@ -100,7 +100,7 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lb
                     v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
                     w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
                     hist[k, 0], hist[k, 1], hist[k, 2],
-                    m_eff, kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt,
+                    m_eff, kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt, capc,
                 )  # fmt: skip
                 hist[k, 0] = ux
                 hist[k, 1] = uy

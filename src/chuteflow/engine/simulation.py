@@ -115,7 +115,8 @@ class Simulation:
         positions, velocities, angular_velocities: (N, 3) [d], [v0], [1/tau]; frozen: (N,) bool,
         grains that never move (a base). box: (Lx, Ly) [d], needed for periodic sides; x and y
         are periodic per ``periodic``, z is unbounded. gravity: acceleration [g].
-        contact: the configuration's names kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt, skin;
+        contact: the configuration's names kn, kt, gamma_n, gamma_t, mu, A, l, rc, coulomb_cap,
+        dt, skin;
         those left out take the paper's defaults.
         """
         pos = np.asarray(positions, dtype=np.float64)
@@ -242,7 +243,8 @@ class Simulation:
     def _update_params(self) -> None:
         c = self.contact
         self._params = np.array(
-            [c.kn, c.kt_value, c.gamma_n, c.gamma_t, c.mu, c.A, c.l, c.rc_value, self.dt],
+            [c.kn, c.kt_value, c.gamma_n, c.gamma_t, c.mu, c.A, c.l, c.rc_value, self.dt,
+             1.0 if c.coulomb_cap == "total" else 0.0],
             dtype=np.float64,
         )
         self._Lbox = np.where(self.periodic, self.box, 0.0)
@@ -301,10 +303,14 @@ class Simulation:
         self.n_rebuilds += 1
 
     def _compute_forces(self) -> None:
+        """Forces and torques at the current state, the contact histories held (dt = 0): as at
+        LAMMPS's set-up, only the steps advance the tangential springs."""
         s = self.s
+        held = self._params.copy()
+        held[8] = 0.0
         cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
                       s["chunk_start"], s["woff"], s["wbuf"], self._Lbox, self._inv_L,
-                      self._params)  # fmt: skip
+                      held)  # fmt: skip
         cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["chunk_of"],
                         s["first_chunk"], s["chunk_start"], s["woff"], s["wbuf"], self.gravity,
                         self.dt, cpu.GATHER_ONLY, s["x_ref"], self._half_skin2)  # fmt: skip

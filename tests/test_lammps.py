@@ -1,0 +1,83 @@
+"""Cross-validation against LAMMPS gran/hooke/history on the same grains (skipped without the
+optional ``lammps`` extra: pip install -e '.[lammps]')."""
+
+import math
+
+import numpy as np
+import pytest
+
+from chuteflow import Simulation, preset
+from chuteflow.lammps import (
+    input_deck,
+    lammps_available,
+    run_lammps,
+    thermo_table,
+    write_cohesion_table,
+    write_data,
+)
+from chuteflow.setup import build_chute, tilt
+
+pytestmark = pytest.mark.skipif(not lammps_available(), reason="LAMMPS (pip lammps) not installed")
+
+
+def _both(sim: Simulation, tmp_path, steps: int, every: int):
+    """KE and rotational KE of the flowing grains every ``every`` steps, in both engines."""
+    g = float(np.linalg.norm(sim.gravity))
+    theta = math.degrees(math.atan2(sim.gravity[0], -sim.gravity[2])) if g else 0.0
+    tn, table = 0, None
+    if sim.contact.A > 0:
+        tn, _ = write_cohesion_table(sim.contact, tmp_path / "coh.table")
+        table = "coh.table"
+    write_data(sim, tmp_path / "s.data")
+    deck = input_deck(sim.contact, sim.dt, theta, "s.data", steps, skin=sim.engine.skin,
+                      table=table, table_n=tn, thermo_every=every, g=g)  # fmt: skip
+    (tmp_path / "in.x").write_text(deck)
+    lmp = thermo_table(run_lammps(tmp_path, "in.x"))
+    ours = []
+    for step in lmp[:, 0].astype(int):
+        sim.run(step - sim.step)
+        ours.append(sim.kinetic_energy())
+    return np.array(ours), lmp[:, 1:3]
+
+
+def _chute_state(A: float, cap: str) -> Simulation:
+    cfg = preset("quick", contact={"A": A}, geometry={"Lx": 6.0, "Ly": 6.0, "H": 8.0},
+                 run={"settle_max_time": 1.0, "seed": 2})  # fmt: skip
+    sim, _ = build_chute(cfg)
+    tilt(sim, 26.0)
+    sim.run(2000)
+    # The same grains, histories starting from zero in both engines.
+    fresh = Simulation.from_grains(
+        sim.positions, sim.velocities, sim.angular_velocities, frozen=sim.frozen,
+        box=(6.0, 6.0), gravity=sim.gravity, A=A, coulomb_cap=cap,
+    )  # fmt: skip
+    return fresh
+
+
+def test_binary_collision_matches_lammps(tmp_path):
+    x = np.array([[3.0, 3.0, 3.0], [4.004, 3.05, 3.0]])  # oblique: normal and tangential parts
+    v = np.array([[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]])
+    w = np.array([[0.0, 0.0, 3.0], [0.0, 0.0, -1.0]])
+    sim = Simulation.from_grains(x, v, w, box=(8.0, 8.0), gravity=(0.0, 0.0, 0.0))
+    ours, lmp = _both(sim, tmp_path, 300, 10)
+    assert ours[:, 0] == pytest.approx(lmp[:, 0], rel=1e-10)
+    assert ours[:, 1] == pytest.approx(lmp[:, 1], rel=1e-8, abs=1e-12)
+    tc, e = sim.contact.collision_time(0.5), sim.contact.restitution(0.5)
+    assert tc == pytest.approx(4.9712e-3, rel=1e-3) and e == pytest.approx(0.88313, rel=1e-3)
+
+
+def test_flowing_grains_match_lammps_without_cohesion(tmp_path):
+    sim = _chute_state(0.0, "total")
+    ours, lmp = _both(sim, tmp_path, 500, 50)
+    assert ours[:, 0] == pytest.approx(lmp[:, 0], rel=1e-6)
+    assert ours[:, 1] == pytest.approx(lmp[:, 1], rel=1e-6)
+
+
+def test_flowing_cohesive_grains_match_lammps_table_overlay(tmp_path):
+    # With LAMMPS's convention for the Coulomb cap, the only difference left is the linear table
+    # of the Gaussian well (spacing 2e-5 d: relative force error about (2e-5/l)^2/8 = 5e-7).
+    sim = _chute_state(0.8, "lammps")
+    ours, lmp = _both(sim, tmp_path, 500, 50)
+    assert ours[:, 0] == pytest.approx(lmp[:, 0], rel=1e-5)
+    assert ours[:, 1] == pytest.approx(lmp[:, 1], rel=1e-4)
+    assert math.isfinite(ours[-1, 0])
