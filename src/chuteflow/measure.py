@@ -28,8 +28,8 @@ import numpy as np
 from numba import njit, prange
 
 from .engine import Simulation
+from .engine.cpu import contact_ij
 from .engine.space import min_image
-from .model import pair_force_cpu
 
 RHO_S = 6.0 / math.pi  # solid density [m / d^3] (SPEC §1)
 R = 0.5
@@ -86,10 +86,7 @@ def _grain_sums(x, v, frozen, dz, nbins, acc, nchunk):
 @njit(parallel=True, cache=True, error_model="numpy")
 def _contact_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz, nbins, acc,
                   nchunk):  # fmt: skip
-    kn, kt, gamma_n, gamma_t, mu, A, l, rc, capc = (
-        params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7],
-        params[9],
-    )  # fmt: skip
+    A, rc = params[5], params[7]
     n = x.shape[0]
     part = np.zeros((nchunk, nbins, NACC))
     rcut2 = (1.0 + rc) ** 2 if A > 0.0 else 1.0
@@ -101,14 +98,9 @@ def _contact_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz
                 rsq = dx * dx + dy * dy + dz_ * dz_
                 if rsq >= rcut2:
                     continue
-                m_eff = 1.0 if (frozen[i] or frozen[j]) else 0.5
-                fx, fy, fz, _tx, _ty, _tz, _ux, _uy, _uz = pair_force_cpu(
-                    dx, dy, dz_,
-                    v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
-                    w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
-                    hist[k, 0], hist[k, 1], hist[k, 2],
-                    m_eff, kn, kt, gamma_n, gamma_t, mu, A, l, rc, 0.0, capc,
-                )  # fmt: skip
+                # The contact law at the sampled state, the history held (dt = 0).
+                res = contact_ij(i, j, k, dx, dy, dz_, v, w, frozen, hist, params, 0.0)
+                fx, fy, fz = res[0], res[1], res[2]
                 rr = (dx, dy, dz_)
                 ff = (fx, fy, fz)
                 # The branch vector runs from z_j to z_i = z_j + dz_; share it between bins.

@@ -54,6 +54,22 @@ def _drift(i, x, v, dt, x_ref, half_skin2):
     return 1 if d0 * d0 + d1 * d1 + d2 * d2 > half_skin2 else 0
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def contact_ij(i, j, k, dx, dy, dz, v, w, frozen, hist, params, dt):
+    """The contact law (model.pair_force) for listed pair k = (i, j) of the state arrays, at
+    separation (dx, dy, dz) = r_i - r_j and time step ``dt`` (0 holds the history)."""
+    # SPEC §2: against a frozen grain the effective mass is m, else m/2.
+    m_eff = 1.0 if (frozen[i] or frozen[j]) else 0.5
+    return pair_force_cpu(
+        dx, dy, dz,
+        v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
+        w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
+        hist[k, 0], hist[k, 1], hist[k, 2],
+        m_eff, params[0], params[1], params[2], params[3], params[4], params[5], params[6],
+        params[7], dt, params[9],
+    )  # fmt: skip
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lbox, inv_L,
               params):  # fmt: skip
@@ -64,10 +80,7 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lb
     which covers every j > i its rows reach. Each chunk is summed serially, so the sums do not
     depend on how many threads share the chunks. Histories of pairs not touching are zeroed.
     """
-    kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt, capc = (
-        params[0], params[1], params[2], params[3], params[4], params[5], params[6],
-        params[7], params[8], params[9],
-    )  # fmt: skip
+    A, rc, dt = params[5], params[7], params[8]
     rcut2 = (1.0 + rc) * (1.0 + rc)
     if A == 0.0:
         rcut2 = 1.0  # no cohesion: nothing acts beyond contact
@@ -93,15 +106,9 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lb
                         hist[k, 1] = 0.0
                         hist[k, 2] = 0.0
                     continue
-                # SPEC §2: against a frozen grain the effective mass is m, else m/2.
-                m_eff = 1.0 if (frozen[i] or frozen[j]) else 0.5
-                fx, fy, fz, tx, ty, tz, ux, uy, uz = pair_force_cpu(
-                    dx, dy, dz,
-                    v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
-                    w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
-                    hist[k, 0], hist[k, 1], hist[k, 2],
-                    m_eff, kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt, capc,
-                )  # fmt: skip
+                fx, fy, fz, tx, ty, tz, ux, uy, uz = contact_ij(
+                    i, j, k, dx, dy, dz, v, w, frozen, hist, params, dt
+                )
                 hist[k, 0] = ux
                 hist[k, 1] = uy
                 hist[k, 2] = uz
