@@ -6,8 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from chuteflow import Simulation, preset
+from chuteflow import Simulation, cli, preset
 from chuteflow.lammps import (
+    export,
     input_deck,
     lammps_available,
     run_lammps,
@@ -81,3 +82,47 @@ def test_flowing_cohesive_grains_match_lammps_table_overlay(tmp_path):
     assert ours[:, 0] == pytest.approx(lmp[:, 0], rel=1e-5)
     assert ours[:, 1] == pytest.approx(lmp[:, 1], rel=1e-4)
     assert math.isfinite(ours[-1, 0])
+
+
+def test_lammps_export_and_run_of_a_configuration(tmp_path):
+    cfg = preset(
+        "quick",
+        contact={"A": 0.05},
+        geometry={"Lx": 6.0, "Ly": 6.0, "H": 6.0},
+        run={"steps": 2000, "settle_max_time": 2.0, "seed": 4},
+        output={"thermo_every": 500, "checkpoint_every": 1000, "dump_every": 1000,
+                "profile_window": 5},
+    )  # fmt: skip
+    out = tmp_path / "lmp"
+    assert cli.main(["lammps", "run", "-o", str(out), "--np", "1",
+                     *[f"--set={k}" for k in ("contact.A=0.05", "geometry.Lx=6.0",
+                       "geometry.Ly=6.0", "geometry.H=6.0", "run.steps=2000",
+                       "run.settle_max_time=2.0", "run.seed=4", "output.thermo_every=500",
+                       "output.checkpoint_every=1000", "output.dump_every=1000",
+                       "output.profile_window=5")]]) == 0  # fmt: skip
+    deck = (out / "in.chute").read_text()
+    for line in ("pair_style hybrid/overlay gran/hooke/history", "fix frz base freeze",
+                 "fix grav flow gravity 1 chute 24", "fix prof flow ave/chunk",
+                 "neigh_modify delay 0 every 1 check yes exclude type 2 2"):  # fmt: skip
+        assert line in deck, line
+    # The exported state is chuteflow's set-up: LAMMPS's first thermo row is its energy.
+    sim, _ = build_chute(cfg)
+    tilt(sim, 24.0)
+    th = np.genfromtxt(out / "thermo.csv", delimiter=",", names=True, dtype=None,
+                       encoding=None)  # fmt: skip
+    assert th["ke"][0] == pytest.approx(sim.kinetic_energy()[0], rel=1e-12)
+    assert th["step"][-1] == 2000
+    assert len(list((out / "dumps").glob("*.lammpstrj"))) == 3
+    # chuteflow analyze works on the converted profile unchanged.
+    assert cli.main(["analyze", "--profile", str(out / "profile.csv"), "--theta", "24",
+                     "--A", "0.05", "-o", str(out / "analysis")]) == 0  # fmt: skip
+    assert (out / "analysis" / "summary.json").exists()
+
+
+def test_lammps_export_without_cohesion_has_no_table(tmp_path):
+    cfg = preset("quick", contact={"A": 0.0}, geometry={"Lx": 5.0, "Ly": 5.0, "H": 3.0},
+                 run={"settle_max_time": 0.5})  # fmt: skip
+    export(cfg, tmp_path)
+    deck = (tmp_path / "in.chute").read_text()
+    assert "table" not in deck.split("read_data")[1].split("neighbor")[0]
+    assert not (tmp_path / "cohesion.table").exists()

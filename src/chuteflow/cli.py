@@ -72,6 +72,16 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("config", help="print the resolved configuration as TOML")
     common(c)
 
+    lm = sub.add_parser("lammps", help="the same configuration under LAMMPS (pip lammps, mpich)")
+    lsub = lm.add_subparsers(dest="lammps_command", required=True)
+    le = lsub.add_parser("export", help="set up in chuteflow, write data file + input deck")
+    common(le)
+    le.add_argument("-o", "--output", required=True, help="output directory")
+    lr = lsub.add_parser("run", help="export, run under mpirun, convert the output")
+    common(lr)
+    lr.add_argument("-o", "--output", required=True, help="output directory")
+    lr.add_argument("--np", type=int, default=1, help="MPI ranks")
+
     an = sub.add_parser("analyze", help="regime, plug, Bagnold fits, Omega, stress rheology")
     an.add_argument("run_dir", nargs="?", help="a chuteflow run directory")
     an.add_argument("--profile", help="analyse a profile CSV instead (columns z,phi,vx; z in d "
@@ -99,6 +109,20 @@ def main(argv: list[str] | None = None) -> int:
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
             return 0
+        if args.command == "lammps":
+            from . import lammps
+
+            cfg = _config_from_args(args)
+            if args.lammps_command == "export":
+                out = lammps.export(cfg, args.output)
+            else:
+                lammps.lmp_executable()  # a clear message before any work if LAMMPS is absent
+                out = lammps.run(cfg, args.output, args.np)
+                print(f"chuteflow: analyse with: chuteflow analyze --profile {out}/profile.csv "
+                      f"--theta {cfg.run.theta} --A {cfg.contact.A} --l {cfg.contact.l} "
+                      f"-o {out}/analysis")  # fmt: skip
+            print(f"chuteflow: LAMMPS files in {out}")
+            return 0
         if args.command == "config":
             cfg = _config_from_args(args)
             sys.stdout.write(cfg.to_toml())
@@ -122,6 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"chuteflow: {err}", file=sys.stderr)
         return 2
+    except RuntimeError as err:  # e.g. LAMMPS missing or failed
+        print(f"chuteflow: {err}", file=sys.stderr)
+        return 4
     return 1
 
 

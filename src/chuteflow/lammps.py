@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ContactConfig
+from .config import Config, ContactConfig
 from .engine import Simulation
 from .io import atomic_write_text
 
@@ -167,3 +167,108 @@ thermo_style custom step c_ke_flow c_rot_flow
 thermo_modify norm no format float %.16g
 run {steps}
 """
+
+
+# --- a whole configuration under LAMMPS --------------------------------------------------------
+
+
+def export(cfg: Config, outdir: str | Path, sim: Simulation | None = None) -> Path:
+    """Write ``outdir/state.data``, ``in.chute`` (and ``cohesion.table`` for A > 0) for ``cfg``.
+
+    The state is chuteflow's set-up (base, filling, settling, SPEC §5) tilted to theta, unless
+    ``sim`` gives one. The deck runs ``run.steps`` steps with thermo output, LAMMPS text dumps
+    every ``output.dump_every`` steps and z-binned profiles (``fix ave/chunk``, centre-counted
+    density and velocity, one block per ``profile_window`` samples) in ``profile.txt``.
+    """
+    from .setup import build_chute, tilt
+
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    base_top = 0.0
+    if sim is None:
+        sim, info = build_chute(cfg)
+        tilt(sim, cfg.run.theta)
+        base_top = info["base_top"]
+    write_data(sim, out / "state.data")
+    c = cfg.contact
+    tn, table = 0, None
+    if c.A > 0:
+        tn, _ = write_cohesion_table(c, out / "cohesion.table")
+        table = "cohesion.table"
+    o = cfg.output
+    deck = input_deck(c, cfg.run.dt, cfg.run.theta, "state.data", cfg.run.steps,
+                      skin=cfg.engine.skin, table=table, table_n=tn,
+                      thermo_every=o.thermo_every)  # fmt: skip
+    extra = [
+        f"compute bins flow chunk/atom bin/1d z 0.0 {o.profile_dz:.16g} units box",
+        f"fix prof flow ave/chunk {o.sample_every} {o.profile_window} "
+        f"{o.sample_every * o.profile_window} bins density/mass vx vz file profile.txt",
+    ]
+    if o.dump_every:
+        (out / "dumps").mkdir(exist_ok=True)
+        extra.append(f"dump snap all custom {o.dump_every} dumps/dump.*.lammpstrj id type x y z "
+                     "ix iy iz vx vy vz omegax omegay omegaz fx fy fz radius")  # fmt: skip
+    deck = deck.replace("thermo ", "\n".join(extra) + "\nthermo ", 1)
+    header = (
+        f"# exported by chuteflow from preset {cfg.preset!r}; base top at z = {base_top:.6g} d\n"
+        "# Differs from chuteflow in one point: the Coulomb cap of gran/hooke/history sees only\n"
+        "# the elastic + damping normal force, not the cohesive one (SPEC §3).\n"
+    )
+    atomic_write_text(out / "in.chute", header + deck)
+    atomic_write_text(out / "config.toml", cfg.to_toml())
+    atomic_write_text(out / "base_top.txt", f"{base_top:.10g}\n")
+    return out
+
+
+def read_ave_chunk(path: str | Path) -> list[dict[str, np.ndarray]]:
+    """Blocks of a ``fix ave/chunk`` file: [{"step", "coord", "count", "density/mass", ...}]."""
+    lines = Path(path).read_text().splitlines()
+    names = lines[2].lstrip("#").split()[1:]  # after 'Chunk'
+    blocks, k = [], 3
+    while k < len(lines):
+        step, nch = (int(v) for v in lines[k].split()[:2])
+        rows = np.array([[float(v) for v in ln.split()] for ln in lines[k + 1 : k + 1 + nch]])
+        blocks.append({"step": step, **{n: rows[:, 1 + m] for m, n in enumerate(names)}})
+        k += 1 + nch
+    return blocks
+
+
+def convert(outdir: str | Path, cfg: Config) -> Path:
+    """LAMMPS output -> chuteflow formats: ``thermo.csv`` (flow phase) and ``profile.csv``
+    (z from the base top, phi, vx averaged over the last 30 % of the blocks) for
+    ``chuteflow analyze --profile``."""
+    out = Path(outdir)
+    tab = thermo_table((out / "log.lammps").read_text())
+    n_flow = int(np.count_nonzero(np.loadtxt(out / "state.data", skiprows=11,
+                                             max_rows=_natoms(out), usecols=1) == 1))  # fmt: skip
+    rows = ["step,time,phase,ke,ke_rot,ke_per_grain"]
+    for step, ke, kr in tab[:, :3].tolist():
+        rows.append(f"{int(step)},{step * cfg.run.dt:.10g},flow,{ke!r},{kr!r},"
+                    f"{(ke + kr) / max(n_flow, 1)!r}")  # fmt: skip
+    atomic_write_text(out / "thermo.csv", "\n".join(rows) + "\n")
+    blocks = read_ave_chunk(out / "profile.txt")
+    use = blocks[int(0.7 * len(blocks)) :] or blocks[-1:]
+    base_top = float((out / "base_top.txt").read_text())
+    nb = min(len(b["Coord1"]) for b in use)
+    z = use[0]["Coord1"][:nb] - base_top
+    rho = np.mean([b["density/mass"][:nb] for b in use], axis=0)
+    vx = np.mean([b["vx"][:nb] for b in use], axis=0)
+    keep = z > 0
+    body = "\n".join(f"{a:.8g},{b:.8g},{c:.8g}" for a, b, c in
+                     zip(z[keep], rho[keep] / RHO_SPHERE, vx[keep], strict=True))  # fmt: skip
+    atomic_write_text(out / "profile.csv", "z,phi,vx\n" + body + "\n")
+    return out
+
+
+def _natoms(out: Path) -> int:
+    for ln in (out / "state.data").read_text().splitlines()[:6]:
+        if ln.strip().endswith("atoms"):
+            return int(ln.split()[0])
+    raise ValueError(f"{out / 'state.data'}: no atom count")
+
+
+def run(cfg: Config, outdir: str | Path, ranks: int = 1) -> Path:
+    """Export ``cfg``, run it under LAMMPS on ``ranks`` MPI ranks, convert the output."""
+    out = export(cfg, outdir)
+    run_lammps(out, "in.chute", ranks)
+    return convert(out, cfg)
