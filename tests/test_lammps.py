@@ -11,6 +11,7 @@ from chuteflow.lammps import (
     export,
     input_deck,
     lammps_available,
+    read_data,
     run_lammps,
     thermo_table,
     write_cohesion_table,
@@ -126,3 +127,16 @@ def test_lammps_export_without_cohesion_has_no_table(tmp_path):
     deck = (tmp_path / "in.chute").read_text()
     assert "table" not in deck.split("read_data")[1].split("neighbor")[0]
     assert not (tmp_path / "cohesion.table").exists()
+
+
+def test_lammps_data_file_round_trips_into_chuteflow(tmp_path):
+    sim = _chute_state(0.0, "total")
+    write_data(sim, tmp_path / "s.data")
+    back = read_data(tmp_path / "s.data", gravity=tuple(sim.gravity))
+    assert np.allclose(back.positions, sim.positions, atol=1e-12)
+    assert np.array_equal(back.velocities, sim.velocities)
+    assert np.array_equal(back.angular_velocities, sim.angular_velocities)
+    assert np.array_equal(back.frozen, sim.frozen)
+    back.run(100)
+    sim.run(100)
+    assert back.kinetic_energy() == pytest.approx(sim.kinetic_energy(), rel=1e-12)

@@ -107,8 +107,8 @@ def write_data(sim: Simulation, path: str | Path, zpad: float = 2.0) -> None:
     ids = np.arange(1, n + 1)
     buf_a, buf_v = io.StringIO(), io.StringIO()
     np.savetxt(buf_a, np.column_stack([ids, typ, np.ones(n), np.full(n, RHO_SPHERE), x]),
-               fmt=["%d", "%d", "%d"] + ["%.16g"] * 4)  # fmt: skip
-    np.savetxt(buf_v, np.column_stack([ids, v, w]), fmt=["%d"] + ["%.16g"] * 6)
+               fmt=["%d", "%d", "%d"] + ["%.17g"] * 4)  # fmt: skip
+    np.savetxt(buf_v, np.column_stack([ids, v, w]), fmt=["%d"] + ["%.17g"] * 6)  # exact doubles
     text = "\n".join(lines) + "\n" + buf_a.getvalue() + "\nVelocities\n\n" + buf_v.getvalue()
     atomic_write_text(path, text)
 
@@ -261,10 +261,7 @@ def convert(outdir: str | Path, cfg: Config) -> Path:
 
 
 def _natoms(out: Path) -> int:
-    for ln in (out / "state.data").read_text().splitlines()[:6]:
-        if ln.strip().endswith("atoms"):
-            return int(ln.split()[0])
-    raise ValueError(f"{out / 'state.data'}: no atom count")
+    return _natoms_lines((out / "state.data").read_text().splitlines())
 
 
 def run(cfg: Config, outdir: str | Path, ranks: int = 1) -> Path:
@@ -272,3 +269,49 @@ def run(cfg: Config, outdir: str | Path, ranks: int = 1) -> Path:
     out = export(cfg, outdir)
     run_lammps(out, "in.chute", ranks)
     return convert(out, cfg)
+
+
+def read_data(path: str | Path, frozen_types: tuple[int, ...] = (2,),
+              gravity: tuple[float, float, float] = (0.0, 0.0, -1.0),
+              **contact: float) -> Simulation:  # fmt: skip
+    """A chuteflow simulation from a LAMMPS data file (atom_style sphere, diameter 1).
+
+    Atoms of ``frozen_types`` become the frozen base; x and y are periodic with the file's box
+    (lower corner moved to 0), z is open. Velocities and angular velocities are read from the
+    Velocities section if present. ``contact`` takes the names of ``Simulation.from_grains``.
+    """
+    lines = Path(path).read_text().splitlines()
+    n = _natoms_lines(lines)
+    lo, hi = {}, {}
+    for ln in lines[:40]:
+        parts = ln.split()
+        if len(parts) >= 4 and parts[3] in ("xhi", "yhi", "zhi"):
+            axis = parts[3][0]
+            lo[axis], hi[axis] = float(parts[0]), float(parts[1])
+    k = next(i for i, ln in enumerate(lines) if ln.strip().startswith("Atoms"))
+    atoms = np.array([[float(v) for v in ln.split()[:7]] for ln in lines[k + 2 : k + 2 + n]])
+    if atoms.shape != (n, 7):
+        raise ValueError(f"{path}: expected {n} 'Atoms # sphere' rows of 7 columns")
+    if not np.allclose(atoms[:, 2], 1.0):
+        raise ValueError(f"{path}: chuteflow grains have diameter 1 (found {set(atoms[:, 2])})")
+    order = np.argsort(atoms[:, 0])
+    atoms = atoms[order]
+    x = atoms[:, 4:7] - np.array([lo["x"], lo["y"], 0.0])
+    v = np.zeros((n, 3))
+    w = np.zeros((n, 3))
+    kv = [i for i, ln in enumerate(lines) if ln.strip() == "Velocities"]
+    if kv:
+        vel = np.array([[float(t) for t in ln.split()[:7]]
+                        for ln in lines[kv[0] + 2 : kv[0] + 2 + n]])  # fmt: skip
+        vel = vel[np.argsort(vel[:, 0])]
+        v, w = vel[:, 1:4], vel[:, 4:7]
+    frozen = np.isin(atoms[:, 1].astype(int), frozen_types)
+    box = (hi["x"] - lo["x"], hi["y"] - lo["y"])
+    return Simulation.from_grains(x, v, w, frozen=frozen, box=box, gravity=gravity, **contact)
+
+
+def _natoms_lines(lines: list[str]) -> int:
+    for ln in lines[:10]:
+        if ln.strip().endswith("atoms"):
+            return int(ln.split()[0])
+    raise ValueError("LAMMPS data file: no atom count")
