@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from chuteflow import Simulation, cli, preset
+from chuteflow.io import read_dump
 from chuteflow.lammps import (
     export,
     input_deck,
@@ -17,6 +18,7 @@ from chuteflow.lammps import (
     write_cohesion_table,
     write_data,
 )
+from chuteflow.measure import ProfileSampler
 from chuteflow.setup import build_chute, tilt
 
 pytestmark = pytest.mark.skipif(not lammps_available(), reason="LAMMPS (pip lammps) not installed")
@@ -140,3 +142,56 @@ def test_lammps_data_file_round_trips_into_chuteflow(tmp_path):
     back.run(100)
     sim.run(100)
     assert back.kinetic_energy() == pytest.approx(sim.kinetic_energy(), rel=1e-12)
+
+
+@pytest.mark.parametrize("A", [0.0, 0.05])
+def test_small_chute_profiles_agree_with_lammps_within_statistical_error(tmp_path, A):
+    """Both engines run 2 tau from the same flowing state; LAMMPS's dumps are binned by
+    chuteflow's own sampler (identical binning). Error: the standard error of the bin means over
+    the last 5 of 10 windows (0.2 tau each), combined in quadrature for the two runs. v_x is
+    compared bin by bin at 4 sigma; phi as the bulk mean to 0.005, because its per-bin window
+    errors understate the run-to-run spread (the layering of a bin persists within a run)."""
+    cfg = preset("quick", contact={"A": A}, geometry={"Lx": 8.0, "Ly": 6.0, "H": 10.0},
+                 run={"settle_max_time": 6.0, "settle_ke": 1e-4, "seed": 2})  # fmt: skip
+    sim0, _ = build_chute(cfg)
+    tilt(sim0, 27.0)
+    sim0.run(10_000)
+    sim = Simulation.from_grains(
+        sim0.positions, sim0.velocities, sim0.angular_velocities, frozen=sim0.frozen,
+        box=(8.0, 6.0), gravity=sim0.gravity, A=A, coulomb_cap="lammps",
+    )  # fmt: skip
+    steps, every = 20_000, 200
+    write_data(sim, tmp_path / "s.data")
+    tn, table = 0, None
+    if A > 0:
+        tn, _ = write_cohesion_table(sim.contact, tmp_path / "coh.table")
+        table = "coh.table"
+    deck = input_deck(sim.contact, sim.dt, 27.0, "s.data", steps, skin=0.1, table=table,
+                      table_n=tn, thermo_every=steps)  # fmt: skip
+    deck = deck.replace("thermo ", f"dump d all custom {every} d.*.txt id type x y z vx vy vz\n"
+                        "thermo ", 1)  # fmt: skip
+    (tmp_path / "in.x").write_text(deck)
+    run_lammps(tmp_path, "in.x")
+    zmax = float(sim.positions[:, 2].max()) + 4.0
+    ours, theirs = ProfileSampler(zmax, 1.0, 10), ProfileSampler(zmax, 1.0, 10)
+    for step in range(every, steps + 1, every):
+        sim.run(every)
+        ours.sample(sim)
+        d = read_dump(tmp_path / f"d.{step}.txt")
+        o = np.argsort(d["id"])
+        x = np.column_stack([d["x"], d["y"], d["z"]])[o]
+        v = np.column_stack([d["vx"], d["vy"], d["vz"]])[o]
+        theirs.sample(Simulation.from_grains(x, v, frozen=d["type"][o] == 2, box=(8.0, 6.0),
+                                             gravity=sim0.gravity, A=A))  # fmt: skip
+
+    def stats(sp, key):
+        a = np.array([w[key] for w in sp.windows[5:]])
+        return a.mean(0), a.std(0, ddof=1) / math.sqrt(len(a))
+
+    (pc, _), (pl, _) = stats(ours, "phi"), stats(theirs, "phi")
+    bulk = (pc > 0.4) & (pl > 0.4)
+    assert bulk.sum() >= 6
+    assert pc[bulk].mean() == pytest.approx(pl[bulk].mean(), abs=0.005)
+    (vc, ec), (vl, el) = stats(ours, "vx"), stats(theirs, "vx")
+    assert vc[bulk].max() > 0.3  # it flows
+    assert np.all(np.abs(vc - vl)[bulk] <= 4 * np.hypot(ec, el)[bulk] + 1e-3)
