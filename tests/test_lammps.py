@@ -1,6 +1,7 @@
 """Cross-validation against LAMMPS gran/hooke/history on the same grains (skipped without the
 optional ``lammps`` extra: pip install -e '.[lammps]')."""
 
+import json
 import math
 
 import numpy as np
@@ -116,10 +117,13 @@ def test_lammps_export_and_run_of_a_configuration(tmp_path):
     assert th["ke"][0] == pytest.approx(sim.kinetic_energy()[0], rel=1e-12)
     assert th["step"][-1] == 2000
     assert len(list((out / "dumps").glob("*.lammpstrj"))) == 3
-    # chuteflow analyze works on the converted profile unchanged.
+    # chuteflow analyze works on the converted directory unchanged, and on the profile CSV.
+    assert cli.main(["analyze", str(out)]) == 0
+    s = json.loads((out / "analysis" / "summary.json").read_text())
+    assert s["regime"] in ("no_flow", "steady", "unstable") and "stress_fit" not in s
     assert cli.main(["analyze", "--profile", str(out / "profile.csv"), "--theta", "24",
-                     "--A", "0.05", "-o", str(out / "analysis")]) == 0  # fmt: skip
-    assert (out / "analysis" / "summary.json").exists()
+                     "--A", "0.05", "-o", str(out / "analysis2")]) == 0  # fmt: skip
+    assert (out / "analysis2" / "summary.json").exists()
 
 
 def test_lammps_export_without_cohesion_has_no_table(tmp_path):

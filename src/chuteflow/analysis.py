@@ -117,10 +117,12 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float)
     dmomz = trend(stack["rho"] * stack["vz"])
     vx_err = stack["vx"].std(axis=0, ddof=1) / math.sqrt(n) if n > 1 else None
     keep = z > 0
+    has_stress = bool(np.isfinite(mean["szz"][keep]).any())
     return Profile(
         z=z[keep], phi=mean["phi"][keep], vx=mean["vx"][keep],
         vx_err=None if vx_err is None else vx_err[keep],
-        tau=-mean["szx"][keep], szz=mean["szz"][keep],
+        tau=-mean["szx"][keep] if has_stress else None,
+        szz=mean["szz"][keep] if has_stress else None,
         extra={"T": mean["T"][keep], "coordination": mean["coordination"][keep],
                "dmom_dt": dmom[keep], "dmomz_dt": dmomz[keep], "n_windows": np.array(n)},
     )  # fmt: skip

@@ -115,11 +115,14 @@ class ThermoWriter:
 
 
 def read_thermo(path: str | Path) -> dict[str, np.ndarray]:
-    """The thermo series as arrays (the ``phase`` column as strings)."""
+    """The thermo series as arrays (the ``phase`` column as strings); the columns the file has
+    (a converted LAMMPS series has step, time, phase and the energies)."""
     with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
+        reader = csv.DictReader(fh)
+        rows = list(reader)
+        fields = reader.fieldnames or []
     out: dict[str, np.ndarray] = {}
-    for k in THERMO_FIELDS:
+    for k in fields:
         vals = [r[k] for r in rows]
         out[k] = np.array(vals) if k == "phase" else np.array(vals, dtype=float)
     return out

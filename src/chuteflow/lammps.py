@@ -10,6 +10,7 @@ damping normal force, not the cohesive one (SPEC §3).
 from __future__ import annotations
 
 import io
+import json
 import math
 import os
 import re
@@ -234,9 +235,13 @@ def read_ave_chunk(path: str | Path) -> list[dict[str, np.ndarray]]:
 
 
 def convert(outdir: str | Path, cfg: Config) -> Path:
-    """LAMMPS output -> chuteflow formats: ``thermo.csv`` (flow phase) and ``profile.csv``
-    (z from the base top, phi, vx averaged over the last 30 % of the blocks) for
+    """LAMMPS output -> a chuteflow run directory, so ``chuteflow analyze DIR`` works on it:
+    ``thermo.csv`` (flow phase), ``profiles.csv`` (one window per ``fix ave/chunk`` block:
+    phi from the centre-counted mass density, v; no stress columns: NaN), ``setup.json``, and
+    ``profile.csv`` (z from the base top, phi, vx over the last 30 % of the blocks) for
     ``chuteflow analyze --profile``."""
+    from .measure import PROFILE_COLUMNS
+
     out = Path(outdir)
     tab = thermo_table((out / "log.lammps").read_text())
     n_flow = int(np.count_nonzero(np.loadtxt(out / "state.data", skiprows=11,
@@ -246,9 +251,23 @@ def convert(outdir: str | Path, cfg: Config) -> Path:
         rows.append(f"{int(step)},{step * cfg.run.dt:.10g},flow,{ke!r},{kr!r},"
                     f"{(ke + kr) / max(n_flow, 1)!r}")  # fmt: skip
     atomic_write_text(out / "thermo.csv", "\n".join(rows) + "\n")
-    blocks = read_ave_chunk(out / "profile.txt")
-    use = blocks[int(0.7 * len(blocks)) :] or blocks[-1:]
     base_top = float((out / "base_top.txt").read_text())
+    atomic_write_text(out / "setup.json", json.dumps({"base_top": base_top, "engine": "lammps"}))
+    blocks = read_ave_chunk(out / "profile.txt")
+    span = cfg.output.sample_every * cfg.output.profile_window * cfg.run.dt
+    lines = [",".join(PROFILE_COLUMNS)]
+    for w, b in enumerate(blocks):
+        t_end = b["step"] * cfg.run.dt
+        cols = {c: np.full(b["Coord1"].size, np.nan) for c in PROFILE_COLUMNS}
+        cols.update(window=np.full(b["Coord1"].size, w), t_start=t_end - span, t_end=t_end,
+                    samples=cfg.output.profile_window, z=b["Coord1"],
+                    phi=b["density/mass"] / RHO_SPHERE, rho=b["density/mass"], vx=b["vx"],
+                    vz=b["vz"], vy=0.0)  # fmt: skip
+        data = np.column_stack([np.broadcast_to(cols[c], b["Coord1"].shape)
+                                for c in PROFILE_COLUMNS])  # fmt: skip
+        lines += [",".join(f"{v:.10g}" for v in row) for row in data]
+    atomic_write_text(out / "profiles.csv", "\n".join(lines) + "\n")
+    use = blocks[int(0.7 * len(blocks)) :] or blocks[-1:]
     nb = min(len(b["Coord1"]) for b in use)
     z = use[0]["Coord1"][:nb] - base_top
     rho = np.mean([b["density/mass"][:nb] for b in use], axis=0)
