@@ -46,6 +46,8 @@ def _config_from_args(args: argparse.Namespace) -> Config:
     cfg = _apply_sets(cfg, args.set or [])
     if args.threads is not None:
         cfg = _apply_sets(cfg, [f"engine.threads={args.threads}"])
+    if getattr(args, "device", None):
+        cfg = _apply_sets(cfg, [f'engine.device="{args.device}"'])
     return cfg
 
 
@@ -62,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         sp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                         help="override one setting, e.g. --set contact.A=0.5 (repeatable)")
         sp.add_argument("--threads", type=int, help="Numba threads (0 = all cores)")
+        sp.add_argument("--device", choices=("cpu", "cuda"), help="backend (engine.device)")
 
     r = sub.add_parser("run", help="set up, settle, tilt and run a chute")
     common(r)

@@ -123,7 +123,9 @@ class RunConfig(_Section):
 class EngineConfig(_Section):
     """Numerical engine settings."""
 
-    device: Literal["cpu"] = Field("cpu", description="backend")
+    device: Literal["cpu", "cuda"] = Field(
+        "cpu", description="backend: 'cpu' (Numba, all cores) or 'cuda' (one NVIDIA GPU)"
+    )
     threads: int = Field(0, ge=0, le=4096, description="Numba threads; 0 = all cores")
     skin: float = Field(
         0.1, gt=0, le=2.0, description="neighbour-list skin [d] (SPEC §4), set by measurement"

@@ -144,10 +144,11 @@ class Simulation:
         if any(periodic) and box is None:
             raise ConfigError("box: (Lx, Ly) is required when a side is periodic")
         box = (0.0, 0.0) if box is None else (float(box[0]), float(box[1]))
-        if device != "cpu":
-            raise ConfigError(f"device: {device!r} is not available (allowed: 'cpu')")
+        if device not in ("cpu", "cuda"):
+            raise ConfigError(f"device: {device!r} (allowed: 'cpu', 'cuda')")
         dt = float(contact.pop("dt", 1e-4))
         engine_keys = {k: contact.pop(k) for k in ("skin", "max_overlap") if k in contact}
+        engine_keys["device"] = device
         try:
             cc = ContactConfig(**contact)
             ec = EngineConfig(**engine_keys)
@@ -323,6 +324,13 @@ class Simulation:
         nthreads = threads if threads is not None else self.engine.threads
         if nthreads:
             numba.set_num_threads(min(int(nthreads), numba.config.NUMBA_NUM_THREADS))
+        if self.engine.device == "cuda":
+            if getattr(self, "_cuda", None) is None:
+                from .cuda import CudaEngine
+
+                self._cuda = CudaEngine(self)
+            self._cuda.run(steps)
+            return self
         done = 0
         first_drift = True
         while done < steps:

@@ -1,0 +1,75 @@
+"""The CUDA backend against the CPU one, under numba's CUDA simulator (no GPU needed).
+
+Run in a subprocess with NUMBA_ENABLE_CUDASIM=1 so the rest of the suite keeps the real
+numba.cuda (the simulator must be chosen before numba.cuda is first imported)."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+SCRIPT = textwrap.dedent(
+    """
+    import numpy as np
+    from chuteflow import Simulation
+    from chuteflow.model import pair_force, pair_force_cpu
+    from chuteflow.engine import cuda as gpu
+    from numba import cuda
+
+    # 1. The device contact law equals the CPU one, input for input.
+    rng = np.random.default_rng(0)
+    @cuda.jit
+    def k(inp, out):
+        i = cuda.grid(1)
+        if i < inp.shape[0]:
+            a = inp[i]
+            r = gpu.pair_force_gpu(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9],
+                                   a[10], a[11], a[12], 2e5, 2e5 * 2 / 7, 50.0, 0.0, 0.5, a[13],
+                                   0.01, 0.04, 1e-4, 1.0)
+            for m in range(9):
+                out[i, m] = r[m]
+    n = 64
+    inp = np.zeros((n, 14))
+    d = rng.normal(size=(n, 3)); d /= np.linalg.norm(d, axis=1)[:, None]
+    inp[:, :3] = d * rng.uniform(0.995, 1.045, n)[:, None]
+    inp[:, 3:9] = rng.normal(size=(n, 6))
+    inp[:, 9:12] = rng.normal(scale=1e-4, size=(n, 3))
+    inp[:, 12] = 0.5
+    inp[:, 13] = rng.choice([0.0, 0.5], n)
+    out = np.zeros((n, 9))
+    k[1, 64](inp, out)
+    ref = np.array([pair_force_cpu(*a[:13], 2e5, 2e5 * 2 / 7, 50.0, 0.0, 0.5, a[13], 0.01,
+                                   0.04, 1e-4, 1.0) for a in inp])
+    assert np.allclose(out, ref, rtol=1e-13, atol=1e-15), np.abs(out - ref).max()
+    assert np.count_nonzero(ref[:, 0]) > 10
+
+    # 2. A small bed on a frozen base: CPU and GPU runs agree to round-off, rebuilds included.
+    g = np.stack(np.meshgrid(np.arange(4), np.arange(4), np.arange(3), indexing="ij"), -1)
+    g = g.reshape(-1, 3)
+    x = 0.5 + 1.02 * g + rng.uniform(-0.01, 0.01, g.shape) + [0, 0, 1.0]
+    base = np.stack(np.meshgrid(np.arange(4), np.arange(4), indexing="ij"), -1).reshape(-1, 2)
+    xb = np.column_stack([base * 1.02 + 0.5, np.zeros(len(base))])
+    X = np.vstack([xb, x])
+    fr = np.arange(len(X)) < len(xb)
+    V = np.zeros_like(X); V[~fr] = rng.normal(0, 0.3, (int((~fr).sum()), 3))
+    kw = dict(frozen=fr, box=(4.08, 4.08), gravity=(0.4, 0.0, -0.9), A=0.3, skin=0.02)
+    cpu_sim = Simulation.from_grains(X, V, **kw).run(300)
+    gpu_sim = Simulation.from_grains(X, V, device="cuda", **kw).run(300)
+    assert gpu_sim.n_rebuilds > 1
+    for name in ("positions", "velocities", "angular_velocities", "forces", "torques"):
+        a, b = getattr(cpu_sim, name), getattr(gpu_sim, name)
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-11), (name, np.abs(a - b).max())
+    print("OK", gpu_sim.n_rebuilds)
+    """
+)
+
+
+@pytest.mark.slow
+def test_cuda_kernels_match_cpu_under_the_simulator():
+    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1")
+    res = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True,
+                         timeout=900)  # fmt: skip
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "OK" in res.stdout
