@@ -22,36 +22,16 @@ import numpy as np
 from numba import njit, prange
 
 from ..model import pair_force_cpu
+from . import integrator
 from .space import min_image
-
-INV_INERTIA = 10.0  # 1 / I for I = m d^2 / 10 (SPEC §3)
 
 GATHER_ONLY = 0
 GATHER_HALF_KICK = 1
 GATHER_KICK_DRIFT = 2
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h):
-    # v += dt/2 (F/m + g), w += dt/2 T/I, with m = 1.
-    v[i, 0] += h * (f0 + g[0])
-    v[i, 1] += h * (f1 + g[1])
-    v[i, 2] += h * (f2 + g[2])
-    w[i, 0] += h * t0 * INV_INERTIA
-    w[i, 1] += h * t1 * INV_INERTIA
-    w[i, 2] += h * t2 * INV_INERTIA
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _drift(i, x, v, dt, x_ref, half_skin2):
-    # x += dt v; 1 if the grain is now more than skin/2 from where the list was built.
-    x[i, 0] += dt * v[i, 0]
-    x[i, 1] += dt * v[i, 1]
-    x[i, 2] += dt * v[i, 2]
-    d0 = x[i, 0] - x_ref[i, 0]
-    d1 = x[i, 1] - x_ref[i, 1]
-    d2 = x[i, 2] - x_ref[i, 2]
-    return 1 if d0 * d0 + d1 * d1 + d2 * d2 > half_skin2 else 0
+_half_kick = njit(cache=True, inline="always", error_model="numpy")(integrator.half_kick)
+_drift = njit(cache=True, inline="always", error_model="numpy")(integrator.drift)
 
 
 @njit(cache=True, inline="always", error_model="numpy")

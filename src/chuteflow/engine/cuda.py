@@ -17,10 +17,11 @@ import numpy as np
 from numba import cuda, njit
 
 from ..model import pair_force
+from . import integrator
 
 pair_force_gpu = cuda.jit(device=True)(pair_force)
-
-INV_INERTIA = 10.0  # 1 / I for I = m d^2 / 10 (SPEC §3)
+_half_kick = cuda.jit(device=True)(integrator.half_kick)
+_drift_one = cuda.jit(device=True)(integrator.drift)
 THREADS = 128
 
 
@@ -100,27 +101,12 @@ def _gather_kick(x, v, w, f, t, frozen, row_start, rev_start, rev_pair, pf, pt, 
     if mode == 0 or frozen[i]:
         return
     h = 0.5 * dt
-    for _ in range(1 if mode == 1 else 2):
-        v[i, 0] += h * (f0 + g[0])
-        v[i, 1] += h * (f1 + g[1])
-        v[i, 2] += h * (f2 + g[2])
-        w[i, 0] += h * t0 * INV_INERTIA
-        w[i, 1] += h * t1 * INV_INERTIA
-        w[i, 2] += h * t2 * INV_INERTIA
+    _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
     if mode == 2:
-        _drift(i, x, v, dt, x_ref, half_skin2, flag)
-
-
-@cuda.jit(device=True)
-def _drift(i, x, v, dt, x_ref, half_skin2, flag):
-    x[i, 0] += dt * v[i, 0]
-    x[i, 1] += dt * v[i, 1]
-    x[i, 2] += dt * v[i, 2]
-    d0 = x[i, 0] - x_ref[i, 0]
-    d1 = x[i, 1] - x_ref[i, 1]
-    d2 = x[i, 2] - x_ref[i, 2]
-    if d0 * d0 + d1 * d1 + d2 * d2 > half_skin2:
-        flag[0] = 1  # any writer sets the same value
+        # The next step's first half kick, separate so rounding matches unfused steps.
+        _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
+        if _drift_one(i, x, v, dt, x_ref, half_skin2):
+            flag[0] = 1  # any writer sets the same value
 
 
 @cuda.jit
@@ -128,14 +114,9 @@ def _kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2, flag):
     i = cuda.grid(1)
     if i >= x.shape[0] or frozen[i]:
         return
-    h = 0.5 * dt
-    v[i, 0] += h * (f[i, 0] + g[0])
-    v[i, 1] += h * (f[i, 1] + g[1])
-    v[i, 2] += h * (f[i, 2] + g[2])
-    w[i, 0] += h * t[i, 0] * INV_INERTIA
-    w[i, 1] += h * t[i, 1] * INV_INERTIA
-    w[i, 2] += h * t[i, 2] * INV_INERTIA
-    _drift(i, x, v, dt, x_ref, half_skin2, flag)
+    _half_kick(i, v, w, f[i, 0], f[i, 1], f[i, 2], t[i, 0], t[i, 1], t[i, 2], g, 0.5 * dt)
+    if _drift_one(i, x, v, dt, x_ref, half_skin2):
+        flag[0] = 1
 
 
 @njit(cache=True)

@@ -16,6 +16,7 @@ import numpy as np
 from ..config import ConfigError, ContactConfig, EngineConfig
 from ..files import atomic_savez
 from . import cpu
+from .integrator import INV_INERTIA
 from .neighbor import (
     MAX_CELLS_PER_SIDE,
     build_list,
@@ -233,7 +234,7 @@ class Simulation:
         mob = ~self.s["frozen"]
         v = self.s["v"][mob]
         w = self.s["w"][mob]
-        return 0.5 * float(np.sum(v * v)), 0.5 / cpu.INV_INERTIA * float(np.sum(w * w))
+        return 0.5 * float(np.sum(v * v)), 0.5 / INV_INERTIA * float(np.sum(w * w))
 
     def contact_count(self) -> int:
         """Number of touching pairs (r < d) in the list."""
