@@ -90,13 +90,17 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         if not ck.exists():
             raise ConfigError(f"--resume: no checkpoint in {out}")
         saved = from_dict(_toml_load(out / "config.toml"))
-        if saved.model_dump(exclude={"engine": {"threads"}}) != cfg.model_dump(
-            exclude={"engine": {"threads"}}
-        ):
+        free = {"engine": {"threads", "device"}}  # may change on resume; nothing else may
+        if saved.model_dump(exclude=free) != cfg.model_dump(exclude=free):
             raise ConfigError(
                 f"--resume: the configuration differs from the one in {out / 'config.toml'}"
             )
         sim, extra = Simulation.load(ck)
+        # Bit-identical continuation holds on the same device; another device continues the
+        # same physics with its own rounding.
+        sim.engine = sim.engine.model_copy(
+            update={"threads": cfg.engine.threads, "device": cfg.engine.device}
+        )
         flow_start = int(extra["flow_start"])
         thermo = ThermoWriter(out / "thermo.csv", resume_step=sim.step)
         zmax = float(extra["prof_meta"][3] * extra["prof_meta"][4])
