@@ -197,3 +197,6 @@ def test_cli_run_and_resume(tmp_path):
     assert (out / "final.lammpstrj").exists()
     # Resume of a finished run does nothing more and keeps the result.
     assert cli.main(["run", "-o", str(out), "--resume", "--quiet"]) == 0
+    # A used directory is not overwritten by accident.
+    assert cli.main(["run", str(cfg_path), "-o", str(out), "--quiet"]) == 2
+    assert cli.main(["run", str(cfg_path), "-o", str(out), "--quiet", "--overwrite"]) == 0

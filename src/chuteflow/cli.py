@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     common(r)
     r.add_argument("-o", "--output", required=True, help="output directory")
     r.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    r.add_argument("--overwrite", action="store_true", help="start again in a used DIR")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
     c = sub.add_parser("config", help="print the resolved configuration as TOML")
@@ -136,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
             from .runner import run_job
 
             try:
-                out = run_job(cfg, args.output, resume=args.resume, progress=not args.quiet)
+                out = run_job(cfg, args.output, resume=args.resume, progress=not args.quiet,
+                              overwrite=args.overwrite)  # fmt: skip
             except BlowUpError as err:
                 print(f"chuteflow: the run blew up: {err}", file=sys.stderr)
                 return 3

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -65,13 +66,19 @@ class _Progress:
 
 
 def run_job(cfg: Config, outdir: str | Path, resume: bool = False, progress: bool = True,
-            stop_after: int | None = None, analyze: bool = True) -> Path:  # fmt: skip
+            stop_after: int | None = None, analyze: bool = True,
+            overwrite: bool = False) -> Path:  # fmt: skip
     """Run ``cfg`` into ``outdir``. ``stop_after`` (flow steps) interrupts on purpose (tests).
 
     A blow-up (:class:`BlowUpError`) writes ``blowup.txt`` with the diagnosis and leaves the last
     good checkpoint in place.
     """
     out = Path(outdir)
+    if not resume and not overwrite and (out / "config.toml").exists():
+        raise ConfigError(
+            f"{out} already holds a run: continue it with --resume, or start again with "
+            "--overwrite"
+        )
     try:
         return _run_job(cfg, out, resume, progress, stop_after, analyze)
     except BlowUpError as err:
@@ -113,7 +120,14 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         atomic_write_text(out / "config.toml", cfg.to_toml())
         atomic_write_text(out / "thermo_units.json", json.dumps(THERMO_UNITS, indent=1))
         atomic_write_text(out / "profile_units.json", json.dumps(PROFILE_UNITS, indent=1))
-        (out / "profiles.csv").unlink(missing_ok=True)
+        # Nothing of an earlier run may survive (--overwrite): its files would mix with ours.
+        stale = ("profiles.csv", "contact_lifetimes.csv", "final.npz", "final.lammpstrj",
+                 "blowup.txt", "analysis_error.txt", "checkpoint.npz", "settled.npz")
+        for name in stale:
+            (out / name).unlink(missing_ok=True)
+        for sub in ("dumps", "analysis"):
+            if (out / sub).is_dir():
+                shutil.rmtree(out / sub)
         thermo = ThermoWriter(out / "thermo.csv")
         n_flow = cfg.geometry.n_flowing()
         bar = _Progress(int(cfg.run.settle_max_time / cfg.run.dt), n_flow, "settle", progress)
