@@ -56,11 +56,15 @@ SCRIPT = textwrap.dedent(
     V = np.zeros_like(X); V[~fr] = rng.normal(0, 0.3, (int((~fr).sum()), 3))
     kw = dict(frozen=fr, box=(4.08, 4.08), gravity=(0.4, 0.0, -0.9), A=0.3, skin=0.02)
     cpu_sim = Simulation.from_grains(X, V, **kw).run(300)
-    gpu_sim = Simulation.from_grains(X, V, device="cuda", **kw).run(300)
+    gpu_sim = Simulation.from_grains(X, V, device="cuda", **kw).run(120).run(180)
     assert gpu_sim.n_rebuilds > 1
     for name in ("positions", "velocities", "angular_velocities", "forces", "torques"):
         a, b = getattr(cpu_sim, name), getattr(gpu_sim, name)
         assert np.allclose(a, b, rtol=1e-9, atol=1e-11), (name, np.abs(a - b).max())
+    # The state stays on the device between run() calls; a host change is uploaded again.
+    gpu_sim.set_gravity((0.0, 0.0, -1.0)); cpu_sim.set_gravity((0.0, 0.0, -1.0))
+    gpu_sim.run(50); cpu_sim.run(50)
+    assert np.allclose(cpu_sim.positions, gpu_sim.positions, rtol=1e-9, atol=1e-11)
     print("OK", gpu_sim.n_rebuilds)
     """
 )

@@ -140,8 +140,9 @@ def reverse_index(n, row_start, nbr):
 class CudaEngine:
     """Runs a :class:`~chuteflow.engine.simulation.Simulation` on the GPU.
 
-    The state lives on the device during ``run``; the host copy is refreshed at the end and at
-    every list rebuild (which is done on the host, then uploaded).
+    The state stays on the device between ``run`` calls; the host copy is refreshed at the end of
+    each (the samplers read it) and at every list rebuild (done on the host, then uploaded). The
+    device copy is uploaded again only when the host state changed (``Simulation.host_changed``).
     """
 
     def __init__(self, sim) -> None:  # a Simulation (not imported: it imports this module)
@@ -151,8 +152,10 @@ class CudaEngine:
                 "machine with an NVIDIA GPU; NUMBA_ENABLE_CUDASIM=1 runs the simulator)"
             )
         self.sim = sim
+        self._version = -1  # the host state version on the device
 
     def _upload(self) -> None:
+        self._version = getattr(self.sim, "_host_version", 0)
         s = self.sim.s
         rev_start, rev_pair = reverse_index(self.sim.n, s["row_start"], s["nbr"])
         p = s["nbr"].shape[0]
@@ -202,7 +205,8 @@ class CudaEngine:
         """``steps`` velocity-Verlet steps, the same scheme as ``cpu.advance``."""
         if steps <= 0:
             return
-        self._upload()  # the host state may have changed since the last run (gravity, a load)
+        if self._version != getattr(self.sim, "_host_version", 0):
+            self._upload()  # the host state changed since the last run (gravity, a rebuild)
         d, c, sim = self.d, self.c, self.sim
         self._launch(_kick_drift, d["x"], d["v"], d["w"], d["f"], d["t"], d["frozen"], c["g"],
                      sim.dt, d["x_ref"], sim._half_skin2, d["flag"])  # fmt: skip

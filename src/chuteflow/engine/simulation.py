@@ -228,6 +228,12 @@ class Simulation:
     def set_gravity(self, gravity: Sequence[float]) -> None:
         """Change the gravitational acceleration [g], e.g. to tilt the chute (SPEC §5.3)."""
         self.gravity[:] = np.asarray(gravity, dtype=np.float64).reshape(3)
+        self.host_changed()
+
+    def host_changed(self) -> None:
+        """Mark the host arrays as changed (a device backend then uploads them again); call it
+        after writing to ``sim.s`` directly."""
+        self._host_version = getattr(self, "_host_version", 0) + 1
 
     def kinetic_energy(self) -> tuple[float, float]:
         """(translational, rotational) kinetic energy of the flowing grains [m g d]."""
@@ -252,6 +258,7 @@ class Simulation:
         self._Lbox = np.where(self.periodic, self.box, 0.0)
         self._inv_L = np.where(self.periodic, 1.0 / np.where(self.box > 0, self.box, 1.0), 0.0)
         self._half_skin2 = (0.5 * self.engine.skin) ** 2
+        self.host_changed()
 
     def _grid(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cs = self._rlist
@@ -303,6 +310,7 @@ class Simulation:
             s["wbuf"] = np.zeros((int(woff[-1] * 1.2) + 16, 6))
         s["x_ref"] = s["x"].copy()
         self.n_rebuilds += 1
+        self.host_changed()
 
     def _compute_forces(self) -> None:
         """Forces and torques at the current state, the contact histories held (dt = 0): as at
