@@ -119,6 +119,12 @@ def test_public_arrays_keep_the_callers_order():
     assert np.array_equal(sim.velocities, v)
 
 
+def test_contact_count_sees_a_head_on_contact():
+    x = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 1.999], [4.0, 4.0, 4.0]])
+    sim = Simulation.from_grains(x, box=(8.0, 8.0), gravity=(0, 0, 0))
+    assert sim.contact_count() == 1  # no tangential history, still touching
+
+
 def test_forces_exclude_gravity_and_vanish_for_isolated_grains():
     x = np.array([[1.0, 1.0, 1.0], [4.0, 4.0, 4.0]])
     sim = Simulation.from_grains(x, box=(8.0, 8.0), gravity=(0.2, 0.0, -1.0)).run(10)

@@ -214,3 +214,15 @@ def max_overlap(x, row_start, nbr, Lbox, inv_L):
                 m = ov
         best[i] = m
     return best
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def touching_pairs(x, row_start, nbr, Lbox, inv_L):
+    """Number of listed pairs closer than one diameter (in contact)."""
+    total = 0
+    for i in prange(x.shape[0]):
+        for k in range(row_start[i], row_start[i + 1]):
+            dx, dy, dz = min_image(x, i, nbr[k], Lbox, inv_L)
+            if dx * dx + dy * dy + dz * dz < 1.0:
+                total += 1
+    return total

@@ -244,7 +244,8 @@ class Simulation:
 
     def contact_count(self) -> int:
         """Number of touching pairs (r < d) in the list."""
-        return int(np.count_nonzero(np.any(self.s["hist"] != 0.0, axis=1)))
+        s = self.s
+        return int(cpu.touching_pairs(s["x"], s["row_start"], s["nbr"], self._Lbox, self._inv_L))
 
     # --- engine ------------------------------------------------------------------------------
 
