@@ -16,6 +16,7 @@ Output directory layout::
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import shutil
@@ -33,22 +34,20 @@ from .setup import build_chute, tilt
 
 
 class _Progress:
-    """Progress on stderr: simulated time, kinetic energy, grain-steps/s, ETA."""
+    """Progress on stderr: simulated time, kinetic energy, grain-steps/s, ETA (the rate over the
+    last 20 updates, so that the ETA follows changes in speed)."""
 
     def __init__(self, total: int, n: int, label: str, enabled: bool) -> None:
         self.total, self.n, self.label, self.enabled = total, n, label, enabled
-        self.t0 = time.perf_counter()
-        self.done0: int | None = None
+        self.marks: collections.deque[tuple[float, int]] = collections.deque(maxlen=20)
 
     def update(self, done: int, sim: Simulation, ke_per_grain: float) -> None:
         if not self.enabled:
             return
         now = time.perf_counter()
-        if self.done0 is None:
-            self.done0, self.t0 = done, now
-            rate = 0.0
-        else:
-            rate = (done - self.done0) / max(now - self.t0, 1e-9)
+        self.marks.append((now, done))
+        (t0, d0), (t1, d1) = self.marks[0], self.marks[-1]
+        rate = (d1 - d0) / (t1 - t0) if t1 > t0 else 0.0
         eta = (self.total - done) / rate if rate > 0 else math.inf
         eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
         frac = done / self.total if self.total else 1.0
