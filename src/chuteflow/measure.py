@@ -30,6 +30,7 @@ from numba import njit, prange
 from .engine import Simulation
 from .engine.cpu import contact_ij
 from .engine.space import min_image
+from .model import interaction_range2_cpu
 
 RHO_S = 6.0 / math.pi  # solid density [m / d^3] (SPEC §1)
 R = 0.5
@@ -89,7 +90,7 @@ def _contact_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz
     A, rc = params[5], params[7]
     n = x.shape[0]
     part = np.zeros((nchunk, nbins, NACC))
-    rcut2 = (1.0 + rc) ** 2 if A > 0.0 else 1.0
+    rcut2 = interaction_range2_cpu(A, rc)
     for c in prange(nchunk):
         for i in range(c * n // nchunk, (c + 1) * n // nchunk):
             for k in range(row_start[i], row_start[i + 1]):

@@ -110,6 +110,11 @@ def pair_force(
     )  # fmt: skip
 
 
+def interaction_range2(A, rc):
+    """Squared centre distance [d^2] within which the law acts: d + rc with cohesion, d without."""
+    return (1.0 + rc) * (1.0 + rc) if A > 0.0 else 1.0
+
+
 def cohesive_potential(r, A, l, rc):
     """U(r) = -A exp(-(d - r)^2 / l^2) for r < d + rc, else 0 [m g d] (eq. 6)."""
     if r >= 1.0 + rc:
@@ -122,3 +127,4 @@ def cohesive_potential(r, A, l, rc):
 # blow-up check instead of an exception).
 pair_force_cpu = numba.njit(cache=True, error_model="numpy")(pair_force)
 cohesive_potential_cpu = numba.njit(cache=True)(cohesive_potential)
+interaction_range2_cpu = numba.njit(cache=True, inline="always")(interaction_range2)

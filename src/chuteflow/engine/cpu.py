@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..model import pair_force_cpu
+from ..model import interaction_range2_cpu, pair_force_cpu
 from . import integrator
 from .space import min_image
 
@@ -61,9 +61,7 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lb
     depend on how many threads share the chunks. Histories of pairs not touching are zeroed.
     """
     A, rc, dt = params[5], params[7], params[8]
-    rcut2 = (1.0 + rc) * (1.0 + rc)
-    if A == 0.0:
-        rcut2 = 1.0  # no cohesion: nothing acts beyond contact
+    rcut2 = interaction_range2_cpu(A, rc)
     for c in prange(chunk_start.shape[0] - 1):
         s0 = chunk_start[c]
         off = woff[c] - s0

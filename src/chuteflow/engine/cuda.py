@@ -16,10 +16,11 @@ from __future__ import annotations
 import numpy as np
 from numba import cuda, njit
 
-from ..model import pair_force
+from ..model import interaction_range2, pair_force
 from . import integrator
 
 pair_force_gpu = cuda.jit(device=True)(pair_force)
+_range2 = cuda.jit(device=True)(interaction_range2)
 _half_kick = cuda.jit(device=True)(integrator.half_kick)
 _drift_one = cuda.jit(device=True)(integrator.drift)
 THREADS = 128
@@ -38,8 +39,7 @@ def _pairs(x, v, w, frozen, row_start, nbr, hist, pf, pt, Lbox, inv_L, params):
     i = cuda.grid(1)
     if i >= x.shape[0]:
         return
-    rc = params[7]
-    rcut2 = (1.0 + rc) * (1.0 + rc) if params[5] > 0.0 else 1.0
+    rcut2 = _range2(params[5], params[7])
     for k in range(row_start[i], row_start[i + 1]):
         j = nbr[k]
         dx = x[i, 0] - x[j, 0]
