@@ -1,4 +1,4 @@
-"""Command line: ``chuteflow run``, ``chuteflow config``."""
+"""Command line: ``chuteflow run | config | analyze | lammps | sweep | paper``."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .config import PRESETS, Config, ConfigError, from_dict, load, tomllib
+from .config import PRESETS, Config, ConfigError, apply_overrides, load, tomllib
 
 
 def _parse_value(text: str) -> Any:
@@ -19,22 +19,13 @@ def _parse_value(text: str) -> Any:
 
 def _apply_sets(cfg: Config, sets: list[str]) -> Config:
     """Apply ``--set section.key=value`` overrides and validate again."""
-    if not sets:
-        return cfg
-    data = cfg.model_dump(exclude_none=True)
+    over: dict[str, Any] = {}
     for item in sets:
         if "=" not in item or "." not in item.split("=", 1)[0]:
             raise ConfigError(f"--set {item!r}: expected section.key=value, e.g. contact.A=0.5")
         key, value = item.split("=", 1)
-        section, name = key.strip().split(".", 1)
-        data.setdefault(section, {})
-        if not isinstance(data[section], dict):
-            raise ConfigError(f"--set {item!r}: {section!r} is not a section")
-        data[section][name] = _parse_value(value.strip())
-        if name in ("N", "H") and section == "geometry":
-            data[section].pop("H" if name == "N" else "N", None)
-    data.pop("preset", None)
-    return from_dict(data)
+        over[key.strip()] = _parse_value(value.strip())
+    return apply_overrides(cfg, over)
 
 
 def _config_from_args(args: argparse.Namespace) -> Config:
@@ -95,8 +86,34 @@ def main(argv: list[str] | None = None) -> int:
     an.add_argument("--l", type=float, default=0.01, help="well width l [d] (with --profile)")
     an.add_argument("-o", "--output", help="output directory (default RUN_DIR/analysis)")
 
+    def cluster(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("-o", "--output", required=True, help="output directory")
+        sp.add_argument("--scheduler", help="address of a running Dask scheduler (default: a "
+                        "LocalCluster on this machine)")
+        sp.add_argument("--workers", type=int, help="LocalCluster worker processes (default: "
+                        "cores / threads, at most the members to run)")
+        sp.add_argument("--threads", type=int, help="Numba threads per member (default: "
+                        "cores / workers)")
+        sp.add_argument("--serial", action="store_true", help="run members one by one in this "
+                        "process, without Dask")
+        sp.add_argument("--quiet", action="store_true", help="no progress lines")
+
+    sw = sub.add_parser("sweep", help="many runs over configuration keys, on Dask")
+    sw.add_argument("sweep_file", help="sweep TOML (see chuteflow.sweep)")
+    cluster(sw)
+
+    pa = sub.add_parser("paper", help="the sweeps, figures and report of the paper's Figs. 2-8")
+    pa.add_argument("--scale", choices=("smoke", "laptop", "full"), default="smoke")
+    pa.add_argument("--plan-only", action="store_true",
+                    help="write DIR/sweep.toml and stop (e.g. to run it elsewhere)")
+    pa.add_argument("--report-only", action="store_true",
+                    help="figures and report from the members finished so far")
+    cluster(pa)
+
     args = p.parse_args(argv)
     try:
+        if args.command in ("sweep", "paper"):
+            return _sweep_or_paper(args)
         if args.command == "analyze":
             from .analyze import analyze_profile, analyze_run
 
@@ -155,6 +172,33 @@ def main(argv: list[str] | None = None) -> int:
         print(f"chuteflow: {err}", file=sys.stderr)
         return 4
     return 1
+
+
+def _sweep_or_paper(args: argparse.Namespace) -> int:
+    kw = {"scheduler": args.scheduler, "workers": args.workers, "threads": args.threads,
+          "serial": args.serial, "progress": not args.quiet}  # fmt: skip
+    for k in ("workers", "threads"):
+        if kw[k] is not None and kw[k] < 1:
+            raise ConfigError(f"--{k} {kw[k]}: allowed: 1 or more")
+    try:
+        if args.command == "sweep":
+            from .sweep import load_sweep, run_sweep
+
+            table = run_sweep(load_sweep(args.sweep_file), args.output, **kw)
+            print(f"chuteflow: sweep table in {table}")
+            return 0
+        from .paper import make_report, run_paper
+
+        if args.report_only:
+            path = make_report(args.output, args.scale)
+        else:
+            path = run_paper(args.scale, args.output, plan_only=args.plan_only, **kw)
+        print(f"chuteflow: {path}")
+        return 0
+    except KeyboardInterrupt:
+        print("\nchuteflow: interrupted; run the same command again to continue "
+              "(finished members are kept, the others resume)", file=sys.stderr)  # fmt: skip
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

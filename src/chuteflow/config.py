@@ -321,6 +321,30 @@ def preset(name: str, **overrides: Any) -> Config:
     return from_dict(_merge({"preset": name}, overrides))
 
 
+def apply_overrides(cfg: Config, overrides: dict[str, Any], where: str = "--set") -> Config:
+    """``cfg`` with ``{"section.key": value}`` overrides applied, validated again.
+
+    Setting ``geometry.N`` drops ``geometry.H`` and the reverse (they exclude each other)."""
+    if not overrides:
+        return cfg
+    data = cfg.model_dump(exclude_none=True)
+    for key, value in overrides.items():
+        if "." not in key:
+            raise ConfigError(f"{where} {key!r}: expected section.key, e.g. contact.A")
+        section, name = key.strip().split(".", 1)
+        if section not in ("contact", "geometry", "run", "engine", "output"):
+            raise ConfigError(
+                f"{where} {key!r}: unknown section {section!r} (allowed: contact, geometry, "
+                "run, engine, output)"
+            )
+        data.setdefault(section, {})
+        data[section][name] = value
+        if name in ("N", "H") and section == "geometry":
+            data[section].pop("H" if name == "N" else "N", None)
+    data.pop("preset", None)
+    return from_dict(data)
+
+
 def load(path: str | Path | None = None, preset_name: str | None = None) -> Config:
     """Read a TOML configuration; with no path, the ``quick`` preset (or ``preset_name``)."""
     if path is None:

@@ -61,7 +61,8 @@ def _filled(p: Profile) -> Profile:
                    szz=None if p.szz is None else p.szz[k])  # fmt: skip
 
 
-def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path) -> None:
+def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path,
+         title: str = "") -> None:  # fmt: skip
     """Bagnold and modified-Bagnold fits over the data (as the paper's Fig. 5)."""
     f = objs["fits"]
     p = _filled(p)
@@ -87,7 +88,8 @@ def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path) -> Non
     ax[1].set_ylabel("residual [$\\sqrt{gd}$]")
     ax[1].legend(fontsize=8)
     om = s["omega"]
-    fig.suptitle("Omega: " + ", ".join(f"{k} {v:.3g}" for k, v in om.items() if v is not None))
+    fig.suptitle((title + "\n" if title else "") + "Omega: "
+                 + ", ".join(f"{k} {v:.3g}" for k, v in om.items() if v is not None))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

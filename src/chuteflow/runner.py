@@ -95,9 +95,7 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
     if resume:
         if not ck.exists():
             raise ConfigError(f"--resume: no checkpoint in {out}")
-        saved = from_dict(_toml_load(out / "config.toml"))
-        free = {"engine": {"threads", "device"}}  # may change on resume; nothing else may
-        if saved.model_dump(exclude=free) != cfg.model_dump(exclude=free):
+        if not same_config(out, cfg):
             raise ConfigError(
                 f"--resume: the configuration differs from the one in {out / 'config.toml'}"
             )
@@ -199,6 +197,14 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
             atomic_write_text(out / "analysis_error.txt", f"{type(err).__name__}: {err}\n")
             print(f"chuteflow: analysis failed ({err}); see analysis_error.txt", file=sys.stderr)
     return out
+
+
+def same_config(run_dir: str | Path, cfg: Config) -> bool:
+    """Whether ``run_dir/config.toml`` is ``cfg`` up to the settings a resume may change
+    (engine threads and device)."""
+    saved = from_dict(_toml_load(Path(run_dir) / "config.toml"))
+    free = {"engine": {"threads", "device"}}
+    return saved.model_dump(exclude=free) == cfg.model_dump(exclude=free)
 
 
 def _write_lifetimes(path: Path, lt: ContactLifetimes) -> None:

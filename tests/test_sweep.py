@@ -1,0 +1,202 @@
+"""Sweeps on Dask and ``chuteflow paper``: validation, failures, resume, the smoke scale."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from chuteflow import ConfigError, cli
+from chuteflow.analysis import plug_eq11
+from chuteflow.paper import PLANS, Result, claims
+from chuteflow.sweep import default_layout, load_sweep, make_sweep, member_status, read_table
+from chuteflow.sweep import run_sweep as run_sweep_
+
+TINY = {
+    "geometry.Lx": 5.0, "geometry.Ly": 5.0, "geometry.H": 4.0, "run.steps": 1800,
+    "run.settle_max_time": 1.0, "output.thermo_every": 300, "output.checkpoint_every": 600,
+    "output.dump_every": 0, "output.profile_window": 3, "output.lifetime_time": 0.05,
+}  # fmt: skip
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_sweep_file_is_validated_before_any_work(tmp_path):
+    f = _write(tmp_path / "s.toml", 'base = "quick"\n[grid]\n"contact.A" = [0.0, -1.0]\n')
+    with pytest.raises(ConfigError, match=r"(?s)A=-1.*contact.A"):
+        load_sweep(f)
+    f = _write(tmp_path / "s.toml", 'base = "quick"\n[grid]\n"contact.A" = []\n')
+    with pytest.raises(ConfigError, match="non-empty list"):
+        load_sweep(f)
+    f = _write(tmp_path / "s.toml", 'base = "quick"\nmembers = 3\n')
+    with pytest.raises(ConfigError, match="unknown keys"):
+        load_sweep(f)
+    f = _write(tmp_path / "s.toml", 'base = "quick"\n[[member]]\nset = {"contact.bogus" = 1}\n')
+    with pytest.raises(ConfigError, match="bogus"):
+        load_sweep(f)
+    assert not list(tmp_path.glob("*/"))  # nothing was created
+
+
+def test_grid_members_are_named_by_their_varied_keys(tmp_path):
+    f = _write(tmp_path / "s.toml", 'base = "quick"\n[set]\n"run.steps" = 10\n[grid]\n'
+               '"contact.A" = [0.0, 0.05]\n"run.seed" = [1, 2]\n'
+               '[[member]]\nname = "steep"\nstudies = ["theta"]\nset = {"run.theta" = 30.0}\n')
+    sw = load_sweep(f)
+    assert [m.name for m in sw.members] == ["A=0_seed=1", "A=0_seed=2", "A=0.05_seed=1",
+                                            "A=0.05_seed=2", "steep"]  # fmt: skip
+    assert sw.members[3].config.contact.A == 0.05 and sw.members[3].config.run.seed == 2
+    assert sw.members[4].config.run.theta == 30.0 and sw.members[4].studies == ["theta"]
+    assert all(m.config.run.steps == 10 for m in sw.members)
+    # The written-out sweep reads back to the same members.
+    g = _write(tmp_path / "back.toml", sw.to_toml())
+    back = load_sweep(g)
+    assert [(m.name, m.config) for m in back.members] == [(m.name, m.config) for m in sw.members]
+
+
+def test_default_layout_fits_the_cores():
+    import os
+
+    cores = os.cpu_count() or 1
+    for n in (1, 2, 5, 100):
+        w, t = default_layout(n)
+        assert w * t <= max(cores, 1) and 1 <= w <= n
+    assert default_layout(10, threads=cores)[0] == 1
+
+
+def test_failed_member_is_recorded_and_the_others_finish_on_a_dask_cluster(tmp_path):
+    from dask.distributed import LocalCluster
+
+    sw = make_sweep("quick", [
+        {"set": {"contact.A": 0.0}},
+        {"set": {"contact.A": 0.05}},
+        {"name": "bad", "set": {"engine.max_overlap": 1e-6}},  # blows up at the first check
+    ], TINY)  # fmt: skip
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None,
+                      env={"NUMBA_NUM_THREADS": "1"}) as cluster:  # fmt: skip
+        table = run_sweep_(sw, tmp_path, scheduler=cluster.scheduler_address, threads=1,
+                           progress=False)  # fmt: skip
+    rows = {r["member"]: r for r in read_table(table)}
+    assert rows["bad"]["status"] == "failed" and "BlowUpError" in rows["bad"]["error"]
+    assert (tmp_path / "members" / "bad" / "error.txt").exists()
+    assert (tmp_path / "members" / "bad" / "blowup.txt").exists()
+    for name in ("A=0", "A=0.05"):
+        assert rows[name]["status"] == "done" and rows[name]["regime"] in (
+            "no_flow", "steady", "unstable")  # fmt: skip
+        assert (tmp_path / "members" / name / "analysis" / "summary.json").exists()
+
+
+def test_killed_sweep_resumes_without_redoing_finished_members(tmp_path, monkeypatch):
+    import chuteflow.runner as runner
+
+    sw = make_sweep("quick", [{"set": {"contact.A": 0.0}}, {"set": {"contact.A": 0.05}}], TINY)
+    real = runner.run_job
+
+    def killed_in_second(cfg, outdir, **kw):  # the sweep is killed part way through member 2
+        if cfg.contact.A > 0 and not kw.get("resume"):
+            kw["stop_after"] = 600
+        return real(cfg, outdir, **kw)
+
+    monkeypatch.setattr(runner, "run_job", killed_in_second)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep_(sw, tmp_path, serial=True, progress=False)
+    first, second = (tmp_path / "members" / m.name for m in sw.members)
+    assert member_status(first)["status"] == "done"
+    assert member_status(second)["status"] == "running"
+    assert (second / "checkpoint.npz").exists()
+    done_before = (first / "member.json").read_text()
+    final_before = (first / "final.npz").stat().st_mtime_ns
+    monkeypatch.setattr(runner, "run_job", real)
+    table = run_sweep_(sw, tmp_path, workers=1, threads=1, progress=False)  # on Dask this time
+    assert (first / "member.json").read_text() == done_before  # not run again
+    assert (first / "final.npz").stat().st_mtime_ns == final_before
+    st = member_status(second)
+    assert st["status"] == "done" and st["resumed"] is True
+    assert [r["status"] for r in read_table(table)] == ["done", "done"]
+    # The resumed member ends where an uninterrupted run of it ends, bit for bit.
+    real(sw.members[1].config, tmp_path / "straight", progress=False, analyze=False)
+    a, b = np.load(second / "final.npz"), np.load(tmp_path / "straight" / "final.npz")
+    assert np.array_equal(a["x"], b["x"]) and np.array_equal(a["v"], b["v"])
+
+
+def test_sweep_refuses_a_directory_run_with_another_configuration(tmp_path):
+    sw = make_sweep("quick", [{"name": "one", "set": {"contact.A": 0.0}}], TINY)
+    run_sweep_(sw, tmp_path, serial=True, progress=False)
+    changed = make_sweep("quick", [{"name": "one", "set": {"contact.A": 0.0,
+                                                           "run.steps": 1200}}], TINY)
+    with pytest.raises(ConfigError, match="another configuration"):
+        run_sweep_(changed, tmp_path, serial=True, progress=False)
+
+
+def test_paper_plans_validate_and_keep_w_over_H():
+    for pl in PLANS.values():
+        sw = pl.sweep()
+        assert len({m.name for m in sw.members}) == len(sw.members)
+        for study in ("phase", "A", "theta", "H", "kn"):
+            assert any(study in m.studies for m in sw.members), (pl.scale, study)
+    lap = PLANS["laptop"]
+    for a_lap, a_paper in lap.paper_A.items():  # SPEC §8: eq. 11's w/H as at H = 300, 22 deg
+        assert plug_eq11(a_lap, 0.01, 24.0) / 36.0 == pytest.approx(
+            plug_eq11(a_paper, 0.01, 22.0) / 300.0, rel=2e-3)  # fmt: skip
+    full = PLANS["full"].sweep()
+    assert all(m.config.engine.device == "cuda" for m in full.members)
+    assert {m.config.geometry.N for m in full.members} == {42_000, 83_000, 125_000}
+    assert max(m.config.run.steps for m in full.members) == 10_000_000
+
+
+def _fake(results):
+    """Results with made-up summaries, to check that the claims' verdicts can fail."""
+    members = [{"set": over, "studies": studies} for over, studies, _ in results]
+    sw = make_sweep("quick", members)
+    return [Result(m, None, "done", s) for m, (_, _, s) in zip(sw.members, results, strict=True)]
+
+
+def test_claims_verdicts_follow_the_numbers():
+    l, th = 0.01, 24.0
+    pl = PLANS["laptop"]
+
+    def a_member(A, w, frac):
+        return ({"contact.A": A, "run.theta": th}, ["A"],
+                {"plug_thickness": w, "plug_thickness_err": 0.5, "regime": "steady",
+                 "contact_lifetimes": {"fraction_longer_than_0.3tau": frac}})  # fmt: skip
+
+    linear = [a_member(a, 0.6 * plug_eq11(a, l, th), f) for a, f in
+              ((0.0, 0.01), (0.03, 0.02), (0.06, 0.04), (0.09, 0.08))]  # fmt: skip
+    c = {x["claim"][:4]: x["verdict"] for x in claims(_fake(linear), pl)}
+    assert c["(i) "] == "held" and c["(v) "] == "held"
+    above = [a_member(a, 1.5 * plug_eq11(a, l, th) + 1, 0.01) for a in (0.0, 0.03, 0.06, 0.09)]
+    c = {x["claim"][:4]: x["verdict"] for x in claims(_fake(above), pl)}
+    assert c["(i) "] == "not held" and c["(v) "] == "not held"
+
+    def ph(theta, A, regime):
+        return ({"run.theta": theta, "contact.A": A}, ["phase"], {"regime": regime})
+
+    good = [ph(20, 0, "no_flow"), ph(20, 0.1, "no_flow"), ph(24, 0, "steady"),
+            ph(24, 0.1, "no_flow"), ph(28, 0, "unstable"), ph(28, 0.1, "steady")]  # fmt: skip
+    assert claims(_fake(good), pl)[5]["verdict"] == "held"
+    bad = [ph(20, 0, "unstable"), ph(20, 0.1, "steady"), ph(28, 0, "no_flow"),
+           ph(28, 0.1, "no_flow")]  # fmt: skip
+    assert claims(_fake(bad), pl)[5]["verdict"] == "not held"
+
+
+def test_paper_smoke_scale_end_to_end(tmp_path, capsys):
+    out = tmp_path / "paper"
+    assert cli.main(["paper", "--scale", "smoke", "-o", str(out), "--quiet"]) == 0
+    rows = read_table(out / "sweep.csv")
+    assert len(rows) == len(PLANS["smoke"].sweep().members)
+    assert all(r["status"] == "done" for r in rows)
+    figs = sorted(p.name for p in (out / "figures").glob("fig*.png"))
+    assert [f[:4] for f in figs] == ["fig2", "fig3", "fig4", "fig5", "fig6", "fig7", "fig8"]
+    assert all((out / "figures" / f).with_suffix(".csv").exists() for f in figs)
+    cl = json.loads((out / "claims.json").read_text())
+    assert len(cl) == 6
+    assert all(c["verdict"] in ("held", "not held", "partly held", "inconclusive") for c in cl)
+    report = (out / "report.md").read_text()
+    assert "scale `smoke`" in report and all(f"figures/{f}" in report for f in figs)
+    # Again: every member is skipped, the report is rebuilt.
+    stamp = (out / "members" / rows[0]["member"] / "member.json").read_text()
+    assert cli.main(["paper", "--scale", "smoke", "-o", str(out), "--quiet"]) == 0
+    assert (out / "members" / rows[0]["member"] / "member.json").read_text() == stamp
+    assert math.isfinite(rows[0]["n_grains"])
