@@ -6,7 +6,8 @@ grain-steps/s of the paper's H = 100 and H = 300 systems at A = 0 and 0.8. One t
 
 The large states are dense jittered lattices on a frozen base (not settled: settling 125 000
 grains on the CPU would take longer than the check), tilted to 22 deg; timing covers the steps
-after a warm-up, including the host-side list rebuilds of this first GPU version.
+after a warm-up, including the neighbour-list rebuilds (on the device). The last column runs the
+profile sampler (on the device too) every 100 steps, as ``chuteflow run`` does.
 """
 
 from __future__ import annotations
@@ -51,12 +52,24 @@ def parity(n: int, steps: int) -> float:
     return float(np.abs(a.positions - b.positions).max())
 
 
-def rate(n: int, A: float, steps: int, Lx: float, Ly: float) -> tuple[float, int]:
+def rate(n: int, A: float, steps: int, Lx: float, Ly: float,
+         sample_every: int = 0) -> tuple[float, int]:  # fmt: skip
+    from chuteflow.measure import ProfileSampler
+
     sim = make(n, Lx, Ly, A, "cuda")
     sim.run(min(200, steps))  # compile, warm up
+    sampler = ProfileSampler(float(sim.s["x"][:, 2].max()) + 10.0, 1.0, 10**9)
+    if sample_every:
+        sampler.sample(sim)
     r0 = sim.n_rebuilds
     t0 = time.perf_counter()
-    sim.run(steps)
+    if sample_every:
+        for _ in range(steps // sample_every):
+            sim.run(sample_every)
+            sampler.sample(sim)
+        sampler._flush()
+    else:
+        sim.run(steps)
     return n * steps / (time.perf_counter() - t0), sim.n_rebuilds - r0
 
 
@@ -69,11 +82,14 @@ def main() -> None:
     steps = a.steps if not a.tiny else 20
     dev = parity(300 if not a.tiny else 40, 500 if not a.tiny else 20)
     print(f"parity, small cohesive bed, CPU vs GPU: max |dx| = {dev:.3e} d")
-    print(f"{'system':>7} {'A':>4} {'steps':>6} {'rebuilds':>8} {'grain-steps/s':>14}")
+    print(f"{'system':>7} {'A':>4} {'steps':>6} {'rebuilds':>8} {'grain-steps/s':>14} "
+          f"{'+ profiles/100':>15}")
+    L = (40.0, 10.0) if not a.tiny else (5.0, 5.0)
     for name, n in sizes.items():
         for A in (0.0, 0.8):
-            r, reb = rate(n, A, steps, 40.0 if not a.tiny else 5.0, 10.0 if not a.tiny else 5.0)
-            print(f"{name:>7} {A:4.1f} {steps:6d} {reb:8d} {r:14.3e}", flush=True)
+            r, reb = rate(n, A, steps, *L)
+            rs = rate(n, A, steps, *L, sample_every=100 if not a.tiny else 10)[0]
+            print(f"{name:>7} {A:4.1f} {steps:6d} {reb:8d} {r:14.3e} {rs:15.3e}", flush=True)
 
 
 if __name__ == "__main__":

@@ -96,6 +96,19 @@ def test_plug_finder_falls_back_to_shear_rate_without_a_step():
     assert plug.plug_thickness == pytest.approx(w, abs=2.5)
 
 
+def test_plug_finder_takes_no_noisy_gradient_for_a_step():
+    H, w = 40.0, 10.0
+    z = np.arange(0.5, 46, 1.0)
+    rng = np.random.default_rng(3)
+    zl, vl = integrate_law(2.0, 3.0, H, w, dz=1.0)
+    for seed in range(5):
+        noise = np.random.default_rng(seed).normal(0, 0.006, z.size)
+        phi = np.where(z < H, 0.575 + 0.0004 * z, 0.0) + np.where(z < H, noise, 0.0)
+        plug = PlugFinder().compute(Profile(z=z, phi=phi, vx=np.interp(z, zl, vl)))
+        assert plug.method == "shear_rate", (seed, plug.phi_step)
+    assert rng is not None
+
+
 def test_eq11_gives_101_d_for_A_06_at_22_deg():
     assert plug_eq11(0.6, 0.01, 22.0) == pytest.approx(101.2, abs=0.2)
 

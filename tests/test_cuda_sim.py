@@ -58,6 +58,12 @@ SCRIPT = textwrap.dedent(
     cpu_sim = Simulation.from_grains(X, V, **kw).run(300)
     gpu_sim = Simulation.from_grains(X, V, device="cuda", **kw).run(120).run(180)
     assert gpu_sim.n_rebuilds > 1
+    # The device rebuilt the list itself: the renumbering, rows and histories are the CPU's.
+    assert gpu_sim.n_rebuilds == cpu_sim.n_rebuilds
+    for key in ("tag", "row_start", "nbr", "image", "frozen"):
+        assert np.array_equal(cpu_sim.s[key], gpu_sim.s[key]), key
+    assert np.allclose(cpu_sim.s["hist"], gpu_sim.s["hist"], rtol=1e-9, atol=1e-13)
+    assert np.count_nonzero(np.abs(gpu_sim.s["hist"]).sum(1)) > 0  # open contacts carried
     for name in ("positions", "velocities", "angular_velocities", "forces", "torques"):
         a, b = getattr(cpu_sim, name), getattr(gpu_sim, name)
         assert np.allclose(a, b, rtol=1e-9, atol=1e-11), (name, np.abs(a - b).max())
@@ -65,6 +71,23 @@ SCRIPT = textwrap.dedent(
     gpu_sim.set_gravity((0.0, 0.0, -1.0)); cpu_sim.set_gravity((0.0, 0.0, -1.0))
     gpu_sim.run(50); cpu_sim.run(50)
     assert np.allclose(cpu_sim.positions, gpu_sim.positions, rtol=1e-9, atol=1e-11)
+    # 3. The profile sampler on the device: the CPU's sums, and no copy of the state.
+    from chuteflow.measure import ProfileSampler
+    pc, pg = ProfileSampler(12.0, 1.0, 2), ProfileSampler(12.0, 1.0, 2)
+    for _ in range(2):
+        cpu_sim.run(10); gpu_sim.run(10)
+        pc.sample(cpu_sim); pg.sample(gpu_sim)
+        assert gpu_sim._cuda.host_stale  # the sampler read nothing from the host
+    for key, a in pc.windows[0].items():
+        b = pg.windows[0][key]
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-9, equal_nan=True), (key, a, b)
+    assert pc.windows[0]["szz"].max() > 0.1
+
+    # 4. The device prefix sum over several blocks (and a scan of the block sums).
+    a = rng.integers(0, 5, 3 * gpu.SCAN_BLOCK + 17).astype(np.int64)
+    da = cuda.to_device(a)
+    gpu.inclusive_scan(da, a.shape[0])
+    assert np.array_equal(da.copy_to_host(), np.cumsum(a))
     print("OK", gpu_sim.n_rebuilds)
     """
 )

@@ -159,6 +159,23 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):
     assert prof.count("\n") > 10 and prof == (cut / "profiles.csv").read_text()
 
 
+def test_a_finished_run_extended_by_resume_equals_the_longer_run(tmp_path):
+    short = tiny(run={"steps": 2000}, output={"lifetime_time": 0.05})
+    longer = tiny(run={"steps": 3000}, output={"lifetime_time": 0.05})
+    whole = run_job(longer, tmp_path / "whole", progress=False)
+    run_job(short, tmp_path / "ext", progress=False)
+    ext = run_job(longer, tmp_path / "ext", resume=True, progress=False)
+    a, _ = Simulation.load(whole / "final.npz")
+    b, _ = Simulation.load(ext / "final.npz")
+    assert a.step == b.step
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.velocities, b.velocities)
+    for f in ("thermo.csv", "profiles.csv", "contact_lifetimes.csv", "config.toml"):
+        assert (whole / f).read_text() == (ext / f).read_text(), f
+    assert (ext / "analysis" / "summary.json").exists()
+    with pytest.raises(ConfigError, match="differs"):  # shorter is not an extension
+        run_job(short, tmp_path / "ext", resume=True, progress=False)
+
+
 def test_resume_refuses_a_changed_configuration(tmp_path):
     cfg = tiny()
     with pytest.raises(KeyboardInterrupt):

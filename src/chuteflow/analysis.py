@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import curve_fit
+from scipy.stats import f as f_dist
 
 RHO_S = 6.0 / math.pi
 
@@ -160,10 +161,12 @@ class PlugFinder:
 
     From the volume fraction: a smooth step phi = lo + jump (1 + tanh((z - z_p)/width)) / 2 fitted
     between 2 d above the base and 1.5 d below the surface; w = h_surface - z_p, uncertainty from
-    the step width and the fit. The step counts as resolved if jump > 0 by more than twice its
-    error. From the velocity: z_v is the lowest height above which the shear rate stays below
-    ``rate_frac`` of its maximum; w_v = h_surface - z_v. ``plug_thickness`` is the phi-based value
-    where the step is resolved, else the velocity-based one (``method`` says which).
+    the step width and the fit. The step counts as resolved if the jump exceeds three times its
+    error, the step's height is known to 2 d, and the step fits better than a straight line
+    (F-test, p < 0.01: a gradient is not a plug). From the velocity: z_v is the lowest height
+    above which the shear rate stays below ``rate_frac`` of its maximum; w_v = h_surface - z_v.
+    ``plug_thickness`` is the phi-based value where the step is resolved, else the
+    velocity-based one (``method`` says which).
     """
 
     rate_frac: float = 0.1
@@ -186,11 +189,21 @@ class PlugFinder:
                 bounds = ([0, -0.5, z[0], 0.3], [1, 0.5, z[-1], 0.5 * (z[-1] - z[0])])
                 popt, pcov = curve_fit(_step, z, phi, p0=p0, bounds=bounds, maxfev=20000)
                 err = np.sqrt(np.diag(pcov))
-                resolved = popt[1] > 2 * err[1] and np.isfinite(err).all()
+                # A step, not noise or a gentle gradient: the jump at 3 sigma, its place
+                # known to 2 d, and a better fit than a straight line (F-test, p < 0.01).
+                rss_step = float(np.sum((phi - _step(z, *popt)) ** 2))
+                lin = np.polyval(np.polyfit(z, phi, 1), z)
+                rss_lin = float(np.sum((phi - lin) ** 2))
+                dof = len(z) - 4
+                f_stat = ((rss_lin - rss_step) / 2) / (rss_step / dof) if rss_step > 0 else np.inf
+                p_line = float(f_dist.sf(f_stat, 2, dof)) if dof > 0 else 1.0
+                resolved = bool(np.isfinite(err).all() and popt[1] > 3 * err[1]
+                                and err[2] < 2.0 and p_line < 0.01)  # fmt: skip
                 self.phi_step = {
                     "phi_below": float(popt[0]), "jump": float(popt[1]),
                     "jump_err": float(err[1]), "z_p": float(popt[2]), "z_p_err": float(err[2]),
-                    "width": float(popt[3]), "resolved": float(resolved),
+                    "width": float(popt[3]), "p_straight_line": p_line,
+                    "resolved": float(resolved),
                 }  # fmt: skip
             except (RuntimeError, ValueError):
                 pass

@@ -108,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="write DIR/sweep.toml and stop (e.g. to run it elsewhere)")
     pa.add_argument("--report-only", action="store_true",
                     help="figures and report from the members finished so far")
+    pa.add_argument("--reanalyze", action="store_true",
+                    help="with --report-only: analyse every finished member again first")
     cluster(pa)
 
     args = p.parse_args(argv)
@@ -190,7 +192,7 @@ def _sweep_or_paper(args: argparse.Namespace) -> int:
         from .paper import make_report, run_paper
 
         if args.report_only:
-            path = make_report(args.output, args.scale)
+            path = make_report(args.output, args.scale, reanalyze=args.reanalyze)
         else:
             path = run_paper(args.scale, args.output, plan_only=args.plan_only, **kw)
         print(f"chuteflow: {path}")

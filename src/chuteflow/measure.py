@@ -43,14 +43,29 @@ KIN_IDX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 KIN_IDX_ARR = np.array(KIN_IDX, dtype=np.int64)
 
 
-@njit(cache=True, inline="always")
-def _slab_volume(zc, a, b):
-    # Volume of the sphere of radius R at height zc between the planes z = a and z = b.
+def slab_volume(zc, a, b):
+    """Volume [d^3] of the grain (radius R) at height zc between the planes z = a and z = b
+    (plain: compiled here for the CPU and in ``measure_cuda`` for the GPU)."""
     u1 = max(a - zc, -R)
     u2 = min(b - zc, R)
     if u2 <= u1:
         return 0.0
-    return math.pi * (R * R * (u2 - u1) - (u2**3 - u1**3) / 3.0)
+    return math.pi * (R * R * (u2 - u1) - (u2 * u2 * u2 - u1 * u1 * u1) / 3.0)
+
+
+_slab_volume = njit(cache=True, inline="always")(slab_volume)
+
+
+def branch_share(lo, hi, b, dz, b0, b1):
+    """Share of bin b (of the bins b0..b1 it crosses) in a branch vector from height lo to hi:
+    the length inside the bin over the whole (method of planes; a flat branch goes whole to its
+    bin). Plain: compiled here and in ``measure_cuda``."""
+    if hi - lo < 1e-12:
+        return 1.0 if b0 == b1 else 0.0
+    return (min(hi, (b + 1) * dz) - max(lo, b * dz)) / (hi - lo)
+
+
+_branch_share = njit(cache=True, inline="always")(branch_share)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -117,10 +132,7 @@ def _contact_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz
                 b0 = max(int(math.floor(lo / dz)), 0)
                 b1 = min(int(math.floor(hi / dz)), nbins - 1)
                 for b in range(b0, b1 + 1):
-                    if hi - lo < 1e-12:
-                        frac = 1.0 if b0 == b1 else 0.0
-                    else:
-                        frac = (min(hi, (b + 1) * dz) - max(lo, b * dz)) / (hi - lo)
+                    frac = _branch_share(lo, hi, b, dz, b0, b1)
                     if frac <= 0.0:
                         continue
                     for p in range(3):
@@ -196,12 +208,23 @@ class ProfileSampler:
         self.t_start = math.nan
         self.n_windows = 0
         self.windows: list[dict[str, np.ndarray]] = []
+        self._dacc = None  # device sums of the open window (GPU runs)
 
     def sample(self, sim: Simulation) -> None:
-        """Add the current state of ``sim`` to the running window."""
-        s = sim.s
+        """Add the current state of ``sim`` to the running window (on the GPU when the
+        simulation runs there: only the window's sums come back)."""
         if self.samples == 0:
             self.t_start = sim.time
+        eng = sim.__dict__.get("_cuda")
+        if eng is not None and sim.engine.device == "cuda":
+            from .measure_cuda import add_profile_sums
+
+            self._dacc = add_profile_sums(eng, self.dz, self.nbins, self._dacc)
+            self.samples += 1
+            if self.samples >= self.window:
+                self._close(sim)
+            return
+        s = sim.s
         nchunk = 8
         _grain_sums(s["x"], s["v"], s["frozen"], self.dz, self.nbins, self.acc, nchunk)
         _contact_sums(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
@@ -211,7 +234,14 @@ class ProfileSampler:
         if self.samples >= self.window:
             self._close(sim)
 
+    def _flush(self) -> None:
+        # Sums accumulated on the device join the host's.
+        if self._dacc is not None:
+            self.acc += self._dacc.copy_to_host()
+            self._dacc = None
+
     def _close(self, sim: Simulation) -> None:
+        self._flush()
         area = float(sim.box[0] * sim.box[1])
         tab = profile_table(self.acc, self.samples, area, self.dz)
         nb = self.nbins
@@ -238,6 +268,7 @@ class ProfileSampler:
 
     # Checkpointing: the partial window travels with the simulation's checkpoint.
     def state(self) -> dict[str, np.ndarray]:
+        self._flush()
         return {
             "prof_acc": self.acc.copy(),
             "prof_meta": np.array([self.samples, self.t_start, self.n_windows, self.dz,
@@ -248,6 +279,7 @@ class ProfileSampler:
         meta = state["prof_meta"]
         self.samples, self.t_start, self.n_windows = int(meta[0]), float(meta[1]), int(meta[2])
         self.acc[:] = state["prof_acc"]
+        self._dacc = None
         if self.path is not None and self.path.exists():
             # Keep only the windows closed before the checkpoint.
             lines = self.path.read_text().splitlines()

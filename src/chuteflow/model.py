@@ -110,6 +110,26 @@ def pair_force(
     )  # fmt: skip
 
 
+def make_contact_ij(pair_force_compiled):
+    """The contact law applied to listed pair k = (i, j) of the state arrays, for a backend's
+    compiled ``pair_force``: one source for the CPU (njit) and the GPU (cuda.jit(device=True))."""
+
+    def contact_ij(i, j, k, dx, dy, dz, v, w, frozen, hist, params, dt):
+        # (dx, dy, dz) = r_i - r_j; dt = 0 holds the history. SPEC §2: against a frozen grain
+        # the effective mass is m, else m/2.
+        m_eff = 1.0 if (frozen[i] or frozen[j]) else 0.5
+        return pair_force_compiled(
+            dx, dy, dz,
+            v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
+            w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
+            hist[k, 0], hist[k, 1], hist[k, 2],
+            m_eff, params[0], params[1], params[2], params[3], params[4], params[5],
+            params[6], params[7], dt, params[9],
+        )  # fmt: skip
+
+    return contact_ij
+
+
 def interaction_range2(A, rc):
     """Squared centre distance [d^2] within which the law acts: d + rc with cohesion, d without."""
     return (1.0 + rc) * (1.0 + rc) if A > 0.0 else 1.0

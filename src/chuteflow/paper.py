@@ -5,7 +5,7 @@ A *plan* per scale lists *studies* (phase, A, theta, H, kn), each a grid of over
 base. Members shared by studies run once. ``--scale`` chooses:
 
 - ``smoke``: plumbing only (tiny beds, a few hundred steps of flow); minutes, in CI.
-- ``laptop``: a 10 x 10 footprint, beds of 24-48 d, 15-35 tau of flow, A scaled so that eq. 11's
+- ``laptop``: a 10 x 10 footprint, beds of 24-48 d, 15-70 tau of flow, A scaled so that eq. 11's
   w/H is that of the paper's H = 300 runs (SPEC §8); a few CPU-hours, resumable.
 - ``full``: the paper's sizes (42 000-125 000 grains, 10^7 steps) on a GPU.
 
@@ -61,10 +61,23 @@ class Plan:
                 over = {**self.common, **spec.get("set", {}), **dict(zip(keys, combo, strict=True))}
                 cfg = apply_overrides(base, over, where=f"paper {self.scale} {study}:")
                 ident = json.dumps(cfg.model_dump(), sort_keys=True)
-                entry = merged.setdefault(ident, {"set": over, "studies": []})
+                entry = merged.setdefault(ident, {"set": over, "studies": [], "cfg": cfg})
                 entry["studies"].append(study)
-        return make_sweep(self.base, list(merged.values()), self.common,
-                          where=f"paper {self.scale}")
+        # Names from the physics (theta, A, H or N, kn, seed), not from run lengths: a plan
+        # that runs longer extends the same members.
+        names: dict[str, list[dict[str, Any]]] = {}
+        for e in merged.values():
+            c = e["cfg"]
+            size = f"H{c.geometry.H:g}" if c.geometry.H is not None else f"N{c.geometry.N}"
+            kn = "" if c.contact.kn == 2e5 else f"_kn{c.contact.kn:g}"
+            e["name"] = f"th{c.run.theta:g}_A{c.contact.A:g}_{size}{kn}_s{c.run.seed}"
+            names.setdefault(e["name"], []).append(e)
+        for same in names.values():
+            if len(same) > 1:
+                for e in same:
+                    e["name"] += f"_t{e['cfg'].run.steps * e['cfg'].run.dt:g}"
+        members = [{k: e[k] for k in ("set", "studies", "name")} for e in merged.values()]
+        return make_sweep(self.base, members, self.common, where=f"paper {self.scale}")
 
 
 def _lap_A(paper_A: float) -> float:
@@ -100,7 +113,7 @@ PLANS: dict[str, Plan] = {
     "laptop": Plan(
         scale="laptop", base="quick",
         common={"geometry.Lx": 10.0, "geometry.Ly": 10.0, "geometry.H": 36.0,
-                "run.steps": 350_000, "run.seed": 1, "output.dump_every": 0,
+                "run.steps": 700_000, "run.seed": 1, "output.dump_every": 0,
                 "output.checkpoint_every": 50_000},
         studies={
             "phase": {"set": {"geometry.H": 24.0, "run.steps": 150_000},
@@ -115,7 +128,7 @@ PLANS: dict[str, Plan] = {
                    "grid": {"contact.kn": [5e4, 2e5, 8e5]}},
         },
         ref_theta=24.0, theta_A=_LAP_A[2],
-        note="laptop: 10x10 d footprint, H = 36 d (24-48), 35 tau of flow (phase: 15 tau, "
+        note="laptop: 10x10 d footprint, H = 36 d (24-48), 70 tau of flow (phase: 15 tau, "
              "H = 24); A scaled by (36/300) sin24/sin22 to keep eq. 11's w/H (SPEC §8); "
              "theta 24-26 for the paper's 22-24",
         paper_A=dict(zip(_LAP_A, _LAP_PAPER_A, strict=True)),
@@ -200,6 +213,18 @@ class Result:
                 return None
             v = v[k]
         return float(v) if isinstance(v, (int, float)) else None
+
+    def omega(self, hk: str) -> float | None:
+        """Omega at height ``hk`` if the modified-Bagnold fit determined it (kappa to better
+        than 100 %, Omega's error below max(|Omega|, 1)), else None."""
+        o, e = self.get("omega", hk), self.get("omega_err", hk)
+        k, ke = self.get("modified_bagnold", "kappa"), self.get("modified_bagnold", "kappa_err")
+        if not _fin(o, e, k, ke) or k <= 0 or ke >= k or e >= max(abs(o), 1.0):
+            return None
+        return o
+
+    def omega_err(self, hk: str) -> float | None:
+        return self.get("omega_err", hk) if self.omega(hk) is not None else None
 
     def profile(self) -> Profile | None:
         f = self.dir / "analysis" / "profile_mean.csv"
@@ -416,8 +441,8 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     for j, th in enumerate(thetas):
         sel = [r for r in rs if r.theta == th]
         for k, (hk, mk) in enumerate(zip(HEIGHTS, ("D", "s", "^"), strict=True)):
-            pts = _group(sel, lambda r: r.A, lambda r, hk=hk: r.get("omega", hk),
-                         lambda r, hk=hk: r.get("omega_err", hk))  # fmt: skip
+            pts = _group(sel, lambda r: r.A, lambda r, hk=hk: r.omega(hk),
+                         lambda r, hk=hk: r.omega_err(hk))  # fmt: skip
             ax.errorbar([p[0] for p in pts], [p[1] for p in pts], yerr=[p[2] for p in pts],
                         fmt=mk, mfc=f"C{k}" if j == 0 else "none", mec=f"C{k}", ecolor=f"C{k}",
                         capsize=2, label=rf"$\theta$={th:g}, z={hk}")  # fmt: skip
@@ -436,8 +461,8 @@ def fig7_kn(res: list[Result], path: Path, note: str) -> str:
     fig, ax = plt.subplots(figsize=(6, 4.5))
     rows = []
     for k, (hk, mk) in enumerate(zip(HEIGHTS, ("D", "s", "^"), strict=True)):
-        pts = _group(_study(res, "kn"), lambda r: r.kn, lambda r, hk=hk: r.get("omega", hk),
-                     lambda r, hk=hk: r.get("omega_err", hk))  # fmt: skip
+        pts = _group(_study(res, "kn"), lambda r: r.kn, lambda r, hk=hk: r.omega(hk),
+                     lambda r, hk=hk: r.omega_err(hk))  # fmt: skip
         ax.errorbar([p[0] for p in pts], [p[1] for p in pts], yerr=[p[2] for p in pts], fmt=mk,
                     color=f"C{k}", capsize=2, label=f"z = {hk}")  # fmt: skip
         rows += [{"height": hk, "kn": a, "omega": m, "omega_err": e} for a, m, e, _ in pts]
@@ -560,17 +585,17 @@ def claims(res: list[Result], pl: Plan) -> list[dict[str, str]]:
     for th in thetas:
         for hk in HEIGHTS:
             pts = [p for p in _group([r for r in rs if r.theta == th], lambda r: r.A,
-                                     lambda r, hk=hk: r.get("omega", hk)) if _fin(p[1])]
+                                     lambda r, hk=hk: r.omega(hk)) if _fin(p[1])]
             if len(pts) >= 2:
                 with_a.append(_spearman([p[0] for p in pts], [p[1] for p in pts]))
     for r in rs:
-        o = [r.get("omega", hk) for hk in HEIGHTS]
+        o = [r.omega(hk) for hk in HEIGHTS]
         if _fin(*o):
             with_h.append(o[0] < o[1] < o[2])
     for a in sorted({r.A for r in rs}):
         for hk in HEIGHTS:
             pts = [p for p in _group([r for r in rs if r.A == a], lambda r: r.theta,
-                                     lambda r, hk=hk: r.get("omega", hk)) if _fin(p[1])]
+                                     lambda r, hk=hk: r.omega(hk)) if _fin(p[1])]
             if len(pts) >= 2:
                 with_th.append(pts[-1][1] < pts[0][1])
     parts = []
@@ -597,7 +622,7 @@ def claims(res: list[Result], pl: Plan) -> list[dict[str, str]]:
                 "numbers": "; ".join(parts) or "no Omega values"})  # fmt: skip
     # (iv) Omega falls with kn at A = 0.
     kp = [p for p in _group(_study(res, "kn"), lambda r: r.kn,
-                            lambda r: r.get("omega", "h/2")) if _fin(p[1])]  # fmt: skip
+                            lambda r: r.omega("h/2")) if _fin(p[1])]  # fmt: skip
     if len(kp) >= 2:
         rho = _spearman([p[0] for p in kp], [p[1] for p in kp])
         out.append({"claim": "(iv) Omega falls with kn at A = 0",
@@ -661,13 +686,23 @@ def claims(res: list[Result], pl: Plan) -> list[dict[str, str]]:
 # --- the report ---------------------------------------------------------------------------------
 
 
-def make_report(outdir: str | Path, scale: str | None = None, command: str | None = None) -> Path:
-    """Figures and report.md from what the sweep has finished (pending members are listed)."""
+def make_report(outdir: str | Path, scale: str | None = None, command: str | None = None,
+                reanalyze: bool = False) -> Path:  # fmt: skip
+    """Figures and report.md from what the sweep has finished (pending members are listed).
+    ``reanalyze`` runs ``chuteflow analyze`` on every finished member first (after a change to
+    the analysis; the runs themselves are not touched)."""
     out = Path(outdir)
     if scale is None:
         f = out / "paper_scale.txt"
         scale = f.read_text().strip() if f.exists() else "laptop"
     pl = plan(scale)
+    if reanalyze:
+        from .analyze import analyze_run
+
+        for m in load_sweep(out / "sweep.toml").members:
+            d = out / "members" / m.name
+            if member_status(d).get("status") == "done":
+                analyze_run(d)
     _, res = collect(out)
     figdir = out / "figures"
     figdir.mkdir(exist_ok=True)
@@ -705,7 +740,11 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
               "the kinetic energy over the final 30 % of each run; `unstable` means still "
               "accelerating when the run ended, which at these sizes and durations is the rule "
               "rather than the exception, so the plug and fit numbers describe developing "
-              "flows.", "", "## Figures", ""]  # fmt: skip
+              "flows.", "",
+              "Omega enters the figures and claims only where the modified-Bagnold fit "
+              "determined it (kappa known to better than 100 %, Omega's error below "
+              "max(|Omega|, 1)); the members table lists every fitted value.",
+              "", "## Figures", ""]  # fmt: skip
     lines += [f"![{f}](figures/{f})" for f in figs if f]
     lines += ["", "## Members", "",
               "| member | studies | theta | A | H or N | kn | seed | status | regime | "

@@ -95,10 +95,15 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
     if resume:
         if not ck.exists():
             raise ConfigError(f"--resume: no checkpoint in {out}")
+        extending = False
         if not same_config(out, cfg):
-            raise ConfigError(
-                f"--resume: the configuration differs from the one in {out / 'config.toml'}"
-            )
+            if not same_config(out, cfg, extend=True):
+                raise ConfigError(
+                    f"--resume: the configuration differs from the one in {out / 'config.toml'}"
+                    " (only engine.threads, engine.device and a larger run.steps may change)"
+                )
+            extending = True  # a longer run: carry on to the new end
+            atomic_write_text(out / "config.toml", cfg.to_toml())
         sim, extra = Simulation.load(ck)
         # Bit-identical continuation holds on the same device; another device continues the
         # same physics with its own rounding.
@@ -112,6 +117,11 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         sampler.restore(extra)
         lifetimes = ContactLifetimes(*extra["lt_meta"][:3], contact_range=1.01)
         lifetimes.restore(extra)
+        lt_new = max(cfg.run.steps - int(round(cfg.output.lifetime_time / cfg.run.dt)), 0)
+        if extending and sim.step - flow_start < lt_new:
+            # The lifetimes belong to the last lifetime_time of the flow: sample them afresh
+            # before the new end.
+            lifetimes = ContactLifetimes(*extra["lt_meta"][:3], contact_range=1.01)
     else:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "config.toml", cfg.to_toml())
@@ -199,11 +209,15 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
     return out
 
 
-def same_config(run_dir: str | Path, cfg: Config) -> bool:
+def same_config(run_dir: str | Path, cfg: Config, extend: bool = False) -> bool:
     """Whether ``run_dir/config.toml`` is ``cfg`` up to the settings a resume may change
-    (engine threads and device)."""
+    (engine threads and device; with ``extend``, also a run.steps at least the saved one)."""
     saved = from_dict(_toml_load(Path(run_dir) / "config.toml"))
-    free = {"engine": {"threads", "device"}}
+    free: dict[str, set[str]] = {"engine": {"threads", "device"}}
+    if extend:
+        if cfg.run.steps < saved.run.steps:
+            return False
+        free["run"] = {"steps"}
     return saved.model_dump(exclude=free) == cfg.model_dump(exclude=free)
 
 

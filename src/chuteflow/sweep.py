@@ -330,11 +330,19 @@ def _check_previous(sweep: Sweep, outdir: Path) -> None:
 
     for m in sweep.members:
         d = outdir / "members" / m.name
-        if (d / "config.toml").exists() and not same_config(d, m.config):
+        if (d / "config.toml").exists() and not same_config(d, m.config, extend=True):
             raise ConfigError(
-                f"sweep: {d} holds a run of another configuration than member {m.name!r}; "
-                "use another -o DIR, or remove that directory"
+                f"sweep: {d} holds a run of another configuration than member {m.name!r} "
+                "(a larger run.steps would extend it; anything else may not change); use "
+                "another -o DIR, or remove that directory"
             )
+
+
+def _is_done(d: Path, m: Member) -> bool:
+    """Finished, and at the member's length (a larger run.steps extends a finished run)."""
+    from .runner import same_config
+
+    return member_status(d).get("status") == "done" and same_config(d, m.config)
 
 
 class _SweepProgress:
@@ -395,8 +403,7 @@ def run_sweep(sweep: Sweep, outdir: str | Path, scheduler: str | None = None,
     out.mkdir(parents=True, exist_ok=True)
     _check_previous(sweep, out)
     atomic_write_text(out / "sweep.toml", sweep.to_toml())
-    todo = [m for m in sweep.members
-            if member_status(out / "members" / m.name).get("status") != "done"]  # fmt: skip
+    todo = [m for m in sweep.members if not _is_done(out / "members" / m.name, m)]
     write_table(sweep, out)
     if progress:
         skipped = len(sweep.members) - len(todo)

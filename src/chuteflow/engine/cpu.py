@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..model import interaction_range2_cpu, pair_force_cpu
+from ..model import interaction_range2_cpu, make_contact_ij, pair_force_cpu
 from . import integrator
 from .space import min_image
 
@@ -34,20 +34,10 @@ _half_kick = njit(cache=True, inline="always", error_model="numpy")(integrator.h
 _drift = njit(cache=True, inline="always", error_model="numpy")(integrator.drift)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def contact_ij(i, j, k, dx, dy, dz, v, w, frozen, hist, params, dt):
-    """The contact law (model.pair_force) for listed pair k = (i, j) of the state arrays, at
-    separation (dx, dy, dz) = r_i - r_j and time step ``dt`` (0 holds the history)."""
-    # SPEC §2: against a frozen grain the effective mass is m, else m/2.
-    m_eff = 1.0 if (frozen[i] or frozen[j]) else 0.5
-    return pair_force_cpu(
-        dx, dy, dz,
-        v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
-        w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
-        hist[k, 0], hist[k, 1], hist[k, 2],
-        m_eff, params[0], params[1], params[2], params[3], params[4], params[5], params[6],
-        params[7], dt, params[9],
-    )  # fmt: skip
+# The contact law on listed pair k = (i, j) of the state arrays (model.make_contact_ij).
+contact_ij = njit(cache=True, inline="always", error_model="numpy")(
+    make_contact_ij(pair_force_cpu)
+)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")

@@ -5,25 +5,35 @@ One thread per grain computes its half-list row (force and torque per pair into 
 the history in place); a second kernel gathers each grain's pairs, its own row (+) and the pairs
 where it is second (-, through a transposed index) in a fixed order, and kicks and drifts it: no
 atomics on forces, so results do not depend on scheduling. A grain that moved more than half the
-skin sets a flag; the neighbour list is then rebuilt on the host (first version: the rebuild on
-the GPU is still to come) and uploaded.
+skin sets a flag; the neighbour list is then rebuilt on the GPU (:class:`DeviceList`) with the
+same rules as ``neighbor.py``, so the renumbering, the list and the carried histories are those
+of the CPU rebuild, entry for entry.
 
 Runs under numba's CUDA simulator (``NUMBA_ENABLE_CUDASIM=1``) for tests without a GPU.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from numba import cuda, njit
+import math
 
-from ..model import interaction_range2, pair_force
+import numpy as np
+from numba import cuda
+
+from ..model import interaction_range2, make_contact_ij, pair_force
 from . import integrator
+from .neighbor import N_RUNS, carry_history, cell_grid, cell_run
+from .space import min_image_plain
 
 pair_force_gpu = cuda.jit(device=True)(pair_force)
+contact_ij_gpu = cuda.jit(device=True)(make_contact_ij(pair_force_gpu))
 _range2 = cuda.jit(device=True)(interaction_range2)
 _half_kick = cuda.jit(device=True)(integrator.half_kick)
 _drift_one = cuda.jit(device=True)(integrator.drift)
+_cell_run = cuda.jit(device=True)(cell_run)
+_carry_history = cuda.jit(device=True)(carry_history)
+_min_image = cuda.jit(device=True)(min_image_plain)
 THREADS = 128
+SCAN_BLOCK = 256  # elements per block of the prefix sum
 
 
 def available() -> bool:
@@ -42,27 +52,14 @@ def _pairs(x, v, w, frozen, row_start, nbr, hist, pf, pt, Lbox, inv_L, params):
     rcut2 = _range2(params[5], params[7])
     for k in range(row_start[i], row_start[i + 1]):
         j = nbr[k]
-        dx = x[i, 0] - x[j, 0]
-        dy = x[i, 1] - x[j, 1]
-        dz = x[i, 2] - x[j, 2]
-        dx -= Lbox[0] * round(dx * inv_L[0])
-        dy -= Lbox[1] * round(dy * inv_L[1])
-        dz -= Lbox[2] * round(dz * inv_L[2])
+        dx, dy, dz = _min_image(x, i, j, Lbox, inv_L)
         if dx * dx + dy * dy + dz * dz >= rcut2:
             for m in range(3):
                 pf[k, m] = 0.0
                 pt[k, m] = 0.0
                 hist[k, m] = 0.0
             continue
-        m_eff = 1.0 if (frozen[i] or frozen[j]) else 0.5
-        r = pair_force_gpu(
-            dx, dy, dz,
-            v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
-            w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
-            hist[k, 0], hist[k, 1], hist[k, 2],
-            m_eff, params[0], params[1], params[2], params[3], params[4], params[5],
-            params[6], params[7], params[8], params[9],
-        )  # fmt: skip
+        r = contact_ij_gpu(i, j, k, dx, dy, dz, v, w, frozen, hist, params, params[8])
         for m in range(3):
             pf[k, m] = r[m]
             pt[k, m] = r[3 + m]
@@ -119,30 +116,306 @@ def _kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2, flag):
         flag[0] = 1
 
 
-@njit(cache=True)
-def reverse_index(n, row_start, nbr):
-    """For each grain j, the pairs (i, j) with i < j in increasing i (a fixed gather order)."""
-    rev_start = np.zeros(n + 1, np.int64)
-    for k in range(nbr.shape[0]):
-        rev_start[nbr[k] + 1] += 1
-    for j in range(n):
-        rev_start[j + 1] += rev_start[j]
-    fill = rev_start[:-1].copy()
-    rev_pair = np.empty(nbr.shape[0], np.int64)
-    for i in range(n):
+# --- the neighbour-list rebuild on the device --------------------------------------------------
+# The same steps as Simulation._rebuild on the host: wrap the periodic sides, sort the grains by
+# cell (stable: within a cell by their previous index), permute the per-grain arrays, count and
+# fill the half-list rows with the same 9-run scan, sort each row ascending, carry the
+# histories. Atomics only count or claim slots; every segment they fill is sorted afterwards, so
+# the result does not depend on scheduling.
+
+
+@cuda.jit
+def _fill_i64(a, value, m):
+    i = cuda.grid(1)
+    if i < m:
+        a[i] = value
+
+
+@cuda.jit
+def _bounds(x, lohi):
+    i = cuda.grid(1)
+    if i < x.shape[0]:
+        for a in range(3):
+            cuda.atomic.min(lohi, a, x[i, a])
+            cuda.atomic.max(lohi, 3 + a, x[i, a])
+
+
+@cuda.jit
+def _wrap_and_cell(x, image, Lbox, lo, inv_cs, ncell, cell, counts):
+    i = cuda.grid(1)
+    if i >= x.shape[0]:
+        return
+    for a in range(2):  # periodic x/y (Lbox 0 on an open side)
+        if Lbox[a] > 0.0:
+            shift = math.floor(x[i, a] / Lbox[a])
+            x[i, a] -= shift * Lbox[a]
+            image[i, a] += int(shift)
+    cx = min(max(int(math.floor((x[i, 0] - lo[0]) * inv_cs[0])), 0), ncell[0] - 1)
+    cy = min(max(int(math.floor((x[i, 1] - lo[1]) * inv_cs[1])), 0), ncell[1] - 1)
+    cz = min(max(int(math.floor((x[i, 2] - lo[2]) * inv_cs[2])), 0), ncell[2] - 1)
+    c = (cz * ncell[1] + cy) * ncell[0] + cx
+    cell[i] = c
+    cuda.atomic.add(counts, c + 1, 1)
+
+
+@cuda.jit
+def _block_scan(a, m, sums):
+    # Inclusive prefix sum of each SCAN_BLOCK-element block (Hillis-Steele in shared memory).
+    sh = cuda.shared.array(SCAN_BLOCK, dtype=np.int64)
+    tid = cuda.threadIdx.x
+    i = cuda.blockIdx.x * SCAN_BLOCK + tid
+    sh[tid] = a[i] if i < m else 0
+    cuda.syncthreads()
+    off = 1
+    while off < SCAN_BLOCK:
+        v = sh[tid - off] if tid >= off else 0
+        cuda.syncthreads()
+        sh[tid] += v
+        cuda.syncthreads()
+        off *= 2
+    if i < m:
+        a[i] = sh[tid]
+    if tid == SCAN_BLOCK - 1:
+        sums[cuda.blockIdx.x] = sh[tid]
+
+
+@cuda.jit
+def _add_block_offsets(a, m, sums):
+    b = cuda.blockIdx.x
+    i = b * SCAN_BLOCK + cuda.threadIdx.x
+    if b > 0 and i < m:
+        a[i] += sums[b - 1]
+
+
+def inclusive_scan(a, m: int) -> None:
+    """In-place inclusive prefix sum of the first ``m`` entries of the int64 device array."""
+    nb = (m + SCAN_BLOCK - 1) // SCAN_BLOCK
+    if nb == 0:
+        return
+    sums = cuda.device_array(nb, np.int64)
+    _block_scan[nb, SCAN_BLOCK](a, m, sums)
+    if nb > 1:
+        inclusive_scan(sums, nb)
+        _add_block_offsets[nb, SCAN_BLOCK](a, m, sums)
+
+
+@cuda.jit
+def _claim_slots(key, start, fill, out, m):
+    # out[start[key[i]] + rank] = i, the rank claimed atomically (segments are sorted after).
+    i = cuda.grid(1)
+    if i < m:
+        c = key[i]
+        out[start[c] + cuda.atomic.add(fill, c, 1)] = i
+
+
+@cuda.jit
+def _sort_segments(start, vals, nseg):
+    # Each segment start[s]:start[s+1] of vals sorted ascending (insertion sort: they are short).
+    s = cuda.grid(1)
+    if s >= nseg:
+        return
+    for p in range(start[s] + 1, start[s + 1]):
+        key = vals[p]
+        q = p - 1
+        while q >= start[s] and vals[q] > key:
+            vals[q + 1] = vals[q]
+            q -= 1
+        vals[q + 1] = key
+
+
+@cuda.jit
+def _permute_rows(src, dst, order):
+    i = cuda.grid(1)
+    if i < order.shape[0]:
+        for m in range(src.shape[1]):
+            dst[i, m] = src[order[i], m]
+
+
+@cuda.jit
+def _permute_1d(src, dst, order):
+    i = cuda.grid(1)
+    if i < order.shape[0]:
+        dst[i] = src[order[i]]
+
+
+@cuda.jit
+def _invert(order, new_of_old, cell, cell_sorted):
+    k = cuda.grid(1)
+    if k < order.shape[0]:
+        new_of_old[order[k]] = k
+        cell_sorted[k] = cell[order[k]]
+
+
+@cuda.jit(device=True)
+def _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, nbr, base, k, write):
+    for j in range(max(ja, i + 1), jb):
+        if frozen[i] and frozen[j]:
+            continue
+        dx, dy, dz = _min_image(x, i, j, Lbox, inv_L)
+        if dx * dx + dy * dy + dz * dz < rlist2:
+            if write:
+                nbr[base + k] = j
+            k += 1
+    return k
+
+
+@cuda.jit
+def _list_rows(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist2,
+               row_start, nbr, write):  # fmt: skip
+    # Pass 1 (write = 0): row lengths into row_start[i + 1]. Pass 2: the rows into nbr.
+    # The same cell runs as neighbor._scan_pairs (neighbor.cell_run).
+    i = cuda.grid(1)
+    if i >= x.shape[0]:
+        return
+    base = row_start[i] if write else 0
+    k = 0
+    for r in range(N_RUNS):
+        ja, jb = _cell_run(i, r, cell_sorted, cell_start, ncell, periodic)
+        k = _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, nbr, base, k, write)
+    if not write:
+        row_start[i + 1] = k
+
+
+@cuda.jit
+def _transfer_history(old_row_start, old_nbr, old_hist, new_of_old, row_start, nbr, hist):
+    # As neighbor.transfer_history: each open contact's displacement to its new slot.
+    oi = cuda.grid(1)
+    if oi >= old_row_start.shape[0] - 1:
+        return
+    for k in range(old_row_start[oi], old_row_start[oi + 1]):
+        _carry_history(oi, k, old_nbr, old_hist, new_of_old, row_start, nbr, hist)
+
+
+@cuda.jit
+def _zero_rows(a, m):
+    k = cuda.grid(1)
+    if k < m:
+        for c in range(a.shape[1]):
+            a[k, c] = 0.0
+
+
+@cuda.jit
+def _count_second(row_start, nbr, counts):
+    i = cuda.grid(1)
+    if i < row_start.shape[0] - 1:
+        for k in range(row_start[i], row_start[i + 1]):
+            cuda.atomic.add(counts, nbr[k] + 1, 1)
+
+
+@cuda.jit
+def _claim_second(row_start, nbr, rev_start, fill, rev_pair):
+    i = cuda.grid(1)
+    if i < row_start.shape[0] - 1:
         for k in range(row_start[i], row_start[i + 1]):
             j = nbr[k]
-            rev_pair[fill[j]] = k
-            fill[j] += 1
-    return rev_start, rev_pair
+            rev_pair[rev_start[j] + cuda.atomic.add(fill, j, 1)] = k
+
+
+@cuda.jit
+def _copy_rows(src, dst):
+    i = cuda.grid(1)
+    if i < src.shape[0]:
+        for m in range(src.shape[1]):
+            dst[i, m] = src[i, m]
+
+
+def _grid_for(n: int) -> int:
+    return max((n + THREADS - 1) // THREADS, 1)
+
+
+PER_GRAIN_2D = ("x", "v", "w", "f", "t", "image")
+PER_GRAIN_1D = ("frozen", "tag")
+
+
+class DeviceList:
+    """The neighbour-list rebuild on the GPU for a :class:`CudaEngine`'s device arrays ``d``.
+
+    Only a few numbers cross to the host per rebuild (the grains' bounding box, the pair count)."""
+
+    def __init__(self, sim) -> None:
+        self.sim = sim
+        self.periodic = cuda.to_device(sim.periodic.astype(np.int64))
+        self.spare: dict = {}
+
+    def rebuild(self, d: dict, c: dict) -> int:
+        """Rebuild in place of ``d``'s entries (``c``: the constants); returns the pair count."""
+        sim, n = self.sim, self.sim.n
+        g = _grid_for(n)
+        lohi = cuda.to_device(np.array([np.inf] * 3 + [-np.inf] * 3))
+        _bounds[g, THREADS](d["x"], lohi)
+        b = lohi.copy_to_host()
+        # Bounds before wrapping: only open sides use them, and those are not wrapped.
+        lo, inv_cs, ncell = cell_grid(sim.box, sim.periodic, sim._rlist, b[:3], b[3:])
+        ntot = int(np.prod(ncell))
+        cell = cuda.device_array(n, np.int64)
+        cell_start = cuda.device_array(ntot + 1, np.int64)
+        _fill_i64[_grid_for(ntot + 1), THREADS](cell_start, 0, ntot + 1)
+        dl, dinv, dn = (cuda.to_device(a) for a in (lo, inv_cs, ncell))
+        _wrap_and_cell[g, THREADS](d["x"], d["image"], c["Lbox"], dl, dinv, dn, cell, cell_start)
+        inclusive_scan(cell_start, ntot + 1)
+        fill = cuda.device_array(ntot, np.int64)
+        _fill_i64[_grid_for(ntot), THREADS](fill, 0, ntot)
+        order = cuda.device_array(n, np.int64)
+        _claim_slots[g, THREADS](cell, cell_start, fill, order, n)
+        _sort_segments[_grid_for(ntot), THREADS](cell_start, order, ntot)
+        for k in PER_GRAIN_2D + PER_GRAIN_1D:
+            dst = self.spare.get(k)
+            if dst is None or dst.shape != d[k].shape:
+                dst = cuda.device_array_like(d[k])
+            (_permute_rows if k in PER_GRAIN_2D else _permute_1d)[g, THREADS](d[k], dst, order)
+            self.spare[k], d[k] = d[k], dst
+        new_of_old = cuda.device_array(n, np.int64)
+        cell_sorted = cuda.device_array(n, np.int64)
+        _invert[g, THREADS](order, new_of_old, cell, cell_sorted)
+        # Rows: count, prefix sum, fill, sort ascending (as neighbor._compact).
+        row_start = cuda.device_array(n + 1, np.int64)
+        _fill_i64[1, 1](row_start, 0, 1)
+        rl2 = sim._rlist * sim._rlist
+        args = (d["x"], d["frozen"], cell_sorted, cell_start, dn, self.periodic, c["Lbox"],
+                c["inv_L"], rl2, row_start)  # fmt: skip
+        _list_rows[g, THREADS](*args, d["nbr"], 0)
+        inclusive_scan(row_start, n + 1)
+        npair = int(row_start[n : n + 1].copy_to_host()[0])
+        cap = max(npair, 1)
+        nbr = cuda.device_array(cap, np.int64)
+        _list_rows[g, THREADS](*args, nbr, 1)
+        _sort_segments[g, THREADS](row_start, nbr, n)
+        hist = cuda.device_array((cap, 3))
+        _zero_rows[_grid_for(cap), THREADS](hist, cap)
+        _transfer_history[g, THREADS](d["row_start"], d["nbr"], d["hist"], new_of_old, row_start,
+                                      nbr, hist)  # fmt: skip
+        d.update(row_start=row_start, nbr=nbr, hist=hist)
+        self.reverse(d, npair)
+        _copy_rows[g, THREADS](d["x"], d["x_ref"])
+        return npair
+
+    def reverse(self, d: dict, npair: int) -> None:
+        """For each grain j the pairs (i, j), i < j, in increasing pair index (the gather order
+        the host had before: a fixed order, so sums do not depend on scheduling)."""
+        n = self.sim.n
+        g = _grid_for(n)
+        rev_start = cuda.device_array(n + 1, np.int64)
+        _fill_i64[_grid_for(n + 1), THREADS](rev_start, 0, n + 1)
+        _count_second[g, THREADS](d["row_start"], d["nbr"], rev_start)
+        inclusive_scan(rev_start, n + 1)
+        fill = cuda.device_array(n, np.int64)
+        _fill_i64[g, THREADS](fill, 0, n)
+        rev_pair = cuda.device_array(max(npair, 1), np.int64)
+        _claim_second[g, THREADS](d["row_start"], d["nbr"], rev_start, fill, rev_pair)
+        _sort_segments[g, THREADS](rev_start, rev_pair, n)
+        cap = max(npair, 1)
+        d.update(rev_start=rev_start, rev_pair=rev_pair, pf=cuda.device_array((cap, 3)),
+                 pt=cuda.device_array((cap, 3)))  # fmt: skip
 
 
 class CudaEngine:
     """Runs a :class:`~chuteflow.engine.simulation.Simulation` on the GPU.
 
-    The state stays on the device between ``run`` calls; the host copy is refreshed at the end of
-    each (the samplers read it) and at every list rebuild (done on the host, then uploaded). The
-    device copy is uploaded again only when the host state changed (``Simulation.host_changed``).
+    The state stays on the device between ``run`` calls and the neighbour list is rebuilt
+    there. The host copy (``sim.s``) is fetched only when host code reads it after a run
+    (``host_stale``); the profile sampler runs on the device (``measure_cuda``) and reads none of
+    it. The device copy is uploaded again only when the host state changed
+    (``Simulation.host_changed``).
     """
 
     def __init__(self, sim) -> None:  # a Simulation (not imported: it imports this module)
@@ -153,30 +426,44 @@ class CudaEngine:
             )
         self.sim = sim
         self._version = -1  # the host state version on the device
+        self.list = DeviceList(sim)
+        self._list_on_host = True  # False after a device rebuild, until the next download
+        self.host_stale = False  # True after a run, until download()
+        self.npair = 0
 
     def _upload(self) -> None:
         self._version = getattr(self.sim, "_host_version", 0)
-        s = self.sim.s
-        rev_start, rev_pair = reverse_index(self.sim.n, s["row_start"], s["nbr"])
-        p = s["nbr"].shape[0]
-        keys = ("x", "v", "w", "f", "t", "frozen", "row_start", "nbr", "hist", "x_ref")
+        s = self.sim._s
+        keys = ("x", "v", "w", "f", "t", "frozen", "tag", "image", "row_start", "nbr", "hist",
+                "x_ref")  # fmt: skip
         self.d = {k: cuda.to_device(np.ascontiguousarray(s[k])) for k in keys}
-        self.d["rev_start"] = cuda.to_device(rev_start)
-        self.d["rev_pair"] = cuda.to_device(rev_pair)
-        self.d["pf"] = cuda.device_array((max(p, 1), 3))
-        self.d["pt"] = cuda.device_array((max(p, 1), 3))
+        self.npair = int(s["nbr"].shape[0])
+        if self.npair == 0:  # keep every pair array non-empty
+            self.d["nbr"] = cuda.to_device(np.zeros(1, np.int64))
+            self.d["hist"] = cuda.to_device(np.zeros((1, 3)))
         self.d["flag"] = cuda.to_device(np.zeros(1, np.int32))
+        self.list.reverse(self.d, self.npair)
         sim = self.sim
         consts = {"Lbox": sim._Lbox, "inv_L": sim._inv_L, "params": sim._params, "g": sim.gravity}
         self.c = {k: cuda.to_device(a) for k, a in consts.items()}
+        self._list_on_host = True
 
-    def _download(self) -> None:
-        for k in ("x", "v", "w", "f", "t", "hist"):
-            self.sim.s[k] = self.d[k].copy_to_host()
+    def download(self) -> None:
+        """Copy the device state into the host arrays (``sim.s``)."""
+        self.host_stale = False
+        s, d, p = self.sim._s, self.d, self.npair
+        for k in ("x", "v", "w", "f", "t"):
+            s[k] = d[k].copy_to_host()
+        s["hist"] = d["hist"][:p].copy_to_host() if p else np.zeros((0, 3))
+        if not self._list_on_host:  # the device renumbered and rebuilt: bring all of it back
+            for k in ("frozen", "tag", "image", "x_ref", "row_start"):
+                s[k] = d[k].copy_to_host()
+            nbr = d["nbr"][:p].copy_to_host() if p else np.zeros(0, np.int64)
+            self.sim._adopt_list(s["row_start"], nbr, s["hist"])
+            self._list_on_host = True
 
     def _launch(self, kernel, *args) -> None:
-        n = self.sim.n
-        kernel[(n + THREADS - 1) // THREADS, THREADS](*args)
+        kernel[_grid_for(self.sim.n), THREADS](*args)
 
     def _pairs(self) -> None:
         d, c = self.d, self.c
@@ -197,9 +484,9 @@ class CudaEngine:
         return False
 
     def _rebuild(self) -> None:
-        self._download()
-        self.sim._rebuild()
-        self._upload()
+        self.npair = self.list.rebuild(self.d, self.c)
+        self.sim.n_rebuilds += 1
+        self._list_on_host = False
 
     def run(self, steps: int) -> None:
         """``steps`` velocity-Verlet steps, the same scheme as ``cpu.advance``."""
@@ -213,8 +500,7 @@ class CudaEngine:
         for s in range(steps):
             if self._needs_rebuild():
                 self._rebuild()
-                d = self.d
             self._pairs()
             self._gather(1 if s == steps - 1 else 2)
             sim.step += 1
-        self._download()
+        self.host_stale = True

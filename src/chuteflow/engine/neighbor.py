@@ -18,6 +18,28 @@ from numba import njit, prange
 from .space import min_image
 
 MAX_CELLS_PER_SIDE = 4096
+MAX_TOTAL_CELLS = 1 << 23
+
+
+def cell_grid(box, periodic, cs: float, xmin, xmax) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cell grid ``(lo, inv_cs, ncell)`` for cells of side >= ``cs`` (the list range):
+    periodic sides split the box; open sides span the grains (``xmin``/``xmax`` per axis), with
+    at most MAX_CELLS_PER_SIDE cells, coarser where stray grains would make too many."""
+    lo = np.zeros(3)
+    inv_cs = np.zeros(3)
+    ncell = np.ones(3, np.int64)
+    for a in range(3):
+        if periodic[a]:
+            ncell[a] = int(box[a] // cs)
+            inv_cs[a] = ncell[a] / box[a]
+        else:
+            lo[a] = float(xmin[a]) - 1e-9
+            ncell[a] = min(int((float(xmax[a]) - lo[a]) // cs) + 1, MAX_CELLS_PER_SIDE)
+            inv_cs[a] = 1.0 / cs
+    while int(np.prod(ncell)) > MAX_TOTAL_CELLS:  # stray grains: coarser open sides
+        a = int(np.argmax(np.where(periodic, 0, ncell)))
+        ncell[a] = max(ncell[a] // 2, 1)
+    return lo, inv_cs, ncell
 
 
 @njit(cache=True)
@@ -70,55 +92,68 @@ def _scan_range(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, out, k):
     return k
 
 
+def cell_run(i, r, cell_sorted, cell_start, ncell, periodic):
+    """Grains ``ja:jb`` of the r-th (0..17) run of cells that can hold grain i's neighbours
+    (plain: compiled here for the CPU and in ``cuda.py`` for the GPU).
+
+    Cells are numbered x fastest, so the three cells cx-1..cx+1 of one (y, z) row are one
+    contiguous run of grains; a periodic x side that wraps adds a second run of one cell (odd r).
+    Nine rows (dy, dz in -1..1), two parts each; empty runs are (0, 0). Lower cells hold only
+    j < i, which the caller excludes.
+    """
+    nx, ny, nz = ncell[0], ncell[1], ncell[2]
+    c = cell_sorted[i]
+    cx = c % nx
+    cy = (c // nx) % ny
+    cz = c // (nx * ny)
+    z = cz + r // 6 - 1
+    y = cy + (r // 2) % 3 - 1
+    part = r % 2
+    if z < 0 or z >= nz:
+        if not periodic[2]:
+            return 0, 0
+        z = (z + nz) % nz
+    if y < 0 or y >= ny:
+        if not periodic[1]:
+            return 0, 0
+        y = (y + ny) % ny
+    row = (z * ny + y) * nx
+    lo = cx - 1
+    hi = cx + 1
+    if periodic[0] and nx >= 3:
+        if lo < 0:  # run [0, 1] plus the wrapped cell nx-1
+            if part == 1:
+                return cell_start[row + nx - 1], cell_start[row + nx]
+            lo = 0
+        elif hi >= nx:  # run [nx-2, nx-1] plus the wrapped cell 0
+            if part == 1:
+                return cell_start[row], cell_start[row + 1]
+            hi = nx - 1
+        elif part == 1:
+            return 0, 0
+    else:
+        if part == 1:
+            return 0, 0
+        lo = max(lo, 0)
+        hi = min(hi, nx - 1)
+    return cell_start[row + lo], cell_start[row + hi + 1]
+
+
+_cell_run = njit(cache=True, inline="always")(cell_run)
+N_RUNS = 18
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist2,
                 out):  # fmt: skip
-    """Each grain's half-list row into ``out[i, :count]``; returns the counts.
-
-    Cells are numbered x fastest, so the three cells cx-1..cx+1 of one (y, z) row are a
-    contiguous run of grains (two runs where a periodic x side wraps); lower cells hold only
-    j < i, which the run's start excludes. Nine runs per grain instead of 27 cells.
-    """
+    """Each grain's half-list row into ``out[i, :count]`` (unsorted); returns the counts."""
     n = x.shape[0]
-    nx, ny, nz = ncell[0], ncell[1], ncell[2]
     counts = np.zeros(n, np.int64)
     for i in prange(n):
-        c = cell_sorted[i]
-        cx = c % nx
-        cy = (c // nx) % ny
-        cz = c // (nx * ny)
         k = 0
-        for ddz in range(-1, 2):
-            z = cz + ddz
-            if z < 0 or z >= nz:
-                if periodic[2]:
-                    z = (z + nz) % nz
-                else:
-                    continue
-            for ddy in range(-1, 2):
-                y = cy + ddy
-                if y < 0 or y >= ny:
-                    if periodic[1]:
-                        y = (y + ny) % ny
-                    else:
-                        continue
-                row = (z * ny + y) * nx
-                lo = cx - 1
-                hi = cx + 1
-                if periodic[0] and nx >= 3:
-                    if lo < 0:  # run [0, 1] plus the wrapped cell nx-1
-                        k = _scan_range(i, cell_start[row + nx - 1], cell_start[row + nx], x,
-                                        frozen, Lbox, inv_L, rlist2, out, k)  # fmt: skip
-                        lo = 0
-                    elif hi >= nx:  # run [nx-2, nx-1] plus the wrapped cell 0
-                        k = _scan_range(i, cell_start[row], cell_start[row + 1], x, frozen,
-                                        Lbox, inv_L, rlist2, out, k)  # fmt: skip
-                        hi = nx - 1
-                else:
-                    lo = max(lo, 0)
-                    hi = min(hi, nx - 1)
-                k = _scan_range(i, cell_start[row + lo], cell_start[row + hi + 1], x, frozen,
-                                Lbox, inv_L, rlist2, out, k)  # fmt: skip
+        for r in range(N_RUNS):
+            ja, jb = _cell_run(i, r, cell_sorted, cell_start, ncell, periodic)
+            k = _scan_range(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, out, k)
         counts[i] = k
     return counts
 
@@ -218,6 +253,29 @@ def build_list(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L,
     return row_start, nbr, scratch
 
 
+def carry_history(oi, k, old_nbr, old_hist, new_of_old, row_start, nbr, hist):
+    """Old pair k (row oi) to its slot in the new list, if it has a displacement. A pair whose
+    members swap order gets the negated displacement (u_t is defined for r_i - r_j). Plain:
+    compiled here and in ``cuda.py``."""
+    if old_hist[k, 0] == 0.0 and old_hist[k, 1] == 0.0 and old_hist[k, 2] == 0.0:
+        return
+    a = new_of_old[oi]
+    b = new_of_old[old_nbr[k]]
+    sgn = 1.0
+    if a > b:
+        a, b = b, a
+        sgn = -1.0
+    for kk in range(row_start[a], row_start[a + 1]):
+        if nbr[kk] == b:
+            hist[kk, 0] = sgn * old_hist[k, 0]
+            hist[kk, 1] = sgn * old_hist[k, 1]
+            hist[kk, 2] = sgn * old_hist[k, 2]
+            return
+
+
+_carry_history = njit(cache=True, inline="always")(carry_history)
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def transfer_history(old_row_start, old_nbr, old_hist, new_of_old, row_start, nbr, hist):
     """Carry each open contact's tangential displacement from the old list to the new one.
@@ -228,17 +286,4 @@ def transfer_history(old_row_start, old_nbr, old_hist, new_of_old, row_start, nb
     hist[:] = 0.0
     for oi in prange(old_row_start.shape[0] - 1):
         for k in range(old_row_start[oi], old_row_start[oi + 1]):
-            if old_hist[k, 0] == 0.0 and old_hist[k, 1] == 0.0 and old_hist[k, 2] == 0.0:
-                continue
-            a = new_of_old[oi]
-            b = new_of_old[old_nbr[k]]
-            s = 1.0
-            if a > b:
-                a, b = b, a
-                s = -1.0
-            for kk in range(row_start[a], row_start[a + 1]):
-                if nbr[kk] == b:
-                    hist[kk, 0] = s * old_hist[k, 0]
-                    hist[kk, 1] = s * old_hist[k, 1]
-                    hist[kk, 2] = s * old_hist[k, 2]
-                    break
+            _carry_history(oi, k, old_nbr, old_hist, new_of_old, row_start, nbr, hist)

@@ -18,16 +18,14 @@ from ..files import atomic_savez
 from . import cpu
 from .integrator import INV_INERTIA
 from .neighbor import (
-    MAX_CELLS_PER_SIDE,
     build_list,
+    cell_grid,
     cell_sort,
     chunk_layout,
     n_chunks,
     permute,
     transfer_history,
 )
-
-MAX_TOTAL_CELLS = 1 << 23
 
 _STATE_ARRAYS = (
     "x", "v", "w", "f", "t", "frozen", "tag", "image", "x_ref",
@@ -77,7 +75,7 @@ class Simulation:
                     f">= 3 (d + rc + skin) = {3.0 * self._rlist:.4g} d"
                 )
         n = x.shape[0]
-        self.s: dict[str, np.ndarray] = {
+        self.s = {
             "x": np.ascontiguousarray(x, dtype=np.float64).copy(),
             "v": np.ascontiguousarray(v, dtype=np.float64).copy(),
             "w": np.ascontiguousarray(w, dtype=np.float64).copy(),
@@ -175,7 +173,7 @@ class Simulation:
 
     @property
     def n(self) -> int:
-        return self.s["x"].shape[0]
+        return self._s["x"].shape[0]  # no device copy needed for the count
 
     @property
     def time(self) -> float:
@@ -233,7 +231,21 @@ class Simulation:
     def host_changed(self) -> None:
         """Mark the host arrays as changed (a device backend then uploads them again); call it
         after writing to ``sim.s`` directly."""
+        self.s  # noqa: B018 -- bring a device state back first, so that no step is lost
         self._host_version = getattr(self, "_host_version", 0) + 1
+
+    @property
+    def s(self) -> dict[str, np.ndarray]:
+        """The state arrays (cell order). On a device backend they are fetched from the device
+        on first access after a run, so that samplers running on the device cost no copy."""
+        eng = self.__dict__.get("_cuda")
+        if eng is not None and eng.host_stale:
+            eng.download()
+        return self._s
+
+    @s.setter
+    def s(self, value: dict[str, np.ndarray]) -> None:
+        self._s = value
 
     def kinetic_energy(self) -> tuple[float, float]:
         """(translational, rotational) kinetic energy of the flowing grains [m g d]."""
@@ -262,22 +274,7 @@ class Simulation:
         self.host_changed()
 
     def _grid(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        cs = self._rlist
-        lo = np.zeros(3)
-        inv_cs = np.zeros(3)
-        ncell = np.ones(3, np.int64)
-        for a in range(3):
-            if self.periodic[a]:
-                ncell[a] = int(self.box[a] // cs)
-                inv_cs[a] = ncell[a] / self.box[a]
-            else:
-                lo[a] = float(x[:, a].min()) - 1e-9
-                ncell[a] = min(int((float(x[:, a].max()) - lo[a]) // cs) + 1, MAX_CELLS_PER_SIDE)
-                inv_cs[a] = 1.0 / cs
-        while int(np.prod(ncell)) > MAX_TOTAL_CELLS:  # stray grains: coarser open sides
-            a = int(np.argmax(np.where(self.periodic, 0, ncell)))
-            ncell[a] = max(ncell[a] // 2, 1)
-        return lo, inv_cs, ncell
+        return cell_grid(self.box, self.periodic, self._rlist, x.min(axis=0), x.max(axis=0))
 
     def _rebuild(self) -> None:
         """Wrap, renumber in cell order, rebuild the list and carry the contact histories."""
@@ -302,6 +299,14 @@ class Simulation:
         if s["nbr"].shape[0]:
             transfer_history(s["row_start"], s["nbr"], s["hist"], new_of_old, row_start, nbr,
                              hist)  # fmt: skip
+        self._adopt_list(row_start, nbr, hist)
+        s["x_ref"] = s["x"].copy()
+        self.n_rebuilds += 1
+        self.host_changed()
+
+    def _adopt_list(self, row_start: np.ndarray, nbr: np.ndarray, hist: np.ndarray) -> None:
+        """Take a new half list (and its histories): the CPU chunk layout and buffer follow it."""
+        s = self.s
         chunk_start, woff, chunk_of, first_chunk = chunk_layout(
             self.n, n_chunks(self.n), row_start, nbr
         )
@@ -309,9 +314,6 @@ class Simulation:
                  chunk_of=chunk_of, first_chunk=first_chunk)  # fmt: skip
         if s.get("wbuf") is None or s["wbuf"].shape[0] < woff[-1]:
             s["wbuf"] = np.zeros((int(woff[-1] * 1.2) + 16, 6))
-        s["x_ref"] = s["x"].copy()
-        self.n_rebuilds += 1
-        self.host_changed()
 
     def _compute_forces(self) -> None:
         """Forces and torques at the current state, the contact histories held (dt = 0): as at

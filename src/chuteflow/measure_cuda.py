@@ -1,0 +1,102 @@
+"""The profile sampler's loops on the GPU (numba-cuda): the same sums as ``measure._grain_sums``
+and ``measure._contact_sums`` over the device state of a :class:`~chuteflow.engine.cuda.
+CudaEngine`, so that sampling a GPU run copies no grain data to the host (only the window's
+bin sums, when it closes).
+
+The per-grain and per-pair terms are the CPU's (the slab volume and the contact law are the same
+plain functions); they are added to the bins with atomics, so GPU profiles agree with the CPU's
+to round-off but are not bit-reproducible from run to run (the trajectory itself is).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import cuda
+
+from .engine.cuda import THREADS, _grid_for, _min_image, _range2, contact_ij_gpu
+from .measure import CON, KIN, MASS, MOM, NACC, NCEN, NCON, R, branch_share, slab_volume
+
+_slab_volume_gpu = cuda.jit(device=True)(slab_volume)
+_branch_share_gpu = cuda.jit(device=True)(branch_share)
+
+
+@cuda.jit
+def _grain_sums_gpu(x, v, frozen, dz, nbins, acc):
+    i = cuda.grid(1)
+    if i >= x.shape[0] or frozen[i]:
+        return
+    vsph = math.pi / 6.0
+    zc = x[i, 2]
+    b0 = max(int(math.floor((zc - R) / dz)), 0)
+    b1 = min(int(math.floor((zc + R) / dz)), nbins - 1)
+    for b in range(b0, b1 + 1):
+        frac = _slab_volume_gpu(zc, b * dz, (b + 1) * dz) / vsph
+        if frac <= 0.0:
+            continue
+        cuda.atomic.add(acc, (b, MASS), frac)
+        for a in range(3):
+            cuda.atomic.add(acc, (b, MOM + a), frac * v[i, a])
+        # The kinetic tensor's six components in measure.KIN_IDX order: xx yy zz xy xz yz.
+        cuda.atomic.add(acc, (b, KIN + 0), frac * v[i, 0] * v[i, 0])
+        cuda.atomic.add(acc, (b, KIN + 1), frac * v[i, 1] * v[i, 1])
+        cuda.atomic.add(acc, (b, KIN + 2), frac * v[i, 2] * v[i, 2])
+        cuda.atomic.add(acc, (b, KIN + 3), frac * v[i, 0] * v[i, 1])
+        cuda.atomic.add(acc, (b, KIN + 4), frac * v[i, 0] * v[i, 2])
+        cuda.atomic.add(acc, (b, KIN + 5), frac * v[i, 1] * v[i, 2])
+    bc = int(math.floor(zc / dz))
+    if 0 <= bc < nbins:
+        cuda.atomic.add(acc, (bc, NCEN), 1.0)
+
+
+@cuda.jit
+def _contact_sums_gpu(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz, nbins,
+                      acc):  # fmt: skip
+    i = cuda.grid(1)
+    if i >= x.shape[0]:
+        return
+    rcut2 = _range2(params[5], params[7])
+    for k in range(row_start[i], row_start[i + 1]):
+        j = nbr[k]
+        dx, dy, dzz = _min_image(x, i, j, Lbox, inv_L)
+        rsq = dx * dx + dy * dy + dzz * dzz
+        if rsq >= rcut2:
+            continue
+        res = contact_ij_gpu(i, j, k, dx, dy, dzz, v, w, frozen, hist, params, 0.0)
+        zi = x[i, 2]
+        zj = zi - dzz
+        lo = min(zi, zj)
+        hi = max(zi, zj)
+        if rsq < 1.0:
+            bc = int(math.floor(zi / dz))
+            if 0 <= bc < nbins:
+                cuda.atomic.add(acc, (bc, NCON), 1.0)
+            bc = int(math.floor(zj / dz))
+            if 0 <= bc < nbins:
+                cuda.atomic.add(acc, (bc, NCON), 1.0)
+        b0 = max(int(math.floor(lo / dz)), 0)
+        b1 = min(int(math.floor(hi / dz)), nbins - 1)
+        for b in range(b0, b1 + 1):
+            frac = _branch_share_gpu(lo, hi, b, dz, b0, b1)
+            if frac <= 0.0:
+                continue
+            for q in range(3):
+                cuda.atomic.add(acc, (b, CON + q), frac * dx * res[q])
+                cuda.atomic.add(acc, (b, CON + 3 + q), frac * dy * res[q])
+                cuda.atomic.add(acc, (b, CON + 6 + q), frac * dzz * res[q])
+
+
+def add_profile_sums(eng, dz: float, nbins: int, dacc=None):
+    """Add one sample of the engine's device state to the device sums ``dacc`` (made when
+    None); returns them."""
+    if eng._version != getattr(eng.sim, "_host_version", 0):
+        eng._upload()  # the host changed since the last run: the device copy follows
+    if dacc is None:
+        dacc = cuda.to_device(np.zeros((nbins, NACC)))
+    d, c, g = eng.d, eng.c, _grid_for(eng.sim.n)
+    _grain_sums_gpu[g, THREADS](d["x"], d["v"], d["frozen"], dz, nbins, dacc)
+    _contact_sums_gpu[g, THREADS](d["x"], d["v"], d["w"], d["frozen"], d["row_start"],
+                                  d["nbr"], d["hist"], c["Lbox"], c["inv_L"], c["params"], dz,
+                                  nbins, dacc)  # fmt: skip
+    return dacc
