@@ -130,6 +130,20 @@ def test_sweep_refuses_a_directory_run_with_another_configuration(tmp_path):
         run_sweep_(changed, tmp_path, serial=True, progress=False)
 
 
+def test_sweep_that_runs_longer_extends_its_finished_members(tmp_path):
+    sw = make_sweep("quick", [{"name": "one", "set": {"contact.A": 0.0}}], TINY)
+    run_sweep_(sw, tmp_path, serial=True, progress=False)
+    longer = make_sweep("quick", [{"name": "one", "set": {"contact.A": 0.0}}],
+                        {**TINY, "run.steps": 2400})  # fmt: skip
+    run_sweep_(longer, tmp_path, serial=True, progress=False)
+    st = member_status(tmp_path / "members" / "one")
+    assert st["status"] == "done" and st["resumed"] is True
+    from chuteflow.engine import Simulation
+
+    sim, extra = Simulation.load(tmp_path / "members" / "one" / "final.npz")
+    assert sim.step - int(extra["flow_start"]) == 2400
+
+
 def test_paper_plans_validate_and_keep_w_over_H():
     for pl in PLANS.values():
         sw = pl.sweep()
