@@ -82,6 +82,15 @@ SCRIPT = textwrap.dedent(
         b = pg.windows[0][key]
         assert np.allclose(a, b, rtol=1e-9, atol=1e-9, equal_nan=True), (key, a, b)
     assert pc.windows[0]["szz"].max() > 0.1
+    # The contact-lifetime sampler finds the same contacts on the device.
+    from chuteflow.measure import ContactLifetimes
+    lc, lg = ContactLifetimes(0.0, 6.0, 1e-3), ContactLifetimes(0.0, 6.0, 1e-3)
+    for _ in range(4):
+        cpu_sim.run(10); gpu_sim.run(10)
+        lc.sample(cpu_sim); lg.sample(gpu_sim)
+    assert gpu_sim._cuda.host_stale
+    assert lc.keys.size > 3 and np.array_equal(lc.keys, lg.keys)
+    assert np.array_equal(lc.first, lg.first)
 
     # 4. The device prefix sum over several blocks (and a scan of the block sums).
     a = rng.integers(0, 5, 3 * gpu.SCAN_BLOCK + 17).astype(np.int64)

@@ -297,6 +297,17 @@ def read_profiles(path: str | Path) -> dict[str, np.ndarray]:
 # --- contact lifetimes (Fig. 8) --------------------------------------------------------------
 
 
+def slab_contact(dx, dy, dz, zi, zlo, zhi, r2):
+    """Whether a pair at separation (dx, dy, dz) = r_i - r_j, grain i at height zi, is a contact
+    (closer than sqrt(r2)) with its midpoint in the slab zlo <= z <= zhi. Plain: compiled here
+    and in ``measure_cuda``."""
+    zm = zi - 0.5 * dz
+    return dx * dx + dy * dy + dz * dz < r2 and zlo <= zm <= zhi
+
+
+_slab_contact = njit(cache=True, inline="always")(slab_contact)
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def _slab_contact_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
     """Keys tag_lo * N + tag_hi of the listed pairs closer than sqrt(r2) whose midpoint lies in
@@ -306,10 +317,8 @@ def _slab_contact_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
     for i in prange(n):
         k = 0
         for q in range(row_start[i], row_start[i + 1]):
-            j = nbr[q]
-            dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
-            zm = x[i, 2] - 0.5 * dz
-            if dx * dx + dy * dy + dz * dz < r2 and zlo <= zm <= zhi:
+            dx, dy, dz = min_image(x, i, nbr[q], Lbox, inv_L)
+            if _slab_contact(dx, dy, dz, x[i, 2], zlo, zhi, r2):
                 k += 1
         counts[i] = k
     start = np.zeros(n + 1, np.int64)
@@ -321,8 +330,7 @@ def _slab_contact_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
         for q in range(row_start[i], row_start[i + 1]):
             j = nbr[q]
             dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
-            zm = x[i, 2] - 0.5 * dz
-            if dx * dx + dy * dy + dz * dz < r2 and zlo <= zm <= zhi:
+            if _slab_contact(dx, dy, dz, x[i, 2], zlo, zhi, r2):
                 a, b = tag[i], tag[j]
                 keys[k] = min(a, b) * n + max(a, b)
                 k += 1
@@ -352,9 +360,16 @@ class ContactLifetimes:
         self.samples = 0
 
     def sample(self, sim: Simulation) -> None:
-        s = sim.s
-        now = np.sort(_slab_contact_keys(s["x"], s["tag"], s["row_start"], s["nbr"], sim._Lbox,
-                                         sim._inv_L, self.zlo, self.zhi, self.r2))  # fmt: skip
+        eng = sim.__dict__.get("_cuda")
+        if eng is not None and sim.engine.device == "cuda":  # keys found on the GPU
+            from .measure_cuda import slab_contact_keys
+
+            now = np.sort(slab_contact_keys(eng, self.zlo, self.zhi, self.r2))
+        else:
+            s = sim.s
+            now = np.sort(_slab_contact_keys(s["x"], s["tag"], s["row_start"], s["nbr"],
+                                             sim._Lbox, sim._inv_L, self.zlo, self.zhi,
+                                             self.r2))  # fmt: skip
         t = sim.time
         if self.samples:
             ended = ~np.isin(self.keys, now, assume_unique=True)

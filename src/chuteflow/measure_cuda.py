@@ -1,7 +1,8 @@
 """The profile sampler's loops on the GPU (numba-cuda): the same sums as ``measure._grain_sums``
 and ``measure._contact_sums`` over the device state of a :class:`~chuteflow.engine.cuda.
 CudaEngine`, so that sampling a GPU run copies no grain data to the host (only the window's
-bin sums, when it closes).
+bin sums, when it closes); the contact-lifetime sampler finds its slab's contacts here too and
+copies back only their keys.
 
 The per-grain and per-pair terms are the CPU's (the slab volume and the contact law are the same
 plain functions); they are added to the bins with atomics, so GPU profiles agree with the CPU's
@@ -15,11 +16,32 @@ import math
 import numpy as np
 from numba import cuda
 
-from .engine.cuda import THREADS, _grid_for, _min_image, _range2, contact_ij_gpu
-from .measure import CON, KIN, MASS, MOM, NACC, NCEN, NCON, R, branch_share, slab_volume
+from .engine.cuda import (
+    THREADS,
+    _fill_i64,
+    _grid_for,
+    _min_image,
+    _range2,
+    contact_ij_gpu,
+    inclusive_scan,
+)
+from .measure import (
+    CON,
+    KIN,
+    MASS,
+    MOM,
+    NACC,
+    NCEN,
+    NCON,
+    R,
+    branch_share,
+    slab_contact,
+    slab_volume,
+)
 
 _slab_volume_gpu = cuda.jit(device=True)(slab_volume)
 _branch_share_gpu = cuda.jit(device=True)(branch_share)
+_slab_contact_gpu = cuda.jit(device=True)(slab_contact)
 
 
 @cuda.jit
@@ -100,3 +122,43 @@ def add_profile_sums(eng, dz: float, nbins: int, dacc=None):
                                   d["nbr"], d["hist"], c["Lbox"], c["inv_L"], c["params"], dz,
                                   nbins, dacc)  # fmt: skip
     return dacc
+
+
+@cuda.jit
+def _slab_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2, start, keys, write):
+    # Pass 1 (write = 0): each grain's count into start[i + 1]; pass 2: the keys.
+    i = cuda.grid(1)
+    n = x.shape[0]
+    if i >= n:
+        return
+    k = start[i] if write else 0
+    for q in range(row_start[i], row_start[i + 1]):
+        j = nbr[q]
+        dx, dy, dz = _min_image(x, i, j, Lbox, inv_L)
+        if _slab_contact_gpu(dx, dy, dz, x[i, 2], zlo, zhi, r2):
+            if write:
+                a, b = tag[i], tag[j]
+                keys[k] = min(a, b) * n + max(a, b)
+            k += 1
+    if not write:
+        start[i + 1] = k
+
+
+def slab_contact_keys(eng, zlo: float, zhi: float, r2: float) -> np.ndarray:
+    """``measure._slab_contact_keys`` on the device state; returns the keys (host, unsorted)."""
+    if eng._version != getattr(eng.sim, "_host_version", 0):
+        eng._upload()
+    d, c, n = eng.d, eng.c, eng.sim.n
+    g = _grid_for(n)
+    start = cuda.device_array(n + 1, np.int64)
+    _fill_i64[_grid_for(n + 1), THREADS](start, 0, n + 1)
+    args = (d["x"], d["tag"], d["row_start"], d["nbr"], c["Lbox"], c["inv_L"], zlo, zhi, r2, start)
+    keys = cuda.device_array(1, np.int64)
+    _slab_keys[g, THREADS](*args, keys, 0)
+    inclusive_scan(start, n + 1)
+    total = int(start[n : n + 1].copy_to_host()[0])
+    if total == 0:
+        return np.zeros(0, np.int64)
+    keys = cuda.device_array(total, np.int64)
+    _slab_keys[g, THREADS](*args, keys, 1)
+    return keys.copy_to_host()
