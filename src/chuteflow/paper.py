@@ -683,6 +683,61 @@ def claims(res: list[Result], pl: Plan) -> list[dict[str, str]]:
     return out
 
 
+def _steadiness(rs: list[Result]) -> str:
+    if not rs:
+        return "no finished members"
+    regs: dict[str, int] = {}
+    for r in rs:
+        regs[r.s.get("regime") or "?"] = regs.get(r.s.get("regime") or "?", 0) + 1
+    ch = [r.get("regime_rule", "relative_ke_change_over_window") for r in rs]
+    ch = [c for c in ch if c is not None]
+    t = sorted({r.m.config.run.steps * r.m.config.run.dt for r in rs})
+    span = f"; KE changed by {100 * min(ch):+.0f} to {100 * max(ch):+.0f} % over the last 30 %" \
+        if ch else ""
+    return (f"{len(rs)} members, {' / '.join(f'{t_:g}' for t_ in t)} tau of flow, regimes "
+            + ", ".join(f"{k} {v}" for k, v in sorted(regs.items())) + span)
+
+
+def context(res: list[Result], pl: Plan) -> list[str]:
+    """Why each claim came out as it did at this scale: how steady the runs were, how w was
+    measured, how many Omega values the fits determined, how the lifetimes were sampled."""
+    a_rs = [r for r in _study(res, "A") if r.theta == pl.ref_theta]
+    h_rs = _study(res, "H")
+    def plug(rs: list[Result]) -> str:
+        meth = [r.s.get("plug_method") for r in rs]
+        return (f"w from the shear-rate criterion in {meth.count('shear_rate')} of {len(meth)} "
+                "members (the volume-fraction step was resolved in "
+                f"{meth.count('volume_fraction_step')})")  # fmt: skip
+
+    w0 = [r.get("plug_thickness") for r in a_rs if r.A == 0 and r.get("plug_thickness")]
+    zero = (f"; the A = 0 members show a low-shear top layer of {np.mean(w0):.1f} d too (a flow "
+            "started from rest mobilises its top last)") if w0 else ""  # fmt: skip
+    om_rs = _study(res, "theta") + [r for r in a_rs if r not in _study(res, "theta")]
+
+    def n_om(rs):
+        tot = sum(1 for r in rs for h in HEIGHTS if r.get("omega", h) is not None)
+        ok = sum(1 for r in rs for h in HEIGHTS if r.omega(h) is not None)
+        return f"Omega determined by the fit in {ok} of {tot} (member, height) cases"
+
+    lt = [int(r.get("contact_lifetimes", "n_closed") or 0) for r in a_rs]
+    o = a_rs[0].m.config.output if a_rs else None
+    lts = (f"contacts (centres within 1.01 d) sampled every {o.lifetime_every} steps over the "
+           f"last {o.lifetime_time:g} tau in the slab 20-40 % of the bed; closed contacts per "
+           f"member {min(lt)}-{max(lt)}") if o and lt else "no lifetime data"  # fmt: skip
+    ph = _study(res, "phase")
+    return [
+        f"A study: {_steadiness(a_rs)}. {plug(a_rs)}{zero}.",
+        f"H study: {_steadiness(h_rs)}. {plug(h_rs)}.",
+        f"A and theta studies: {_steadiness(om_rs)}. {n_om(om_rs)}; a developing flow's "
+        "profile is not the steady constitutive one, so Omega here describes transients.",
+        f"kn study: {_steadiness(_study(res, 'kn'))}. {n_om(_study(res, 'kn'))}.",
+        f"{lts}.",
+        f"phase study: {_steadiness(ph)}; the regime rule reads the kinetic energy over the last "
+        "30 % of the run, so a short run calls a slowly accelerating flow unstable and a slowly "
+        "decaying one no flow.",
+    ]
+
+
 # --- the report ---------------------------------------------------------------------------------
 
 
@@ -717,6 +772,8 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
         fig8_lifetimes(res, pl, figdir / "fig8_contact_lifetimes", note),
     ]
     cl = claims(res, pl)
+    for c, why in zip(cl, context(res, pl), strict=True):
+        c["context"] = why
     atomic_write_text(out / "claims.json", json.dumps(cl, indent=1))
     n_done = sum(r.status == "done" for r in res)
     lines = [
@@ -736,6 +793,8 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
         "|---|---|---|",
     ]
     lines += [f"| {c['claim']} | **{c['verdict']}** | {c['numbers']} |" for c in cl]
+    lines += ["", "Why, at this scale:", ""]
+    lines += [f"- {c['claim'].split(')')[0]}) {c['context']}" for c in cl]
     lines += ["", "How steady the runs were (SPEC §9): the regime rule and the relative change of "
               "the kinetic energy over the final 30 % of each run; `unstable` means still "
               "accelerating when the run ended, which at these sizes and durations is the rule "
