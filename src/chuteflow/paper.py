@@ -117,7 +117,8 @@ PLANS: dict[str, Plan] = {
                 "output.checkpoint_every": 50_000},
         studies={
             "phase": {"set": {"geometry.H": 24.0, "run.steps": 150_000},
-                      "grid": {"run.theta": [20.0, 24.0, 28.0], "contact.A": [0.0, 0.05, 0.1]}},
+                      "grid": {"run.theta": [20.0, 22.0, 24.0, 28.0],
+                               "contact.A": [0.0, 0.05, 0.1]}},
             "A": {"set": {"run.theta": 24.0},
                   "grid": {"contact.A": _LAP_A, "run.seed": [1, 2]}},
             "theta": {"grid": {"run.theta": [24.0, 26.0], "contact.A": [_LAP_A[0], _LAP_A[2],
@@ -326,7 +327,8 @@ def fig2_phase(res: list[Result], path: Path, note: str) -> str:
     ax.set_xlabel(r"$\theta$ [deg]")
     ax.set_ylabel(r"A [$m g d$]")
     ax.set_title("Fig. 2: phase diagram")
-    ax.legend(fontsize=8)
+    ax.margins(0.12)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return _save(fig, path, note, rows)
 
 
@@ -502,15 +504,20 @@ def fig8_lifetimes(res: list[Result], pl: Plan, path: Path, note: str) -> str:
             if h is None:
                 continue
             lo, c = h
-            keep = lo > 0.005  # the paper removes the first (0-0.01 tau) bin
             p = c / c.sum()
-            ax.step(lo[keep], p[keep], where="post", color=col, label=f"A = {a:g}")
+            # Drawn in 0.05 tau bins (the data file keeps 0.01 tau); the paper removes the first
+            # (0-0.01 tau) bin, which here is left out of the first drawn bin.
+            keep = lo > 0.005
+            lo5 = np.floor(lo[keep] / 0.05 + 1e-9) * 0.05
+            edges = np.unique(lo5)
+            p5 = np.array([p[keep][lo5 == e].sum() for e in edges])
+            ax.step(edges, p5, where="post", color=col, label=f"A = {a:g}")
             rows += [{"A": a, "t_lo": float(x), "count": float(y), "fraction": float(z)}
                      for x, y, z in zip(lo, c, p, strict=True)]  # fmt: skip
     ax.axvline(0.3, color="r", ls="--", lw=1)
     ax.set_yscale("log")
     ax.set_xlabel(r"contact duration [$\tau$]")
-    ax.set_ylabel("fraction of contacts per 0.01 tau bin")
+    ax.set_ylabel("fraction of contacts per 0.05 tau bin")
     ax.set_title(rf"Fig. 8: contact lifetimes, $\theta$ = {pl.ref_theta:g}")
     ax.legend(fontsize=8)
     return _save(fig, path, note, rows)
