@@ -160,6 +160,17 @@ def test_paper_plans_validate_and_keep_w_over_H():
     assert max(m.config.run.steps for m in full.members) == 10_000_000
 
 
+def test_committed_sweep_files_are_the_plans():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "sweeps"
+    for scale in ("laptop", "full"):
+        plan_sw = PLANS[scale].sweep()
+        file_sw = load_sweep(root / f"paper-{scale}.toml")
+        assert [(m.name, m.config, m.studies) for m in file_sw.members] == [
+            (m.name, m.config, m.studies) for m in plan_sw.members]  # fmt: skip
+
+
 def _fake(results):
     """Results with made-up summaries, to check that the claims' verdicts can fail."""
     members = [{"set": over, "studies": studies} for over, studies, _ in results]
