@@ -216,13 +216,15 @@ class Result:
         return float(v) if isinstance(v, (int, float)) else None
 
     def omega(self, hk: str) -> float | None:
-        """Omega at height ``hk`` if the modified-Bagnold fit determined it (kappa to better
-        than 100 %, Omega's error below max(|Omega|, 1)), else None."""
+        """Omega at height ``hk`` if the modified-Bagnold fit determined it, else None: kappa
+        known to better than 100 % and at least 5 % of the Bagnold fit's kappa (a fit that drops
+        the Bagnold term bounds Omega from below only), Omega's error below max(|Omega|, 1)."""
         o, e = self.get("omega", hk), self.get("omega_err", hk)
         k, ke = self.get("modified_bagnold", "kappa"), self.get("modified_bagnold", "kappa_err")
-        if not _fin(o, e, k, ke) or k <= 0 or ke >= k or e >= max(abs(o), 1.0):
+        kb = self.get("bagnold", "kappa")
+        if not _fin(o, e, k, ke, kb) or k <= 0 or ke >= k or e >= max(abs(o), 1.0):
             return None
-        return o
+        return o if k >= 0.05 * kb else None
 
     def omega_err(self, hk: str) -> float | None:
         return self.get("omega_err", hk) if self.omega(hk) is not None else None
@@ -622,7 +624,10 @@ def claims(res: list[Result], pl: Plan) -> list[dict[str, str]]:
         parts.append(f"Omega lower at the steeper theta in {sum(with_th)} of {len(with_th)} "
                      "(A, height) pairs")
         ok.append(f >= 0.75)
-    verdict = ("inconclusive" if not ok else "held" if all(ok) else
+    for got, what in ((with_a, "A"), (with_h, "height"), (with_th, "theta")):
+        if not got:
+            parts.append(f"no determined Omega values to compare in {what}")
+    verdict = ("inconclusive" if not ok else "held" if all(ok) and len(ok) == 3 else
                "partly held" if any(ok) else "not held")  # fmt: skip
     out.append({"claim": "(iii) Omega grows with A and with height in the flowing layer, and "
                          "falls with theta", "verdict": verdict,
@@ -808,8 +813,9 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
               "rather than the exception, so the plug and fit numbers describe developing "
               "flows.", "",
               "Omega enters the figures and claims only where the modified-Bagnold fit "
-              "determined it (kappa known to better than 100 %, Omega's error below "
-              "max(|Omega|, 1)); the members table lists every fitted value.",
+              "determined it (kappa known to better than 100 % and at least 5 % of the Bagnold "
+              "fit's kappa, Omega's error below max(|Omega|, 1)); the members table lists every "
+              "fitted value.",
               "", "## Figures", ""]  # fmt: skip
     lines += [f"![{f}](figures/{f})" for f in figs if f]
     lines += ["", "## Members", "",
