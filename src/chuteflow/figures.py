@@ -89,7 +89,8 @@ def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path,
     ax[1].legend(fontsize=8)
     om = s["omega"]
     fig.suptitle((title + "\n" if title else "") + "Omega: "
-                 + ", ".join(f"{k} {v:.3g}" for k, v in om.items() if v is not None))
+                 + ", ".join(f"{k} {v:.3g}" for k, v in om.items() if v is not None),
+                 fontsize=9 if title else None)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

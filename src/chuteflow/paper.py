@@ -17,6 +17,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -429,7 +430,8 @@ def fig5_fits(res: list[Result], pl: Plan, path: Path, note: str) -> str | None:
     c = r.m.config.contact
     s, objs = summarize(p, r.theta, c.A, c.l)
     figures.fits(p, s, objs, path.with_suffix(".png"),
-                 title=f"Fig. 5: A = {c.A:g}, theta = {r.theta:g} ({r.m.name})   [{note}]")
+                 title=f"Fig. 5: A = {c.A:g}, theta = {r.theta:g} ({r.m.name})\n"
+                 + textwrap.fill(f"[{note}]", 120))  # fmt: skip
     cols = {"z": p.z, "vx": p.vx, "phi": p.phi}
     atomic_write_text(path.with_suffix(".csv"), "z,vx,phi\n" + "\n".join(
         f"{a:.6g},{b:.6g},{d:.6g}" for a, b, d in zip(*cols.values(), strict=True)) + "\n")
