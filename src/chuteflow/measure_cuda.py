@@ -112,8 +112,7 @@ def _contact_sums_gpu(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params
 def add_profile_sums(eng, dz: float, nbins: int, dacc=None):
     """Add one sample of the engine's device state to the device sums ``dacc`` (made when
     None); returns them."""
-    if eng._version != getattr(eng.sim, "_host_version", 0):
-        eng._upload()  # the host changed since the last run: the device copy follows
+    eng.ensure_uploaded()
     if dacc is None:
         dacc = cuda.to_device(np.zeros((nbins, NACC)))
     d, c, g = eng.d, eng.c, _grid_for(eng.sim.n)
@@ -146,8 +145,7 @@ def _slab_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2, start, keys, w
 
 def slab_contact_keys(eng, zlo: float, zhi: float, r2: float) -> np.ndarray:
     """``measure._slab_contact_keys`` on the device state; returns the keys (host, unsorted)."""
-    if eng._version != getattr(eng.sim, "_host_version", 0):
-        eng._upload()
+    eng.ensure_uploaded()
     d, c, n = eng.d, eng.c, eng.sim.n
     g = _grid_for(n)
     start = cuda.device_array(n + 1, np.int64)

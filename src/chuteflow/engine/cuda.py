@@ -448,6 +448,12 @@ class CudaEngine:
         self.c = {k: cuda.to_device(a) for k, a in consts.items()}
         self._list_on_host = True
 
+    def ensure_uploaded(self) -> None:
+        """Upload the host state if it changed since the device copy was made (gravity, a host
+        rebuild, a first run)."""
+        if self._version != getattr(self.sim, "_host_version", 0):
+            self._upload()
+
     def download(self) -> None:
         """Copy the device state into the host arrays (``sim.s``)."""
         self.host_stale = False
@@ -492,8 +498,7 @@ class CudaEngine:
         """``steps`` velocity-Verlet steps, the same scheme as ``cpu.advance``."""
         if steps <= 0:
             return
-        if self._version != getattr(self.sim, "_host_version", 0):
-            self._upload()  # the host state changed since the last run (gravity, a rebuild)
+        self.ensure_uploaded()
         d, c, sim = self.d, self.c, self.sim
         self._launch(_kick_drift, d["x"], d["v"], d["w"], d["f"], d["t"], d["frozen"], c["g"],
                      sim.dt, d["x_ref"], sim._half_skin2, d["flag"])  # fmt: skip
