@@ -215,8 +215,8 @@ class ProfileSampler:
         simulation runs there: only the window's sums come back)."""
         if self.samples == 0:
             self.t_start = sim.time
-        eng = sim.__dict__.get("_cuda")
-        if eng is not None and sim.engine.device == "cuda":
+        eng = sim.device_engine
+        if eng is not None:
             from .measure_cuda import add_profile_sums
 
             self._dacc = add_profile_sums(eng, self.dz, self.nbins, self._dacc)
@@ -360,8 +360,8 @@ class ContactLifetimes:
         self.samples = 0
 
     def sample(self, sim: Simulation) -> None:
-        eng = sim.__dict__.get("_cuda")
-        if eng is not None and sim.engine.device == "cuda":  # keys found on the GPU
+        eng = sim.device_engine
+        if eng is not None:  # keys found on the GPU
             from .measure_cuda import slab_contact_keys
 
             now = np.sort(slab_contact_keys(eng, self.zlo, self.zhi, self.r2))

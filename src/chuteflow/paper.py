@@ -285,6 +285,12 @@ def _group(rs: list[Result], key, value, err=None) -> list[tuple[float, float, f
 HEIGHTS = ("h/4", "h/2", "3h/4")
 
 
+def _omega_members(res: list[Result]) -> list[Result]:
+    """The members Fig. 6 and claim (iii) read: the theta study and the A study, each once."""
+    theta = _study(res, "theta")
+    return theta + [r for r in _study(res, "A") if r not in theta]
+
+
 # --- figures ------------------------------------------------------------------------------------
 
 
@@ -442,7 +448,7 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4.5))
     rows = []
-    rs = _study(res, "theta") + [r for r in _study(res, "A") if r not in _study(res, "theta")]
+    rs = _omega_members(res)
     thetas = sorted({r.theta for r in rs})
     for j, th in enumerate(thetas):
         sel = [r for r in rs if r.theta == th]
@@ -590,7 +596,7 @@ def claims(res: list[Result], pl: Plan) -> list[dict[str, str]]:
         out.append({"claim": "(ii) w does not depend on H", "verdict": "inconclusive",
                     "numbers": f"{len(hp)} bed height(s) with a plug"})
     # (iii) Omega grows with A and with height, falls with theta.
-    rs = _study(res, "theta") + [r for r in _study(res, "A") if r not in _study(res, "theta")]
+    rs = _omega_members(res)
     thetas = sorted({r.theta for r in rs})
     with_a, with_h, with_th = [], [], []
     for th in thetas:
@@ -726,7 +732,7 @@ def context(res: list[Result], pl: Plan) -> list[str]:
     w0 = [r.get("plug_thickness") for r in a_rs if r.A == 0 and r.get("plug_thickness")]
     zero = (f"; the A = 0 members show a low-shear top layer of {np.mean(w0):.1f} d too (a flow "
             "started from rest mobilises its top last)") if w0 else ""  # fmt: skip
-    om_rs = _study(res, "theta") + [r for r in a_rs if r not in _study(res, "theta")]
+    om_rs = _omega_members(res)
 
     def n_om(rs):
         tot = sum(1 for r in rs for h in HEIGHTS if r.get("omega", h) is not None)

@@ -235,6 +235,13 @@ class Simulation:
         self._host_version = getattr(self, "_host_version", 0) + 1
 
     @property
+    def device_engine(self):
+        """The GPU engine holding this simulation's state (``engine.device = "cuda"`` after a
+        first run), else None: samplers run their loops there when it is set."""
+        eng = self.__dict__.get("_cuda")
+        return eng if eng is not None and self.engine.device == "cuda" else None
+
+    @property
     def s(self) -> dict[str, np.ndarray]:
         """The state arrays (cell order). On a device backend they are fetched from the device
         on first access after a run, so that samplers running on the device cost no copy."""
