@@ -69,6 +69,34 @@ def test_static_packing_stress_equals_weight_above_flat_and_tilted():
     assert -p["szx"][bulk] == pytest.approx(np.sin(th) * above[bulk], rel=0.03)
 
 
+def test_contact_stress_is_the_net_contact_force_above_each_plane_at_an_instant():
+    # Method of planes (SPEC §6): at any instant, the contact stress summed over the bins above
+    # a plane z0 equals sum_i F_i (z_i - z0)_+ (the force on the grains above z0, integrated over
+    # the planes in between) -- exact, so branch sharing, sign and minimum image are all tested.
+    rng = np.random.default_rng(4)
+    side = 4
+    g = np.stack(np.meshgrid(*[np.arange(side)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    x = 0.96 * g + np.array([0.5, 0.5, 1.0]) + rng.uniform(-0.03, 0.03, g.shape)
+    v = rng.normal(0, 0.3, x.shape)
+    sim = Simulation.from_grains(x, velocities=v, angular_velocities=rng.normal(0, 1, x.shape),
+                                 frozen=x[:, 2] < 1.2, box=(0.96 * side, 0.96 * side),
+                                 gravity=(0.4, 0, -0.9), A=0.5)  # fmt: skip
+    sim.run(300)  # contacts with history, grains across the periodic sides
+    sim._compute_forces()  # the contact law at this state, history held: what the sampler uses
+    dz = 0.25
+    sp = ProfileSampler(8.0, dz, 1)
+    sp.sample(sim)
+    w = sp.windows[0]
+    area = (0.96 * side) ** 2
+    z, f = sim.positions[:, 2], sim.forces
+    for b0 in (6, 9, 14):
+        z0 = b0 * dz
+        up = np.clip(z - z0, 0.0, None)
+        assert area * dz * w["szz_c"][b0:].sum() == pytest.approx(up @ f[:, 2], rel=1e-9)
+        assert area * dz * w["szx_c"][b0:].sum() == pytest.approx(up @ f[:, 0], rel=1e-9)
+    assert np.abs(f[:, 0]).max() > 1.0  # shear forces present: the x test is not vacuous
+
+
 def test_contact_lifetime_of_a_binary_collision_matches_its_kinematics():
     # Centres within 1.01 d: approach 0.01 d at relative speed 1, the collision t_c, and the
     # separation at e_n: 0.01 + 4.9712e-3 + 0.01 / 0.88313 = 0.02629 tau.
@@ -92,33 +120,61 @@ def test_contact_lifetime_of_a_binary_collision_matches_its_kinematics():
     assert n.sum() == 1 and n[2] == 1  # 0.02 < 0.0263 <= 0.03
 
 
-@pytest.mark.slow
-def test_flowing_chute_stress_obeys_momentum_balance_with_inertia():
-    # A small bed flowing (and still accelerating) at 26 deg: sigma_zz carries the weight, and the
-    # shear traction carries the downslope weight minus the inertia of the accelerating layers.
+def _small_chute(theta, seed):
     cfg = preset(
         "quick",
         contact={"A": 0.0},
         geometry={"Lx": 10.0, "Ly": 6.0, "H": 18.0},
-        run={"settle_max_time": 15.0, "settle_ke": 1e-5, "seed": 5},
+        run={"settle_max_time": 15.0, "settle_ke": 1e-5, "seed": seed},
     )
     sim, info = build_chute(cfg)
     assert info["settle_ke_per_grain"] < 1e-5
-    tilt(sim, 26.0)
-    sim.run(60_000)  # past the start-up transient (dilation, failure of the bed)
-    sp = ProfileSampler(float(sim.positions[:, 2].max()) + 5.0, 1.0, 50)
-    for _ in range(10 * 50):
-        sim.run(40)
+    tilt(sim, theta)
+    return sim, info
+
+
+def _measure(sim, info, theta, samples, every, window):
+    sp = ProfileSampler(float(sim.positions[:, 2].max()) + 5.0, 1.0, window)
+    ke = []
+    for k in range(samples):
+        sim.run(every)
         sp.sample(sim)
+        if k % 50 == 0:
+            ke.append(sum(sim.kinetic_energy()) / sim.n)
     prof = {k: np.concatenate([w[k] for w in sp.windows]) for k in sp.windows[0]}
     p = average_windows(prof, -np.inf, info["base_top"])
     h, _ = free_surface(p)
-    mb = momentum_balance(p, 26.0, h)
+    return p, momentum_balance(p, theta, h), np.array(ke)
+
+
+@pytest.mark.slow
+def test_steady_chute_stress_obeys_momentum_balance_within_3_percent():
+    # The issue's check: a small chute (10 x 6 d, H = 18 d, A = 0) flowing steadily at 22 deg
+    # (KE per grain levels off at ~0.57 after ~50 tau), averaged over 30 tau: sigma_zz and
+    # tau = -sigma_xz against g cos(theta) and g sin(theta) times the mass above, bin by bin,
+    # from 1 d above the base to 2 d under the surface. Measured: 0.6 % and 0.8 % at most.
+    sim, info = _small_chute(22.0, seed=5)
+    sim.run(700_000)
+    p, mb, ke = _measure(sim, info, 22.0, samples=3000, every=100, window=500)
+    assert ke.mean() > 0.3  # it flows ...
+    rel = np.polyfit(np.arange(ke.size), ke, 1)[0] * ke.size / ke.mean()
+    assert abs(rel) < 0.15  # ... steadily (a 26 deg bed gains > 50 % in such a span)
+    assert mb["szz_max_rel_dev"] < 0.03
+    assert mb["tau_max_rel_dev"] < 0.03
+
+
+@pytest.mark.slow
+def test_accelerating_chute_stress_obeys_momentum_balance_with_inertia():
+    # A freshly failed bed at 26 deg, averaged over 2 tau: it accelerates down the slope and
+    # breathes (its vertical momentum swings by ~0.04 N sqrt(g d) within 0.5 tau), so the stress
+    # departs from the weight above by 5 % (sigma_zz) and 15 % (tau); with the inertia from the
+    # sampled momentum at the span's ends, the balance holds (measured: 0.1 % and 1.3 %).
+    sim, info = _small_chute(26.0, seed=5)
+    sim.run(60_000)  # past the start-up transient (dilation, failure of the bed)
+    p, mb, _ = _measure(sim, info, 26.0, samples=500, every=40, window=50)
     assert p.vx.max() > 0.5  # it flows
-    # A coarse check (sign, factors, sharing between bins): this small, freshly failed bed shows
-    # 4-9 % excess stress that is not understood yet (issue 3 note); developed flows of the quick
-    # preset balance to < 1 % (tau with inertia) and 0.2 % (sigma_zz).
-    assert mb["szz_max_rel_dev"] < 0.10
-    assert mb["tau_inertial_max_rel_dev"] < 0.10
-    # Without the inertia the balance is visibly further off: the test can tell.
-    assert mb["tau_max_rel_dev"] > mb["tau_inertial_max_rel_dev"]
+    assert mb["szz_inertial_max_rel_dev"] < 0.03
+    assert mb["tau_inertial_max_rel_dev"] < 0.03
+    # Without the inertia the balance is visibly off: the test can tell.
+    assert mb["tau_max_rel_dev"] > 0.06
+    assert mb["szz_max_rel_dev"] > 2 * mb["szz_inertial_max_rel_dev"]

@@ -107,15 +107,25 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float)
     z = prof["z"][prof["window"] == wins[0]] - base_top
     n = len(wins)
     mean = {k: a.mean(axis=0) for k, a in stack.items()}
-    # Rate of change of the momentum density rho v_x per bin: its trend across the windows (the
-    # inertia in the momentum balance of a flow that is not steady).
-    t_mid = np.array([0.5 * (prof["t_start"][prof["window"] == w][0]
-                             + prof["t_end"][prof["window"] == w][0]) for w in wins])  # fmt: skip
-    def trend(a: np.ndarray) -> np.ndarray:
-        return np.polyfit(t_mid, a, 1)[0] if n >= 2 else np.zeros(z.size)
+    # Rate of change of the momentum density per bin (the inertia in the momentum balance of a
+    # flow that is not steady): from the instantaneous momentum of the first and last samples
+    # of the span where the sampler kept it (exact up to sampling noise), else the trend of the
+    # window means (profiles from elsewhere).
+    first, last = prof["window"] == wins[0], prof["window"] == wins[-1]
+    t0, t1 = float(prof["t_start"][first][0]), float(prof["t_end"][last][0])
+    if "mx_t0" in prof and np.all(np.isfinite(prof["mx_t0"][first])) and t1 > t0:
+        dmom = (prof["mx_t1"][last] - prof["mx_t0"][first]) / (t1 - t0)
+        dmomz = (prof["mz_t1"][last] - prof["mz_t0"][first]) / (t1 - t0)
+    else:
+        t_mid = np.array([0.5 * (prof["t_start"][prof["window"] == w][0]
+                                 + prof["t_end"][prof["window"] == w][0])
+                          for w in wins])  # fmt: skip
 
-    dmom = trend(stack["rho"] * stack["vx"])
-    dmomz = trend(stack["rho"] * stack["vz"])
+        def trend(a: np.ndarray) -> np.ndarray:
+            return np.polyfit(t_mid, a, 1)[0] if n >= 2 else np.zeros(z.size)
+
+        dmom = trend(stack["rho"] * stack["vx"])
+        dmomz = trend(stack["rho"] * stack["vz"])
     vx_err = stack["vx"].std(axis=0, ddof=1) / math.sqrt(n) if n > 1 else None
     keep = z > 0
     has_stress = bool(np.isfinite(mean["szz"][keep]).any())

@@ -17,6 +17,12 @@ Binning (z from the bottom of the base, bins of width ``dz`` [d]):
   sigma_zz(z) = g cos(theta) int_z^top rho dz' and sigma_xz(z) = -g sin(theta) int_z^top rho dz'
   (the shear stress tau = -sigma_xz is positive down the slope).
 The contact force is the contact law at the sampled state with the history held (dt = 0).
+
+Each window also keeps the instantaneous momentum density (rho v_x, rho v_z per bin) of its first
+and last samples (``mx_t0, mz_t0, mx_t1, mz_t1``): the mean stress of a span of windows obeys the
+momentum balance with the inertia (P(t_last) - P(t_first)) / (t_last - t_first) exactly up to
+sampling noise, where a trend fitted to window means cannot follow a bed that breathes (its
+vertical momentum swings by ~0.04 N sqrt(g d) within a fraction of tau in a freshly failed bed).
 """
 
 from __future__ import annotations
@@ -148,11 +154,13 @@ PROFILE_COLUMNS = (
     "window", "t_start", "t_end", "samples", "z", "phi", "rho", "vx", "vy", "vz", "T",
     "coordination", "sxx", "syy", "szz", "sxy", "sxz", "syz", "szx",
     "sxx_k", "szz_k", "sxz_k", "sxx_c", "szz_c", "sxz_c", "szx_c",
+    "mx_t0", "mz_t0", "mx_t1", "mz_t1",
 )  # fmt: skip
 PROFILE_UNITS = {
     "window": "1", "t_start": "tau", "t_end": "tau", "samples": "1", "z": "d (bin centre)",
     "phi": "1", "rho": "m/d^3", "vx": "sqrt(g d)", "vy": "sqrt(g d)", "vz": "sqrt(g d)",
-    "T": "g d", "coordination": "1", **{c: "m g/d^2" for c in PROFILE_COLUMNS[12:]},
+    "T": "g d", "coordination": "1", **{c: "m g/d^2" for c in PROFILE_COLUMNS[12:26]},
+    **{c: "m sqrt(g d)/d^3" for c in PROFILE_COLUMNS[26:]},
 }  # fmt: skip
 
 
@@ -209,30 +217,45 @@ class ProfileSampler:
         self.n_windows = 0
         self.windows: list[dict[str, np.ndarray]] = []
         self._dacc = None  # device sums of the open window (GPU runs)
+        self.m_first = np.zeros((self.nbins, 3))  # momentum per bin [m sqrt(g d)], 1st sample
+        self.m_last = np.zeros((self.nbins, 3))
 
     def sample(self, sim: Simulation) -> None:
         """Add the current state of ``sim`` to the running window (on the GPU when the
         simulation runs there: only the window's sums come back)."""
-        if self.samples == 0:
+        first = self.samples == 0
+        last = self.samples + 1 >= self.window
+        if first:
             self.t_start = sim.time
         eng = sim.device_engine
         if eng is not None:
             from .measure_cuda import add_profile_sums
 
-            self._dacc = add_profile_sums(eng, self.dz, self.nbins, self._dacc)
-            self.samples += 1
-            if self.samples >= self.window:
-                self._close(sim)
-            return
-        s = sim.s
-        nchunk = 8
-        _grain_sums(s["x"], s["v"], s["frozen"], self.dz, self.nbins, self.acc, nchunk)
-        _contact_sums(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
-                      sim._Lbox, sim._inv_L, sim._params, self.dz, self.nbins, self.acc,
-                      nchunk)  # fmt: skip
+            if first or last:  # this sample alone, for its momentum
+                one = add_profile_sums(eng, self.dz, self.nbins).copy_to_host()
+                self._keep_momentum(one, first, last)
+                self.acc += one
+            else:
+                self._dacc = add_profile_sums(eng, self.dz, self.nbins, self._dacc)
+        else:
+            s = sim.s
+            nchunk = 8
+            one = np.zeros_like(self.acc)
+            _grain_sums(s["x"], s["v"], s["frozen"], self.dz, self.nbins, one, nchunk)
+            self._keep_momentum(one, first, last)
+            self.acc += one
+            _contact_sums(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"],
+                          s["hist"], sim._Lbox, sim._inv_L, sim._params, self.dz, self.nbins,
+                          self.acc, nchunk)  # fmt: skip
         self.samples += 1
-        if self.samples >= self.window:
+        if last:
             self._close(sim)
+
+    def _keep_momentum(self, one: np.ndarray, first: bool, last: bool) -> None:
+        if first:
+            self.m_first[:] = one[:, MOM : MOM + 3]
+        if last:
+            self.m_last[:] = one[:, MOM : MOM + 3]
 
     def _flush(self) -> None:
         # Sums accumulated on the device join the host's.
@@ -249,6 +272,10 @@ class ProfileSampler:
             "window": np.full(nb, self.n_windows), "t_start": np.full(nb, self.t_start),
             "t_end": np.full(nb, sim.time), "samples": np.full(nb, self.samples), **tab,
         }  # fmt: skip
+        vol = area * self.dz
+        for name, m in (("t0", self.m_first), ("t1", self.m_last)):
+            row[f"mx_{name}"] = m[:, 0] / vol
+            row[f"mz_{name}"] = m[:, 2] / vol
         self.windows.append(row)
         if self.path is not None:
             self._append(row)
@@ -271,6 +298,7 @@ class ProfileSampler:
         self._flush()
         return {
             "prof_acc": self.acc.copy(),
+            "prof_m_first": self.m_first.copy(),
             "prof_meta": np.array([self.samples, self.t_start, self.n_windows, self.dz,
                                    self.nbins, self.window], dtype=np.float64),  # fmt: skip
         }
@@ -279,6 +307,8 @@ class ProfileSampler:
         meta = state["prof_meta"]
         self.samples, self.t_start, self.n_windows = int(meta[0]), float(meta[1]), int(meta[2])
         self.acc[:] = state["prof_acc"]
+        if "prof_m_first" in state:  # checkpoints older than the momentum columns lack it
+            self.m_first[:] = state["prof_m_first"]
         self._dacc = None
         if self.path is not None and self.path.exists():
             # Keep only the windows closed before the checkpoint.
