@@ -110,6 +110,40 @@ def test_results_do_not_depend_on_thread_count():
         assert np.array_equal(a, b)
 
 
+
+def test_two_colour_chunks_never_share_a_grain_and_any_split_gives_the_same_forces():
+    # A chute-like slab (periodic x, y; grains in cell order after the rebuild): chunk c's rows
+    # may write to chunks c and c+1 only, so chunks of one colour run side by side safely.
+    from chuteflow.engine import cpu
+    from chuteflow.engine.neighbor import colour_chunks
+
+    rng = np.random.default_rng(7)
+    g = np.stack(np.meshgrid(np.arange(12), np.arange(6), np.arange(8), indexing="ij"), -1)
+    x = 1.01 * g.reshape(-1, 3) + 0.5 + rng.uniform(-0.004, 0.004, (576, 3))
+    v, w = rng.normal(0, 0.5, x.shape), rng.normal(0, 2, x.shape)
+    sim = Simulation.from_grains(x, v, w, box=(12.12, 6.06), gravity=(0.4, 0, -0.9), A=0.4)
+    sim.run(200)
+    s = sim.s
+    cs = s["chunk_start"]
+    assert np.array_equal(cs, colour_chunks(sim.n, s["row_start"], s["nbr"]))
+    assert cs[0] == 0 and cs[-1] == sim.n and np.all(np.diff(cs) > 0) and cs.size > 4
+    for c in range(cs.size - 1):
+        rows = s["nbr"][s["row_start"][cs[c]] : s["row_start"][cs[c + 1]]]
+        end = cs[min(c + 2, cs.size - 1)]
+        assert rows.size == 0 or (rows.min() >= cs[c] and rows.max() < end)
+    # Forces from any number of parts (threads) are bit-identical; every chunk has one owner.
+    out = []
+    for parts in (1, 2, 3, 7):
+        owner = cpu.chunk_owners(s["row_start"], cs, parts)
+        assert owner.min() >= 0 and owner.max() < parts
+        acc, hist = np.zeros((sim.n, 6)), s["hist"].copy()
+        cpu.forces(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"],
+                   s["nbr"], hist, cs, owner, acc, sim._Lbox, sim._inv_L, sim._params, parts)
+        out.append((acc, hist))
+    for acc, hist in out[1:]:
+        assert np.array_equal(acc, out[0][0]) and np.array_equal(hist, out[0][1])
+    assert np.abs(out[0][0][:, :3]).max() > 1.0  # contacts present: the comparison is not empty
+
 def test_public_arrays_keep_the_callers_order():
     x, v, w = gas(4, seed=5)
     sim = Simulation.from_grains(x, v, w, box=(6.0, 6.0), gravity=(0, 0, 0))

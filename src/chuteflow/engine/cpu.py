@@ -1,15 +1,16 @@
 """CPU loop skeletons (Numba, all cores): pair forces, gather, velocity Verlet with rotation.
 
-Threads share a fixed partition of the cell-sorted grains into chunks (it depends on N only);
-each chunk sums its pairs serially into its own buffer window, and each grain then adds the
-windows that cover it in chunk order. No atomics, and the result is the same for any number of
-threads.
+Threads share a partition of the cell-sorted grains into chunks that depends on the list only
+(``neighbor.colour_chunks``): chunk c writes forces to itself and chunk c+1 only, so the even
+chunks run side by side, then the odd ones, each summing its pairs serially straight into the
+grains' accumulators. No atomics, no per-thread buffers, and the same sums in the same order for
+any number of threads.
 
 A step (SPEC §4, the scheme of LAMMPS fix nve/sphere):
   1. v += dt/2 (F/m + g), w += dt/2 T/I;  x += dt v          (``_gather_kick``/``kick_drift``)
   2. rebuild the list if a grain moved more than skin/2       (the driver)
   3. pair forces from the contact law at the new x and the half-step v, w   (``pair_pass``)
-  4. F_i, T_i gathered from the pairs; v += dt/2 (F/m + g), w += dt/2 T/I
+  4. F_i, T_i taken from the accumulators; v += dt/2 (F/m + g), w += dt/2 T/I
 Step 4 is fused with step 1 of the next step. Grain mass is m = 1 and I = m d^2 / 10.
 Frozen grains are never moved; their contact forces are still computed.
 
@@ -40,72 +41,95 @@ contact_ij = njit(cache=True, inline="always", error_model="numpy")(
 )
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
-def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lbox, inv_L,
-              params):  # fmt: skip
-    """Contact law on every listed pair, accumulated into each chunk's window of ``wbuf``.
+@njit(cache=True)
+def chunk_owners(row_start, chunk_start, nthreads):
+    """Which of ``nthreads`` threads computes each chunk: per colour, the heaviest chunk (in
+    listed pairs) first, each to the least-loaded thread. Who computes a chunk never changes
+    a sum, so this balances the work without touching the results."""
+    nchunk = chunk_start.shape[0] - 1
+    owner = np.zeros(nchunk, np.int64)
+    work = np.empty(nchunk, np.int64)
+    for c in range(nchunk):
+        work[c] = row_start[chunk_start[c + 1]] - row_start[chunk_start[c]]
+    for colour in range(2):
+        idx = np.arange(colour, nchunk, 2)
+        idx = idx[np.argsort(-work[idx], kind="mergesort")]
+        load = np.zeros(nthreads, np.int64)
+        for c in idx:
+            p = int(np.argmin(load))
+            owner[c] = p
+            load[p] += work[c]
+    return owner
 
-    Chunk ``c`` owns grains ``chunk_start[c]:chunk_start[c+1]`` and the window
-    ``wbuf[woff[c]:woff[c+1]]`` for grains ``chunk_start[c]`` onward (force, torque: 6 columns),
-    which covers every j > i its rows reach. Each chunk is summed serially, so the sums do not
-    depend on how many threads share the chunks. Histories of pairs not touching are zeroed.
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, colour, owner, acc, Lbox,
+              inv_L, params, nthreads):  # fmt: skip
+    """Contact law on every listed pair of the chunks of one ``colour`` (0: even, 1: odd),
+    added into ``acc`` (force, torque: 6 columns per grain; zero before the first colour).
+
+    Chunks of one colour write disjoint rows of ``acc`` (``neighbor.colour_chunks``); each is
+    summed serially, so the sums do not depend on how the ``nthreads`` threads share them
+    (``owner``, from ``chunk_owners``). Histories of pairs not touching are zeroed.
     """
     A, rc, dt = params[5], params[7], params[8]
     rcut2 = interaction_range2_cpu(A, rc)
-    for c in prange(chunk_start.shape[0] - 1):
-        s0 = chunk_start[c]
-        off = woff[c] - s0
-        for q in range(woff[c], woff[c + 1]):
-            for m in range(6):
-                wbuf[q, m] = 0.0
-        for i in range(s0, chunk_start[c + 1]):
-            f0 = 0.0
-            f1 = 0.0
-            f2 = 0.0
-            t0 = 0.0
-            t1 = 0.0
-            t2 = 0.0
-            for k in range(row_start[i], row_start[i + 1]):
-                j = nbr[k]
-                dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
-                if dx * dx + dy * dy + dz * dz >= rcut2:
-                    if hist[k, 0] != 0.0 or hist[k, 1] != 0.0 or hist[k, 2] != 0.0:
-                        hist[k, 0] = 0.0
-                        hist[k, 1] = 0.0
-                        hist[k, 2] = 0.0
-                    continue
-                fx, fy, fz, tx, ty, tz, ux, uy, uz = contact_ij(
-                    i, j, k, dx, dy, dz, v, w, frozen, hist, params, dt
-                )
-                hist[k, 0] = ux
-                hist[k, 1] = uy
-                hist[k, 2] = uz
-                f0 += fx
-                f1 += fy
-                f2 += fz
-                t0 += tx
-                t1 += ty
-                t2 += tz
-                q = off + j
-                wbuf[q, 0] -= fx
-                wbuf[q, 1] -= fy
-                wbuf[q, 2] -= fz
-                wbuf[q, 3] += tx
-                wbuf[q, 4] += ty
-                wbuf[q, 5] += tz
-            q = off + i
-            wbuf[q, 0] += f0
-            wbuf[q, 1] += f1
-            wbuf[q, 2] += f2
-            wbuf[q, 3] += t0
-            wbuf[q, 4] += t1
-            wbuf[q, 5] += t2
+    for part in prange(nthreads):
+        for c in range(colour, chunk_start.shape[0] - 1, 2):
+            if owner[c] == part:
+                _chunk_pairs(chunk_start[c], chunk_start[c + 1], x, v, w, frozen, row_start,
+                             nbr, hist, acc, Lbox, inv_L, params, rcut2, dt)  # fmt: skip
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, acc, Lbox, inv_L, params, rcut2,
+                 dt):  # fmt: skip
+    # Rows i0..i1-1, serially: each pair's force on i summed in registers, on j into acc.
+    for i in range(i0, i1):
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        t0 = 0.0
+        t1 = 0.0
+        t2 = 0.0
+        for k in range(row_start[i], row_start[i + 1]):
+            j = nbr[k]
+            dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
+            if dx * dx + dy * dy + dz * dz >= rcut2:
+                if hist[k, 0] != 0.0 or hist[k, 1] != 0.0 or hist[k, 2] != 0.0:
+                    hist[k, 0] = 0.0
+                    hist[k, 1] = 0.0
+                    hist[k, 2] = 0.0
+                continue
+            fx, fy, fz, tx, ty, tz, ux, uy, uz = contact_ij(
+                i, j, k, dx, dy, dz, v, w, frozen, hist, params, dt
+            )
+            hist[k, 0] = ux
+            hist[k, 1] = uy
+            hist[k, 2] = uz
+            f0 += fx
+            f1 += fy
+            f2 += fz
+            t0 += tx
+            t1 += ty
+            t2 += tz
+            acc[j, 0] -= fx
+            acc[j, 1] -= fy
+            acc[j, 2] -= fz
+            acc[j, 3] += tx
+            acc[j, 4] += ty
+            acc[j, 5] += tz
+        acc[i, 0] += f0
+        acc[i, 1] += f1
+        acc[i, 2] += f2
+        acc[i, 3] += t0
+        acc[i, 4] += t1
+        acc[i, 5] += t2
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff, wbuf, g, dt,
-                mode, x_ref, half_skin2):  # fmt: skip
-    """Sum each grain's force and torque over the chunk windows that cover it (fixed order),
+def gather_kick(x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
+    """Take each grain's force and torque from ``acc`` (leaving it zero for the next step),
     then kick (and drift) per ``mode``.
 
     Returns the number of grains that moved more than half the skin since the last rebuild
@@ -114,20 +138,14 @@ def gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff,
     h = 0.5 * dt
     exceed = 0
     for i in prange(x.shape[0]):
-        f0 = 0.0
-        f1 = 0.0
-        f2 = 0.0
-        t0 = 0.0
-        t1 = 0.0
-        t2 = 0.0
-        for c in range(first_chunk[i], chunk_of[i] + 1):
-            q = woff[c] + i - chunk_start[c]
-            f0 += wbuf[q, 0]
-            f1 += wbuf[q, 1]
-            f2 += wbuf[q, 2]
-            t0 += wbuf[q, 3]
-            t1 += wbuf[q, 4]
-            t2 += wbuf[q, 5]
+        f0 = acc[i, 0]
+        f1 = acc[i, 1]
+        f2 = acc[i, 2]
+        t0 = acc[i, 3]
+        t1 = acc[i, 4]
+        t2 = acc[i, 5]
+        for m in range(6):
+            acc[i, m] = 0.0
         f[i, 0] = f0
         f[i, 1] = f1
         f[i, 2] = f2
@@ -144,6 +162,19 @@ def gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff,
     return exceed
 
 
+def forces(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox, inv_L,
+           params, nthreads):  # fmt: skip
+    """Both colours of the pair pass into ``acc`` (plain; compiled below)."""
+    pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, 0, owner, acc, Lbox, inv_L,
+              params, nthreads)  # fmt: skip
+    pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, 1, owner, acc, Lbox, inv_L,
+              params, nthreads)  # fmt: skip
+
+
+_forces = njit(cache=True)(forces)
+forces = _forces  # the set-up's force evaluation calls it from Python
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
     """First half kick and drift of a step from stored forces; returns the rebuild count."""
@@ -158,9 +189,8 @@ def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
 
 
 @njit(cache=True)
-def advance(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, chunk_of,
-            first_chunk, Lbox, inv_L, params, g, x_ref, half_skin2, nsteps,
-            first_drift):  # fmt: skip
+def advance(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, acc, Lbox, inv_L, params,
+            g, x_ref, half_skin2, nsteps, first_drift, nthreads):  # fmt: skip
     """Run up to ``nsteps`` velocity-Verlet steps on a fixed list.
 
     Returns ``(done, mid)``: ``done`` full steps were completed; if ``mid`` the next step has
@@ -170,18 +200,18 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, woff, wbuf
     dt = params[8]
     if nsteps <= 0:
         return 0, False
+    owner = chunk_owners(row_start, chunk_start, nthreads)
     if first_drift:
         if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2) > 0:
             return 0, True
     for s in range(nsteps):
-        pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, woff, wbuf, Lbox, inv_L,
-                  params)  # fmt: skip
+        _forces(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox,
+                inv_L, params, nthreads)  # fmt: skip
         if s == nsteps - 1:
-            gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff, wbuf,
-                        g, dt, GATHER_HALF_KICK, x_ref, half_skin2)  # fmt: skip
+            gather_kick(x, v, w, f, t, frozen, acc, g, dt, GATHER_HALF_KICK, x_ref, half_skin2)
             return nsteps, False
-        exceed = gather_kick(x, v, w, f, t, frozen, chunk_of, first_chunk, chunk_start, woff,
-                             wbuf, g, dt, GATHER_KICK_DRIFT, x_ref, half_skin2)  # fmt: skip
+        exceed = gather_kick(x, v, w, f, t, frozen, acc, g, dt, GATHER_KICK_DRIFT, x_ref,
+                             half_skin2)  # fmt: skip
         if exceed > 0:
             return s + 1, True
     return nsteps, False

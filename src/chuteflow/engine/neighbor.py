@@ -3,8 +3,8 @@
 At each rebuild the grains are renumbered in cell order (a stable counting sort), so that grains
 close in space are close in memory. The list is a half list in CSR form: row ``i`` holds the
 neighbours ``j > i`` within ``d + rc + skin`` (frozen-frozen pairs are left out). The grains are
-split into a fixed number of chunks (a function of N) whose buffer windows let threads sum
-forces without atomics and in a fixed order (see ``cpu.pair_pass``).
+split into chunks of two colours (a function of the list only) so that threads sum forces
+without atomics, without per-thread buffers, and in a fixed order (``colour_chunks``).
 
 Periodic sides use the minimum image through ``Lbox`` and ``inv_L`` (both 0 on an open side),
 so that positions may drift out of the box between rebuilds and histories survive wrapping.
@@ -186,45 +186,60 @@ def _compact(out, row_start, nbr):
             nbr[q + 1] = key
 
 
-def n_chunks(n: int) -> int:
-    """Number of work chunks: a function of N only, so results do not depend on threads."""
-    return int(min(max(n // 256, 1), 128))
+@njit(cache=True)
+def _chain(n, reach, b1, out):
+    # Chunk starts 0, b1, then start[c+2] = reach[start[c+1]] + 1; returns the count of starts.
+    out[0] = 0
+    m = 1
+    if n == 0:
+        out[1] = 0
+        return 2
+    out[1] = b1
+    m = 2
+    while out[m - 1] < n:
+        out[m] = min(max(reach[out[m - 1]] + 1, out[m - 1] + 1), n)
+        m += 1
+    return m
 
 
 @njit(cache=True)
-def chunk_layout(n, nchunk, row_start, nbr):
-    """Chunks of consecutive grains and the buffer windows their pairs write to.
+def colour_chunks(n, row_start, nbr):
+    """Chunks of consecutive grains that two colours make safe to run side by side.
 
-    Returns ``(chunk_start, woff, chunk_of, first_chunk)``: chunk c owns grains
-    ``chunk_start[c]:chunk_start[c+1]``; its window covers grains ``chunk_start[c]`` to
-    ``jmax[c]`` (the farthest neighbour its rows reach, made non-decreasing over c) at buffer rows
-    ``woff[c]:woff[c+1]``; grain i is covered by chunks ``first_chunk[i]`` to ``chunk_of[i]``.
+    Chunk ``c`` (grains ``chunk_start[c]:chunk_start[c+1]``) writes forces only to itself and
+    to chunk ``c+1`` (its rows hold j > i), so all even chunks can run at once, then all odd
+    ones, with no two threads touching one grain and no per-thread buffers. Built from the
+    list alone (not the thread count), so the sums are the same for any number of threads.
+
+    ``reach[b]`` = the highest grain written by the rows of grains < b. The chain
+    ``start[c+2] = reach[start[c+1]] + 1`` enforces the rule; of the first boundaries within
+    the longest reach ahead, the one whose chain has the lightest heaviest chunk (in pairs) is taken
+    -- in cell order the chain then keeps to z-layer starts, one layer of cells per chunk.
     """
-    chunk_start = np.empty(nchunk + 1, np.int64)
-    for c in range(nchunk + 1):
-        chunk_start[c] = c * n // nchunk
-    jmax = np.empty(nchunk, np.int64)
-    run = -1
-    for c in range(nchunk):
-        m = chunk_start[c + 1] - 1
-        for k in range(row_start[chunk_start[c]], row_start[chunk_start[c + 1]]):
+    reach = np.empty(n + 1, np.int64)
+    reach[0] = -1
+    for i in range(n):
+        m = i
+        for k in range(row_start[i], row_start[i + 1]):
             if nbr[k] > m:
                 m = nbr[k]
-        run = max(run, m)
-        jmax[c] = run
-    woff = np.zeros(nchunk + 1, np.int64)
-    for c in range(nchunk):
-        woff[c + 1] = woff[c] + jmax[c] - chunk_start[c] + 1
-    chunk_of = np.empty(n, np.int64)
-    first_chunk = np.empty(n, np.int64)
-    first = 0
-    for c in range(nchunk):
-        for i in range(chunk_start[c], chunk_start[c + 1]):
-            chunk_of[i] = c
-            while jmax[first] < i:
-                first += 1
-            first_chunk[i] = first
-    return chunk_start, woff, chunk_of, first_chunk
+        reach[i + 1] = max(reach[i], m)
+    out = np.empty(n + 2, np.int64)
+    if n <= 1:
+        return np.array([0, n], np.int64)
+    ahead = 1  # the longest reach ahead of any boundary: where the first one may lie
+    for b in range(1, n + 1):
+        ahead = max(ahead, reach[b] + 1 - b)
+    best, b_best = row_start[n] + 1, n
+    for b1 in range(1, min(ahead, n) + 1):
+        m = _chain(n, reach, b1, out)
+        heaviest = 0
+        for c in range(m - 1):
+            heaviest = max(heaviest, row_start[out[c + 1]] - row_start[out[c]])
+        if heaviest < best:
+            best, b_best = heaviest, b1
+    m = _chain(n, reach, b_best, out)
+    return out[:m].copy()
 
 
 def build_list(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist,

@@ -21,16 +21,17 @@ from .neighbor import (
     build_list,
     cell_grid,
     cell_sort,
-    chunk_layout,
-    n_chunks,
+    colour_chunks,
     permute,
     transfer_history,
 )
 
 _STATE_ARRAYS = (
     "x", "v", "w", "f", "t", "frozen", "tag", "image", "x_ref",
-    "row_start", "nbr", "hist", "chunk_start", "woff", "chunk_of", "first_chunk",
+    "row_start", "nbr", "hist",
 )  # fmt: skip
+# Derived from the list at every rebuild and load (older checkpoints carry their own: ignored).
+_LAYOUT_ARRAYS = ("chunk_start", "woff", "chunk_of", "first_chunk")
 
 
 class BlowUpError(RuntimeError):
@@ -312,15 +313,12 @@ class Simulation:
         self.host_changed()
 
     def _adopt_list(self, row_start: np.ndarray, nbr: np.ndarray, hist: np.ndarray) -> None:
-        """Take a new half list (and its histories): the CPU chunk layout and buffer follow it."""
+        """Take a new half list (and its histories): the CPU's two-colour chunks follow it."""
         s = self.s
-        chunk_start, woff, chunk_of, first_chunk = chunk_layout(
-            self.n, n_chunks(self.n), row_start, nbr
-        )
-        s.update(row_start=row_start, nbr=nbr, hist=hist, chunk_start=chunk_start, woff=woff,
-                 chunk_of=chunk_of, first_chunk=first_chunk)  # fmt: skip
-        if s.get("wbuf") is None or s["wbuf"].shape[0] < woff[-1]:
-            s["wbuf"] = np.zeros((int(woff[-1] * 1.2) + 16, 6))
+        s.update(row_start=row_start, nbr=nbr, hist=hist,
+                 chunk_start=colour_chunks(self.n, row_start, nbr))  # fmt: skip
+        if s.get("acc") is None or s["acc"].shape[0] != self.n:
+            s["acc"] = np.zeros((self.n, 6))  # zero between steps (gather_kick clears it)
 
     def _compute_forces(self) -> None:
         """Forces and torques at the current state, the contact histories held (dt = 0): as at
@@ -328,12 +326,14 @@ class Simulation:
         s = self.s
         held = self._params.copy()
         held[8] = 0.0
-        cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
-                      s["chunk_start"], s["woff"], s["wbuf"], self._Lbox, self._inv_L,
-                      held)  # fmt: skip
-        cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["chunk_of"],
-                        s["first_chunk"], s["chunk_start"], s["woff"], s["wbuf"], self.gravity,
-                        self.dt, cpu.GATHER_ONLY, s["x_ref"], self._half_skin2)  # fmt: skip
+        nt = numba.get_num_threads()
+        owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], nt)
+        cpu.forces(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"], s["nbr"],
+                   s["hist"], s["chunk_start"], owner, s["acc"], self._Lbox, self._inv_L, held,
+                   nt)  # fmt: skip
+        cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["acc"],
+                        self.gravity, self.dt, cpu.GATHER_ONLY, s["x_ref"],
+                        self._half_skin2)  # fmt: skip
 
     def run(self, steps: int, threads: int | None = None) -> Simulation:
         """Advance ``steps`` velocity-Verlet steps (SPEC §4). Returns self."""
@@ -356,9 +356,9 @@ class Simulation:
             s = self.s
             k, mid = cpu.advance(
                 s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"], s["nbr"],
-                s["hist"], s["chunk_start"], s["woff"], s["wbuf"], s["chunk_of"],
-                s["first_chunk"], self._Lbox, self._inv_L, self._params, self.gravity,
-                s["x_ref"], self._half_skin2, steps - done, first_drift,
+                s["hist"], s["chunk_start"], s["acc"], self._Lbox, self._inv_L,
+                self._params, self.gravity, s["x_ref"], self._half_skin2, steps - done,
+                first_drift, numba.get_num_threads(),
             )  # fmt: skip
             done += k
             self.step += k
@@ -428,7 +428,9 @@ class Simulation:
         sim.periodic = data.pop("periodic").astype(bool)
         sim._rlist = 1.0 + sim.contact.rc_value + sim.engine.skin
         sim.s = {k: np.ascontiguousarray(data.pop(k)) for k in _STATE_ARRAYS}
-        sim.s["wbuf"] = np.zeros((int(sim.s["woff"][-1] * 1.2) + 16, 6))  # scratch
+        for k in _LAYOUT_ARRAYS:
+            data.pop(k, None)
+        sim._adopt_list(sim.s["row_start"], sim.s["nbr"], sim.s["hist"])
         sim._update_params()
         return sim, data
 
