@@ -1,8 +1,10 @@
 """The contact law of SPEC §3 (paper eqs. 2-7), written once.
 
 ``pair_force`` is a plain Python function of scalars with no allocation, so that the same source
-is compiled by ``numba.njit`` for the CPU (``pair_force_cpu``) and can be compiled by
-``numba.cuda.jit(device=True)`` for the GPU. Every backend calls it; there is no second copy.
+is compiled by ``numba.njit`` for the CPU (``pair_force_cpu``) and by
+``numba.cuda.jit(device=True)`` for the GPU (``make_pair_force`` puts the backend's compiled
+``cohesive_force``, eq. 6, inside it; the CPU's pass over gap pairs calls that alone). Every
+backend calls them; there is no second copy.
 
 Conventions (SPEC §3): r_ij = r_i - r_j, n = r_ij / r, overlap delta = d - r with d = 1.
 The force returned is the force on grain i (grain j receives its negative). The torque returned
@@ -27,87 +29,101 @@ import math
 import numba
 
 
-def pair_force(
-    dx, dy, dz,          # r_i - r_j [d]
-    dvx, dvy, dvz,       # v_i - v_j [v0]
-    wsx, wsy, wsz,       # w_i + w_j [1/tau]
-    ux, uy, uz,          # tangential elastic displacement carried by the contact [d]
-    m_eff,               # effective mass [m]
-    kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt,
-    cap_cohesion=1.0,    # 1: the Coulomb cap sees F_n with cohesion (eq. 4); 0: as LAMMPS
-):  # fmt: skip
-    """Force and torque on grain i from grain j, and the updated tangential history.
-
-    Returns ``(fx, fy, fz, tx, ty, tz, ux, uy, uz)``: force on i [m g], torque on i [m g d],
-    and the new elastic tangential displacement [d] (zero when the grains are not touching).
-    """
-    rsq = dx * dx + dy * dy + dz * dz
-    rcut = 1.0 + rc
-    if rsq >= rcut * rcut:
-        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    r = math.sqrt(rsq)
-    rinv = 1.0 / r
-    nx = dx * rinv
-    ny = dy * rinv
-    nz = dz * rinv
-    delta = 1.0 - r
-
-    # Cohesion, eq. 6: F^c = (2 A delta / l^2) exp(-delta^2 / l^2) along n, for r < d + rc.
-    fc = 0.0
+def cohesive_force(delta, A, l):
+    """Eq. 6: F^c = (2 A delta / l^2) exp(-delta^2 / l^2) [m g] along n, repulsive for
+    delta = d - r > 0 and attractive in the gap; the caller checks r < d + rc. 0 if A = 0."""
     if A > 0.0:
         il2 = 1.0 / (l * l)
-        fc = 2.0 * A * delta * il2 * math.exp(-(delta * delta) * il2)
+        return 2.0 * A * delta * il2 * math.exp(-(delta * delta) * il2)
+    return 0.0
 
-    if delta <= 0.0:
-        # In the gap: cohesion only, no damping, no friction; the contact's history is forgotten.
-        return fc * nx, fc * ny, fc * nz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
 
-    # Normal part, eq. 2: kn delta n - m_eff gamma_n v_n.
-    vn = dvx * nx + dvy * ny + dvz * nz
-    fn = kn * delta - m_eff * gamma_n * vn + fc
+def make_pair_force(cohesive):
+    """The contact law for a backend's compiled ``cohesive_force`` (one source for the CPU's
+    njit and the GPU's cuda.jit(device=True), as ``make_contact_ij``)."""
 
-    # Relative tangential velocity at the contact point, eq. 3 (contact radii d/2).
-    vtx = dvx - vn * nx - 0.5 * (wsy * nz - wsz * ny)
-    vty = dvy - vn * ny - 0.5 * (wsz * nx - wsx * nz)
-    vtz = dvz - vn * nz - 0.5 * (wsx * ny - wsy * nx)
+    def pair_force(
+        dx, dy, dz,          # r_i - r_j [d]
+        dvx, dvy, dvz,       # v_i - v_j [v0]
+        wsx, wsy, wsz,       # w_i + w_j [1/tau]
+        ux, uy, uz,          # tangential elastic displacement carried by the contact [d]
+        m_eff,               # effective mass [m]
+        kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt,
+        cap_cohesion=1.0,    # 1: the Coulomb cap sees F_n with cohesion (eq. 4); 0: as LAMMPS
+    ):  # fmt: skip
+        """Force and torque on grain i from grain j, and the updated tangential history.
 
-    # Elastic tangential displacement: accumulate, then project onto the tangent plane.
-    ux += vtx * dt
-    uy += vty * dt
-    uz += vtz * dt
-    un = ux * nx + uy * ny + uz * nz
-    ux -= un * nx
-    uy -= un * ny
-    uz -= un * nz
+        Returns ``(fx, fy, fz, tx, ty, tz, ux, uy, uz)``: force on i [m g], torque on i [m g d],
+        and the new elastic tangential displacement [d] (zero when the grains are not touching).
+        """
+        rsq = dx * dx + dy * dy + dz * dz
+        rcut = 1.0 + rc
+        if rsq >= rcut * rcut:
+            return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        r = math.sqrt(rsq)
+        rinv = 1.0 / r
+        nx = dx * rinv
+        ny = dy * rinv
+        nz = dz * rinv
+        delta = 1.0 - r
 
-    # Tangential force, eq. 5, and the Coulomb cap, eq. 7.
-    ftx = -kt * ux - m_eff * gamma_t * vtx
-    fty = -kt * uy - m_eff * gamma_t * vty
-    ftz = -kt * uz - m_eff * gamma_t * vtz
-    ft2 = ftx * ftx + fty * fty + ftz * ftz
-    fmax = mu * abs(fn - (1.0 - cap_cohesion) * fc)
-    if ft2 > fmax * fmax:  # compare squares: no square root for a sticking contact
-        if ft2 > 0.0:
-            s = fmax / math.sqrt(ft2)
-            # Rescale u_t so that -kt u_t - m_eff gamma_t v_t has magnitude mu |F_n|.
-            c = m_eff * gamma_t / kt
-            ux = s * (ux + c * vtx) - c * vtx
-            uy = s * (uy + c * vty) - c * vty
-            uz = s * (uz + c * vtz) - c * vtz
-            ftx *= s
-            fty *= s
-            ftz *= s
+        fc = cohesive(delta, A, l)
 
-    # Torque on i (and on j): -(d/2) n x F_t.
-    tx = -0.5 * (ny * ftz - nz * fty)
-    ty = -0.5 * (nz * ftx - nx * ftz)
-    tz = -0.5 * (nx * fty - ny * ftx)
+        if delta <= 0.0:
+            # In the gap: cohesion only, no damping, no friction; the history is forgotten.
+            return fc * nx, fc * ny, fc * nz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
 
-    return (
-        fn * nx + ftx, fn * ny + fty, fn * nz + ftz,
-        tx, ty, tz,
-        ux, uy, uz,
-    )  # fmt: skip
+        # Normal part, eq. 2: kn delta n - m_eff gamma_n v_n.
+        vn = dvx * nx + dvy * ny + dvz * nz
+        fn = kn * delta - m_eff * gamma_n * vn + fc
+
+        # Relative tangential velocity at the contact point, eq. 3 (contact radii d/2).
+        vtx = dvx - vn * nx - 0.5 * (wsy * nz - wsz * ny)
+        vty = dvy - vn * ny - 0.5 * (wsz * nx - wsx * nz)
+        vtz = dvz - vn * nz - 0.5 * (wsx * ny - wsy * nx)
+
+        # Elastic tangential displacement: accumulate, then project onto the tangent plane.
+        ux += vtx * dt
+        uy += vty * dt
+        uz += vtz * dt
+        un = ux * nx + uy * ny + uz * nz
+        ux -= un * nx
+        uy -= un * ny
+        uz -= un * nz
+
+        # Tangential force, eq. 5, and the Coulomb cap, eq. 7.
+        ftx = -kt * ux - m_eff * gamma_t * vtx
+        fty = -kt * uy - m_eff * gamma_t * vty
+        ftz = -kt * uz - m_eff * gamma_t * vtz
+        ft2 = ftx * ftx + fty * fty + ftz * ftz
+        fmax = mu * abs(fn - (1.0 - cap_cohesion) * fc)
+        if ft2 > fmax * fmax:  # compare squares: no square root for a sticking contact
+            if ft2 > 0.0:
+                s = fmax / math.sqrt(ft2)
+                # Rescale u_t so that -kt u_t - m_eff gamma_t v_t has magnitude mu |F_n|.
+                c = m_eff * gamma_t / kt
+                ux = s * (ux + c * vtx) - c * vtx
+                uy = s * (uy + c * vty) - c * vty
+                uz = s * (uz + c * vtz) - c * vtz
+                ftx *= s
+                fty *= s
+                ftz *= s
+
+        # Torque on i (and on j): -(d/2) n x F_t.
+        tx = -0.5 * (ny * ftz - nz * fty)
+        ty = -0.5 * (nz * ftx - nx * ftz)
+        tz = -0.5 * (nx * fty - ny * ftx)
+
+        return (
+            fn * nx + ftx, fn * ny + fty, fn * nz + ftz,
+            tx, ty, tz,
+            ux, uy, uz,
+        )  # fmt: skip
+
+    return pair_force
+
+
+pair_force = make_pair_force(cohesive_force)  # the law in plain Python (reading, simulator)
 
 
 def make_contact_ij(pair_force_compiled):
@@ -145,6 +161,7 @@ def cohesive_potential(r, A, l, rc):
 
 # error_model="numpy": no zero-division checks in the hot loop (a NaN is caught by the run's
 # blow-up check instead of an exception).
-pair_force_cpu = numba.njit(cache=True, error_model="numpy")(pair_force)
+cohesive_force_cpu = numba.njit(cache=True, inline="always", error_model="numpy")(cohesive_force)
+pair_force_cpu = numba.njit(cache=True, error_model="numpy")(make_pair_force(cohesive_force_cpu))
 cohesive_potential_cpu = numba.njit(cache=True)(cohesive_potential)
 interaction_range2_cpu = numba.njit(cache=True, inline="always")(interaction_range2)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..model import interaction_range2_cpu, make_contact_ij, pair_force_cpu
+from ..model import cohesive_force_cpu, interaction_range2_cpu, make_contact_ij, pair_force_cpu
 from . import integrator
 from .space import min_image
 
@@ -95,11 +95,25 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, acc, Lbox, inv_L
         for k in range(row_start[i], row_start[i + 1]):
             j = nbr[k]
             dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
-            if dx * dx + dy * dy + dz * dz >= rcut2:
+            rsq = dx * dx + dy * dy + dz * dz
+            if rsq >= 1.0:  # not touching: no history
                 if hist[k, 0] != 0.0 or hist[k, 1] != 0.0 or hist[k, 2] != 0.0:
                     hist[k, 0] = 0.0
                     hist[k, 1] = 0.0
                     hist[k, 2] = 0.0
+                if rsq >= rcut2:
+                    continue
+                # Inside the well (A > 0): the cohesion of eq. 6 alone (SPEC §3: no damping or
+                # friction in the gap) -- the law's gap branch without loading the grains'
+                # velocities or adding zero torques.
+                r = np.sqrt(rsq)
+                fr = cohesive_force_cpu(1.0 - r, params[5], params[6]) / r
+                f0 += fr * dx
+                f1 += fr * dy
+                f2 += fr * dz
+                acc[j, 0] -= fr * dx
+                acc[j, 1] -= fr * dy
+                acc[j, 2] -= fr * dz
                 continue
             fx, fy, fz, tx, ty, tz, ux, uy, uz = contact_ij(
                 i, j, k, dx, dy, dz, v, w, frozen, hist, params, dt

@@ -19,12 +19,12 @@ import math
 import numpy as np
 from numba import cuda
 
-from ..model import interaction_range2, make_contact_ij, pair_force
+from ..model import cohesive_force, interaction_range2, make_contact_ij, make_pair_force
 from . import integrator
 from .neighbor import N_RUNS, carry_history, cell_grid, cell_run
 from .space import min_image_plain
 
-pair_force_gpu = cuda.jit(device=True)(pair_force)
+pair_force_gpu = cuda.jit(device=True)(make_pair_force(cuda.jit(device=True)(cohesive_force)))
 contact_ij_gpu = cuda.jit(device=True)(make_contact_ij(pair_force_gpu))
 _range2 = cuda.jit(device=True)(interaction_range2)
 _half_kick = cuda.jit(device=True)(integrator.half_kick)
