@@ -136,13 +136,14 @@ def test_two_colour_chunks_never_share_a_grain_and_any_split_gives_the_same_forc
     for parts in (1, 2, 3, 7):
         owner = cpu.chunk_owners(s["row_start"], cs, parts)
         assert owner.min() >= 0 and owner.max() < parts
-        acc, hist = np.zeros((sim.n, 6)), s["hist"].copy()
+        acc, hist = np.zeros((sim.n, 12)), s["hist"].copy()
         cpu.forces(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"],
                    s["nbr"], hist, cs, owner, acc, sim._Lbox, sim._inv_L, sim._params, parts)
         out.append((acc, hist))
     for acc, hist in out[1:]:
         assert np.array_equal(acc, out[0][0]) and np.array_equal(hist, out[0][1])
     assert np.abs(out[0][0][:, :3]).max() > 1.0  # contacts present: the comparison is not empty
+    assert np.abs(out[0][0][:, 6:9]).max() > 1.0  # and pairs across chunk boundaries
 
 def test_public_arrays_keep_the_callers_order():
     x, v, w = gas(4, seed=5)

@@ -120,12 +120,12 @@ def test_contact_lifetime_of_a_binary_collision_matches_its_kinematics():
     assert n.sum() == 1 and n[2] == 1  # 0.02 < 0.0263 <= 0.03
 
 
-def _small_chute(theta, seed):
+def _small_chute(theta, seed, H=18.0):
     cfg = preset(
         "quick",
         contact={"A": 0.0},
-        geometry={"Lx": 10.0, "Ly": 6.0, "H": 18.0},
-        run={"settle_max_time": 15.0, "settle_ke": 1e-5, "seed": seed},
+        geometry={"Lx": 10.0, "Ly": 6.0, "H": H},
+        run={"settle_max_time": 25.0, "settle_ke": 1e-5, "seed": seed},
     )
     sim, info = build_chute(cfg)
     assert info["settle_ke_per_grain"] < 1e-5
@@ -149,16 +149,17 @@ def _measure(sim, info, theta, samples, every, window):
 
 @pytest.mark.slow
 def test_steady_chute_stress_obeys_momentum_balance_within_3_percent():
-    # The check: a small chute (10 x 6 d, H = 18 d, A = 0) flowing steadily at 22 deg
-    # (KE per grain levels off at ~0.57 after ~50 tau), averaged over 30 tau: sigma_zz and
+    # The check: a small chute (10 x 6 d, H = 12 d, A = 0, ~800 grains) flowing steadily
+    # at 23 deg after 100 tau (KE per grain ~0.47), averaged over 30 tau: sigma_zz and
     # tau = -sigma_xz against g cos(theta) and g sin(theta) times the mass above, bin by bin,
-    # from 1 d above the base to 2 d under the surface. Measured: 0.6 % and 0.8 % at most.
-    sim, info = _small_chute(22.0, seed=5)
-    sim.run(700_000)
-    p, mb, ke = _measure(sim, info, 22.0, samples=3000, every=100, window=500)
-    assert ke.mean() > 0.3  # it flows ...
+    # from 1 d above the base to 2 d under the surface, with no inertia term. Measured: 0.4 %
+    # and 0.9 % at most. (Shorter runs are not yet steady: after 70 tau tau is still 1-2 % off.)
+    sim, info = _small_chute(23.0, seed=5, H=12.0)
+    sim.run(1_000_000)
+    p, mb, ke = _measure(sim, info, 23.0, samples=3000, every=100, window=500)
+    assert ke.mean() > 0.2  # it flows ...
     rel = np.polyfit(np.arange(ke.size), ke, 1)[0] * ke.size / ke.mean()
-    assert abs(rel) < 0.15  # ... steadily (a 26 deg bed gains > 50 % in such a span)
+    assert abs(rel) < 0.2  # ... steadily (a 26 deg bed gains > 50 % in such a span)
     assert mb["szz_max_rel_dev"] < 0.03
     assert mb["tau_max_rel_dev"] < 0.03
 

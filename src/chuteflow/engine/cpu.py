@@ -1,10 +1,11 @@
 """CPU loop skeletons (Numba, all cores): pair forces, gather, velocity Verlet with rotation.
 
 Threads share a partition of the cell-sorted grains into chunks that depends on the list only
-(``neighbor.colour_chunks``): chunk c writes forces to itself and chunk c+1 only, so the even
-chunks run side by side, then the odd ones, each summing its pairs serially straight into the
-grains' accumulators. No atomics, no per-thread buffers, and the same sums in the same order for
-any number of threads.
+(``neighbor.colour_chunks``): chunk c writes forces to itself and chunk c+1 only, and each grain
+keeps two accumulators, one for its own chunk's rows and one for the chunk before's, so every
+accumulator has a single writer that sums serially. Each thread takes a contiguous run of chunks
+(a slab of the bed). No atomics, no barriers, no per-thread buffers, and the same sums in the
+same order for any number of threads.
 
 A step (SPEC §4, the scheme of LAMMPS fix nve/sphere):
   1. v += dt/2 (F/m + g), w += dt/2 T/I;  x += dt v          (``_gather_kick``/``kick_drift``)
@@ -43,39 +44,36 @@ contact_ij = njit(cache=True, inline="always", error_model="numpy")(
 
 @njit(cache=True)
 def chunk_owners(row_start, chunk_start, nthreads):
-    """Which of ``nthreads`` threads computes each chunk: per colour, the heaviest chunk (in
-    listed pairs) first, each to the least-loaded thread. Who computes a chunk never changes
-    a sum, so this balances the work without touching the results."""
+    """Which of ``nthreads`` threads computes each chunk: contiguous runs of chunks holding
+    about 1/nthreads of the listed pairs each (by each chunk's midpoint), so that each thread
+    keeps to its own slab of the bed, as an MPI rank would. Who computes a chunk never
+    changes a sum (``pair_pass``)."""
     nchunk = chunk_start.shape[0] - 1
     owner = np.zeros(nchunk, np.int64)
-    work = np.empty(nchunk, np.int64)
+    total = max(row_start[chunk_start[nchunk]] - row_start[chunk_start[0]], 1)
+    before = 0
     for c in range(nchunk):
-        work[c] = row_start[chunk_start[c + 1]] - row_start[chunk_start[c]]
-    for colour in range(2):
-        idx = np.arange(colour, nchunk, 2)
-        idx = idx[np.argsort(-work[idx], kind="mergesort")]
-        load = np.zeros(nthreads, np.int64)
-        for c in idx:
-            p = int(np.argmin(load))
-            owner[c] = p
-            load[p] += work[c]
+        work = row_start[chunk_start[c + 1]] - row_start[chunk_start[c]]
+        owner[c] = min((2 * before + work) * nthreads // (2 * total), nthreads - 1)
+        before += work
     return owner
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, colour, owner, acc, Lbox,
-              inv_L, params, nthreads):  # fmt: skip
-    """Contact law on every listed pair of the chunks of one ``colour`` (0: even, 1: odd),
-    added into ``acc`` (force, torque: 6 columns per grain; zero before the first colour).
+def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox, inv_L,
+              params, nthreads):  # fmt: skip
+    """Contact law on every listed pair, added into ``acc`` (zero before): columns 0-5 the
+    force and torque from the rows of the grain's own chunk, 6-11 those from the chunk before.
 
-    Chunks of one colour write disjoint rows of ``acc`` (``neighbor.colour_chunks``); each is
-    summed serially, so the sums do not depend on how the ``nthreads`` threads share them
-    (``owner``, from ``chunk_owners``). Histories of pairs not touching are zeroed.
+    Chunk c's rows reach only chunks c and c+1 (``neighbor.colour_chunks``), so each column
+    block of a grain has one writer chunk, summed serially: threads (``owner``, from
+    ``chunk_owners``) need no atomics and no barriers, and the sums are the same for any
+    number of threads. Histories of pairs not touching are zeroed.
     """
     A, rc, dt = params[5], params[7], params[8]
     rcut2 = interaction_range2_cpu(A, rc)
     for part in prange(nthreads):
-        for c in range(colour, chunk_start.shape[0] - 1, 2):
+        for c in range(chunk_start.shape[0] - 1):
             if owner[c] == part:
                 _chunk_pairs(chunk_start[c], chunk_start[c + 1], x, v, w, frozen, row_start,
                              nbr, hist, acc, Lbox, inv_L, params, rcut2, dt)  # fmt: skip
@@ -111,9 +109,10 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, acc, Lbox, inv_L
                 f0 += fr * dx
                 f1 += fr * dy
                 f2 += fr * dz
-                acc[j, 0] -= fr * dx
-                acc[j, 1] -= fr * dy
-                acc[j, 2] -= fr * dz
+                b = 0 if j < i1 else 6
+                acc[j, b] -= fr * dx
+                acc[j, b + 1] -= fr * dy
+                acc[j, b + 2] -= fr * dz
                 continue
             fx, fy, fz, tx, ty, tz, ux, uy, uz = contact_ij(
                 i, j, k, dx, dy, dz, v, w, frozen, hist, params, dt
@@ -127,12 +126,13 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, acc, Lbox, inv_L
             t0 += tx
             t1 += ty
             t2 += tz
-            acc[j, 0] -= fx
-            acc[j, 1] -= fy
-            acc[j, 2] -= fz
-            acc[j, 3] += tx
-            acc[j, 4] += ty
-            acc[j, 5] += tz
+            b = 0 if j < i1 else 6  # j in this chunk, or in the next one
+            acc[j, b] -= fx
+            acc[j, b + 1] -= fy
+            acc[j, b + 2] -= fz
+            acc[j, b + 3] += tx
+            acc[j, b + 4] += ty
+            acc[j, b + 5] += tz
         acc[i, 0] += f0
         acc[i, 1] += f1
         acc[i, 2] += f2
@@ -152,13 +152,13 @@ def gather_kick(x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
     h = 0.5 * dt
     exceed = 0
     for i in prange(x.shape[0]):
-        f0 = acc[i, 0]
-        f1 = acc[i, 1]
-        f2 = acc[i, 2]
-        t0 = acc[i, 3]
-        t1 = acc[i, 4]
-        t2 = acc[i, 5]
-        for m in range(6):
+        f0 = acc[i, 0] + acc[i, 6]
+        f1 = acc[i, 1] + acc[i, 7]
+        f2 = acc[i, 2] + acc[i, 8]
+        t0 = acc[i, 3] + acc[i, 9]
+        t1 = acc[i, 4] + acc[i, 10]
+        t2 = acc[i, 5] + acc[i, 11]
+        for m in range(12):
             acc[i, m] = 0.0
         f[i, 0] = f0
         f[i, 1] = f1
@@ -178,10 +178,8 @@ def gather_kick(x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
 
 def forces(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox, inv_L,
            params, nthreads):  # fmt: skip
-    """Both colours of the pair pass into ``acc`` (plain; compiled below)."""
-    pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, 0, owner, acc, Lbox, inv_L,
-              params, nthreads)  # fmt: skip
-    pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, 1, owner, acc, Lbox, inv_L,
+    """The pair pass into ``acc`` (plain; compiled below)."""
+    pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox, inv_L,
               params, nthreads)  # fmt: skip
 
 

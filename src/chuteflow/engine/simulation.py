@@ -318,7 +318,7 @@ class Simulation:
         s.update(row_start=row_start, nbr=nbr, hist=hist,
                  chunk_start=colour_chunks(self.n, row_start, nbr))  # fmt: skip
         if s.get("acc") is None or s["acc"].shape[0] != self.n:
-            s["acc"] = np.zeros((self.n, 6))  # zero between steps (gather_kick clears it)
+            s["acc"] = np.zeros((self.n, 12))  # zero between steps (gather_kick clears it)
 
     def _compute_forces(self) -> None:
         """Forces and torques at the current state, the contact histories held (dt = 0): as at
