@@ -111,11 +111,11 @@ def test_results_do_not_depend_on_thread_count():
 
 
 
-def test_two_colour_chunks_never_share_a_grain_and_any_split_gives_the_same_forces():
+def test_two_reach_chunks_never_share_a_grain_and_any_split_gives_the_same_forces():
     # A chute-like slab (periodic x, y; grains in cell order after the rebuild): chunk c's rows
-    # may write to chunks c and c+1 only, so chunks of one colour run side by side safely.
+    # may write to chunks c and c+1 only, so each grain's two accumulators have one writer each.
     from chuteflow.engine import cpu
-    from chuteflow.engine.neighbor import colour_chunks
+    from chuteflow.engine.neighbor import reach_chunks
 
     rng = np.random.default_rng(7)
     g = np.stack(np.meshgrid(np.arange(12), np.arange(6), np.arange(8), indexing="ij"), -1)
@@ -125,7 +125,7 @@ def test_two_colour_chunks_never_share_a_grain_and_any_split_gives_the_same_forc
     sim.run(200)
     s = sim.s
     cs = s["chunk_start"]
-    assert np.array_equal(cs, colour_chunks(sim.n, s["row_start"], s["nbr"]))
+    assert np.array_equal(cs, reach_chunks(sim.n, s["row_start"], s["nbr"]))
     assert cs[0] == 0 and cs[-1] == sim.n and np.all(np.diff(cs) > 0) and cs.size > 4
     for c in range(cs.size - 1):
         rows = s["nbr"][s["row_start"][cs[c]] : s["row_start"][cs[c + 1]]]

@@ -1,7 +1,7 @@
 """CPU loop skeletons (Numba, all cores): pair forces, gather, velocity Verlet with rotation.
 
 Threads share a partition of the cell-sorted grains into chunks that depends on the list only
-(``neighbor.colour_chunks``): chunk c writes forces to itself and chunk c+1 only, and each grain
+(``neighbor.reach_chunks``): chunk c writes forces to itself and chunk c+1 only, and each grain
 keeps two accumulators, one for its own chunk's rows and one for the chunk before's, so every
 accumulator has a single writer that sums serially. Each thread takes a contiguous run of chunks
 (a slab of the bed). No atomics, no barriers, no per-thread buffers, and the same sums in the
@@ -65,7 +65,7 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lb
     """Contact law on every listed pair, added into ``acc`` (zero before): columns 0-5 the
     force and torque from the rows of the grain's own chunk, 6-11 those from the chunk before.
 
-    Chunk c's rows reach only chunks c and c+1 (``neighbor.colour_chunks``), so each column
+    Chunk c's rows reach only chunks c and c+1 (``neighbor.reach_chunks``), so each column
     block of a grain has one writer chunk, summed serially: threads (``owner``, from
     ``chunk_owners``) need no atomics and no barriers, and the sums are the same for any
     number of threads. Histories of pairs not touching are zeroed.

@@ -3,8 +3,9 @@
 At each rebuild the grains are renumbered in cell order (a stable counting sort), so that grains
 close in space are close in memory. The list is a half list in CSR form: row ``i`` holds the
 neighbours ``j > i`` within ``d + rc + skin`` (frozen-frozen pairs are left out). The grains are
-split into chunks of two colours (a function of the list only) so that threads sum forces
-without atomics, without per-thread buffers, and in a fixed order (``colour_chunks``).
+split into chunks whose rows reach only themselves and the next chunk (a function of the list
+only), so that threads sum forces without atomics or per-thread buffers, in a fixed order
+(``reach_chunks``, ``cpu.pair_pass``).
 
 Periodic sides use the minimum image through ``Lbox`` and ``inv_L`` (both 0 on an open side),
 so that positions may drift out of the box between rebuilds and histories survive wrapping.
@@ -203,13 +204,12 @@ def _chain(n, reach, b1, out):
 
 
 @njit(cache=True)
-def colour_chunks(n, row_start, nbr):
-    """Chunks of consecutive grains that two colours make safe to run side by side.
-
-    Chunk ``c`` (grains ``chunk_start[c]:chunk_start[c+1]``) writes forces only to itself and
-    to chunk ``c+1`` (its rows hold j > i), so all even chunks can run at once, then all odd
-    ones, with no two threads touching one grain and no per-thread buffers. Built from the
-    list alone (not the thread count), so the sums are the same for any number of threads.
+def reach_chunks(n, row_start, nbr):
+    """Chunks of consecutive grains whose rows (j > i) write forces only to the chunk itself
+    and the next one, so that with two accumulators per grain (own chunk, chunk before) every
+    accumulator has one writer (``cpu.pair_pass``): any number of threads, no atomics, no
+    per-thread buffers. Built from the list alone (not the thread count), so the sums are the
+    same for any number of threads.
 
     ``reach[b]`` = the highest grain written by the rows of grains < b. The chain
     ``start[c+2] = reach[start[c+1]] + 1`` enforces the rule; of the first boundaries within

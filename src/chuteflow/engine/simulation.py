@@ -21,8 +21,8 @@ from .neighbor import (
     build_list,
     cell_grid,
     cell_sort,
-    colour_chunks,
     permute,
+    reach_chunks,
     transfer_history,
 )
 
@@ -313,10 +313,10 @@ class Simulation:
         self.host_changed()
 
     def _adopt_list(self, row_start: np.ndarray, nbr: np.ndarray, hist: np.ndarray) -> None:
-        """Take a new half list (and its histories): the CPU's two-colour chunks follow it."""
+        """Take a new half list (and its histories): the CPU's force chunks follow it."""
         s = self.s
         s.update(row_start=row_start, nbr=nbr, hist=hist,
-                 chunk_start=colour_chunks(self.n, row_start, nbr))  # fmt: skip
+                 chunk_start=reach_chunks(self.n, row_start, nbr))  # fmt: skip
         if s.get("acc") is None or s["acc"].shape[0] != self.n:
             s["acc"] = np.zeros((self.n, 12))  # zero between steps (gather_kick clears it)
 
