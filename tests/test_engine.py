@@ -111,7 +111,7 @@ def test_results_do_not_depend_on_thread_count():
 
 
 
-def test_two_reach_chunks_never_share_a_grain_and_any_split_gives_the_same_forces():
+def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_forces():
     # A chute-like slab (periodic x, y; grains in cell order after the rebuild): chunk c's rows
     # may write to chunks c and c+1 only, so each grain's two accumulators have one writer each.
     from chuteflow.engine import cpu
@@ -137,8 +137,8 @@ def test_two_reach_chunks_never_share_a_grain_and_any_split_gives_the_same_force
         owner = cpu.chunk_owners(s["row_start"], cs, parts)
         assert owner.min() >= 0 and owner.max() < parts
         acc, hist = np.zeros((sim.n, 12)), s["hist"].copy()
-        cpu.forces(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"],
-                   s["nbr"], hist, cs, owner, acc, sim._Lbox, sim._inv_L, sim._params, parts)
+        cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], hist, cs,
+                      owner, acc, sim._Lbox, sim._inv_L, sim._params, parts)
         out.append((acc, hist))
     for acc, hist in out[1:]:
         assert np.array_equal(acc, out[0][0]) and np.array_equal(hist, out[0][1])

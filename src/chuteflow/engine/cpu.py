@@ -176,15 +176,6 @@ def gather_kick(x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
     return exceed
 
 
-def forces(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox, inv_L,
-           params, nthreads):  # fmt: skip
-    """The pair pass into ``acc`` (plain; compiled below)."""
-    pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox, inv_L,
-              params, nthreads)  # fmt: skip
-
-
-_forces = njit(cache=True)(forces)
-forces = _forces  # the set-up's force evaluation calls it from Python
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -217,8 +208,8 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, acc, Lbox,
         if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2) > 0:
             return 0, True
     for s in range(nsteps):
-        _forces(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox,
-                inv_L, params, nthreads)  # fmt: skip
+        pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox, inv_L,
+                  params, nthreads)  # fmt: skip
         if s == nsteps - 1:
             gather_kick(x, v, w, f, t, frozen, acc, g, dt, GATHER_HALF_KICK, x_ref, half_skin2)
             return nsteps, False

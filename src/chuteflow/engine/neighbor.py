@@ -191,10 +191,6 @@ def _compact(out, row_start, nbr):
 def _chain(n, reach, b1, out):
     # Chunk starts 0, b1, then start[c+2] = reach[start[c+1]] + 1; returns the count of starts.
     out[0] = 0
-    m = 1
-    if n == 0:
-        out[1] = 0
-        return 2
     out[1] = b1
     m = 2
     while out[m - 1] < n:
@@ -224,9 +220,9 @@ def reach_chunks(n, row_start, nbr):
             if nbr[k] > m:
                 m = nbr[k]
         reach[i + 1] = max(reach[i], m)
-    out = np.empty(n + 2, np.int64)
     if n <= 1:
         return np.array([0, n], np.int64)
+    out = np.empty(n + 2, np.int64)
     ahead = 1  # the longest reach ahead of any boundary: where the first one may lie
     for b in range(1, n + 1):
         ahead = max(ahead, reach[b] + 1 - b)

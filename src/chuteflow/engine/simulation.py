@@ -328,9 +328,9 @@ class Simulation:
         held[8] = 0.0
         nt = numba.get_num_threads()
         owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], nt)
-        cpu.forces(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"], s["nbr"],
-                   s["hist"], s["chunk_start"], owner, s["acc"], self._Lbox, self._inv_L, held,
-                   nt)  # fmt: skip
+        cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
+                      s["chunk_start"], owner, s["acc"], self._Lbox, self._inv_L, held,
+                      nt)  # fmt: skip
         cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["acc"],
                         self.gravity, self.dt, cpu.GATHER_ONLY, s["x_ref"],
                         self._half_skin2)  # fmt: skip
