@@ -134,11 +134,12 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
     # Forces from any number of parts (threads) are bit-identical; every chunk has one owner.
     out = []
     for parts in (1, 2, 3, 7):
-        owner = cpu.chunk_owners(s["row_start"], cs, parts)
+        owner = cpu.chunk_owners(s["row_start"], cs, s["touch"], parts)
         assert owner.min() >= 0 and owner.max() < parts
         acc, hist = np.zeros((sim.n, 12)), s["hist"].copy()
-        cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], hist, cs,
-                      owner, acc, sim._Lbox, sim._inv_L, sim._params, parts)
+        touch = s["touch"].copy()
+        cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], hist, touch,
+                      cs, owner, acc, sim._Lbox, sim._inv_L, sim._params, parts)
         out.append((acc, hist))
     for acc, hist in out[1:]:
         assert np.array_equal(acc, out[0][0]) and np.array_equal(hist, out[0][1])

@@ -42,26 +42,41 @@ contact_ij = njit(cache=True, inline="always", error_model="numpy")(
 )
 
 
+# Cost of a chunk in listed pairs: a touching pair (the full contact law, its history, the
+# partner's velocities) costs about 8 times a pair that only has its distance checked (measured
+# on bench_engine's flowing state, one thread: 4.8 ns per pair + 37 ns per contact). The dense
+# bottom of a bed has more contacts per pair than its dilute top, so pairs alone are a poor
+# measure of a slab's work.
+CONTACT_COST = 8
+
+
 @njit(cache=True)
-def chunk_owners(row_start, chunk_start, nthreads):
+def chunk_owners(row_start, chunk_start, touch, nthreads):
     """Which of ``nthreads`` threads computes each chunk: contiguous runs of chunks holding
-    about 1/nthreads of the listed pairs each (by each chunk's midpoint), so that each thread
-    keeps to its own slab of the bed, as an MPI rank would. Who computes a chunk never
-    changes a sum (``pair_pass``)."""
+    about 1/nthreads of the work each (by each chunk's midpoint; work = listed pairs +
+    CONTACT_COST x pairs touching at the last step, ``touch``), so that each thread keeps to
+    its own slab of the bed, as an MPI rank would. Who computes a chunk never changes a sum
+    (``pair_pass``)."""
     nchunk = chunk_start.shape[0] - 1
     owner = np.zeros(nchunk, np.int64)
-    total = max(row_start[chunk_start[nchunk]] - row_start[chunk_start[0]], 1)
+    work = np.zeros(nchunk, np.int64)
+    for c in range(nchunk):
+        k0, k1 = row_start[chunk_start[c]], row_start[chunk_start[c + 1]]
+        contacts = 0
+        for k in range(k0, k1):
+            contacts += touch[k]
+        work[c] = k1 - k0 + CONTACT_COST * contacts
+    total = max(work.sum(), 1)
     before = 0
     for c in range(nchunk):
-        work = row_start[chunk_start[c + 1]] - row_start[chunk_start[c]]
-        owner[c] = min((2 * before + work) * nthreads // (2 * total), nthreads - 1)
-        before += work
+        owner[c] = min((2 * before + work[c]) * nthreads // (2 * total), nthreads - 1)
+        before += work[c]
     return owner
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox, inv_L,
-              params, nthreads):  # fmt: skip
+def pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, chunk_start, owner, acc, Lbox,
+              inv_L, params, nthreads):  # fmt: skip
     """Contact law on every listed pair, added into ``acc`` (zero before): columns 0-5 the
     force and torque from the rows of the grain's own chunk, 6-11 those from the chunk before.
 
@@ -69,6 +84,10 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lb
     block of a grain has one writer chunk, summed serially: threads (``owner``, from
     ``chunk_owners``) need no atomics and no barriers, and the sums are the same for any
     number of threads. Histories of pairs not touching are zeroed.
+
+    ``touch[k]`` (uint8) is 0 only where ``hist[k]`` is zero: a pair out of contact reads that
+    one byte rather than its 24-byte history (most listed pairs are not touching, and their
+    histories are most of the pass's memory traffic).
     """
     A, rc, dt = params[5], params[7], params[8]
     rcut2 = interaction_range2_cpu(A, rc)
@@ -76,12 +95,12 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lb
         for c in range(chunk_start.shape[0] - 1):
             if owner[c] == part:
                 _chunk_pairs(chunk_start[c], chunk_start[c + 1], x, v, w, frozen, row_start,
-                             nbr, hist, acc, Lbox, inv_L, params, rcut2, dt)  # fmt: skip
+                             nbr, hist, touch, acc, Lbox, inv_L, params, rcut2, dt)  # fmt: skip
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, acc, Lbox, inv_L, params, rcut2,
-                 dt):  # fmt: skip
+def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, acc, Lbox, inv_L, params,
+                 rcut2, dt):  # fmt: skip
     # Rows i0..i1-1, serially: each pair's force on i summed in registers, on j into acc.
     for i in range(i0, i1):
         f0 = 0.0
@@ -95,7 +114,8 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, acc, Lbox, inv_L
             dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
             rsq = dx * dx + dy * dy + dz * dz
             if rsq >= 1.0:  # not touching: no history
-                if hist[k, 0] != 0.0 or hist[k, 1] != 0.0 or hist[k, 2] != 0.0:
+                if touch[k]:
+                    touch[k] = 0
                     hist[k, 0] = 0.0
                     hist[k, 1] = 0.0
                     hist[k, 2] = 0.0
@@ -120,6 +140,7 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, acc, Lbox, inv_L
             hist[k, 0] = ux
             hist[k, 1] = uy
             hist[k, 2] = uz
+            touch[k] = 1
             f0 += fx
             f1 += fy
             f2 += fz
@@ -160,12 +181,15 @@ def gather_kick(x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
         t2 = acc[i, 5] + acc[i, 11]
         for m in range(12):
             acc[i, m] = 0.0
-        f[i, 0] = f0
-        f[i, 1] = f1
-        f[i, 2] = f2
-        t[i, 0] = t0
-        t[i, 1] = t1
-        t[i, 2] = t2
+        if mode != GATHER_KICK_DRIFT:
+            # Stored only where a call ends (the next call's first half kick and the public
+            # ``forces`` read them): mid-run they would be a write stream nobody reads.
+            f[i, 0] = f0
+            f[i, 1] = f1
+            f[i, 2] = f2
+            t[i, 0] = t0
+            t[i, 1] = t1
+            t[i, 2] = t2
         if mode == GATHER_ONLY or frozen[i]:
             continue
         _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
@@ -192,8 +216,8 @@ def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
 
 
 @njit(cache=True)
-def advance(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, acc, Lbox, inv_L, params,
-            g, x_ref, half_skin2, nsteps, first_drift, nthreads):  # fmt: skip
+def advance(x, v, w, f, t, frozen, row_start, nbr, hist, touch, chunk_start, acc, Lbox, inv_L,
+            params, g, x_ref, half_skin2, nsteps, first_drift, nthreads):  # fmt: skip
     """Run up to ``nsteps`` velocity-Verlet steps on a fixed list.
 
     Returns ``(done, mid)``: ``done`` full steps were completed; if ``mid`` the next step has
@@ -203,13 +227,13 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, chunk_start, acc, Lbox,
     dt = params[8]
     if nsteps <= 0:
         return 0, False
-    owner = chunk_owners(row_start, chunk_start, nthreads)
+    owner = chunk_owners(row_start, chunk_start, touch, nthreads)
     if first_drift:
         if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2) > 0:
             return 0, True
     for s in range(nsteps):
-        pair_pass(x, v, w, frozen, row_start, nbr, hist, chunk_start, owner, acc, Lbox, inv_L,
-                  params, nthreads)  # fmt: skip
+        pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, chunk_start, owner, acc, Lbox,
+                  inv_L, params, nthreads)  # fmt: skip
         if s == nsteps - 1:
             gather_kick(x, v, w, f, t, frozen, acc, g, dt, GATHER_HALF_KICK, x_ref, half_skin2)
             return nsteps, False

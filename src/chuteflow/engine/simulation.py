@@ -316,6 +316,7 @@ class Simulation:
         """Take a new half list (and its histories): the CPU's force chunks follow it."""
         s = self.s
         s.update(row_start=row_start, nbr=nbr, hist=hist,
+                 touch=(hist != 0.0).any(axis=1).astype(np.uint8),
                  chunk_start=reach_chunks(self.n, row_start, nbr))  # fmt: skip
         if s.get("acc") is None or s["acc"].shape[0] != self.n:
             s["acc"] = np.zeros((self.n, 12))  # zero between steps (gather_kick clears it)
@@ -327,9 +328,9 @@ class Simulation:
         held = self._params.copy()
         held[8] = 0.0
         nt = numba.get_num_threads()
-        owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], nt)
+        owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], s["touch"], nt)
         cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
-                      s["chunk_start"], owner, s["acc"], self._Lbox, self._inv_L, held,
+                      s["touch"], s["chunk_start"], owner, s["acc"], self._Lbox, self._inv_L, held,
                       nt)  # fmt: skip
         cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["acc"],
                         self.gravity, self.dt, cpu.GATHER_ONLY, s["x_ref"],
@@ -356,7 +357,7 @@ class Simulation:
             s = self.s
             k, mid = cpu.advance(
                 s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"], s["nbr"],
-                s["hist"], s["chunk_start"], s["acc"], self._Lbox, self._inv_L,
+                s["hist"], s["touch"], s["chunk_start"], s["acc"], self._Lbox, self._inv_L,
                 self._params, self.gravity, s["x_ref"], self._half_skin2, steps - done,
                 first_drift, numba.get_num_threads(),
             )  # fmt: skip
