@@ -139,8 +139,17 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
         acc, hist = np.zeros((sim.n, 12)), s["hist"].copy()
         touch = s["touch"].copy()
         cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], hist, touch,
-                      cs, owner, acc, sim._Lbox, sim._inv_L, sim._params, parts)
+                      s["wrap"], cs, owner, acc, sim._Lbox, sim._inv_L, sim._params, parts)
         out.append((acc, hist))
+    # Rows flagged as needing no periodic image (neighbor.wrapped_rows) give the forces of the
+    # minimum image on every row, bit for bit; some rows do need it (grains on both faces).
+    assert 0 < s["wrap"].sum() < sim.n
+    owner = cpu.chunk_owners(s["row_start"], cs, s["touch"], 2)
+    acc, hist = np.zeros((sim.n, 12)), s["hist"].copy()
+    cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], hist,
+                  s["touch"].copy(), np.ones_like(s["wrap"]), cs, owner, acc, sim._Lbox,
+                  sim._inv_L, sim._params, 2)
+    out.append((acc, hist))
     for acc, hist in out[1:]:
         assert np.array_equal(acc, out[0][0]) and np.array_equal(hist, out[0][1])
     assert np.abs(out[0][0][:, :3]).max() > 1.0  # contacts present: the comparison is not empty

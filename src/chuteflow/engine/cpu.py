@@ -75,8 +75,8 @@ def chunk_owners(row_start, chunk_start, touch, nthreads):
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, chunk_start, owner, acc, Lbox,
-              inv_L, params, nthreads):  # fmt: skip
+def pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, wrap, chunk_start, owner, acc,
+              Lbox, inv_L, params, nthreads):  # fmt: skip
     """Contact law on every listed pair, added into ``acc`` (zero before): columns 0-5 the
     force and torque from the rows of the grain's own chunk, 6-11 those from the chunk before.
 
@@ -87,7 +87,8 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, chunk_start, owner, 
 
     ``touch[k]`` (uint8) is 0 only where ``hist[k]`` is zero: a pair out of contact reads that
     one byte rather than its 24-byte history (most listed pairs are not touching, and their
-    histories are most of the pass's memory traffic).
+    histories are most of the pass's memory traffic). Rows with ``wrap[i] = 0``
+    (``neighbor.wrapped_rows``) need no periodic image.
     """
     A, rc, dt = params[5], params[7], params[8]
     rcut2 = interaction_range2_cpu(A, rc)
@@ -95,12 +96,13 @@ def pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, chunk_start, owner, 
         for c in range(chunk_start.shape[0] - 1):
             if owner[c] == part:
                 _chunk_pairs(chunk_start[c], chunk_start[c + 1], x, v, w, frozen, row_start,
-                             nbr, hist, touch, acc, Lbox, inv_L, params, rcut2, dt)  # fmt: skip
+                             nbr, hist, touch, wrap, acc, Lbox, inv_L, params, rcut2,
+                             dt)  # fmt: skip
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, acc, Lbox, inv_L, params,
-                 rcut2, dt):  # fmt: skip
+def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc, Lbox, inv_L,
+                 params, rcut2, dt):  # fmt: skip
     # Rows i0..i1-1, serially: each pair's force on i summed in registers, on j into acc.
     for i in range(i0, i1):
         f0 = 0.0
@@ -109,9 +111,15 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, acc, Lbox
         t0 = 0.0
         t1 = 0.0
         t2 = 0.0
+        periodic_row = wrap[i] != 0
         for k in range(row_start[i], row_start[i + 1]):
             j = nbr[k]
-            dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
+            if periodic_row:
+                dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
+            else:
+                dx = x[i, 0] - x[j, 0]
+                dy = x[i, 1] - x[j, 1]
+                dz = x[i, 2] - x[j, 2]
             rsq = dx * dx + dy * dy + dz * dz
             if rsq >= 1.0:  # not touching: no history
                 if touch[k]:
@@ -216,8 +224,8 @@ def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
 
 
 @njit(cache=True)
-def advance(x, v, w, f, t, frozen, row_start, nbr, hist, touch, chunk_start, acc, Lbox, inv_L,
-            params, g, x_ref, half_skin2, nsteps, first_drift, nthreads):  # fmt: skip
+def advance(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_start, acc, Lbox,
+            inv_L, params, g, x_ref, half_skin2, nsteps, first_drift, nthreads):  # fmt: skip
     """Run up to ``nsteps`` velocity-Verlet steps on a fixed list.
 
     Returns ``(done, mid)``: ``done`` full steps were completed; if ``mid`` the next step has
@@ -232,8 +240,8 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, touch, chunk_start, acc
         if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2) > 0:
             return 0, True
     for s in range(nsteps):
-        pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, chunk_start, owner, acc, Lbox,
-                  inv_L, params, nthreads)  # fmt: skip
+        pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, wrap, chunk_start, owner, acc,
+                  Lbox, inv_L, params, nthreads)  # fmt: skip
         if s == nsteps - 1:
             gather_kick(x, v, w, f, t, frozen, acc, g, dt, GATHER_HALF_KICK, x_ref, half_skin2)
             return nsteps, False

@@ -238,6 +238,24 @@ def reach_chunks(n, row_start, nbr):
     return out[:m].copy()
 
 
+@njit(parallel=True, cache=True, error_model="numpy")
+def wrapped_rows(x, row_start, nbr, Lbox, inv_L):
+    """1 for each row with a pair that needs a periodic image, else 0 (uint8).
+
+    Positions are wrapped only at rebuilds and listed pairs stay within a few diameters of
+    each other, so a pair's image is fixed until the next rebuild: rows far from the
+    periodic faces (most of them) can skip the minimum image (``cpu.pair_pass``)."""
+    n = row_start.shape[0] - 1
+    out = np.zeros(n, np.uint8)
+    for i in prange(n):
+        for k in range(row_start[i], row_start[i + 1]):
+            j = nbr[k]
+            for a in range(3):
+                if np.rint((x[i, a] - x[j, a]) * inv_L[a]) != 0.0:
+                    out[i] = 1
+    return out
+
+
 def build_list(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist,
                scratch=None):  # fmt: skip
     """Half neighbour list of cell-sorted grains: ``(row_start, nbr, scratch)``.

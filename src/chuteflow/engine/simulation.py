@@ -24,6 +24,7 @@ from .neighbor import (
     permute,
     reach_chunks,
     transfer_history,
+    wrapped_rows,
 )
 
 _STATE_ARRAYS = (
@@ -317,6 +318,7 @@ class Simulation:
         s = self.s
         s.update(row_start=row_start, nbr=nbr, hist=hist,
                  touch=(hist != 0.0).any(axis=1).astype(np.uint8),
+                 wrap=wrapped_rows(s["x"], row_start, nbr, self._Lbox, self._inv_L),
                  chunk_start=reach_chunks(self.n, row_start, nbr))  # fmt: skip
         if s.get("acc") is None or s["acc"].shape[0] != self.n:
             s["acc"] = np.zeros((self.n, 12))  # zero between steps (gather_kick clears it)
@@ -330,8 +332,8 @@ class Simulation:
         nt = numba.get_num_threads()
         owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], s["touch"], nt)
         cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
-                      s["touch"], s["chunk_start"], owner, s["acc"], self._Lbox, self._inv_L, held,
-                      nt)  # fmt: skip
+                      s["touch"], s["wrap"], s["chunk_start"], owner, s["acc"], self._Lbox,
+                      self._inv_L, held, nt)  # fmt: skip
         cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["acc"],
                         self.gravity, self.dt, cpu.GATHER_ONLY, s["x_ref"],
                         self._half_skin2)  # fmt: skip
@@ -357,8 +359,8 @@ class Simulation:
             s = self.s
             k, mid = cpu.advance(
                 s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"], s["nbr"],
-                s["hist"], s["touch"], s["chunk_start"], s["acc"], self._Lbox, self._inv_L,
-                self._params, self.gravity, s["x_ref"], self._half_skin2, steps - done,
+                s["hist"], s["touch"], s["wrap"], s["chunk_start"], s["acc"], self._Lbox,
+                self._inv_L, self._params, self.gravity, s["x_ref"], self._half_skin2, steps - done,
                 first_drift, numba.get_num_threads(),
             )  # fmt: skip
             done += k
@@ -431,7 +433,7 @@ class Simulation:
         sim.s = {k: np.ascontiguousarray(data.pop(k)) for k in _STATE_ARRAYS}
         for k in _LAYOUT_ARRAYS:
             data.pop(k, None)
-        sim._adopt_list(sim.s["row_start"], sim.s["nbr"], sim.s["hist"])
         sim._update_params()
+        sim._adopt_list(sim.s["row_start"], sim.s["nbr"], sim.s["hist"])
         return sim, data
 
