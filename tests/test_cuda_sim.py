@@ -64,6 +64,8 @@ SCRIPT = textwrap.dedent(
         assert np.array_equal(cpu_sim.s[key], gpu_sim.s[key]), key
     assert np.allclose(cpu_sim.s["hist"], gpu_sim.s["hist"], rtol=1e-9, atol=1e-13)
     assert np.count_nonzero(np.abs(gpu_sim.s["hist"]).sum(1)) > 0  # open contacts carried
+    # The CPU pass's flags come back with the histories (a CPU run may take over).
+    assert np.all(gpu_sim.s["touch"] >= (gpu_sim.s["hist"] != 0).any(1))
     for name in ("positions", "velocities", "angular_velocities", "forces", "torques"):
         a, b = getattr(cpu_sim, name), getattr(gpu_sim, name)
         assert np.allclose(a, b, rtol=1e-9, atol=1e-11), (name, np.abs(a - b).max())

@@ -21,7 +21,7 @@ from numba import cuda
 
 from ..model import cohesive_force, interaction_range2, make_contact_ij, make_pair_force
 from . import integrator
-from .neighbor import N_RUNS, carry_history, cell_grid, cell_run
+from .neighbor import N_RUNS, carry_history, cell_grid, cell_run, touch_flags
 from .space import min_image_plain
 
 pair_force_gpu = cuda.jit(device=True)(make_pair_force(cuda.jit(device=True)(cohesive_force)))
@@ -461,6 +461,7 @@ class CudaEngine:
         for k in ("x", "v", "w", "f", "t"):
             s[k] = d[k].copy_to_host()
         s["hist"] = d["hist"][:p].copy_to_host() if p else np.zeros((0, 3))
+        s["touch"] = touch_flags(s["hist"])  # should the CPU take over
         if not self._list_on_host:  # the device renumbered and rebuilt: bring all of it back
             for k in ("frozen", "tag", "image", "x_ref", "row_start"):
                 s[k] = d[k].copy_to_host()

@@ -238,6 +238,12 @@ def reach_chunks(n, row_start, nbr):
     return out[:m].copy()
 
 
+def touch_flags(hist: np.ndarray) -> np.ndarray:
+    """The CPU pass's per-pair flags (uint8): 1 where the tangential history is nonzero (it
+    may be 1 elsewhere too, never 0 where the history is not zero: ``cpu.pair_pass``)."""
+    return (hist != 0.0).any(axis=1).astype(np.uint8)
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def wrapped_rows(x, row_start, nbr, Lbox, inv_L):
     """1 for each row with a pair that needs a periodic image, else 0 (uint8).

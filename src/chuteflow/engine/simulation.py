@@ -23,6 +23,7 @@ from .neighbor import (
     cell_sort,
     permute,
     reach_chunks,
+    touch_flags,
     transfer_history,
     wrapped_rows,
 )
@@ -233,7 +234,9 @@ class Simulation:
     def host_changed(self) -> None:
         """Mark the host arrays as changed (a device backend then uploads them again); call it
         after writing to ``sim.s`` directly."""
-        self.s  # noqa: B018 -- bring a device state back first, so that no step is lost
+        s = self.s  # bring a device state back first, so that no step is lost
+        if "hist" in s:  # the CPU pass's flags must see every nonzero history
+            s["touch"] = touch_flags(s["hist"])
         self._host_version = getattr(self, "_host_version", 0) + 1
 
     @property
@@ -317,7 +320,7 @@ class Simulation:
         """Take a new half list (and its histories): the CPU's force chunks follow it."""
         s = self.s
         s.update(row_start=row_start, nbr=nbr, hist=hist,
-                 touch=(hist != 0.0).any(axis=1).astype(np.uint8),
+                 touch=touch_flags(hist),
                  wrap=wrapped_rows(s["x"], row_start, nbr, self._Lbox, self._inv_L),
                  chunk_start=reach_chunks(self.n, row_start, nbr))  # fmt: skip
         if s.get("acc") is None or s["acc"].shape[0] != self.n:
