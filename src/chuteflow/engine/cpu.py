@@ -74,7 +74,8 @@ def chunk_owners(row_start, chunk_start, touch, nthreads):
     return owner
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+# fastmath={"contract"}: fused multiply-adds, as in the law (model._LAW_FLAGS).
+@njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
 def pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, wrap, chunk_start, owner, acc,
               Lbox, inv_L, params, nthreads):  # fmt: skip
     """Contact law on every listed pair, added into ``acc`` (zero before): columns 0-5 the
