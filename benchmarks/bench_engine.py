@@ -5,9 +5,11 @@
 The state: a 40 x 10 chute with N flowing grains on a rough base (SPEC §5), settled, tilted to
 theta = 24 deg and run with A = 0 until it flows; the same state is then timed with A = 0 and
 A = 0.8 (cohesion computed in the same pass as the contacts). Grain-steps/s counts flowing grains.
-Reference (issue 2): LAMMPS gran/hooke/history on this kind of machine, 40 x 10 chute at 24 deg:
-about 12 M grain-steps/s on 1 core and 22 M on 2 MPI ranks; about 6 and 12 M with the cohesion as
-a tabulated overlay. The side-by-side run on the same state comes with the LAMMPS backend.
+The last column divides by issue 2's anchor (LAMMPS gran/hooke/history on this kind of machine,
+40 x 10 chute at 24 deg: about 12 M grain-steps/s on 1 core and 22 M on 2 MPI ranks; about 6 and
+12 M with the cohesion as a tabulated overlay): a rough guide only. The comparison that counts is
+``bench_vs_lammps.py``: both engines on this same state, the same cores, in one run (there LAMMPS
+does ~12.7, ~24, ~6.8 and ~16 M on this 2-core machine).
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ def main() -> None:
           f"{base.s['nbr'].size / n_flow:.2f} list pairs/grain")  # fmt: skip
     print(f"numba {numba.__version__}, {numba.config.NUMBA_NUM_THREADS} threads available")
     print(f"{'A':>5} {'threads':>7} {'skin':>5} {'steps':>6} {'wall s':>7} {'rebuilds':>8} "
-          f"{'M grain-steps/s':>16} {'vs LAMMPS ref':>14}")  # fmt: skip
+          f"{'M grain-steps/s':>16} {'vs anchor':>14}")  # fmt: skip
     for A in args.A:
         for skin in args.skin:
             for th in args.threads:
