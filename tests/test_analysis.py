@@ -13,9 +13,12 @@ from chuteflow import cli
 from chuteflow.analysis import (
     RHO_S,
     BagnoldFit,
+    PlugDensity,
     PlugFinder,
+    PlugHistory,
     Profile,
     Regime,
+    average_windows,
     plug_eq11,
 )
 
@@ -107,6 +110,68 @@ def test_plug_finder_takes_no_noisy_gradient_for_a_step():
         plug = PlugFinder().compute(Profile(z=z, phi=phi, vx=np.interp(z, zl, vl)))
         assert plug.method == "shear_rate", (seed, plug.phi_step)
     assert rng is not None
+
+
+def windows(phi_of, vx_of, t_end=60.0, dt=1.0):
+    """A ``profiles.csv`` as read: one window per ``dt`` tau, 1 d bins to z = 46 d, phi and v_x
+    from the callables (of z and the window's mid-time), no stress."""
+    z = np.arange(0.5, 46, 1.0)
+    cols = {k: [] for k in ("window", "t_start", "t_end", "z", "phi", "vx", "vz", "szz", "szx",
+                            "sxz", "T", "coordination", "rho")}  # fmt: skip
+    for k, t0 in enumerate(np.arange(0.0, t_end - 1e-9, dt)):
+        phi = phi_of(z, t0 + 0.5 * dt, k)
+        vals = {"window": k, "t_start": t0, "t_end": t0 + dt, "z": z, "phi": phi,
+                "vx": vx_of(z, t0 + 0.5 * dt), "vz": 0.0, "szz": np.nan, "szx": np.nan,
+                "sxz": np.nan, "T": 0.0, "coordination": 0.0, "rho": phi * RHO_S}  # fmt: skip
+        for key, v in vals.items():
+            cols[key].append(np.broadcast_to(np.asarray(v, float), z.shape))
+    return {k: np.concatenate(v) for k, v in cols.items()}
+
+
+@pytest.mark.parametrize("jump", [0.023, 0.0])
+def test_plug_density_sees_the_papers_4_percent_and_no_jump_without_a_plug(jump):
+    # A plug 10 d thick, 4 % denser (the paper's size, §III.A), under time noise per window and
+    # a frozen layering of the packing (fixed per bin: a solid plug keeps its layers).
+    H, w = 40.0, 10.0
+    frozen = np.random.default_rng(1).normal(0, 0.005, 46)
+    rng = np.random.default_rng(2)
+    zl, vl = integrate_law(2.0, 3.0, H, w, dz=1.0)
+    prof = windows(lambda z, t, k: bed(z, H, w=w, jump=jump) + np.where(z < H, frozen, 0)
+                   + rng.normal(0, 0.001, z.size), lambda z, t: np.interp(z, zl, vl))  # fmt: skip
+    p = average_windows(prof, 0.0, 0.0)
+    plug = PlugFinder().compute(p)
+    d = PlugDensity().compute(p, plug.surface_height, plug.velocity_plug)
+    assert d.layers[2] == pytest.approx(H - 1.5, abs=0.3)
+    assert d.layers[1] == pytest.approx(H - w, abs=2.5)
+    if jump:
+        assert d.jump == pytest.approx(jump, rel=0.25)
+        assert d.significance > 5
+    else:
+        # The frozen layering is not mistaken for a jump: it is in the error.
+        assert abs(d.significance) < 3
+        assert d.jump_err > 0.5 * 0.005 / math.sqrt(d.layers[2] - d.layers[1])
+
+
+def test_plug_history_recovers_a_growing_plug_and_a_settled_one():
+    H = 40.0
+    rng = np.random.default_rng(4)
+    laws = {w: integrate_law(2.0, 3.0, H, w, dz=0.5) for w in np.arange(2.0, 16.5, 0.5)}
+
+    def vx(rate):
+        def f(z, t):
+            w = min(laws, key=lambda ww: abs(ww - (4.0 + rate * t)))
+            return np.interp(z, *laws[w])
+        return f
+
+    phi = lambda z, t, k: bed(z, H) + rng.normal(0, 0.002, z.size)  # noqa: E731
+    grow = PlugHistory(block=10.0).compute(windows(phi, vx(0.1), t_end=100.0), 0.0, t_from=20.0)
+    assert len(grow.rows) == 10
+    assert grow.growth_rate == pytest.approx(0.1, abs=0.02)
+    assert grow.growth_rate > 3 * grow.growth_rate_err
+    assert grow.rows[-1]["plug_thickness_velocity"] > grow.rows[0]["plug_thickness_velocity"] + 6
+    flat = PlugHistory(block=10.0).compute(windows(phi, vx(0.0), t_end=100.0), 0.0, t_from=20.0)
+    assert abs(flat.growth_rate) <= 3 * flat.growth_rate_err + 1e-9
+    assert flat.fit_window == (20.0, 100.0)
 
 
 def test_eq11_gives_101_d_for_A_06_at_22_deg():

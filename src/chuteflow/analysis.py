@@ -95,9 +95,11 @@ class Profile:
         return np.gradient(self.vx, self.z)
 
 
-def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float) -> Profile:
-    """Mean of the windows of ``profiles.csv`` that end after ``t_from``; z from the base top."""
-    sel = prof["t_end"] > t_from + 1e-9
+def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
+                    t_to: float = math.inf) -> Profile:  # fmt: skip
+    """Mean of the windows of ``profiles.csv`` that end after ``t_from`` (and by ``t_to``); z from
+    the base top. ``extra["phi_windows"]`` keeps each window's phi (for errors that know time)."""
+    sel = (prof["t_end"] > t_from + 1e-9) & (prof["t_end"] <= t_to + 1e-9)
     wins = np.unique(prof["window"][sel])
     if wins.size == 0:
         wins = np.unique(prof["window"])[-1:]
@@ -135,7 +137,8 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float)
         tau=-mean["szx"][keep] if has_stress else None,
         szz=mean["szz"][keep] if has_stress else None,
         extra={"T": mean["T"][keep], "coordination": mean["coordination"][keep],
-               "dmom_dt": dmom[keep], "dmomz_dt": dmomz[keep], "n_windows": np.array(n)},
+               "dmom_dt": dmom[keep], "dmomz_dt": dmomz[keep], "n_windows": np.array(n),
+               "phi_windows": stack["phi"][:, keep], "t_span": np.array([t0, t1])},
     )  # fmt: skip
 
 
@@ -237,6 +240,132 @@ class PlugFinder:
             self.plug_thickness_err = float(np.median(np.diff(p.z)))
             self.method = "shear_rate"
         return self
+
+
+@dataclass
+class PlugDensity:
+    """Whether the top of the bed is denser than the flow beneath it (paper §III.A: the plug is
+    ~4 % denser than the sheared layer below it, which shear dilates).
+
+    Compares the mean phi over the top layer, from the velocity plug's interface z_v = h - w_v up
+    to h - 1.5 d (phi falls off within ~1.5 d of the free surface h), with the mean over the layer
+    of the same thickness just below it. The layers are at least ``min_layer`` d thick, so a bed
+    without a plug (A = 0) gets the same test, and the lower one stays 2 d above the base.
+
+    The error of the jump has two parts, added in quadrature: in time, the standard error over
+    ``blocks`` consecutive blocks of windows (windows close in time are correlated, so blocks of
+    them are averaged first); in space, the bin-to-bin scatter of the mean phi within each layer
+    over the root of its bins. The second is needed because a plug moves as a solid: its
+    packing's layering is frozen into the bins, and no time average removes it.
+    """
+
+    min_layer: float = 3.0
+    blocks: int = 5
+    phi_top: float = math.nan
+    phi_below: float = math.nan
+    jump: float = math.nan
+    jump_err: float = math.nan
+    layers: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    error_from: str = ""
+
+    @property
+    def significance(self) -> float:
+        """jump / jump_err (a denser top at 3 or more)."""
+        return self.jump / self.jump_err if self.jump_err > 0 else math.nan
+
+    def compute(self, p: Profile, surface_height: float, velocity_plug: float) -> PlugDensity:
+        top = surface_height - 1.5
+        room = 0.5 * (top - 2.0)
+        if room <= 0.5:
+            return self  # a bed too thin for two layers
+        L = min(max(velocity_plug - 1.5, self.min_layer), room)
+        mid, lo = top - L, top - 2.0 * L
+        self.layers = (lo, mid, top)
+        up = (p.z >= mid) & (p.z < top)
+        dn = (p.z >= lo) & (p.z < mid)
+        if up.sum() < 2 or dn.sum() < 2:
+            return self  # under two bins a layer: no mean with an error
+        self.phi_top = float(p.phi[up].mean())
+        self.phi_below = float(p.phi[dn].mean())
+        self.jump = self.phi_top - self.phi_below
+        err_space = math.hypot(p.phi[up].std(ddof=1) / math.sqrt(up.sum()),
+                               p.phi[dn].std(ddof=1) / math.sqrt(dn.sum()))  # fmt: skip
+        stack = p.extra.get("phi_windows")
+        nb = min(self.blocks, 0 if stack is None else stack.shape[0])
+        err_time = 0.0
+        self.error_from = "bin scatter in the layers"
+        if nb >= 3:
+            per = np.array([b[:, up].mean() - b[:, dn].mean()
+                            for b in np.array_split(stack, nb)])  # fmt: skip
+            err_time = float(per.std(ddof=1) / math.sqrt(nb))
+            self.error_from += f" and the spread of {nb} blocks of windows"
+        self.jump_err = math.hypot(err_space, err_time)
+        return self
+
+    def as_dict(self) -> dict[str, float | str | list[float]]:
+        return {"phi_top": self.phi_top, "phi_below": self.phi_below, "jump": self.jump,
+                "jump_err": self.jump_err, "significance": self.significance,
+                "relative_jump": self.jump / self.phi_below if self.phi_below > 0 else math.nan,
+                "layers": list(self.layers), "error_from": self.error_from}  # fmt: skip
+
+
+@dataclass
+class PlugHistory:
+    """The plug through time, for flows that are still developing (SPEC §9: plugs at small sizes
+    grow for hundreds of tau).
+
+    Per block of ``block`` tau of profile windows: the free surface, the velocity plug (as
+    :class:`PlugFinder`), the top layer's density contrast (:class:`PlugDensity`) and the mean
+    v_x of the bed. ``growth_rate`` is the least-squares slope dw/dt of the velocity plug over
+    the blocks that end after ``t_from`` (the regime's window), with its standard error: a plug
+    whose thickness has settled has a rate within error of zero.
+    """
+
+    block: float = 10.0
+    rows: list[dict[str, float]] = field(default_factory=list)
+    growth_rate: float = math.nan
+    growth_rate_err: float = math.nan
+    fit_window: tuple[float, float] = (math.nan, math.nan)
+
+    def compute(self, prof: dict[str, np.ndarray], base_top: float,
+                t_from: float = -math.inf) -> PlugHistory:  # fmt: skip
+        t0, t1 = float(prof["t_start"].min()), float(prof["t_end"].max())
+        edges = np.arange(t0, t1 + 1e-9, self.block)
+        if edges[-1] < t1 - 1e-9:
+            edges = np.append(edges, t1)
+        ends = np.unique(prof["t_end"])
+        self.rows = []
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            if ((ends > lo + 1e-9) & (ends <= hi + 1e-9)).sum() < 2:
+                continue
+            p = average_windows(prof, lo, base_top, t_to=hi)
+            plug = PlugFinder().compute(p)
+            dens = PlugDensity(blocks=int(p.extra["n_windows"])).compute(
+                p, plug.surface_height, plug.velocity_plug)
+            bed = (p.z > 0) & (p.z < plug.surface_height)
+            self.rows.append({
+                "t_start": float(p.extra["t_span"][0]), "t_end": float(p.extra["t_span"][1]),
+                "surface_height": plug.surface_height,
+                "plug_thickness_velocity": plug.velocity_plug,
+                "phi_top": dens.phi_top, "phi_below": dens.phi_below, "phi_jump": dens.jump,
+                "phi_jump_err": dens.jump_err, "vx_mean": float(p.vx[bed].mean()),
+            })  # fmt: skip
+        fit = [r for r in self.rows if r["t_end"] > t_from + 1e-9]
+        if len(fit) >= 3:
+            t = np.array([0.5 * (r["t_start"] + r["t_end"]) for r in fit])
+            w = np.array([r["plug_thickness_velocity"] for r in fit])
+            coef, cov = np.polyfit(t, w, 1, cov="unscaled")
+            res = w - np.polyval(coef, t)
+            s2 = float(res @ res) / max(len(t) - 2, 1)
+            self.growth_rate = float(coef[0])
+            self.growth_rate_err = float(math.sqrt(cov[0, 0] * s2))
+            self.fit_window = (float(fit[0]["t_start"]), float(fit[-1]["t_end"]))
+        return self
+
+    def as_dict(self) -> dict[str, float | list[float]]:
+        return {"block": self.block, "growth_rate": self.growth_rate,
+                "growth_rate_err": self.growth_rate_err, "fit_window": list(self.fit_window),
+                "blocks": len(self.rows)}  # fmt: skip
 
 
 # --- Bagnold fits ----------------------------------------------------------------------------

@@ -13,7 +13,9 @@ import numpy as np
 from . import figures
 from .analysis import (
     BagnoldFit,
+    PlugDensity,
     PlugFinder,
+    PlugHistory,
     Profile,
     Regime,
     StressRheology,
@@ -31,6 +33,9 @@ UNITS = {
     "plug_thickness_eq11": "d", "kappa": "m / d (sigma = kappa gdot^2: m g/d^2 per 1/tau^2)",
     "beta": "m / (d tau) (sigma per 1/tau)", "omega": "1", "rms_residual": "sqrt(g d)",
     "bond_number": "1 (peak cohesive force / m g)", "time": "tau",
+    "plug_density": "phi (volume fraction) of the top layer and the layer below; jump = their "
+                    "difference, significance = jump / jump_err",
+    "plug_history": "block and fit_window in tau; growth_rate of the velocity plug in d / tau",
 }  # fmt: skip
 
 
@@ -50,6 +55,7 @@ def summarize(p: Profile, theta: float, A: float, l: float,
               regime: Regime | None = None) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip
     """All the numbers of SPEC §7 for one averaged profile; returns (summary, fit objects)."""
     plug = PlugFinder().compute(p)
+    dens = PlugDensity().compute(p, plug.surface_height, plug.velocity_plug)
     fits = BagnoldFit().compute(p, theta, plug.plug_thickness, plug.surface_height)
     cc = ContactConfig(A=A, l=l)
     out: dict[str, Any] = {
@@ -68,6 +74,7 @@ def summarize(p: Profile, theta: float, A: float, l: float,
         "plug_method": plug.method,
         "plug_thickness_velocity": plug.velocity_plug,
         "plug_phi_step": plug.phi_step,
+        "plug_density": dens.as_dict(),
         "plug_thickness_eq11": plug_eq11(A, l, theta) if A > 0 else 0.0,
         "bagnold": fits.bagnold,
         "modified_bagnold": fits.modified_bagnold,
@@ -77,7 +84,7 @@ def summarize(p: Profile, theta: float, A: float, l: float,
         "bond_number": cc.peak_cohesive_force(),
         "units": UNITS,
     }  # fmt: skip
-    objs: dict[str, Any] = {"plug": plug, "fits": fits}
+    objs: dict[str, Any] = {"plug": plug, "fits": fits, "plug_density": dens}
     if p.tau is not None and p.szz is not None:
         rh = StressRheology().compute(p, fits.h_flow)
         out["stress_fit"] = rh.direct
@@ -137,8 +144,15 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None) -> dict[s
         })  # fmt: skip
     summary["averaged_windows"] = int(p.extra["n_windows"])
     summary["steady_window"] = list(regime.window)
+    hist = PlugHistory().compute(prof, base_top, t_from=regime.window[0])
+    summary["plug_history"] = _clean(hist.as_dict())
     out = Path(outdir) if outdir else d / "analysis"
     _write(out, summary, p, objs, th, cfg.run.theta)
+    if hist.rows:
+        keys = list(hist.rows[0])
+        body = "\n".join(",".join(f"{r[k]:.6g}" for k in keys) for r in hist.rows)
+        atomic_write_text(out / "plug_history.csv", ",".join(keys) + "\n" + body + "\n")
+        figures.plug_history(hist, summary, out / "plug_history.png")
     if lifetimes is not None and lifetimes.size:
         edges = np.arange(0.0, max(float(lifetimes.max()), 0.01) + 0.01, 0.01)
         counts, _ = np.histogram(lifetimes - 1e-12, bins=edges)

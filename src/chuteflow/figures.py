@@ -27,7 +27,17 @@ def profiles(p: Profile, s: dict[str, Any], objs: dict[str, Any], theta: float,
     ax[0].set_xlabel(r"$v_x$ [$\sqrt{gd}$]")
     ax[0].set_ylabel("z above base [d]")
     ax[1].plot(p.phi, p.z, "o-", ms=3)
-    ax[1].set_xlabel(r"$\phi$")
+    ax[1].set_xlabel(r"$\phi$ (axis: the bed's interior)")
+    interior = (p.z > 1.0) & (p.z < h - 0.5)
+    if interior.sum() >= 2:
+        ax[1].set_xlim(p.phi[interior].min() - 0.01, p.phi[interior].max() + 0.01)
+    dens = s.get("plug_density") or {}
+    if all(dens.get(k) is not None for k in ("jump", "jump_err", "phi_top", "phi_below")):
+        lo, mid, top = dens["layers"]
+        ax[1].axhspan(mid, top, color="C3", alpha=0.12, label=f"top layer {dens['phi_top']:.3f}")
+        ax[1].axhspan(lo, mid, color="C0", alpha=0.12, label=f"below {dens['phi_below']:.3f}")
+        ax[1].set_title(f"jump {dens['jump']:+.4f} $\\pm$ {dens['jump_err']:.4f}", fontsize=8)
+        ax[1].legend(fontsize=7)
     for a in ax:
         a.axhline(h, color="k", lw=0.8, ls=":", label="free surface")
         if w is not None and w > 0:
@@ -110,6 +120,31 @@ def kinetic_energy(th: dict[str, np.ndarray], s: dict[str, Any], path: Path) -> 
     ax.set_ylabel("KE per grain [m g d]")
     ax.set_title(f"regime: {s['regime']}")
     ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plug_history(hist: Any, s: dict[str, Any], path: Path) -> None:
+    """The plug through time (``PlugHistory``): the velocity plug against eq. 11, and the top
+    layer's volume fraction against the layer's below (the data: plug_history.csv)."""
+    rows = hist.rows
+    t = np.array([0.5 * (r["t_start"] + r["t_end"]) for r in rows])
+    fig, ax = plt.subplots(2, 1, figsize=(6, 6), sharex=True)
+    ax[0].plot(t, [r["plug_thickness_velocity"] for r in rows], "o-", ms=3, label="velocity plug")
+    if s.get("plug_thickness_eq11"):
+        ax[0].axhline(s["plug_thickness_eq11"], color="g", ls="-.", label="eq. 11")
+    if np.isfinite(hist.growth_rate):
+        rate = f"dw/dt = {hist.growth_rate:.3g} $\\pm$ {hist.growth_rate_err:.2g} d/tau"
+        ax[0].axvspan(*hist.fit_window, color="C1", alpha=0.15, label=rate)
+    ax[0].set_ylabel("w [d]")
+    ax[0].legend(fontsize=7)
+    ax[1].plot(t, [r["phi_top"] for r in rows], "o-", ms=3, color="C3", label="top layer")
+    ax[1].plot(t, [r["phi_below"] for r in rows], "s-", ms=3, color="C0", label="layer below")
+    ax[1].set_xlabel(r"t [$\tau$]")
+    ax[1].set_ylabel(r"$\phi$")
+    ax[1].legend(fontsize=7)
+    fig.suptitle(f"A = {s['A']}, theta = {s['theta']} deg, {hist.block:g} tau blocks")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
