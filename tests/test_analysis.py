@@ -18,6 +18,7 @@ from chuteflow.analysis import (
     PlugHistory,
     Profile,
     Regime,
+    StressRheology,
     average_windows,
     plug_eq11,
 )
@@ -70,6 +71,8 @@ def test_fits_recover_kappa_and_beta_from_integrated_constitutive_law(kappa, bet
         h = H - w
         g = brentq(lambda g: kappa * g * g + beta * g - C * h / 2, 0, 1e4)
         assert f.omega["h/2"] == pytest.approx(beta / (kappa * g), rel=1e-2)
+        # The depth below the plug where the two terms of the stress are equal.
+        assert m["linear_layer"] == pytest.approx(2 * beta**2 / (kappa * C), rel=1e-2)
         # Bagnold alone cannot fit it: its residual is much larger.
         assert f.bagnold["rms_residual"] > 10 * m["rms_residual"]
 
@@ -110,6 +113,31 @@ def test_plug_finder_takes_no_noisy_gradient_for_a_step():
         plug = PlugFinder().compute(Profile(z=z, phi=phi, vx=np.interp(z, zl, vl)))
         assert plug.method == "shear_rate", (seed, plug.phi_step)
     assert rng is not None
+
+
+def test_stress_rheology_recovers_the_law_and_the_dilatancy_from_a_measured_profile():
+    # A steady bed obeying tau - c w = kappa gdot^2 + beta gdot below a plug, with
+    # sigma_zz = tau / tan(theta) and phi = 0.6 - 0.3 I: the direct fit (from the velocity's
+    # numerical gradient, not the law's rate) gives kappa, beta and the yield stress; the
+    # dilatancy fit gives phi_0 and b.
+    kappa, beta, H, w = 2.0, 3.0, 40.0, 10.0
+    z, v = integrate_law(kappa, beta, H, w, dz=0.25)
+    tau = C * (H - z)
+    szz = tau / math.tan(math.radians(THETA))
+    h = H - w
+    rate = np.array([brentq(lambda g, s=h - zz: kappa * g * g + beta * g - C * s, 0, 1e4)
+                     if zz < h else 0.0 for zz in z])  # fmt: skip
+    inertial = rate / np.sqrt(szz / RHO_S)
+    p = Profile(z=z, phi=0.6 - 0.3 * inertial, vx=v, tau=tau, szz=szz)
+    r = StressRheology().compute(p, h_flow=h)
+    assert r.direct["kappa"] == pytest.approx(kappa, rel=0.02)
+    assert r.direct["beta"] == pytest.approx(beta, rel=0.02)
+    assert r.direct["tau_c"] == pytest.approx(C * w, rel=1e-3)
+    assert r.phi_I["phi_0"] == pytest.approx(0.6, abs=1e-3)
+    assert r.phi_I["b"] == pytest.approx(0.3, rel=0.02)
+    assert r.phi_I["contrast_max"] == pytest.approx(0.3 * inertial[z > 1.5].max(), rel=0.03)
+    # mu(I): mu = tan(theta) in every flowing bin.
+    assert np.allclose(r.mu_I["mu"], math.tan(math.radians(THETA)))
 
 
 def windows(phi_of, vx_of, t_end=60.0, dt=1.0):

@@ -403,7 +403,8 @@ class BagnoldFit:
     bulk density of the flowing layer; the Bagnold fit uses h = surface height (the whole bed
     flows, eq. 12); the modified fit h = surface - w, on 0 < z < h. Both have a free slip velocity
     at the base. Omega = beta / (kappa gdot) (eq. 14) at h/4, h/2, 3h/4 with the fit's gdot, its
-    error from the parameter covariance (Monte Carlo).
+    error from the parameter covariance (Monte Carlo). ``linear_layer`` = 2 beta^2 / (kappa c)
+    [d]: the depth below the plug over which the linear term dominates the stress.
     """
 
     bagnold: dict[str, float] = field(default_factory=dict)
@@ -464,6 +465,15 @@ class BagnoldFit:
             "beta_err": float(e[1]), "v_slip": float(po[2]), "v_slip_err": float(e[2]),
             "rms_residual": r, "h": h,
         }  # fmt: skip
+        # Depth below the plug where the linear term's stress equals Bagnold's (beta gdot =
+        # kappa gdot^2, so c s = 2 beta^2 / kappa): above it the shear rate, and with it I and
+        # phi, fall off linearly to the plug. A phi step is no sharper than this, so a plug shows
+        # one only where it is well under the flowing thickness h.
+        if po[0] > 0 and po[1] > 0:
+            ll = 2.0 * po[1] ** 2 / (po[0] * c)
+            self.modified_bagnold["linear_layer"] = float(ll)
+            self.modified_bagnold["linear_layer_err"] = float(
+                ll * math.hypot(2.0 * e[1] / po[1], e[0] / po[0]))
         rng = np.random.default_rng(seed)
         draws = rng.multivariate_normal(po[:2], pc[:2, :2], size=2000, check_valid="ignore")
         draws = draws[(draws[:, 0] > 0) & (draws[:, 1] >= 0)]
@@ -519,10 +529,14 @@ def momentum_balance(p: Profile, theta_deg: float, surface_height: float) -> dic
 class StressRheology:
     """Rheology from the measured stress (beyond the paper, SPEC §7): a direct fit of
     tau - tau_c = kappa gdot^2 + beta gdot in the flowing layer (tau_c = tau at the plug
-    interface), and mu = tau / sigma_zz against I = gdot d / sqrt(sigma_zz / rho_s)."""
+    interface), mu = tau / sigma_zz against I = gdot d / sqrt(sigma_zz / rho_s), and the
+    dilatancy law phi = phi_0 - b I over the same bins (``phi_I``; GDR MiDi, Eur. Phys. J. E 14,
+    341 (2004)): phi_0 is the volume fraction the law gives where the shear stops (I -> 0), so
+    b times the flowing layer's I is the density contrast a plug can show at all."""
 
     direct: dict[str, float] = field(default_factory=dict)
     mu_I: dict[str, list[float]] = field(default_factory=dict)
+    phi_I: dict[str, float] = field(default_factory=dict)
 
     def compute(self, p: Profile, h_flow: float) -> StressRheology:
         assert p.tau is not None and p.szz is not None
@@ -543,5 +557,18 @@ class StressRheology:
         ok = sel & (p.szz > 0)
         mu = p.tau[ok] / p.szz[ok]
         inertial = g[ok] / np.sqrt(p.szz[ok] / RHO_S)
-        self.mu_I = {"z": p.z[ok].tolist(), "I": inertial.tolist(), "mu": mu.tolist()}
+        self.mu_I = {"z": p.z[ok].tolist(), "I": inertial.tolist(), "mu": mu.tolist(),
+                     "phi": p.phi[ok].tolist()}  # fmt: skip
+        if ok.sum() >= 4:
+            X = np.column_stack([np.ones(ok.sum()), -inertial])
+            coef, *_ = np.linalg.lstsq(X, p.phi[ok], rcond=None)
+            res = p.phi[ok] - X @ coef
+            cov = np.linalg.pinv(X.T @ X) * float(res @ res) / max(ok.sum() - 2, 1)
+            e = np.sqrt(np.abs(np.diag(cov)))
+            # b I_max: the most a plug (I -> 0) can exceed the flow's most dilated phi by.
+            self.phi_I = {"phi_0": float(coef[0]), "phi_0_err": float(e[0]), "b": float(coef[1]),
+                          "b_err": float(e[1]), "I_min": float(inertial.min()),
+                          "I_max": float(inertial.max()),
+                          "contrast_max": float(coef[1] * inertial.max()),
+                          "rms_residual": float(np.sqrt(np.mean(res**2)))}  # fmt: skip
         return self

@@ -35,6 +35,7 @@ UNITS = {
     "bond_number": "1 (peak cohesive force / m g)", "time": "tau",
     "plug_density": "phi (volume fraction) of the top layer and the layer below; jump = their "
                     "difference, significance = jump / jump_err",
+    "phi_I": "phi = phi_0 - b I (I = gdot d / sqrt(sigma_zz / rho_s), dimensionless)",
     "plug_history": "block and fit_window in tau; growth_rate of the velocity plug in d / tau",
 }  # fmt: skip
 
@@ -90,6 +91,7 @@ def summarize(p: Profile, theta: float, A: float, l: float,
         out["stress_fit"] = rh.direct
         out["momentum_balance"] = momentum_balance(p, theta, plug.surface_height)
         out["mu_I"] = rh.mu_I
+        out["phi_I"] = rh.phi_I
         objs["rheology"] = rh
         base_szz = float(np.interp(1.0, p.z, p.szz))
         out["cohesion_number_at_base"] = cc.peak_cohesive_force() / base_szz if base_szz else None
