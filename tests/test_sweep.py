@@ -8,7 +8,7 @@ import pytest
 
 from chuteflow import ConfigError, cli
 from chuteflow.analysis import plug_eq11
-from chuteflow.paper import PLANS, Result, claims
+from chuteflow.paper import PLANS, Result, claims, context
 from chuteflow.sweep import default_layout, load_sweep, make_sweep, member_status, read_table
 from chuteflow.sweep import run_sweep as run_sweep_
 
@@ -204,6 +204,20 @@ def test_claims_verdicts_follow_the_numbers():
     bad = [ph(20, 0, "unstable"), ph(20, 0.1, "steady"), ph(28, 0, "no_flow"),
            ph(28, 0.1, "no_flow")]  # fmt: skip
     assert claims(_fake(bad), pl)[5]["verdict"] == "not held"
+
+
+def test_report_counts_the_plugs_denser_than_the_flow():
+    pl = PLANS["laptop"]
+
+    def member(A, jump, sig):
+        return ({"contact.A": A, "run.theta": pl.ref_theta}, ["A"],
+                {"plug_thickness": 3.0, "plug_method": "shear_rate", "regime": "unstable",
+                 "plug_density": {"jump": jump, "significance": sig}})  # fmt: skip
+
+    res = _fake([member(0.0, -0.002, -0.7), member(0.05, 0.004, 1.2), member(0.1, 0.03, 6.0)])
+    line = context(res, pl)[0]
+    assert "denser than the layer below at 3 sigma in 1 of 3" in line
+    assert "-0.0020 to +0.0300" in line
 
 
 def test_paper_smoke_scale_end_to_end(tmp_path, capsys):

@@ -725,9 +725,15 @@ def context(res: list[Result], pl: Plan) -> list[str]:
     h_rs = _study(res, "H")
     def plug(rs: list[Result]) -> str:
         meth = [r.s.get("plug_method") for r in rs]
+        sig = [(r.get("plug_density", "significance"), r.get("plug_density", "jump")) for r in rs]
+        sig = [(s_, j) for s_, j in sig if s_ is not None and j is not None]
+        dens = (f"; the top layer denser than the layer below at 3 sigma in "
+                f"{sum(s_ > 3 for s_, _ in sig)} of {len(sig)}, jumps "
+                f"{min(j for _, j in sig):+.4f} to {max(j for _, j in sig):+.4f} in phi (the "
+                "paper's plug: ~4 %, about +0.023)") if sig else ""  # fmt: skip
         return (f"w from the shear-rate criterion in {meth.count('shear_rate')} of {len(meth)} "
                 "members (the volume-fraction step was resolved in "
-                f"{meth.count('volume_fraction_step')})")  # fmt: skip
+                f"{meth.count('volume_fraction_step')}){dens}")  # fmt: skip
 
     w0 = [r.get("plug_thickness") for r in a_rs if r.A == 0 and r.get("plug_thickness")]
     zero = (f"; the A = 0 members show a low-shear top layer of {np.mean(w0):.1f} d too (a flow "
