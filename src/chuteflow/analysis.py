@@ -101,6 +101,8 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
     the base top. ``extra["phi_windows"]`` keeps each window's phi (for errors that know time)."""
     sel = (prof["t_end"] > t_from + 1e-9) & (prof["t_end"] <= t_to + 1e-9)
     wins = np.unique(prof["window"][sel])
+    if wins.size == 0 and math.isfinite(t_to):
+        raise ValueError(f"average_windows: no window ends in ({t_from}, {t_to}] tau")
     if wins.size == 0:
         wins = np.unique(prof["window"])[-1:]
     stack = {}

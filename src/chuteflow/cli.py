@@ -131,6 +131,10 @@ def main(argv: list[str] | None = None) -> int:
                     "plug_thickness_eq11", "omega")  # fmt: skip
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
+            d = summary.get("plug_density") or {}
+            if d.get("jump") is not None and d.get("jump_err") is not None:
+                print(f"plug_density: top layer phi {d['phi_top']:.4f}, below {d['phi_below']:.4f}"
+                      f", jump {d['jump']:+.4f} +- {d['jump_err']:.4f}")  # fmt: skip
             return 0
         if args.command == "lammps":
             from . import lammps
