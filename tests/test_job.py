@@ -142,7 +142,7 @@ def test_run_writes_series_checkpoint_and_snapshots(tmp_path):
     for f in ("profiles.png", "fits.png", "kinetic_energy.png", "profile_mean.csv"):
         assert (out / "analysis" / f).exists(), f
     assert set(summary["plug_density"]) >= {"phi_top", "phi_below", "jump", "jump_err"}
-    assert summary["plug_history"]["block"] == 10.0
+    assert 0 < summary["plug_history"]["block"] <= 10.0
 
 
 def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):

@@ -331,6 +331,8 @@ class PlugHistory:
 
     def compute(self, prof: dict[str, np.ndarray], base_top: float,
                 t_from: float = -math.inf) -> PlugHistory:  # fmt: skip
+        if not self.block > 0:
+            raise ValueError(f"PlugHistory: block = {self.block} tau; it must be > 0")
         t0, t1 = float(prof["t_start"].min()), float(prof["t_end"].max())
         edges = np.arange(t0, t1 + 1e-9, self.block)
         if edges[-1] < t1 - 1e-9:

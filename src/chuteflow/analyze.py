@@ -146,7 +146,11 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None) -> dict[s
         })  # fmt: skip
     summary["averaged_windows"] = int(p.extra["n_windows"])
     summary["steady_window"] = list(regime.window)
-    hist = PlugHistory().compute(prof, base_top, t_from=regime.window[0])
+    # Blocks of 10 tau, or a tenth of a shorter flow: at least three blocks in the regime's
+    # window (its final 30 %) for the growth rate.
+    span = float(prof["t_end"].max() - prof["t_start"].min())
+    block = min(10.0, max(round(span / 10.0, 1), 0.1))
+    hist = PlugHistory(block=block).compute(prof, base_top, regime.window[0])
     summary["plug_history"] = _clean(hist.as_dict())
     out = Path(outdir) if outdir else d / "analysis"
     _write(out, summary, p, objs, th, cfg.run.theta)
