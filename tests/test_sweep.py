@@ -171,6 +171,21 @@ def test_committed_sweep_files_are_the_plans():
             (m.name, m.config, m.studies) for m in plan_sw.members]  # fmt: skip
 
 
+def test_committed_plug_step_sweep_loads_and_holds_the_quick_preset_at_500_tau():
+    from pathlib import Path
+
+    from chuteflow.config import preset
+
+    sw = load_sweep(Path(__file__).resolve().parents[1] / "sweeps" / "plug-step.toml")
+    byname = {m.name: m.config for m in sw.members}
+    quick = preset("quick")
+    long = byname["quick_500tau"]
+    assert long.run.steps == 5_000_000
+    assert (long.contact, long.geometry, long.run.theta) == (quick.contact, quick.geometry,
+                                                             quick.run.theta)  # fmt: skip
+    assert byname["th22_A0.1_H60_L10"].geometry.H == 60.0
+
+
 def _fake(results):
     """Results with made-up summaries, to check that the claims' verdicts can fail."""
     members = [{"set": over, "studies": studies} for over, studies, _ in results]

@@ -51,7 +51,8 @@ TABLE_KEYS = (
     "modified_bagnold.beta_err", "modified_bagnold.rms_residual",
     "omega.h/4", "omega.h/2", "omega.3h/4", "omega_err.h/4", "omega_err.h/2", "omega_err.3h/4",
     "contact_lifetimes.n_closed", "contact_lifetimes.fraction_longer_than_0.3tau",
-    "bond_number",
+    "bond_number", "plug_density.jump", "plug_density.jump_err", "plug_density.significance",
+    "plug_history.growth_rate", "plug_history.growth_rate_err", "phi_I.phi_0", "phi_I.b",
 )  # fmt: skip
 
 
