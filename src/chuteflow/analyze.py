@@ -85,7 +85,7 @@ def summarize(p: Profile, theta: float, A: float, l: float,
         "bond_number": cc.peak_cohesive_force(),
         "units": UNITS,
     }  # fmt: skip
-    objs: dict[str, Any] = {"plug": plug, "fits": fits, "plug_density": dens}
+    objs: dict[str, Any] = {"plug": plug, "fits": fits}
     if p.tau is not None and p.szz is not None:
         rh = StressRheology().compute(p, fits.h_flow)
         out["stress_fit"] = rh.direct
