@@ -358,11 +358,9 @@ class PlugHistory:
         if len(fit) >= 3:
             t = np.array([0.5 * (r["t_start"] + r["t_end"]) for r in fit])
             w = np.array([r["plug_thickness_velocity"] for r in fit])
-            coef, cov = np.polyfit(t, w, 1, cov="unscaled")
-            res = w - np.polyval(coef, t)
-            s2 = float(res @ res) / max(len(t) - 2, 1)
+            coef, e, _ = _linear_fit(np.column_stack([t, np.ones_like(t)]), w)
             self.growth_rate = float(coef[0])
-            self.growth_rate_err = float(math.sqrt(cov[0, 0] * s2))
+            self.growth_rate_err = float(e[0])
             self.fit_window = (float(fit[0]["t_start"]), float(fit[-1]["t_end"]))
         return self
 
@@ -548,31 +546,30 @@ class StressRheology:
         sel = (p.z > 1.5) & (p.z < h_flow - 0.5) & (g > 0)
         tau_c = float(np.interp(h_flow, p.z, p.tau))
         if sel.sum() >= 3:
-            A = np.column_stack([g[sel] ** 2, g[sel]])
-            y = p.tau[sel] - tau_c
-            coef, *_ = np.linalg.lstsq(A, y, rcond=None)
-            res = y - A @ coef
-            dof = max(sel.sum() - 2, 1)
-            cov = np.linalg.pinv(A.T @ A) * float(res @ res) / dof
-            e = np.sqrt(np.abs(np.diag(cov)))
+            coef, e, rms = _linear_fit(np.column_stack([g[sel] ** 2, g[sel]]), p.tau[sel] - tau_c)
             self.direct = {"kappa": float(coef[0]), "kappa_err": float(e[0]),
                            "beta": float(coef[1]), "beta_err": float(e[1]), "tau_c": tau_c,
-                           "rms_residual": float(np.sqrt(np.mean(res**2)))}  # fmt: skip
+                           "rms_residual": rms}  # fmt: skip
         ok = sel & (p.szz > 0)
         mu = p.tau[ok] / p.szz[ok]
         inertial = g[ok] / np.sqrt(p.szz[ok] / RHO_S)
         self.mu_I = {"z": p.z[ok].tolist(), "I": inertial.tolist(), "mu": mu.tolist(),
                      "phi": p.phi[ok].tolist()}  # fmt: skip
         if ok.sum() >= 4:
-            X = np.column_stack([np.ones(ok.sum()), -inertial])
-            coef, *_ = np.linalg.lstsq(X, p.phi[ok], rcond=None)
-            res = p.phi[ok] - X @ coef
-            cov = np.linalg.pinv(X.T @ X) * float(res @ res) / max(ok.sum() - 2, 1)
-            e = np.sqrt(np.abs(np.diag(cov)))
+            coef, e, rms = _linear_fit(np.column_stack([np.ones(ok.sum()), -inertial]), p.phi[ok])
             # b I_max: the most a plug (I -> 0) can exceed the flow's most dilated phi by.
             self.phi_I = {"phi_0": float(coef[0]), "phi_0_err": float(e[0]), "b": float(coef[1]),
                           "b_err": float(e[1]), "I_min": float(inertial.min()),
                           "I_max": float(inertial.max()),
                           "contrast_max": float(coef[1] * inertial.max()),
-                          "rms_residual": float(np.sqrt(np.mean(res**2)))}  # fmt: skip
+                          "rms_residual": rms}  # fmt: skip
         return self
+
+
+def _linear_fit(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Least squares y ~ X c: the coefficients, their standard errors (from the residuals'
+    variance) and the rms residual."""
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    res = y - X @ coef
+    cov = np.linalg.pinv(X.T @ X) * float(res @ res) / max(len(y) - X.shape[1], 1)
+    return coef, np.sqrt(np.abs(np.diag(cov))), float(np.sqrt(np.mean(res**2)))
