@@ -2,6 +2,7 @@
 
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from chuteflow import ConfigError, cli, preset
 from chuteflow.config import PRESETS, load
 from chuteflow.engine import BlowUpError, Simulation
 from chuteflow.io import read_dump, read_thermo
+from chuteflow.measure import read_profiles
 from chuteflow.runner import run_job
 from chuteflow.setup import build_chute, tilt
 
@@ -219,3 +221,34 @@ def test_cli_run_and_resume(tmp_path):
     # A used directory is not overwritten by accident.
     assert cli.main(["run", str(cfg_path), "-o", str(out), "--quiet"]) == 2
     assert cli.main(["run", str(cfg_path), "-o", str(out), "--quiet", "--overwrite"]) == 0
+
+
+def test_analyze_a_run_still_going_and_a_chosen_window(tmp_path, capsys):
+    out = run_job(tiny(output={"thermo_every": 100}), tmp_path / "r", progress=False)
+    prof = read_profiles(out / "profiles.csv")
+    wins = np.unique(prof["window"])
+    assert wins.size >= 4
+    # A run caught mid-write: its last window half out, the line in the writing cut short.
+    live = tmp_path / "live"
+    shutil.copytree(out, live)
+    lines = (out / "profiles.csv").read_text().splitlines(keepends=True)
+    per = int((prof["window"] == wins[0]).sum())
+    (live / "profiles.csv").write_text("".join(lines[: 1 + per * (wins.size - 1) + per // 2])
+                                       + lines[1][:7])  # fmt: skip
+    th = (out / "thermo.csv").read_text()
+    (live / "thermo.csv").write_text(th + th.splitlines()[-1][:5])
+    got = read_profiles(live / "profiles.csv")
+    assert np.array_equal(np.unique(got["window"]), wins[:-1])
+    assert read_thermo(live / "thermo.csv")["ke"].size == read_thermo(out / "thermo.csv")["ke"].size
+    assert cli.main(["analyze", str(live), "-o", str(tmp_path / "a")]) == 0
+    # --window averages the windows ending in (t0, t1] and judges the regime there.
+    t_end = np.unique(prof["t_end"])
+    t0, t1 = float(t_end[-4]), float(t_end[-2])
+    assert cli.main(["analyze", str(out), "--window", str(t0), str(t1), "-o",
+                     str(tmp_path / "b")]) == 0  # fmt: skip
+    s = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert s["averaged_windows"] == 2
+    assert t0 <= s["steady_window"][0] < s["steady_window"][1] <= t1 + 1e-9
+    capsys.readouterr()
+    assert cli.main(["analyze", str(out), "--window", "900", "901", "-o", str(tmp_path)]) == 2
+    assert "--window 900 901" in capsys.readouterr().err

@@ -319,8 +319,8 @@ class PlugHistory:
     Per block of ``block`` tau of profile windows: the free surface, the velocity plug (as
     :class:`PlugFinder`), the top layer's density contrast (:class:`PlugDensity`) and the mean
     v_x of the bed. ``growth_rate`` is the least-squares slope dw/dt of the velocity plug over
-    the blocks that end after ``t_from`` (the regime's window), with its standard error: a plug
-    whose thickness has settled has a rate within error of zero.
+    the blocks that end in (``t_from``, ``t_to``] (the regime's window), with its standard
+    error: a plug whose thickness has settled has a rate within error of zero.
     """
 
     block: float = 10.0
@@ -330,7 +330,7 @@ class PlugHistory:
     fit_window: tuple[float, float] = (math.nan, math.nan)
 
     def compute(self, prof: dict[str, np.ndarray], base_top: float,
-                t_from: float = -math.inf) -> PlugHistory:  # fmt: skip
+                t_from: float = -math.inf, t_to: float = math.inf) -> PlugHistory:  # fmt: skip
         if not self.block > 0:
             raise ValueError(f"PlugHistory: block = {self.block} tau; it must be > 0")
         t0, t1 = float(prof["t_start"].min()), float(prof["t_end"].max())
@@ -354,7 +354,7 @@ class PlugHistory:
                 "phi_top": dens.phi_top, "phi_below": dens.phi_below, "phi_jump": dens.jump,
                 "phi_jump_err": dens.jump_err, "vx_mean": float(p.vx[bed].mean()),
             })  # fmt: skip
-        fit = [r for r in self.rows if r["t_end"] > t_from + 1e-9]
+        fit = [r for r in self.rows if t_from + 1e-9 < r["t_end"] <= t_to + 1e-9]
         if len(fit) >= 3:
             t = np.array([0.5 * (r["t_start"] + r["t_end"]) for r in fit])
             w = np.array([r["plug_thickness_velocity"] for r in fit])

@@ -117,8 +117,14 @@ def _write(outdir: Path, summary: dict[str, Any], p: Profile, objs: dict[str, An
         figures.kinetic_energy(thermo, summary, outdir / "kinetic_energy.png")
 
 
-def analyze_run(run_dir: str | Path, outdir: str | Path | None = None) -> dict[str, Any]:
-    """Analyse a chuteflow run directory; writes ``DIR/analysis`` and returns the summary."""
+def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
+                window: tuple[float, float] | None = None) -> dict[str, Any]:  # fmt: skip
+    """Analyse a chuteflow run directory; writes ``DIR/analysis`` and returns the summary.
+
+    ``window = (t0, t1)`` [tau, the clock of ``thermo.csv``] averages the profile windows that
+    end in (t0, t1] and judges the regime on that span; by default the regime's rule picks the
+    final 30 % of the flow. A run still going can be analysed (its unfinished lines are left
+    out); give ``outdir`` so that the run's own ``analysis`` is not overwritten."""
     d = Path(run_dir)
     for f in ("config.toml", "thermo.csv", "profiles.csv", "setup.json"):
         if not (d / f).exists():
@@ -127,9 +133,25 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None) -> dict[s
     base_top = json.loads((d / "setup.json").read_text())["base_top"]
     th = read_thermo(d / "thermo.csv")
     flow = th["phase"] == "flow"
-    regime = Regime.compute(th["time"][flow], th["ke_per_grain"][flow])
     prof = read_profiles(d / "profiles.csv")
-    p = average_windows(prof, regime.window[0], base_top)
+    if window is None:
+        regime = Regime.compute(th["time"][flow], th["ke_per_grain"][flow])
+        p = average_windows(prof, regime.window[0], base_top)
+    else:
+        t0, t1 = (float(v) for v in window)
+        lo, hi = float(prof["t_start"].min()), float(prof["t_end"].max())
+        if not (t1 > t0 and t1 > lo and t0 < hi):
+            raise ConfigError(f"analyze --window {t0:g} {t1:g}: need t0 < t1 overlapping the "
+                              f"profiles' span {lo:g}-{hi:g} tau")  # fmt: skip
+        span = flow & (th["time"] >= t0) & (th["time"] <= t1)
+        if span.sum() < 3:
+            raise ConfigError(f"analyze --window {t0:g} {t1:g}: under 3 rows of the flow's "
+                              "kinetic-energy series in it")  # fmt: skip
+        regime = Regime.compute(th["time"][span], th["ke_per_grain"][span], window_frac=1.0)
+        try:
+            p = average_windows(prof, t0, base_top, t_to=t1)
+        except ValueError as err:
+            raise ConfigError(f"analyze --window {t0:g} {t1:g}: {err}") from None
     summary, objs = summarize(p, cfg.run.theta, cfg.contact.A, cfg.contact.l, regime)
     lt_path = d / "contact_lifetimes.csv"
     lifetimes = None
@@ -150,7 +172,8 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None) -> dict[s
     # window (its final 30 %) for the growth rate.
     span = float(prof["t_end"].max() - prof["t_start"].min())
     block = min(10.0, max(round(span / 10.0, 1), 0.1))
-    hist = PlugHistory(block=block).compute(prof, base_top, regime.window[0])
+    hist = PlugHistory(block=block).compute(
+        prof, base_top, regime.window[0], math.inf if window is None else regime.window[1])
     summary["plug_history"] = _clean(hist.as_dict())
     out = Path(outdir) if outdir else d / "analysis"
     _write(out, summary, p, objs, th, cfg.run.theta)

@@ -85,6 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     an.add_argument("--A", type=float, default=0.0, help="cohesion A (with --profile)")
     an.add_argument("--l", type=float, default=0.01, help="well width l [d] (with --profile)")
     an.add_argument("-o", "--output", help="output directory (default RUN_DIR/analysis)")
+    an.add_argument("--window", type=float, nargs=2, metavar=("T0", "T1"),
+                    help="average the profile windows ending in (T0, T1] tau (the clock of "
+                    "thermo.csv) and judge the regime there (default: the final 30 %% of the "
+                    "flow)")
 
     def cluster(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("-o", "--output", required=True, help="output directory")
@@ -120,11 +124,14 @@ def main(argv: list[str] | None = None) -> int:
             from .analyze import analyze_profile, analyze_run
 
             if args.profile:
+                if args.window:
+                    raise ConfigError("analyze --window needs a run directory (a profile CSV "
+                                      "has no time)")
                 if args.theta is None or args.output is None:
                     raise ConfigError("analyze --profile needs --theta DEG and -o DIR")
                 summary = analyze_profile(args.profile, args.theta, args.A, args.l, args.output)
             elif args.run_dir:
-                summary = analyze_run(args.run_dir, args.output)
+                summary = analyze_run(args.run_dir, args.output, window=args.window)
             else:
                 raise ConfigError("analyze: give a run directory or --profile FILE.csv")
             keys = ("regime", "surface_height", "plug_thickness", "plug_thickness_err",

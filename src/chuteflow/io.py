@@ -117,10 +117,12 @@ class ThermoWriter:
 def read_thermo(path: str | Path) -> dict[str, np.ndarray]:
     """The thermo series as arrays (the ``phase`` column as strings); the columns the file has
     (a converted LAMMPS series has step, time, phase and the energies)."""
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        rows = list(reader)
-        fields = reader.fieldnames or []
+    text = Path(path).read_text()
+    if not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]  # a run still writing: its last line is not done
+    reader = csv.DictReader(io.StringIO(text))
+    fields = reader.fieldnames or []
+    rows = [r for r in reader if None not in r.values() and "" not in r.values()]
     out: dict[str, np.ndarray] = {}
     for k in fields:
         vals = [r[k] for r in rows]

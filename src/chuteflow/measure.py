@@ -319,9 +319,25 @@ class ProfileSampler:
 
 
 def read_profiles(path: str | Path) -> dict[str, np.ndarray]:
-    """``profiles.csv`` as arrays keyed by column."""
-    data = np.genfromtxt(path, delimiter=",", names=True)
-    return {name: np.asarray(data[name]) for name in data.dtype.names}
+    """``profiles.csv`` as arrays keyed by column.
+
+    Safe on the file of a run still going: a line the sampler is still writing (no newline yet,
+    or too few fields) and a last window with fewer bins than the first are left out."""
+    text = Path(path).read_text()
+    lines = text.split("\n")
+    names = lines[0].strip().split(",")
+    body = lines[1:-1]  # the last piece is "" after a final newline, else a line in the writing
+    body = [ln for ln in body if ln.count(",") == len(names) - 1]
+    if not body:
+        raise ValueError(f"{path}: no complete profile window yet")
+    data = np.loadtxt(body, delimiter=",", ndmin=2)
+    out = {name: data[:, k] for k, name in enumerate(names)}
+    w = out["window"]
+    first, last = w[0], w[-1]
+    if last != first and (w == last).sum() < (w == first).sum():
+        keep = w != last
+        out = {k: v[keep] for k, v in out.items()}
+    return out
 
 
 # --- contact lifetimes (Fig. 8) --------------------------------------------------------------
