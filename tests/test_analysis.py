@@ -140,6 +140,39 @@ def test_stress_rheology_recovers_the_law_and_the_dilatancy_from_a_measured_prof
     assert np.allclose(r.mu_I["mu"], math.tan(math.radians(THETA)))
 
 
+def test_mu_of_I_fit_recovers_a_friction_law_and_analyze_draws_the_rheology(tmp_path):
+    # sigma_zz from a local friction law mu(I) = 0.38 + 0.5 I (solved bin by bin, as I itself
+    # depends on sigma_zz), under the shear of the integrated constitutive law.
+    kappa, beta, H, w = 2.0, 3.0, 40.0, 10.0
+    z, v = integrate_law(kappa, beta, H, w, dz=0.25)
+    tau = C * (H - z)
+    rate = np.gradient(v, z)
+    szz = tau / math.tan(math.radians(THETA))
+    for _ in range(100):
+        szz = tau / (0.38 + 0.5 * rate / np.sqrt(np.maximum(szz, 1e-12) / RHO_S))
+    inertial = rate / np.sqrt(szz / RHO_S)
+    phi = 0.6 - 0.3 * inertial
+    r = StressRheology().compute(Profile(z=z, phi=phi, vx=v, tau=tau, szz=szz), h_flow=H - w)
+    f = r.mu_I_fit
+    assert f["mu_0"] == pytest.approx(0.38, abs=2e-3)
+    assert f["a"] == pytest.approx(0.5, rel=0.03)
+    assert f["I_max"] > 0.05
+    csv = tmp_path / "prof.csv"
+    zz = np.arange(0.25, 46, 0.25)
+    cols = [zz, bed(zz, H), np.interp(zz, z, v), np.interp(zz, z, tau, right=0),
+            np.interp(zz, z, szz, right=0)]  # fmt: skip
+    np.savetxt(csv, np.column_stack(cols), delimiter=",", header="z,phi,vx,tau,szz", comments="")
+    out = tmp_path / "an"
+    assert cli.main(["analyze", "--profile", str(csv), "--theta", str(THETA), "--A", "0.08",
+                     "-o", str(out)]) == 0  # fmt: skip
+    s = json.loads((out / "summary.json").read_text())
+    assert s["mu_I_fit"]["a"] == pytest.approx(0.5, rel=0.1)
+    data = np.genfromtxt(out / "rheology.csv", delimiter=",", names=True)
+    assert set(data.dtype.names) == {"z", "shear_rate", "tau", "szz", "I", "mu", "phi"}
+    assert np.allclose(data["mu"], data["tau"] / data["szz"], rtol=1e-6)
+    assert (out / "rheology.png").stat().st_size > 1000
+
+
 def windows(phi_of, vx_of, t_end=60.0, dt=1.0):
     """A ``profiles.csv`` as read: one window per ``dt`` tau, 1 d bins to z = 46 d, phi and v_x
     from the callables (of z and the window's mid-time), no stress."""

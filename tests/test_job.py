@@ -248,6 +248,7 @@ def test_analyze_a_run_still_going_and_a_chosen_window(tmp_path, capsys):
                      str(tmp_path / "b")]) == 0  # fmt: skip
     s = json.loads((tmp_path / "b" / "summary.json").read_text())
     assert s["averaged_windows"] == 2
+    assert "--window" in s["regime_rule"]["rule"]
     assert t0 <= s["steady_window"][0] < s["steady_window"][1] <= t1 + 1e-9
     capsys.readouterr()
     assert cli.main(["analyze", str(out), "--window", "900", "901", "-o", str(tmp_path)]) == 2

@@ -531,13 +531,17 @@ def momentum_balance(p: Profile, theta_deg: float, surface_height: float) -> dic
 class StressRheology:
     """Rheology from the measured stress (beyond the paper, SPEC §7): a direct fit of
     tau - tau_c = kappa gdot^2 + beta gdot in the flowing layer (tau_c = tau at the plug
-    interface), mu = tau / sigma_zz against I = gdot d / sqrt(sigma_zz / rho_s), and the
-    dilatancy law phi = phi_0 - b I over the same bins (``phi_I``; GDR MiDi, Eur. Phys. J. E 14,
-    341 (2004)): phi_0 is the volume fraction the law gives where the shear stops (I -> 0), so
-    b times the flowing layer's I is the density contrast a plug can show at all."""
+    interface), mu = tau / sigma_zz against I = gdot d / sqrt(sigma_zz / rho_s) with the local
+    friction law mu = mu_0 + a I fitted over the measured range of I (``mu_I_fit``; with
+    cohesion mu_0 also holds the cohesive part tau_c / sigma_zz, so it is not a grain friction),
+    and the dilatancy law phi = phi_0 - b I over the same bins (``phi_I``; GDR MiDi,
+    Eur. Phys. J. E 14, 341 (2004)): phi_0 is the volume fraction the law gives where the shear
+    stops (I -> 0), so b times the flowing layer's I is the density contrast a plug can show at
+    all."""
 
     direct: dict[str, float] = field(default_factory=dict)
     mu_I: dict[str, list[float]] = field(default_factory=dict)
+    mu_I_fit: dict[str, float] = field(default_factory=dict)
     phi_I: dict[str, float] = field(default_factory=dict)
 
     def compute(self, p: Profile, h_flow: float) -> StressRheology:
@@ -554,8 +558,13 @@ class StressRheology:
         mu = p.tau[ok] / p.szz[ok]
         inertial = g[ok] / np.sqrt(p.szz[ok] / RHO_S)
         self.mu_I = {"z": p.z[ok].tolist(), "I": inertial.tolist(), "mu": mu.tolist(),
-                     "phi": p.phi[ok].tolist()}  # fmt: skip
+                     "phi": p.phi[ok].tolist(), "shear_rate": g[ok].tolist(),
+                     "tau": p.tau[ok].tolist(), "szz": p.szz[ok].tolist()}  # fmt: skip
         if ok.sum() >= 4:
+            coef, e, rms = _linear_fit(np.column_stack([np.ones(ok.sum()), inertial]), mu)
+            self.mu_I_fit = {"mu_0": float(coef[0]), "mu_0_err": float(e[0]), "a": float(coef[1]),
+                             "a_err": float(e[1]), "I_min": float(inertial.min()),
+                             "I_max": float(inertial.max()), "rms_residual": rms}  # fmt: skip
             coef, e, rms = _linear_fit(np.column_stack([np.ones(ok.sum()), -inertial]), p.phi[ok])
             # b I_max: the most a plug (I -> 0) can exceed the flow's most dilated phi by.
             self.phi_I = {"phi_0": float(coef[0]), "phi_0_err": float(e[0]), "b": float(coef[1]),

@@ -36,6 +36,7 @@ UNITS = {
     "plug_density": "phi (volume fraction) of the top layer and the layer below; jump = their "
                     "difference, significance = jump / jump_err",
     "phi_I": "phi = phi_0 - b I (I = gdot d / sqrt(sigma_zz / rho_s), dimensionless)",
+    "mu_I_fit": "mu = tau / sigma_zz = mu_0 + a I (dimensionless)",
     "plug_history": "block and fit_window in tau; growth_rate of the velocity plug in d / tau",
 }  # fmt: skip
 
@@ -90,7 +91,8 @@ def summarize(p: Profile, theta: float, A: float, l: float,
         rh = StressRheology().compute(p, fits.h_flow)
         out["stress_fit"] = rh.direct
         out["momentum_balance"] = momentum_balance(p, theta, plug.surface_height)
-        out["mu_I"] = rh.mu_I
+        out["mu_I"] = {k: rh.mu_I.get(k, []) for k in ("z", "I", "mu", "phi")}
+        out["mu_I_fit"] = rh.mu_I_fit
         out["phi_I"] = rh.phi_I
         objs["rheology"] = rh
         base_szz = float(np.interp(1.0, p.z, p.szz))
@@ -113,6 +115,13 @@ def _write(outdir: Path, summary: dict[str, Any], p: Profile, objs: dict[str, An
     atomic_write_text(outdir / "profile_mean.csv", header + "\n" + body + "\n")
     figures.profiles(p, summary, objs, theta, outdir / "profiles.png")
     figures.fits(p, summary, objs, outdir / "fits.png")
+    if "rheology" in objs and objs["rheology"].mu_I.get("z"):
+        m = objs["rheology"].mu_I
+        keys = ("z", "shear_rate", "tau", "szz", "I", "mu", "phi")
+        rows = zip(*(m[k] for k in keys), strict=True)
+        atomic_write_text(outdir / "rheology.csv", ",".join(keys) + "\n"
+                          + "\n".join(",".join(f"{v:.8g}" for v in r) for r in rows) + "\n")
+        figures.rheology(objs["rheology"], summary, outdir / "rheology.png")
     if thermo is not None:
         figures.kinetic_energy(thermo, summary, outdir / "kinetic_energy.png")
 
@@ -167,6 +176,9 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
             if lifetimes.size else None,
         })  # fmt: skip
     summary["averaged_windows"] = int(p.extra["n_windows"])
+    if window is not None:
+        summary["regime_rule"]["rule"] = summary["regime_rule"]["rule"].replace(
+            "over the final 30 % of the flow time", "over the span given by --window")
     summary["steady_window"] = list(regime.window)
     # Blocks of 10 tau, or a tenth of a shorter flow: at least three blocks in the regime's
     # window (its final 30 %) for the growth rate.

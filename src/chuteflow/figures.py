@@ -106,6 +106,50 @@ def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path,
     plt.close(fig)
 
 
+def rheology(rh: Any, s: dict[str, Any], path: Path) -> None:
+    """The flowing layer's rheology from the measured stress (``StressRheology``; the data:
+    rheology.csv): tau - tau_c against the shear rate with the direct fit, mu(I) with the local
+    friction law, phi(I) with the dilatancy law."""
+    m = rh.mu_I
+    g, tau, inertial = np.array(m["shear_rate"]), np.array(m["tau"]), np.array(m["I"])
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4.2))
+    d = rh.direct
+    if d:
+        ax[0].plot(g, tau - d["tau_c"], "ko", ms=3, label="measured")
+        gg = np.linspace(0, g.max(), 100)
+        ax[0].plot(gg, d["kappa"] * gg**2 + d["beta"] * gg, "r-",
+                   label=f"$\\kappa$ {d['kappa']:.3g} $\\pm$ {d['kappa_err']:.2g}, "
+                         f"$\\beta$ {d['beta']:.3g} $\\pm$ {d['beta_err']:.2g}")  # fmt: skip
+        ax[0].legend(fontsize=7)
+    ax[0].set_xlabel(r"$\dot\gamma$ [$1/\tau$]")
+    ax[0].set_ylabel(r"$\tau - \tau_c$ [$mg/d^2$]")
+    ii = np.linspace(0, inertial.max() * 1.05, 50)
+    ax[1].plot(inertial, m["mu"], "ko", ms=3)
+    f = rh.mu_I_fit
+    if f:
+        ax[1].plot(ii, f["mu_0"] + f["a"] * ii, "r-",
+                   label=f"$\\mu_0$ {f['mu_0']:.3f} $\\pm$ {f['mu_0_err']:.3f}, "
+                         f"a {f['a']:.3g} $\\pm$ {f['a_err']:.2g}")  # fmt: skip
+        ax[1].axhline(math.tan(math.radians(s["theta"])), color="0.5", ls=":",
+                      label=r"$\tan\theta$")  # fmt: skip
+        ax[1].legend(fontsize=7)
+    ax[1].set_xlabel("I")
+    ax[1].set_ylabel(r"$\mu = \tau / \sigma_{zz}$")
+    ax[2].plot(inertial, m["phi"], "ko", ms=3)
+    f = rh.phi_I
+    if f:
+        ax[2].plot(ii, f["phi_0"] - f["b"] * ii, "r-",
+                   label=f"$\\phi_0$ {f['phi_0']:.3f}, b {f['b']:.3g} $\\pm$ {f['b_err']:.2g}; "
+                         f"b $I_{{max}}$ {f['contrast_max']:.3f}")  # fmt: skip
+        ax[2].legend(fontsize=7)
+    ax[2].set_xlabel("I")
+    ax[2].set_ylabel(r"$\phi$")
+    fig.suptitle(f"rheology of the flowing layer: theta = {s['theta']} deg, A = {s['A']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def kinetic_energy(th: dict[str, np.ndarray], s: dict[str, Any], path: Path) -> None:
     """Kinetic energy per grain against time, settling and flow, with the steady window."""
     fig, ax = plt.subplots(figsize=(6, 4))

@@ -53,6 +53,7 @@ TABLE_KEYS = (
     "contact_lifetimes.n_closed", "contact_lifetimes.fraction_longer_than_0.3tau",
     "bond_number", "plug_density.jump", "plug_density.jump_err", "plug_density.significance",
     "plug_history.growth_rate", "plug_history.growth_rate_err", "phi_I.phi_0", "phi_I.b",
+    "mu_I_fit.mu_0", "mu_I_fit.a",
 )  # fmt: skip
 
 
