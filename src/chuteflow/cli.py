@@ -142,6 +142,10 @@ def main(argv: list[str] | None = None) -> int:
             if d.get("jump") is not None and d.get("jump_err") is not None:
                 print(f"plug_density: top layer phi {d['phi_top']:.4f}, below {d['phi_below']:.4f}"
                       f", jump {d['jump']:+.4f} +- {d['jump_err']:.4f}")  # fmt: skip
+            m, f = summary.get("mu_I_fit") or {}, summary.get("phi_I") or {}
+            if m.get("a") is not None and f.get("b") is not None:
+                print(f"rheology: mu = {m['mu_0']:.3f} + {m['a']:.3g} I, phi = {f['phi_0']:.3f} "
+                      f"- {f['b']:.3g} I, I in {m['I_min']:.3g}-{m['I_max']:.3g}")  # fmt: skip
             return 0
         if args.command == "lammps":
             from . import lammps
