@@ -332,10 +332,10 @@ def read_profiles(path: str | Path) -> dict[str, np.ndarray]:
         raise ValueError(f"{path}: no complete profile window yet")
     data = np.loadtxt(body, delimiter=",", ndmin=2)
     out = {name: data[:, k] for k, name in enumerate(names)}
-    w = out["window"]
-    first, last = w[0], w[-1]
-    if last != first and (w == last).sum() < (w == first).sum():
-        keep = w != last
+    # The window in the writing: the last one short of the bins every earlier window has.
+    wins, counts = np.unique(out["window"], return_counts=True)
+    if wins.size > 1 and np.all(counts[:-1] == counts[0]) and counts[-1] < counts[0]:
+        keep = out["window"] != wins[-1]
         out = {k: v[keep] for k, v in out.items()}
     return out
 
