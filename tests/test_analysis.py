@@ -20,6 +20,7 @@ from chuteflow.analysis import (
     Regime,
     StressRheology,
     average_windows,
+    momentum_balance,
     plug_eq11,
 )
 
@@ -171,6 +172,23 @@ def test_mu_of_I_fit_recovers_a_friction_law_and_analyze_draws_the_rheology(tmp_
     assert set(data.dtype.names) == {"z", "shear_rate", "tau", "szz", "I", "mu", "phi"}
     assert np.allclose(data["mu"], data["tau"] / data["szz"], rtol=1e-6)
     assert (out / "rheology.png").stat().st_size > 1000
+
+
+def test_momentum_balance_counts_the_momentum_a_dilating_bed_carries_upward():
+    # A bed that dilates as it speeds up (v_z = 0.01 z / H > 0): the layer above z also gains
+    # the x-momentum rho v_x v_z carried through the plane (eq. 8's kinetic stress is about the
+    # mean velocity, so it is not in tau), and loses rho v_z^2 of z-momentum.
+    H, th = 40.0, math.radians(30.0)
+    z = np.arange(0.5, H + 6, 1.0)
+    phi = bed(z, H)
+    rho, vx, vz = phi * RHO_S, 0.5 * z, 0.01 * z / H
+    above = np.array([np.sum((rho * 1.0)[k + 1:]) + 0.5 * rho[k] for k in range(z.size)])
+    p = Profile(z=z, phi=phi, vx=vx, tau=math.sin(th) * above + rho * vx * vz,
+                szz=math.cos(th) * above - rho * vz**2,
+                extra={"vz": vz, "dmom_dt": 0 * z, "dmomz_dt": 0 * z})  # fmt: skip
+    m = momentum_balance(p, 30.0, H)
+    assert m["tau_inertial_max_rel_dev"] < 0.01 and m["szz_inertial_max_rel_dev"] < 0.01
+    assert m["tau_max_rel_dev"] > 0.1  # without the flux the top's traction is off
 
 
 def windows(phi_of, vx_of, t_end=60.0, dt=1.0):

@@ -171,18 +171,21 @@ def test_committed_sweep_files_are_the_plans():
             (m.name, m.config, m.studies) for m in plan_sw.members]  # fmt: skip
 
 
-def test_committed_plug_step_sweep_loads_and_holds_the_quick_preset_at_500_tau():
+def test_committed_plug_step_sweep_loads_and_holds_the_earlier_quick_preset_at_500_tau():
     from pathlib import Path
 
     from chuteflow.config import preset
 
     sw = load_sweep(Path(__file__).resolve().parents[1] / "sweeps" / "plug-step.toml")
     byname = {m.name: m.config for m in sw.members}
-    quick = preset("quick")
+    # The quick preset its runs were made on: 20 x 10 x 36 d, 24 deg, A = 0.08.
+    earlier = preset("quick", contact={"A": 0.08}, geometry={"Lx": 20.0, "Ly": 10.0, "H": 36.0},
+                     run={"theta": 24.0})  # fmt: skip
     long = byname["quick_500tau"]
     assert long.run.steps == 5_000_000
-    assert (long.contact, long.geometry, long.run.theta) == (quick.contact, quick.geometry,
-                                                             quick.run.theta)  # fmt: skip
+    assert (long.contact, long.geometry, long.run.theta) == (earlier.contact, earlier.geometry,
+                                                             earlier.run.theta)  # fmt: skip
+    assert byname["H24_A0"].run.steps == 1_500_000 and byname["H24_A0"].run.theta == 24.0
     assert byname["th22_A0.1_H60_L10"].geometry.H == 60.0
 
 

@@ -139,6 +139,7 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
         tau=-mean["szx"][keep] if has_stress else None,
         szz=mean["szz"][keep] if has_stress else None,
         extra={"T": mean["T"][keep], "coordination": mean["coordination"][keep],
+               "vz": mean["vz"][keep],
                "dmom_dt": dmom[keep], "dmomz_dt": dmomz[keep], "n_windows": np.array(n),
                "phi_windows": stack["phi"][:, keep], "t_span": np.array([t0, t1])},
     )  # fmt: skip
@@ -501,22 +502,30 @@ def _above(f: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 def momentum_balance(p: Profile, theta_deg: float, surface_height: float) -> dict[str, float]:
     """Measured stress against the momentum balance (SPEC §6): sigma_zz = g cos(theta) int_z rho,
-    tau = g sin(theta) int_z rho in steady state, and, for a flow that is still accelerating,
-    tau = int_z [rho g sin(theta) - d(rho v_x)/dt] and sigma_zz = int_z [rho g cos(theta) +
-    d(rho v_z)/dt] (a bed that still dilates), the rates from the trends of rho v over the
-    averaged windows (``*_inertial``). Returns the largest and rms relative deviations in the
-    bulk (1 d above the base to 2 d below the surface)."""
+    tau = g sin(theta) int_z rho in steady state, and, for a flow that is still accelerating
+    (``*_inertial``), the balance of the layer above z with its rate of change of momentum and
+    the momentum the mean flow carries through the plane:
+    tau = int_z [rho g sin(theta) - d(rho v_x)/dt] + rho v_x v_z and
+    sigma_zz = int_z [rho g cos(theta) + d(rho v_z)/dt] - rho v_z^2.
+    The rates come from the momentum at the two ends of the averaged span; the flux terms are
+    there because eq. 8's kinetic stress is taken about the mean velocity, and a bed that
+    dilates as it speeds up has v_z > 0 (in the 30 deg quick job they are most of the top's
+    shear traction: 0.15-0.25 m g / d^2). Returns the largest and rms relative deviations in
+    the bulk (1 d above the base to 2 d below the surface)."""
     assert p.tau is not None and p.szz is not None
     th = math.radians(theta_deg)
     dmom = p.extra.get("dmom_dt", np.zeros_like(p.z))
     dmomz = p.extra.get("dmomz_dt", np.zeros_like(p.z))
+    vz = p.extra.get("vz", np.zeros_like(p.z))
+    flux_x, flux_z = p.rho * p.vx * vz, p.rho * vz * vz
     sel = (p.z > 1.0) & (p.z < surface_height - 2.0)
     out: dict[str, float] = {}
-    for name, meas, pred in (("tau", p.tau, math.sin(th) * _above(p.rho, p.z)),
-                             ("tau_inertial", p.tau, _above(p.rho * math.sin(th) - dmom, p.z)),
-                             ("szz", p.szz, math.cos(th) * _above(p.rho, p.z)),
-                             ("szz_inertial", p.szz, _above(p.rho * math.cos(th) + dmomz, p.z)),
-                             ):  # fmt: skip
+    for name, meas, pred in (
+        ("tau", p.tau, math.sin(th) * _above(p.rho, p.z)),
+        ("tau_inertial", p.tau, _above(p.rho * math.sin(th) - dmom, p.z) + flux_x),
+        ("szz", p.szz, math.cos(th) * _above(p.rho, p.z)),
+        ("szz_inertial", p.szz, _above(p.rho * math.cos(th) + dmomz, p.z) - flux_z),
+    ):
         if sel.sum() == 0 or not np.all(pred[sel] > 0):
             out[f"{name}_max_rel_dev"] = math.nan
             out[f"{name}_rms_rel_dev"] = math.nan

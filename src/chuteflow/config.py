@@ -236,15 +236,19 @@ class Config(_Section):
 # --- presets -------------------------------------------------------------------------------
 
 PRESETS: dict[str, dict[str, Any]] = {
-    # The main job's default: a small cohesive chute for a 2-core laptop (about ten minutes).
-    # A = 0.08 gives eq. 11's plug w = A (1 - 1/e) / (l sin theta) = 12.4 d at 24 deg, a third
-    # of the 36 d bed (SPEC §9: beds of ~27 d arrest at A = 0.1, so keep A small and the bed
-    # thick).
+    # The main job's default: a small cohesive chute for a 2-core laptop (about ten minutes)
+    # that shows both signs of the plug (paper §III.A): the velocity plateau and a denser top.
+    # A = 0.2 gives eq. 11's w = A (1 - 1/e) / (l sin theta) = 25 d at 30 deg, half the 48 d
+    # bed. The steep angle is for the density: shear dilatancy (phi = phi_0 - b I, b ~ 0.15)
+    # opens a contrast only where the flow under the plug is fast, I ~ 0.15-0.2 after ~100 tau
+    # here; at 22-24 deg and these sizes I stays under 0.1 and the contrast under the noise
+    # (sweeps/plug-step.toml, whose runs were made with the earlier default: 20 x 10 x 36 d,
+    # 24 deg, A = 0.08, 50 tau). The flow keeps accelerating (unstable), as at 24 deg.
     "quick": {
-        "contact": {"A": 0.08},
-        "geometry": {"Lx": 20.0, "Ly": 10.0, "H": 36.0},
-        "run": {"theta": 24.0, "steps": 500_000, "settle_max_time": 20.0, "settle_ke": 1e-3},
-        "output": {"thermo_every": 1000, "checkpoint_every": 50_000, "dump_every": 100_000},
+        "contact": {"A": 0.2},
+        "geometry": {"Lx": 10.0, "Ly": 10.0, "H": 48.0},
+        "run": {"theta": 30.0, "steps": 1_500_000, "settle_max_time": 20.0, "settle_ke": 1e-3},
+        "output": {"thermo_every": 1000, "checkpoint_every": 50_000, "dump_every": 250_000},
     },
     # The paper's sizes (SPEC §2), theta = 22 deg, A = 0.6, 10^7 steps after equilibration.
     "paper-H100": {
