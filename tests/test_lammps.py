@@ -93,14 +93,14 @@ def test_lammps_export_and_run_of_a_configuration(tmp_path):
         "quick",
         contact={"A": 0.05},
         geometry={"Lx": 6.0, "Ly": 6.0, "H": 6.0},
-        run={"steps": 2000, "settle_max_time": 2.0, "seed": 4},
+        run={"theta": 24.0, "steps": 2000, "settle_max_time": 2.0, "seed": 4},
         output={"thermo_every": 500, "checkpoint_every": 1000, "dump_every": 1000,
                 "profile_window": 5},
     )  # fmt: skip
     out = tmp_path / "lmp"
     assert cli.main(["lammps", "run", "-o", str(out), "--np", "1",
                      *[f"--set={k}" for k in ("contact.A=0.05", "geometry.Lx=6.0",
-                       "geometry.Ly=6.0", "geometry.H=6.0", "run.steps=2000",
+                       "geometry.Ly=6.0", "geometry.H=6.0", "run.theta=24.0", "run.steps=2000",
                        "run.settle_max_time=2.0", "run.seed=4", "output.thermo_every=500",
                        "output.checkpoint_every=1000", "output.dump_every=1000",
                        "output.profile_window=5")]]) == 0  # fmt: skip
