@@ -142,7 +142,10 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     base_top = json.loads((d / "setup.json").read_text())["base_top"]
     th = read_thermo(d / "thermo.csv")
     flow = th["phase"] == "flow"
-    prof = read_profiles(d / "profiles.csv")
+    try:
+        prof = read_profiles(d / "profiles.csv")
+    except ValueError as err:
+        raise ConfigError(f"analyze: {err}") from None
     if window is None:
         regime = Regime.compute(th["time"][flow], th["ke_per_grain"][flow])
         p = average_windows(prof, regime.window[0], base_top)
