@@ -186,6 +186,10 @@ def test_committed_plug_step_sweep_loads_and_holds_the_earlier_quick_preset_at_5
     assert (long.contact, long.geometry, long.run.theta) == (earlier.contact, earlier.geometry,
                                                              earlier.run.theta)  # fmt: skip
     assert byname["H24_A0"].run.steps == 1_500_000 and byname["H24_A0"].run.theta == 24.0
+    # The README's second seed of today's quick job is that job with run.seed = 2.
+    quick2 = preset("quick", run={"seed": 2})
+    s2 = byname["th30_A0.2_H48_L10_seed2_150tau"]
+    assert (s2.contact, s2.geometry, s2.run) == (quick2.contact, quick2.geometry, quick2.run)
     assert byname["th22_A0.1_H60_L10"].geometry.H == 60.0
 
 
