@@ -100,6 +100,13 @@ def summarize(p: Profile, theta: float, A: float, l: float,
     return _clean(out), objs
 
 
+def _write_columns(path: Path, cols: dict[str, Any], fmt: str = ".8g") -> None:
+    """A CSV with a header row, one column per key (atomically)."""
+    rows = zip(*cols.values(), strict=True)
+    body = "\n".join(",".join(format(v, fmt) for v in row) for row in rows)
+    atomic_write_text(path, ",".join(cols) + "\n" + body + "\n")
+
+
 def _write(outdir: Path, summary: dict[str, Any], p: Profile, objs: dict[str, Any],
            thermo: dict[str, np.ndarray] | None, theta: float) -> None:  # fmt: skip
     outdir.mkdir(parents=True, exist_ok=True)
@@ -110,17 +117,13 @@ def _write(outdir: Path, summary: dict[str, Any], p: Profile, objs: dict[str, An
     if p.tau is not None:
         cols["tau"] = p.tau
         cols["szz"] = p.szz
-    header = ",".join(cols)
-    body = "\n".join(",".join(f"{v:.8g}" for v in row) for row in zip(*cols.values(), strict=True))
-    atomic_write_text(outdir / "profile_mean.csv", header + "\n" + body + "\n")
+    _write_columns(outdir / "profile_mean.csv", cols)
     figures.profiles(p, summary, objs, theta, outdir / "profiles.png")
     figures.fits(p, summary, objs, outdir / "fits.png")
     if "rheology" in objs and objs["rheology"].mu_I.get("z"):
         m = objs["rheology"].mu_I
         keys = ("z", "shear_rate", "tau", "szz", "I", "mu", "phi")
-        rows = zip(*(m[k] for k in keys), strict=True)
-        atomic_write_text(outdir / "rheology.csv", ",".join(keys) + "\n"
-                          + "\n".join(",".join(f"{v:.8g}" for v in r) for r in rows) + "\n")
+        _write_columns(outdir / "rheology.csv", {k: m[k] for k in keys})
         figures.rheology(objs["rheology"], summary, outdir / "rheology.png")
     if thermo is not None:
         figures.kinetic_energy(thermo, summary, outdir / "kinetic_energy.png")
@@ -193,9 +196,8 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     out = Path(outdir) if outdir else d / "analysis"
     _write(out, summary, p, objs, th, cfg.run.theta)
     if hist.rows:
-        keys = list(hist.rows[0])
-        body = "\n".join(",".join(f"{r[k]:.6g}" for k in keys) for r in hist.rows)
-        atomic_write_text(out / "plug_history.csv", ",".join(keys) + "\n" + body + "\n")
+        _write_columns(out / "plug_history.csv",
+                       {k: [r[k] for r in hist.rows] for k in hist.rows[0]}, fmt=".6g")
         figures.plug_history(hist, summary, out / "plug_history.png")
     if lifetimes is not None and lifetimes.size:
         edges = np.arange(0.0, max(float(lifetimes.max()), 0.01) + 0.01, 0.01)
