@@ -102,7 +102,8 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
     sel = (prof["t_end"] > t_from + 1e-9) & (prof["t_end"] <= t_to + 1e-9)
     wins = np.unique(prof["window"][sel])
     if wins.size == 0 and math.isfinite(t_to):
-        raise ValueError(f"average_windows: no window ends in ({t_from}, {t_to}] tau")
+        raise ValueError(f"average_windows: no window ends in ({t_from:g}, {t_to:g}] tau (they "
+                         f"end from {prof['t_end'].min():g} to {prof['t_end'].max():g} tau)")
     if wins.size == 0:
         wins = np.unique(prof["window"])[-1:]
     stack = {}

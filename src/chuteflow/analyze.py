@@ -53,9 +53,11 @@ def _clean(x: Any) -> Any:
     return x
 
 
-def summarize(p: Profile, theta: float, A: float, l: float,
-              regime: Regime | None = None) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip
-    """All the numbers of SPEC §7 for one averaged profile; returns (summary, fit objects)."""
+def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | None = None,
+              regime_span: str = "the final 30 % of the flow time",
+              ) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip
+    """All the numbers of SPEC §7 for one averaged profile; returns (summary, fit objects).
+    ``regime_span`` says in the regime rule which span the regime was judged on."""
     plug = PlugFinder().compute(p)
     dens = PlugDensity().compute(p, plug.surface_height, plug.velocity_plug)
     fits = BagnoldFit().compute(p, theta, plug.plug_thickness, plug.surface_height)
@@ -67,7 +69,7 @@ def summarize(p: Profile, theta: float, A: float, l: float,
             "ke_per_grain": None if regime is None else regime.ke_per_grain,
             "window": None if regime is None else list(regime.window),
             "rule": "no_flow if KE/grain < 1e-4 or falls > 5 %; steady if |change| <= 5 %; "
-                    "unstable if it grows > 5 % over the final 30 % of the flow time",
+                    f"unstable if it grows > 5 % over {regime_span}",
         },
         "theta": theta, "A": A, "l": l,
         "surface_height": plug.surface_height,
@@ -152,22 +154,23 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     if window is None:
         regime = Regime.compute(th["time"][flow], th["ke_per_grain"][flow])
         p = average_windows(prof, regime.window[0], base_top)
+        regime_span = "the final 30 % of the flow time"
     else:
         t0, t1 = (float(v) for v in window)
-        lo, hi = float(prof["t_start"].min()), float(prof["t_end"].max())
-        if not (t1 > t0 and t1 > lo and t0 < hi):
-            raise ConfigError(f"analyze --window {t0:g} {t1:g}: need t0 < t1 overlapping the "
-                              f"profiles' span {lo:g}-{hi:g} tau")  # fmt: skip
-        span = flow & (th["time"] >= t0) & (th["time"] <= t1)
-        if span.sum() < 3:
-            raise ConfigError(f"analyze --window {t0:g} {t1:g}: under 3 rows of the flow's "
-                              "kinetic-energy series in it")  # fmt: skip
-        regime = Regime.compute(th["time"][span], th["ke_per_grain"][span], window_frac=1.0)
+        where = f"analyze --window {t0:g} {t1:g}"
+        if not t1 > t0:
+            raise ConfigError(f"{where}: T1 must be greater than T0")
         try:
             p = average_windows(prof, t0, base_top, t_to=t1)
         except ValueError as err:
-            raise ConfigError(f"analyze --window {t0:g} {t1:g}: {err}") from None
-    summary, objs = summarize(p, cfg.run.theta, cfg.contact.A, cfg.contact.l, regime)
+            raise ConfigError(f"{where}: {err}") from None
+        span = flow & (th["time"] >= t0) & (th["time"] <= t1)
+        if span.sum() < 3:
+            raise ConfigError(f"{where}: under 3 rows of the flow's kinetic-energy series in it")
+        regime = Regime.compute(th["time"][span], th["ke_per_grain"][span], window_frac=1.0)
+        regime_span = "the span given by --window"
+    summary, objs = summarize(p, cfg.run.theta, cfg.contact.A, cfg.contact.l, regime,
+                              regime_span)  # fmt: skip
     lt_path = d / "contact_lifetimes.csv"
     lifetimes = None
     if lt_path.exists():
@@ -182,9 +185,6 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
             if lifetimes.size else None,
         })  # fmt: skip
     summary["averaged_windows"] = int(p.extra["n_windows"])
-    if window is not None:
-        summary["regime_rule"]["rule"] = summary["regime_rule"]["rule"].replace(
-            "over the final 30 % of the flow time", "over the span given by --window")
     summary["steady_window"] = list(regime.window)
     # Blocks of 10 tau, or a tenth of a shorter flow: at least three blocks in the regime's
     # window (its final 30 %) for the growth rate.
