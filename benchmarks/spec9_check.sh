@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 common=(--set geometry.Lx=20.0 --set geometry.Ly=10.0 --set geometry.H=27.0 --set run.theta=24.0
-        --set contact.A=0.1 --set run.steps=200000
+        --set contact.A=0.1 --set run.until=\"steps\" --set run.steps=200000
         --set output.dump_every=0 --set output.lifetime_time=1.0)
 for cap in lammps total; do
   chuteflow run "${common[@]}" --set contact.coulomb_cap=\"$cap\" --threads 1 --quiet \

@@ -6,28 +6,15 @@ import shutil
 
 import numpy as np
 import pytest
+from helpers import assert_same_final_state, tiny, whole_and_resumed
 
-from chuteflow import ConfigError, cli, preset
+from chuteflow import ConfigError, cli
 from chuteflow.config import PRESETS, load
 from chuteflow.engine import BlowUpError, Simulation
 from chuteflow.io import read_dump, read_thermo
 from chuteflow.measure import read_profiles
 from chuteflow.runner import run_job
 from chuteflow.setup import build_chute, tilt
-
-
-def tiny(**over):
-    base = {
-        "contact": {"A": 0.05},
-        "geometry": {"Lx": 5.0, "Ly": 5.0, "H": 4.0},
-        "run": {"theta": 24.0, "steps": 3000, "settle_max_time": 1.0, "seed": 7},
-        "output": {"thermo_every": 500, "checkpoint_every": 1000, "dump_every": 1500,
-                   "profile_window": 4},
-    }
-    for k, v in over.items():
-        base[k].update(v)
-    return preset("quick", **base)
-
 
 # --- configuration ---------------------------------------------------------------------------
 
@@ -66,7 +53,7 @@ def test_quick_preset_plug_fits_inside_the_layer():
         ("[geometry]\nLy = 2.0\n", r"geometry\.Ly = 2 is too small"),
         ("[geometry]\nN = 10\nH = 5\n", r"give N .* or H .*not both"),
         ('preset = "nope"\n', r"unknown preset 'nope'"),
-        ("[output]\nthermo_every = 300\ncheckpoint_every = 1000\n", r"multiple"),
+        ('[run]\nuntil = "steady"\naverage_time = 5\n', r"lifetime_time = 10 must be below"),
         ("[run\n", r"not valid TOML"),
     ],
 )
@@ -151,15 +138,8 @@ def test_run_writes_series_checkpoint_and_snapshots(tmp_path):
 
 def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):
     cfg = tiny()
-    whole = run_job(cfg, tmp_path / "whole", progress=False)
-    with pytest.raises(KeyboardInterrupt):
-        run_job(cfg, tmp_path / "cut", progress=False, stop_after=1500)
-    cut = run_job(cfg, tmp_path / "cut", resume=True, progress=False)
-    a, _ = Simulation.load(whole / "final.npz")
-    b, _ = Simulation.load(cut / "final.npz")
-    assert a.step == b.step
-    for name in ("positions", "velocities", "angular_velocities", "forces", "torques"):
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    whole, cut = whole_and_resumed(cfg, tmp_path, stop_after=1500)
+    assert_same_final_state(whole, cut)
     assert (whole / "thermo.csv").read_text() == (cut / "thermo.csv").read_text()
     prof = (whole / "profiles.csv").read_text()
     assert prof.count("\n") > 10 and prof == (cut / "profiles.csv").read_text()

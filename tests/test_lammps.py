@@ -93,7 +93,7 @@ def test_lammps_export_and_run_of_a_configuration(tmp_path):
         "quick",
         contact={"A": 0.05},
         geometry={"Lx": 6.0, "Ly": 6.0, "H": 6.0},
-        run={"theta": 24.0, "steps": 2000, "settle_max_time": 2.0, "seed": 4},
+        run={"theta": 24.0, "steps": 2000, "settle_max_time": 2.0, "seed": 4, "until": "steps"},
         output={"thermo_every": 500, "checkpoint_every": 1000, "dump_every": 1000,
                 "profile_window": 5},
     )  # fmt: skip

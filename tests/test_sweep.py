@@ -14,8 +14,9 @@ from chuteflow.sweep import run_sweep as run_sweep_
 
 TINY = {
     "geometry.Lx": 5.0, "geometry.Ly": 5.0, "geometry.H": 4.0, "run.steps": 1800,
-    "run.settle_max_time": 1.0, "output.thermo_every": 300, "output.checkpoint_every": 600,
-    "output.dump_every": 0, "output.profile_window": 3, "output.lifetime_time": 0.05,
+    "run.until": "steps", "run.settle_max_time": 1.0, "output.thermo_every": 300,
+    "output.checkpoint_every": 600, "output.dump_every": 0, "output.profile_window": 3,
+    "output.lifetime_time": 0.05,
 }  # fmt: skip
 
 
@@ -171,7 +172,7 @@ def test_committed_sweep_files_are_the_plans():
             (m.name, m.config, m.studies) for m in plan_sw.members]  # fmt: skip
 
 
-def test_committed_plug_step_sweep_loads_and_holds_the_earlier_quick_preset_at_500_tau():
+def test_committed_plug_step_sweep_loads_and_holds_the_earlier_quick_presets():
     from pathlib import Path
 
     from chuteflow.config import preset
@@ -186,8 +187,9 @@ def test_committed_plug_step_sweep_loads_and_holds_the_earlier_quick_preset_at_5
     assert (long.contact, long.geometry, long.run.theta) == (earlier.contact, earlier.geometry,
                                                              earlier.run.theta)  # fmt: skip
     assert byname["H24_A0"].run.steps == 1_500_000 and byname["H24_A0"].run.theta == 24.0
-    # The README's second seed of today's quick job is that job with run.seed = 2.
-    quick2 = preset("quick", run={"seed": 2})
+    # The second seed of the 30 deg quick job of 2026-12-14 (10 x 10 x 48 d, A = 0.2, 150 tau).
+    quick2 = preset("quick", contact={"A": 0.2}, geometry={"Lx": 10.0, "Ly": 10.0, "H": 48.0},
+                    run={"theta": 30.0, "steps": 1_500_000, "seed": 2, "until": "steps"})
     s2 = byname["th30_A0.2_H48_L10_seed2_150tau"]
     assert (s2.contact, s2.geometry, s2.run) == (quick2.contact, quick2.geometry, quick2.run)
     assert byname["th22_A0.1_H60_L10"].geometry.H == 60.0
@@ -261,3 +263,35 @@ def test_paper_smoke_scale_end_to_end(tmp_path, capsys):
     assert cli.main(["paper", "--scale", "smoke", "-o", str(out), "--quiet"]) == 0
     assert (out / "members" / rows[0]["member"] / "member.json").read_text() == stamp
     assert math.isfinite(rows[0]["n_grains"])
+
+
+def test_a_ramp_in_A_continues_each_member_from_the_one_before(tmp_path):
+    text = ('base = "quick"\n[set]\n' + "".join(f'"{k}" = {v}\n' for k, v in TINY.items())
+            + '"contact.A" = 0.0\n'
+            '[[member]]\nname = "A0"\n'
+            '[[member]]\nname = "A0.05"\nstart_from = "A0"\nset = {"contact.A" = 0.05}\n'
+            '[[member]]\nname = "A0.1"\nstart_from = "A0.05"\nset = {"contact.A" = 0.1}\n')
+    sw = load_sweep(_write(tmp_path / "ramp.toml", text))
+    assert [m.start_from for m in sw.members] == [None, "A0", "A0.05"]
+    back = load_sweep(_write(tmp_path / "back.toml", sw.to_toml()))
+    assert [m.start_from for m in back.members] == [None, "A0", "A0.05"]
+    run_sweep_(sw, tmp_path / "out", serial=True, progress=False)
+    rows = {r["member"]: r for r in read_table(tmp_path / "out" / "sweep.csv")}
+    assert all(r["status"] == "done" for r in rows.values())
+    assert rows["A0.1"]["start_from"] == "A0.05" and rows["A0"]["start_from"] is None
+    m = tmp_path / "out" / "members"
+    from chuteflow.engine import Simulation
+
+    parent, _ = Simulation.load(m / "A0.05" / "final.npz")
+    child, extra = Simulation.load(m / "A0.1" / "final.npz")
+    assert int(extra["flow_start"]) == parent.step and child.contact.A == 0.1
+    s = json.loads((m / "A0.1" / "analysis" / "summary.json").read_text())
+    assert s["start_from"]["start_from"] == str((m / "A0.05").resolve())
+    assert (tmp_path / "out" / "ke_panels.png").exists()
+    # A chain must name members of the sweep, without loops.
+    bad = text.replace('start_from = "A0"', 'start_from = "nobody"')
+    with pytest.raises(ConfigError, match="nobody"):
+        load_sweep(_write(tmp_path / "bad.toml", bad))
+    loop = text.replace('name = "A0"\n', 'name = "A0"\nstart_from = "A0.1"\n', 1)
+    with pytest.raises(ConfigError, match="loops"):
+        load_sweep(_write(tmp_path / "loop.toml", loop))

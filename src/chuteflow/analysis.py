@@ -23,16 +23,47 @@ RHO_S = 6.0 / math.pi
 NO_FLOW_KE = 1e-4
 #: Relative change of the kinetic energy over the final window that still counts as steady.
 STEADY_TOL = 0.05
+#: Blocks the window is cut into for the trend's error (the KE is correlated over ~1 tau).
+TREND_BLOCKS = 10
+
+
+def ke_trend(time: np.ndarray, ke: np.ndarray) -> tuple[float, float, float]:
+    """(relative change across the span, its standard error, mean) of a KE series.
+
+    The straight-line fit is made to the means of ``TREND_BLOCKS`` equal blocks of time, so
+    that its error, from the blocks' scatter about the line, holds for a correlated series."""
+    t, e = np.asarray(time, float), np.asarray(ke, float)
+    mean = float(e.mean())
+    span = float(t[-1] - t[0])
+    nb = min(TREND_BLOCKS, t.size // 2)
+    if nb >= 4 and span > 0:
+        k = np.minimum(((t - t[0]) / span * nb).astype(int), nb - 1)
+        cnt = np.bincount(k, minlength=nb)
+        ok = cnt > 0
+        tb = np.bincount(k, t, nb)[ok] / cnt[ok]
+        eb = np.bincount(k, e, nb)[ok] / cnt[ok]
+    else:
+        tb, eb = t, e
+    if tb.size < 3:
+        slope, err = float(np.polyfit(tb, eb, 1)[0]), math.inf
+    else:
+        (_, slope), (_, err), _ = _linear_fit(np.column_stack([np.ones_like(tb), tb]), eb)
+    if not mean > 0:
+        return 0.0, 0.0, mean
+    return float(slope * span / mean), float(err * span / mean), mean
 
 
 @dataclass
 class Regime:
     """Flow regime from the kinetic-energy series (paper §III, SPEC §5.4).
 
-    The rule, on the final ``window_frac`` of the flow time:
+    The rule, on the final ``window_frac`` of the flow time (``relative_change`` is a
+    straight-line fit's change across the window over the window's mean KE, with its error from
+    :func:`ke_trend`):
     - ``no_flow`` if the mean KE per grain there is below ``NO_FLOW_KE``, or if it falls by more
-      than ``STEADY_TOL`` (relative) across the window (the bed is stopping);
-    - ``steady`` if a straight-line fit changes by less than ``STEADY_TOL`` across the window;
+      than ``tol`` (relative) across the window (the bed is stopping);
+    - ``steady`` if it changes by less than ``tol``; ``settled`` adds that the change is known
+      to be under ``tol`` at 2 sigma (what ``run.until = "steady"`` waits for);
     - ``unstable`` if it grows by more than that (the flow keeps accelerating).
     """
 
@@ -40,30 +71,116 @@ class Regime:
     relative_change: float
     ke_per_grain: float
     window: tuple[float, float]
+    relative_change_err: float = 0.0
+    tol: float = STEADY_TOL
+
+    @property
+    def settled(self) -> bool:
+        """Steady with no trend beyond ``tol`` at 2 sigma."""
+        return bool(self.regime == "steady"
+                    and abs(self.relative_change) + 2.0 * self.relative_change_err <= self.tol)
 
     @classmethod
-    def compute(cls, time: np.ndarray, ke_per_grain: np.ndarray,
-                window_frac: float = 0.3) -> Regime:  # fmt: skip
+    def compute(cls, time: np.ndarray, ke_per_grain: np.ndarray, window_frac: float = 0.3,
+                tol: float = STEADY_TOL) -> Regime:  # fmt: skip
         t = np.asarray(time, float)
         e = np.asarray(ke_per_grain, float)
         if t.size < 3:
             raise ValueError("Regime: need at least 3 points of the kinetic-energy series")
         t0 = t[-1] - window_frac * (t[-1] - t[0])
-        sel = t >= t0
+        sel = t >= t0 - 1e-9
         if sel.sum() < 3:
             sel = np.zeros_like(sel)
             sel[-3:] = True
         tw, ew = t[sel], e[sel]
-        mean = float(ew.mean())
-        slope = float(np.polyfit(tw, ew, 1)[0])
-        rel = slope * (tw[-1] - tw[0]) / mean if mean > 0 else 0.0
-        if mean < NO_FLOW_KE or rel < -STEADY_TOL:
+        rel, err, mean = ke_trend(tw, ew)
+        if mean < NO_FLOW_KE or rel < -tol:
             regime = "no_flow"
-        elif rel > STEADY_TOL:
+        elif rel > tol:
             regime = "unstable"
         else:
             regime = "steady"
-        return cls(regime, rel, mean, (float(tw[0]), float(tw[-1])))
+        return cls(regime, rel, mean, (float(tw[0]), float(tw[-1])), err, tol)
+
+    def as_dict(self) -> dict[str, object]:
+        return {"relative_ke_change_over_window": self.relative_change,
+                "relative_ke_change_err": self.relative_change_err,
+                "ke_per_grain": self.ke_per_grain, "window": list(self.window),
+                "settled": self.settled}  # fmt: skip
+
+
+#: The shortest span [tau] the runaway rule compares: a flow mobilising from rest can speed up
+#: at a steady rate for tens of tau before it levels off.
+RUNAWAY_SPAN = 50.0
+#: How ``run.until = "steady"`` calls a flow that is plainly running away before max_time.
+RUNAWAY_RULE = (
+    "unstable before max_time if, at least 4 spans of max(average_time, 50 tau) after the "
+    "tilt, over each of the last three spans the KE grew by more than 2 tol (at 2 sigma) and "
+    "the mean v_x "
+    "grew at a rate not falling (each at least 0.9 of the one before): an approach to a "
+    "steady state slows (SPEC §9: the gap halves every ~100 tau), a runaway does not"
+)
+
+
+def runaway(time: np.ndarray, ke: np.ndarray, vx: np.ndarray, average_time: float,
+            tol: float = STEADY_TOL) -> bool:
+    """Whether the flow is plainly running away (``RUNAWAY_RULE``)."""
+    t = np.asarray(time, float)
+    span = max(average_time, RUNAWAY_SPAN)
+    if t.size < 12 or t[-1] - t[0] < 4 * span:
+        return False
+    rates = []
+    for k in (3, 2, 1):
+        sel = (t > t[-1] - k * span - 1e-9) & (t <= t[-1] - (k - 1) * span + 1e-9)
+        if sel.sum() < 4:
+            return False
+        rel, err, _ = ke_trend(t[sel], np.asarray(ke)[sel])
+        if rel - 2 * err <= 2 * tol:
+            return False
+        rates.append(float(np.polyfit(t[sel], np.asarray(vx)[sel], 1)[0]))
+    return rates[0] > 0 and rates[1] >= 0.9 * rates[0] and rates[2] >= 0.9 * rates[1]
+
+
+@dataclass
+class UntilVerdict:
+    """What ``run.until = "steady"`` makes of the flow so far: ``regime`` is None while it is
+    not known; ``regime_obj`` is the rule's reading of the last ``average_time``."""
+
+    regime: str | None
+    reason: str
+    regime_obj: Regime | None = None
+
+
+def judge_until(time: np.ndarray, ke: np.ndarray, vx: np.ndarray, average_time: float,
+                tol: float = STEADY_TOL, stop_runaway: bool = True) -> UntilVerdict:
+    """The regime of a flow still running, from its KE series since the tilt (``time`` [tau]
+    from the tilt, ``ke`` per grain [m g d], ``vx`` the mean v_x [sqrt(g d)]):
+
+    - ``no_flow`` once the KE per grain is below ``NO_FLOW_KE`` and still falling (over the
+      last tenth of average_time, at least 1 tau in);
+    - ``steady`` once the KE over the last full ``average_time`` is :attr:`Regime.settled`;
+    - ``unstable`` where :func:`runaway` says so (``stop_runaway``); at max_time the caller
+      judges the last window with :meth:`Regime.compute`.
+    """
+    t, e = np.asarray(time, float), np.asarray(ke, float)
+    if t.size < 3:
+        return UntilVerdict(None, "too few points")
+    recent = t >= t[-1] - max(0.1 * average_time, 1.0) - 1e-9
+    if t[-1] >= 1.0 and recent.sum() >= 3 and e[recent].mean() < NO_FLOW_KE:
+        if np.polyfit(t[recent], e[recent], 1)[0] < 0:
+            return UntilVerdict("no_flow", f"KE per grain {e[-1]:.3g} below {NO_FLOW_KE:g} "
+                                "and falling")  # fmt: skip
+    if t[-1] - t[0] >= average_time - 1e-9:
+        sel = t >= t[-1] - average_time - 1e-9
+        reg = Regime.compute(t[sel], e[sel], window_frac=1.0, tol=tol)
+        if reg.settled:
+            return UntilVerdict("steady", f"KE change {reg.relative_change:+.3f} +- "
+                                f"{reg.relative_change_err:.3f} over the last {average_time:g} "
+                                f"tau (|change| + 2 err <= {tol:g})", reg)  # fmt: skip
+        if stop_runaway and runaway(t, e, vx, average_time, tol):
+            return UntilVerdict("unstable", RUNAWAY_RULE, reg)
+        return UntilVerdict(None, "not yet known", reg)
+    return UntilVerdict(None, "shorter than average_time")
 
 
 # --- profiles --------------------------------------------------------------------------------

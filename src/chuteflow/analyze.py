@@ -12,6 +12,8 @@ import numpy as np
 
 from . import figures
 from .analysis import (
+    NO_FLOW_KE,
+    STEADY_TOL,
     BagnoldFit,
     PlugDensity,
     PlugFinder,
@@ -53,6 +55,13 @@ def _clean(x: Any) -> Any:
     return x
 
 
+def regime_rule_text(tol: float, span: str) -> str:
+    """The regime rule of :class:`Regime` in words, with its thresholds."""
+    pc = f"{100 * tol:g} %"
+    return (f"over {span}: no_flow if KE/grain < {NO_FLOW_KE:g} or it falls > {pc}; steady if "
+            f"|change| <= {pc} (settled: |change| + 2 err <= {pc}); unstable if it grows > {pc}")
+
+
 def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | None = None,
               regime_span: str = "the final 30 % of the flow time",
               ) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip
@@ -65,11 +74,9 @@ def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | Non
     out: dict[str, Any] = {
         "regime": None if regime is None else regime.regime,
         "regime_rule": {
-            "relative_ke_change_over_window": None if regime is None else regime.relative_change,
-            "ke_per_grain": None if regime is None else regime.ke_per_grain,
-            "window": None if regime is None else list(regime.window),
-            "rule": "no_flow if KE/grain < 1e-4 or falls > 5 %; steady if |change| <= 5 %; "
-                    f"unstable if it grows > 5 % over {regime_span}",
+            **(regime.as_dict() if regime is not None else {}),
+            "rule": regime_rule_text(regime.tol if regime is not None else STEADY_TOL,
+                                     regime_span),
         },
         "theta": theta, "A": A, "l": l,
         "surface_height": plug.surface_height,
@@ -144,15 +151,20 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         if not (d / f).exists():
             raise ConfigError(f"analyze: {d / f} is missing (is {d} a chuteflow run?)")
     cfg = from_dict(tomllib.loads((d / "config.toml").read_text()))
-    base_top = json.loads((d / "setup.json").read_text())["base_top"]
+    setup = json.loads((d / "setup.json").read_text())
+    base_top = setup["base_top"]
     th = read_thermo(d / "thermo.csv")
     flow = th["phase"] == "flow"
     try:
         prof = read_profiles(d / "profiles.csv")
     except ValueError as err:
         raise ConfigError(f"analyze: {err}") from None
+    halt = _read_halt(d) if window is None else None
+    tol = cfg.run.steady_tol
+    if halt is not None and halt["regime"] == "steady":
+        window = tuple(halt["window"])  # run.until = "steady": its window, judged as it ran
     if window is None:
-        regime = Regime.compute(th["time"][flow], th["ke_per_grain"][flow])
+        regime = Regime.compute(th["time"][flow], th["ke_per_grain"][flow], tol=tol)
         p = average_windows(prof, regime.window[0], base_top)
         regime_span = "the final 30 % of the flow time"
     else:
@@ -167,14 +179,17 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         span = flow & (th["time"] >= t0) & (th["time"] <= t1)
         if span.sum() < 3:
             raise ConfigError(f"{where}: under 3 rows of the flow's kinetic-energy series in it")
-        regime = Regime.compute(th["time"][span], th["ke_per_grain"][span], window_frac=1.0)
-        regime_span = "the span given by --window"
+        regime = Regime.compute(th["time"][span], th["ke_per_grain"][span], window_frac=1.0,
+                                tol=tol)
+        regime_span = ("the last run.average_time of a run.until = 'steady' run"
+                       if halt is not None else "the span given by --window")
     summary, objs = summarize(p, cfg.run.theta, cfg.contact.A, cfg.contact.l, regime,
                               regime_span)  # fmt: skip
     lt_path = d / "contact_lifetimes.csv"
     lifetimes = None
     if lt_path.exists():
-        raw = np.loadtxt(lt_path, delimiter=",", skiprows=2, ndmin=2)
+        body = lt_path.read_text().splitlines()[2:]
+        raw = np.loadtxt(body, delimiter=",", ndmin=2) if body else np.zeros((0, 2))
         lifetimes = raw[raw[:, 1] == 0, 0] if raw.size else np.zeros(0)
         n_open = int((raw[:, 1] == 1).sum()) if raw.size else 0
         summary["contact_lifetimes"] = _clean({
@@ -184,6 +199,12 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
             "fraction_longer_than_0.3tau": float((lifetimes > 0.3).mean())
             if lifetimes.size else None,
         })  # fmt: skip
+    if halt is not None:
+        summary["until"] = halt
+        if halt["regime"] != "steady":  # stopped as no_flow or unstable: the run's verdict
+            summary["regime"] = halt["regime"]
+    if "start_from" in setup:  # a continuation: from which run, and that run's clock
+        summary["start_from"] = {k: setup[k] for k in ("start_from", "start_time")}
     summary["averaged_windows"] = int(p.extra["n_windows"])
     summary["steady_window"] = list(regime.window)
     # Blocks of 10 tau, or a tenth of a shorter flow: at least three blocks in the regime's
@@ -207,6 +228,11 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         atomic_write_text(out / "contact_lifetimes_hist.csv", "t_lo,t_hi,count\n" + body + "\n")
         figures.lifetimes(edges, counts, summary, out / "contact_lifetimes.png")
     return summary
+
+
+def _read_halt(d: Path) -> dict[str, Any] | None:
+    f = d / "halt.json"
+    return json.loads(f.read_text()) if f.exists() else None
 
 
 def analyze_profile(csv: str | Path, theta: float, A: float, l: float,

@@ -39,6 +39,10 @@ def _config_from_args(args: argparse.Namespace) -> Config:
         cfg = _apply_sets(cfg, [f"engine.threads={args.threads}"])
     if getattr(args, "device", None):
         cfg = _apply_sets(cfg, [f'engine.device="{args.device}"'])
+    if getattr(args, "until", None):
+        cfg = apply_overrides(cfg, {"run.until": args.until})
+    if getattr(args, "start_from", None):
+        cfg = apply_overrides(cfg, {"run.start_from": str(Path(args.start_from).resolve())})
     return cfg
 
 
@@ -63,6 +67,12 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     r.add_argument("--overwrite", action="store_true", help="start again in a used DIR")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--until", choices=("steps", "steady"),
+                   help="run.until: 'steady' runs until the regime is known (run.max_time at "
+                   "most) and averages over the last run.average_time")
+    r.add_argument("--start-from", metavar="DIR",
+                   help="run.start_from: continue from that finished run's final state (same "
+                   "geometry; theta, A, kn may differ)")
 
     c = sub.add_parser("config", help="print the resolved configuration as TOML")
     common(c)
@@ -180,6 +190,13 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"\nchuteflow: interrupted; continue with --resume -o {args.output}",
                       file=sys.stderr)  # fmt: skip
                 return 130
+            halt = out / "halt.json"
+            if halt.exists():
+                import json
+
+                h = json.loads(halt.read_text())
+                print(f"chuteflow: stopped {h['regime']} after {h['flow_time']:.1f} tau of flow "
+                      f"({h['reason']})")  # fmt: skip
             print(f"chuteflow: results in {out}")
             return 0
     except ConfigError as err:

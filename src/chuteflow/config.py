@@ -118,6 +118,41 @@ class RunConfig(_Section):
         1e-4, gt=0, le=10, description="settled when kinetic energy per grain is below [m g d]"
     )
     seed: int = Field(0, ge=0, le=2**63 - 1, description="random seed")
+    until: Literal["steps", "steady"] = Field(
+        "steps",
+        description="'steps': run run.steps after tilting; 'steady': run until the regime is "
+        "known (steady, no_flow, or unstable at run.max_time), judged on the KE series",
+    )
+    max_time: float = Field(
+        1000.0, gt=0, le=1e6, description="with until = 'steady': the longest flow [tau]"
+    )
+    average_time: float = Field(
+        50.0, gt=0, le=1e5,
+        description="with until = 'steady': the span the KE must be flat over, which becomes "
+        "the averaging window of the profiles [tau]",
+    )
+    steady_tol: float = Field(
+        0.05, gt=0, lt=1,
+        description="steady: the KE changes by less than this (relative, 2 sigma) across the "
+        "averaging window",
+    )
+    stop_runaway: bool = Field(
+        True,
+        description="with until = 'steady': stop as unstable before max_time where the flow is "
+        "plainly running away (analysis.runaway)",
+    )
+    start_from: str | None = Field(
+        None,
+        description="a finished run's directory: start from its final state (continuation) "
+        "instead of a poured and settled bed; its geometry must match",
+    )
+
+    @property
+    def flow_steps(self) -> int:
+        """Most steps after tilting: run.steps, or max_time / dt with until = 'steady'."""
+        if self.until == "steady":
+            return int(round(self.max_time / self.dt))
+        return self.steps
 
 
 class EngineConfig(_Section):
@@ -161,27 +196,6 @@ class OutputConfig(_Section):
         None, gt=0, description="slab top [d from the base bottom]; default 40 % of the bed"
     )
 
-    @model_validator(mode="after")
-    def _multiples(self) -> OutputConfig:
-        if self.sample_every % self.lifetime_every:
-            raise ValueError(
-                f"output.sample_every = {self.sample_every} must be a multiple of "
-                f"output.lifetime_every = {self.lifetime_every}"
-            )
-        if self.thermo_every % self.sample_every:
-            raise ValueError(
-                f"output.thermo_every = {self.thermo_every} must be a multiple of "
-                f"output.sample_every = {self.sample_every}"
-            )
-        for name in ("checkpoint_every", "dump_every"):
-            v = getattr(self, name)
-            if v and v % self.thermo_every:
-                raise ValueError(
-                    f"output.{name} = {v} must be a multiple of output.thermo_every = "
-                    f"{self.thermo_every}"
-                )
-        return self
-
 
 class Config(_Section):
     """The whole configuration. ``Config()`` is the paper's H = 100 chute at theta = 22 deg."""
@@ -203,6 +217,18 @@ class Config(_Section):
                 f"{self.contact.kn:g}, gamma_n = {self.contact.gamma_n:g}; allowed: "
                 f"0 < dt <= {tc / 20:.4g}"
             )
+        r, o = self.run, self.output
+        if r.until == "steady":
+            if r.average_time >= r.max_time:
+                raise ValueError(
+                    f"run.average_time = {r.average_time:g} must be below run.max_time = "
+                    f"{r.max_time:g} tau"
+                )
+            if o.lifetime_time >= r.average_time:
+                raise ValueError(
+                    f"output.lifetime_time = {o.lifetime_time:g} must be below run.average_time"
+                    f" = {r.average_time:g} tau: the lifetimes are sampled inside the window"
+                )
         cell = 1.0 + self.contact.rc_value + self.engine.skin
         for name in ("Lx", "Ly"):
             L = getattr(self.geometry, name)
@@ -237,17 +263,17 @@ class Config(_Section):
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The main job's default: a small cohesive chute for a 2-core laptop (about ten minutes)
-    # that shows both signs of the plug (paper §III.A): the velocity plateau and a denser top.
-    # A = 0.2 gives eq. 11's w = A (1 - 1/e) / (l sin theta) = 25 d at 30 deg, half the 48 d
-    # bed. The steep angle is for the density: shear dilatancy (phi = phi_0 - b I, b ~ 0.15)
-    # opens a contrast only where the flow under the plug is fast, I ~ 0.15-0.2 after ~100 tau
-    # here; at 22-24 deg and these sizes I stays under 0.1 and the contrast under the noise
-    # (sweeps/plug-step.toml, whose runs were made with the earlier default: 20 x 10 x 36 d,
-    # 24 deg, A = 0.08, 50 tau). The flow keeps accelerating (unstable), as at 24 deg.
+    # that ends steady with a plug (paper §III.A). At 25 deg a 24 d bed without cohesion keeps
+    # accelerating (unstable), while A = 0.1 holds it to a steady flow within ~170 tau under a
+    # top layer that barely shears (eq. 11: w = A (1 - 1/e) / (l sin theta) = 15 d, an upper
+    # bound); at 22-23 deg cohesive beds of this size stop, or creep with their KE wandering by
+    # 15 % (README, "Why 25 degrees"). run.until = "steady" stops it once its KE is flat over
+    # 50 tau and averages that window.
     "quick": {
-        "contact": {"A": 0.2},
-        "geometry": {"Lx": 10.0, "Ly": 10.0, "H": 48.0},
-        "run": {"theta": 30.0, "steps": 1_500_000, "settle_max_time": 20.0, "settle_ke": 1e-3},
+        "contact": {"A": 0.1},
+        "geometry": {"Lx": 10.0, "Ly": 10.0, "H": 24.0},
+        "run": {"theta": 25.0, "until": "steady", "max_time": 300.0, "average_time": 50.0,
+                "steps": 1_500_000, "settle_max_time": 20.0, "settle_ke": 1e-3},
         "output": {"thermo_every": 1000, "checkpoint_every": 50_000, "dump_every": 250_000},
     },
     # The paper's sizes (SPEC §2), theta = 22 deg, A = 0.6, 10^7 steps after equilibration.

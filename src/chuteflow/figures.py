@@ -207,3 +207,35 @@ def lifetimes(edges: np.ndarray, counts: np.ndarray, s: dict[str, Any], path: Pa
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def ke_panels(runs: list[tuple[str, dict[str, np.ndarray], dict[str, Any]]],
+              path: Path) -> None:  # fmt: skip
+    """Small multiples: each run's KE per grain against flow time (linear axes, so that a
+    flat window looks flat) with its averaging window shaded and its regime in the title.
+    ``runs``: (name, thermo series, summary) per run."""
+    n = max(len(runs), 1)
+    ncol = min(n, 5)
+    nrow = math.ceil(n / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(2.8 * ncol, 2.2 * nrow), squeeze=False)
+    colors = {"steady": "C2", "unstable": "C3", "no_flow": "0.4"}
+    for ax, (name, th, s) in zip(axes.flat, runs, strict=False):
+        flow = th["phase"] == "flow"
+        t = th["time"][flow]
+        ax.plot(t, th["ke_per_grain"][flow], lw=0.8, color="C0")
+        win = s.get("steady_window")
+        reg = s.get("regime") or "?"
+        if win:
+            ax.axvspan(win[0], win[1], color=colors.get(reg, "C1"), alpha=0.25)
+        start = s.get("start_from")
+        ax.set_title(f"{name}\n{reg}" + (" (continued)" if start else ""), fontsize=7,
+                     color=colors.get(reg, "k"))  # fmt: skip
+        ax.tick_params(labelsize=6)
+        ax.set_ylim(bottom=0)
+    for ax in list(axes.flat)[len(runs):]:
+        ax.axis("off")
+    fig.supxlabel(r"t [$\tau$]", fontsize=8)
+    fig.supylabel("KE per grain [m g d]", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -297,18 +297,17 @@ class ProfileSampler:
     def state(self) -> dict[str, np.ndarray]:
         self._flush()
         return {
-            "prof_acc": self.acc.copy(),
-            "prof_m_first": self.m_first.copy(),
-            "prof_meta": np.array([self.samples, self.t_start, self.n_windows, self.dz,
-                                   self.nbins, self.window], dtype=np.float64),  # fmt: skip
-        }
+            "prof_acc": self.acc.copy(), "prof_m_first": self.m_first.copy(),
+            "prof_samples": np.int64(self.samples), "prof_t_start": np.float64(self.t_start),
+            "prof_n_windows": np.int64(self.n_windows), "prof_dz": np.float64(self.dz),
+            "prof_nbins": np.int64(self.nbins), "prof_window": np.int64(self.window),
+        }  # fmt: skip
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
-        meta = state["prof_meta"]
-        self.samples, self.t_start, self.n_windows = int(meta[0]), float(meta[1]), int(meta[2])
+        self.samples, self.t_start = int(state["prof_samples"]), float(state["prof_t_start"])
+        self.n_windows = int(state["prof_n_windows"])
         self.acc[:] = state["prof_acc"]
-        if "prof_m_first" in state:  # checkpoints older than the momentum columns lack it
-            self.m_first[:] = state["prof_m_first"]
+        self.m_first[:] = state["prof_m_first"]
         self._dacc = None
         if self.path is not None and self.path.exists():
             # Keep only the windows closed before the checkpoint.
@@ -454,11 +453,12 @@ class ContactLifetimes:
     def state(self) -> dict[str, np.ndarray]:
         return {
             "lt_keys": self.keys, "lt_first": self.first, "lt_durations": self.closed_durations,
-            "lt_meta": np.array([self.zlo, self.zhi, self.interval, self.r2, self.t_last,
-                                 self.samples]),
+            "lt_zlo": np.float64(self.zlo), "lt_zhi": np.float64(self.zhi),
+            "lt_interval": np.float64(self.interval), "lt_r2": np.float64(self.r2),
+            "lt_t_last": np.float64(self.t_last), "lt_samples": np.int64(self.samples),
         }  # fmt: skip
 
     def restore(self, st: dict[str, np.ndarray]) -> None:
         self.keys, self.first = st["lt_keys"].astype(np.int64), st["lt_first"].astype(float)
         self.durations = [st["lt_durations"]] if st["lt_durations"].size else []
-        self.t_last, self.samples = float(st["lt_meta"][4]), int(st["lt_meta"][5])
+        self.t_last, self.samples = float(st["lt_t_last"]), int(st["lt_samples"])

@@ -28,7 +28,15 @@ import numpy as np
 from .analysis import Profile, plug_eq11
 from .config import ConfigError
 from .files import atomic_write_text
-from .sweep import Member, Sweep, load_sweep, make_sweep, member_status, run_sweep
+from .sweep import (
+    Member,
+    Sweep,
+    load_sweep,
+    make_sweep,
+    member_status,
+    run_sweep,
+    write_ke_panels,
+)
 
 STUDIES = ("phase", "A", "theta", "H", "kn")
 
@@ -95,6 +103,7 @@ PLANS: dict[str, Plan] = {
     "smoke": Plan(
         scale="smoke", base="quick",
         common={"geometry.Lx": 5.0, "geometry.Ly": 5.0, "geometry.H": 4.0, "run.steps": 2000,
+                "run.until": "steps",
                 "run.settle_max_time": 1.0, "output.thermo_every": 200,
                 "output.checkpoint_every": 1000, "output.dump_every": 0,
                 "output.profile_window": 4, "output.lifetime_time": 0.1, "run.seed": 1},
@@ -114,7 +123,7 @@ PLANS: dict[str, Plan] = {
     "laptop": Plan(
         scale="laptop", base="quick",
         common={"geometry.Lx": 10.0, "geometry.Ly": 10.0, "geometry.H": 36.0,
-                "run.steps": 700_000, "run.seed": 1, "output.dump_every": 0,
+                "run.until": "steps", "run.steps": 700_000, "run.seed": 1, "output.dump_every": 0,
                 "output.checkpoint_every": 50_000},
         studies={
             "phase": {"set": {"geometry.H": 24.0, "run.steps": 150_000},
@@ -190,6 +199,11 @@ class Result:
     dir: Path
     status: str
     s: dict[str, Any]
+
+    @property
+    def steady(self) -> bool:
+        """The regime rule called it steady: the claims (i)-(v) rest on such members only."""
+        return self.s.get("regime") == "steady"
 
     @property
     def theta(self) -> float:
@@ -549,9 +563,48 @@ def _fin(*v: float | None) -> bool:
     return all(x is not None and math.isfinite(x) for x in v)
 
 
+#: Flow time a member of this project's sizes needs to be steady from rest (SPEC §9, README).
+STEADY_FLOW_TIME = 600.0
+#: Grain-steps per second: 2 CPU cores (measured, benchmarks/bench_engine.py) and one GPU (an
+#: estimate until benchmarks/gpu_check.sh measures it on a GPU).
+RATE_CPU, RATE_GPU_ESTIMATE = 1.0e7, 1.0e9
+
+
+def what_it_takes(rs: list[Result]) -> str:
+    """What would make a study's claim decidable: its members run to steady flow."""
+    if not rs:
+        return "no members of this study finished"
+    gs = sum(r.m.config.geometry.n_flowing() * STEADY_FLOW_TIME / r.m.config.run.dt
+             for r in rs)  # fmt: skip
+    full = 125_000 * 1e7  # one paper-H300 member, 10^7 steps
+    return (f"{len(rs)} members to ~{STEADY_FLOW_TIME:g} tau is {gs:.2g} grain-steps, "
+            f"~{gs / RATE_CPU / 3600:.1f} h on 2 cores; at the paper's size one H = 300 member "
+            f"(1.25e12 grain-steps) is ~{full / RATE_GPU_ESTIMATE / 60:.0f} GPU-minutes at an "
+            f"estimated {RATE_GPU_ESTIMATE:.0e} grain-steps/s (an estimate, not a measurement)")
+
+
 def claims(res: list[Result], pl: Plan) -> list[dict[str, str]]:
-    """The six claims of the issue, each with a verdict (held / not held / inconclusive) and the
-    numbers behind it."""
+    """The six claims of the issue, each with a verdict (held / not held / inconclusive), the
+    numbers behind it and the steady members it rests on. Claims (i)-(v) read steady members
+    only (a plug or a fit on a flow still accelerating describes a transient); (vi), the phase
+    diagram, reads every regime."""
+    every = res
+    res = [r for r in every if r.steady]
+    out = _claims_i_to_v(res, pl)
+    for c, study in zip(out, (["A"], ["H"], ["A", "theta"], ["kn"], ["A"]), strict=True):
+        rs = [r for r in every if r.s and any(x in r.m.studies for x in study)]
+        n_st = sum(r.steady for r in rs)
+        c["steady_members"] = f"{n_st} of {len(rs)}"
+        if c["verdict"] == "inconclusive" and n_st < len(rs):
+            c["numbers"] += (f"; rests on {n_st} steady of {len(rs)} members; to decide it: "
+                             + what_it_takes([r for r in rs if not r.steady]))  # fmt: skip
+    out.append(_claim_vi(every))
+    out[-1]["steady_members"] = f"{sum(r.steady for r in _study(every, 'phase'))} of " \
+        f"{len(_study(every, 'phase'))} (every regime counts here)"
+    return out
+
+
+def _claims_i_to_v(res: list[Result], pl: Plan) -> list[dict[str, str]]:
     out = []
     # (i) w grows linearly with A and stays below eq. 11.
     pts = [p for p in _w_points(res, pl) if p[0] > 0 and _fin(p[1])]
@@ -673,7 +726,11 @@ def claims(res: list[Result], pl: Plan) -> list[dict[str, str]]:
     else:
         out.append({"claim": "(v) more contacts longer than 0.3 tau with cohesion than at A = 0",
                     "verdict": "inconclusive", "numbers": "no lifetime data"})
-    # (vi) Where the no-flow / steady / unstable boundaries lie.
+    return out
+
+
+def _claim_vi(res: list[Result]) -> dict[str, str]:
+    """(vi) Where the no-flow / steady / unstable boundaries lie (every regime counts)."""
     ph = _study(res, "phase")
     rank = {"no_flow": 0, "steady": 1, "unstable": 2}
     grid = {(r.theta, r.A): r.s.get("regime") for r in ph if r.s.get("regime") in rank}
@@ -689,18 +746,16 @@ def claims(res: list[Result], pl: Plan) -> list[dict[str, str]]:
         table = "; ".join(f"theta={th:g}: " + ", ".join(f"A={a:g} {grid.get((th, a), '-')}"
                                                        for a in As) for th in ths)  # fmt: skip
         seen = sorted({grid[k] for k in grid}, key=rank.get)
-        out.append({"claim": "(vi) no flow at small theta / large A, unstable at large theta / "
-                             "small A, steady between",
-                    "verdict": ("inconclusive" if len(seen) < 2 else
-                                "held" if mono and len(seen) == 3 else
-                                "partly held" if mono else "not held"),
-                    "numbers": f"regimes seen: {', '.join(seen)}; ordering "
-                               f"{'monotone' if mono else 'not monotone'} in theta and A; "
-                               + table})  # fmt: skip
-    else:
-        out.append({"claim": "(vi) phase boundaries", "verdict": "inconclusive",
-                    "numbers": "no phase-diagram members finished"})
-    return out
+        return {"claim": "(vi) no flow at small theta / large A, unstable at large theta / "
+                         "small A, steady between",
+                "verdict": ("inconclusive" if len(seen) < 2 else
+                            "held" if mono and len(seen) == 3 else
+                            "partly held" if mono else "not held"),
+                "numbers": f"regimes seen: {', '.join(seen)}; ordering "
+                           f"{'monotone' if mono else 'not monotone'} in theta and A; "
+                           + table}  # fmt: skip
+    return {"claim": "(vi) phase boundaries", "verdict": "inconclusive",
+            "numbers": "no phase-diagram members finished"}
 
 
 def _steadiness(rs: list[Result]) -> str:
@@ -797,6 +852,8 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
         fig7_kn(res, figdir / "fig7_omega_vs_kn", note),
         fig8_lifetimes(res, pl, figdir / "fig8_contact_lifetimes", note),
     ]
+    ke = write_ke_panels(load_sweep(out / "sweep.toml"), out, figdir / "ke_panels")
+    figs.append(ke.name if ke else None)
     cl = claims(res, pl)
     for c, why in zip(cl, context(res, pl), strict=True):
         c["context"] = why
@@ -819,13 +876,17 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
         "|---|---|---|",
     ]
     lines += [f"| {c['claim']} | **{c['verdict']}** | {c['numbers']} |" for c in cl]
-    lines += ["", "Why, at this scale:", ""]
+    lines += ["", "Steady members each claim rests on: "
+              + "; ".join(f"{c['claim'].split(')')[0]}) {c.get('steady_members', '?')}"
+                          for c in cl), "", "Why, at this scale:", ""]
     lines += [f"- {c['claim'].split(')')[0]}) {c['context']}" for c in cl]
     lines += ["", "How steady the runs were (SPEC §9): the regime rule and the relative change of "
-              "the kinetic energy over the final 30 % of each run; `unstable` means still "
-              "accelerating when the run ended, which at these sizes and durations is the rule "
-              "rather than the exception, so the plug and fit numbers describe developing "
-              "flows.", "",
+              "the kinetic energy over each member's averaging window (with run.until = "
+              "'steady', the last run.average_time, judged as the run went; otherwise the final "
+              "30 % of the run); `unstable` means still accelerating when the run ended. "
+              "Claims (i)-(v) read steady members only; the column `from` says which members "
+              "continued another member's final state (`rest`: poured and settled). "
+              "`ke_panels.png` shows every member's KE with its window.", "",
               "Omega enters the figures and claims only where the modified-Bagnold fit "
               "determined it (kappa known to better than 100 % and at least 5 % of the Bagnold "
               "fit's kappa, Omega's error below max(|Omega|, 1)); the members table lists every "
@@ -833,9 +894,9 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
               "", "## Figures", ""]  # fmt: skip
     lines += [f"![{f}](figures/{f})" for f in figs if f]
     lines += ["", "## Members", "",
-              "| member | studies | theta | A | H or N | kn | seed | status | regime | "
-              "KE change | w [d] | eq. 11 [d] | Omega h/4, h/2, 3h/4 | > 0.3 tau |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| member | studies | theta | A | H or N | kn | seed | from | status | regime | "
+              "flow [tau] | KE change | w [d] | eq. 11 [d] | Omega h/4, h/2, 3h/4 | > 0.3 tau |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
 
     def f3(v: float | None, fmt: str = ".3g") -> str:
         return "" if v is None else format(v, fmt)
@@ -847,8 +908,8 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
              if r.get("plug_thickness") is not None else "")  # fmt: skip
         lines.append(
             f"| {r.m.name} | {' '.join(r.m.studies)} | {c.run.theta:g} | {c.contact.A:g} | "
-            f"{r.size:g} | {c.contact.kn:g} | {c.run.seed} | {r.status} | "
-            f"{r.s.get('regime', '')} | "
+            f"{r.size:g} | {c.contact.kn:g} | {c.run.seed} | {r.m.start_from or 'rest'} | "
+            f"{r.status} | {r.s.get('regime', '')} | {f3(r.get('until', 'flow_time'), '.0f')} | "
             f"{f3(r.get('regime_rule', 'relative_ke_change_over_window'), '+.2f')} | {w} | "
             f"{f3(r.get('plug_thickness_eq11'), '.1f')} | {om} | "
             f"{f3(r.get('contact_lifetimes', 'fraction_longer_than_0.3tau'), '.3g')} |"

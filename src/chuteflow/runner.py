@@ -11,17 +11,17 @@ Output directory layout::
     checkpoint.npz     last good state (atomic; --resume continues from it)
     dumps/dump.<step>.lammpstrj   snapshots (LAMMPS text dump; OVITO, ParaView)
     final.npz, final.lammpstrj    the state at the end
+    halt.json          run.until = "steady": the regime, why and when it stopped, the window
     blowup.txt         the diagnosis, if the run blew up
+
+The loop is a list of operations with triggers (:mod:`.operations`).
 """
 
 from __future__ import annotations
 
-import collections
 import json
-import math
 import shutil
 import sys
-import time
 from pathlib import Path
 
 import numba
@@ -30,38 +30,18 @@ from .config import Config, ConfigError, from_dict
 from .engine import BlowUpError, Simulation
 from .io import THERMO_UNITS, ThermoWriter, atomic_write_text, thermo_row, write_dump
 from .measure import PROFILE_UNITS, ContactLifetimes, ProfileSampler
+from .operations import (
+    Checkpoint,
+    Dump,
+    LifetimeSampling,
+    Operation,
+    ProfileSampling,
+    Progress,
+    Run,
+    Thermo,
+    UntilRegime,
+)
 from .setup import build_chute, tilt
-
-
-class _Progress:
-    """Progress on stderr: simulated time, kinetic energy, grain-steps/s, ETA (the rate over the
-    last 20 updates, so that the ETA follows changes in speed)."""
-
-    def __init__(self, total: int, n: int, label: str, enabled: bool) -> None:
-        self.total, self.n, self.label, self.enabled = total, n, label, enabled
-        self.marks: collections.deque[tuple[float, int]] = collections.deque(maxlen=20)
-
-    def update(self, done: int, sim: Simulation, ke_per_grain: float) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        self.marks.append((now, done))
-        (t0, d0), (t1, d1) = self.marks[0], self.marks[-1]
-        rate = (d1 - d0) / (t1 - t0) if t1 > t0 else 0.0
-        eta = (self.total - done) / rate if rate > 0 else math.inf
-        eta_s = "?" if not math.isfinite(eta) else time.strftime("%H:%M:%S", time.gmtime(eta))
-        frac = done / self.total if self.total else 1.0
-        bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
-        sys.stderr.write(
-            f"\r{self.label} [{bar}] {100 * frac:5.1f}%  t={sim.time:9.3f} tau  "
-            f"KE/grain={ke_per_grain:10.4g}  {rate * self.n / 1e6:6.2f} M grain-steps/s  "
-            f"ETA {eta_s}   "
-        )
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
 
 
 def run_job(cfg: Config, outdir: str | Path, resume: bool = False, progress: bool = True,
@@ -78,6 +58,8 @@ def run_job(cfg: Config, outdir: str | Path, resume: bool = False, progress: boo
             f"{out} already holds a run: continue it with --resume, or start again with "
             "--overwrite"
         )
+    if cfg.run.start_from is not None and not resume:
+        _parent(cfg)  # refused before any work
     try:
         return _run_job(cfg, out, resume, progress, stop_after, analyze)
     except BlowUpError as err:
@@ -93,111 +75,17 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         numba.set_num_threads(min(cfg.engine.threads, numba.config.NUMBA_NUM_THREADS))
     ck = out / "checkpoint.npz"
     if resume:
-        if not ck.exists():
-            raise ConfigError(f"--resume: no checkpoint in {out}")
-        extending = False
-        if not same_config(out, cfg):
-            if not same_config(out, cfg, extend=True):
-                raise ConfigError(
-                    f"--resume: the configuration differs from the one in {out / 'config.toml'}"
-                    " (only engine.threads, engine.device and a larger run.steps may change)"
-                )
-            extending = True  # a longer run: carry on to the new end
-            atomic_write_text(out / "config.toml", cfg.to_toml())
-        sim, extra = Simulation.load(ck)
-        # Bit-identical continuation holds on the same device; another device continues the
-        # same physics with its own rounding.
-        sim.engine = sim.engine.model_copy(
-            update={"threads": cfg.engine.threads, "device": cfg.engine.device}
-        )
-        flow_start = int(extra["flow_start"])
-        thermo = ThermoWriter(out / "thermo.csv", resume_step=sim.step)
-        zmax = float(extra["prof_meta"][3] * extra["prof_meta"][4])
-        sampler = _sampler(cfg, out, zmax)
-        sampler.restore(extra)
-        lifetimes = ContactLifetimes(*extra["lt_meta"][:3], contact_range=1.01)
-        lifetimes.restore(extra)
-        lt_new = max(cfg.run.steps - int(round(cfg.output.lifetime_time / cfg.run.dt)), 0)
-        if extending and sim.step - flow_start < lt_new:
-            # The lifetimes belong to the last lifetime_time of the flow: sample them afresh
-            # before the new end.
-            lifetimes = ContactLifetimes(*extra["lt_meta"][:3], contact_range=1.01)
+        run = _resume(cfg, out, ck, progress)
     else:
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "config.toml", cfg.to_toml())
-        atomic_write_text(out / "thermo_units.json", json.dumps(THERMO_UNITS, indent=1))
-        atomic_write_text(out / "profile_units.json", json.dumps(PROFILE_UNITS, indent=1))
-        # Nothing of an earlier run may survive (--overwrite): its files would mix with ours.
-        stale = ("profiles.csv", "contact_lifetimes.csv", "final.npz", "final.lammpstrj",
-                 "blowup.txt", "analysis_error.txt", "checkpoint.npz", "settled.npz")
-        for name in stale:
-            (out / name).unlink(missing_ok=True)
-        for sub in ("dumps", "analysis"):
-            if (out / sub).is_dir():
-                shutil.rmtree(out / sub)
-        thermo = ThermoWriter(out / "thermo.csv")
-        n_flow = cfg.geometry.n_flowing()
-        bar = _Progress(int(cfg.run.settle_max_time / cfg.run.dt), n_flow, "settle", progress)
-
-        def on_settle(s: Simulation, ke: float) -> None:
-            thermo.write(thermo_row(s, "settle"))
-            bar.update(s.step, s, ke)
-
-        sim, info = build_chute(cfg, progress=on_settle)
-        bar.close()
-        atomic_write_text(out / "setup.json", json.dumps(info, indent=1))
-        tilt(sim, cfg.run.theta)
-        flow_start = sim.step
-        # Bins reach 10 d above the settled bed: flows dilate; saltating grains are left out.
-        top = float(sim.positions[:, 2].max())
-        sampler = _sampler(cfg, out, top + 10.0)
-        o = cfg.output
-        bed = top - info["base_top"]
-        zlo = o.lifetime_zlo if o.lifetime_zlo is not None else info["base_top"] + 0.2 * bed
-        zhi = o.lifetime_zhi if o.lifetime_zhi is not None else info["base_top"] + 0.4 * bed
-        lifetimes = ContactLifetimes(zlo, zhi, o.lifetime_every * cfg.run.dt)
-        sim.save(out / "settled.npz", flow_start=flow_start, **sampler.state(), **lifetimes.state())
-        sim.save(ck, flow_start=flow_start, **sampler.state(), **lifetimes.state())
-        if cfg.output.dump_every:
-            write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
-
-    o = cfg.output
-    total = cfg.run.steps
-    # Contact lifetimes are sampled over the last lifetime_time tau of the flow.
-    lt_steps = int(round(o.lifetime_time / cfg.run.dt))
-    lt_start = max(total - lt_steps, 0) if lt_steps else total
-    bar = _Progress(total, sim.n, "flow  ", progress)
-    try:
-        while sim.step - flow_start < total:
-            done = sim.step - flow_start
-            if stop_after is not None and done >= stop_after:
-                raise KeyboardInterrupt
-            every = o.lifetime_every if done >= lt_start else o.sample_every
-            chunk = min(every - done % every, total - done)
-            if done < lt_start:
-                chunk = min(chunk, lt_start - done)
-            sim.run(chunk)
-            done = sim.step - flow_start
-            if done > lt_start and done % o.lifetime_every == 0:
-                lifetimes.sample(sim)
-            if done % o.sample_every == 0:
-                sampler.sample(sim)
-            if done % o.thermo_every and done != total:
-                continue
-            sim.check()
-            row = thermo_row(sim, "flow")
-            thermo.write(row)
-            bar.update(done, sim, float(row["ke_per_grain"]))  # type: ignore[arg-type]
-            if done % o.checkpoint_every == 0 or done == total:
-                sim.save(ck, flow_start=flow_start, **sampler.state(), **lifetimes.state())
-            if o.dump_every and (done % o.dump_every == 0):
-                write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
-    finally:
-        thermo.close()
-        bar.close()
-    sim.save(out / "final.npz", flow_start=flow_start, **sampler.state(), **lifetimes.state())
-    write_dump(sim, out / "final.lammpstrj")
+        run = _start(cfg, out, ck, progress)
+    run.advance(stop_after)
+    run.save(out / "final.npz")
+    write_dump(run.sim, out / "final.lammpstrj")
+    if run.halt is not None:
+        atomic_write_text(out / "halt.json", json.dumps(run.halt, indent=1))
+    lifetimes = next(op for op in run.operations if isinstance(op, LifetimeSampling)).lifetimes
     _write_lifetimes(out / "contact_lifetimes.csv", lifetimes)
+    sampler = next(op for op in run.operations if isinstance(op, ProfileSampling)).sampler
     if analyze and sampler.n_windows >= 1:
         from .analyze import analyze_run
 
@@ -209,15 +97,163 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
     return out
 
 
+def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
+                lifetimes: ContactLifetimes, thermo: ThermoWriter, n: int,
+                progress: bool) -> list[Operation]:  # fmt: skip
+    """The operations of a run, in the order they act at a step (:mod:`.operations`)."""
+    o, r = cfg.output, cfg.run
+    total = r.flow_steps
+    if r.until == "steady":  # armed by the judge once the flow is steady
+        lt = LifetimeSampling(lifetimes, o.lifetime_every, armed=False)
+    else:  # over the last lifetime_time of the flow
+        lt_steps = int(round(o.lifetime_time / r.dt))
+        after = max(total - lt_steps, 0) if lt_steps else total
+        lt = LifetimeSampling(lifetimes, o.lifetime_every, after=after)
+    ops: list[Operation] = [ProfileSampling(sampler, o.sample_every), lt,
+                            Thermo(thermo, o.thermo_every)]  # fmt: skip
+    if r.until == "steady":
+        ops.append(UntilRegime(o.thermo_every, r.average_time, r.steady_tol, r.stop_runaway,
+                               lt, o.lifetime_time))  # fmt: skip
+    ops.append(Checkpoint(ck, o.checkpoint_every))
+    if o.dump_every:
+        ops.append(Dump(out / "dumps", o.dump_every))
+    ops.append(Progress(o.thermo_every, total, n, progress))
+    return ops
+
+
+def _parent(cfg: Config) -> tuple[Path, Config]:
+    """The run that ``run.start_from`` names, checked: finished, and of the same geometry."""
+    d = Path(str(cfg.run.start_from))
+    where = f"run.start_from = {str(d)!r}"
+    if not (d / "final.npz").exists() or not (d / "config.toml").exists():
+        raise ConfigError(f"{where}: no finished run there (final.npz and config.toml needed)")
+    parent = from_dict(_toml_load(d / "config.toml"))
+    if parent.geometry != cfg.geometry:
+        raise ConfigError(f"{where}: its geometry ({parent.geometry}) differs from this run's "
+                          f"({cfg.geometry}); a continuation keeps the grains")  # fmt: skip
+    return d, parent
+
+
+def _start(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "config.toml", cfg.to_toml())
+    atomic_write_text(out / "thermo_units.json", json.dumps(THERMO_UNITS, indent=1))
+    atomic_write_text(out / "profile_units.json", json.dumps(PROFILE_UNITS, indent=1))
+    # Nothing of an earlier run may survive (--overwrite): its files would mix with ours.
+    stale = ("profiles.csv", "contact_lifetimes.csv", "final.npz", "final.lammpstrj",
+             "blowup.txt", "analysis_error.txt", "checkpoint.npz", "settled.npz", "halt.json")
+    for name in stale:
+        (out / name).unlink(missing_ok=True)
+    for sub in ("dumps", "analysis"):
+        if (out / sub).is_dir():
+            shutil.rmtree(out / sub)
+    thermo = ThermoWriter(out / "thermo.csv")
+    o = cfg.output
+    if cfg.run.start_from is not None:
+        sim, info, zmax, slab = _continue_from(cfg)
+    else:
+        sim, info = _pour(cfg, thermo, progress)
+        top = float(sim.positions[:, 2].max())
+        # Bins reach 10 d above the settled bed: flows dilate; saltating grains are left out.
+        zmax = top + 10.0
+        bed = top - info["base_top"]
+        slab = (info["base_top"] + 0.2 * bed, info["base_top"] + 0.4 * bed)
+        sim.save(out / "settled.npz")
+    atomic_write_text(out / "setup.json", json.dumps(info, indent=1))
+    tilt(sim, cfg.run.theta)
+    zlo = o.lifetime_zlo if o.lifetime_zlo is not None else slab[0]
+    zhi = o.lifetime_zhi if o.lifetime_zhi is not None else slab[1]
+    sampler = ProfileSampler(zmax, o.profile_dz, o.profile_window, out / "profiles.csv")
+    lifetimes = ContactLifetimes(zlo, zhi, o.lifetime_every * cfg.run.dt)
+    run = Run(sim, sim.step, cfg.run.flow_steps,
+              _operations(cfg, out, ck, sampler, lifetimes, thermo, sim.n, progress))
+    run.save(ck)
+    if o.dump_every:
+        write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
+    return run
+
+
+def _pour(cfg: Config, thermo: ThermoWriter, progress: bool) -> tuple[Simulation, dict]:
+    """Base, filling and settling (SPEC §5.1-2), the settling series in thermo.csv."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=int(cfg.run.settle_max_time / cfg.run.dt), desc="settle", unit="step",
+               unit_scale=True, disable=not progress, dynamic_ncols=True)  # fmt: skip
+
+    def on_settle(s: Simulation, ke: float) -> None:
+        thermo.write(thermo_row(s, "settle"))
+        bar.update(s.step - bar.n)
+        bar.set_postfix_str(f"t={s.time:.2f} tau KE/grain={ke:.3g}", refresh=False)
+
+    try:
+        return build_chute(cfg, progress=on_settle)
+    finally:
+        bar.close()
+
+
+def _continue_from(cfg: Config) -> tuple[Simulation, dict, float, tuple[float, float]]:
+    """The parent's final state with this run's contact law, time step and engine
+    (``run.start_from``): the grains, their velocities and contact histories as they were."""
+    d, parent = _parent(cfg)
+    sim, extra = Simulation.load(d / "final.npz")
+    sim.engine = cfg.engine
+    if parent.contact != cfg.contact or parent.run.dt != cfg.run.dt:
+        sim.set_contact(cfg.contact, cfg.run.dt)
+    info = json.loads((d / "setup.json").read_text())
+    info.update(start_from=str(d.resolve()), start_time=sim.time,
+                start_from_flow_time=(sim.step - int(extra["flow_start"])) * parent.run.dt)
+    zmax = float(extra["prof_nbins"] * extra["prof_dz"])
+    return sim, info, zmax, (float(extra["lt_zlo"]), float(extra["lt_zhi"]))
+
+
+def _resume(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
+    if not ck.exists():
+        raise ConfigError(f"--resume: no checkpoint in {out}")
+    extending = False
+    if not same_config(out, cfg):
+        if not same_config(out, cfg, extend=True):
+            raise ConfigError(
+                f"--resume: the configuration differs from the one in {out / 'config.toml'}"
+                " (only engine.threads, engine.device and a larger run.steps or run.max_time "
+                "may change)"
+            )
+        extending = True  # a longer run: carry on to the new end
+        atomic_write_text(out / "config.toml", cfg.to_toml())
+    sim, extra = Simulation.load(ck)
+    # Bit-identical continuation holds on the same device; another device continues the
+    # same physics with its own rounding.
+    sim.engine = sim.engine.model_copy(
+        update={"threads": cfg.engine.threads, "device": cfg.engine.device}
+    )
+    o = cfg.output
+    thermo = ThermoWriter(out / "thermo.csv", resume_step=sim.step)
+    sampler = ProfileSampler(float(extra["prof_nbins"] * extra["prof_dz"]), o.profile_dz,
+                             o.profile_window, out / "profiles.csv")  # fmt: skip
+    lifetimes = ContactLifetimes(float(extra["lt_zlo"]), float(extra["lt_zhi"]),
+                                 float(extra["lt_interval"]))  # fmt: skip
+    run = Run(sim, int(extra["flow_start"]), cfg.run.flow_steps,
+              _operations(cfg, out, ck, sampler, lifetimes, thermo, sim.n, progress))
+    run.restore(extra)
+    if extending:
+        if run.halt is not None and run.halt.get("max_time_reached"):
+            run.halt = None  # a longer max_time: the judge carries on
+        lt = next(op for op in run.operations if isinstance(op, LifetimeSampling))
+        if cfg.run.until == "steps" and run.done <= lt.trigger.after:
+            # The lifetimes belong to the last lifetime_time of the flow: sample them afresh
+            # before the new end.
+            lt.arm(True)
+    return run
+
+
 def same_config(run_dir: str | Path, cfg: Config, extend: bool = False) -> bool:
     """Whether ``run_dir/config.toml`` is ``cfg`` up to the settings a resume may change
     (engine threads and device; with ``extend``, also a run.steps at least the saved one)."""
     saved = from_dict(_toml_load(Path(run_dir) / "config.toml"))
     free: dict[str, set[str]] = {"engine": {"threads", "device"}}
     if extend:
-        if cfg.run.steps < saved.run.steps:
+        if cfg.run.steps < saved.run.steps or cfg.run.max_time < saved.run.max_time:
             return False
-        free["run"] = {"steps"}
+        free["run"] = {"steps", "max_time"}
     return saved.model_dump(exclude=free) == cfg.model_dump(exclude=free)
 
 
@@ -230,11 +266,6 @@ def _write_lifetimes(path: Path, lt: ContactLifetimes) -> None:
         f" sampled every {lt.interval:g} tau over {lt.samples} samples\n"
         "duration,still_open\n" + "\n".join(rows) + "\n",
     )
-
-
-def _sampler(cfg: Config, out: Path, zmax: float) -> ProfileSampler:
-    o = cfg.output
-    return ProfileSampler(zmax, o.profile_dz, o.profile_window, out / "profiles.csv")
 
 
 def _toml_load(path: Path) -> dict:

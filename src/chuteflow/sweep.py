@@ -12,6 +12,10 @@ A sweep file (TOML)::
     name = "steep"                 # optional; made from the varied keys otherwise
     studies = ["theta"]            # optional labels (``chuteflow paper`` uses them)
     set = { "run.theta" = 26.0, "contact.A" = 0.04 }
+    [[member]]
+    name = "steep-A0.06"
+    start_from = "steep"           # optional: continue from that member's final state
+    set = { "run.theta" = 26.0, "contact.A" = 0.06 }
 
 Output directory::
 
@@ -19,9 +23,11 @@ Output directory::
     sweep.csv               one row per member: status, the varied keys, the summary numbers
     members/NAME/           a run directory (see :mod:`chuteflow.runner`) and member.json
 
-A member is *done* when its ``member.json`` says so; a rerun skips it. One that was interrupted
-resumes from its checkpoint; one that failed is tried again. Each member's configuration is
-validated before any work starts.
+A member with ``start_from`` runs after the member it names and starts from its final state
+(``run.start_from``; the same geometry), e.g. a ramp in A at fixed theta, each member
+continuing the steady flow of the one before. A member is *done* when its ``member.json`` says
+so; a rerun skips it. One that was interrupted resumes from its checkpoint; one that failed is
+tried again. Each member's configuration is validated before any work starts.
 """
 
 from __future__ import annotations
@@ -53,7 +59,7 @@ TABLE_KEYS = (
     "contact_lifetimes.n_closed", "contact_lifetimes.fraction_longer_than_0.3tau",
     "bond_number", "plug_density.jump", "plug_density.jump_err", "plug_density.significance",
     "plug_history.growth_rate", "plug_history.growth_rate_err", "phi_I.phi_0", "phi_I.b",
-    "mu_I_fit.mu_0", "mu_I_fit.a",
+    "mu_I_fit.mu_0", "mu_I_fit.a", "until.t_reached", "until.reason",
 )  # fmt: skip
 
 
@@ -65,11 +71,12 @@ class Member:
     overrides: dict[str, Any]
     config: Config
     studies: list[str] = field(default_factory=list)
+    start_from: str | None = None  # the member whose final state this one continues
 
     @property
     def cost(self) -> float:
-        """Grain-steps of the flow phase (for progress and ETA)."""
-        return float(self.config.geometry.n_flowing() * self.config.run.steps)
+        """Grain-steps of the flow phase, at most (for progress and ETA)."""
+        return float(self.config.geometry.n_flowing() * self.config.run.flow_steps)
 
 
 @dataclass
@@ -104,6 +111,8 @@ class Sweep:
             lines.append(f"name = {_toml_value(m.name)}")
             if m.studies:
                 lines.append(f"studies = {_toml_value(m.studies)}")
+            if m.start_from:
+                lines.append(f"start_from = {_toml_value(m.start_from)}")
             body = ", ".join(f"{_toml_value(k)} = {_toml_value(v)}" for k, v in own.items())
             lines.append(f"set = {{ {body} }}")
             lines.append("")
@@ -166,10 +175,46 @@ def make_sweep(base: str | Path | Config, members: list[dict[str, Any]],
         studies = m.get("studies", [])
         if isinstance(studies, str):
             studies = [studies]
-        out.append(Member(name, over, cfg, list(studies)))
+        out.append(Member(name, over, cfg, list(studies), m.get("start_from")))
     if not out:
         raise ConfigError(f"{where}: no members (give [grid] lists or [[member]] tables)")
+    _check_chains(out, where)
     return Sweep(base_cfg, out, base_name, common)
+
+
+def _check_chains(members: list[Member], where: str) -> None:
+    """``start_from`` names another member of the same geometry, and no chain loops."""
+    by = {m.name: m for m in members}
+    for m in members:
+        seen = [m.name]
+        p = m
+        while p.start_from is not None:
+            if p.start_from not in by:
+                raise ConfigError(f"{where}, member {p.name!r}: start_from = {p.start_from!r} "
+                                  "is not a member of this sweep")  # fmt: skip
+            if by[p.start_from].config.geometry != p.config.geometry:
+                raise ConfigError(f"{where}, member {p.name!r}: start_from = {p.start_from!r} "
+                                  "has another geometry (a continuation keeps the grains)")
+            p = by[p.start_from]
+            if p.name in seen:
+                raise ConfigError(f"{where}: start_from loops: {' -> '.join(seen + [p.name])}")
+            seen.append(p.name)
+
+
+def _parents_first(todo: list[Member]) -> list[Member]:
+    """``todo`` with every member after the member it continues (stable otherwise)."""
+    names = {m.name for m in todo}
+    out: list[Member] = []
+    placed: set[str] = set()
+    pending = list(todo)
+    while pending:
+        for m in pending:
+            if m.start_from not in names or m.start_from in placed:
+                out.append(m)
+                placed.add(m.name)
+                pending.remove(m)
+                break
+    return out
 
 
 def load_sweep(path: str | Path) -> Sweep:
@@ -196,10 +241,10 @@ def load_sweep(path: str | Path) -> Sweep:
         for combo in itertools.product(*(grid[k] for k in keys)):
             members.append({"set": dict(zip(keys, combo, strict=True))})
     for m in data.get("member", []):
-        bad = set(m) - {"name", "studies", "set"}
+        bad = set(m) - {"name", "studies", "set", "start_from"}
         if bad:
             raise ConfigError(f"{path}: [[member]] keys {sorted(bad)} unknown (name, studies, "
-                              "set)")  # fmt: skip
+                              "set, start_from)")  # fmt: skip
         members.append(m)
     return make_sweep(base, members, data.get("set", {}), where=str(path))
 
@@ -218,9 +263,11 @@ def member_status(run_dir: str | Path) -> dict[str, Any]:
         return {"status": "pending"}
 
 
-def run_member(run_dir: str, cfg_data: dict[str, Any], threads: int) -> dict[str, Any]:
+def run_member(run_dir: str, cfg_data: dict[str, Any], threads: int,
+               after: Any = None) -> dict[str, Any]:  # fmt: skip
     """Run (or resume) one member in ``run_dir``; never raises for a failed run: the error is
-    recorded in ``member.json`` and ``error.txt`` and returned. Runs inside Dask workers."""
+    recorded in ``member.json`` and ``error.txt`` and returned. Runs inside Dask workers.
+    ``after`` is the result of the member this one continues (Dask waits for it)."""
     from .runner import run_job
 
     d = Path(run_dir)
@@ -272,7 +319,11 @@ def member_row(sweep: Sweep, m: Member, outdir: Path) -> dict[str, Any]:
     for k in sweep.varied_keys:
         row[k] = m.overrides.get(k, _config_value(m.config, k))
     row["n_grains"] = m.config.geometry.n_flowing()
-    row["flow_time"] = m.config.run.steps * m.config.run.dt
+    row["start_from"] = m.start_from
+    halt = {}
+    if (d / "halt.json").exists():
+        halt = json.loads((d / "halt.json").read_text())
+    row["flow_time"] = halt.get("flow_time", m.config.run.steps * m.config.run.dt)
     summary: dict[str, Any] = {}
     if (d / "analysis" / "summary.json").exists():
         summary = json.loads((d / "analysis" / "summary.json").read_text())
@@ -304,6 +355,34 @@ def write_table(sweep: Sweep, outdir: Path) -> Path:
     text = ",".join(cols) + "\n" + "\n".join(",".join(fmt(r[c]) for c in cols) for r in rows)
     atomic_write_text(outdir / "sweep.csv", text + "\n")
     return outdir / "sweep.csv"
+
+
+def write_ke_panels(sweep: Sweep, outdir: Path, path: Path | None = None) -> Path | None:
+    """Every member's KE against time with its averaging window, as small multiples
+    (``ke_panels.png``) and the series behind them (``ke_panels.csv``: member, time [tau],
+    KE per grain [m g d], in_window 0/1)."""
+    from . import figures
+    from .io import read_thermo
+
+    path = path or outdir / "ke_panels"
+    runs, rows = [], ["member,time,ke_per_grain,in_window"]
+    for m in sweep.members:
+        d = outdir / "members" / m.name
+        if not (d / "thermo.csv").exists():
+            continue
+        th = read_thermo(d / "thermo.csv")
+        f = d / "analysis" / "summary.json"
+        s = json.loads(f.read_text()) if f.exists() else {}
+        runs.append((m.name, th, s))
+        win = s.get("steady_window") or [math.inf, -math.inf]
+        flow = th["phase"] == "flow"
+        for t, e in zip(th["time"][flow], th["ke_per_grain"][flow], strict=True):
+            rows.append(f"{m.name},{t:.6g},{e:.6g},{int(win[0] <= t <= win[1])}")
+    if not runs:
+        return None
+    figures.ke_panels(runs, path.with_suffix(".png"))
+    atomic_write_text(path.with_suffix(".csv"), "\n".join(rows) + "\n")
+    return path.with_suffix(".png")
 
 
 def read_table(path: str | Path) -> list[dict[str, Any]]:
@@ -403,6 +482,11 @@ def run_sweep(sweep: Sweep, outdir: str | Path, scheduler: str | None = None,
     """
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
+    for m in sweep.members:  # a continuation reads its parent's run directory
+        if m.start_from is not None:
+            parent = str((out / "members" / m.start_from).resolve())
+            m.config = m.config.model_copy(
+                update={"run": m.config.run.model_copy(update={"start_from": parent})})
     _check_previous(sweep, out)
     atomic_write_text(out / "sweep.toml", sweep.to_toml())
     todo = [m for m in sweep.members if not _is_done(out / "members" / m.name, m)]
@@ -413,8 +497,9 @@ def run_sweep(sweep: Sweep, outdir: str | Path, scheduler: str | None = None,
                          f"{len(todo)} to run\n")  # fmt: skip
     if not todo:
         return out / "sweep.csv"
-    # Largest first: the short members then fill the gaps at the end (better load balance).
-    todo.sort(key=lambda m: -m.cost)
+    # Largest first: the short members then fill the gaps at the end (better load balance);
+    # a continuation after the member it continues.
+    todo = _parents_first(sorted(todo, key=lambda m: -m.cost))
     workers, threads = default_layout(len(todo), workers, threads)
     bar = _SweepProgress(sum(m.cost for m in todo), len(todo), progress)
     args = [(str(out / "members" / m.name), m.config.model_dump(), threads) for m in todo]
@@ -423,8 +508,9 @@ def run_sweep(sweep: Sweep, outdir: str | Path, scheduler: str | None = None,
             info = run_member(*a)
             write_table(sweep, out)
             bar.update(m, info)
-        return out / "sweep.csv"
-    _run_dask(todo, args, out, sweep, bar, scheduler, workers, threads, progress)
+    else:
+        _run_dask(todo, args, out, sweep, bar, scheduler, workers, threads, progress)
+    write_ke_panels(sweep, out)
     return out / "sweep.csv"
 
 
@@ -452,8 +538,12 @@ def _run_dask(todo: list[Member], args: list[tuple], out: Path, sweep: Sweep,
     try:
         by_key = {}
         futures = []
+        by_name = {}
         for m, a in zip(todo, args, strict=True):
-            f = client.submit(run_member, *a, key=f"member-{m.name}", pure=False)
+            # A continuation waits for its parent's task (Dask passes the parent's result).
+            after = by_name.get(m.start_from)
+            f = client.submit(run_member, *a, after, key=f"member-{m.name}", pure=False)
+            by_name[m.name] = f
             by_key[f.key] = m
             futures.append(f)
         for f in as_completed(futures):

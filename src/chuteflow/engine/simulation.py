@@ -231,6 +231,18 @@ class Simulation:
         self.gravity[:] = np.asarray(gravity, dtype=np.float64).reshape(3)
         self.host_changed()
 
+    def set_contact(self, contact: ContactConfig, dt: float | None = None) -> None:
+        """Another contact law (and time step) for the grains as they are, e.g. to continue a
+        steady flow at another A or kn: positions, velocities and contact histories are kept,
+        the list is rebuilt for the new range and the forces are those of the new law."""
+        self.contact = contact
+        if dt is not None:
+            self.dt = float(dt)
+        self._rlist = 1.0 + contact.rc_value + self.engine.skin
+        self._update_params()
+        self._rebuild()
+        self._compute_forces()
+
     def host_changed(self) -> None:
         """Mark the host arrays as changed (a device backend then uploads them again); call it
         after writing to ``sim.s`` directly."""

@@ -1,0 +1,318 @@
+"""The run loop as operations with triggers (HOOMD-blue's ``sim.operations``).
+
+A :class:`Run` holds the simulation and a list of :class:`Operation` s. Each operation has a
+:class:`Trigger` (every so many flow steps, from some step on) and acts on the run when it fires;
+it keeps its own state, which travels in the checkpoint under its own keys. The loop advances the
+simulation straight to the next step at which any operation fires, so intervals need not be
+multiples of each other. An operation may stop the run (``run.stop``): the until-steady judge
+does, like LAMMPS's ``fix halt``.
+
+The operations of a ``chuteflow run``, in the order they act at a step: profile sampling,
+contact-lifetime sampling, the thermo row (with the blow-up check), the until-steady judge,
+the checkpoint, the snapshot, the progress bar.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .analysis import Regime, judge_until
+from .engine import Simulation
+from .io import ThermoWriter, thermo_row, write_dump
+from .measure import ContactLifetimes, ProfileSampler
+
+
+@dataclass(frozen=True)
+class Trigger:
+    """Fires at the flow steps that are multiples of ``period`` and above ``after``; also at the
+    run's last step where ``at_end``. A period of 0 never fires on its own."""
+
+    period: int
+    after: int = 0
+    at_end: bool = False
+
+    def next_step(self, done: int) -> int | None:
+        """The first step above ``done`` at which it fires (None: never on its own)."""
+        if self.period <= 0:
+            return None
+        first = max(done, self.after) + 1
+        return -(-first // self.period) * self.period
+
+    def fires(self, done: int, last: bool) -> bool:
+        on_period = self.period > 0 and done > self.after and done % self.period == 0
+        return on_period or (self.at_end and last)
+
+
+class Operation:
+    """One thing the run loop does when its trigger fires. ``state``/``restore`` carry what it
+    must remember across a checkpoint (keys prefixed with its own name)."""
+
+    trigger: Trigger = Trigger(0)
+
+    def act(self, run: Run) -> None:
+        raise NotImplementedError
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        return None
+
+    def close(self, run: Run) -> None:
+        """At the end of the loop, finished or not."""
+        return None
+
+
+class Run:
+    """A simulation after its tilt and the operations that act on it.
+
+    ``flow_start`` is the step of the tilt; ``end`` the most flow steps; ``done`` the flow steps
+    run so far. An operation ends the run early by calling :meth:`stop` with what it found."""
+
+    def __init__(self, sim: Simulation, flow_start: int, end: int,
+                 operations: Iterable[Operation] = ()) -> None:  # fmt: skip
+        self.sim = sim
+        self.flow_start = int(flow_start)
+        self.end = int(end)
+        self.operations: list[Operation] = list(operations)
+        self.halt: dict[str, Any] | None = None
+        self.last_row: dict[str, object] | None = None
+
+    @property
+    def done(self) -> int:
+        return self.sim.step - self.flow_start
+
+    @property
+    def flow_time(self) -> float:
+        """Time since the tilt [tau]."""
+        return self.done * self.sim.dt
+
+    @property
+    def finished(self) -> bool:
+        return self.halt is not None or self.done >= self.end
+
+    def stop(self, **halt: Any) -> None:
+        self.halt = halt
+
+    def state(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"flow_start": self.flow_start,
+                               "halt_json": np.array(json.dumps(self.halt))}  # fmt: skip
+        for op in self.operations:
+            out.update(op.state())
+        return out
+
+    def save(self, path: str | Path) -> None:
+        self.sim.save(path, **self.state())
+
+    def restore(self, extra: dict[str, np.ndarray]) -> None:
+        self.halt = json.loads(str(extra["halt_json"])) if "halt_json" in extra else None
+        for op in self.operations:
+            op.restore(extra)
+
+    def advance(self, stop_after: int | None = None) -> None:
+        """Run until the end or a stop; ``stop_after`` flow steps interrupts on purpose (tests)."""
+        try:
+            while not self.finished:
+                if stop_after is not None and self.done >= stop_after:
+                    raise KeyboardInterrupt
+                nxt = [s for op in self.operations
+                       if (s := op.trigger.next_step(self.done)) is not None]  # fmt: skip
+                target = min([self.end, *nxt])
+                self.sim.run(target - self.done)
+                for op in self.operations:
+                    if op.trigger.fires(self.done, self.finished):
+                        op.act(self)
+        finally:
+            for op in self.operations:
+                op.close(self)
+
+
+# --- the operations of a chuteflow run ---------------------------------------------------------
+
+
+class ProfileSampling(Operation):
+    """Adds a sample to the z-binned profiles and stress (:class:`ProfileSampler`)."""
+
+    def __init__(self, sampler: ProfileSampler, every: int) -> None:
+        self.sampler, self.trigger = sampler, Trigger(every)
+
+    def act(self, run: Run) -> None:
+        self.sampler.sample(run.sim)
+
+    def state(self) -> dict[str, np.ndarray]:
+        return self.sampler.state()
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        self.sampler.restore(state)
+
+
+class LifetimeSampling(Operation):
+    """Samples the contacts of the lifetime slab (:class:`ContactLifetimes`) while ``armed``:
+    from ``after`` on (the last lifetime_time of a run of fixed length), or from when the
+    until-steady judge arms it."""
+
+    def __init__(self, lifetimes: ContactLifetimes, every: int, after: int = 0,
+                 armed: bool = True) -> None:  # fmt: skip
+        self.lifetimes, self.trigger = lifetimes, Trigger(every, after=after)
+        self.armed = armed
+        self.since = math.nan  # flow time [tau] of the first sample since armed
+
+    def act(self, run: Run) -> None:
+        if self.armed:
+            if self.lifetimes.samples == 0:
+                self.since = run.flow_time
+            self.lifetimes.sample(run.sim)
+
+    def arm(self, on: bool) -> None:
+        """Start (or stop) sampling afresh."""
+        self.armed = on
+        self.since = math.nan
+        lt = self.lifetimes
+        self.lifetimes = ContactLifetimes(lt.zlo, lt.zhi, lt.interval, math.sqrt(lt.r2))
+
+    def sampled_time(self, run: Run) -> float:
+        return run.flow_time - self.since if self.lifetimes.samples else 0.0
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {**self.lifetimes.state(), "lt_armed": np.array(self.armed),
+                "lt_since": np.array(self.since)}  # fmt: skip
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        self.lifetimes.restore(state)
+        self.armed = bool(state["lt_armed"])
+        self.since = float(state["lt_since"])
+
+
+class Thermo(Operation):
+    """Checks the state for a blow-up, then writes a row of the kinetic-energy series."""
+
+    def __init__(self, writer: ThermoWriter, every: int) -> None:
+        self.writer, self.trigger = writer, Trigger(every, at_end=True)
+
+    def act(self, run: Run) -> None:
+        run.sim.check()
+        run.last_row = thermo_row(run.sim, "flow")
+        self.writer.write(run.last_row)
+
+    def close(self, run: Run) -> None:
+        self.writer.close()
+
+
+class UntilRegime(Operation):
+    """``run.until = "steady"``: after each thermo row, judges the flow so far
+    (:func:`analysis.judge_until`) and stops the run once its regime is known. A steady verdict
+    arms the lifetime sampling; the run stops when the flow is still steady after lifetime_time
+    more, so that the lifetimes lie inside the averaging window (the last average_time).
+    At max_time the last average_time is judged with :meth:`Regime.compute`."""
+
+    def __init__(self, every: int, average_time: float, tol: float, stop_runaway: bool,
+                 lifetimes: LifetimeSampling, lifetime_time: float) -> None:  # fmt: skip
+        self.trigger = Trigger(every, at_end=True)
+        self.average_time, self.tol, self.stop_runaway = average_time, tol, stop_runaway
+        self.lifetimes, self.lifetime_time = lifetimes, lifetime_time
+        self.series: list[tuple[float, float, float]] = []  # (flow time, KE/grain, mean v_x)
+        self.t_reached = math.nan
+
+    def act(self, run: Run) -> None:
+        row = run.last_row
+        assert row is not None, "UntilRegime acts after Thermo"
+        now = run.flow_time
+        self.series.append((now, float(row["ke_per_grain"]), float(row["vx_mean"])))
+        t, ke, vx = np.array(self.series).T
+        verdict = judge_until(t, ke, vx, self.average_time, self.tol, self.stop_runaway)
+        window = [now - self.average_time, now]
+        if verdict.regime == "steady":
+            if not self.lifetimes.armed:
+                self.lifetimes.arm(True)
+                self.t_reached = now
+            if self.lifetimes.sampled_time(run) >= self.lifetime_time - 1e-9:
+                self._stop(run, "steady", verdict.reason, window, verdict.regime_obj)
+                return
+        elif verdict.regime is not None:
+            self._stop(run, verdict.regime, verdict.reason, window, verdict.regime_obj)
+            return
+        elif self.lifetimes.armed:  # no longer steady: the lifetimes start again later
+            self.lifetimes.arm(False)
+            self.t_reached = math.nan
+        if run.done >= run.end:
+            sel = t >= now - self.average_time - 1e-9
+            reg = Regime.compute(t[sel], ke[sel], window_frac=1.0, tol=self.tol)
+            self._stop(run, reg.regime, f"max_time reached: {reg.regime} by the end-of-run rule, "
+                       f"KE change {reg.relative_change:+.3f} +- {reg.relative_change_err:.3f}"
+                       f" over the last {self.average_time:g} tau", window, reg,
+                       max_time=True)  # fmt: skip
+
+    def _stop(self, run: Run, regime: str, reason: str, window: list[float],
+              reg: Regime | None, max_time: bool = False) -> None:  # fmt: skip
+        # Times on the clock of thermo.csv (the simulation's), as the analysis reads them.
+        t_tilt = run.flow_start * run.sim.dt
+        run.stop(
+            until="steady", regime=regime, reason=reason, max_time_reached=max_time,
+            flow_time=run.flow_time,
+            t_reached=None if math.isnan(self.t_reached) else t_tilt + self.t_reached,
+            window=[t_tilt + max(window[0], 0.0), t_tilt + window[1]],
+            relative_ke_change=None if reg is None else reg.relative_change,
+            relative_ke_change_err=None if reg is None else reg.relative_change_err,
+            settled=regime == "steady" and reg is not None and reg.settled,
+            lifetimes_from=(t_tilt + self.lifetimes.since
+                            if self.lifetimes.lifetimes.samples else None),
+        )  # fmt: skip
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {"until_series": np.array(self.series, dtype=np.float64).reshape(-1, 3),
+                "until_t_reached": np.array(self.t_reached)}  # fmt: skip
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        self.series = [tuple(r) for r in state["until_series"].tolist()]
+        self.t_reached = float(state["until_t_reached"])
+
+
+class Checkpoint(Operation):
+    """Writes the state and every operation's state atomically (``--resume`` reads it)."""
+
+    def __init__(self, path: Path, every: int) -> None:
+        self.path, self.trigger = path, Trigger(every, at_end=True)
+
+    def act(self, run: Run) -> None:
+        run.save(self.path)
+
+
+class Dump(Operation):
+    """Writes a LAMMPS text snapshot into ``dumps/``."""
+
+    def __init__(self, folder: Path, every: int) -> None:
+        self.folder, self.trigger = folder, Trigger(every)
+
+    def act(self, run: Run) -> None:
+        write_dump(run.sim, self.folder / f"dump.{run.sim.step}.lammpstrj")
+
+
+class Progress(Operation):
+    """A tqdm bar on stderr: flow steps, simulated time, KE per grain, grain-steps/s, ETA (to
+    max_time where the run stops by its regime)."""
+
+    def __init__(self, every: int, total: int, n: int, enabled: bool, label: str = "flow") -> None:
+        from tqdm import tqdm
+
+        self.trigger, self.n = Trigger(every, at_end=True), n
+        self.bar = tqdm(total=total, desc=label, unit="step", unit_scale=True,
+                        disable=not enabled, dynamic_ncols=True, leave=True)  # fmt: skip
+
+    def act(self, run: Run) -> None:
+        if self.bar.disable:
+            return
+        self.bar.update(run.done - self.bar.n)
+        rate = self.bar.format_dict.get("rate") or 0.0
+        ke = float(run.last_row["ke_per_grain"]) if run.last_row else math.nan  # type: ignore[arg-type]
+        self.bar.set_postfix_str(f"t={run.sim.time:.2f} tau KE/grain={ke:.4g} "
+                                 f"{rate * self.n / 1e6:.1f} M grain-steps/s", refresh=False)
+
+    def close(self, run: Run) -> None:
+        self.bar.close()

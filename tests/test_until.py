@@ -1,0 +1,192 @@
+"""Runs that stop when their regime is known (run.until = "steady") and continuations
+(run.start_from): the judge on series of known shape, then real beds."""
+
+import json
+
+import helpers
+import numpy as np
+import pytest
+from helpers import assert_same_final_state, whole_and_resumed
+
+from chuteflow import ConfigError
+from chuteflow.analysis import STEADY_TOL, judge_until, ke_trend, runaway
+from chuteflow.engine import Simulation
+from chuteflow.io import read_thermo
+from chuteflow.runner import run_job
+
+
+def tiny(**over):
+    """helpers.tiny without cohesion or snapshots, lifetimes over the last 0.05 tau."""
+    out = {"contact": {"A": 0.0}, "output": {"dump_every": 0, "lifetime_time": 0.05}}
+    for k, v in over.items():
+        out[k] = {**out.get(k, {}), **v}
+    return helpers.tiny(**out)
+
+
+# --- the judge, on series of known shape ---------------------------------------------------
+
+
+def _judge_as_it_runs(t, ke, vx, average_time, tol=STEADY_TOL):
+    """The first verdict a run sampled at ``t`` would reach, and when."""
+    for k in range(3, t.size + 1):
+        v = judge_until(t[:k], ke[:k], vx[:k], average_time, tol)
+        if v.regime is not None:
+            return v, t[k - 1]
+    return None, t[-1]
+
+
+def test_ke_trend_error_is_honest_for_a_flat_noisy_series():
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 50, 501)
+    rels = np.array([ke_trend(t, 2.0 + rng.normal(0, 0.1, t.size))[:2] for _ in range(200)])
+    # The fitted change scatters about zero by its quoted error (within 40 %).
+    assert abs(rels[:, 0].mean()) < 3 * rels[:, 1].mean() / np.sqrt(200)
+    assert 0.6 < rels[:, 0].std() / rels[:, 1].mean() < 1.4
+
+
+def test_judge_stops_an_approach_to_steady_flow_inside_its_flat_part():
+    rng = np.random.default_rng(1)
+    t = np.arange(0.1, 400, 0.1)
+    ke = 2.0 * (1 - np.exp(-t / 40.0)) ** 2 * (1 + rng.normal(0, 0.02, t.size))
+    vx = np.sqrt(ke)
+    v, t_stop = _judge_as_it_runs(t, ke, vx, average_time=50.0)
+    assert v.regime == "steady"
+    # KE within 5 % of its plateau over the whole window: 2 (1 - e^(-t/40))^2 > 0.95 * 2.
+    t_flat = -40.0 * np.log(1 - np.sqrt(0.95))
+    assert t_stop - 50.0 > t_flat * 0.8
+    assert t_stop < 300.0  # and not long after
+
+
+def test_judge_stops_a_pile_as_no_flow_and_a_runaway_as_unstable():
+    t = np.arange(0.1, 100, 0.1)
+    pile = 1e-3 * np.exp(-t / 2.0)
+    v, t_stop = _judge_as_it_runs(t, pile, np.sqrt(pile), average_time=50.0)
+    assert v.regime == "no_flow" and t_stop < 15.0
+    # Constant acceleration (beyond the steepest steady angle): v = 0.1 t.
+    t = np.arange(0.1, 400, 0.1)
+    vx = 0.1 * t
+    v, t_stop = _judge_as_it_runs(t, 0.5 * vx**2, vx, average_time=30.0)
+    assert v.regime == "unstable" and t_stop <= 201.0  # 4 spans of 50 tau
+    assert runaway(t[:2100], 0.5 * vx[:2100] ** 2, vx[:2100], 30.0)
+
+
+def test_a_slow_approach_is_not_called_a_runaway():
+    t = np.arange(0.1, 600, 0.1)
+    vx = 5.0 * (1 - np.exp(-t / 150.0))  # halves every ~100 tau, as SPEC §9's 36 d bed
+    for k in range(1000, t.size, 500):
+        assert not runaway(t[:k], 0.5 * vx[:k] ** 2, vx[:k], average_time=50.0)
+    v, _ = _judge_as_it_runs(t, 0.5 * vx**2, vx, average_time=50.0)
+    assert v is None or v.regime == "steady"
+
+
+# --- real beds ----------------------------------------------------------------------------
+
+
+def _halt(out):
+    return json.loads((out / "halt.json").read_text())
+
+
+@pytest.mark.slow
+def test_a_pile_stops_early_as_no_flow(tmp_path):
+    cfg = tiny(run={"theta": 8.0, "until": "steady", "max_time": 200.0, "average_time": 20.0})
+    out = run_job(cfg, tmp_path / "pile", progress=False)
+    h = _halt(out)
+    assert h["regime"] == "no_flow" and not h["max_time_reached"]
+    assert h["flow_time"] < 20.0  # long before max_time
+    s = json.loads((out / "analysis" / "summary.json").read_text())
+    assert s["regime"] == "no_flow" and s["until"]["reason"].startswith("KE per grain")
+
+
+@pytest.mark.slow
+def test_an_accelerating_bed_stops_unstable_at_max_time(tmp_path):
+    # Freshly tilted far beyond any steady angle: it is still speeding up at max_time.
+    cfg = tiny(geometry={"H": 6.0}, run={"theta": 35.0, "until": "steady", "max_time": 4.0,
+                                         "average_time": 2.0, "stop_runaway": False,
+                                         "settle_max_time": 8.0},
+               output={"lifetime_time": 0.5, "thermo_every": 200})  # fmt: skip
+    out = run_job(cfg, tmp_path / "steep", progress=False)
+    h = _halt(out)
+    assert h["regime"] == "unstable" and h["max_time_reached"] and not h["settled"]
+    assert h["flow_time"] == pytest.approx(4.0)
+    th = read_thermo(out / "thermo.csv")
+    ke = th["ke_per_grain"][th["phase"] == "flow"]
+    assert ke[-1] > 1.5 * ke[ke.size // 2]
+
+
+@pytest.mark.slow
+def test_a_small_bed_that_settles_stops_steady_with_its_window_in_the_flat_part(tmp_path):
+    # 5 x 5 x 10 d at 25 deg with a restitution of 0.6 (gamma_n = 200) levels off at a KE per
+    # grain of ~0.8 after ~60 tau; judged at 10 % over 10 tau, as a 290-grain bed's KE
+    # fluctuates by ~5 % per block. One thread: the same realisation on any machine.
+    cfg = tiny(contact={"gamma_n": 200.0},
+               geometry={"H": 10.0}, run={"theta": 25.0, "until": "steady", "max_time": 150.0,
+                                          "average_time": 10.0, "steady_tol": 0.1, "seed": 3,
+                                          "settle_max_time": 5.0},
+               output={"lifetime_time": 2.0, "thermo_every": 1000, "profile_window": 100,
+                       "checkpoint_every": 100000}, engine={"threads": 1})  # fmt: skip
+    out = run_job(cfg, tmp_path / "flat", progress=False)
+    h = _halt(out)
+    assert h["regime"] == "steady" and h["settled"] and not h["max_time_reached"]
+    t0, t1 = h["window"]
+    assert t1 - t0 == pytest.approx(10.0)
+    th = read_thermo(out / "thermo.csv")
+    flow = th["phase"] == "flow"
+    t, ke = th["time"][flow], th["ke_per_grain"][flow]
+    inside = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+    # Flat: a plain line through the window changes by under the tolerance ...
+    slope = np.polyfit(t[inside], ke[inside], 1)[0]
+    assert abs(slope * (t1 - t0)) / ke[inside].mean() < 0.1
+    # ... and past the start-up: the KE of the window is well above that of the first tenth.
+    early = t < t[0] + 0.1 * (t1 - t[0])
+    assert ke[inside].mean() > 2 * ke[early].mean()
+    # The lifetimes were sampled inside the window; the analysis averaged that window.
+    assert t0 <= h["lifetimes_from"] <= t1 - 2.0 + 1e-6
+    s = json.loads((out / "analysis" / "summary.json").read_text())
+    assert s["regime"] == "steady" and s["steady_window"][0] >= t0 - 1.0
+    assert s["steady_window"][1] == pytest.approx(t1, abs=0.01)
+    assert s["contact_lifetimes"]["n_closed"] > 0
+
+
+def test_resume_of_an_until_steady_run_is_bit_identical(tmp_path):
+    cfg = tiny(run={"theta": 40.0, "until": "steady", "max_time": 0.6, "average_time": 0.2,
+                    "stop_runaway": False},
+               output={"lifetime_time": 0.05, "thermo_every": 100, "checkpoint_every": 700})
+    whole, cut = whole_and_resumed(cfg, tmp_path, stop_after=2500)
+    assert_same_final_state(whole, cut)
+    for f in ("thermo.csv", "profiles.csv", "halt.json", "contact_lifetimes.csv"):
+        assert (whole / f).read_text() == (cut / f).read_text(), f
+    # A longer max_time extends the run from where it stopped.
+    longer = cfg.model_copy(update={"run": cfg.run.model_copy(update={"max_time": 0.8})})
+    ext = run_job(longer, tmp_path / "cut", resume=True, progress=False)
+    assert _halt(ext)["flow_time"] == pytest.approx(0.8)
+
+
+def test_a_continued_run_starts_from_its_parents_final_state(tmp_path):
+    whole = run_job(tiny(run={"steps": 3000}), tmp_path / "whole", progress=False, analyze=False)
+    parent = run_job(tiny(run={"steps": 2000}), tmp_path / "parent", progress=False,
+                     analyze=False)  # fmt: skip
+    # The same law: the continuation is the longer run, bit for bit.
+    same = tiny(run={"steps": 1000, "start_from": str(parent)})
+    child = run_job(same, tmp_path / "child", progress=False, analyze=False)
+    assert_same_final_state(whole, child)
+    info = json.loads((child / "setup.json").read_text())
+    assert info["start_from"] == str(parent.resolve())
+    assert info["start_from_flow_time"] == pytest.approx(0.2)
+    # Another A and theta: the grains, velocities and histories as the parent left them.
+    other = tiny(contact={"A": 0.1}, run={"theta": 22.0, "steps": 0, "start_from": str(parent)})
+    ramp = run_job(other, tmp_path / "ramp", progress=False, analyze=False)
+    p, pe = Simulation.load(parent / "final.npz")
+    c, ce = Simulation.load(ramp / "checkpoint.npz")
+    for name in ("positions", "velocities", "angular_velocities"):
+        assert np.array_equal(getattr(p, name), getattr(c, name)), name
+    assert c.contact.A == 0.1 and c.gravity[0] == pytest.approx(np.sin(np.radians(22.0)))
+    assert not np.array_equal(p.forces, c.forces)  # the new law's forces
+    assert int(ce["flow_start"]) == p.step
+    # A continuation keeps the grains: another geometry is refused before any work.
+    bad = tiny(geometry={"H": 5.0}, run={"start_from": str(parent)})
+    with pytest.raises(ConfigError, match="geometry"):
+        run_job(bad, tmp_path / "bad", progress=False)
+    assert not (tmp_path / "bad").exists()
+    with pytest.raises(ConfigError, match="no finished run"):
+        run_job(tiny(run={"start_from": str(tmp_path / "nothing")}), tmp_path / "bad2",
+                progress=False)  # fmt: skip
