@@ -266,8 +266,8 @@ def test_paper_smoke_scale_end_to_end(tmp_path, capsys):
 
 
 def test_a_ramp_in_A_continues_each_member_from_the_one_before(tmp_path):
-    text = ('base = "quick"\n[set]\n' + "".join(f'"{k}" = {v}\n' for k, v in TINY.items())
-            + '"contact.A" = 0.0\n'
+    common = "".join(f'"{k}" = {json.dumps(v)}\n' for k, v in TINY.items())
+    text = ('base = "quick"\n[set]\n' + common + '"contact.A" = 0.0\n'
             '[[member]]\nname = "A0"\n'
             '[[member]]\nname = "A0.05"\nstart_from = "A0"\nset = {"contact.A" = 0.05}\n'
             '[[member]]\nname = "A0.1"\nstart_from = "A0.05"\nset = {"contact.A" = 0.1}\n')
@@ -275,7 +275,8 @@ def test_a_ramp_in_A_continues_each_member_from_the_one_before(tmp_path):
     assert [m.start_from for m in sw.members] == [None, "A0", "A0.05"]
     back = load_sweep(_write(tmp_path / "back.toml", sw.to_toml()))
     assert [m.start_from for m in back.members] == [None, "A0", "A0.05"]
-    run_sweep_(sw, tmp_path / "out", serial=True, progress=False)
+    # Two Dask workers: each continuation must still wait for the member it continues.
+    run_sweep_(sw, tmp_path / "out", workers=2, threads=1, progress=False)
     rows = {r["member"]: r for r in read_table(tmp_path / "out" / "sweep.csv")}
     assert all(r["status"] == "done" for r in rows.values())
     assert rows["A0.1"]["start_from"] == "A0.05" and rows["A0"]["start_from"] is None
