@@ -185,3 +185,27 @@ def test_accelerating_chute_stress_obeys_momentum_balance_with_inertia():
     # Without the inertia the balance is visibly off: the test can tell.
     assert mb["tau_max_rel_dev"] > 0.06
     assert mb["szz_max_rel_dev"] > 2 * mb["szz_inertial_max_rel_dev"]
+
+
+def test_clusters_of_long_lived_contacts_span_a_static_packing_and_not_a_gas():
+    from chuteflow.measure import ContactClusters
+
+    sim = _settled_bed()
+    cl = ContactClusters(interval=0.01, min_age=0.03, snapshot_every=5)
+    for _ in range(10):
+        cl.sample(sim)
+        sim.run(100)
+    assert cl.snapshots == 2  # at 0.04 and 0.09 tau: older than min_age
+    flowing = int((~sim.frozen).sum())
+    assert cl.grains == flowing
+    sizes = np.array([s for _, s, _ in cl.rows])
+    # A settled packing is one connected, lasting contact network.
+    assert sizes.max() > 0.9 * flowing
+    # Grains far apart touch nobody: no cluster.
+    gas = Simulation.from_grains(np.array([[1.0, 1.0, 1.0], [3.0, 3.0, 3.0], [1.0, 3.0, 5.0]]),
+                                 box=(5.0, 5.0), gravity=(0.0, 0.0, 0.0))  # fmt: skip
+    cg = ContactClusters(interval=0.01, min_age=0.01, snapshot_every=2)
+    for _ in range(4):
+        cg.sample(gas)
+        gas.run(100)
+    assert cg.snapshots == 2 and cg.rows == []

@@ -145,6 +145,11 @@ def test_a_small_bed_that_settles_stops_steady_with_its_window_in_the_flat_part(
     assert s["regime"] == "steady" and s["steady_window"][0] >= t0 - 1.0
     assert s["steady_window"][1] == pytest.approx(t1, abs=0.01)
     assert s["contact_lifetimes"]["n_closed"] > 0
+    # The clusters of long-lived contacts, from the same last lifetime_time (once per tau).
+    c = s["contact_clusters"]
+    assert c["snapshots"] == 2 and c["grains"] == cfg.geometry.n_flowing()
+    assert 0 < c["fraction_of_grains"] <= 1 and c["largest"] >= 2
+    assert (out / "analysis" / "contact_clusters.png").exists()
 
 
 def test_resume_of_an_until_steady_run_is_bit_identical(tmp_path):
@@ -153,7 +158,8 @@ def test_resume_of_an_until_steady_run_is_bit_identical(tmp_path):
                output={"lifetime_time": 0.05, "thermo_every": 100, "checkpoint_every": 700})
     whole, cut = whole_and_resumed(cfg, tmp_path, stop_after=2500)
     assert_same_final_state(whole, cut)
-    for f in ("thermo.csv", "profiles.csv", "halt.json", "contact_lifetimes.csv"):
+    for f in ("thermo.csv", "profiles.csv", "halt.json", "contact_lifetimes.csv",
+              "contact_clusters.csv"):
         assert (whole / f).read_text() == (cut / f).read_text(), f
     # A longer max_time extends the run from where it stopped.
     longer = cfg.model_copy(update={"run": cfg.run.model_copy(update={"max_time": 0.8})})

@@ -203,6 +203,11 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         summary["until"] = halt
         if halt["regime"] != "steady":  # stopped as no_flow or unstable: the run's verdict
             summary["regime"] = halt["regime"]
+    cl_path = d / "contact_clusters.csv"
+    clusters = None
+    if cl_path.exists():
+        clusters = contact_clusters(cl_path, base_top, p, cfg.geometry.Lx * cfg.geometry.Ly)
+        summary["contact_clusters"] = _clean(clusters)
     if "start_from" in setup:  # a continuation: from which run, and that run's clock
         summary["start_from"] = {k: setup[k] for k in ("start_from", "start_time")}
     summary["averaged_windows"] = int(p.extra["n_windows"])
@@ -220,6 +225,11 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         _write_columns(out / "plug_history.csv",
                        {k: [r[k] for r in hist.rows] for k in hist.rows[0]}, fmt=".6g")
         figures.plug_history(hist, summary, out / "plug_history.png")
+    if clusters is not None and clusters["n_clusters"]:
+        _write_columns(out / "contact_clusters_hist.csv",
+                       {"size": clusters["sizes"], "per_snapshot": clusters["per_snapshot"]},
+                       fmt=".6g")  # fmt: skip
+        figures.contact_clusters(clusters, summary, out / "contact_clusters.png")
     if lifetimes is not None and lifetimes.size:
         edges = np.arange(0.0, max(float(lifetimes.max()), 0.01) + 0.01, 0.01)
         counts, _ = np.histogram(lifetimes - 1e-12, bins=edges)
@@ -228,6 +238,37 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         atomic_write_text(out / "contact_lifetimes_hist.csv", "t_lo,t_hi,count\n" + body + "\n")
         figures.lifetimes(edges, counts, summary, out / "contact_lifetimes.png")
     return summary
+
+
+def contact_clusters(path: Path, base_top: float, p: Profile, area: float,
+                     dz: float = 2.0) -> dict[str, Any]:  # fmt: skip
+    """What ``contact_clusters.csv`` says: per snapshot, how many clusters of long-lived
+    contacts and of what size (``sizes``, ``per_snapshot``), and where they sit: the fraction of
+    the flowing grains of each ``dz``-slab (z from the base top) that belong to one."""
+    head = path.read_text().splitlines()[0]
+    meta = dict(kv.split("=") for kv in head.split("; ")[-1].split())
+    snaps, grains = int(meta["snapshots"]), int(meta["grains"])
+    body = path.read_text().splitlines()[2:]
+    raw = np.loadtxt(body, delimiter=",", ndmin=2) if body else np.zeros((0, 3))
+    size, z = raw[:, 1].astype(int), raw[:, 2] - base_top
+    out: dict[str, Any] = {"snapshots": snaps, "grains": grains, "n_clusters": int(size.size),
+                           "min_age": float(head.split(">= ")[1].split(" tau")[0])}
+    if not snaps or not size.size:
+        return out
+    sizes, counts = np.unique(size, return_counts=True)
+    edges = np.arange(0.0, float(p.z.max()) + dz, dz)
+    in_cl, _ = np.histogram(z, bins=edges, weights=size)
+    n_bin, _ = np.histogram(p.z, bins=edges, weights=p.phi * area * (p.z[1] - p.z[0]) * 6 / np.pi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(n_bin > 0.5, in_cl / snaps / n_bin, np.nan)
+    out.update(
+        sizes=sizes.tolist(), per_snapshot=(counts / snaps).tolist(),
+        clusters_per_snapshot=size.size / snaps, mean_size=float(size.mean()),
+        largest=int(size.max()), fraction_of_grains=float(size.sum() / snaps / grains),
+        z_mid=(0.5 * (edges[1:] + edges[:-1])).tolist(), fraction_by_z=frac.tolist(),
+        mean_height=float(np.average(z, weights=size)),
+    )  # fmt: skip
+    return out
 
 
 def _read_halt(d: Path) -> dict[str, Any] | None:

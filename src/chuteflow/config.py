@@ -189,6 +189,11 @@ class OutputConfig(_Section):
     lifetime_every: int = Field(
         20, ge=1, le=10**6, description="contact-lifetime sampling interval (steps)"
     )
+    cluster_age: float = Field(
+        0.3, gt=0, le=1e3,
+        description="clusters of contacts lasting at least this long [tau], sampled with the "
+        "lifetimes over the whole bed (contact_clusters.csv)",
+    )
     lifetime_zlo: float | None = Field(
         None, ge=0, description="slab bottom [d from the base bottom]; default 20 % of the bed"
     )

@@ -239,3 +239,25 @@ def ke_panels(runs: list[tuple[str, dict[str, np.ndarray], dict[str, Any]]],
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def contact_clusters(c: dict[str, Any], s: dict[str, Any], path: Path) -> None:
+    """Clusters of long-lived contacts: how many of each size per snapshot, and the fraction of
+    each slab's grains that belong to one, against height."""
+    fig, ax = plt.subplots(1, 2, figsize=(9, 4))
+    ax[0].loglog(c["sizes"], c["per_snapshot"], "o")
+    ax[0].set_xlabel("cluster size [grains]")
+    ax[0].set_ylabel("clusters per snapshot")
+    ax[0].set_title(f"contacts lasting >= {c['min_age']:g} tau; {c['snapshots']} snapshots",
+                    fontsize=8)  # fmt: skip
+    ax[1].plot(c["fraction_by_z"], c["z_mid"], "o-")
+    h, w = s.get("surface_height"), s.get("plug_thickness")
+    if h is not None and w is not None:
+        ax[1].axhline(h - w, color="C3", ls="--", lw=0.8, label="plug boundary")
+        ax[1].legend(fontsize=7)
+    ax[1].set_xlabel("fraction of the slab's grains in a cluster")
+    ax[1].set_ylabel("z above base [d]")
+    fig.suptitle(f"A = {s.get('A')}, regime {s.get('regime')}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

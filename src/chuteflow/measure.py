@@ -450,15 +450,91 @@ class ContactLifetimes:
         n, _ = np.histogram(d - 1e-12, bins=edges)
         return edges, n
 
-    def state(self) -> dict[str, np.ndarray]:
-        return {
-            "lt_keys": self.keys, "lt_first": self.first, "lt_durations": self.closed_durations,
-            "lt_zlo": np.float64(self.zlo), "lt_zhi": np.float64(self.zhi),
-            "lt_interval": np.float64(self.interval), "lt_r2": np.float64(self.r2),
-            "lt_t_last": np.float64(self.t_last), "lt_samples": np.int64(self.samples),
+    def state(self, prefix: str = "lt_") -> dict[str, np.ndarray]:
+        st = {
+            "keys": self.keys, "first": self.first, "durations": self.closed_durations,
+            "zlo": np.float64(self.zlo), "zhi": np.float64(self.zhi),
+            "interval": np.float64(self.interval), "r2": np.float64(self.r2),
+            "t_last": np.float64(self.t_last), "samples": np.int64(self.samples),
         }  # fmt: skip
+        return {prefix + k: v for k, v in st.items()}
+
+    def restore(self, st: dict[str, np.ndarray], prefix: str = "lt_") -> None:
+        def get(k: str) -> np.ndarray:
+            return st[prefix + k]
+
+        self.keys, self.first = get("keys").astype(np.int64), get("first").astype(float)
+        self.durations = [get("durations")] if get("durations").size else []
+        self.t_last, self.samples = float(get("t_last")), int(get("samples"))
+
+
+class ContactClusters:
+    """Connected clusters of long-lived contacts (the paper's outlook, beyond its Fig. 8).
+
+    Tracks every contact of the bed (centres within ``contact_range`` [d]) at each sample, and
+    every ``snapshot_every`` samples joins the flowing grains whose contact has lasted at least
+    ``min_age`` [tau] into clusters (connected components). A contact open since before the first
+    sample counts as long-lived once ``min_age`` has passed. ``rows`` holds, per cluster of two
+    or more grains: the snapshot time [tau], its size [grains] and its mean height [d from the
+    bottom of the base]; ``snapshots`` and ``grains`` (the flowing grains) normalise them.
+    """
+
+    def __init__(self, interval: float, min_age: float = 0.3, snapshot_every: int = 100,
+                 contact_range: float = 1.01) -> None:  # fmt: skip
+        self.tracker = ContactLifetimes(0.0, 1e12, interval, contact_range)
+        self.min_age, self.snapshot_every = float(min_age), int(snapshot_every)
+        self.t_first = math.nan
+        self.snapshots = 0
+        self.grains = 0
+        self.rows: list[tuple[float, int, float]] = []
+
+    def sample(self, sim: Simulation) -> None:
+        if self.tracker.samples == 0:
+            self.t_first = sim.time
+        self.tracker.sample(sim)
+        if self.tracker.samples % self.snapshot_every == 0:
+            self._snapshot(sim)
+
+    def _snapshot(self, sim: Simulation) -> None:
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        t, lt = sim.time, self.tracker
+        if t - self.t_first < self.min_age - 1e-9:
+            return
+        age = t - lt.first + lt.interval  # inf for a contact open since the first sample
+        n = sim.n
+        a, b = np.divmod(lt.keys[age >= self.min_age - 1e-9], n)
+        frozen = sim.frozen
+        keep = ~frozen[a] & ~frozen[b]
+        a, b = a[keep], b[keep]
+        graph = coo_matrix((np.ones(a.size), (a, b)), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        size = np.bincount(label, minlength=n)
+        z = np.bincount(label, sim.positions[:, 2], minlength=n)
+        roots = np.flatnonzero(size >= 2)
+        self.rows += [(t, int(size[r]), float(z[r] / size[r])) for r in roots]
+        self.snapshots += 1
+        self.grains = int(np.count_nonzero(~frozen))
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {**self.tracker.state("cl_"), "cl_rows": np.array(self.rows).reshape(-1, 3),
+                "cl_t_first": np.float64(self.t_first), "cl_snapshots": np.int64(self.snapshots),
+                "cl_grains": np.int64(self.grains)}  # fmt: skip
 
     def restore(self, st: dict[str, np.ndarray]) -> None:
-        self.keys, self.first = st["lt_keys"].astype(np.int64), st["lt_first"].astype(float)
-        self.durations = [st["lt_durations"]] if st["lt_durations"].size else []
-        self.t_last, self.samples = float(st["lt_t_last"]), int(st["lt_samples"])
+        self.tracker.restore(st, "cl_")
+        self.rows = [(float(t), int(s), float(z)) for t, s, z in st["cl_rows"]]
+        self.t_first = float(st["cl_t_first"])
+        self.snapshots, self.grains = int(st["cl_snapshots"]), int(st["cl_grains"])
+
+    def write(self, path: Path) -> None:
+        from .files import atomic_write_text
+
+        atomic_write_text(
+            path,
+            f"# clusters of flowing grains joined by contacts (centres within "
+            f"{math.sqrt(self.tracker.r2):.3g} d) that lasted >= {self.min_age:g} tau; "
+            f"snapshots={self.snapshots} grains={self.grains}\n"
+            "time,size,z\n" + "".join(f"{t:.6g},{s},{z:.4f}\n" for t, s, z in self.rows),
+        )

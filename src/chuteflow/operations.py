@@ -26,7 +26,7 @@ import numpy as np
 from .analysis import Regime, judge_until
 from .engine import Simulation
 from .io import ThermoWriter, thermo_row, write_dump
-from .measure import ContactLifetimes, ProfileSampler
+from .measure import ContactClusters, ContactLifetimes, ProfileSampler
 
 
 @dataclass(frozen=True)
@@ -156,11 +156,14 @@ class ProfileSampling(Operation):
 class LifetimeSampling(Operation):
     """Samples the contacts of the lifetime slab (:class:`ContactLifetimes`) while ``armed``:
     from ``after`` on (the last lifetime_time of a run of fixed length), or from when the
-    until-steady judge arms it."""
+    until-steady judge arms it; and, every ``cluster_stride``-th time, the bed's contacts for
+    the clusters of long-lived contacts (:class:`ContactClusters`)."""
 
     def __init__(self, lifetimes: ContactLifetimes, every: int, after: int = 0,
-                 armed: bool = True) -> None:  # fmt: skip
+                 armed: bool = True, clusters: ContactClusters | None = None,
+                 cluster_stride: int = 5) -> None:  # fmt: skip
         self.lifetimes, self.trigger = lifetimes, Trigger(every, after=after)
+        self.clusters, self.cluster_stride = clusters, cluster_stride
         self.armed = armed
         self.since = math.nan  # flow time [tau] of the first sample since armed
 
@@ -168,6 +171,8 @@ class LifetimeSampling(Operation):
         if self.armed:
             if self.lifetimes.samples == 0:
                 self.since = run.flow_time
+            if self.clusters is not None and self.lifetimes.samples % self.cluster_stride == 0:
+                self.clusters.sample(run.sim)
             self.lifetimes.sample(run.sim)
 
     def arm(self, on: bool) -> None:
@@ -176,18 +181,25 @@ class LifetimeSampling(Operation):
         self.since = math.nan
         lt = self.lifetimes
         self.lifetimes = ContactLifetimes(lt.zlo, lt.zhi, lt.interval, math.sqrt(lt.r2))
+        if self.clusters is not None:
+            c = self.clusters
+            self.clusters = ContactClusters(c.tracker.interval, c.min_age, c.snapshot_every,
+                                            math.sqrt(c.tracker.r2))  # fmt: skip
 
     def sampled_time(self, run: Run) -> float:
         return run.flow_time - self.since if self.lifetimes.samples else 0.0
 
     def state(self) -> dict[str, np.ndarray]:
         return {**self.lifetimes.state(), "lt_armed": np.array(self.armed),
-                "lt_since": np.array(self.since)}  # fmt: skip
+                "lt_since": np.array(self.since),
+                **(self.clusters.state() if self.clusters is not None else {})}  # fmt: skip
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
         self.lifetimes.restore(state)
         self.armed = bool(state["lt_armed"])
         self.since = float(state["lt_since"])
+        if self.clusters is not None:
+            self.clusters.restore(state)
 
 
 class Thermo(Operation):

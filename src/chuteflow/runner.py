@@ -29,7 +29,7 @@ import numba
 from .config import Config, ConfigError, from_dict
 from .engine import BlowUpError, Simulation
 from .io import THERMO_UNITS, ThermoWriter, atomic_write_text, thermo_row, write_dump
-from .measure import PROFILE_UNITS, ContactLifetimes, ProfileSampler
+from .measure import PROFILE_UNITS, ContactClusters, ContactLifetimes, ProfileSampler
 from .operations import (
     Checkpoint,
     Dump,
@@ -83,8 +83,10 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
     write_dump(run.sim, out / "final.lammpstrj")
     if run.halt is not None:
         atomic_write_text(out / "halt.json", json.dumps(run.halt, indent=1))
-    lifetimes = next(op for op in run.operations if isinstance(op, LifetimeSampling)).lifetimes
-    _write_lifetimes(out / "contact_lifetimes.csv", lifetimes)
+    lt = next(op for op in run.operations if isinstance(op, LifetimeSampling))
+    _write_lifetimes(out / "contact_lifetimes.csv", lt.lifetimes)
+    if lt.clusters is not None:
+        lt.clusters.write(out / "contact_clusters.csv")
     sampler = next(op for op in run.operations if isinstance(op, ProfileSampling)).sampler
     if analyze and sampler.n_windows >= 1:
         from .analyze import analyze_run
@@ -103,12 +105,18 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
     """The operations of a run, in the order they act at a step (:mod:`.operations`)."""
     o, r = cfg.output, cfg.run
     total = r.flow_steps
+    # The bed's contacts every 5th lifetime sample, clustered once per tau.
+    stride = 5
+    interval = o.lifetime_every * stride * r.dt
+    clusters = ContactClusters(interval, o.cluster_age, max(int(round(1.0 / interval)), 1))
     if r.until == "steady":  # armed by the judge once the flow is steady
-        lt = LifetimeSampling(lifetimes, o.lifetime_every, armed=False)
+        lt = LifetimeSampling(lifetimes, o.lifetime_every, armed=False, clusters=clusters,
+                              cluster_stride=stride)  # fmt: skip
     else:  # over the last lifetime_time of the flow
         lt_steps = int(round(o.lifetime_time / r.dt))
         after = max(total - lt_steps, 0) if lt_steps else total
-        lt = LifetimeSampling(lifetimes, o.lifetime_every, after=after)
+        lt = LifetimeSampling(lifetimes, o.lifetime_every, after=after, clusters=clusters,
+                              cluster_stride=stride)  # fmt: skip
     ops: list[Operation] = [ProfileSampling(sampler, o.sample_every), lt,
                             Thermo(thermo, o.thermo_every)]  # fmt: skip
     if r.until == "steady":
@@ -141,7 +149,8 @@ def _start(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
     atomic_write_text(out / "profile_units.json", json.dumps(PROFILE_UNITS, indent=1))
     # Nothing of an earlier run may survive (--overwrite): its files would mix with ours.
     stale = ("profiles.csv", "contact_lifetimes.csv", "final.npz", "final.lammpstrj",
-             "blowup.txt", "analysis_error.txt", "checkpoint.npz", "settled.npz", "halt.json")
+             "blowup.txt", "analysis_error.txt", "checkpoint.npz", "settled.npz", "halt.json",
+             "contact_clusters.csv")
     for name in stale:
         (out / name).unlink(missing_ok=True)
     for sub in ("dumps", "analysis"):
