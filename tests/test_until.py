@@ -127,15 +127,19 @@ def test_a_small_bed_that_settles_stops_steady_with_its_window_in_the_flat_part(
     out = run_job(cfg, tmp_path / "flat", progress=False)
     h = _halt(out)
     assert h["regime"] == "steady" and h["settled"] and not h["max_time_reached"]
-    t0, t1 = h["window"]
-    assert t1 - t0 == pytest.approx(10.0)
+    t0, t1 = h["window"]  # the 10 tau judged steady and the 2 tau of lifetimes after them
+    assert t1 - t0 == pytest.approx(12.0, abs=0.15)  # to the thermo row after 2 tau
+    assert h["t_reached"] == pytest.approx(t1 - 2.0, abs=0.15)
     th = read_thermo(out / "thermo.csv")
     flow = th["phase"] == "flow"
     t, ke = th["time"][flow], th["ke_per_grain"][flow]
     inside = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
-    # Flat: a plain line through the window changes by under the tolerance ...
-    slope = np.polyfit(t[inside], ke[inside], 1)[0]
-    assert abs(slope * (t1 - t0)) / ke[inside].mean() < 0.1
+    judged = (t >= t0 - 1e-9) & (t <= h["t_reached"] + 1e-9)
+    # Flat: a plain line through the span judged changes by under the tolerance (and the whole
+    # window, with the lifetimes' 2 tau, by under twice that), ...
+    for sel, tol in ((judged, 0.1), (inside, 0.2)):
+        slope = np.polyfit(t[sel], ke[sel], 1)[0]
+        assert abs(slope * np.ptp(t[sel])) / ke[sel].mean() < tol
     # ... and past the start-up: the KE of the window is well above that of the first tenth.
     early = t < t[0] + 0.1 * (t1 - t[0])
     assert ke[inside].mean() > 2 * ke[early].mean()
@@ -161,10 +165,13 @@ def test_resume_of_an_until_steady_run_is_bit_identical(tmp_path):
     for f in ("thermo.csv", "profiles.csv", "halt.json", "contact_lifetimes.csv",
               "contact_clusters.csv"):
         assert (whole / f).read_text() == (cut / f).read_text(), f
-    # A longer max_time extends the run from where it stopped.
+    # A longer max_time carries on from where max_time stopped it, judging as it goes.
+    assert _halt(whole)["max_time_reached"]
     longer = cfg.model_copy(update={"run": cfg.run.model_copy(update={"max_time": 0.8})})
     ext = run_job(longer, tmp_path / "cut", resume=True, progress=False)
-    assert _halt(ext)["flow_time"] == pytest.approx(0.8)
+    h = _halt(ext)
+    assert 0.6 < h["flow_time"] <= 0.8 + 1e-9
+    assert h["regime"] == "steady" or h["flow_time"] == pytest.approx(0.8)
 
 
 def test_a_continued_run_starts_from_its_parents_final_state(tmp_path):

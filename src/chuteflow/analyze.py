@@ -199,10 +199,9 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
             "fraction_longer_than_0.3tau": float((lifetimes > 0.3).mean())
             if lifetimes.size else None,
         })  # fmt: skip
-    if halt is not None:
+    if halt is not None:  # the verdict the run stopped on (its rule_window is the whole span)
         summary["until"] = halt
-        if halt["regime"] != "steady":  # stopped as no_flow or unstable: the run's verdict
-            summary["regime"] = halt["regime"]
+        summary["regime"] = halt["regime"]
     cl_path = d / "contact_clusters.csv"
     clusters = None
     if cl_path.exists():

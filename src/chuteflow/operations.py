@@ -219,18 +219,21 @@ class Thermo(Operation):
 
 class UntilRegime(Operation):
     """``run.until = "steady"``: after each thermo row, judges the flow so far
-    (:func:`analysis.judge_until`) and stops the run once its regime is known. A steady verdict
-    arms the lifetime sampling; the run stops when the flow is still steady after lifetime_time
-    more, so that the lifetimes lie inside the averaging window (the last average_time).
-    At max_time the last average_time is judged with :meth:`Regime.compute`."""
+    (:func:`analysis.judge_until`) and stops the run once its regime is known. Once the judge
+    says steady (at ``t_reached``, over the last average_time), the contact lifetimes are
+    sampled for lifetime_time more and the run stops: its averaging window is the span judged
+    steady and the lifetime_time after it. At max_time the last average_time is judged with
+    :meth:`Regime.compute`, the lifetimes having been sampled over the last lifetime_time."""
 
     def __init__(self, every: int, average_time: float, tol: float, stop_runaway: bool,
-                 lifetimes: LifetimeSampling, lifetime_time: float) -> None:  # fmt: skip
+                 lifetimes: LifetimeSampling, lifetime_time: float, dt: float) -> None:  # fmt: skip
         self.trigger = Trigger(every, at_end=True)
         self.average_time, self.tol, self.stop_runaway = average_time, tol, stop_runaway
         self.lifetimes, self.lifetime_time = lifetimes, lifetime_time
+        self.lifetime_steps = int(round(lifetime_time / dt))
         self.series: list[tuple[float, float, float]] = []  # (flow time, KE/grain, mean v_x)
         self.t_reached = math.nan
+        self.reason = ""
 
     def act(self, run: Run) -> None:
         row = run.last_row
@@ -238,52 +241,62 @@ class UntilRegime(Operation):
         now = run.flow_time
         self.series.append((now, float(row["ke_per_grain"]), float(row["vx_mean"])))
         t, ke, vx = np.array(self.series).T
-        verdict = judge_until(t, ke, vx, self.average_time, self.tol, self.stop_runaway)
-        window = [now - self.average_time, now]
-        if verdict.regime == "steady":
-            if not self.lifetimes.armed:
-                self.lifetimes.arm(True)
-                self.t_reached = now
-            if self.lifetimes.sampled_time(run) >= self.lifetime_time - 1e-9:
-                self._stop(run, "steady", verdict.reason, window, verdict.regime_obj)
+        at_end = run.done >= run.end
+        if math.isnan(self.t_reached):
+            verdict = judge_until(t, ke, vx, self.average_time, self.tol, self.stop_runaway)
+            if verdict.regime == "steady":
+                self.t_reached, self.reason = now, verdict.reason
+                if not self.lifetimes.armed:
+                    self.lifetimes.arm(True)
+            elif verdict.regime is not None:
+                self._stop(run, verdict.regime, verdict.reason, now - self.average_time,
+                           verdict.regime_obj)  # fmt: skip
                 return
-        elif verdict.regime is not None:
-            self._stop(run, verdict.regime, verdict.reason, window, verdict.regime_obj)
-            return
-        elif self.lifetimes.armed:  # no longer steady: the lifetimes start again later
-            self.lifetimes.arm(False)
-            self.t_reached = math.nan
-        if run.done >= run.end:
-            sel = t >= now - self.average_time - 1e-9
+            elif at_end:
+                sel = t >= now - self.average_time - 1e-9
+                reg = Regime.compute(t[sel], ke[sel], window_frac=1.0, tol=self.tol)
+                self._stop(run, reg.regime, f"max_time reached: {reg.regime} by the end-of-run "
+                           f"rule, KE change {reg.relative_change:+.3f} +- "
+                           f"{reg.relative_change_err:.3f} over the last {self.average_time:g} "
+                           "tau", now - self.average_time, reg, max_time=True,
+                           settled=reg.settled)  # fmt: skip
+                return
+            elif run.done >= run.end - self.lifetime_steps and not self.lifetimes.armed:
+                self.lifetimes.arm(True)  # the last lifetime_time before max_time
+        if not math.isnan(self.t_reached) and (
+                at_end or self.lifetimes.sampled_time(run) >= self.lifetime_time - 1e-9):
+            t0 = self.t_reached - self.average_time
+            sel = t >= t0 - 1e-9
             reg = Regime.compute(t[sel], ke[sel], window_frac=1.0, tol=self.tol)
-            self._stop(run, reg.regime, f"max_time reached: {reg.regime} by the end-of-run rule, "
-                       f"KE change {reg.relative_change:+.3f} +- {reg.relative_change_err:.3f}"
-                       f" over the last {self.average_time:g} tau", window, reg,
-                       max_time=True)  # fmt: skip
+            self._stop(run, "steady", self.reason, t0, reg, max_time=at_end, settled=True)
 
-    def _stop(self, run: Run, regime: str, reason: str, window: list[float],
-              reg: Regime | None, max_time: bool = False) -> None:  # fmt: skip
+    def _stop(self, run: Run, regime: str, reason: str, t_from: float, reg: Regime | None,
+              max_time: bool = False, settled: bool = False) -> None:  # fmt: skip
+        """Stop with the window (t_from, now] of the flow clock; the KE change and error are
+        those of the whole window."""
         # Times on the clock of thermo.csv (the simulation's), as the analysis reads them.
         t_tilt = run.flow_start * run.sim.dt
         run.stop(
             until="steady", regime=regime, reason=reason, max_time_reached=max_time,
             flow_time=run.flow_time,
             t_reached=None if math.isnan(self.t_reached) else t_tilt + self.t_reached,
-            window=[t_tilt + max(window[0], 0.0), t_tilt + window[1]],
+            window=[t_tilt + max(t_from, 0.0), t_tilt + run.flow_time],
             relative_ke_change=None if reg is None else reg.relative_change,
             relative_ke_change_err=None if reg is None else reg.relative_change_err,
-            settled=regime == "steady" and reg is not None and reg.settled,
+            settled=settled,
             lifetimes_from=(t_tilt + self.lifetimes.since
                             if self.lifetimes.lifetimes.samples else None),
         )  # fmt: skip
 
     def state(self) -> dict[str, np.ndarray]:
         return {"until_series": np.array(self.series, dtype=np.float64).reshape(-1, 3),
-                "until_t_reached": np.array(self.t_reached)}  # fmt: skip
+                "until_t_reached": np.array(self.t_reached),
+                "until_reason": np.array(self.reason)}  # fmt: skip
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
         self.series = [tuple(r) for r in state["until_series"].tolist()]
         self.t_reached = float(state["until_t_reached"])
+        self.reason = str(state["until_reason"])
 
 
 class Checkpoint(Operation):
