@@ -23,6 +23,7 @@ import json
 import shutil
 import sys
 from pathlib import Path
+from typing import Any
 
 import numba
 
@@ -258,11 +259,12 @@ def same_config(run_dir: str | Path, cfg: Config, extend: bool = False) -> bool:
     """Whether ``run_dir/config.toml`` is ``cfg`` up to the settings a resume may change
     (engine threads and device; with ``extend``, also a run.steps at least the saved one)."""
     saved = from_dict(_toml_load(Path(run_dir) / "config.toml"))
-    free: dict[str, set[str]] = {"engine": {"threads", "device"}}
+    free: dict[str, Any] = {"engine": {"threads", "device"}}
     if extend:
         if cfg.run.steps < saved.run.steps or cfg.run.max_time < saved.run.max_time:
             return False
         free["run"] = {"steps", "max_time"}
+    free["preset"] = True  # a label: the values it stood for are compared
     return saved.model_dump(exclude=free) == cfg.model_dump(exclude=free)
 
 
