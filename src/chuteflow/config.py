@@ -194,6 +194,11 @@ class OutputConfig(_Section):
         description="clusters of contacts lasting at least this long [tau], sampled with the "
         "lifetimes over the whole bed (contact_clusters.csv)",
     )
+    cluster_range: float = Field(
+        1.0, gt=0.5, le=2.0,
+        description="a contact for the clusters: centres closer than this [d] (1.0: touching; "
+        "the lifetimes' 1.01 d joins a dense bed into one cluster)",
+    )
     lifetime_zlo: float | None = Field(
         None, ge=0, description="slab bottom [d from the base bottom]; default 20 % of the bed"
     )

@@ -471,16 +471,16 @@ class ContactLifetimes:
 class ContactClusters:
     """Connected clusters of long-lived contacts (the paper's outlook, beyond its Fig. 8).
 
-    Tracks every contact of the bed (centres within ``contact_range`` [d]) at each sample, and
-    every ``snapshot_every`` samples joins the flowing grains whose contact has lasted at least
-    ``min_age`` [tau] into clusters (connected components). A contact open since before the first
+    Tracks every contact of the bed (centres closer than ``contact_range`` [d]; 1.0: touching)
+    at each sample, and every ``snapshot_every`` samples joins the flowing grains whose contact
+    has lasted at least ``min_age`` [tau] into clusters (connected components). A contact open since before the first
     sample counts as long-lived once ``min_age`` has passed. ``rows`` holds, per cluster of two
     or more grains: the snapshot time [tau], its size [grains] and its mean height [d from the
     bottom of the base]; ``snapshots`` and ``grains`` (the flowing grains) normalise them.
     """
 
     def __init__(self, interval: float, min_age: float = 0.3, snapshot_every: int = 100,
-                 contact_range: float = 1.01) -> None:  # fmt: skip
+                 contact_range: float = 1.0) -> None:  # fmt: skip
         self.tracker = ContactLifetimes(0.0, 1e12, interval, contact_range)
         self.min_age, self.snapshot_every = float(min_age), int(snapshot_every)
         self.t_first = math.nan
@@ -533,7 +533,7 @@ class ContactClusters:
 
         atomic_write_text(
             path,
-            f"# clusters of flowing grains joined by contacts (centres within "
+            f"# clusters of flowing grains joined by contacts (centres closer than "
             f"{math.sqrt(self.tracker.r2):.3g} d) that lasted >= {self.min_age:g} tau; "
             f"snapshots={self.snapshots} grains={self.grains}\n"
             "time,size,z\n" + "".join(f"{t:.6g},{s},{z:.4f}\n" for t, s, z in self.rows),

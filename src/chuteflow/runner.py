@@ -109,7 +109,8 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
     # The bed's contacts every 5th lifetime sample, clustered once per tau.
     stride = 5
     interval = o.lifetime_every * stride * r.dt
-    clusters = ContactClusters(interval, o.cluster_age, max(int(round(1.0 / interval)), 1))
+    clusters = ContactClusters(interval, o.cluster_age, max(int(round(1.0 / interval)), 1),
+                               o.cluster_range)  # fmt: skip
     if r.until == "steady":  # armed by the judge once the flow is steady
         lt = LifetimeSampling(lifetimes, o.lifetime_every, armed=False, clusters=clusters,
                               cluster_stride=stride)  # fmt: skip
