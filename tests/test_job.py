@@ -38,9 +38,11 @@ def test_quick_preset_plug_fits_inside_the_layer():
     th = math.radians(c.run.theta)
     w = c.contact.A * (1 - math.exp(-1)) / (c.contact.l * math.sin(th))  # eq. 11
     H = c.geometry.n_flowing() / (c.geometry.Lx * c.geometry.Ly * 0.55 * 6 / math.pi)
-    # Eq. 11 is an upper bound: the measured plugs are 0.55-0.7 of it, so the bed keeps a
-    # flowing layer under the plug even where eq. 11 takes just over half of it.
-    assert 0.15 * H < w < 0.6 * H
+    # Eq. 11 is an upper bound: the measured plugs are 0.3-0.7 of it (0.3 in the steady quick
+    # job), so the bed keeps a flowing layer under the plug even where eq. 11 takes 60 % of it.
+    assert 0.15 * H < w < 0.7 * H
+    # The main job runs until its regime is known, within a laptop's quarter of an hour.
+    assert c.run.until == "steady" and c.run.max_time <= 300.0
 
 
 @pytest.mark.parametrize(

@@ -473,10 +473,11 @@ class ContactClusters:
 
     Tracks every contact of the bed (centres closer than ``contact_range`` [d]; 1.0: touching)
     at each sample, and every ``snapshot_every`` samples joins the flowing grains whose contact
-    has lasted at least ``min_age`` [tau] into clusters (connected components). A contact open since before the first
-    sample counts as long-lived once ``min_age`` has passed. ``rows`` holds, per cluster of two
-    or more grains: the snapshot time [tau], its size [grains] and its mean height [d from the
-    bottom of the base]; ``snapshots`` and ``grains`` (the flowing grains) normalise them.
+    has lasted at least ``min_age`` [tau] into clusters (connected components). A contact open
+    since before the first sample counts as long-lived once ``min_age`` has passed. ``rows``
+    holds, per cluster of two or more grains: the snapshot time [tau], its size [grains] and
+    its mean height [d from the bottom of the base]; ``snapshots`` and ``grains`` (the flowing
+    grains) normalise them.
     """
 
     def __init__(self, interval: float, min_age: float = 0.3, snapshot_every: int = 100,

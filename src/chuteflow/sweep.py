@@ -268,8 +268,13 @@ def run_member(run_dir: str, cfg_data: dict[str, Any], threads: int,
     """Run (or resume) one member in ``run_dir``; never raises for a failed run: the error is
     recorded in ``member.json`` and ``error.txt`` and returned. Runs inside Dask workers.
     ``after`` is the result of the member this one continues (Dask waits for it)."""
+    import numba
+
     from .runner import run_job
 
+    # A kernel compiled mid-run (a stale on-disk cache) makes Numba read NUMBA_NUM_THREADS
+    # again, and refuse a value other than the pool it launched: pin it to that pool.
+    os.environ["NUMBA_NUM_THREADS"] = str(numba.config.NUMBA_NUM_THREADS)
     d = Path(run_dir)
     d.mkdir(parents=True, exist_ok=True)
     cfg = apply_overrides(from_dict(cfg_data), {"engine.threads": threads})
