@@ -230,6 +230,26 @@ def test_claims_verdicts_follow_the_numbers():
     assert claims(_fake(bad), pl)[5]["verdict"] == "not held"
 
 
+def test_claims_rest_on_steady_members_only():
+    l, th = 0.01, 24.0
+    pl = PLANS["laptop"]
+
+    def a_member(A, regime):
+        return ({"contact.A": A, "run.theta": th}, ["A"],
+                {"plug_thickness": 0.6 * plug_eq11(A, l, th), "plug_thickness_err": 0.5,
+                 "regime": regime})  # fmt: skip
+
+    # The same plugs as a held claim (i), but on flows still accelerating: not judged.
+    running = [a_member(a, "unstable") for a in (0.0, 0.03, 0.06, 0.09)]
+    c = claims(_fake(running), pl)[0]
+    assert c["verdict"] == "inconclusive" and c["steady_members"] == "0 of 4"
+    assert "grain-steps" in c["numbers"] and "an estimate" in c["numbers"]
+    mixed = [a_member(0.0, "steady"), a_member(0.03, "steady"), a_member(0.06, "steady"),
+             a_member(0.09, "unstable")]  # fmt: skip
+    c = claims(_fake(mixed), pl)[0]
+    assert c["verdict"] == "held" and c["steady_members"] == "3 of 4"
+
+
 def test_report_counts_the_plugs_denser_than_the_flow():
     pl = PLANS["laptop"]
 
