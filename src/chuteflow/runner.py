@@ -248,6 +248,8 @@ def _resume(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
     if extending:
         if run.halt is not None and run.halt.get("max_time_reached"):
             run.halt = None  # a longer max_time: the judge carries on
+        if run.halt is None:  # carrying on: an earlier verdict no longer stands
+            (out / "halt.json").unlink(missing_ok=True)
         lt = next(op for op in run.operations if isinstance(op, LifetimeSampling))
         if cfg.run.until == "steps" and run.done <= lt.trigger.after:
             # The lifetimes belong to the last lifetime_time of the flow: sample them afresh
