@@ -56,6 +56,10 @@ class Operation:
 
     trigger: Trigger = Trigger(0)
 
+    def next_step(self, done: int) -> int | None:
+        """The next flow step at which this operation needs the loop to stop (its trigger's)."""
+        return self.trigger.next_step(done)
+
     def act(self, run: Run) -> None:
         raise NotImplementedError
 
@@ -123,7 +127,7 @@ class Run:
                 if stop_after is not None and self.done >= stop_after:
                     raise KeyboardInterrupt
                 nxt = [s for op in self.operations
-                       if (s := op.trigger.next_step(self.done)) is not None]  # fmt: skip
+                       if (s := op.next_step(self.done)) is not None]  # fmt: skip
                 target = min([self.end, *nxt])
                 self.sim.run(target - self.done)
                 for op in self.operations:
@@ -166,6 +170,10 @@ class LifetimeSampling(Operation):
         self.clusters, self.cluster_stride = clusters, cluster_stride
         self.armed = armed
         self.since = math.nan  # flow time [tau] of the first sample since armed
+
+    def next_step(self, done: int) -> int | None:
+        # Unarmed, it asks for no stops: the loop runs on in the others' longer chunks.
+        return self.trigger.next_step(done) if self.armed else None
 
     def act(self, run: Run) -> None:
         if self.armed:
