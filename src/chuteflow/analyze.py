@@ -181,15 +181,15 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
             raise ConfigError(f"{where}: under 3 rows of the flow's kinetic-energy series in it")
         regime = Regime.compute(th["time"][span], th["ke_per_grain"][span], window_frac=1.0,
                                 tol=tol)
-        regime_span = ("the last run.average_time of a run.until = 'steady' run"
-                       if halt is not None else "the span given by --window")
+        regime_span = ("the window of a run.until = 'steady' run (the span judged steady and "
+                       "the lifetimes' span after it)" if halt is not None
+                       else "the span given by --window")
     summary, objs = summarize(p, cfg.run.theta, cfg.contact.A, cfg.contact.l, regime,
                               regime_span)  # fmt: skip
     lt_path = d / "contact_lifetimes.csv"
     lifetimes = None
     if lt_path.exists():
-        body = lt_path.read_text().splitlines()[2:]
-        raw = np.loadtxt(body, delimiter=",", ndmin=2) if body else np.zeros((0, 2))
+        _, raw = _read_commented_table(lt_path, 2)
         lifetimes = raw[raw[:, 1] == 0, 0] if raw.size else np.zeros(0)
         n_open = int((raw[:, 1] == 1).sum()) if raw.size else 0
         summary["contact_lifetimes"] = _clean({
@@ -244,14 +244,12 @@ def contact_clusters(path: Path, base_top: float, p: Profile, area: float,
     """What ``contact_clusters.csv`` says: per snapshot, how many clusters of long-lived
     contacts and of what size (``sizes``, ``per_snapshot``), and where they sit: the fraction of
     the flowing grains of each ``dz``-slab (z from the base top) that belong to one."""
-    head = path.read_text().splitlines()[0]
+    head, raw = _read_commented_table(path, 3)
     meta = dict(kv.split("=") for kv in head.split("; ")[-1].split())
     snaps, grains = int(meta["snapshots"]), int(meta["grains"])
-    body = path.read_text().splitlines()[2:]
-    raw = np.loadtxt(body, delimiter=",", ndmin=2) if body else np.zeros((0, 3))
     size, z = raw[:, 1].astype(int), raw[:, 2] - base_top
     out: dict[str, Any] = {"snapshots": snaps, "grains": grains, "n_clusters": int(size.size),
-                           "min_age": float(head.split(">= ")[1].split(" tau")[0])}
+                           "min_age": float(meta["min_age"]), "range": float(meta["range"])}
     if not snaps or not size.size:
         return out
     sizes, counts = np.unique(size, return_counts=True)
@@ -268,6 +266,13 @@ def contact_clusters(path: Path, base_top: float, p: Profile, area: float,
         mean_height=float(np.average(z, weights=size)),
     )  # fmt: skip
     return out
+
+
+def _read_commented_table(path: Path, ncol: int) -> tuple[str, np.ndarray]:
+    """A sampler's CSV (a ``#`` line, a header, numbers): the comment and the rows."""
+    lines = path.read_text().splitlines()
+    body = lines[2:]
+    return lines[0], np.loadtxt(body, delimiter=",", ndmin=2) if body else np.zeros((0, ncol))
 
 
 def _read_halt(d: Path) -> dict[str, Any] | None:

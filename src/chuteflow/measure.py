@@ -398,6 +398,10 @@ class ContactLifetimes:
             raise ValueError(f"ContactLifetimes: need zhi > zlo, got {zlo}, {zhi}")
         self.zlo, self.zhi, self.interval = float(zlo), float(zhi), float(interval)
         self.r2 = float(contact_range) ** 2
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample (the slab and interval stay)."""
         self.keys = np.zeros(0, np.int64)
         self.first = np.zeros(0)  # first seen [tau]; -inf when open at the first sample
         self.durations: list[np.ndarray] = []
@@ -484,6 +488,11 @@ class ContactClusters:
                  contact_range: float = 1.0) -> None:  # fmt: skip
         self.tracker = ContactLifetimes(0.0, 1e12, interval, contact_range)
         self.min_age, self.snapshot_every = float(min_age), int(snapshot_every)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample and cluster (the settings stay)."""
+        self.tracker.reset()
         self.t_first = math.nan
         self.snapshots = 0
         self.grains = 0
@@ -534,8 +543,8 @@ class ContactClusters:
 
         atomic_write_text(
             path,
-            f"# clusters of flowing grains joined by contacts (centres closer than "
-            f"{math.sqrt(self.tracker.r2):.3g} d) that lasted >= {self.min_age:g} tau; "
-            f"snapshots={self.snapshots} grains={self.grains}\n"
+            "# clusters of flowing grains joined by contacts (centres closer than range [d]) "
+            f"that lasted at least min_age [tau]; range={math.sqrt(self.tracker.r2):.6g} "
+            f"min_age={self.min_age:g} snapshots={self.snapshots} grains={self.grains}\n"
             "time,size,z\n" + "".join(f"{t:.6g},{s},{z:.4f}\n" for t, s, z in self.rows),
         )

@@ -187,12 +187,9 @@ class LifetimeSampling(Operation):
         """Start (or stop) sampling afresh."""
         self.armed = on
         self.since = math.nan
-        lt = self.lifetimes
-        self.lifetimes = ContactLifetimes(lt.zlo, lt.zhi, lt.interval, math.sqrt(lt.r2))
+        self.lifetimes.reset()
         if self.clusters is not None:
-            c = self.clusters
-            self.clusters = ContactClusters(c.tracker.interval, c.min_age, c.snapshot_every,
-                                            math.sqrt(c.tracker.r2))  # fmt: skip
+            self.clusters.reset()
 
     def sampled_time(self, run: Run) -> float:
         return run.flow_time - self.since if self.lifetimes.samples else 0.0
@@ -261,8 +258,7 @@ class UntilRegime(Operation):
                            verdict.regime_obj)  # fmt: skip
                 return
             elif at_end:
-                sel = t >= now - self.average_time - 1e-9
-                reg = Regime.compute(t[sel], ke[sel], window_frac=1.0, tol=self.tol)
+                reg = self._trend_since(t, ke, now - self.average_time)
                 self._stop(run, reg.regime, f"max_time reached: {reg.regime} by the end-of-run "
                            f"rule, KE change {reg.relative_change:+.3f} +- "
                            f"{reg.relative_change_err:.3f} over the last {self.average_time:g} "
@@ -274,9 +270,13 @@ class UntilRegime(Operation):
         if not math.isnan(self.t_reached) and (
                 at_end or self.lifetimes.sampled_time(run) >= self.lifetime_time - 1e-9):
             t0 = self.t_reached - self.average_time
-            sel = t >= t0 - 1e-9
-            reg = Regime.compute(t[sel], ke[sel], window_frac=1.0, tol=self.tol)
+            reg = self._trend_since(t, ke, t0)
             self._stop(run, "steady", self.reason, t0, reg, max_time=at_end, settled=True)
+
+    def _trend_since(self, t: np.ndarray, ke: np.ndarray, t_from: float) -> Regime:
+        """The regime rule on the series from ``t_from`` [tau of flow] on."""
+        sel = t >= t_from - 1e-9
+        return Regime.compute(t[sel], ke[sel], window_frac=1.0, tol=self.tol)
 
     def _stop(self, run: Run, regime: str, reason: str, t_from: float, reg: Regime | None,
               max_time: bool = False, settled: bool = False) -> None:  # fmt: skip

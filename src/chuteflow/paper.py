@@ -565,8 +565,9 @@ def _fin(*v: float | None) -> bool:
 
 #: Flow time a member of this project's sizes needs to be steady from rest (SPEC §9, README).
 STEADY_FLOW_TIME = 600.0
-#: Grain-steps per second: 2 CPU cores (measured, benchmarks/bench_engine.py) and one GPU (an
-#: estimate until benchmarks/gpu_check.sh measures it on a GPU).
+#: Grain-steps per second: 2 CPU cores (the quick job measured 14-15 M with its sampling, the
+#: bare engine 22-25 M; rounded down for smaller beds) and one GPU (an estimate until
+#: benchmarks/gpu_check.sh measures it on a GPU).
 RATE_CPU, RATE_GPU_ESTIMATE = 1.0e7, 1.0e9
 
 
