@@ -153,8 +153,18 @@ def test_paper_plans_validate_and_keep_w_over_H():
             assert any(study in m.studies for m in sw.members), (pl.scale, study)
     lap = PLANS["laptop"]
     for a_lap, a_paper in lap.paper_A.items():  # SPEC §8: eq. 11's w/H as at H = 300, 22 deg
-        assert plug_eq11(a_lap, 0.01, 24.0) / 36.0 == pytest.approx(
+        assert plug_eq11(a_lap, 0.01, lap.ref_theta) / 24.0 == pytest.approx(
             plug_eq11(a_paper, 0.01, 22.0) / 300.0, rel=2e-3)  # fmt: skip
+    # The laptop's members run until steady; the A ramp continues two members from their
+    # neighbours, which run first, and the phase diagram's members all start from rest.
+    sw = lap.sweep()
+    by = {m.name: m for m in sw.members}
+    assert all(m.config.run.until == "steady" for m in sw.members)
+    cont = {m.name: m.start_from for m in sw.members if m.start_from}
+    assert cont == {"th25_A0.025_H24_s1_fromA0": "th25_A0_H24_s1",
+                    "th25_A0.075_H24_s1_fromA0.05": "th25_A0.05_H24_s1"}
+    assert not any("phase" in by[name].studies for name in cont)
+    assert by["th25_A0.025_H24_s1_fromA0"].config.contact.A == 0.025
     full = PLANS["full"].sweep()
     assert all(m.config.engine.device == "cuda" for m in full.members)
     assert {m.config.geometry.N for m in full.members} == {42_000, 83_000, 125_000}
@@ -168,8 +178,8 @@ def test_committed_sweep_files_are_the_plans():
     for scale in ("laptop", "full"):
         plan_sw = PLANS[scale].sweep()
         file_sw = load_sweep(root / f"paper-{scale}.toml")
-        assert [(m.name, m.config, m.studies) for m in file_sw.members] == [
-            (m.name, m.config, m.studies) for m in plan_sw.members]  # fmt: skip
+        assert [(m.name, m.config, m.studies, m.start_from) for m in file_sw.members] == [
+            (m.name, m.config, m.studies, m.start_from) for m in plan_sw.members]  # fmt: skip
 
 
 def test_committed_plug_step_sweep_loads_and_holds_the_earlier_quick_presets():
@@ -203,8 +213,8 @@ def _fake(results):
 
 
 def test_claims_verdicts_follow_the_numbers():
-    l, th = 0.01, 24.0
     pl = PLANS["laptop"]
+    l, th = 0.01, pl.ref_theta
 
     def a_member(A, w, frac):
         return ({"contact.A": A, "run.theta": th}, ["A"],
@@ -231,8 +241,8 @@ def test_claims_verdicts_follow_the_numbers():
 
 
 def test_claims_rest_on_steady_members_only():
-    l, th = 0.01, 24.0
     pl = PLANS["laptop"]
+    l, th = 0.01, pl.ref_theta
 
     def a_member(A, regime):
         return ({"contact.A": A, "run.theta": th}, ["A"],

@@ -5,8 +5,9 @@ A *plan* per scale lists *studies* (phase, A, theta, H, kn), each a grid of over
 base. Members shared by studies run once. ``--scale`` chooses:
 
 - ``smoke``: plumbing only (tiny beds, a few hundred steps of flow); minutes, in CI.
-- ``laptop``: a 10 x 10 footprint, beds of 24-48 d, 15-70 tau of flow, A scaled so that eq. 11's
-  w/H is that of the paper's H = 300 runs (SPEC §8); a few CPU-hours, resumable.
+- ``laptop``: a 10 x 10 footprint, beds of 18-30 d, each member run until its regime is known
+  (at most 400 tau), A scaled so that eq. 11's w/H is that of the paper's H = 300 runs (SPEC §8);
+  about 1.5-2 h on 2 cores, resumable.
 - ``full``: the paper's sizes (42 000-125 000 grains, 10^7 steps) on a GPU.
 
 Output: DIR/sweep.toml, DIR/sweep.csv, DIR/members/*, DIR/figures/figN_*.png + .csv, DIR/report.md.
@@ -43,7 +44,10 @@ STUDIES = ("phase", "A", "theta", "H", "kn")
 
 @dataclass
 class Plan:
-    """The sweeps of one scale. ``studies``: name -> {"set": {...}, "grid": {key: [values]}}.
+    """The sweeps of one scale. ``studies``: name -> {"set": {...}, "grid": {key: [values]},
+    "points": [{key: value}, ...], "from": {key: {value: parent_value}}}: the grid's points and
+    the listed ones; ``from`` makes the member whose ``key`` is ``value``
+    continue the final state of the member of the same study whose ``key`` is ``parent_value``.
     ``ref_theta``: the inclination of the A study; ``theta_A``: the A of the theta series (Fig. 3b);
     ``note``: what was scaled, printed on every figure."""
 
@@ -63,15 +67,32 @@ class Plan:
 
         base = load(None, self.base)
         merged: dict[str, dict[str, Any]] = {}
+        short = {"contact.A": "A", "run.theta": "th", "contact.kn": "kn"}
         for study, spec in self.studies.items():
             grid = spec.get("grid", {})
             keys = list(grid)
-            for combo in itertools.product(*(grid[k] for k in keys)):
-                over = {**self.common, **spec.get("set", {}), **dict(zip(keys, combo, strict=True))}
+            ours: dict[str, str] = {}  # this study's members: configuration -> key in merged
+            points = [dict(zip(keys, combo, strict=True))
+                      for combo in itertools.product(*(grid[k] for k in keys))]  # fmt: skip
+            for point in points + list(spec.get("points", [])):
+                over = {**self.common, **spec.get("set", {}), **point}
                 cfg = apply_overrides(base, over, where=f"paper {self.scale} {study}:")
-                ident = json.dumps(cfg.model_dump(), sort_keys=True)
-                entry = merged.setdefault(ident, {"set": over, "studies": [], "cfg": cfg})
+                same = json.dumps(cfg.model_dump(), sort_keys=True)
+                ident, parent, via = same, None, None
+                for key, links in spec.get("from", {}).items():
+                    if point.get(key) in links:
+                        up = apply_overrides(base, {**over, key: links[point[key]]})
+                        parent = ours.get(json.dumps(up.model_dump(), sort_keys=True))
+                        if parent is None:
+                            raise ConfigError(f"paper {self.scale} {study}: {key} = "
+                                              f"{point[key]} continues {links[point[key]]}, "
+                                              "which must come before it in the grid")
+                        ident = f"{same}|from:{parent}"
+                        via = f"{short.get(key, key)}{links[point[key]]:g}"
+                entry = merged.setdefault(ident, {"set": over, "studies": [], "cfg": cfg,
+                                                  "parent": parent, "via": via})  # fmt: skip
                 entry["studies"].append(study)
+                ours[same] = ident
         # Names from the physics (theta, A, H or N, kn, seed), not from run lengths: a plan
         # that runs longer extends the same members.
         names: dict[str, list[dict[str, Any]]] = {}
@@ -80,24 +101,28 @@ class Plan:
             size = f"H{c.geometry.H:g}" if c.geometry.H is not None else f"N{c.geometry.N}"
             kn = "" if c.contact.kn == 2e5 else f"_kn{c.contact.kn:g}"
             e["name"] = f"th{c.run.theta:g}_A{c.contact.A:g}_{size}{kn}_s{c.run.seed}"
+            if e["via"]:
+                e["name"] += f"_from{e['via']}"
             names.setdefault(e["name"], []).append(e)
         for same in names.values():
             if len(same) > 1:
                 for e in same:
                     e["name"] += f"_t{e['cfg'].run.steps * e['cfg'].run.dt:g}"
-        members = [{k: e[k] for k in ("set", "studies", "name")} for e in merged.values()]
+        for e in merged.values():
+            if e["parent"] is not None:
+                e["start_from"] = merged[e["parent"]]["name"]
+        members = [{k: e[k] for k in ("set", "studies", "name", "start_from") if k in e}
+                   for e in merged.values()]  # fmt: skip
         return make_sweep(self.base, members, self.common, where=f"paper {self.scale}")
 
 
-def _lap_A(paper_A: float) -> float:
-    # SPEC §8: w = A (1 - 1/e) / (l sin theta) is proportional to A, so keeping w/H from H = 300
-    # at theta = 22 to H = 36 at theta = 24 takes A_lap = A_paper * (36/300) * sin24/sin22.
-    return round(paper_A * 36.0 / 300.0 * math.sin(math.radians(24)) / math.sin(math.radians(22)),
-                 4)  # fmt: skip
+def _paper_A(lap_A: float) -> float:
+    # SPEC §8: w = A (1 - 1/e) / (l sin theta) is proportional to A, so the laptop's A at
+    # H = 24, theta = 25 has the w/H of the paper's A = A_lap * (300/24) * sin22/sin25 at H = 300.
+    return lap_A * 300.0 / 24.0 * math.sin(math.radians(22)) / math.sin(math.radians(25))
 
 
-_LAP_PAPER_A = (0.0, 0.2, 0.4, 0.6)
-_LAP_A = [_lap_A(a) for a in _LAP_PAPER_A]
+_LAP_A = [0.0, 0.025, 0.05, 0.075, 0.1]
 
 PLANS: dict[str, Plan] = {
     "smoke": Plan(
@@ -120,29 +145,29 @@ PLANS: dict[str, Plan] = {
         ref_theta=24.0, theta_A=0.05,
         note="smoke: 5x5x4 d beds, 0.2 tau of flow; plumbing only, the numbers mean nothing",
     ),  # fmt: skip
+    # Where steady flow exists on a 10 x 10 x 24 d bed, measured (README): at 25 deg A = 0 and
+    # A = 0.1 settle after ~290 and ~170 tau of flow; A = 0.15-0.2 flow intermittently; 20 deg
+    # stops. Members run until their regime is known (at most 400 tau); A = 0.025 and 0.075
+    # continue the steady states of A = 0 and 0.05 (SPEC §5: the phase diagram is from rest).
     "laptop": Plan(
         scale="laptop", base="quick",
-        common={"geometry.Lx": 10.0, "geometry.Ly": 10.0, "geometry.H": 36.0,
-                "run.until": "steps", "run.steps": 700_000, "run.seed": 1, "output.dump_every": 0,
+        common={"geometry.Lx": 10.0, "geometry.Ly": 10.0, "geometry.H": 24.0,
+                "run.theta": 25.0, "run.until": "steady", "run.max_time": 400.0,
+                "run.average_time": 50.0, "run.seed": 1, "output.dump_every": 0,
                 "output.checkpoint_every": 50_000},
         studies={
-            "phase": {"set": {"geometry.H": 24.0, "run.steps": 150_000},
-                      "grid": {"run.theta": [20.0, 22.0, 24.0, 28.0],
-                               "contact.A": [0.0, 0.05, 0.1]}},
-            "A": {"set": {"run.theta": 24.0},
-                  "grid": {"contact.A": _LAP_A, "run.seed": [1, 2]}},
-            "theta": {"grid": {"run.theta": [24.0, 26.0], "contact.A": [_LAP_A[0], _LAP_A[2],
-                                                                      _LAP_A[3]]}},
-            "H": {"set": {"contact.A": _LAP_A[2], "run.theta": 24.0},
-                  "grid": {"geometry.H": [24.0, 36.0, 48.0]}},
-            "kn": {"set": {"contact.A": 0.0, "run.theta": 24.0},
-                   "grid": {"contact.kn": [5e4, 2e5, 8e5]}},
+            "phase": {"grid": {"run.theta": [20.0, 25.0, 30.0], "contact.A": [0.0, 0.1]}},
+            "A": {"grid": {"contact.A": _LAP_A},
+                  "points": [{"contact.A": 0.1, "run.seed": 2}],
+                  "from": {"contact.A": {0.025: 0.0, 0.075: 0.05}}},
+            "theta": {"set": {"contact.A": 0.1}, "grid": {"run.theta": [25.0, 26.0]}},
+            "H": {"set": {"contact.A": 0.05}, "grid": {"geometry.H": [18.0, 24.0, 30.0]}},
+            "kn": {"set": {"contact.A": 0.0}, "grid": {"contact.kn": [5e4, 2e5, 8e5]}},
         },
-        ref_theta=24.0, theta_A=_LAP_A[2],
-        note="laptop: 10x10 d footprint, H = 36 d (24-48), 70 tau of flow (phase: 15 tau, "
-             "H = 24); A scaled by (36/300) sin24/sin22 to keep eq. 11's w/H (SPEC §8); "
-             "theta 24-26 for the paper's 22-24",
-        paper_A=dict(zip(_LAP_A, _LAP_PAPER_A, strict=True)),
+        ref_theta=25.0, theta_A=0.1,
+        note="laptop: 10x10 d footprint, H = 24 d (18-30), theta = 25 (26), until steady (at "
+             "most 400 tau); A scaled by (24/300) sin25/sin22 to keep eq. 11's w/H (SPEC §8)",
+        paper_A={a: round(_paper_A(a), 3) for a in _LAP_A},
     ),  # fmt: skip
     "full": Plan(
         scale="full", base="paper-H300",
