@@ -1,96 +1,247 @@
-"""Prepared device check for a GPU machine (issue 5): CPU-vs-GPU parity on a small chute, then
-grain-steps/s of the paper's H = 100 and H = 300 systems at A = 0 and 0.8. One table.
+"""The device check for a GPU machine: versions and a trivial kernel, every kernel compiled (a
+rebuild included), CPU-vs-GPU parity, then grain-steps/s at the paper's H = 100 and H = 300.
 
-    bash benchmarks/gpu_check.sh            # on the GPU machine (no network needed)
-    NUMBA_ENABLE_CUDASIM=1 python benchmarks/gpu_check.py --tiny   # plumbing, anywhere
+    bash benchmarks/gpu_check.sh            # on the GPU machine: one command, under 8 minutes
+    NUMBA_ENABLE_CUDASIM=1 python benchmarks/gpu_check.py --tiny   # every path, anywhere
 
-The large states are dense jittered lattices on a frozen base (not settled: settling 125 000
-grains on the CPU would take longer than the check), tilted to 22 deg; timing covers the steps
-after a warm-up, including the neighbour-list rebuilds (on the device). The last column runs the
-profile sampler (on the device too) every 100 steps, as ``chuteflow run`` does.
+The beds are made the way ``chuteflow run`` makes them (a random-packing base slice, grains on a
+jittered lattice above it, settled under gravity normal to the base), with the settling on the
+device, cut short by a wall-clock budget: each row says what the state was (contact pairs and
+list pairs per grain, KE per grain). Two cases per size and A:
+
+- ``settled``: that bed tilted to 22 deg, timed from rest;
+- ``flowing``: the same packing given a Bagnold profile v_x = U (z / h)^(3/2), h the bed's
+  height, with the surface speed U = 30 (h / 300)^(3/2) sqrt(g d) (an assumption: fast), so
+  that the neighbour list is rebuilt as often as in a fast flow.
+
+Timers are read after ``cuda.synchronize()``. The last column adds the profile sampler every
+100 steps, on the device, as ``chuteflow run`` does. ``--save-beds DIR`` writes the settled
+beds (``bed_H100.npz`` ...) so that a later check can start from them (``--beds DIR``).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.metadata as md
+import math
+import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+from numba import cuda  # a module global: the simulator swaps it inside kernels
 
-from chuteflow import Simulation
+
+def say(*args: object) -> None:
+    print(*args, flush=True)
 
 
-def dense_bed(Lx: float, Ly: float, n: int, seed: int = 0):
+def preamble() -> None:
+    import numba
+
+    import chuteflow
+
+    def ver(name: str) -> str:
+        try:
+            return md.version(name)
+        except md.PackageNotFoundError:
+            return "not installed"
+
+    import pydantic
+
+    say(f"python {sys.version.split()[0]}, numpy {np.__version__}, numba {numba.__version__}, "
+        f"numba-cuda {ver('numba-cuda')}, pydantic {pydantic.__version__}")  # fmt: skip
+    say(f"pydantic from {Path(pydantic.__file__).parent}")
+    say(f"chuteflow from {Path(chuteflow.__file__).parent}")
+    say(f"simulator: {os.environ.get('NUMBA_ENABLE_CUDASIM', '0') == '1'}")
+    if not cuda.is_available():
+        raise SystemExit("gpu_check: numba.cuda sees no GPU (cuda.is_available() is False)")
+    cuda.detect()
+
+    a = cuda.to_device(np.arange(64.0))
+    add_one[1, 64](a)
+    cuda.synchronize()
+    if not np.array_equal(a.copy_to_host(), np.arange(64.0) + 1.0):
+        raise SystemExit("gpu_check: the trivial kernel gave a wrong result")
+    say("trivial kernel: ok")
+
+
+def warm_up() -> None:
+    """Compile every kernel before any timing: steps, a rebuild on the device, the samplers."""
+    from chuteflow import Simulation
+    from chuteflow.measure import ProfileSampler
+
+    rng = np.random.default_rng(3)
+    g = np.stack(np.meshgrid(np.arange(4), np.arange(4), np.arange(2), indexing="ij"), -1)
+    x = 0.6 + 1.05 * g.reshape(-1, 3)
+    v = rng.normal(0.0, 2.0, x.shape)  # fast: the skin is crossed within a few steps
+    sim = Simulation.from_grains(x, v, box=(4.2, 4.2), device="cuda", A=0.8, skin=0.02)
+    sim.run(40)
+    sampler = ProfileSampler(10.0, 1.0, 10**9)
+    sampler.sample(sim)
+    cuda_sync()
+    if sim.n_rebuilds < 1:
+        raise SystemExit("gpu_check: the warm-up made no rebuild on the device")
+    say(f"warm-up: kernels compiled, {sim.n_rebuilds} device rebuilds")
+
+
+@cuda.jit
+def add_one(a):
+    i = cuda.grid(1)
+    if i < a.shape[0]:
+        a[i] += 1.0
+
+
+def cuda_sync() -> None:
+    cuda.synchronize()
+
+
+def make_bed(Lx: float, Ly: float, n: int, seed: int = 1):
+    """Base slice and ``n`` grains on a jittered lattice above it (``setup.build_chute``'s
+    pieces, the lattice closer: less to fall)."""
+    from chuteflow.config import EngineConfig
+    from chuteflow.setup import fill, make_base
+
     rng = np.random.default_rng(seed)
-    s = 1.01
-    nx, ny = int(Lx // s), int(Ly // s)
-    layers = -(-n // (nx * ny))
-    g = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(layers), indexing="ij"),
-                 -1).reshape(-1, 3)[:n]  # fmt: skip
-    x = (g + 0.5) * [Lx / nx, Ly / ny, s] + [0, 0, 1.0]
-    x[:, :2] += rng.uniform(-0.004, 0.004, (n, 2))
-    b = np.stack(np.meshgrid(np.arange(int(Lx)), np.arange(int(Ly)), indexing="ij"), -1)
-    xb = np.column_stack([(b.reshape(-1, 2) + 0.5) * [Lx / int(Lx), Ly / int(Ly)],
-                          np.zeros(b.size // 2)])  # fmt: skip
-    X = np.vstack([xb, x])
+    base = make_base(Lx, Ly, 1.2, rng, EngineConfig(threads=0))
+    grains = fill(base, Lx, Ly, n, rng, spacing=1.02)
+    x = np.vstack([base, grains])
+    frozen = np.arange(len(x)) < len(base)
+    v = np.zeros_like(x)
+    v[~frozen] = rng.normal(0.0, 0.1, (n, 3))
+    return x, v, frozen
+
+
+def settle_on_device(x, v, frozen, box, budget_s: float, chunk: int):
+    """Settle with strong damping and no friction (as the base is made) under 4 g (half the
+    fall time; overlaps under 1 % at H = 300), then under g, until the KE per grain is below
+    1e-3 or the wall-clock budget is spent. Returns the positions, the KE and the time."""
+    from chuteflow import Simulation
+
+    sim = Simulation.from_grains(x, v, frozen=frozen, box=box, device="cuda", mu=0.0,
+                                 gamma_n=200.0, gravity=(0.0, 0.0, -4.0))  # fmt: skip
+    t0, ke = time.perf_counter(), math.inf
+    nmob = max(int((~frozen).sum()), 1)
+    for share, g, ke_end in ((0.8, 4.0, 4e-3), (1.0, 1.0, 1e-3)):
+        sim.set_gravity((0.0, 0.0, -g))
+        while True:  # at least one chunk of each
+            sim.run(chunk)
+            ke = sum(sim.kinetic_energy()) / nmob
+            if ke < ke_end or time.perf_counter() - t0 > share * budget_s:
+                break
+    return sim.positions, ke, sim.time
+
+
+def flowing_velocities(x, frozen) -> np.ndarray:
+    z0 = float(x[frozen, 2].max()) if frozen.any() else 0.0
+    h = max(float(x[~frozen, 2].max()) - z0, 1.0)
+    U = 30.0 * (h / 300.0) ** 1.5
+    v = np.zeros_like(x)
+    zz = np.clip((x[~frozen, 2] - z0) / h, 0.0, 1.0)
+    v[~frozen, 0] = U * zz**1.5
+    return v
+
+
+def parity(n_side: int, steps: int) -> float:
+    """Max |dx| between a CPU and a GPU run of a small cohesive bed, rebuilds included."""
+    from chuteflow import Simulation
+
+    rng = np.random.default_rng(0)
+    g = np.stack(np.meshgrid(*(np.arange(k) for k in (n_side, n_side, 3)), indexing="ij"), -1)
+    xs = 0.5 + 1.02 * g.reshape(-1, 3) + rng.uniform(-0.01, 0.01, (g.size // 3, 3)) + [0, 0, 1]
+    bg = np.stack(np.meshgrid(np.arange(n_side), np.arange(n_side), indexing="ij"), -1)
+    xb = np.column_stack([bg.reshape(-1, 2) * 1.02 + 0.5, np.zeros(bg.size // 2)])
+    X = np.vstack([xb, xs])
     fr = np.arange(len(X)) < len(xb)
     V = np.zeros_like(X)
-    V[~fr] = rng.normal(0, 0.05, (n, 3))
-    return X, V, fr
-
-
-def make(n, Lx, Ly, A, device, theta=22.0):
-    X, V, fr = dense_bed(Lx, Ly, n)
-    th = np.radians(theta)
-    return Simulation.from_grains(X, V, frozen=fr, box=(Lx, Ly), device=device,
-                                  gravity=(np.sin(th), 0.0, -np.cos(th)), A=A)  # fmt: skip
-
-
-def parity(n: int, steps: int) -> float:
-    a = make(n, 10.0, 10.0, 0.8, "cpu").run(steps)
-    b = make(n, 10.0, 10.0, 0.8, "cuda").run(steps)
+    V[~fr] = rng.normal(0, 0.3, (int((~fr).sum()), 3))
+    L = 1.02 * n_side
+    kw = dict(frozen=fr, box=(L, L), gravity=(0.4, 0.0, -0.9), A=0.8, skin=0.02)
+    a = Simulation.from_grains(X, V, **kw).run(steps)
+    b = Simulation.from_grains(X, V, device="cuda", **kw).run(steps)
+    if a.n_rebuilds != b.n_rebuilds:
+        raise SystemExit(f"gpu_check: rebuilds differ, CPU {a.n_rebuilds}, GPU {b.n_rebuilds}")
     return float(np.abs(a.positions - b.positions).max())
 
 
-def rate(n: int, A: float, steps: int, Lx: float, Ly: float,
-         sample_every: int = 0) -> tuple[float, int]:  # fmt: skip
+def timed(x, v, frozen, box, A: float, steps: int, sample_every: int) -> dict[str, float]:
+    from chuteflow import Simulation
     from chuteflow.measure import ProfileSampler
 
-    sim = make(n, Lx, Ly, A, "cuda")
-    sim.run(min(200, steps))  # compile, warm up
-    sampler = ProfileSampler(float(sim.s["x"][:, 2].max()) + 10.0, 1.0, 10**9)
-    if sample_every:
-        sampler.sample(sim)
+    th = math.radians(22.0)
+    sim = Simulation.from_grains(x, v, frozen=frozen, box=box, device="cuda", A=A,
+                                 gravity=(math.sin(th), 0.0, -math.cos(th)))  # fmt: skip
+    sim.run(50)  # the first upload and a few steps outside the timing
+    sampler = ProfileSampler(float(x[:, 2].max()) + 10.0, 1.0, 10**9) if sample_every else None
     r0 = sim.n_rebuilds
+    cuda_sync()
     t0 = time.perf_counter()
-    if sample_every:
-        for _ in range(steps // sample_every):
+    if sampler is None:
+        sim.run(steps)
+    else:
+        for _ in range(max(steps // sample_every, 1)):
             sim.run(sample_every)
             sampler.sample(sim)
-        sampler._flush()
-    else:
-        sim.run(steps)
-    return n * steps / (time.perf_counter() - t0), sim.n_rebuilds - r0
+    cuda_sync()
+    wall = time.perf_counter() - t0
+    done = steps if sampler is None else max(steps // sample_every, 1) * sample_every
+    n = sim.n
+    out = {"rate": n * done / wall, "rebuilds_per_1000": 1000.0 * (sim.n_rebuilds - r0) / done,
+           "pairs_per_grain": sim.device_engine.npair / n}
+    out["contacts_per_grain"] = sim.contact_count() / n  # reads the host copy: after the timer
+    out["ke_per_grain"] = sum(sim.kinetic_energy()) / max(int((~sim.frozen).sum()), 1)
+    return out
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--tiny", action="store_true", help="small sizes (simulator plumbing)")
-    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--tiny", action="store_true", help="small sizes (the simulator's check)")
+    ap.add_argument("--steps", type=int, default=2000, help="timed steps per row")
+    ap.add_argument("--settle-budget", type=float, default=45.0,
+                    help="wall seconds of device settling per size")  # fmt: skip
+    ap.add_argument("--beds", type=Path, help="start from the beds a --save-beds run wrote")
+    ap.add_argument("--save-beds", type=Path, help="write the settled beds here")
     a = ap.parse_args()
-    sizes = {"H100": 42_000, "H300": 125_000} if not a.tiny else {"tiny": 60}
+    t_start = time.perf_counter()
+    preamble()
+    warm_up()
+    tol = 1e-6
+    dev = parity(4 if a.tiny else 8, 30 if a.tiny else 400)
+    ok = dev <= tol
+    say(f"parity, cohesive bed (A = 0.8), CPU vs GPU: max |dx| = {dev:.3e} d "
+        f"({'ok' if ok else 'FAILED'}: at most {tol:g})")  # fmt: skip
+    sizes = {"H100": 42_000, "H300": 125_000} if not a.tiny else {"tiny": 48}  # grains
+    L = (40.0, 10.0) if not a.tiny else (4.0, 4.0)
     steps = a.steps if not a.tiny else 20
-    dev = parity(300 if not a.tiny else 40, 500 if not a.tiny else 20)
-    print(f"parity, small cohesive bed, CPU vs GPU: max |dx| = {dev:.3e} d")
-    print(f"{'system':>7} {'A':>4} {'steps':>6} {'rebuilds':>8} {'grain-steps/s':>14} "
-          f"{'+ profiles/100':>15}")
-    L = (40.0, 10.0) if not a.tiny else (5.0, 5.0)
+    every = 100 if not a.tiny else 10
+    say(f"{'system':>6} {'grains':>7} {'case':>8} {'A':>4} {'pairs/gr':>8} {'contacts/gr':>11} "
+        f"{'reb/1000':>8} {'KE/grain':>9} {'grain-steps/s':>14} {'+ profiles/100':>15}")
     for name, n in sizes.items():
-        for A in (0.0, 0.8):
-            r, reb = rate(n, A, steps, *L)
-            rs = rate(n, A, steps, *L, sample_every=100 if not a.tiny else 10)[0]
-            print(f"{name:>7} {A:4.1f} {steps:6d} {reb:8d} {r:14.3e} {rs:15.3e}", flush=True)
+        bed_file = a.beds / f"bed_{name}.npz" if a.beds else None
+        if bed_file is not None and bed_file.exists():
+            b = np.load(bed_file)
+            x, frozen, note = b["x"], b["frozen"], f"from {bed_file}"
+        else:
+            x0, v0, frozen = make_bed(*L, n)
+            x, ke, t = settle_on_device(x0, v0, frozen, L, 2.0 if a.tiny else a.settle_budget,
+                                        50 if a.tiny else 2000)  # fmt: skip
+            note = f"settled {t:.1f} tau on the device, KE/grain {ke:.2e}"
+            if a.save_beds is not None:
+                a.save_beds.mkdir(parents=True, exist_ok=True)
+                np.savez_compressed(a.save_beds / f"bed_{name}.npz", x=x, frozen=frozen)
+        say(f"# {name}: {len(x)} grains, {note}")
+        for case in ("settled", "flowing"):
+            v = np.zeros_like(x) if case == "settled" else flowing_velocities(x, frozen)
+            for A in (0.0, 0.8):
+                r = timed(x, v, frozen, L, A, steps, 0)
+                rs = timed(x, v, frozen, L, A, steps, every)
+                say(f"{name:>6} {len(x):7d} {case:>8} {A:4.1f} {r['pairs_per_grain']:8.2f} "
+                    f"{r['contacts_per_grain']:11.2f} {r['rebuilds_per_1000']:8.1f} "
+                    f"{r['ke_per_grain']:9.3g} {r['rate']:14.3e} {rs['rate']:15.3e}")
+    say(f"gpu_check: {time.perf_counter() - t_start:.0f} s")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

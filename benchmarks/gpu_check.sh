@@ -1,12 +1,27 @@
 #!/usr/bin/env bash
-# Device check for a GPU machine (issue 5): installs chuteflow without network-only extras and
-# runs benchmarks/gpu_check.py (parity, then grain-steps/s for H = 100 and H = 300). < 6 min.
+# The device check, one command on a GPU machine (no network there):
+#   bash benchmarks/gpu_check.sh            # after benchmarks/gpu_wheels.sh here, carry .whl
+# Installs the wheels of .whl/ into a folder on PYTHONPATH where pydantic is missing (or where
+# CHUTEFLOW_FORCE_WHEELS=1), puts src/ first on PYTHONPATH, and runs benchmarks/gpu_check.py with
+# unbuffered output under a time limit. Every failure stops it with its message.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python -m pip install --no-deps --no-build-isolation -e . >/dev/null 2>&1 || true
-# pydantic may be missing on a machine without network: take it from a wheelhouse if one was
-# carried along (pip download -d benchmarks/wheelhouse pydantic, for the GPU machine's Python).
-python -c "import pydantic" 2>/dev/null || { [ -d benchmarks/wheelhouse ] && \
-  python -m pip install --no-index --find-links benchmarks/wheelhouse pydantic >/dev/null; }
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
-timeout 330 python benchmarks/gpu_check.py --steps 2000
+py=${PYTHON:-python3}
+wheels=${CHUTEFLOW_WHEELS:-.whl}
+site=${CHUTEFLOW_SITE:-/tmp/chuteflow-site}
+export PYTHONUNBUFFERED=1
+if [ "${CHUTEFLOW_FORCE_WHEELS:-0}" = 1 ] || ! "$py" -c "import pydantic" 2>/dev/null; then
+  if ! compgen -G "$wheels/*.whl" >/dev/null; then
+    echo "gpu_check: pydantic is missing and $wheels holds no wheels: run" \
+         "benchmarks/gpu_wheels.sh where pip reaches PyPI and carry $wheels" >&2
+    exit 3
+  fi
+  "$py" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
+    --target "$site" "$wheels"/*.whl
+  export PYTHONPATH="$site${PYTHONPATH:+:$PYTHONPATH}"
+fi
+export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}"
+if command -v nvidia-smi >/dev/null; then
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+fi
+exec timeout "${CHUTEFLOW_GPU_CHECK_LIMIT:-470}" "$py" benchmarks/gpu_check.py "$@"

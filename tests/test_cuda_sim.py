@@ -99,7 +99,33 @@ SCRIPT = textwrap.dedent(
     da = cuda.to_device(a)
     gpu.inclusive_scan(da, a.shape[0])
     assert np.array_equal(da.copy_to_host(), np.cumsum(a))
-    print("OK", gpu_sim.n_rebuilds)
+    # 5. Between rebuilds the host waits on the device once per batch of steps, not per step:
+    # count every copy back (the simulator's arrays) over a run with rebuilds in it.
+    from numba.cuda.simulator.cudadrv.devicearray import FakeCUDAArray
+    copies = []
+    plain = FakeCUDAArray.copy_to_host
+    def counted(self, *a, **k):
+        copies.append(1)
+        return plain(self, *a, **k)
+    FakeCUDAArray.copy_to_host = counted
+    eng = gpu_sim.device_engine
+    eng.batch = 16
+    gpu_sim.set_gravity((0.4, 0.0, -0.9))
+    gpu_sim.run(1)  # the upload after the host change, outside the count
+    copies.clear()
+    r0 = gpu_sim.n_rebuilds
+    gpu_sim.run(160)
+    FakeCUDAArray.copy_to_host = plain
+    reb = gpu_sim.n_rebuilds - r0
+    assert reb >= 1, "no rebuild fell inside the counted run"
+    # one read per batch (10) and one at the start, and per rebuild: the due step, the
+    # bounding box, the pair count
+    assert len(copies) <= 160 // 16 + 1 + 3 * reb, (len(copies), reb)
+    assert len(copies) < 40
+    cpu_sim.set_gravity((0.4, 0.0, -0.9)); cpu_sim.run(161)
+    assert cpu_sim.n_rebuilds - gpu_sim.n_rebuilds == 0
+    assert np.allclose(cpu_sim.positions, gpu_sim.positions, rtol=1e-9, atol=1e-11)
+    print("OK", gpu_sim.n_rebuilds, reb, len(copies))
     """
 )
 

@@ -44,10 +44,17 @@ def available() -> bool:
         return False
 
 
+# Steps are queued in batches with no host check between them. ``due[0]`` holds the label of
+# the first step whose drift took a grain past half the skin (NO_REBUILD while none did): the
+# kernels of every later step of the batch return at once, and the host, reading ``due`` once
+# per batch, rebuilds the list and goes on from the step after it.
+NO_REBUILD = np.iinfo(np.int64).max
+
+
 @cuda.jit
-def _pairs(x, v, w, frozen, row_start, nbr, hist, pf, pt, Lbox, inv_L, params):
+def _pairs(x, v, w, frozen, row_start, nbr, hist, pf, pt, Lbox, inv_L, params, label, due):
     i = cuda.grid(1)
-    if i >= x.shape[0]:
+    if i >= x.shape[0] or due[0] < label:
         return
     rcut2 = _range2(params[5], params[7])
     for k in range(row_start[i], row_start[i + 1]):
@@ -68,10 +75,10 @@ def _pairs(x, v, w, frozen, row_start, nbr, hist, pf, pt, Lbox, inv_L, params):
 
 @cuda.jit
 def _gather_kick(x, v, w, f, t, frozen, row_start, rev_start, rev_pair, pf, pt, g, dt, mode,
-                 x_ref, half_skin2, flag):  # fmt: skip
+                 x_ref, half_skin2, label, due):  # fmt: skip
     # mode 0: gather only; 1: + half kick; 2: + half kick, half kick, drift (next step).
     i = cuda.grid(1)
-    if i >= x.shape[0]:
+    if i >= x.shape[0] or due[0] < label:
         return
     f0 = f1 = f2 = t0 = t1 = t2 = 0.0
     for k in range(row_start[i], row_start[i + 1]):
@@ -103,17 +110,17 @@ def _gather_kick(x, v, w, f, t, frozen, row_start, rev_start, rev_pair, pf, pt, 
         # The next step's first half kick, separate so rounding matches unfused steps.
         _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
         if _drift_one(i, x, v, dt, x_ref, half_skin2):
-            flag[0] = 1  # any writer sets the same value
+            cuda.atomic.min(due, 0, label)
 
 
 @cuda.jit
-def _kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2, flag):
+def _kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2, label, due):
     i = cuda.grid(1)
     if i >= x.shape[0] or frozen[i]:
         return
     _half_kick(i, v, w, f[i, 0], f[i, 1], f[i, 2], t[i, 0], t[i, 1], t[i, 2], g, 0.5 * dt)
     if _drift_one(i, x, v, dt, x_ref, half_skin2):
-        flag[0] = 1
+        cuda.atomic.min(due, 0, label)
 
 
 # --- the neighbour-list rebuild on the device --------------------------------------------------
@@ -430,6 +437,8 @@ class CudaEngine:
         self._list_on_host = True  # False after a device rebuild, until the next download
         self.host_stale = False  # True after a run, until download()
         self.npair = 0
+        self.batch = 64  # steps queued per read of the device
+        self._queued = 0
 
     def _upload(self) -> None:
         self._version = getattr(self.sim, "_host_version", 0)
@@ -441,7 +450,7 @@ class CudaEngine:
         if self.npair == 0:  # keep every pair array non-empty
             self.d["nbr"] = cuda.to_device(np.zeros(1, np.int64))
             self.d["hist"] = cuda.to_device(np.zeros((1, 3)))
-        self.d["flag"] = cuda.to_device(np.zeros(1, np.int32))
+        self.d["due"] = cuda.to_device(np.array([NO_REBUILD], np.int64))
         self.list.reverse(self.d, self.npair)
         sim = self.sim
         consts = {"Lbox": sim._Lbox, "inv_L": sim._inv_L, "params": sim._params, "g": sim.gravity}
@@ -472,23 +481,17 @@ class CudaEngine:
     def _launch(self, kernel, *args) -> None:
         kernel[_grid_for(self.sim.n), THREADS](*args)
 
-    def _pairs(self) -> None:
+    def _pairs(self, label: int) -> None:
         d, c = self.d, self.c
         self._launch(_pairs, d["x"], d["v"], d["w"], d["frozen"], d["row_start"], d["nbr"],
-                     d["hist"], d["pf"], d["pt"], c["Lbox"], c["inv_L"], c["params"])  # fmt: skip
+                     d["hist"], d["pf"], d["pt"], c["Lbox"], c["inv_L"], c["params"], label,
+                     d["due"])  # fmt: skip
 
-    def _gather(self, mode: int) -> None:
+    def _gather(self, mode: int, label: int) -> None:
         d, c, sim = self.d, self.c, self.sim
         self._launch(_gather_kick, d["x"], d["v"], d["w"], d["f"], d["t"], d["frozen"],
                      d["row_start"], d["rev_start"], d["rev_pair"], d["pf"], d["pt"], c["g"],
-                     sim.dt, mode, d["x_ref"], sim._half_skin2, d["flag"])  # fmt: skip
-
-    def _needs_rebuild(self) -> bool:
-        flag = self.d["flag"].copy_to_host()
-        if flag[0]:
-            self.d["flag"].copy_to_device(np.zeros(1, np.int32))
-            return True
-        return False
+                     sim.dt, mode, d["x_ref"], sim._half_skin2, label, d["due"])  # fmt: skip
 
     def _rebuild(self) -> None:
         self.npair = self.list.rebuild(self.d, self.c)
@@ -496,17 +499,31 @@ class CudaEngine:
         self._list_on_host = False
 
     def run(self, steps: int) -> None:
-        """``steps`` velocity-Verlet steps, the same scheme as ``cpu.advance``."""
+        """``steps`` velocity-Verlet steps, the same scheme as ``cpu.advance``, queued ``batch``
+        at a time: one read of the device (``due``) per batch while no rebuild is due."""
         if steps <= 0:
             return
         self.ensure_uploaded()
         d, c, sim = self.d, self.c, self.sim
+        # Labels count from the run's first step; the first drift is step -1's.
         self._launch(_kick_drift, d["x"], d["v"], d["w"], d["f"], d["t"], d["frozen"], c["g"],
-                     sim.dt, d["x_ref"], sim._half_skin2, d["flag"])  # fmt: skip
-        for s in range(steps):
-            if self._needs_rebuild():
+                     sim.dt, d["x_ref"], sim._half_skin2, -1, d["due"])  # fmt: skip
+        done = 0
+        while True:
+            due = int(d["due"].copy_to_host()[0])
+            if due != NO_REBUILD:
+                sim.step += due + 1 - done  # the steps up to the drift that asked for it
+                done = due + 1
+                d["due"].copy_to_device(np.array([NO_REBUILD], np.int64))
                 self._rebuild()
-            self._pairs()
-            self._gather(1 if s == steps - 1 else 2)
-            sim.step += 1
+            else:
+                sim.step += self._queued
+                done += self._queued
+            if done >= steps:
+                break
+            self._queued = min(self.batch, steps - done)
+            for k in range(done, done + self._queued):
+                self._pairs(k)
+                self._gather(1 if k == steps - 1 else 2, k)
+        self._queued = 0
         self.host_stale = True

@@ -1,0 +1,59 @@
+"""The device check runs as it is: its wheel installation, preamble, warm-up, parity and every
+table row, under numba's CUDA simulator with the wheels of this machine's Python."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env.update(PYTHON=sys.executable, CHUTEFLOW_SITE=str(tmp_path / "site"),
+               NUMBA_ENABLE_CUDASIM="1", **extra)  # fmt: skip
+    return env
+
+
+def test_gpu_check_refuses_to_start_without_its_wheels(tmp_path):
+    (tmp_path / "empty").mkdir()
+    env = _env(tmp_path, CHUTEFLOW_WHEELS=str(tmp_path / "empty"), CHUTEFLOW_FORCE_WHEELS="1")
+    res = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_check.sh"), "--tiny"], env=env,
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert res.returncode == 3
+    assert "holds no wheels" in res.stderr and "gpu_wheels.sh" in res.stderr
+
+
+@pytest.mark.slow
+def test_gpu_check_runs_every_path_under_the_simulator(tmp_path):
+    wheels = tmp_path / "whl"
+    env = _env(tmp_path, CHUTEFLOW_WHEELS=str(wheels), CHUTEFLOW_FORCE_WHEELS="1")
+    got = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_wheels.sh"), "--here"], env=env,
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    if got.returncode != 0:
+        pytest.skip(f"the wheels could not be fetched (no index reachable?): {got.stderr[-500:]}")
+    assert any(p.name.startswith("pydantic_core-") for p in wheels.iterdir())
+    res = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_check.sh"), "--tiny",
+                          "--save-beds", str(tmp_path / "beds")], env=env, capture_output=True,
+                         text=True, timeout=900)  # fmt: skip
+    out = res.stdout
+    assert res.returncode == 0, out[-3000:] + res.stderr[-3000:]
+    # pydantic came from the installed wheels, chuteflow from the checkout's src/
+    assert f"pydantic from {tmp_path / 'site' / 'pydantic'}" in out
+    assert f"chuteflow from {ROOT / 'src' / 'chuteflow'}" in out
+    assert "trivial kernel: ok" in out and "device rebuilds" in out
+    assert "parity" in out and "(ok:" in out
+    rows = [line.split() for line in out.splitlines() if line.startswith("  tiny")]
+    assert [(r[2], r[3]) for r in rows] == [("settled", "0.0"), ("settled", "0.8"),
+                                            ("flowing", "0.0"), ("flowing", "0.8")]
+    assert all(float(r[-1]) > 0 and float(r[-2]) > 0 for r in rows)
+    assert (tmp_path / "beds" / "bed_tiny.npz").exists()
+    # A second check starts from the saved bed.
+    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "gpu_check.py"), "--tiny",
+                          "--beds", str(tmp_path / "beds")], env=dict(env, PYTHONPATH=str(
+                              ROOT / "src")), capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "from " + str(tmp_path / "beds" / "bed_tiny.npz") in res.stdout
