@@ -113,11 +113,13 @@ SCRIPT = textwrap.dedent(
     gpu_sim.set_gravity((0.4, 0.0, -0.9))
     gpu_sim.run(1)  # the upload after the host change, outside the count
     copies.clear()
-    r0 = gpu_sim.n_rebuilds
+    r0, a0 = gpu_sim.n_rebuilds, eng.list.pool.allocations
     gpu_sim.run(160)
     FakeCUDAArray.copy_to_host = plain
     reb = gpu_sim.n_rebuilds - r0
     assert reb >= 1, "no rebuild fell inside the counted run"
+    # and the rebuilds reused the buffers of the ones before (the system did not grow)
+    assert eng.list.pool.allocations == a0, (eng.list.pool.allocations, a0)
     # one read per batch (10) and one at the start, and per rebuild: the due step, the
     # bounding box, the pair count
     assert len(copies) <= 160 // 16 + 1 + 3 * reb, (len(copies), reb)

@@ -15,6 +15,7 @@ Runs under numba's CUDA simulator (``NUMBA_ENABLE_CUDASIM=1``) for tests without
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import cuda
@@ -194,15 +195,38 @@ def _add_block_offsets(a, m, sums):
         a[i] += sums[b - 1]
 
 
-def inclusive_scan(a, m: int) -> None:
+class Pool:
+    """Grow-only device buffers by name, reused from one rebuild to the next: a rebuild then
+    allocates nothing while the system does not grow (an allocation can stall the device).
+    Buffers for pairs get 25 % headroom; kernels are given the used length, not the shape."""
+
+    def __init__(self) -> None:
+        self.bufs: dict[str, Any] = {}
+        self.allocations = 0
+
+    def get(self, name: str, length: int, dtype=np.int64, width: int = 0, headroom: float = 1.0):
+        a = self.bufs.get(name)
+        if a is None or a.shape[0] < length or a.dtype != np.dtype(dtype):
+            cap = max(int(length * headroom), length, 1)
+            a = cuda.device_array((cap, width) if width else cap, dtype)
+            self.bufs[name] = a
+            self.allocations += 1
+        return a
+
+    def swap(self, name: str, old) -> None:
+        """Keep ``old`` (a buffer just replaced) as the next ``get(name)``'s candidate."""
+        self.bufs[name] = old
+
+
+def inclusive_scan(a, m: int, pool: Pool | None = None, level: int = 0) -> None:
     """In-place inclusive prefix sum of the first ``m`` entries of the int64 device array."""
     nb = (m + SCAN_BLOCK - 1) // SCAN_BLOCK
     if nb == 0:
         return
-    sums = cuda.device_array(nb, np.int64)
+    sums = pool.get(f"scan{level}", nb) if pool is not None else cuda.device_array(nb, np.int64)
     _block_scan[nb, SCAN_BLOCK](a, m, sums)
     if nb > 1:
-        inclusive_scan(sums, nb)
+        inclusive_scan(sums, nb, pool, level + 1)
         _add_block_offsets[nb, SCAN_BLOCK](a, m, sums)
 
 
@@ -337,61 +361,68 @@ PER_GRAIN_1D = ("frozen", "tag")
 class DeviceList:
     """The neighbour-list rebuild on the GPU for a :class:`CudaEngine`'s device arrays ``d``.
 
-    Only a few numbers cross to the host per rebuild (the grains' bounding box, the pair count)."""
+    Two numbers cross to the host per rebuild (the grains' bounding box, the pair count); the
+    buffers come from a grow-only :class:`Pool`, the old list's arrays kept for the next."""
 
     def __init__(self, sim) -> None:
         self.sim = sim
         self.periodic = cuda.to_device(sim.periodic.astype(np.int64))
-        self.spare: dict = {}
+        self.pool = Pool()
 
     def rebuild(self, d: dict, c: dict) -> int:
         """Rebuild in place of ``d``'s entries (``c``: the constants); returns the pair count."""
-        sim, n = self.sim, self.sim.n
+        sim, n, pool = self.sim, self.sim.n, self.pool
         g = _grid_for(n)
-        lohi = cuda.to_device(np.array([np.inf] * 3 + [-np.inf] * 3))
+        lohi = pool.get("lohi", 6, np.float64)
+        lohi.copy_to_device(np.array([np.inf] * 3 + [-np.inf] * 3))
         _bounds[g, THREADS](d["x"], lohi)
         b = lohi.copy_to_host()
         # Bounds before wrapping: only open sides use them, and those are not wrapped.
         lo, inv_cs, ncell = cell_grid(sim.box, sim.periodic, sim._rlist, b[:3], b[3:])
         ntot = int(np.prod(ncell))
-        cell = cuda.device_array(n, np.int64)
-        cell_start = cuda.device_array(ntot + 1, np.int64)
+        cell = pool.get("cell", n)
+        cell_start = pool.get("cell_start", ntot + 1, headroom=1.25)
         _fill_i64[_grid_for(ntot + 1), THREADS](cell_start, 0, ntot + 1)
-        dl, dinv, dn = (cuda.to_device(a) for a in (lo, inv_cs, ncell))
+        dl, dinv = pool.get("lo", 3, np.float64), pool.get("inv_cs", 3, np.float64)
+        dn = pool.get("ncell", 3)
+        for dev, host in ((dl, lo), (dinv, inv_cs), (dn, ncell)):
+            dev.copy_to_device(np.ascontiguousarray(host, dtype=dev.dtype))
         _wrap_and_cell[g, THREADS](d["x"], d["image"], c["Lbox"], dl, dinv, dn, cell, cell_start)
-        inclusive_scan(cell_start, ntot + 1)
-        fill = cuda.device_array(ntot, np.int64)
+        inclusive_scan(cell_start, ntot + 1, pool)
+        fill = pool.get("fill", ntot, headroom=1.25)
         _fill_i64[_grid_for(ntot), THREADS](fill, 0, ntot)
-        order = cuda.device_array(n, np.int64)
+        order = pool.get("order", n)
         _claim_slots[g, THREADS](cell, cell_start, fill, order, n)
         _sort_segments[_grid_for(ntot), THREADS](cell_start, order, ntot)
         for k in PER_GRAIN_2D + PER_GRAIN_1D:
-            dst = self.spare.get(k)
-            if dst is None or dst.shape != d[k].shape:
-                dst = cuda.device_array_like(d[k])
-            (_permute_rows if k in PER_GRAIN_2D else _permute_1d)[g, THREADS](d[k], dst, order)
-            self.spare[k], d[k] = d[k], dst
-        new_of_old = cuda.device_array(n, np.int64)
-        cell_sorted = cuda.device_array(n, np.int64)
+            src = d[k]
+            dst = pool.get("grain_" + k, n, src.dtype, src.shape[1] if src.ndim == 2 else 0)
+            (_permute_rows if k in PER_GRAIN_2D else _permute_1d)[g, THREADS](src, dst, order)
+            pool.swap("grain_" + k, src)
+            d[k] = dst
+        new_of_old = pool.get("new_of_old", n)
+        cell_sorted = pool.get("cell_sorted", n)
         _invert[g, THREADS](order, new_of_old, cell, cell_sorted)
         # Rows: count, prefix sum, fill, sort ascending (as neighbor._compact).
-        row_start = cuda.device_array(n + 1, np.int64)
+        row_start = pool.get("row_start", n + 1)
         _fill_i64[1, 1](row_start, 0, 1)
         rl2 = sim._rlist * sim._rlist
         args = (d["x"], d["frozen"], cell_sorted, cell_start, dn, self.periodic, c["Lbox"],
                 c["inv_L"], rl2, row_start)  # fmt: skip
         _list_rows[g, THREADS](*args, d["nbr"], 0)
-        inclusive_scan(row_start, n + 1)
+        inclusive_scan(row_start, n + 1, pool)
         npair = int(row_start[n : n + 1].copy_to_host()[0])
         cap = max(npair, 1)
-        nbr = cuda.device_array(cap, np.int64)
+        nbr = pool.get("nbr", cap, headroom=1.25)
         _list_rows[g, THREADS](*args, nbr, 1)
         _sort_segments[g, THREADS](row_start, nbr, n)
-        hist = cuda.device_array((cap, 3))
+        hist = pool.get("hist", cap, np.float64, 3, headroom=1.25)
         _zero_rows[_grid_for(cap), THREADS](hist, cap)
         _transfer_history[g, THREADS](d["row_start"], d["nbr"], d["hist"], new_of_old, row_start,
                                       nbr, hist)  # fmt: skip
-        d.update(row_start=row_start, nbr=nbr, hist=hist)
+        for k, new in (("row_start", row_start), ("nbr", nbr), ("hist", hist)):
+            pool.swap(k, d[k])  # the old list: the next rebuild's buffers
+            d[k] = new
         self.reverse(d, npair)
         _copy_rows[g, THREADS](d["x"], d["x_ref"])
         return npair
@@ -399,20 +430,21 @@ class DeviceList:
     def reverse(self, d: dict, npair: int) -> None:
         """For each grain j the pairs (i, j), i < j, in increasing pair index (the gather order
         the host had before: a fixed order, so sums do not depend on scheduling)."""
-        n = self.sim.n
+        n, pool = self.sim.n, self.pool
         g = _grid_for(n)
-        rev_start = cuda.device_array(n + 1, np.int64)
+        rev_start = pool.get("rev_start", n + 1)
         _fill_i64[_grid_for(n + 1), THREADS](rev_start, 0, n + 1)
         _count_second[g, THREADS](d["row_start"], d["nbr"], rev_start)
-        inclusive_scan(rev_start, n + 1)
-        fill = cuda.device_array(n, np.int64)
+        inclusive_scan(rev_start, n + 1, pool)
+        fill = pool.get("rev_fill", n)
         _fill_i64[g, THREADS](fill, 0, n)
-        rev_pair = cuda.device_array(max(npair, 1), np.int64)
+        cap = max(npair, 1)
+        rev_pair = pool.get("rev_pair", cap, headroom=1.25)
         _claim_second[g, THREADS](d["row_start"], d["nbr"], rev_start, fill, rev_pair)
         _sort_segments[g, THREADS](rev_start, rev_pair, n)
-        cap = max(npair, 1)
-        d.update(rev_start=rev_start, rev_pair=rev_pair, pf=cuda.device_array((cap, 3)),
-                 pt=cuda.device_array((cap, 3)))  # fmt: skip
+        d.update(rev_start=rev_start, rev_pair=rev_pair,
+                 pf=pool.get("pf", cap, np.float64, 3, headroom=1.25),
+                 pt=pool.get("pt", cap, np.float64, 3, headroom=1.25))  # fmt: skip
 
 
 class CudaEngine:
