@@ -9,6 +9,10 @@ skin sets a flag; the neighbour list is then rebuilt on the GPU (:class:`DeviceL
 same rules as ``neighbor.py``, so the renumbering, the list and the carried histories are those
 of the CPU rebuild, entry for entry.
 
+A step's two kernels take packed arrays (``grain``, ``pair``, ``cst``: 15 array arguments a
+step where there were 26) and are queued a batch at a time, the host reading one number back
+per batch; the rebuild takes its buffers from a grow-only pool.
+
 Runs under numba's CUDA simulator (``NUMBA_ENABLE_CUDASIM=1``) for tests without a GPU.
 """
 
@@ -51,77 +55,102 @@ def available() -> bool:
 # per batch, rebuilds the list and goes on from the step after it.
 NO_REBUILD = np.iinfo(np.int64).max
 
+# Packed arrays, so that a step's kernels take few arguments (numba-cuda's launch costs a few
+# microseconds per array argument): per grain ``grain`` (n, 18) = x | v | w | f | t | x_ref, per
+# listed pair ``pair`` (cap, 9) = history | force | torque, and the constants ``cst`` = Lbox (3),
+# inv_L (3), params (NPARAM), g (3), dt, half_skin2. The other kernels see them through views.
+GRAIN = {"x": 0, "v": 3, "w": 6, "f": 9, "t": 12, "x_ref": 15}
+PAIR = {"hist": 0, "pf": 3, "pt": 6}
+NPARAM = 10
+C_LBOX, C_INVL, C_PARAMS = 0, 3, 6
+C_G = C_PARAMS + NPARAM
+C_DT, C_HALF_SKIN2 = C_G + 3, C_G + 4
+
 
 @cuda.jit
-def _pairs(x, v, w, frozen, row_start, nbr, hist, pf, pt, Lbox, inv_L, params, label, due):
+def _pairs(grain, frozen, row_start, nbr, pair, cst, label, due):
     i = cuda.grid(1)
-    if i >= x.shape[0] or due[0] < label:
+    if i >= grain.shape[0] or due[0] < label:
         return
+    x, v, w = grain[:, 0:3], grain[:, 3:6], grain[:, 6:9]
+    hist = pair[:, 0:3]
+    Lbox, inv_L, params = cst[C_LBOX:C_LBOX + 3], cst[C_INVL:C_INVL + 3], cst[C_PARAMS:C_G]
     rcut2 = _range2(params[5], params[7])
     for k in range(row_start[i], row_start[i + 1]):
         j = nbr[k]
         dx, dy, dz = _min_image(x, i, j, Lbox, inv_L)
         if dx * dx + dy * dy + dz * dz >= rcut2:
-            for m in range(3):
-                pf[k, m] = 0.0
-                pt[k, m] = 0.0
-                hist[k, m] = 0.0
+            for m in range(9):
+                pair[k, m] = 0.0
             continue
         r = contact_ij_gpu(i, j, k, dx, dy, dz, v, w, frozen, hist, params, params[8])
         for m in range(3):
-            pf[k, m] = r[m]
-            pt[k, m] = r[3 + m]
-            hist[k, m] = r[6 + m]
+            pair[k, 3 + m] = r[m]
+            pair[k, 6 + m] = r[3 + m]
+            pair[k, m] = r[6 + m]
 
 
 @cuda.jit
-def _gather_kick(x, v, w, f, t, frozen, row_start, rev_start, rev_pair, pf, pt, g, dt, mode,
-                 x_ref, half_skin2, label, due):  # fmt: skip
+def _gather_kick(grain, frozen, row_start, rev_start, rev_pair, pair, cst, mode, label, due):
     # mode 0: gather only; 1: + half kick; 2: + half kick, half kick, drift (next step).
     i = cuda.grid(1)
-    if i >= x.shape[0] or due[0] < label:
+    if i >= grain.shape[0] or due[0] < label:
         return
     f0 = f1 = f2 = t0 = t1 = t2 = 0.0
     for k in range(row_start[i], row_start[i + 1]):
-        f0 += pf[k, 0]
-        f1 += pf[k, 1]
-        f2 += pf[k, 2]
-        t0 += pt[k, 0]
-        t1 += pt[k, 1]
-        t2 += pt[k, 2]
+        f0 += pair[k, 3]
+        f1 += pair[k, 4]
+        f2 += pair[k, 5]
+        t0 += pair[k, 6]
+        t1 += pair[k, 7]
+        t2 += pair[k, 8]
     for q in range(rev_start[i], rev_start[i + 1]):
         k = rev_pair[q]
-        f0 -= pf[k, 0]
-        f1 -= pf[k, 1]
-        f2 -= pf[k, 2]
-        t0 += pt[k, 0]
-        t1 += pt[k, 1]
-        t2 += pt[k, 2]
-    f[i, 0] = f0
-    f[i, 1] = f1
-    f[i, 2] = f2
-    t[i, 0] = t0
-    t[i, 1] = t1
-    t[i, 2] = t2
+        f0 -= pair[k, 3]
+        f1 -= pair[k, 4]
+        f2 -= pair[k, 5]
+        t0 += pair[k, 6]
+        t1 += pair[k, 7]
+        t2 += pair[k, 8]
+    grain[i, 9] = f0
+    grain[i, 10] = f1
+    grain[i, 11] = f2
+    grain[i, 12] = t0
+    grain[i, 13] = t1
+    grain[i, 14] = t2
     if mode == 0 or frozen[i]:
         return
+    x, v, w, x_ref = grain[:, 0:3], grain[:, 3:6], grain[:, 6:9], grain[:, 15:18]
+    g = cst[C_G:C_G + 3]
+    dt = cst[C_DT]
     h = 0.5 * dt
     _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
     if mode == 2:
         # The next step's first half kick, separate so rounding matches unfused steps.
         _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-        if _drift_one(i, x, v, dt, x_ref, half_skin2):
+        if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
             cuda.atomic.min(due, 0, label)
 
 
 @cuda.jit
-def _kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2, label, due):
+def _kick_drift(grain, frozen, cst, label, due):
     i = cuda.grid(1)
-    if i >= x.shape[0] or frozen[i]:
+    if i >= grain.shape[0] or frozen[i]:
         return
-    _half_kick(i, v, w, f[i, 0], f[i, 1], f[i, 2], t[i, 0], t[i, 1], t[i, 2], g, 0.5 * dt)
-    if _drift_one(i, x, v, dt, x_ref, half_skin2):
+    x, v, w, x_ref = grain[:, 0:3], grain[:, 3:6], grain[:, 6:9], grain[:, 15:18]
+    dt = cst[C_DT]
+    _half_kick(i, v, w, grain[i, 9], grain[i, 10], grain[i, 11], grain[i, 12], grain[i, 13],
+               grain[i, 14], cst[C_G:C_G + 3], 0.5 * dt)  # fmt: skip
+    if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
         cuda.atomic.min(due, 0, label)
+
+
+def grain_views(d: dict) -> None:
+    """``d["x"]``, ``d["v"]``, ... as (n, 3) views of ``d["grain"]``; the same for the pairs."""
+    for k, c in GRAIN.items():
+        d[k] = d["grain"][:, c : c + 3]
+    for k, c in PAIR.items():
+        d[k] = d["pair"][:, c : c + 3]
 
 
 # --- the neighbour-list rebuild on the device --------------------------------------------------
@@ -354,7 +383,7 @@ def _grid_for(n: int) -> int:
     return max((n + THREADS - 1) // THREADS, 1)
 
 
-PER_GRAIN_2D = ("x", "v", "w", "f", "t", "image")
+PER_GRAIN_2D = ("grain", "image")
 PER_GRAIN_1D = ("frozen", "tag")
 
 
@@ -400,6 +429,7 @@ class DeviceList:
             (_permute_rows if k in PER_GRAIN_2D else _permute_1d)[g, THREADS](src, dst, order)
             pool.swap("grain_" + k, src)
             d[k] = dst
+        grain_views(d)
         new_of_old = pool.get("new_of_old", n)
         cell_sorted = pool.get("cell_sorted", n)
         _invert[g, THREADS](order, new_of_old, cell, cell_sorted)
@@ -416,13 +446,14 @@ class DeviceList:
         nbr = pool.get("nbr", cap, headroom=1.25)
         _list_rows[g, THREADS](*args, nbr, 1)
         _sort_segments[g, THREADS](row_start, nbr, n)
-        hist = pool.get("hist", cap, np.float64, 3, headroom=1.25)
-        _zero_rows[_grid_for(cap), THREADS](hist, cap)
+        pair = pool.get("pair", cap, np.float64, 9, headroom=1.25)
+        _zero_rows[_grid_for(cap), THREADS](pair, cap)
         _transfer_history[g, THREADS](d["row_start"], d["nbr"], d["hist"], new_of_old, row_start,
-                                      nbr, hist)  # fmt: skip
-        for k, new in (("row_start", row_start), ("nbr", nbr), ("hist", hist)):
+                                      nbr, pair[:, 0:3])  # fmt: skip
+        for k, new in (("row_start", row_start), ("nbr", nbr), ("pair", pair)):
             pool.swap(k, d[k])  # the old list: the next rebuild's buffers
             d[k] = new
+        grain_views(d)
         self.reverse(d, npair)
         _copy_rows[g, THREADS](d["x"], d["x_ref"])
         return npair
@@ -442,9 +473,7 @@ class DeviceList:
         rev_pair = pool.get("rev_pair", cap, headroom=1.25)
         _claim_second[g, THREADS](d["row_start"], d["nbr"], rev_start, fill, rev_pair)
         _sort_segments[g, THREADS](rev_start, rev_pair, n)
-        d.update(rev_start=rev_start, rev_pair=rev_pair,
-                 pf=pool.get("pf", cap, np.float64, 3, headroom=1.25),
-                 pt=pool.get("pt", cap, np.float64, 3, headroom=1.25))  # fmt: skip
+        d.update(rev_start=rev_start, rev_pair=rev_pair)
 
 
 class CudaEngine:
@@ -474,19 +503,25 @@ class CudaEngine:
 
     def _upload(self) -> None:
         self._version = getattr(self.sim, "_host_version", 0)
-        s = self.sim._s
-        keys = ("x", "v", "w", "f", "t", "frozen", "tag", "image", "row_start", "nbr", "hist",
-                "x_ref")  # fmt: skip
-        self.d = {k: cuda.to_device(np.ascontiguousarray(s[k])) for k in keys}
+        sim, s = self.sim, self.sim._s
+        grain = np.hstack([s[k] for k in GRAIN])
         self.npair = int(s["nbr"].shape[0])
-        if self.npair == 0:  # keep every pair array non-empty
-            self.d["nbr"] = cuda.to_device(np.zeros(1, np.int64))
-            self.d["hist"] = cuda.to_device(np.zeros((1, 3)))
+        pair = np.zeros((max(self.npair, 1), 9))  # every pair array non-empty
+        pair[: self.npair, 0:3] = s["hist"]
+        self.d = {k: cuda.to_device(np.ascontiguousarray(s[k]))
+                  for k in ("frozen", "tag", "image", "row_start")}  # fmt: skip
+        self.d["nbr"] = cuda.to_device(s["nbr"] if self.npair else np.zeros(1, np.int64))
+        self.d.update(grain=cuda.to_device(grain), pair=cuda.to_device(pair))
+        grain_views(self.d)
         self.d["due"] = cuda.to_device(np.array([NO_REBUILD], np.int64))
         self.list.reverse(self.d, self.npair)
-        sim = self.sim
-        consts = {"Lbox": sim._Lbox, "inv_L": sim._inv_L, "params": sim._params, "g": sim.gravity}
-        self.c = {k: cuda.to_device(a) for k, a in consts.items()}
+        cst = np.concatenate([sim._Lbox, sim._inv_L, sim._params, sim.gravity,
+                              [sim.dt, sim._half_skin2]])  # fmt: skip
+        assert sim._params.shape == (NPARAM,) and cst.shape == (C_HALF_SKIN2 + 1,)
+        self.cst = cuda.to_device(cst)
+        # Views for the samplers and the rebuild, which take the arrays one by one.
+        self.c = {"Lbox": self.cst[C_LBOX : C_LBOX + 3], "inv_L": self.cst[C_INVL : C_INVL + 3],
+                  "params": self.cst[C_PARAMS:C_G], "g": self.cst[C_G : C_G + 3]}  # fmt: skip
         self._list_on_host = True
 
     def ensure_uploaded(self) -> None:
@@ -499,13 +534,16 @@ class CudaEngine:
         """Copy the device state into the host arrays (``sim.s``)."""
         self.host_stale = False
         s, d, p = self.sim._s, self.d, self.npair
+        grain = d["grain"].copy_to_host()
         for k in ("x", "v", "w", "f", "t"):
-            s[k] = d[k].copy_to_host()
-        s["hist"] = d["hist"][:p].copy_to_host() if p else np.zeros((0, 3))
+            s[k] = np.ascontiguousarray(grain[:, GRAIN[k] : GRAIN[k] + 3])
+        s["hist"] = np.ascontiguousarray(d["pair"][:p].copy_to_host()[:, 0:3]) if p else \
+            np.zeros((0, 3))  # fmt: skip
         s["touch"] = touch_flags(s["hist"])  # should the CPU take over
         if not self._list_on_host:  # the device renumbered and rebuilt: bring all of it back
-            for k in ("frozen", "tag", "image", "x_ref", "row_start"):
+            for k in ("frozen", "tag", "image", "row_start"):
                 s[k] = d[k].copy_to_host()
+            s["x_ref"] = np.ascontiguousarray(grain[:, 15:18])
             nbr = d["nbr"][:p].copy_to_host() if p else np.zeros(0, np.int64)
             self.sim._adopt_list(s["row_start"], nbr, s["hist"])
             self._list_on_host = True
@@ -514,16 +552,14 @@ class CudaEngine:
         kernel[_grid_for(self.sim.n), THREADS](*args)
 
     def _pairs(self, label: int) -> None:
-        d, c = self.d, self.c
-        self._launch(_pairs, d["x"], d["v"], d["w"], d["frozen"], d["row_start"], d["nbr"],
-                     d["hist"], d["pf"], d["pt"], c["Lbox"], c["inv_L"], c["params"], label,
-                     d["due"])  # fmt: skip
+        d = self.d
+        self._launch(_pairs, d["grain"], d["frozen"], d["row_start"], d["nbr"], d["pair"],
+                     self.cst, label, d["due"])  # fmt: skip
 
     def _gather(self, mode: int, label: int) -> None:
-        d, c, sim = self.d, self.c, self.sim
-        self._launch(_gather_kick, d["x"], d["v"], d["w"], d["f"], d["t"], d["frozen"],
-                     d["row_start"], d["rev_start"], d["rev_pair"], d["pf"], d["pt"], c["g"],
-                     sim.dt, mode, d["x_ref"], sim._half_skin2, label, d["due"])  # fmt: skip
+        d = self.d
+        self._launch(_gather_kick, d["grain"], d["frozen"], d["row_start"], d["rev_start"],
+                     d["rev_pair"], d["pair"], self.cst, mode, label, d["due"])  # fmt: skip
 
     def _rebuild(self) -> None:
         self.npair = self.list.rebuild(self.d, self.c)
@@ -536,10 +572,9 @@ class CudaEngine:
         if steps <= 0:
             return
         self.ensure_uploaded()
-        d, c, sim = self.d, self.c, self.sim
+        d, sim = self.d, self.sim
         # Labels count from the run's first step; the first drift is step -1's.
-        self._launch(_kick_drift, d["x"], d["v"], d["w"], d["f"], d["t"], d["frozen"], c["g"],
-                     sim.dt, d["x_ref"], sim._half_skin2, -1, d["due"])  # fmt: skip
+        self._launch(_kick_drift, d["grain"], d["frozen"], self.cst, -1, d["due"])
         done = 0
         while True:
             due = int(d["due"].copy_to_host()[0])
