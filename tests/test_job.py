@@ -73,6 +73,27 @@ def test_cli_refuses_bad_config_before_any_work(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_cli_bad_inputs_give_one_line_errors(tmp_path, capsys):
+    # A missing config file, an output that cannot be made, a NaN, text in a profile CSV:
+    # exit code 2 and one line that names the thing, no traceback.
+    (tmp_path / "file").write_text("")
+    bad_csv = tmp_path / "p.csv"
+    bad_csv.write_text("z,phi,vx\n1.0,0.55,2.0\n2.0,0.55,abc\n")
+    cases = [
+        (["run", str(tmp_path / "none.toml"), "-o", str(tmp_path / "a")],
+         "none.toml: no such configuration file"),
+        (["run", "-o", str(tmp_path / "file" / "sub")], "file is not a directory"),
+        (["config", "--set", "contact.kn=nan"], "contact.kn: Input should be a finite number"),
+        (["analyze", "--profile", str(bad_csv), "--theta", "24", "-o", str(tmp_path / "an")],
+         "line 3, column vx: 'abc' is not a number"),
+    ]  # fmt: skip
+    for argv, msg in cases:
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and "Traceback" not in err, (argv, err)
+        assert len(err.strip().splitlines()) <= 2, err  # config errors list the key below
+
+
 def test_config_round_trips_through_toml(tmp_path):
     c = tiny()
     p = tmp_path / "c.toml"

@@ -280,16 +280,43 @@ def _read_halt(d: Path) -> dict[str, Any] | None:
     return json.loads(f.read_text()) if f.exists() else None
 
 
+def _read_profile_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """The numeric columns of a profile CSV by name; a cell that is not a number is refused
+    with its line and column (an empty cell is NaN)."""
+    import csv
+
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as err:
+        raise ConfigError(f"--profile {path}: cannot read: {err.strerror}") from None
+    if not rows:
+        raise ConfigError(f"--profile {path}: empty file (need a header z,phi,vx and rows)")
+    names = [h.strip() for h in rows[0]]
+    cols: dict[str, list[float]] = {n: [] for n in names}
+    for line, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) != len(names):
+            raise ConfigError(f"--profile {path}: line {line} has {len(row)} cells, the header "
+                              f"{len(names)}")  # fmt: skip
+        for n, cell in zip(names, row, strict=True):
+            try:
+                cols[n].append(float(cell) if cell.strip() else math.nan)
+            except ValueError:
+                raise ConfigError(f"--profile {path}: line {line}, column {n}: {cell!r} is not "
+                                  "a number") from None
+    return {n: np.asarray(v, float) for n, v in cols.items()}
+
+
 def analyze_profile(csv: str | Path, theta: float, A: float, l: float,
                     outdir: str | Path) -> dict[str, Any]:  # fmt: skip
     """Analyse a profile from elsewhere: CSV with a header and at least ``z,phi,vx`` (z from the
     base, in d); optional ``vx_err``, ``tau`` (shear traction) and ``szz``."""
-    data = np.genfromtxt(csv, delimiter=",", names=True)
-    names = data.dtype.names or ()
-    missing = {"z", "phi", "vx"} - set(names)
+    get = _read_profile_csv(csv)
+    missing = {"z", "phi", "vx"} - set(get)
     if missing:
         raise ConfigError(f"--profile {csv}: missing columns {sorted(missing)} (need z,phi,vx)")
-    get = {n: np.asarray(data[n], float) for n in names}
     p = Profile(z=get["z"], phi=get["phi"], vx=get["vx"], vx_err=get.get("vx_err"),
                 tau=get.get("tau"), szz=get.get("szz"))  # fmt: skip
     summary, objs = summarize(p, theta, A, l)

@@ -128,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
 
     args = p.parse_args(argv)
     try:
+        if getattr(args, "output", None) is not None:
+            _output_dir(args.output)
         if args.command in ("sweep", "paper"):
             return _sweep_or_paper(args)
         if args.command == "analyze":
@@ -206,6 +208,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"chuteflow: {err}", file=sys.stderr)
         return 4
     return 1
+
+
+def _output_dir(path: str) -> None:
+    """Refuse, in one line and before any work, an output directory that cannot be made."""
+    import os
+
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            raise ConfigError(f"-o {path}: exists and is not a directory")
+        return
+    up = p.parent
+    while not up.exists():
+        up = up.parent
+    if not up.is_dir():
+        raise ConfigError(f"-o {path}: cannot make this directory: {up} is not a directory")
+    if not os.access(up, os.W_OK | os.X_OK):
+        raise ConfigError(f"-o {path}: cannot make this directory: no permission in {up}")
 
 
 def _sweep_or_paper(args: argparse.Namespace) -> int:

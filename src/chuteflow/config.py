@@ -29,7 +29,7 @@ class ConfigError(ValueError):
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class ContactConfig(_Section):
@@ -389,7 +389,12 @@ def load(path: str | Path | None = None, preset_name: str | None = None) -> Conf
     """Read a TOML configuration; with no path, the ``quick`` preset (or ``preset_name``)."""
     if path is None:
         return from_dict({"preset": preset_name or "quick"})
-    text = Path(path).read_text()
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: cannot read the configuration: {err}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
