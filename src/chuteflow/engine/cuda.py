@@ -170,11 +170,27 @@ def _fill_i64(a, value, m):
 
 @cuda.jit
 def _bounds(x, lohi):
+    # Min and max per axis: reduced in each block first, then one atomic per block and value
+    # (atomics of every thread on six addresses would be served one at a time).
+    sh = cuda.shared.array((6, THREADS), dtype=np.float64)
+    tid = cuda.threadIdx.x
     i = cuda.grid(1)
-    if i < x.shape[0]:
+    for a in range(3):
+        sh[a, tid] = x[i, a] if i < x.shape[0] else math.inf
+        sh[3 + a, tid] = x[i, a] if i < x.shape[0] else -math.inf
+    cuda.syncthreads()
+    half = THREADS // 2
+    while half > 0:
+        if tid < half:
+            for a in range(3):
+                sh[a, tid] = min(sh[a, tid], sh[a, tid + half])
+                sh[3 + a, tid] = max(sh[3 + a, tid], sh[3 + a, tid + half])
+        cuda.syncthreads()
+        half //= 2
+    if tid == 0:
         for a in range(3):
-            cuda.atomic.min(lohi, a, x[i, a])
-            cuda.atomic.max(lohi, 3 + a, x[i, a])
+            cuda.atomic.min(lohi, a, sh[a, 0])
+            cuda.atomic.max(lohi, 3 + a, sh[3 + a, 0])
 
 
 @cuda.jit
