@@ -1,0 +1,116 @@
+"""Where a grain-step's time goes on the CPU: the pair pass, the gather + kick + drift, the
+neighbour-list rebuild (per rebuild and per step at the rate a run rebuilds), the rest.
+
+    python benchmarks/profile_phases.py [--n 6000] [--threads 1] [--steps 2000]
+
+The state is bench_engine's flowing chute (made once and cached). Each phase is timed alone on
+that state, best of ``--repeats``, and given in ns per grain-step (all grains: the base's rows
+are in the pass too); the pair counts say how many pairs of each kind a grain has: listed,
+touching, and in the cohesive gap (1 <= r < 1 + rc, the pairs that take eq. 6 alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from chuteflow.engine import cpu
+
+try:
+    from bench_engine import flowing_state
+except ImportError:  # run from the repository root
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_engine import flowing_state
+
+
+@njit(parallel=True, cache=True)
+def pair_kinds(x, row_start, nbr, Lbox, inv_L, rcut2):
+    """(touching, in the gap, out of range) listed pairs."""
+    n = x.shape[0]
+    out = np.zeros((n, 3), np.int64)
+    for i in prange(n):
+        for k in range(row_start[i], row_start[i + 1]):
+            dx, dy, dz = cpu.min_image(x, i, nbr[k], Lbox, inv_L)
+            r2 = dx * dx + dy * dy + dz * dz
+            out[i, 0 if r2 < 1.0 else (1 if r2 < rcut2 else 2)] += 1
+    return out.sum(axis=0)
+
+
+def best(fn, repeats: int) -> float:
+    fn()  # compile, warm the caches
+    t = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        t = min(t, time.perf_counter() - t0)
+    return t
+
+
+def profile(sim, steps: int, repeats: int) -> dict[str, float]:
+    s, n = sim.s, sim.n
+    nt = numba.get_num_threads()
+    owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], s["touch"], nt)
+
+    def pairs():
+        cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
+                      s["touch"], s["wrap"], s["chunk_start"], owner, s["acc"], sim._Lbox,
+                      sim._inv_L, sim._params, nt)  # fmt: skip
+
+    def gather():
+        cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["acc"],
+                        sim.gravity, 0.0, cpu.GATHER_KICK_DRIFT, s["x_ref"],
+                        sim._half_skin2)  # dt = 0: the state does not move  # fmt: skip
+
+    t_pair = best(pairs, repeats) / n
+    t_gather = best(gather, repeats) / n
+    t_rebuild = best(sim._rebuild, max(repeats // 2, 1)) / n
+    run = copy.deepcopy(sim)
+    run.run(100)
+    r0 = run.n_rebuilds
+    t0 = time.perf_counter()
+    run.run(steps)
+    t_step = (time.perf_counter() - t0) / (n * steps)
+    per_step = (run.n_rebuilds - r0) / steps
+    kinds = pair_kinds(s["x"], s["row_start"], s["nbr"], sim._Lbox, sim._inv_L,
+                       (1.0 + sim.contact.rc_value) ** 2 if sim.contact.A > 0 else 1.0)
+    return {"pair pass": t_pair * 1e9, "gather+kick+drift": t_gather * 1e9,
+            "rebuild (each)": t_rebuild * 1e9, "rebuilds/1000 steps": 1000 * per_step,
+            "rebuild (per step)": t_rebuild * per_step * 1e9, "step (run)": t_step * 1e9,
+            "rest": (t_step - t_pair - t_gather - t_rebuild * per_step) * 1e9,
+            "listed/grain": s["nbr"].size / n, "touching/grain": kinds[0] / n,
+            "gap/grain": kinds[1] / n}  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--n", type=int, default=6000)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--cache", default="benchmarks/.cache")
+    a = ap.parse_args()
+    numba.set_num_threads(a.threads)
+    base = flowing_state(a.n, Path(a.cache) / f"flowing_{a.n}.npz")
+    rows = {}
+    for A in (0.0, 0.8):
+        sim = copy.deepcopy(base)
+        sim.contact = sim.contact.model_copy(update={"A": A})
+        sim._update_params()
+        sim._rebuild()
+        rows[A] = profile(sim, a.steps, a.repeats)
+    print(f"{base.n} grains, {a.threads} thread(s), numba {numba.__version__}; ns per grain-step")
+    print(f"{'':22} {'A = 0':>9} {'A = 0.8':>9}")
+    for k in rows[0.0]:
+        print(f"{k:22} {rows[0.0][k]:9.2f} {rows[0.8][k]:9.2f}")
+
+
+if __name__ == "__main__":
+    main()
