@@ -784,18 +784,43 @@ def _claim_vi(res: list[Result]) -> dict[str, str]:
             "numbers": "no phase-diagram members finished"}
 
 
+def _flow_time(r: Result) -> float:
+    """Tau of flow the member ran: to its verdict with run.until = 'steady', else run.steps."""
+    t = r.get("until", "flow_time")
+    return float(t) if t is not None else r.m.config.run.steps * r.m.config.run.dt
+
+
+def _verdict_change(r: Result) -> tuple[float | None, float | None, bool]:
+    """(relative KE change over the averaging window, its error, settled): with run.until =
+    'steady' from halt.json (the window is the span judged and the lifetimes' span after it;
+    settled is the verdict's), else from the analysis window."""
+    if r.get("until", "relative_ke_change") is not None:
+        return (r.get("until", "relative_ke_change"), r.get("until", "relative_ke_change_err"),
+                bool(r.get("until", "settled")))  # fmt: skip
+    return (r.get("regime_rule", "relative_ke_change_over_window"),
+            r.get("regime_rule", "relative_ke_change_err"),
+            bool(r.get("regime_rule", "settled")))  # fmt: skip
+
+
 def _steadiness(rs: list[Result]) -> str:
     if not rs:
         return "no finished members"
     regs: dict[str, int] = {}
     for r in rs:
         regs[r.s.get("regime") or "?"] = regs.get(r.s.get("regime") or "?", 0) + 1
-    ch = [r.get("regime_rule", "relative_ke_change_over_window") for r in rs]
+    flowing = [r for r in rs if r.s.get("regime") != "no_flow"]
+    ch = [_verdict_change(r)[0] for r in flowing]
     ch = [c for c in ch if c is not None]
-    t = sorted({r.m.config.run.steps * r.m.config.run.dt for r in rs})
-    span = f"; KE changed by {100 * min(ch):+.0f} to {100 * max(ch):+.0f} % over the last 30 %" \
-        if ch else ""
-    return (f"{len(rs)} members, {' / '.join(f'{t_:g}' for t_ in t)} tau of flow, regimes "
+    t = [_flow_time(r) for r in rs]
+    until = [r for r in flowing if r.m.config.run.until == "steady"]
+    span = (f"; the KE of the flowing ones changed by {100 * min(ch):+.1f} to "
+            f"{100 * max(ch):+.1f} % over their averaging windows") if ch else ""  # fmt: skip
+    if until:
+        settled = sum(_verdict_change(r)[2] for r in until)
+        capped = sum(bool(r.get("until", "max_time_reached")) for r in until)
+        span += (f"; run until steady: {settled} of {len(until)} settled (|change| + 2 err <= "
+                 f"tol), {capped} stopped at max_time and judged by the end-of-run rule")
+    return (f"{len(rs)} members, {min(t):.0f}-{max(t):.0f} tau of flow, regimes "
             + ", ".join(f"{k} {v}" for k, v in sorted(regs.items())) + span)
 
 
@@ -828,24 +853,41 @@ def context(res: list[Result], pl: Plan) -> list[str]:
 
     lt = [int(r.get("contact_lifetimes", "n_closed") or 0) for r in a_rs]
     o = a_rs[0].m.config.output if a_rs else None
-    lts = (f"contacts (centres within 1.01 d) sampled every {o.lifetime_every} steps over the "
-           f"last {o.lifetime_time:g} tau in the slab 20-40 % of the bed; closed contacts per "
-           f"member {min(lt)}-{max(lt)}") if o and lt else "no lifetime data"  # fmt: skip
+    when = ("the run.lifetime_time after the steady verdict (or the last one before max_time)"
+            if a_rs and a_rs[0].m.config.run.until == "steady" else "the last lifetime_time")
+    lts = (f"contacts (centres within 1.01 d) sampled every {o.lifetime_every} steps over "
+           f"{o.lifetime_time:g} tau, {when}, in the slab 20-40 % of the bed; closed contacts "
+           f"per member {min(lt)}-{max(lt)}") if o and lt else "no lifetime data"  # fmt: skip
     ph = _study(res, "phase")
     return [
         f"A study: {_steadiness(a_rs)}. {plug(a_rs)}{zero}.",
         f"H study: {_steadiness(h_rs)}. {plug(h_rs)}.",
-        f"A and theta studies: {_steadiness(om_rs)}. {n_om(om_rs)}; a developing flow's "
-        "profile is not the steady constitutive one, so Omega here describes transients.",
+        f"A and theta studies: {_steadiness(om_rs)}. {n_om(om_rs)}"
+        + ("; a developing flow's profile is not the steady constitutive one, so Omega of a "
+           "member not steady describes a transient." if any(not r.steady for r in om_rs)
+           else "."),
         f"kn study: {_steadiness(_study(res, 'kn'))}. {n_om(_study(res, 'kn'))}.",
         f"{lts}.",
-        f"phase study: {_steadiness(ph)}; the regime rule reads the kinetic energy over the last "
-        "30 % of the run, so a short run calls a slowly accelerating flow unstable and a slowly "
-        "decaying one no flow.",
+        f"phase study, from rest: {_steadiness(ph)}; "
+        + ("each member ran until its regime was known: no_flow once the KE per grain fell "
+           "below 1e-4, steady once flat at 2 sigma over average_time, unstable when plainly "
+           "running away (`analysis.RUNAWAY_RULE`) or still accelerating at max_time."
+           if ph and all(r.m.config.run.until == "steady" for r in ph) else
+           "the regime rule reads the kinetic energy over the last 30 % of the run, so a short "
+           "run calls a slowly accelerating flow unstable and a slowly decaying one no flow."),
     ]
 
 
 # --- the report ---------------------------------------------------------------------------------
+
+
+def _ke_change(r: Result) -> str:
+    """The KE change over the averaging window, with its error; * where the run was judged
+    settled (2 sigma)."""
+    c, e, settled = _verdict_change(r)
+    if c is None:
+        return ""
+    return f"{c:+.3f}" + (f" +- {e:.3f}" if e is not None else "") + ("*" if settled else "")
 
 
 def make_report(outdir: str | Path, scale: str | None = None, command: str | None = None,
@@ -910,6 +952,11 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
               "the kinetic energy over each member's averaging window (with run.until = "
               "'steady', the last run.average_time, judged as the run went; otherwise the final "
               "30 % of the run); `unstable` means still accelerating when the run ended. "
+              "A * after the KE change marks a member judged settled at 2 sigma over the last "
+              "average_time (|change| + 2 err <= tol, what run.until = 'steady' waits for; the "
+              "change shown is over the whole window, lifetimes' span included); a member "
+              "stopped at max_time is "
+              "judged by the end-of-run rule (steady if |change| <= tol). "
               "Claims (i)-(v) read steady members only; the column `from` says which members "
               "continued another member's final state (`rest`: poured and settled). "
               "`ke_panels.png` shows every member's KE with its window.", "",
@@ -936,7 +983,7 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
             f"| {r.m.name} | {' '.join(r.m.studies)} | {c.run.theta:g} | {c.contact.A:g} | "
             f"{r.size:g} | {c.contact.kn:g} | {c.run.seed} | {r.m.start_from or 'rest'} | "
             f"{r.status} | {r.s.get('regime', '')} | {f3(r.get('until', 'flow_time'), '.0f')} | "
-            f"{f3(r.get('regime_rule', 'relative_ke_change_over_window'), '+.2f')} | {w} | "
+            f"{_ke_change(r)} | {w} | "
             f"{f3(r.get('plug_thickness_eq11'), '.1f')} | {om} | "
             f"{f3(r.get('contact_lifetimes', 'fraction_longer_than_0.3tau'), '.3g')} |"
         )
