@@ -155,13 +155,14 @@ def test_paper_plans_validate_and_keep_w_over_H():
     for a_lap, a_paper in lap.paper_A.items():  # SPEC §8: eq. 11's w/H as at H = 300, 22 deg
         assert plug_eq11(a_lap, 0.01, lap.ref_theta) / 24.0 == pytest.approx(
             plug_eq11(a_paper, 0.01, 22.0) / 300.0, rel=2e-3)  # fmt: skip
-    # The laptop's members run until steady; the A ramp continues a member from its
-    # neighbour, which runs first, and the phase diagram's members all start from rest.
+    # The laptop's members run until steady; the A ramp continues two members from their
+    # neighbours, which run first, and the phase diagram's members all start from rest.
     sw = lap.sweep()
     by = {m.name: m for m in sw.members}
     assert all(m.config.run.until == "steady" for m in sw.members)
     cont = {m.name: m.start_from for m in sw.members if m.start_from}
-    assert cont == {"th25_A0.025_H24_s1_fromA0": "th25_A0_H24_s1"}
+    assert cont == {"th25_A0.025_H24_s1_fromA0": "th25_A0_H24_s1",
+                    "th25_A0.075_H24_s1_fromA0.05": "th25_A0.05_H24_s1"}
     assert not any("phase" in by[name].studies for name in cont)
     assert by["th25_A0.025_H24_s1_fromA0"].config.contact.A == 0.025
     full = PLANS["full"].sweep()

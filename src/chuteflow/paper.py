@@ -122,7 +122,7 @@ def _paper_A(lap_A: float) -> float:
     return lap_A * 300.0 / 24.0 * math.sin(math.radians(22)) / math.sin(math.radians(25))
 
 
-_LAP_A = [0.0, 0.025, 0.05, 0.1]
+_LAP_A = [0.0, 0.025, 0.05, 0.075, 0.1]
 
 PLANS: dict[str, Plan] = {
     "smoke": Plan(
@@ -147,8 +147,8 @@ PLANS: dict[str, Plan] = {
     ),  # fmt: skip
     # Where steady flow exists on a 10 x 10 x 24 d bed, measured (README): at 25 deg A = 0 and
     # A = 0.1 settle after ~290 and ~170 tau of flow; A = 0.15-0.2 flow intermittently; 20 deg
-    # stops. Members run until their regime is known (at most 400 tau); A = 0.025 continues
-    # the steady state of A = 0 (SPEC §5: the phase diagram is from rest).
+    # stops. Members run until their regime is known (at most 400 tau); A = 0.025 and 0.075
+    # continue the steady states of A = 0 and 0.05 (SPEC §5: the phase diagram is from rest).
     "laptop": Plan(
         scale="laptop", base="quick",
         common={"geometry.Lx": 10.0, "geometry.Ly": 10.0, "geometry.H": 24.0,
@@ -156,11 +156,10 @@ PLANS: dict[str, Plan] = {
                 "run.average_time": 50.0, "run.seed": 1, "output.dump_every": 0,
                 "output.checkpoint_every": 50_000},
         studies={
-            "phase": {"grid": {"run.theta": [20.0, 25.0], "contact.A": [0.0, 0.1]},
-                      "points": [{"run.theta": 30.0, "contact.A": 0.0}]},
+            "phase": {"grid": {"run.theta": [20.0, 25.0, 30.0], "contact.A": [0.0, 0.1]}},
             "A": {"grid": {"contact.A": _LAP_A},
                   "points": [{"contact.A": 0.1, "run.seed": 2}],
-                  "from": {"contact.A": {0.025: 0.0}}},
+                  "from": {"contact.A": {0.025: 0.0, 0.075: 0.05}}},
             "theta": {"set": {"contact.A": 0.1}, "grid": {"run.theta": [25.0, 26.0]}},
             "H": {"set": {"contact.A": 0.05}, "grid": {"geometry.H": [18.0, 24.0, 30.0]}},
             "kn": {"set": {"contact.A": 0.0}, "grid": {"contact.kn": [5e4, 2e5, 8e5]}},
