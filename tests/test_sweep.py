@@ -240,6 +240,24 @@ def test_claims_verdicts_follow_the_numbers():
     assert claims(_fake(bad), pl)[5]["verdict"] == "not held"
 
 
+def test_omega_at_its_bound_zero_does_not_make_claim_iv():
+    # At A = 0 the modified-Bagnold fit puts Omega at its bound 0 (1e-16, 6e-20): a "fall"
+    # between two zeros is no fall. A fall larger than its errors is.
+    pl = PLANS["laptop"]
+
+    def kn_member(kn, om, err):
+        return ({"contact.A": 0.0, "contact.kn": kn}, ["kn"],
+                {"regime": "steady", "omega": {"h/2": om}, "omega_err": {"h/2": err},
+                 "modified_bagnold": {"kappa": 24.0, "kappa_err": 1.2},
+                 "bagnold": {"kappa": 26.0}})  # fmt: skip
+
+    zeros = [kn_member(5e4, 1.1e-16, 0.031), kn_member(8e5, 6.0e-20, 0.079)]
+    c = claims(_fake(zeros), pl)[3]
+    assert c["verdict"] == "not held" and "0 within 2 sigma" in c["numbers"]
+    real = [kn_member(5e4, 0.9, 0.1), kn_member(8e5, 0.2, 0.1)]
+    assert claims(_fake(real), pl)[3]["verdict"] == "held"
+
+
 def test_claims_rest_on_steady_members_only():
     pl = PLANS["laptop"]
     l, th = 0.01, pl.ref_theta

@@ -588,6 +588,8 @@ def _fin(*v: float | None) -> bool:
     return all(x is not None and math.isfinite(x) for x in v)
 
 
+#: How many standard errors make a difference significant in the claims.
+SIGNIFICANT = 2.0
 #: Flow time a member of this project's sizes needs to be steady from rest (SPEC §9, README).
 STEADY_FLOW_TIME = 600.0
 #: Grain-steps per second: 2 CPU cores (the quick job measured 14-15 M with its sampling, the
@@ -720,14 +722,22 @@ def _claims_i_to_v(res: list[Result], pl: Plan) -> list[dict[str, str]]:
                          "falls with theta", "verdict": verdict,
                 "numbers": "; ".join(parts) or "no Omega values"})  # fmt: skip
     # (iv) Omega falls with kn at A = 0.
-    kp = [p for p in _group(_study(res, "kn"), lambda r: r.kn,
-                            lambda r: r.omega("h/2")) if _fin(p[1])]  # fmt: skip
+    kp = [p for p in _group(_study(res, "kn"), lambda r: r.kn, lambda r: r.omega("h/2"),
+                            lambda r: r.omega_err("h/2")) if _fin(p[1])]  # fmt: skip
     if len(kp) >= 2:
         rho = _spearman([p[0] for p in kp], [p[1] for p in kp])
+        err = [p[2] if _fin(p[2]) else math.inf for p in kp]
+        # A fall counts only where it is larger than its errors (SIGNIFICANT sigma): Omega at
+        # the bound 0 (no linear term, Bagnold) at every kn shows no dependence on kn.
+        fall = kp[0][1] - kp[-1][1] > SIGNIFICANT * math.hypot(err[0], err[-1])
+        zero = all(abs(p[1]) <= SIGNIFICANT * e for p, e in zip(kp, err, strict=True))
         out.append({"claim": "(iv) Omega falls with kn at A = 0",
-                    "verdict": "held" if rho < 0 and kp[-1][1] < kp[0][1] else "not held",
-                    "numbers": "; ".join(f"kn={p[0]:.3g}: Omega(h/2)={p[1]:.3g}" for p in kp)
-                    + f"; Spearman rho = {rho:.2f}"})  # fmt: skip
+                    "verdict": "held" if rho < 0 and fall else "not held",
+                    "numbers": "; ".join(f"kn={p[0]:.3g}: Omega(h/2)={p[1]:.2g} +- {e:.2g}"
+                                         for p, e in zip(kp, err, strict=True))
+                    + f"; Spearman rho = {rho:.2f}"
+                    + ("; Omega is 0 within 2 sigma at every kn: the fit finds no linear term "
+                       "at A = 0 (Bagnold scaling holds)" if zero else "")})  # fmt: skip
     else:
         out.append({"claim": "(iv) Omega falls with kn at A = 0", "verdict": "inconclusive",
                     "numbers": f"{len(kp)} stiffness(es) with an Omega"})
@@ -746,13 +756,17 @@ def _claims_i_to_v(res: list[Result], pl: Plan) -> list[dict[str, str]]:
         out.append({"claim": "(v) more contacts longer than 0.3 tau with cohesion than at A = 0",
                     "verdict": "held" if held else ("inconclusive" if not _fin(f0[0], f1[0])
                                                     else "not held"),
-                    "numbers": f"fraction > 0.3 tau: A={lo_a:g}: {f0[0]:.4g} +- {f0[1]:.2g}; "
-                               f"A={hi_a:g}: {f1[0]:.4g} +- {f1[1]:.2g} "
+                    "numbers": f"fraction > 0.3 tau: A={lo_a:g}: {_pm(*f0[:2])}; "
+                               f"A={hi_a:g}: {_pm(*f1[:2])} "
                                f"(ratio {f1[0] / f0[0] if f0[0] else math.inf:.2g})"})  # fmt: skip
     else:
         out.append({"claim": "(v) more contacts longer than 0.3 tau with cohesion than at A = 0",
                     "verdict": "inconclusive", "numbers": "no lifetime data"})
     return out
+
+
+def _pm(value: float, err: float) -> str:
+    return f"{value:.4g} +- {err:.2g}" if _fin(err) else f"{value:.4g} (one member)"
 
 
 def _claim_vi(res: list[Result]) -> dict[str, str]:
