@@ -103,6 +103,22 @@ def test_plug_finder_falls_back_to_shear_rate_without_a_step():
     assert plug.plug_thickness == pytest.approx(w, abs=2.5)
 
 
+def test_plug_finder_takes_no_density_change_inside_the_sheared_layer_for_a_plug():
+    # A cohesionless flow (no plug: sheared up to its surface) whose bottom 3 d, by the rough
+    # base, are looser by 0.009: a resolved step at z = 3 d, but where the shear rate is near
+    # its maximum, so not the interface of a plug riding on the flow (the laptop plan's A = 0
+    # member at 25 deg showed exactly this and was called a 20 d plug).
+    H = 24.0
+    z = np.arange(0.5, 30, 1.0)
+    phi = np.where(z < H, 0.555 + 0.009 * (z > 3.0), 0.0)
+    phi += np.where(z < H, np.random.default_rng(1).normal(0, 0.0005, z.size), 0.0)
+    vx = 9.5 * (1.0 - (1.0 - np.minimum(z, H) / H) ** 1.5)  # Bagnold, sheared to the top
+    plug = PlugFinder().compute(Profile(z=z, phi=phi, vx=vx))
+    assert plug.phi_step["jump"] == pytest.approx(0.009, rel=0.3)
+    assert plug.phi_step["shear_rate_at_step"] > 0.5
+    assert plug.method == "shear_rate" and plug.plug_thickness < 3.0
+
+
 def test_plug_finder_takes_no_noisy_gradient_for_a_step():
     H, w = 40.0, 10.0
     z = np.arange(0.5, 46, 1.0)

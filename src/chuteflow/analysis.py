@@ -296,8 +296,11 @@ class PlugFinder:
     From the volume fraction: a smooth step phi = lo + jump (1 + tanh((z - z_p)/width)) / 2 fitted
     between 2 d above the base and 1.5 d below the surface; w = h_surface - z_p, uncertainty from
     the step width and the fit. The step counts as resolved if the jump exceeds three times its
-    error, the step's height is known to 2 d, and the step fits better than a straight line
-    (F-test, p < 0.01: a gradient is not a plug). From the velocity: z_v is the lowest height
+    error, the step's height is known to 2 d, the step fits better than a straight line
+    (F-test, p < 0.01: a gradient is not a plug), and the shear rate at z_p is at most half its
+    maximum (a plug rides on the flowing layer: a density change inside the sheared layer, such
+    as the looser layer by the rough base, is not its interface). From the velocity: z_v is the
+    lowest height
     above which the shear rate stays below ``rate_frac`` of its maximum; w_v = h_surface - z_v.
     ``plug_thickness`` is the phi-based value where the step is resolved, else the
     velocity-based one (``method`` says which).
@@ -316,6 +319,9 @@ class PlugFinder:
         self.surface_height = h
         sel = (p.z > 2.0) & (p.z < h - 1.5)
         self.phi_step = {"resolved": 0.0}
+        g = np.abs(p.shear_rate())
+        inside = p.z < h - 0.5
+        gmax = float(g[inside].max()) if inside.any() else 0.0
         if sel.sum() >= 6:
             z, phi = p.z[sel], p.phi[sel]
             try:
@@ -331,19 +337,17 @@ class PlugFinder:
                 dof = len(z) - 4
                 f_stat = ((rss_lin - rss_step) / 2) / (rss_step / dof) if rss_step > 0 else np.inf
                 p_line = float(f_dist.sf(f_stat, 2, dof)) if dof > 0 else 1.0
+                g_step = float(np.interp(popt[2], p.z, g)) / gmax if gmax > 0 else 0.0
                 resolved = bool(np.isfinite(err).all() and popt[1] > 3 * err[1]
-                                and err[2] < 2.0 and p_line < 0.01)  # fmt: skip
+                                and err[2] < 2.0 and p_line < 0.01 and g_step <= 0.5)  # fmt: skip
                 self.phi_step = {
                     "phi_below": float(popt[0]), "jump": float(popt[1]),
                     "jump_err": float(err[1]), "z_p": float(popt[2]), "z_p_err": float(err[2]),
                     "width": float(popt[3]), "p_straight_line": p_line,
-                    "resolved": float(resolved),
+                    "shear_rate_at_step": g_step, "resolved": float(resolved),
                 }  # fmt: skip
             except (RuntimeError, ValueError):
                 pass
-        g = np.abs(p.shear_rate())
-        inside = p.z < h - 0.5
-        gmax = float(g[inside].max()) if inside.any() else 0.0
         zv = h
         if gmax > 0:
             for k in range(int(np.flatnonzero(inside).max()), -1, -1):
