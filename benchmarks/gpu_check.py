@@ -80,7 +80,7 @@ def warm_up() -> None:
     sim.run(40)
     sampler = ProfileSampler(10.0, 1.0, 10**9)
     sampler.sample(sim)
-    cuda_sync()
+    cuda.synchronize()
     if sim.n_rebuilds < 1:
         raise SystemExit("gpu_check: the warm-up made no rebuild on the device")
     say(f"warm-up: kernels compiled, {sim.n_rebuilds} device rebuilds")
@@ -91,10 +91,6 @@ def add_one(a):
     i = cuda.grid(1)
     if i < a.shape[0]:
         a[i] += 1.0
-
-
-def cuda_sync() -> None:
-    cuda.synchronize()
 
 
 def make_bed(Lx: float, Ly: float, n: int, seed: int = 1):
@@ -175,7 +171,7 @@ def timed(x, v, frozen, box, A: float, steps: int, sample_every: int) -> dict[st
     sim.run(50)  # the first upload and a few steps outside the timing
     sampler = ProfileSampler(float(x[:, 2].max()) + 10.0, 1.0, 10**9) if sample_every else None
     r0 = sim.n_rebuilds
-    cuda_sync()
+    cuda.synchronize()
     t0 = time.perf_counter()
     if sampler is None:
         sim.run(steps)
@@ -183,7 +179,7 @@ def timed(x, v, frozen, box, A: float, steps: int, sample_every: int) -> dict[st
         for _ in range(max(steps // sample_every, 1)):
             sim.run(sample_every)
             sampler.sample(sim)
-    cuda_sync()
+    cuda.synchronize()
     wall = time.perf_counter() - t0
     done = steps if sampler is None else max(steps // sample_every, 1) * sample_every
     n = sim.n

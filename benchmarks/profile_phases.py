@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit, prange
 
 from chuteflow.engine import cpu
+from chuteflow.engine.space import min_image
 
 try:
     from bench_engine import flowing_state
@@ -38,7 +39,7 @@ def pair_kinds(x, row_start, nbr, Lbox, inv_L, rcut2):
     out = np.zeros((n, 3), np.int64)
     for i in prange(n):
         for k in range(row_start[i], row_start[i + 1]):
-            dx, dy, dz = cpu.min_image(x, i, nbr[k], Lbox, inv_L)
+            dx, dy, dz = min_image(x, i, nbr[k], Lbox, inv_L)
             r2 = dx * dx + dy * dy + dz * dz
             out[i, 0 if r2 < 1.0 else (1 if r2 < rcut2 else 2)] += 1
     return out.sum(axis=0)

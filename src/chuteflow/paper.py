@@ -736,8 +736,9 @@ def _claims_i_to_v(res: list[Result], pl: Plan) -> list[dict[str, str]]:
                     "numbers": "; ".join(f"kn={p[0]:.3g}: Omega(h/2)={p[1]:.2g} +- {e:.2g}"
                                          for p, e in zip(kp, err, strict=True))
                     + f"; Spearman rho = {rho:.2f}"
-                    + ("; Omega is 0 within 2 sigma at every kn: the fit finds no linear term "
-                       "at A = 0 (Bagnold scaling holds)" if zero else "")})  # fmt: skip
+                    + (f"; Omega is 0 within {SIGNIFICANT:g} sigma at every kn: the fit "
+                       "finds no linear term at A = 0 (Bagnold scaling holds)" if zero
+                       else "")})  # fmt: skip
     else:
         out.append({"claim": "(iv) Omega falls with kn at A = 0", "verdict": "inconclusive",
                     "numbers": f"{len(kp)} stiffness(es) with an Omega"})
@@ -752,7 +753,7 @@ def _claims_i_to_v(res: list[Result], pl: Plan) -> list[dict[str, str]]:
 
         f0, f1 = frac(lo_a), frac(hi_a)
         e = math.hypot(f0[1] if _fin(f0[1]) else 0.0, f1[1] if _fin(f1[1]) else 0.0)
-        held = _fin(f0[0], f1[0]) and f1[0] > f0[0] + 2 * e
+        held = _fin(f0[0], f1[0]) and f1[0] > f0[0] + SIGNIFICANT * e
         out.append({"claim": "(v) more contacts longer than 0.3 tau with cohesion than at A = 0",
                     "verdict": "held" if held else ("inconclusive" if not _fin(f0[0], f1[0])
                                                     else "not held"),

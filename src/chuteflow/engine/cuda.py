@@ -59,8 +59,10 @@ NO_REBUILD = np.iinfo(np.int64).max
 # microseconds per array argument): per grain ``grain`` (n, 18) = x | v | w | f | t | x_ref, per
 # listed pair ``pair`` (cap, 9) = history | force | torque, and the constants ``cst`` = Lbox (3),
 # inv_L (3), params (NPARAM), g (3), dt, half_skin2. The other kernels see them through views.
-GRAIN = {"x": 0, "v": 3, "w": 6, "f": 9, "t": 12, "x_ref": 15}
-PAIR = {"hist": 0, "pf": 3, "pt": 6}
+G_X, G_V, G_W, G_F, G_T, G_XREF = 0, 3, 6, 9, 12, 15  # columns of grain (kernels: constants)
+P_HIST, P_F, P_T = 0, 3, 6  # columns of pair
+GRAIN = {"x": G_X, "v": G_V, "w": G_W, "f": G_F, "t": G_T, "x_ref": G_XREF}
+PAIR = {"hist": P_HIST, "pf": P_F, "pt": P_T}
 NPARAM = 10
 C_LBOX, C_INVL, C_PARAMS = 0, 3, 6
 C_G = C_PARAMS + NPARAM
@@ -72,8 +74,8 @@ def _pairs(grain, frozen, row_start, nbr, pair, cst, label, due):
     i = cuda.grid(1)
     if i >= grain.shape[0] or due[0] < label:
         return
-    x, v, w = grain[:, 0:3], grain[:, 3:6], grain[:, 6:9]
-    hist = pair[:, 0:3]
+    x, v, w = grain[:, G_X:G_X + 3], grain[:, G_V:G_V + 3], grain[:, G_W:G_W + 3]
+    hist = pair[:, P_HIST:P_HIST + 3]
     Lbox, inv_L, params = cst[C_LBOX:C_LBOX + 3], cst[C_INVL:C_INVL + 3], cst[C_PARAMS:C_G]
     rcut2 = _range2(params[5], params[7])
     for k in range(row_start[i], row_start[i + 1]):
@@ -85,9 +87,9 @@ def _pairs(grain, frozen, row_start, nbr, pair, cst, label, due):
             continue
         r = contact_ij_gpu(i, j, k, dx, dy, dz, v, w, frozen, hist, params, params[8])
         for m in range(3):
-            pair[k, 3 + m] = r[m]
-            pair[k, 6 + m] = r[3 + m]
-            pair[k, m] = r[6 + m]
+            pair[k, P_F + m] = r[m]
+            pair[k, P_T + m] = r[3 + m]
+            pair[k, P_HIST + m] = r[6 + m]
 
 
 @cuda.jit
@@ -98,29 +100,30 @@ def _gather_kick(grain, frozen, row_start, rev_start, rev_pair, pair, cst, mode,
         return
     f0 = f1 = f2 = t0 = t1 = t2 = 0.0
     for k in range(row_start[i], row_start[i + 1]):
-        f0 += pair[k, 3]
-        f1 += pair[k, 4]
-        f2 += pair[k, 5]
-        t0 += pair[k, 6]
-        t1 += pair[k, 7]
-        t2 += pair[k, 8]
+        f0 += pair[k, P_F]
+        f1 += pair[k, P_F + 1]
+        f2 += pair[k, P_F + 2]
+        t0 += pair[k, P_T]
+        t1 += pair[k, P_T + 1]
+        t2 += pair[k, P_T + 2]
     for q in range(rev_start[i], rev_start[i + 1]):
         k = rev_pair[q]
-        f0 -= pair[k, 3]
-        f1 -= pair[k, 4]
-        f2 -= pair[k, 5]
-        t0 += pair[k, 6]
-        t1 += pair[k, 7]
-        t2 += pair[k, 8]
-    grain[i, 9] = f0
-    grain[i, 10] = f1
-    grain[i, 11] = f2
-    grain[i, 12] = t0
-    grain[i, 13] = t1
-    grain[i, 14] = t2
+        f0 -= pair[k, P_F]
+        f1 -= pair[k, P_F + 1]
+        f2 -= pair[k, P_F + 2]
+        t0 += pair[k, P_T]
+        t1 += pair[k, P_T + 1]
+        t2 += pair[k, P_T + 2]
+    grain[i, G_F] = f0
+    grain[i, G_F + 1] = f1
+    grain[i, G_F + 2] = f2
+    grain[i, G_T] = t0
+    grain[i, G_T + 1] = t1
+    grain[i, G_T + 2] = t2
     if mode == 0 or frozen[i]:
         return
-    x, v, w, x_ref = grain[:, 0:3], grain[:, 3:6], grain[:, 6:9], grain[:, 15:18]
+    x, v, w, x_ref = (grain[:, G_X:G_X + 3], grain[:, G_V:G_V + 3], grain[:, G_W:G_W + 3],
+                     grain[:, G_XREF:G_XREF + 3])
     g = cst[C_G:C_G + 3]
     dt = cst[C_DT]
     h = 0.5 * dt
@@ -137,10 +140,11 @@ def _kick_drift(grain, frozen, cst, label, due):
     i = cuda.grid(1)
     if i >= grain.shape[0] or frozen[i]:
         return
-    x, v, w, x_ref = grain[:, 0:3], grain[:, 3:6], grain[:, 6:9], grain[:, 15:18]
+    x, v, w, x_ref = (grain[:, G_X:G_X + 3], grain[:, G_V:G_V + 3], grain[:, G_W:G_W + 3],
+                     grain[:, G_XREF:G_XREF + 3])
     dt = cst[C_DT]
-    _half_kick(i, v, w, grain[i, 9], grain[i, 10], grain[i, 11], grain[i, 12], grain[i, 13],
-               grain[i, 14], cst[C_G:C_G + 3], 0.5 * dt)  # fmt: skip
+    _half_kick(i, v, w, grain[i, G_F], grain[i, G_F + 1], grain[i, G_F + 2], grain[i, G_T],
+               grain[i, G_T + 1], grain[i, G_T + 2], cst[C_G:C_G + 3], 0.5 * dt)  # fmt: skip
     if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
         cuda.atomic.min(due, 0, label)
 
@@ -465,7 +469,7 @@ class DeviceList:
         pair = pool.get("pair", cap, np.float64, 9, headroom=1.25)
         _zero_rows[_grid_for(cap), THREADS](pair, cap)
         _transfer_history[g, THREADS](d["row_start"], d["nbr"], d["hist"], new_of_old, row_start,
-                                      nbr, pair[:, 0:3])  # fmt: skip
+                                      nbr, pair[:, P_HIST:P_HIST + 3])  # fmt: skip
         for k, new in (("row_start", row_start), ("nbr", nbr), ("pair", pair)):
             pool.swap(k, d[k])  # the old list: the next rebuild's buffers
             d[k] = new
@@ -515,7 +519,6 @@ class CudaEngine:
         self.host_stale = False  # True after a run, until download()
         self.npair = 0
         self.batch = 64  # steps queued per read of the device
-        self._queued = 0
 
     def _upload(self) -> None:
         self._version = getattr(self.sim, "_host_version", 0)
@@ -523,7 +526,7 @@ class CudaEngine:
         grain = np.hstack([s[k] for k in GRAIN])
         self.npair = int(s["nbr"].shape[0])
         pair = np.zeros((max(self.npair, 1), 9))  # every pair array non-empty
-        pair[: self.npair, 0:3] = s["hist"]
+        pair[: self.npair, P_HIST : P_HIST + 3] = s["hist"]
         self.d = {k: cuda.to_device(np.ascontiguousarray(s[k]))
                   for k in ("frozen", "tag", "image", "row_start")}  # fmt: skip
         self.d["nbr"] = cuda.to_device(s["nbr"] if self.npair else np.zeros(1, np.int64))
@@ -553,13 +556,13 @@ class CudaEngine:
         grain = d["grain"].copy_to_host()
         for k in ("x", "v", "w", "f", "t"):
             s[k] = np.ascontiguousarray(grain[:, GRAIN[k] : GRAIN[k] + 3])
-        s["hist"] = np.ascontiguousarray(d["pair"][:p].copy_to_host()[:, 0:3]) if p else \
-            np.zeros((0, 3))  # fmt: skip
+        s["hist"] = np.ascontiguousarray(d["pair"][:p].copy_to_host()[:, P_HIST:P_HIST + 3]) \
+            if p else np.zeros((0, 3))  # fmt: skip
         s["touch"] = touch_flags(s["hist"])  # should the CPU take over
         if not self._list_on_host:  # the device renumbered and rebuilt: bring all of it back
             for k in ("frozen", "tag", "image", "row_start"):
                 s[k] = d[k].copy_to_host()
-            s["x_ref"] = np.ascontiguousarray(grain[:, 15:18])
+            s["x_ref"] = np.ascontiguousarray(grain[:, G_XREF : G_XREF + 3])
             nbr = d["nbr"][:p].copy_to_host() if p else np.zeros(0, np.int64)
             self.sim._adopt_list(s["row_start"], nbr, s["hist"])
             self._list_on_host = True
@@ -591,22 +594,20 @@ class CudaEngine:
         d, sim = self.d, self.sim
         # Labels count from the run's first step; the first drift is step -1's.
         self._launch(_kick_drift, d["grain"], d["frozen"], self.cst, -1, d["due"])
-        done = 0
+        done = queued = 0
         while True:
             due = int(d["due"].copy_to_host()[0])
+            # Steps done: the batch, or those up to the drift that asked for a rebuild.
+            reached = done + queued if due == NO_REBUILD else due + 1
+            sim.step += reached - done
+            done = reached
             if due != NO_REBUILD:
-                sim.step += due + 1 - done  # the steps up to the drift that asked for it
-                done = due + 1
                 d["due"].copy_to_device(np.array([NO_REBUILD], np.int64))
                 self._rebuild()
-            else:
-                sim.step += self._queued
-                done += self._queued
             if done >= steps:
                 break
-            self._queued = min(self.batch, steps - done)
-            for k in range(done, done + self._queued):
+            queued = min(self.batch, steps - done)
+            for k in range(done, done + queued):
                 self._pairs(k)
                 self._gather(1 if k == steps - 1 else 2, k)
-        self._queued = 0
         self.host_stale = True
