@@ -59,11 +59,12 @@ def profile(sim, steps: int, repeats: int) -> dict[str, float]:
     s, n = sim.s, sim.n
     nt = numba.get_num_threads()
     owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], s["touch"], nt)
+    scratch = cpu.pass_scratch(s["row_start"], s["chunk_start"], nt)
 
     def pairs():
         cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
                       s["touch"], s["wrap"], s["chunk_start"], owner, s["acc"], sim._Lbox,
-                      sim._inv_L, sim._params, nt)  # fmt: skip
+                      sim._inv_L, sim._params, nt, scratch)  # fmt: skip
 
     def gather():
         cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["acc"],

@@ -139,7 +139,8 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
         acc, hist = np.zeros((sim.n, 12)), s["hist"].copy()
         touch = s["touch"].copy()
         cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], hist, touch,
-                      s["wrap"], cs, owner, acc, sim._Lbox, sim._inv_L, sim._params, parts)
+                      s["wrap"], cs, owner, acc, sim._Lbox, sim._inv_L, sim._params, parts,
+                      cpu.pass_scratch(s["row_start"], cs, parts))
         out.append((acc, hist))
     # Rows flagged as needing no periodic image (neighbor.wrapped_rows) give the forces of the
     # minimum image on every row, bit for bit; some rows do need it (grains on both faces).
@@ -148,7 +149,7 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
     acc, hist = np.zeros((sim.n, 12)), s["hist"].copy()
     cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], hist,
                   s["touch"].copy(), np.ones_like(s["wrap"]), cs, owner, acc, sim._Lbox,
-                  sim._inv_L, sim._params, 2)
+                  sim._inv_L, sim._params, 2, cpu.pass_scratch(s["row_start"], cs, 2))
     out.append((acc, hist))
     for acc, hist in out[1:]:
         assert np.array_equal(acc, out[0][0]) and np.array_equal(hist, out[0][1])

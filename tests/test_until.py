@@ -157,8 +157,9 @@ def test_a_small_bed_that_settles_stops_steady_with_its_window_in_the_flat_part(
 
 
 def test_resume_of_an_until_steady_run_is_bit_identical(tmp_path):
+    # steady_tol tiny: never judged steady before max_time, whatever the trajectory's details.
     cfg = tiny(run={"theta": 40.0, "until": "steady", "max_time": 0.6, "average_time": 0.2,
-                    "stop_runaway": False},
+                    "stop_runaway": False, "steady_tol": 1e-9},
                output={"lifetime_time": 0.05, "thermo_every": 100, "checkpoint_every": 700})
     whole, cut = whole_and_resumed(cfg, tmp_path, stop_after=2500)
     assert_same_final_state(whole, cut)

@@ -1,10 +1,14 @@
 """The contact law of SPEC §3 (paper eqs. 2-7), written once.
 
-``pair_force`` is a plain Python function of scalars with no allocation, so that the same source
-is compiled by ``numba.njit`` for the CPU (``pair_force_cpu``) and by
-``numba.cuda.jit(device=True)`` for the GPU (``make_pair_force`` puts the backend's compiled
-``cohesive_force``, eq. 6, inside it; the CPU's pass over gap pairs calls that alone). Every
-backend calls them; there is no second copy.
+The law is plain Python functions of scalars with no allocation, so that the same source is
+compiled by ``numba.njit`` for the CPU and by ``numba.cuda.jit(device=True)`` for the GPU. Its
+pieces: ``cohesive_force`` (eq. 6, made by ``make_cohesive_force`` around a backend's exp),
+``contact_force`` (a touching pair, r < d: eqs. 2-7, made by ``make_contact_force``) and
+``pair_force`` (any pair: the range check, the gap's cohesion alone, else ``contact_force``).
+Every backend calls these; there is no second copy. The CPU's pair pass calls
+``contact_force_cpu`` on its touching pairs and ``cohesive_force_cpu`` on its gap pairs in
+loops that LLVM vectorizes, which is why the law has no branch a select cannot replace and why
+the CPU's exp is ``fastexp.exp_neg`` (within 2 ulp of ``math.exp``; the GPU keeps math.exp).
 
 Conventions (SPEC §3): r_ij = r_i - r_j, n = r_ij / r, overlap delta = d - r with d = 1.
 The force returned is the force on grain i (grain j receives its negative). The torque returned
@@ -28,50 +32,52 @@ import math
 
 import numba
 
-
-def cohesive_force(delta, A, l):
-    """Eq. 6: F^c = (2 A delta / l^2) exp(-delta^2 / l^2) [m g] along n, repulsive for
-    delta = d - r > 0 and attractive in the gap; the caller checks r < d + rc. 0 if A = 0."""
-    if A > 0.0:
-        il2 = 1.0 / (l * l)
-        return 2.0 * A * delta * il2 * math.exp(-(delta * delta) * il2)
-    return 0.0
+from .fastexp import exp_neg as exp_neg_cpu
 
 
-def make_pair_force(cohesive):
-    """The contact law for a backend's compiled ``cohesive_force`` (one source for the CPU's
-    njit and the GPU's cuda.jit(device=True), as ``make_contact_ij``)."""
+def exp_neg(t):
+    """exp(-t): the plain (Python, GPU) exponential of eq. 6."""
+    return math.exp(-t)
 
-    def pair_force(
-        dx, dy, dz,          # r_i - r_j [d]
+
+def make_cohesive_force(exp_neg):
+    """Eq. 6 with a backend's ``exp_neg(t) = exp(-t)``."""
+
+    def cohesive_force(delta, A, l):
+        """Eq. 6: F^c = (2 A delta / l^2) exp(-delta^2 / l^2) [m g] along n, repulsive for
+        delta = d - r > 0 and attractive in the gap; the caller checks r < d + rc. 0 if A = 0."""
+        if A > 0.0:
+            il2 = 1.0 / (l * l)
+            return 2.0 * A * delta * il2 * exp_neg((delta * delta) * il2)
+        return 0.0
+
+    return cohesive_force
+
+
+cohesive_force = make_cohesive_force(exp_neg)
+
+
+def make_contact_force(cohesive):
+    """The law of a touching pair (r < d) for a backend's compiled ``cohesive_force``."""
+
+    def contact_force(
+        dx, dy, dz,          # r_i - r_j [d], |r_i - r_j| < d
         dvx, dvy, dvz,       # v_i - v_j [v0]
         wsx, wsy, wsz,       # w_i + w_j [1/tau]
         ux, uy, uz,          # tangential elastic displacement carried by the contact [d]
         m_eff,               # effective mass [m]
-        kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt,
-        cap_cohesion=1.0,    # 1: the Coulomb cap sees F_n with cohesion (eq. 4); 0: as LAMMPS
+        kn, kt, gamma_n, gamma_t, mu, A, l, dt,
+        cap_cohesion,        # 1: the Coulomb cap sees F_n with cohesion (eq. 4); 0: as LAMMPS
     ):  # fmt: skip
-        """Force and torque on grain i from grain j, and the updated tangential history.
-
-        Returns ``(fx, fy, fz, tx, ty, tz, ux, uy, uz)``: force on i [m g], torque on i [m g d],
-        and the new elastic tangential displacement [d] (zero when the grains are not touching).
-        """
-        rsq = dx * dx + dy * dy + dz * dz
-        rcut = 1.0 + rc
-        if rsq >= rcut * rcut:
-            return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        r = math.sqrt(rsq)
+        """Force and torque on grain i from touching grain j, and the updated history:
+        ``(fx, fy, fz, tx, ty, tz, ux, uy, uz)`` [m g], [m g d], [d]."""
+        r = math.sqrt(dx * dx + dy * dy + dz * dz)
         rinv = 1.0 / r
         nx = dx * rinv
         ny = dy * rinv
         nz = dz * rinv
         delta = 1.0 - r
-
         fc = cohesive(delta, A, l)
-
-        if delta <= 0.0:
-            # In the gap: cohesion only, no damping, no friction; the history is forgotten.
-            return fc * nx, fc * ny, fc * nz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
 
         # Normal part, eq. 2: kn delta n - m_eff gamma_n v_n.
         vn = dvx * nx + dvy * ny + dvz * nz
@@ -91,23 +97,23 @@ def make_pair_force(cohesive):
         uy -= un * ny
         uz -= un * nz
 
-        # Tangential force, eq. 5, and the Coulomb cap, eq. 7.
+        # Tangential force, eq. 5, and the Coulomb cap, eq. 7, written as selects (no branch):
+        # where it slips, u_t is rescaled so that -kt u_t - m_eff gamma_t v_t has magnitude
+        # mu |F_n|; elsewhere s = 1 leaves both unchanged.
         ftx = -kt * ux - m_eff * gamma_t * vtx
         fty = -kt * uy - m_eff * gamma_t * vty
         ftz = -kt * uz - m_eff * gamma_t * vtz
         ft2 = ftx * ftx + fty * fty + ftz * ftz
         fmax = mu * abs(fn - (1.0 - cap_cohesion) * fc)
-        if ft2 > fmax * fmax:  # compare squares: no square root for a sticking contact
-            if ft2 > 0.0:
-                s = fmax / math.sqrt(ft2)
-                # Rescale u_t so that -kt u_t - m_eff gamma_t v_t has magnitude mu |F_n|.
-                c = m_eff * gamma_t / kt
-                ux = s * (ux + c * vtx) - c * vtx
-                uy = s * (uy + c * vty) - c * vty
-                uz = s * (uz + c * vtz) - c * vtz
-                ftx *= s
-                fty *= s
-                ftz *= s
+        slip = (ft2 > fmax * fmax) & (ft2 > 0.0)  # squares: no square root when sticking
+        s = fmax / math.sqrt(ft2) if slip else 1.0
+        c = m_eff * gamma_t / kt
+        ux = s * (ux + c * vtx) - c * vtx if slip else ux
+        uy = s * (uy + c * vty) - c * vty if slip else uy
+        uz = s * (uz + c * vtz) - c * vtz if slip else uz
+        ftx *= s
+        fty *= s
+        ftz *= s
 
         # Torque on i (and on j): -(d/2) n x F_t.
         tx = -0.5 * (ny * ftz - nz * fty)
@@ -120,10 +126,44 @@ def make_pair_force(cohesive):
             ux, uy, uz,
         )  # fmt: skip
 
+    return contact_force
+
+
+def make_pair_force(cohesive, contact):
+    """The law of any listed pair for a backend's compiled ``cohesive_force`` and
+    ``contact_force`` (one source for the CPU's njit and the GPU's cuda.jit(device=True))."""
+
+    def pair_force(
+        dx, dy, dz,          # r_i - r_j [d]
+        dvx, dvy, dvz,       # v_i - v_j [v0]
+        wsx, wsy, wsz,       # w_i + w_j [1/tau]
+        ux, uy, uz,          # tangential elastic displacement carried by the contact [d]
+        m_eff,               # effective mass [m]
+        kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt,
+        cap_cohesion=1.0,    # 1: the Coulomb cap sees F_n with cohesion (eq. 4); 0: as LAMMPS
+    ):  # fmt: skip
+        """Force and torque on grain i from grain j, and the updated tangential history.
+
+        Returns ``(fx, fy, fz, tx, ty, tz, ux, uy, uz)``: force on i [m g], torque on i [m g d],
+        and the new elastic tangential displacement [d] (zero when the grains are not touching).
+        """
+        rsq = dx * dx + dy * dy + dz * dz
+        rcut = 1.0 + rc
+        if rsq >= rcut * rcut:
+            return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        if rsq >= 1.0:
+            # In the gap: cohesion only, no damping, no friction; the history is forgotten.
+            r = math.sqrt(rsq)
+            fr = cohesive(1.0 - r, A, l) / r
+            return fr * dx, fr * dy, fr * dz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        return contact(dx, dy, dz, dvx, dvy, dvz, wsx, wsy, wsz, ux, uy, uz, m_eff,
+                       kn, kt, gamma_n, gamma_t, mu, A, l, dt, cap_cohesion)  # fmt: skip
+
     return pair_force
 
 
-pair_force = make_pair_force(cohesive_force)  # the law in plain Python (reading, simulator)
+contact_force = make_contact_force(cohesive_force)
+pair_force = make_pair_force(cohesive_force, contact_force)  # plain Python (reading, simulator)
 
 
 def make_contact_ij(pair_force_compiled):
@@ -164,7 +204,10 @@ def cohesive_potential(r, A, l, rc):
 # multiply-add (one rounding instead of two; as the GPU does by default): 3-5 % faster, the
 # same results for any thread count, no other relaxation (NaN and infinity still propagate).
 _LAW_FLAGS = {"cache": True, "error_model": "numpy", "fastmath": {"contract"}}
-cohesive_force_cpu = numba.njit(inline="always", **_LAW_FLAGS)(cohesive_force)
-pair_force_cpu = numba.njit(**_LAW_FLAGS)(make_pair_force(cohesive_force_cpu))
+cohesive_force_cpu = numba.njit(inline="always", **_LAW_FLAGS)(make_cohesive_force(exp_neg_cpu))
+contact_force_cpu = numba.njit(inline="always", **_LAW_FLAGS)(
+    make_contact_force(cohesive_force_cpu)
+)
+pair_force_cpu = numba.njit(**_LAW_FLAGS)(make_pair_force(cohesive_force_cpu, contact_force_cpu))
 cohesive_potential_cpu = numba.njit(cache=True)(cohesive_potential)
 interaction_range2_cpu = numba.njit(cache=True, inline="always")(interaction_range2)

@@ -23,7 +23,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..model import cohesive_force_cpu, interaction_range2_cpu, make_contact_ij, pair_force_cpu
+from ..model import (
+    cohesive_force_cpu,
+    contact_force_cpu,
+    interaction_range2_cpu,
+    make_contact_ij,
+    pair_force_cpu,
+)
 from . import integrator
 from .space import min_image
 
@@ -74,101 +80,179 @@ def chunk_owners(row_start, chunk_start, touch, nthreads):
     return owner
 
 
+# The scratch of a thread's chunk (``pass_scratch``): rows of the touching pairs' inputs to the
+# law (IN_*) and of their forces and torques, the gap pairs' separations (their forces written
+# over them), and the pairs' indices (IDX_*).
+IN_D, IN_DV, IN_WS, IN_U, IN_MEFF, N_IN = 0, 3, 6, 9, 12, 13
+IDX_CI, IDX_CJ, IDX_CK, IDX_GI, IDX_GJ, N_IDX = 0, 1, 2, 3, 4, 5
+
+
+@njit(cache=True)
+def pass_scratch(row_start, chunk_start, nthreads):
+    """Scratch for ``pair_pass``, one slab per thread, as long as the longest chunk's pairs."""
+    cap = 1
+    for c in range(chunk_start.shape[0] - 1):
+        cap = max(cap, row_start[chunk_start[c + 1]] - row_start[chunk_start[c]])
+    return (np.empty((nthreads, N_IN, cap)), np.empty((nthreads, 6, cap)),
+            np.empty((nthreads, 3, cap)), np.empty((nthreads, N_IDX, cap), np.int64))  # fmt: skip
+
+
 # fastmath={"contract"}: fused multiply-adds, as in the law (model._LAW_FLAGS).
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
 def pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, wrap, chunk_start, owner, acc,
-              Lbox, inv_L, params, nthreads):  # fmt: skip
+              Lbox, inv_L, params, nthreads, scratch):  # fmt: skip
     """Contact law on every listed pair, added into ``acc`` (zero before): columns 0-5 the
     force and torque from the rows of the grain's own chunk, 6-11 those from the chunk before.
 
     Chunk c's rows reach only chunks c and c+1 (``neighbor.reach_chunks``), so each column
     block of a grain has one writer chunk, summed serially: threads (``owner``, from
     ``chunk_owners``) need no atomics and no barriers, and the sums are the same for any
-    number of threads. Histories of pairs not touching are zeroed.
-
-    ``touch[k]`` (uint8) is 0 only where ``hist[k]`` is zero: a pair out of contact reads that
-    one byte rather than its 24-byte history (most listed pairs are not touching, and their
-    histories are most of the pass's memory traffic). Rows with ``wrap[i] = 0``
-    (``neighbor.wrapped_rows``) need no periodic image.
+    number of threads. Histories of pairs not touching are zeroed, ``touch[k]`` (uint8) is 1
+    exactly where pair k touched at this pass. ``scratch`` is ``pass_scratch``'s. Rows with
+    ``wrap[i] = 0`` (``neighbor.wrapped_rows``) need no periodic image.
     """
-    A, rc, dt = params[5], params[7], params[8]
+    A, rc = params[5], params[7]
     rcut2 = interaction_range2_cpu(A, rc)
+    cin, cout, gap, idx = scratch
     for part in prange(nthreads):
         for c in range(chunk_start.shape[0] - 1):
             if owner[c] == part:
                 _chunk_pairs(chunk_start[c], chunk_start[c + 1], x, v, w, frozen, row_start,
                              nbr, hist, touch, wrap, acc, Lbox, inv_L, params, rcut2,
-                             dt)  # fmt: skip
+                             cin[part], cout[part], gap[part], idx[part])  # fmt: skip
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc, Lbox, inv_L,
-                 params, rcut2, dt):  # fmt: skip
-    # Rows i0..i1-1, serially: each pair's force on i summed in registers, on j into acc.
+                 params, rcut2, cin, cout, gap, idx):  # fmt: skip
+    # Rows i0..i1-1 in five loops, so that the law runs in loops with neither branches nor
+    # indirect loads, which LLVM vectorizes (the whole pass is then ~1.5x faster at A = 0 and
+    # ~1.7x at A = 0.8 than one loop over pairs with the law inside it).
+    # 1. Every pair's separation; the touching pairs (r < d) and, with cohesion, those in the
+    #    gap compacted into the scratch (the law's two kinds of pair, SPEC §3).
+    if rcut2 > 1.0:
+        nc, ng = _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, cin, gap,
+                              idx, True)  # fmt: skip
+    else:
+        nc, ng = _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, cin, gap,
+                              idx, False)  # fmt: skip
+    # 2. The touching pairs' velocities and histories; then the chunk's histories are cleared
+    #    (a pair out of contact forgets its history, SPEC §3) and step 4 restores the touching.
+    for q in range(nc):
+        i = idx[IDX_CI, q]
+        j = idx[IDX_CJ, q]
+        k = idx[IDX_CK, q]
+        for a in range(3):
+            cin[IN_DV + a, q] = v[i, a] - v[j, a]
+            cin[IN_WS + a, q] = w[i, a] + w[j, a]
+            cin[IN_U + a, q] = hist[k, a]
+        cin[IN_MEFF, q] = 1.0 if (frozen[i] or frozen[j]) else 0.5  # SPEC §2: m against a wall
+    for k in range(row_start[i0], row_start[i1]):
+        touch[k] = 0
+        hist[k, 0] = 0.0
+        hist[k, 1] = 0.0
+        hist[k, 2] = 0.0
+    # 3. The law on the touching pairs.
+    _contact_forces(nc, cin, cout, params)
+    # 4. Their forces and torques summed, their histories stored.
+    for q in range(nc):
+        i = idx[IDX_CI, q]
+        j = idx[IDX_CJ, q]
+        k = idx[IDX_CK, q]
+        for a in range(3):
+            hist[k, a] = cin[IN_U + a, q]
+        touch[k] = 1
+        b = 0 if j < i1 else 6  # j in this chunk, or in the next one
+        for a in range(3):
+            acc[i, a] += cout[a, q]
+            acc[j, b + a] -= cout[a, q]
+            acc[i, 3 + a] += cout[3 + a, q]
+            acc[j, b + 3 + a] += cout[3 + a, q]
+    # 5. The gap pairs (A > 0): eq. 6 alone (SPEC §3: no damping or friction in the gap).
+    if ng > 0:
+        _gap_forces(ng, gap, params[5], params[6])
+        for q in range(ng):
+            i = idx[IDX_GI, q]
+            j = idx[IDX_GJ, q]
+            b = 0 if j < i1 else 6
+            for a in range(3):
+                acc[i, a] += gap[a, q]
+                acc[j, b + a] -= gap[a, q]
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, cin, gap, idx, cohesive):
+    # Without a branch: each pair is written at the ends of both lists and kept where it counts.
+    # ``cohesive`` is a constant at each call, so the gap list costs nothing at A = 0.
+    nc = 0
+    ng = 0
+    L0, L1, L2 = Lbox[0], Lbox[1], Lbox[2]
+    iL0, iL1, iL2 = inv_L[0], inv_L[1], inv_L[2]
     for i in range(i0, i1):
-        f0 = 0.0
-        f1 = 0.0
-        f2 = 0.0
-        t0 = 0.0
-        t1 = 0.0
-        t2 = 0.0
         periodic_row = wrap[i] != 0
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]  # held: the stores below may alias x
         for k in range(row_start[i], row_start[i + 1]):
             j = nbr[k]
-            if periodic_row:
-                dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
-            else:
-                dx = x[i, 0] - x[j, 0]
-                dy = x[i, 1] - x[j, 1]
-                dz = x[i, 2] - x[j, 2]
+            dx = xi0 - x[j, 0]
+            dy = xi1 - x[j, 1]
+            dz = xi2 - x[j, 2]
+            if periodic_row:  # the minimum image, as space.min_image
+                dx -= L0 * np.rint(dx * iL0)
+                dy -= L1 * np.rint(dy * iL1)
+                dz -= L2 * np.rint(dz * iL2)
             rsq = dx * dx + dy * dy + dz * dz
-            if rsq >= 1.0:  # not touching: no history
-                if touch[k]:
-                    touch[k] = 0
-                    hist[k, 0] = 0.0
-                    hist[k, 1] = 0.0
-                    hist[k, 2] = 0.0
-                if rsq >= rcut2:
-                    continue
-                # Inside the well (A > 0): the cohesion of eq. 6 alone (SPEC §3: no damping or
-                # friction in the gap) -- the law's gap branch without loading the grains'
-                # velocities or adding zero torques.
-                r = np.sqrt(rsq)
-                fr = cohesive_force_cpu(1.0 - r, params[5], params[6]) / r
-                f0 += fr * dx
-                f1 += fr * dy
-                f2 += fr * dz
-                b = 0 if j < i1 else 6
-                acc[j, b] -= fr * dx
-                acc[j, b + 1] -= fr * dy
-                acc[j, b + 2] -= fr * dz
-                continue
-            fx, fy, fz, tx, ty, tz, ux, uy, uz = contact_ij(
-                i, j, k, dx, dy, dz, v, w, frozen, hist, params, dt
-            )
-            hist[k, 0] = ux
-            hist[k, 1] = uy
-            hist[k, 2] = uz
-            touch[k] = 1
-            f0 += fx
-            f1 += fy
-            f2 += fz
-            t0 += tx
-            t1 += ty
-            t2 += tz
-            b = 0 if j < i1 else 6  # j in this chunk, or in the next one
-            acc[j, b] -= fx
-            acc[j, b + 1] -= fy
-            acc[j, b + 2] -= fz
-            acc[j, b + 3] += tx
-            acc[j, b + 4] += ty
-            acc[j, b + 5] += tz
-        acc[i, 0] += f0
-        acc[i, 1] += f1
-        acc[i, 2] += f2
-        acc[i, 3] += t0
-        acc[i, 4] += t1
-        acc[i, 5] += t2
+            cin[IN_D, nc] = dx
+            cin[IN_D + 1, nc] = dy
+            cin[IN_D + 2, nc] = dz
+            idx[IDX_CI, nc] = i
+            idx[IDX_CJ, nc] = j
+            idx[IDX_CK, nc] = k
+            nc += rsq < 1.0
+            if cohesive:
+                gap[0, ng] = dx
+                gap[1, ng] = dy
+                gap[2, ng] = dz
+                idx[IDX_GI, ng] = i
+                idx[IDX_GJ, ng] = j
+                ng += (rsq >= 1.0) & (rsq < rcut2)
+    return nc, ng
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _contact_forces(nc, cin, cout, params):
+    # model.contact_force on scratch columns 0..nc-1: forces and torques to ``cout``, the new
+    # histories over the old ones in ``cin``.
+    kn, kt, gamma_n, gamma_t, mu = params[0], params[1], params[2], params[3], params[4]
+    A, l, dt, cap = params[5], params[6], params[8], params[9]
+    for q in range(nc):
+        fx, fy, fz, tx, ty, tz, ux, uy, uz = contact_force_cpu(
+            cin[0, q], cin[1, q], cin[2, q], cin[3, q], cin[4, q], cin[5, q],
+            cin[6, q], cin[7, q], cin[8, q], cin[9, q], cin[10, q], cin[11, q], cin[12, q],
+            kn, kt, gamma_n, gamma_t, mu, A, l, dt, cap,
+        )  # fmt: skip
+        cout[0, q] = fx
+        cout[1, q] = fy
+        cout[2, q] = fz
+        cout[3, q] = tx
+        cout[4, q] = ty
+        cout[5, q] = tz
+        cin[IN_U, q] = ux
+        cin[IN_U + 1, q] = uy
+        cin[IN_U + 2, q] = uz
+
+
+@njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
+def _gap_forces(ng, gap, A, l):
+    # Eq. 6 on scratch columns 0..ng-1, the force on i written over r_i - r_j.
+    for q in range(ng):
+        dx = gap[0, q]
+        dy = gap[1, q]
+        dz = gap[2, q]
+        r = np.sqrt(dx * dx + dy * dy + dz * dz)
+        fr = cohesive_force_cpu(1.0 - r, A, l) / r
+        gap[0, q] = fr * dx
+        gap[1, q] = fr * dy
+        gap[2, q] = fr * dz
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -237,12 +321,13 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_star
     if nsteps <= 0:
         return 0, False
     owner = chunk_owners(row_start, chunk_start, touch, nthreads)
+    scratch = pass_scratch(row_start, chunk_start, nthreads)
     if first_drift:
         if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2) > 0:
             return 0, True
     for s in range(nsteps):
         pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, wrap, chunk_start, owner, acc,
-                  Lbox, inv_L, params, nthreads)  # fmt: skip
+                  Lbox, inv_L, params, nthreads, scratch)  # fmt: skip
         if s == nsteps - 1:
             gather_kick(x, v, w, f, t, frozen, acc, g, dt, GATHER_HALF_KICK, x_ref, half_skin2)
             return nsteps, False

@@ -24,12 +24,21 @@ from typing import Any
 import numpy as np
 from numba import cuda
 
-from ..model import cohesive_force, interaction_range2, make_contact_ij, make_pair_force
+from ..model import (
+    exp_neg,
+    interaction_range2,
+    make_cohesive_force,
+    make_contact_force,
+    make_contact_ij,
+    make_pair_force,
+)
 from . import integrator
 from .neighbor import N_RUNS, carry_history, cell_grid, cell_run, touch_flags
 from .space import min_image_plain
 
-pair_force_gpu = cuda.jit(device=True)(make_pair_force(cuda.jit(device=True)(cohesive_force)))
+_cohesive_gpu = cuda.jit(device=True)(make_cohesive_force(cuda.jit(device=True)(exp_neg)))
+_contact_gpu = cuda.jit(device=True)(make_contact_force(_cohesive_gpu))
+pair_force_gpu = cuda.jit(device=True)(make_pair_force(_cohesive_gpu, _contact_gpu))
 contact_ij_gpu = cuda.jit(device=True)(make_contact_ij(pair_force_gpu))
 _range2 = cuda.jit(device=True)(interaction_range2)
 _half_kick = cuda.jit(device=True)(integrator.half_kick)

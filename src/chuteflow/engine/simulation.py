@@ -348,7 +348,8 @@ class Simulation:
         owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], s["touch"], nt)
         cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
                       s["touch"], s["wrap"], s["chunk_start"], owner, s["acc"], self._Lbox,
-                      self._inv_L, held, nt)  # fmt: skip
+                      self._inv_L, held, nt,
+                      cpu.pass_scratch(s["row_start"], s["chunk_start"], nt))  # fmt: skip
         cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["acc"],
                         self.gravity, self.dt, cpu.GATHER_ONLY, s["x_ref"],
                         self._half_skin2)  # fmt: skip
