@@ -1,9 +1,10 @@
 """chuteflow against LAMMPS on the same state, the same cores, in one run: a ratio.
 
     pip install lammps mpich        # optional; LD_LIBRARY_PATH must reach libmpi.so.12
-    python benchmarks/bench_vs_lammps.py [--n 6000] [--steps 2000] [--rounds 3]
+    python benchmarks/bench_vs_lammps.py [--n 6000 12000] [--steps 2000] [--rounds 3]
 
-The state is bench_engine.py's dense flowing 40 x 10 chute at theta = 24 deg (cached). Each round
+The states are bench_engine.py's dense flowing 40 x 10 chutes at theta = 24 deg with 6 000 and
+12 000 flowing grains (cached; made once, a few minutes each). For each state, each round
 times chuteflow (1 and 2 threads) and LAMMPS gran/hooke/history (1 and 2 MPI ranks; for A > 0 with
 the Gaussian well as a table overlay) on that state for the same number of steps, alternating, so
 that the machine's noise hits both; the table keeps each engine's best round. Grain-steps/s count
@@ -50,18 +51,9 @@ def time_chuteflow(base, A: float, skin: float, steps: int, threads: int) -> flo
     return time.perf_counter() - t0
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--n", type=int, default=6000)
-    ap.add_argument("--steps", type=int, default=2000)
-    ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--A", type=float, nargs="+", default=[0.0, 0.8])
-    ap.add_argument("--cores", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--skin", type=float, default=None, help="both engines (default: ours)")
-    ap.add_argument("--cache", default="benchmarks/.cache")
-    args = ap.parse_args()
-
-    base = flowing_state(args.n, Path(args.cache) / f"flowing_{args.n}.npz")
+def compare(n: int, args: argparse.Namespace) -> list[tuple[int, float, int, float, float]]:
+    """Both engines on the n-grain state: (n flowing, A, cores, ours, LAMMPS's) per row."""
+    base = flowing_state(n, Path(args.cache) / f"flowing_{n}.npz")
     skin = base.engine.skin if args.skin is None else args.skin
     n_flow = int(np.count_nonzero(~base.s["frozen"]))
     theta = float(np.degrees(np.arctan2(base.gravity[0], -base.gravity[2])))
@@ -86,16 +78,34 @@ def main() -> None:
                 for _ in range(args.rounds):
                     best_c = min(best_c, time_chuteflow(base, A, skin, args.steps, cores))
                     best_l = min(best_l, time_lammps(wd, cores))
-                rows.append((A, cores, n_flow * args.steps / best_c,
+                rows.append((n_flow, A, cores, n_flow * args.steps / best_c,
                              n_flow * args.steps / best_l))  # fmt: skip
                 r = rows[-1]
-                print(f"  A = {A:4.2f}, {cores} core(s): chuteflow {r[2] / 1e6:6.2f} M, "
-                      f"LAMMPS {r[3] / 1e6:6.2f} M grain-steps/s, ratio {r[2] / r[3]:.2f}",
+                print(f"  A = {A:4.2f}, {cores} core(s): chuteflow {r[3] / 1e6:6.2f} M, "
+                      f"LAMMPS {r[4] / 1e6:6.2f} M grain-steps/s, ratio {r[3] / r[4]:.2f}",
                       flush=True)  # fmt: skip
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--n", type=int, nargs="+", default=[6000, 12000], help="flowing grains")
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--A", type=float, nargs="+", default=[0.0, 0.8])
+    ap.add_argument("--cores", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--skin", type=float, default=None, help="both engines (default: ours)")
+    ap.add_argument("--cache", default="benchmarks/.cache")
+    args = ap.parse_args()
+
+    rows = []
+    for n in args.n:
+        rows += compare(n, args)
     print()
-    print(f"{'A':>5} {'cores':>5} {'chuteflow M/s':>14} {'LAMMPS M/s':>11} {'ratio':>6}")
-    for A, cores, c, lmp in rows:
-        print(f"{A:5.2f} {cores:5d} {c / 1e6:14.2f} {lmp / 1e6:11.2f} {c / lmp:6.2f}")
+    print(f"{'grains':>7} {'A':>5} {'cores':>5} {'chuteflow M/s':>14} {'LAMMPS M/s':>11} "
+          f"{'ratio':>6}")
+    for n, A, cores, c, lmp in rows:
+        print(f"{n:7d} {A:5.2f} {cores:5d} {c / 1e6:14.2f} {lmp / 1e6:11.2f} {c / lmp:6.2f}")
 
 
 if __name__ == "__main__":

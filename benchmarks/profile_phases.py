@@ -1,5 +1,6 @@
-"""Where a grain-step's time goes on the CPU: the pair pass, the gather + kick + drift, the
-neighbour-list rebuild (per rebuild and per step at the rate a run rebuilds), the rest.
+"""Where a grain-step's time goes on the CPU: the pair pass (forces and their gather), the kick +
+drift done in the same pass, the neighbour-list rebuild (per rebuild and per step at the rate a
+run rebuilds), the rest.
 
     python benchmarks/profile_phases.py [--n 6000] [--threads 1] [--steps 2000]
 
@@ -61,18 +62,17 @@ def profile(sim, steps: int, repeats: int) -> dict[str, float]:
     owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], s["touch"], nt)
     scratch = cpu.pass_scratch(s["row_start"], s["chunk_start"], nt)
 
-    def pairs():
-        cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
-                      s["touch"], s["wrap"], s["chunk_start"], owner, s["acc"], sim._Lbox,
-                      sim._inv_L, sim._params, nt, scratch)  # fmt: skip
+    held = sim._params.copy()
+    held[8] = 0.0  # dt = 0: the state does not move between repeats
 
-    def gather():
-        cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["acc"],
-                        sim.gravity, 0.0, cpu.GATHER_KICK_DRIFT, s["x_ref"],
-                        sim._half_skin2)  # dt = 0: the state does not move  # fmt: skip
+    def pairs(mode):
+        cpu.pair_pass(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"],
+                      s["nbr"], s["hist"], s["touch"], s["wrap"], s["chunk_start"], owner,
+                      s["acc"], sim._Lbox, sim._inv_L, held, sim.gravity, mode, s["x_ref"],
+                      sim._half_skin2, nt, scratch)  # fmt: skip
 
-    t_pair = best(pairs, repeats) / n
-    t_gather = best(gather, repeats) / n
+    t_pair = best(lambda: pairs(cpu.GATHER_ONLY), repeats) / n
+    t_gather = best(lambda: pairs(cpu.GATHER_KICK_DRIFT), repeats) / n - t_pair
     t_rebuild = best(sim._rebuild, max(repeats // 2, 1)) / n
     run = copy.deepcopy(sim)
     run.run(100)
@@ -83,7 +83,7 @@ def profile(sim, steps: int, repeats: int) -> dict[str, float]:
     per_step = (run.n_rebuilds - r0) / steps
     kinds = pair_kinds(s["x"], s["row_start"], s["nbr"], sim._Lbox, sim._inv_L,
                        (1.0 + sim.contact.rc_value) ** 2 if sim.contact.A > 0 else 1.0)
-    return {"pair pass": t_pair * 1e9, "gather+kick+drift": t_gather * 1e9,
+    return {"pair pass": t_pair * 1e9, "kick+drift": t_gather * 1e9,
             "rebuild (each)": t_rebuild * 1e9, "rebuilds/1000 steps": 1000 * per_step,
             "rebuild (per step)": t_rebuild * per_step * 1e9, "step (run)": t_step * 1e9,
             "rest": (t_step - t_pair - t_gather - t_rebuild * per_step) * 1e9,

@@ -147,3 +147,32 @@ def test_rolling_without_slip_has_no_tangential_velocity():
                          DEF.kn, DEF.kt_value, 0.0, 0.0, 0.5, 0.0, 0.01, 0.04, 1e-4)  # fmt: skip
     assert out[0] == pytest.approx(0.0, abs=1e-12)
     assert out[6:] == pytest.approx((0.0, 0.0, 0.0), abs=1e-15)
+
+
+def test_cpu_exp_of_eq6_is_within_two_ulp_of_libm():
+    # cpumath.exp_neg (the CPU's exp in eq. 6, vectorizable) against math.exp over the range the
+    # well can ask for, densely where gap pairs and contacts sit (t = delta^2 / l^2 < 16 at
+    # rc = 4 l), then out to where exp(-t) leaves the normal doubles.
+    from numba import njit
+
+    from chuteflow.cpumath import T_MAX, exp_neg
+
+    @njit
+    def ev(t):
+        out = np.empty_like(t)
+        for q in range(t.shape[0]):
+            out[q] = exp_neg(t[q])
+        return out
+
+    rng = np.random.default_rng(3)
+    t = np.concatenate([np.linspace(0.0, 16.0, 200_001), rng.uniform(0.0, T_MAX, 200_000),
+                        [0.5 * math.log(2.0) * m for m in range(2044)]])  # fmt: skip
+    t = t[t <= T_MAX]
+    ref = np.array([math.exp(-s) for s in t])
+    got = ev(t)
+    assert got[0] == 1.0
+    ulp = np.abs(got - ref) / np.spacing(ref)
+    assert ulp.max() <= 2.0, (ulp.max(), t[np.argmax(ulp)])
+    assert np.count_nonzero(ulp) > 0  # not math.exp itself: the comparison can fail
+    tail = ev(np.array([T_MAX + 1e-9, 745.0, 1e6, np.inf, np.nan]))
+    assert np.array_equal(tail[:4], np.zeros(4)) and np.isnan(tail[4])

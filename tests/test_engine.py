@@ -132,29 +132,47 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
         end = cs[min(c + 2, cs.size - 1)]
         assert rows.size == 0 or (rows.min() >= cs[c] and rows.max() < end)
     # Forces from any number of parts (threads) are bit-identical; every chunk has one owner.
-    out = []
-    for parts in (1, 2, 3, 7):
+    def forces(parts, wrap):
         owner = cpu.chunk_owners(s["row_start"], cs, s["touch"], parts)
         assert owner.min() >= 0 and owner.max() < parts
+        assert np.all(np.diff(owner) >= 0)  # contiguous runs: a slab per thread
         acc, hist = np.zeros((sim.n, 12)), s["hist"].copy()
-        touch = s["touch"].copy()
-        cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], hist, touch,
-                      s["wrap"], cs, owner, acc, sim._Lbox, sim._inv_L, sim._params, parts,
-                      cpu.pass_scratch(s["row_start"], cs, parts))
-        out.append((acc, hist))
+        f, t = np.zeros((sim.n, 3)), np.zeros((sim.n, 3))
+        cpu.pair_pass(s["x"], s["v"], s["w"], f, t, s["frozen"], s["row_start"], s["nbr"], hist,
+                      s["touch"].copy(), wrap, cs, owner, acc, sim._Lbox, sim._inv_L,
+                      sim._params, sim.gravity, cpu.GATHER_ONLY, s["x_ref"], sim._half_skin2,
+                      parts, cpu.pass_scratch(s["row_start"], cs, parts))  # fmt: skip
+        assert not acc.any()  # every accumulator taken, left zero for the next step
+        return f, t, hist
+
+    out = [forces(parts, s["wrap"]) for parts in (1, 2, 3, 7)]
+    # The kick and drift done in the same pass round alike whichever thread takes a chunk.
+    moved = []
+    for parts in (1, 2, 3, 7):
+        x, v, w = s["x"].copy(), s["v"].copy(), s["w"].copy()
+        owner = cpu.chunk_owners(s["row_start"], cs, s["touch"], parts)
+        cpu.pair_pass(x, v, w, np.zeros((sim.n, 3)), np.zeros((sim.n, 3)), s["frozen"],
+                      s["row_start"], s["nbr"], s["hist"].copy(), s["touch"].copy(), s["wrap"], cs,
+                      owner, np.zeros((sim.n, 12)), sim._Lbox, sim._inv_L, sim._params,
+                      sim.gravity, cpu.GATHER_KICK_DRIFT, s["x_ref"], sim._half_skin2, parts,
+                      cpu.pass_scratch(s["row_start"], cs, parts))  # fmt: skip
+        moved.append((x, v, w))
+    for m in moved[1:]:
+        assert all(np.array_equal(a, b) for a, b in zip(m, moved[0], strict=True))
+    assert not np.array_equal(moved[0][1], s["v"])
     # Rows flagged as needing no periodic image (neighbor.wrapped_rows) give the forces of the
     # minimum image on every row, bit for bit; some rows do need it (grains on both faces).
     assert 0 < s["wrap"].sum() < sim.n
-    owner = cpu.chunk_owners(s["row_start"], cs, s["touch"], 2)
-    acc, hist = np.zeros((sim.n, 12)), s["hist"].copy()
-    cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], hist,
-                  s["touch"].copy(), np.ones_like(s["wrap"]), cs, owner, acc, sim._Lbox,
-                  sim._inv_L, sim._params, 2, cpu.pass_scratch(s["row_start"], cs, 2))
-    out.append((acc, hist))
-    for acc, hist in out[1:]:
-        assert np.array_equal(acc, out[0][0]) and np.array_equal(hist, out[0][1])
-    assert np.abs(out[0][0][:, :3]).max() > 1.0  # contacts present: the comparison is not empty
-    assert np.abs(out[0][0][:, 6:9]).max() > 1.0  # and pairs across chunk boundaries
+    out.append(forces(2, np.ones_like(s["wrap"])))
+    for f, t, hist in out[1:]:
+        assert np.array_equal(f, out[0][0]) and np.array_equal(t, out[0][1])
+        assert np.array_equal(hist, out[0][2])
+    assert np.abs(out[0][0]).max() > 1.0 and np.abs(out[0][2]).max() > 0  # contacts present
+    # and pairs across chunk boundaries
+    rs = s["row_start"]
+    k_cross = [k for c in range(cs.size - 1) for k in range(rs[cs[c]], rs[cs[c + 1]])
+               if s["nbr"][k] >= cs[c + 1]]  # fmt: skip
+    assert k_cross and np.abs(out[0][2][k_cross]).max() > 0
 
 def test_public_arrays_keep_the_callers_order():
     x, v, w = gas(4, seed=5)

@@ -150,22 +150,21 @@ def _measure(sim, info, theta, samples, every, window):
 @pytest.mark.slow
 def test_steady_chute_stress_obeys_momentum_balance_within_3_percent():
     # The check: a small chute (10 x 6 d, H = 12 d, A = 0, ~800 grains) flowing steadily
-    # at 23 deg after 100 tau (KE per grain ~0.5), averaged over 30 tau: sigma_zz and
+    # at 22 deg after 100 tau (KE per grain ~0.12), averaged over 30 tau: sigma_zz and
     # tau = -sigma_xz against g cos(theta) and g sin(theta) times the mass above, bin by bin,
-    # from 1 d above the base to 2 d under the surface, with no inertia term. Measured: 0.3 %
-    # and 0.9 % at most (0.4 % and 0.9 % in a realisation that differed by round-off).
-    # (Shorter runs are not yet steady: after 70 tau tau is still 1-2 % off.)
-    sim, info = _small_chute(23.0, seed=5, H=12.0)
+    # from 1 d above the base to 2 d under the surface, with no inertia term. Measured: 0.2 %
+    # and 0.7 % at most, the KE flat to 0.2 % over the 30 tau. (At 23 deg this bed is not
+    # steady: realisations that differ by round-off gain 11 %, 27 % and 36 % KE over the 30 tau,
+    # and the last is 3.5 % off without its inertia, 0.9 % with it.)
+    sim, info = _small_chute(22.0, seed=5, H=12.0)
     sim.run(1_000_000)
-    p, mb, ke = _measure(sim, info, 23.0, samples=3000, every=100, window=500)
-    assert ke.mean() > 0.2  # it flows ...
+    p, mb, ke = _measure(sim, info, 22.0, samples=3000, every=100, window=500)
+    assert ke.mean() > 0.05  # it flows (a bed at rest has ~1e-5) ...
     # ... steadily enough that its inertia cannot hide in the 3 %: the mean acceleration, from
-    # the KE trend over the 30 tau (v ~ sqrt(2 KE)), under half of it (1.5 % of g sin theta).
-    # (Small beds breathe: realisations differing by round-off gain 11 % or 27 % KE here, and
-    # balance alike; a 26 deg bed gains > 50 %.)
+    # the KE trend over the 30 tau (v ~ sqrt(2 KE)), under a tenth of it (0.3 % of g sin theta).
     rel = np.polyfit(np.arange(ke.size), ke, 1)[0] * ke.size / ke.mean()
     accel = 0.5 * abs(rel) * np.sqrt(2.0 * ke.mean()) / 30.0
-    assert accel < 0.015 * np.sin(np.radians(23.0))
+    assert accel < 0.003 * np.sin(np.radians(22.0))
     assert mb["szz_max_rel_dev"] < 0.03
     assert mb["tau_max_rel_dev"] < 0.03
 

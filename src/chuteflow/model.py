@@ -8,7 +8,7 @@ pieces: ``cohesive_force`` (eq. 6, made by ``make_cohesive_force`` around a back
 Every backend calls these; there is no second copy. The CPU's pair pass calls
 ``contact_force_cpu`` on its touching pairs and ``cohesive_force_cpu`` on its gap pairs in
 loops that LLVM vectorizes, which is why the law has no branch a select cannot replace and why
-the CPU's exp is ``fastexp.exp_neg`` (within 2 ulp of ``math.exp``; the GPU keeps math.exp).
+the CPU's exp is ``cpumath.exp_neg`` (within 2 ulp of ``math.exp``; the GPU keeps math.exp).
 
 Conventions (SPEC §3): r_ij = r_i - r_j, n = r_ij / r, overlap delta = d - r with d = 1.
 The force returned is the force on grain i (grain j receives its negative). The torque returned
@@ -32,7 +32,7 @@ import math
 
 import numba
 
-from .fastexp import exp_neg as exp_neg_cpu
+from .cpumath import exp_neg as exp_neg_cpu
 
 
 def exp_neg(t):

@@ -4,15 +4,16 @@ Threads share a partition of the cell-sorted grains into chunks that depends on 
 (``neighbor.reach_chunks``): chunk c writes forces to itself and chunk c+1 only, and each grain
 keeps two accumulators, one for its own chunk's rows and one for the chunk before's, so every
 accumulator has a single writer that sums serially. Each thread takes a contiguous run of chunks
-(a slab of the bed). No atomics, no barriers, no per-thread buffers, and the same sums in the
-same order for any number of threads.
+(a slab of the bed). No atomics, no barriers, no per-thread force buffers, and the same sums in
+the same order for any number of threads.
 
 A step (SPEC §4, the scheme of LAMMPS fix nve/sphere):
-  1. v += dt/2 (F/m + g), w += dt/2 T/I;  x += dt v          (``_gather_kick``/``kick_drift``)
+  1. v += dt/2 (F/m + g), w += dt/2 T/I;  x += dt v          (``kick_drift``)
   2. rebuild the list if a grain moved more than skin/2       (the driver)
   3. pair forces from the contact law at the new x and the half-step v, w   (``pair_pass``)
   4. F_i, T_i taken from the accumulators; v += dt/2 (F/m + g), w += dt/2 T/I
-Step 4 is fused with step 1 of the next step. Grain mass is m = 1 and I = m d^2 / 10.
+Steps 3 and 4 are one pass over the grains, and step 4 is fused with step 1 of the next step.
+Grain mass is m = 1 and I = m d^2 / 10.
 Frozen grains are never moved; their contact forces are still computed.
 
 ``params`` is the float64 array (kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt, cap_cohesion).
@@ -23,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from ..cpumath import fma
 from ..model import (
     cohesive_force_cpu,
     contact_force_cpu,
@@ -38,8 +40,10 @@ GATHER_HALF_KICK = 1
 GATHER_KICK_DRIFT = 2
 
 
-_half_kick = njit(cache=True, inline="always", error_model="numpy")(integrator.half_kick)
-_drift = njit(cache=True, inline="always", error_model="numpy")(integrator.drift)
+_half_kick = njit(cache=True, inline="always", error_model="numpy")(
+    integrator.make_half_kick(fma)
+)
+_drift = njit(cache=True, inline="always", error_model="numpy")(integrator.make_drift(fma))
 
 
 # The contact law on listed pair k = (i, j) of the state arrays (model.make_contact_ij).
@@ -99,27 +103,43 @@ def pass_scratch(row_start, chunk_start, nthreads):
 
 # fastmath={"contract"}: fused multiply-adds, as in the law (model._LAW_FLAGS).
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
-def pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, wrap, chunk_start, owner, acc,
-              Lbox, inv_L, params, nthreads, scratch):  # fmt: skip
-    """Contact law on every listed pair, added into ``acc`` (zero before): columns 0-5 the
-    force and torque from the rows of the grain's own chunk, 6-11 those from the chunk before.
+def pair_pass(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_start, owner, acc,
+              Lbox, inv_L, params, g, mode, x_ref, half_skin2, nthreads, scratch):  # fmt: skip
+    """Contact law on every listed pair, then each grain's force and torque taken and, per
+    ``mode``, the kick (and drift) done: one pass over the grains per step. Returns the number
+    of grains that moved more than half the skin since the last rebuild (GATHER_KICK_DRIFT).
 
-    Chunk c's rows reach only chunks c and c+1 (``neighbor.reach_chunks``), so each column
-    block of a grain has one writer chunk, summed serially: threads (``owner``, from
-    ``chunk_owners``) need no atomics and no barriers, and the sums are the same for any
-    number of threads. Histories of pairs not touching are zeroed, ``touch[k]`` (uint8) is 1
-    exactly where pair k touched at this pass. ``scratch`` is ``pass_scratch``'s. Rows with
-    ``wrap[i] = 0`` (``neighbor.wrapped_rows``) need no periodic image.
+    The law's sums go to ``acc`` (zero before and after): columns 0-5 from the rows of the
+    grain's own chunk, 6-11 from the chunk before. Chunk c's rows reach only chunks c and c+1
+    (``neighbor.reach_chunks``), so each column block of a grain has one writer chunk, summed
+    serially: threads (``owner``, from ``chunk_owners``: contiguous runs of chunks) need no
+    atomics and no barriers, and the sums are the same for any number of threads. A thread
+    takes chunk c's grains as soon as it has done c's rows if it also did c-1's; the first
+    chunk of each thread, whose chunk before is another thread's (and whose positions that
+    thread still reads), is taken after the parallel loop. Histories of pairs not touching are
+    zeroed; ``touch[k]`` (uint8) is 1 exactly where pair k touched at this pass. ``scratch`` is
+    ``pass_scratch``'s; rows with ``wrap[i] = 0`` (``neighbor.wrapped_rows``) need no periodic
+    image; ``params[8]`` is dt for the law and the kick.
     """
-    A, rc = params[5], params[7]
+    A, rc, dt = params[5], params[7], params[8]
     rcut2 = interaction_range2_cpu(A, rc)
     cin, cout, gap, idx = scratch
+    nchunk = chunk_start.shape[0] - 1
+    exceed = 0
     for part in prange(nthreads):
-        for c in range(chunk_start.shape[0] - 1):
+        for c in range(nchunk):
             if owner[c] == part:
                 _chunk_pairs(chunk_start[c], chunk_start[c + 1], x, v, w, frozen, row_start,
                              nbr, hist, touch, wrap, acc, Lbox, inv_L, params, rcut2,
                              cin[part], cout[part], gap[part], idx[part])  # fmt: skip
+                if c > 0 and owner[c - 1] == part:
+                    exceed += _gather_kick(chunk_start[c], chunk_start[c + 1], x, v, w, f, t,
+                                           frozen, acc, g, dt, mode, x_ref, half_skin2)  # fmt: skip
+    for c in range(nchunk):
+        if c == 0 or owner[c - 1] != owner[c]:
+            exceed += _gather_kick(chunk_start[c], chunk_start[c + 1], x, v, w, f, t, frozen,
+                                   acc, g, dt, mode, x_ref, half_skin2)  # fmt: skip
+    return exceed
 
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
@@ -255,17 +275,20 @@ def _gap_forces(ng, gap, A, l):
         gap[2, q] = fr * dz
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
-def gather_kick(x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
-    """Take each grain's force and torque from ``acc`` (leaving it zero for the next step),
-    then kick (and drift) per ``mode``.
+# The kicks and drifts run in two places, here and in ``kick_drift``: a grain's
+# v += dt/2 (F/m + g) must round the same whether a call ends or goes on, and whichever thread
+# takes its chunk (results do not depend on how a run is cut into calls, nor on the thread
+# count), hence the integrator's explicit fused multiply-adds (``integrator``).
+_INTEGRATOR_FLAGS = {"cache": True, "error_model": "numpy"}
 
-    Returns the number of grains that moved more than half the skin since the last rebuild
-    (only counted in mode GATHER_KICK_DRIFT).
-    """
+
+@njit(**_INTEGRATOR_FLAGS)
+def _gather_kick(i0, i1, x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
+    # Grains i0..i1-1: force and torque from ``acc`` (left zero for the next step), then the
+    # kick (and drift) per ``mode``; returns how many moved more than half the skin.
     h = 0.5 * dt
     exceed = 0
-    for i in prange(x.shape[0]):
+    for i in range(i0, i1):
         f0 = acc[i, 0] + acc[i, 6]
         f1 = acc[i, 1] + acc[i, 7]
         f2 = acc[i, 2] + acc[i, 8]
@@ -293,18 +316,29 @@ def gather_kick(x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
     return exceed
 
 
-
-
-@njit(parallel=True, cache=True, error_model="numpy")
-def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
-    """First half kick and drift of a step from stored forces; returns the rebuild count."""
+@njit(**_INTEGRATOR_FLAGS)
+def _kick_drift(i0, i1, x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
+    # Grains i0..i1-1: the first half kick of a step from the stored forces, and the drift.
     h = 0.5 * dt
     exceed = 0
-    for i in prange(x.shape[0]):
+    for i in range(i0, i1):
         if frozen[i]:
             continue
         _half_kick(i, v, w, f[i, 0], f[i, 1], f[i, 2], t[i, 0], t[i, 1], t[i, 2], g, h)
         exceed += _drift(i, x, v, dt, x_ref, half_skin2)
+    return exceed
+
+
+@njit(parallel=True, cache=True)
+def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2, nthreads):
+    """First half kick and drift of a step from stored forces; returns the rebuild count.
+    Each thread takes a block of grains through ``_kick_drift`` (its arithmetic compiled once,
+    with the flags of the kicks in ``pair_pass``)."""
+    n = x.shape[0]
+    exceed = 0
+    for part in prange(nthreads):
+        exceed += _kick_drift(part * n // nthreads, (part + 1) * n // nthreads, x, v, w, f, t,
+                              frozen, g, dt, x_ref, half_skin2)  # fmt: skip
     return exceed
 
 
@@ -323,16 +357,16 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_star
     owner = chunk_owners(row_start, chunk_start, touch, nthreads)
     scratch = pass_scratch(row_start, chunk_start, nthreads)
     if first_drift:
-        if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2) > 0:
+        if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2, nthreads) > 0:
             return 0, True
     for s in range(nsteps):
-        pair_pass(x, v, w, frozen, row_start, nbr, hist, touch, wrap, chunk_start, owner, acc,
-                  Lbox, inv_L, params, nthreads, scratch)  # fmt: skip
-        if s == nsteps - 1:
-            gather_kick(x, v, w, f, t, frozen, acc, g, dt, GATHER_HALF_KICK, x_ref, half_skin2)
+        last = s == nsteps - 1
+        exceed = pair_pass(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_start,
+                           owner, acc, Lbox, inv_L, params, g,
+                           GATHER_HALF_KICK if last else GATHER_KICK_DRIFT, x_ref, half_skin2,
+                           nthreads, scratch)  # fmt: skip
+        if last:
             return nsteps, False
-        exceed = gather_kick(x, v, w, f, t, frozen, acc, g, dt, GATHER_KICK_DRIFT, x_ref,
-                             half_skin2)  # fmt: skip
         if exceed > 0:
             return s + 1, True
     return nsteps, False

@@ -1,27 +1,35 @@
 """Velocity Verlet with rotation (SPEC §4, LAMMPS fix nve/sphere), per grain, written once:
-plain functions compiled by ``numba.njit`` in ``cpu.py`` and ``cuda.jit(device=True)`` in
-``cuda.py``. Grain mass m = 1, moment of inertia I = m d^2 / 10."""
+plain functions made around a backend's ``fma(a, b, c)`` (a * b + c rounded once) and compiled
+by ``numba.njit`` in ``cpu.py`` and ``cuda.jit(device=True)`` in ``cuda.py``. Every update is one
+explicit fused multiply-add, so that its rounding is fixed by this source, not by where a
+compiler chose to fuse (``cpumath.fma``). Grain mass m = 1, moment of inertia I = m d^2 / 10."""
 
 INV_INERTIA = 10.0  # 1 / I (SPEC §3)
 
 
-def half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h):
-    """v += h (F/m + g), w += h T/I for grain i (h = dt/2)."""
-    v[i, 0] += h * (f0 + g[0])
-    v[i, 1] += h * (f1 + g[1])
-    v[i, 2] += h * (f2 + g[2])
-    w[i, 0] += h * t0 * INV_INERTIA
-    w[i, 1] += h * t1 * INV_INERTIA
-    w[i, 2] += h * t2 * INV_INERTIA
+def make_half_kick(fma):
+    def half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h):
+        """v += h (F/m + g), w += h T/I for grain i (h = dt/2)."""
+        v[i, 0] = fma(h, f0 + g[0], v[i, 0])
+        v[i, 1] = fma(h, f1 + g[1], v[i, 1])
+        v[i, 2] = fma(h, f2 + g[2], v[i, 2])
+        w[i, 0] = fma(h * t0, INV_INERTIA, w[i, 0])
+        w[i, 1] = fma(h * t1, INV_INERTIA, w[i, 1])
+        w[i, 2] = fma(h * t2, INV_INERTIA, w[i, 2])
+
+    return half_kick
 
 
-def drift(i, x, v, dt, x_ref, half_skin2):
-    """x += dt v for grain i; returns 1 if it is now more than skin/2 from where the neighbour
-    list was built (a rebuild is due), else 0."""
-    x[i, 0] += dt * v[i, 0]
-    x[i, 1] += dt * v[i, 1]
-    x[i, 2] += dt * v[i, 2]
-    d0 = x[i, 0] - x_ref[i, 0]
-    d1 = x[i, 1] - x_ref[i, 1]
-    d2 = x[i, 2] - x_ref[i, 2]
-    return 1 if d0 * d0 + d1 * d1 + d2 * d2 > half_skin2 else 0
+def make_drift(fma):
+    def drift(i, x, v, dt, x_ref, half_skin2):
+        """x += dt v for grain i; returns 1 if it is now more than skin/2 from where the
+        neighbour list was built (a rebuild is due), else 0."""
+        x[i, 0] = fma(dt, v[i, 0], x[i, 0])
+        x[i, 1] = fma(dt, v[i, 1], x[i, 1])
+        x[i, 2] = fma(dt, v[i, 2], x[i, 2])
+        d0 = x[i, 0] - x_ref[i, 0]
+        d1 = x[i, 1] - x_ref[i, 1]
+        d2 = x[i, 2] - x_ref[i, 2]
+        return 1 if fma(d0, d0, fma(d1, d1, d2 * d2)) > half_skin2 else 0
+
+    return drift

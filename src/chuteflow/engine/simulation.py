@@ -336,7 +336,7 @@ class Simulation:
                  wrap=wrapped_rows(s["x"], row_start, nbr, self._Lbox, self._inv_L),
                  chunk_start=reach_chunks(self.n, row_start, nbr))  # fmt: skip
         if s.get("acc") is None or s["acc"].shape[0] != self.n:
-            s["acc"] = np.zeros((self.n, 12))  # zero between steps (gather_kick clears it)
+            s["acc"] = np.zeros((self.n, 12))  # zero between steps (pair_pass clears it)
 
     def _compute_forces(self) -> None:
         """Forces and torques at the current state, the contact histories held (dt = 0): as at
@@ -346,13 +346,11 @@ class Simulation:
         held[8] = 0.0
         nt = numba.get_num_threads()
         owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], s["touch"], nt)
-        cpu.pair_pass(s["x"], s["v"], s["w"], s["frozen"], s["row_start"], s["nbr"], s["hist"],
-                      s["touch"], s["wrap"], s["chunk_start"], owner, s["acc"], self._Lbox,
-                      self._inv_L, held, nt,
+        cpu.pair_pass(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"],
+                      s["nbr"], s["hist"], s["touch"], s["wrap"], s["chunk_start"], owner,
+                      s["acc"], self._Lbox, self._inv_L, held, self.gravity, cpu.GATHER_ONLY,
+                      s["x_ref"], self._half_skin2, nt,
                       cpu.pass_scratch(s["row_start"], s["chunk_start"], nt))  # fmt: skip
-        cpu.gather_kick(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["acc"],
-                        self.gravity, self.dt, cpu.GATHER_ONLY, s["x_ref"],
-                        self._half_skin2)  # fmt: skip
 
     def run(self, steps: int, threads: int | None = None) -> Simulation:
         """Advance ``steps`` velocity-Verlet steps (SPEC §4). Returns self."""

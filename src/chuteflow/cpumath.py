@@ -1,4 +1,6 @@
-"""exp(-t) for the CPU's cohesive law (eq. 6) in a form LLVM can vectorize.
+"""Two numerical primitives of the CPU kernels, written for LLVM: ``exp_neg`` and ``fma``.
+
+``exp_neg(t)`` = exp(-t) for the CPU's cohesive law (eq. 6) in a form LLVM can vectorize.
 
 ``math.exp`` is a call into libm, which keeps a loop that evaluates eq. 6 scalar (about 7 ns a
 call on this project's 2-core machine). ``exp_neg`` is plain arithmetic instead: Cody-Waite range
@@ -9,6 +11,11 @@ loop of contacts or gap pairs runs four at a time (AVX2), about 1 ns per evaluat
 Accuracy (``tests/test_contact_law.py``): within 2 ulp of ``math.exp(-t)`` (relative error
 < 4.5e-16) for 0 <= t <= 708; 0 for t > 708, where exp(-t) < 3.3e-308 (subnormal or zero);
 NaN for NaN. The GPU keeps its own ``math.exp`` (``engine/cuda.py``); the two agree to round-off.
+
+``fma(a, b, c)`` = a * b + c with one rounding, always (``llvm.fma``). The integrator's kicks and
+drifts use it so that their rounding never depends on whether LLVM chose to fuse a multiply and
+an add where the same step is compiled twice (the kick inside the pair pass and at the start of
+a call): without it a run cut into calls differs from the run in one call by round-off.
 """
 
 from __future__ import annotations
@@ -40,6 +47,18 @@ def _bits_to_float(typingctx, bits):
         return builder.bitcast(args[0], ir.DoubleType())
 
     return types.float64(types.int64), codegen
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """a * b + c rounded once (float64 arguments: numba casts to them)."""
+    if not all(isinstance(x, (types.Float, types.Integer)) for x in (a, b, c)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return types.float64(types.float64, types.float64, types.float64), codegen
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
