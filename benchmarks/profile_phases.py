@@ -76,11 +76,12 @@ def profile(sim, steps: int, repeats: int) -> dict[str, float]:
     t_rebuild = best(sim._rebuild, max(repeats // 2, 1)) / n
     run = copy.deepcopy(sim)
     run.run(100)
-    r0 = run.n_rebuilds
-    t0 = time.perf_counter()
-    run.run(steps)
-    t_step = (time.perf_counter() - t0) / (n * steps)
-    per_step = (run.n_rebuilds - r0) / steps
+    r0, s0, t_step = run.n_rebuilds, run.step, np.inf
+    for _ in range(5):  # best of five runs of steps / 5: the machine is noisy
+        t0 = time.perf_counter()
+        run.run(max(steps // 5, 1))
+        t_step = min(t_step, (time.perf_counter() - t0) / (n * max(steps // 5, 1)))
+    per_step = (run.n_rebuilds - r0) / (run.step - s0)
     kinds = pair_kinds(s["x"], s["row_start"], s["nbr"], sim._Lbox, sim._inv_L,
                        (1.0 + sim.contact.rc_value) ** 2 if sim.contact.A > 0 else 1.0)
     return {"pair pass": t_pair * 1e9, "kick+drift": t_gather * 1e9,
