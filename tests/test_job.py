@@ -41,8 +41,9 @@ def test_quick_preset_plug_fits_inside_the_layer():
     # Eq. 11 is an upper bound: the measured plugs are 0.3-0.7 of it (0.3 in the steady quick
     # job), so the bed keeps a flowing layer under the plug even where eq. 11 takes 60 % of it.
     assert 0.15 * H < w < 0.7 * H
-    # The main job runs until its regime is known, within a laptop's quarter of an hour.
-    assert c.run.until == "steady" and c.run.max_time <= 300.0
+    # The main job runs until its regime is known, within a laptop's quarter of an hour (400 tau
+    # of this bed take ~10 min on 2 cores).
+    assert c.run.until == "steady" and c.run.max_time <= 400.0
 
 
 @pytest.mark.parametrize(

@@ -274,15 +274,16 @@ class Config(_Section):
 PRESETS: dict[str, dict[str, Any]] = {
     # The main job's default: a small cohesive chute for a 2-core laptop (about ten minutes)
     # that ends steady with a plug (paper §III.A). At 25 deg a 24 d bed without cohesion keeps
-    # accelerating (unstable), while A = 0.1 holds it to a steady flow within ~170 tau under a
-    # top layer that barely shears (eq. 11: w = A (1 - 1/e) / (l sin theta) = 15 d, an upper
-    # bound); at 22-23 deg cohesive beds of this size stop, or creep with their KE wandering by
-    # 15 % (README, "Why 25 degrees"). run.until = "steady" stops it once its KE is flat over
-    # 50 tau and averages that window.
+    # accelerating (unstable), while A = 0.1 holds it to a steady flow under a top layer that
+    # barely shears (eq. 11: w = A (1 - 1/e) / (l sin theta) = 15 d, an upper bound); at
+    # 22-24 deg cohesive beds of this size stop, or creep with their KE wandering by 15 %
+    # (README, "Why 25 degrees"). run.until = "steady" stops it once its KE is flat over 50 tau
+    # and averages that window. Realisations differ in how long the approach takes: 168-384 tau
+    # (the laptop report's two seeds 208 and 375), hence max_time = 400.
     "quick": {
         "contact": {"A": 0.1},
         "geometry": {"Lx": 10.0, "Ly": 10.0, "H": 24.0},
-        "run": {"theta": 25.0, "until": "steady", "max_time": 300.0, "average_time": 50.0,
+        "run": {"theta": 25.0, "until": "steady", "max_time": 400.0, "average_time": 50.0,
                 "steps": 1_500_000, "settle_max_time": 20.0, "settle_ke": 1e-3},
         "output": {"thermo_every": 1000, "checkpoint_every": 50_000, "dump_every": 250_000},
     },
