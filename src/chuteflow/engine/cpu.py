@@ -88,7 +88,7 @@ def chunk_owners(row_start, chunk_start, touch, nthreads):
 # law (IN_*) and of their forces and torques, the gap pairs' separations (their forces written
 # over them), and the pairs' indices (IDX_*).
 IN_D, IN_DV, IN_WS, IN_U, IN_MEFF, N_IN = 0, 3, 6, 9, 12, 13
-IDX_CI, IDX_CJ, IDX_CK, IDX_GI, IDX_GJ, N_IDX = 0, 1, 2, 3, 4, 5
+IDX_CI, IDX_CK, IDX_GI, IDX_GJ, N_IDX = 0, 1, 2, 3, 4  # a contact's j is nbr[k]
 
 
 @njit(cache=True)
@@ -160,8 +160,8 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
     #    (a pair out of contact forgets its history, SPEC §3) and step 4 restores the touching.
     for q in range(nc):
         i = idx[IDX_CI, q]
-        j = idx[IDX_CJ, q]
         k = idx[IDX_CK, q]
+        j = nbr[k]
         for a in range(3):
             cin[IN_DV + a, q] = v[i, a] - v[j, a]
             cin[IN_WS + a, q] = w[i, a] + w[j, a]
@@ -177,8 +177,8 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
     # 4. Their forces and torques summed, their histories stored.
     for q in range(nc):
         i = idx[IDX_CI, q]
-        j = idx[IDX_CJ, q]
         k = idx[IDX_CK, q]
+        j = nbr[k]
         for a in range(3):
             hist[k, a] = cin[IN_U + a, q]
         touch[k] = 1
@@ -225,7 +225,6 @@ def _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, cin, gap, 
             cin[IN_D + 1, nc] = dy
             cin[IN_D + 2, nc] = dz
             idx[IDX_CI, nc] = i
-            idx[IDX_CJ, nc] = j
             idx[IDX_CK, nc] = k
             nc += rsq < 1.0
             if cohesive:
