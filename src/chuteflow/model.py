@@ -200,9 +200,10 @@ def cohesive_potential(r, A, l, rc):
 
 
 # error_model="numpy": no zero-division checks in the hot loop (a NaN is caught by the run's
-# blow-up check instead of an exception). fastmath={"contract"} lets a * b + c be one fused
-# multiply-add (one rounding instead of two; as the GPU does by default): 3-5 % faster, the
-# same results for any thread count, no other relaxation (NaN and infinity still propagate).
+# blow-up check instead of an exception). fastmath={"contract"} allows a * b + c as one fused
+# multiply-add (one rounding instead of two; as the GPU does by default), no other relaxation
+# (NaN and infinity still propagate). Numba's LLVM was seen to fuse without the flag too, so
+# where rounding must not depend on the compiler's choice the kernels use cpumath.fma.
 _LAW_FLAGS = {"cache": True, "error_model": "numpy", "fastmath": {"contract"}}
 cohesive_force_cpu = numba.njit(inline="always", **_LAW_FLAGS)(make_cohesive_force(exp_neg_cpu))
 contact_force_cpu = numba.njit(inline="always", **_LAW_FLAGS)(

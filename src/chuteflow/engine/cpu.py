@@ -53,10 +53,11 @@ contact_ij = njit(cache=True, inline="always", error_model="numpy")(
 
 
 # Cost of a chunk in listed pairs: a touching pair (the full contact law, its history, the
-# partner's velocities) costs about 8 times a pair that only has its distance checked (measured
-# on bench_engine's flowing state, one thread: 4.8 ns per pair + 37 ns per contact). The dense
-# bottom of a bed has more contacts per pair than its dilute top, so pairs alone are a poor
-# measure of a slab's work.
+# partner's velocities) costs several times a pair that only has its distance checked (8 times
+# when measured with the one-loop pass, 4.8 ns per pair + 37 ns per contact; about 4 with the
+# vectorized law, ~6 + ~25 ns, not re-tuned: with one z-layer per chunk the split is within a
+# few % of even either way). The dense bottom of a bed has more contacts per pair than its
+# dilute top, so pairs alone are a poor measure of a slab's work.
 CONTACT_COST = 8
 
 
