@@ -279,10 +279,7 @@ def _gap_forces(ng, gap, A, l):
 # v += dt/2 (F/m + g) must round the same whether a call ends or goes on, and whichever thread
 # takes its chunk (results do not depend on how a run is cut into calls, nor on the thread
 # count), hence the integrator's explicit fused multiply-adds (``integrator``).
-_INTEGRATOR_FLAGS = {"cache": True, "error_model": "numpy"}
-
-
-@njit(**_INTEGRATOR_FLAGS)
+@njit(cache=True, error_model="numpy")
 def _gather_kick(i0, i1, x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
     # Grains i0..i1-1: force and torque from ``acc`` (left zero for the next step), then the
     # kick (and drift) per ``mode``; returns how many moved more than half the skin.
@@ -316,29 +313,16 @@ def _gather_kick(i0, i1, x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_sk
     return exceed
 
 
-@njit(**_INTEGRATOR_FLAGS)
-def _kick_drift(i0, i1, x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
-    # Grains i0..i1-1: the first half kick of a step from the stored forces, and the drift.
+@njit(parallel=True, cache=True, error_model="numpy")
+def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
+    """First half kick and drift of a step from stored forces; returns the rebuild count."""
     h = 0.5 * dt
     exceed = 0
-    for i in range(i0, i1):
+    for i in prange(x.shape[0]):
         if frozen[i]:
             continue
         _half_kick(i, v, w, f[i, 0], f[i, 1], f[i, 2], t[i, 0], t[i, 1], t[i, 2], g, h)
         exceed += _drift(i, x, v, dt, x_ref, half_skin2)
-    return exceed
-
-
-@njit(parallel=True, cache=True)
-def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2, nthreads):
-    """First half kick and drift of a step from stored forces; returns the rebuild count.
-    Each thread takes a block of grains through ``_kick_drift`` (its arithmetic compiled once,
-    with the flags of the kicks in ``pair_pass``)."""
-    n = x.shape[0]
-    exceed = 0
-    for part in prange(nthreads):
-        exceed += _kick_drift(part * n // nthreads, (part + 1) * n // nthreads, x, v, w, f, t,
-                              frozen, g, dt, x_ref, half_skin2)  # fmt: skip
     return exceed
 
 
@@ -357,7 +341,7 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_star
     owner = chunk_owners(row_start, chunk_start, touch, nthreads)
     scratch = pass_scratch(row_start, chunk_start, nthreads)
     if first_drift:
-        if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2, nthreads) > 0:
+        if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2) > 0:
             return 0, True
     for s in range(nsteps):
         last = s == nsteps - 1
