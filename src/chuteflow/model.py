@@ -3,10 +3,11 @@
 The law is plain Python functions of scalars with no allocation, so that the same source is
 compiled by ``numba.njit`` for the CPU and by ``numba.cuda.jit(device=True)`` for the GPU. Its
 pieces: ``cohesive_force`` (eq. 6, made by ``make_cohesive_force`` around a backend's exp),
-``contact_force`` (a touching pair, r < d: eqs. 2-7, made by ``make_contact_force``) and
-``pair_force`` (any pair: the range check, the gap's cohesion alone, else ``contact_force``).
+``contact_force`` (a touching pair, r < d: eqs. 2-7, made by ``make_contact_force``),
+``gap_force`` (a pair in the gap: eq. 6 alone) and ``pair_force`` (any pair: the range check,
+then ``gap_force`` or ``contact_force``).
 Every backend calls these; there is no second copy. The CPU's pair pass calls
-``contact_force_cpu`` on its touching pairs and ``cohesive_force_cpu`` on its gap pairs in
+``contact_force_cpu`` on its touching pairs and ``gap_force_cpu`` on its gap pairs in
 loops that LLVM vectorizes, which is why the law has no branch a select cannot replace and why
 the CPU's exp is ``cpumath.exp_neg`` (within 2 ulp of ``math.exp``; the GPU keeps math.exp).
 
@@ -129,9 +130,23 @@ def make_contact_force(cohesive):
     return contact_force
 
 
-def make_pair_force(cohesive, contact):
-    """The law of any listed pair for a backend's compiled ``cohesive_force`` and
-    ``contact_force`` (one source for the CPU's njit and the GPU's cuda.jit(device=True))."""
+def make_gap_force(cohesive):
+    """The law of a pair in the cohesive gap (d <= r < d + rc) for a backend's compiled
+    ``cohesive_force``: eq. 6 alone, no damping or friction (SPEC §3)."""
+
+    def gap_force(dx, dy, dz, A, l):
+        """Force on grain i [m g] from grain j at r_i - r_j = (dx, dy, dz) [d]."""
+        r = math.sqrt(dx * dx + dy * dy + dz * dz)
+        fr = cohesive(1.0 - r, A, l) / r
+        return fr * dx, fr * dy, fr * dz
+
+    return gap_force
+
+
+def make_pair_force(cohesive, contact, gap):
+    """The law of any listed pair for a backend's compiled ``cohesive_force``,
+    ``contact_force`` and ``gap_force`` (one source for the CPU's njit and the GPU's
+    cuda.jit(device=True))."""
 
     def pair_force(
         dx, dy, dz,          # r_i - r_j [d]
@@ -153,9 +168,8 @@ def make_pair_force(cohesive, contact):
             return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         if rsq >= 1.0:
             # In the gap: cohesion only, no damping, no friction; the history is forgotten.
-            r = math.sqrt(rsq)
-            fr = cohesive(1.0 - r, A, l) / r
-            return fr * dx, fr * dy, fr * dz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            fx, fy, fz = gap(dx, dy, dz, A, l)
+            return fx, fy, fz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         return contact(dx, dy, dz, dvx, dvy, dvz, wsx, wsy, wsz, ux, uy, uz, m_eff,
                        kn, kt, gamma_n, gamma_t, mu, A, l, dt, cap_cohesion)  # fmt: skip
 
@@ -163,7 +177,8 @@ def make_pair_force(cohesive, contact):
 
 
 contact_force = make_contact_force(cohesive_force)
-pair_force = make_pair_force(cohesive_force, contact_force)  # plain Python (reading, simulator)
+gap_force = make_gap_force(cohesive_force)
+pair_force = make_pair_force(cohesive_force, contact_force, gap_force)  # plain Python
 
 
 def make_contact_ij(pair_force_compiled):
@@ -209,6 +224,9 @@ cohesive_force_cpu = numba.njit(inline="always", **_LAW_FLAGS)(make_cohesive_for
 contact_force_cpu = numba.njit(inline="always", **_LAW_FLAGS)(
     make_contact_force(cohesive_force_cpu)
 )
-pair_force_cpu = numba.njit(**_LAW_FLAGS)(make_pair_force(cohesive_force_cpu, contact_force_cpu))
+gap_force_cpu = numba.njit(inline="always", **_LAW_FLAGS)(make_gap_force(cohesive_force_cpu))
+pair_force_cpu = numba.njit(**_LAW_FLAGS)(
+    make_pair_force(cohesive_force_cpu, contact_force_cpu, gap_force_cpu)
+)
 cohesive_potential_cpu = numba.njit(cache=True)(cohesive_potential)
 interaction_range2_cpu = numba.njit(cache=True, inline="always")(interaction_range2)

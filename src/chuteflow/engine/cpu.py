@@ -26,8 +26,8 @@ from numba import njit, prange
 
 from ..cpumath import fma
 from ..model import (
-    cohesive_force_cpu,
     contact_force_cpu,
+    gap_force_cpu,
     interaction_range2_cpu,
     make_contact_ij,
     pair_force_cpu,
@@ -263,16 +263,9 @@ def _contact_forces(nc, cin, cout, params):
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
 def _gap_forces(ng, gap, A, l):
-    # Eq. 6 on scratch columns 0..ng-1, the force on i written over r_i - r_j.
+    # model.gap_force (eq. 6) on scratch columns 0..ng-1, the force on i over r_i - r_j.
     for q in range(ng):
-        dx = gap[0, q]
-        dy = gap[1, q]
-        dz = gap[2, q]
-        r = np.sqrt(dx * dx + dy * dy + dz * dz)
-        fr = cohesive_force_cpu(1.0 - r, A, l) / r
-        gap[0, q] = fr * dx
-        gap[1, q] = fr * dy
-        gap[2, q] = fr * dz
+        gap[0, q], gap[1, q], gap[2, q] = gap_force_cpu(gap[0, q], gap[1, q], gap[2, q], A, l)
 
 
 # The kicks and drifts run in two places, here and in ``kick_drift``: a grain's

@@ -30,6 +30,7 @@ from ..model import (
     make_cohesive_force,
     make_contact_force,
     make_contact_ij,
+    make_gap_force,
     make_pair_force,
 )
 from . import integrator
@@ -38,7 +39,8 @@ from .space import min_image_plain
 
 _cohesive_gpu = cuda.jit(device=True)(make_cohesive_force(cuda.jit(device=True)(exp_neg)))
 _contact_gpu = cuda.jit(device=True)(make_contact_force(_cohesive_gpu))
-pair_force_gpu = cuda.jit(device=True)(make_pair_force(_cohesive_gpu, _contact_gpu))
+_gap_gpu = cuda.jit(device=True)(make_gap_force(_cohesive_gpu))
+pair_force_gpu = cuda.jit(device=True)(make_pair_force(_cohesive_gpu, _contact_gpu, _gap_gpu))
 contact_ij_gpu = cuda.jit(device=True)(make_contact_ij(pair_force_gpu))
 _range2 = cuda.jit(device=True)(interaction_range2)
 # The integrator's a * b + c rounded once: the device's fma (the simulator's is plain Python).
