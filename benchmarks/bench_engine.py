@@ -71,11 +71,11 @@ def main() -> None:
     args = ap.parse_args()
 
     base = flowing_state(args.n, Path(args.cache) / f"flowing_{args.n}.npz")
-    n_flow = int(np.count_nonzero(~base.s["frozen"]))
-    vx = float(base.s["v"][~base.s["frozen"], 0].mean())
+    n_flow = int(np.count_nonzero(~base.grains.frozen))
+    vx = float(base.grains.v[~base.grains.frozen, 0].mean())
     print(f"state: {n_flow} flowing + {base.n - n_flow} base grains, 40 x 10, theta = 24 deg, "
           f"mean v_x = {vx:.2f} v0, {base.contact_count() / n_flow:.2f} contacts/grain, "
-          f"{base.s['nbr'].size / n_flow:.2f} list pairs/grain")  # fmt: skip
+          f"{base.pairs.npair / n_flow:.2f} list pairs/grain")  # fmt: skip
     print(f"numba {numba.__version__}, {numba.config.NUMBA_NUM_THREADS} threads available")
     print(f"{'A':>5} {'threads':>7} {'skin':>5} {'steps':>6} {'wall s':>7} {'rebuilds':>8} "
           f"{'M grain-steps/s':>16} {'vs anchor':>14}")  # fmt: skip
@@ -83,12 +83,8 @@ def main() -> None:
         for skin in args.skin:
             for th in args.threads:
                 sim = copy.deepcopy(base)
-                sim.contact = sim.contact.model_copy(update={"A": A})
-                if skin is not None:
-                    sim.engine = sim.engine.model_copy(update={"skin": skin})
-                    sim._rlist = 1.0 + sim.contact.rc_value + skin
-                sim._update_params()
-                sim._rebuild()
+                eng = sim.engine if skin is None else sim.engine.model_copy(update={"skin": skin})
+                sim.set_contact(sim.contact.model_copy(update={"A": A}), engine=eng)
                 wall, reb = time_run(sim, args.steps, th, args.repeats)
                 rate = n_flow * args.steps / wall
                 ref = LAMMPS_REF.get((A, th))

@@ -39,12 +39,8 @@ def time_lammps(workdir: Path, ranks: int) -> float:
 
 def time_chuteflow(base, A: float, skin: float, steps: int, threads: int) -> float:
     sim = copy.deepcopy(base)
-    sim.contact = sim.contact.model_copy(update={"A": A})
-    sim.engine = sim.engine.model_copy(update={"skin": skin})
-    sim._rlist = 1.0 + sim.contact.rc_value + skin
-    sim._update_params()
-    sim._rebuild()
-    sim._compute_forces()
+    sim.set_contact(sim.contact.model_copy(update={"A": A}),
+                    engine=sim.engine.model_copy(update={"skin": skin}))  # fmt: skip
     sim.run(100, threads=threads)  # warm-up
     t0 = time.perf_counter()
     sim.run(steps, threads=threads)
@@ -55,7 +51,7 @@ def compare(n: int, args: argparse.Namespace) -> list[tuple[int, float, int, flo
     """Both engines on the n-grain state: (n flowing, A, cores, ours, LAMMPS's) per row."""
     base = flowing_state(n, Path(args.cache) / f"flowing_{n}.npz")
     skin = base.engine.skin if args.skin is None else args.skin
-    n_flow = int(np.count_nonzero(~base.s["frozen"]))
+    n_flow = int(np.count_nonzero(~base.grains.frozen))
     theta = float(np.degrees(np.arctan2(base.gravity[0], -base.gravity[2])))
     print(f"state: {n_flow} flowing + {base.n - n_flow} base grains, 40 x 10, theta = "
           f"{theta:.1f} deg, skin {skin} d (both engines), {args.steps} steps, best of "

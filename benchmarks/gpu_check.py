@@ -184,7 +184,7 @@ def timed(x, v, frozen, box, A: float, steps: int, sample_every: int) -> dict[st
     done = steps if sampler is None else max(steps // sample_every, 1) * sample_every
     n = sim.n
     out = {"rate": n * done / wall, "rebuilds_per_1000": 1000.0 * (sim.n_rebuilds - r0) / done,
-           "pairs_per_grain": sim.device_engine.npair / n}
+           "pairs_per_grain": sim.backend.npair / n}
     out["contacts_per_grain"] = sim.contact_count() / n  # reads the host copy: after the timer
     out["ke_per_grain"] = sum(sim.kinetic_energy()) / max(int((~sim.frozen).sum()), 1)
     return out

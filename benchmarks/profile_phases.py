@@ -22,7 +22,9 @@ import numpy as np
 from numba import njit, prange
 
 from chuteflow.engine import cpu
+from chuteflow.engine.integrator import GATHER_KICK_DRIFT, GATHER_ONLY
 from chuteflow.engine.space import min_image
+from chuteflow.model import P_DT
 
 try:
     from bench_engine import flowing_state
@@ -57,23 +59,22 @@ def best(fn, repeats: int) -> float:
 
 
 def profile(sim, steps: int, repeats: int) -> dict[str, float]:
-    s, n = sim.s, sim.n
+    g, p, sp, n = sim.grains, sim.pairs, sim.space, sim.n
     nt = numba.get_num_threads()
-    owner = cpu.chunk_owners(s["row_start"], s["chunk_start"], s["touch"], nt)
-    scratch = cpu.pass_scratch(s["row_start"], s["chunk_start"], nt)
+    owner = cpu.chunk_owners(p.row_start, p.chunk_start, p.touch, nt)
+    scratch = cpu.pass_scratch(p.row_start, p.chunk_start, nt)
 
-    held = sim._params.copy()
-    held[8] = 0.0  # dt = 0: the state does not move between repeats
+    held = sim.params.copy()
+    held[P_DT] = 0.0  # the state does not move between repeats
 
     def pairs(mode):
-        cpu.pair_pass(s["x"], s["v"], s["w"], s["f"], s["t"], s["frozen"], s["row_start"],
-                      s["nbr"], s["hist"], s["touch"], s["wrap"], s["chunk_start"], owner,
-                      s["acc"], sim._Lbox, sim._inv_L, held, sim.gravity, mode, s["x_ref"],
-                      sim._half_skin2, nt, scratch)  # fmt: skip
+        cpu.pair_pass(g.x, g.v, g.w, g.f, g.t, g.frozen, p.row_start, p.nbr, p.hist, p.touch,
+                      p.wrap, p.chunk_start, owner, sim.backend.acc, sp.Lbox, sp.inv_L, held,
+                      sim.gravity, mode, g.x_ref, sim.half_skin2, nt, scratch)  # fmt: skip
 
-    t_pair = best(lambda: pairs(cpu.GATHER_ONLY), repeats) / n
-    t_gather = best(lambda: pairs(cpu.GATHER_KICK_DRIFT), repeats) / n - t_pair
-    t_rebuild = best(sim._rebuild, max(repeats // 2, 1)) / n
+    t_pair = best(lambda: pairs(GATHER_ONLY), repeats) / n
+    t_gather = best(lambda: pairs(GATHER_KICK_DRIFT), repeats) / n - t_pair
+    t_rebuild = best(sim.backend.rebuild, max(repeats // 2, 1)) / n
     run = copy.deepcopy(sim)
     run.run(100)
     r0, s0, t_step = run.n_rebuilds, run.step, np.inf
@@ -82,13 +83,14 @@ def profile(sim, steps: int, repeats: int) -> dict[str, float]:
         run.run(max(steps // 5, 1))
         t_step = min(t_step, (time.perf_counter() - t0) / (n * max(steps // 5, 1)))
     per_step = (run.n_rebuilds - r0) / (run.step - s0)
-    kinds = pair_kinds(s["x"], s["row_start"], s["nbr"], sim._Lbox, sim._inv_L,
+    g, p = sim.grains, sim.pairs  # renumbered by the rebuilds
+    kinds = pair_kinds(g.x, p.row_start, p.nbr, sp.Lbox, sp.inv_L,
                        (1.0 + sim.contact.rc_value) ** 2 if sim.contact.A > 0 else 1.0)
     return {"pair pass": t_pair * 1e9, "kick+drift": t_gather * 1e9,
             "rebuild (each)": t_rebuild * 1e9, "rebuilds/1000 steps": 1000 * per_step,
             "rebuild (per step)": t_rebuild * per_step * 1e9, "step (run)": t_step * 1e9,
             "rest": (t_step - t_pair - t_gather - t_rebuild * per_step) * 1e9,
-            "listed/grain": s["nbr"].size / n, "touching/grain": kinds[0] / n,
+            "listed/grain": p.npair / n, "touching/grain": kinds[0] / n,
             "gap/grain": kinds[1] / n}  # fmt: skip
 
 
@@ -105,9 +107,7 @@ def main() -> None:
     rows = {}
     for A in (0.0, 0.8):
         sim = copy.deepcopy(base)
-        sim.contact = sim.contact.model_copy(update={"A": A})
-        sim._update_params()
-        sim._rebuild()
+        sim.set_contact(sim.contact.model_copy(update={"A": A}))
         rows[A] = profile(sim, a.steps, a.repeats)
     print(f"{base.n} grains, {a.threads} thread(s), numba {numba.__version__}; ns per grain-step")
     print(f"{'':22} {'A = 0':>9} {'A = 0.8':>9}")

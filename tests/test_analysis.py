@@ -13,6 +13,8 @@ from chuteflow import cli
 from chuteflow.analysis import (
     RHO_S,
     BagnoldFit,
+    ModifiedBagnoldFit,
+    OmegaRatio,
     PlugDensity,
     PlugFinder,
     PlugHistory,
@@ -60,22 +62,24 @@ def test_fits_recover_kappa_and_beta_from_integrated_constitutive_law(kappa, bet
     zz = np.concatenate([z, np.arange(z[-1] + 0.5, H + 5, 0.5)])
     vv = np.concatenate([v, np.full(zz.size - z.size, v[-1])])
     p = Profile(z=zz, phi=bed(zz, H), vx=vv)
-    f = BagnoldFit().compute(p, THETA, plug_thickness=w, surface_height=H)
-    m = f.modified_bagnold
+    bag = BagnoldFit().compute(p, THETA, surface_height=H)
+    mod = ModifiedBagnoldFit().compute(p, THETA, plug_thickness=w, surface_height=H)
+    omega = OmegaRatio().compute(mod).omega
+    m = mod.to_dict()
     assert m["kappa"] == pytest.approx(kappa, rel=1e-3)
     assert m["beta"] == pytest.approx(beta, rel=1e-3, abs=1e-3 * kappa)
     assert m["rms_residual"] < 1e-4 * v.max()
     if beta == 0.0 and w == 0.0:
-        assert f.bagnold["kappa"] == pytest.approx(kappa, rel=1e-3)
+        assert bag.kappa.value == pytest.approx(kappa, rel=1e-3)
     if beta > 0:
         # Omega = beta / (kappa gdot) at h/2 against the law's own gdot there.
         h = H - w
         g = brentq(lambda g: kappa * g * g + beta * g - C * h / 2, 0, 1e4)
-        assert f.omega["h/2"] == pytest.approx(beta / (kappa * g), rel=1e-2)
+        assert omega["h/2"].value == pytest.approx(beta / (kappa * g), rel=1e-2)
         # The depth below the plug where the two terms of the stress are equal.
         assert m["linear_layer"] == pytest.approx(2 * beta**2 / (kappa * C), rel=1e-2)
         # Bagnold alone cannot fit it: its residual is much larger.
-        assert f.bagnold["rms_residual"] > 10 * m["rms_residual"]
+        assert bag.rms_residual > 10 * m["rms_residual"]
 
 
 def test_plug_finder_recovers_a_known_volume_fraction_step():
@@ -267,6 +271,44 @@ def test_plug_history_recovers_a_growing_plug_and_a_settled_one():
     flat = PlugHistory(block=10.0).compute(windows(phi, vx(0.0), t_end=100.0), 0.0, t_from=20.0)
     assert abs(flat.growth_rate) <= 3 * flat.growth_rate_err + 1e-9
     assert flat.fit_window == (20.0, 100.0)
+
+
+def test_an_analysis_refuses_its_results_before_compute_and_fits_carry_errors():
+    from chuteflow.results import NotComputed
+
+    plug = PlugFinder()
+    with pytest.raises(NotComputed, match="PlugFinder.plug_thickness: call compute"):
+        plug.plug_thickness  # noqa: B018
+    H = 40.0
+    z, v = integrate_law(1.5, 4.0, H, 0.0)
+    mod = ModifiedBagnoldFit().compute(Profile(z=z, phi=bed(z, H), vx=v), THETA, 0.0, H)
+    assert mod.kappa.err > 0 and mod.beta.known
+    assert set(mod.to_dict()) >= {"kappa", "kappa_err", "beta", "beta_err", "linear_layer_err"}
+
+
+def test_every_summary_key_is_in_the_results_schema(tmp_path):
+    from chuteflow.analyze import analyze_profile
+    from chuteflow.results import KEYS, SCHEMA, TABLE_KEYS, leaves
+
+    H, w = 40.0, 10.0
+    z, v = integrate_law(2.0, 3.0, H, w, dz=0.5)
+    zz = np.arange(0.25, 46, 0.5)
+    tau = np.interp(zz, z, C * (H - z), right=0)
+    cols = {"z": zz, "phi": bed(zz, H), "vx": np.interp(zz, z, v), "tau": tau,
+            "szz": tau / math.tan(math.radians(THETA))}  # fmt: skip
+    csv = tmp_path / "p.csv"
+    csv.write_text(",".join(cols) + "\n" + "\n".join(
+        ",".join(f"{c[i]:.8g}" for c in cols.values()) for i in range(zz.size)) + "\n")
+    s = analyze_profile(csv, THETA, 0.1, 0.01, tmp_path / "out")
+    got = leaves(s)
+    assert len(got) > 60 and all(k in KEYS for k in got), [k for k in got if k not in KEYS]
+    assert set(s["units"]) <= set(KEYS) and s["units"]["plug_thickness"] == "d"
+    assert set(TABLE_KEYS) <= set(KEYS) and len({k.name for k in SCHEMA}) == len(SCHEMA)
+    # A summary with a key outside the schema is refused before it is written.
+    from chuteflow.analyze import check_schema
+
+    with pytest.raises(KeyError, match="bogus"):
+        check_schema({**s, "bogus": 1.0})
 
 
 def test_eq11_gives_101_d_for_A_06_at_22_deg():

@@ -60,12 +60,14 @@ SCRIPT = textwrap.dedent(
     assert gpu_sim.n_rebuilds > 1
     # The device rebuilt the list itself: the renumbering, rows and histories are the CPU's.
     assert gpu_sim.n_rebuilds == cpu_sim.n_rebuilds
-    for key in ("tag", "row_start", "nbr", "image", "frozen"):
-        assert np.array_equal(cpu_sim.s[key], gpu_sim.s[key]), key
-    assert np.allclose(cpu_sim.s["hist"], gpu_sim.s["hist"], rtol=1e-9, atol=1e-13)
-    assert np.count_nonzero(np.abs(gpu_sim.s["hist"]).sum(1)) > 0  # open contacts carried
+    for key in ("tag", "image", "frozen"):
+        assert np.array_equal(getattr(cpu_sim.grains, key), getattr(gpu_sim.grains, key)), key
+    for key in ("row_start", "nbr"):
+        assert np.array_equal(getattr(cpu_sim.pairs, key), getattr(gpu_sim.pairs, key)), key
+    assert np.allclose(cpu_sim.pairs.hist, gpu_sim.pairs.hist, rtol=1e-9, atol=1e-13)
+    assert np.count_nonzero(np.abs(gpu_sim.pairs.hist).sum(1)) > 0  # open contacts carried
     # The CPU pass's flags come back with the histories (a CPU run may take over).
-    assert np.all(gpu_sim.s["touch"] >= (gpu_sim.s["hist"] != 0).any(1))
+    assert np.all(gpu_sim.pairs.touch >= (gpu_sim.pairs.hist != 0).any(1))
     for name in ("positions", "velocities", "angular_velocities", "forces", "torques"):
         a, b = getattr(cpu_sim, name), getattr(gpu_sim, name)
         assert np.allclose(a, b, rtol=1e-9, atol=1e-11), (name, np.abs(a - b).max())
@@ -79,7 +81,7 @@ SCRIPT = textwrap.dedent(
     for _ in range(2):
         cpu_sim.run(10); gpu_sim.run(10)
         pc.sample(cpu_sim); pg.sample(gpu_sim)
-        assert gpu_sim._cuda.host_stale  # the sampler read nothing from the host
+        assert gpu_sim.backend.host_stale  # the sampler read nothing from the host
     for key, a in pc.windows[0].items():
         b = pg.windows[0][key]
         assert np.allclose(a, b, rtol=1e-9, atol=1e-9, equal_nan=True), (key, a, b)
@@ -90,7 +92,7 @@ SCRIPT = textwrap.dedent(
     for _ in range(4):
         cpu_sim.run(10); gpu_sim.run(10)
         lc.sample(cpu_sim); lg.sample(gpu_sim)
-    assert gpu_sim._cuda.host_stale
+    assert gpu_sim.backend.host_stale
     assert lc.keys.size > 3 and np.array_equal(lc.keys, lg.keys)
     assert np.array_equal(lc.first, lg.first)
 
@@ -108,7 +110,7 @@ SCRIPT = textwrap.dedent(
         copies.append(1)
         return plain(self, *a, **k)
     FakeCUDAArray.copy_to_host = counted
-    eng = gpu_sim.device_engine
+    eng = gpu_sim.backend
     eng.batch = 16
     gpu_sim.set_gravity((0.4, 0.0, -0.9))
     gpu_sim.run(1)  # the upload after the host change, outside the count

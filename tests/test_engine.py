@@ -30,7 +30,7 @@ def energy(sim, kn, kt, A=0.0, l=0.01, rc=0.04):
     r = r[iu]
     delta = 1.0 - r
     e += 0.5 * kn * np.sum(np.where(delta > 0, delta, 0.0) ** 2)
-    e += 0.5 * kt * np.sum(sim.s["hist"] ** 2)
+    e += 0.5 * kt * np.sum(sim.pairs.hist**2)
     if A:
         e += np.sum(np.where(r < 1 + rc, -A * np.exp(-(delta**2) / l**2), 0.0))
     return e
@@ -90,7 +90,7 @@ def test_tangential_spring_survives_list_rebuild_and_periodic_wrap():
     wrap = _pair_on_frozen(shift=8.0 - 0.003, skin=0.002).run(steps)  # crosses x = Lx
     assert ref.n_rebuilds == 1 and many.n_rebuilds > 5
     assert wrap.image_flags[1, 0] == 1 and wrap.positions[1, 0] < 1.0
-    assert np.all(ref.s["hist"][:, 0] != 0.0)
+    assert np.all(ref.pairs.hist[:, 0] != 0.0)
     ft_ref = ref.forces[1, 0]
     assert abs(ft_ref) > 1e-3  # a tangential spring force is present
     for other in (many, wrap):
@@ -115,6 +115,7 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
     # A chute-like slab (periodic x, y; grains in cell order after the rebuild): chunk c's rows
     # may write to chunks c and c+1 only, so each grain's two accumulators have one writer each.
     from chuteflow.engine import cpu
+    from chuteflow.engine.integrator import GATHER_KICK_DRIFT, GATHER_ONLY
     from chuteflow.engine.neighbor import reach_chunks
 
     rng = np.random.default_rng(7)
@@ -123,55 +124,55 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
     v, w = rng.normal(0, 0.5, x.shape), rng.normal(0, 2, x.shape)
     sim = Simulation.from_grains(x, v, w, box=(12.12, 6.06), gravity=(0.4, 0, -0.9), A=0.4)
     sim.run(200)
-    s = sim.s
-    cs = s["chunk_start"]
-    assert np.array_equal(cs, reach_chunks(sim.n, s["row_start"], s["nbr"]))
+    g, p, sp = sim.grains, sim.pairs, sim.space
+    cs = p.chunk_start
+    assert np.array_equal(cs, reach_chunks(sim.n, p.row_start, p.nbr))
     assert cs[0] == 0 and cs[-1] == sim.n and np.all(np.diff(cs) > 0) and cs.size > 4
     for c in range(cs.size - 1):
-        rows = s["nbr"][s["row_start"][cs[c]] : s["row_start"][cs[c + 1]]]
+        rows = p.nbr[p.row_start[cs[c]] : p.row_start[cs[c + 1]]]
         end = cs[min(c + 2, cs.size - 1)]
         assert rows.size == 0 or (rows.min() >= cs[c] and rows.max() < end)
     # Forces from any number of parts (threads) are bit-identical; every chunk has one owner.
     def forces(parts, wrap):
-        owner = cpu.chunk_owners(s["row_start"], cs, s["touch"], parts)
+        owner = cpu.chunk_owners(p.row_start, cs, p.touch, parts)
         assert owner.min() >= 0 and owner.max() < parts
         assert np.all(np.diff(owner) >= 0)  # contiguous runs: a slab per thread
-        acc, hist = np.zeros((sim.n, 12)), s["hist"].copy()
+        acc, hist = np.zeros((sim.n, 12)), p.hist.copy()
         f, t = np.zeros((sim.n, 3)), np.zeros((sim.n, 3))
-        cpu.pair_pass(s["x"], s["v"], s["w"], f, t, s["frozen"], s["row_start"], s["nbr"], hist,
-                      s["touch"].copy(), wrap, cs, owner, acc, sim._Lbox, sim._inv_L,
-                      sim._params, sim.gravity, cpu.GATHER_ONLY, s["x_ref"], sim._half_skin2,
-                      parts, cpu.pass_scratch(s["row_start"], cs, parts))  # fmt: skip
+        cpu.pair_pass(g.x, g.v, g.w, f, t, g.frozen, p.row_start, p.nbr, hist,
+                      p.touch.copy(), wrap, cs, owner, acc, sp.Lbox, sp.inv_L,
+                      sim.params, sim.gravity, GATHER_ONLY, g.x_ref, sim.half_skin2,
+                      parts, cpu.pass_scratch(p.row_start, cs, parts))  # fmt: skip
         assert not acc.any()  # every accumulator taken, left zero for the next step
         return f, t, hist
 
-    out = [forces(parts, s["wrap"]) for parts in (1, 2, 3, 7)]
+    out = [forces(parts, p.wrap) for parts in (1, 2, 3, 7)]
     # The kick and drift done in the same pass round alike whichever thread takes a chunk.
     moved = []
     for parts in (1, 2, 3, 7):
-        x, v, w = s["x"].copy(), s["v"].copy(), s["w"].copy()
-        owner = cpu.chunk_owners(s["row_start"], cs, s["touch"], parts)
-        cpu.pair_pass(x, v, w, np.zeros((sim.n, 3)), np.zeros((sim.n, 3)), s["frozen"],
-                      s["row_start"], s["nbr"], s["hist"].copy(), s["touch"].copy(), s["wrap"], cs,
-                      owner, np.zeros((sim.n, 12)), sim._Lbox, sim._inv_L, sim._params,
-                      sim.gravity, cpu.GATHER_KICK_DRIFT, s["x_ref"], sim._half_skin2, parts,
-                      cpu.pass_scratch(s["row_start"], cs, parts))  # fmt: skip
+        x, v, w = g.x.copy(), g.v.copy(), g.w.copy()
+        owner = cpu.chunk_owners(p.row_start, cs, p.touch, parts)
+        cpu.pair_pass(x, v, w, np.zeros((sim.n, 3)), np.zeros((sim.n, 3)), g.frozen,
+                      p.row_start, p.nbr, p.hist.copy(), p.touch.copy(), p.wrap, cs,
+                      owner, np.zeros((sim.n, 12)), sp.Lbox, sp.inv_L, sim.params,
+                      sim.gravity, GATHER_KICK_DRIFT, g.x_ref, sim.half_skin2, parts,
+                      cpu.pass_scratch(p.row_start, cs, parts))  # fmt: skip
         moved.append((x, v, w))
     for m in moved[1:]:
         assert all(np.array_equal(a, b) for a, b in zip(m, moved[0], strict=True))
-    assert not np.array_equal(moved[0][1], s["v"])
+    assert not np.array_equal(moved[0][1], g.v)
     # Rows flagged as needing no periodic image (neighbor.wrapped_rows) give the forces of the
     # minimum image on every row, bit for bit; some rows do need it (grains on both faces).
-    assert 0 < s["wrap"].sum() < sim.n
-    out.append(forces(2, np.ones_like(s["wrap"])))
+    assert 0 < p.wrap.sum() < sim.n
+    out.append(forces(2, np.ones_like(p.wrap)))
     for f, t, hist in out[1:]:
         assert np.array_equal(f, out[0][0]) and np.array_equal(t, out[0][1])
         assert np.array_equal(hist, out[0][2])
     assert np.abs(out[0][0]).max() > 1.0 and np.abs(out[0][2]).max() > 0  # contacts present
     # and pairs across chunk boundaries
-    rs = s["row_start"]
+    rs = p.row_start
     k_cross = [k for c in range(cs.size - 1) for k in range(rs[cs[c]], rs[cs[c + 1]])
-               if s["nbr"][k] >= cs[c + 1]]  # fmt: skip
+               if p.nbr[k] >= cs[c + 1]]  # fmt: skip
     assert k_cross and np.abs(out[0][2][k_cross]).max() > 0
 
 def test_public_arrays_keep_the_callers_order():
@@ -179,7 +180,7 @@ def test_public_arrays_keep_the_callers_order():
     sim = Simulation.from_grains(x, v, w, box=(6.0, 6.0), gravity=(0, 0, 0))
     # Before any step the positions come back as given even though grains are renumbered.
     assert np.allclose(sim.positions, np.mod(x, [6.0, 6.0, np.inf]))
-    assert not np.array_equal(sim.s["tag"], np.arange(len(x)))
+    assert not np.array_equal(sim.grains.tag, np.arange(len(x)))
     assert np.array_equal(sim.velocities, v)
 
 
@@ -202,7 +203,7 @@ def test_blow_up_is_diagnosed():
     with pytest.raises(BlowUpError, match="overlap 0.1000 d.*max_overlap"):
         sim.check()
     sim2 = Simulation.from_grains(x + [0, 0, 0.5], box=(8.0, 8.0), gravity=(0, 0, 0))
-    sim2.s["v"][0, 0] = np.nan
+    sim2.grains.v[0, 0] = np.nan
     with pytest.raises(BlowUpError, match="NaN"):
         sim2.check()
 

@@ -84,6 +84,7 @@ def test_cli_bad_inputs_give_one_line_errors(tmp_path, capsys):
         (["run", str(tmp_path / "none.toml"), "-o", str(tmp_path / "a")],
          "none.toml: no such configuration file"),
         (["run", "-o", str(tmp_path / "file" / "sub")], "file is not a directory"),
+        (["run", "-o", "/proc/chuteflow-test/out"], "cannot make this directory"),
         (["config", "--set", "contact.kn=nan"], "contact.kn: Input should be a finite number"),
         (["analyze", "--profile", str(bad_csv), "--theta", "24", "-o", str(tmp_path / "an")],
          "line 3, column vx: 'abc' is not a number"),

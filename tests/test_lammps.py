@@ -37,7 +37,8 @@ def _both(sim: Simulation, tmp_path, steps: int, every: int):
     deck = input_deck(sim.contact, sim.dt, theta, "s.data", steps, skin=sim.engine.skin,
                       table=table, table_n=tn, thermo_every=every, g=g)  # fmt: skip
     (tmp_path / "in.x").write_text(deck)
-    lmp = thermo_table(run_lammps(tmp_path, "in.x"))
+    run_lammps(tmp_path, "in.x")
+    lmp = thermo_table(tmp_path / "log.lammps")
     ours = []
     for step in lmp[:, 0].astype(int):
         sim.run(step - sim.step)

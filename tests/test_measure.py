@@ -82,7 +82,7 @@ def test_contact_stress_is_the_net_contact_force_above_each_plane_at_an_instant(
                                  frozen=x[:, 2] < 1.2, box=(0.96 * side, 0.96 * side),
                                  gravity=(0.4, 0, -0.9), A=0.5)  # fmt: skip
     sim.run(300)  # contacts with history, grains across the periodic sides
-    sim._compute_forces()  # the contact law at this state, history held: what the sampler uses
+    sim.backend.compute_forces()  # the law at this state, history held: what the sampler uses
     dz = 0.25
     sp = ProfileSampler(8.0, dz, 1)
     sp.sample(sim)

@@ -9,12 +9,35 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import curve_fit
 from scipy.stats import f as f_dist
 
-RHO_S = 6.0 / math.pi
+from .constants import RHO_S
+from .results import NAN, Fitted, result
+
+
+class Analysis:
+    """An analysis in freud's manner: parameters in the constructor, ``compute(...)`` returns
+    the object, its results are properties that refuse to be read before ``compute``
+    (:class:`~chuteflow.results.result`), ``to_dict()`` gives them as ``summary.json`` holds
+    them and ``plot(ax)`` draws them."""
+
+    def to_dict(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def plot(self, ax: Any = None) -> Any:
+        raise NotImplementedError(f"{type(self).__name__} draws nothing")
+
+    @staticmethod
+    def _axis(ax: Any) -> Any:
+        if ax is None:
+            import matplotlib.pyplot as plt
+
+            _, ax = plt.subplots()
+        return ax
 
 
 # --- regime ----------------------------------------------------------------------------------
@@ -102,7 +125,7 @@ class Regime:
             regime = "steady"
         return cls(regime, rel, mean, (float(tw[0]), float(tw[-1])), err, tol)
 
-    def as_dict(self) -> dict[str, object]:
+    def to_dict(self) -> dict[str, object]:
         return {"relative_ke_change_over_window": self.relative_change,
                 "relative_ke_change_err": self.relative_change_err,
                 "ke_per_grain": self.ke_per_grain, "window": list(self.window),
@@ -290,7 +313,7 @@ def _step(z, lo, jump, zp, width):
 
 
 @dataclass
-class PlugFinder:
+class PlugFinder(Analysis):
     """The plug interface (SPEC §7).
 
     From the volume fraction: a smooth step phi = lo + jump (1 + tanh((z - z_p)/width)) / 2 fitted
@@ -307,12 +330,12 @@ class PlugFinder:
     """
 
     rate_frac: float = 0.1
-    plug_thickness: float = math.nan
-    plug_thickness_err: float = math.nan
-    method: str = ""
-    phi_step: dict[str, float] = field(default_factory=dict)
-    velocity_plug: float = math.nan
-    surface_height: float = math.nan
+    plug_thickness = result("w [d]")
+    plug_thickness_err = result("its uncertainty [d]")
+    method = result("'volume_fraction_step' or 'shear_rate'")
+    phi_step = result("the step fit's parameters (dict; 'resolved' 0 or 1)")
+    velocity_plug = result("w_v [d], from the shear rate")
+    surface_height = result("h [d], the free surface (free_surface)")
 
     def compute(self, p: Profile) -> PlugFinder:
         h, phi_bulk = free_surface(p)
@@ -366,9 +389,23 @@ class PlugFinder:
             self.method = "shear_rate"
         return self
 
+    def to_dict(self) -> dict[str, Any]:
+        return {"surface_height": self.surface_height, "plug_thickness": self.plug_thickness,
+                "plug_thickness_err": self.plug_thickness_err, "plug_method": self.method,
+                "plug_thickness_velocity": self.velocity_plug, "plug_phi_step": self.phi_step}
+
+    def plot(self, ax: Any = None) -> Any:
+        """The free surface and the plug's interface as horizontal lines (z up)."""
+        ax = self._axis(ax)
+        ax.axhline(self.surface_height, color="k", lw=0.8, ls=":", label="free surface")
+        if self.plug_thickness > 0:
+            ax.axhline(self.surface_height - self.plug_thickness, color="r", lw=1, ls="--",
+                       label=f"plug ({self.method})")  # fmt: skip
+        return ax
+
 
 @dataclass
-class PlugDensity:
+class PlugDensity(Analysis):
     """Whether the top of the bed is denser than the flow beneath it (paper §III.A: the plug is
     ~4 % denser than the sheared layer below it, which shear dilates).
 
@@ -386,12 +423,12 @@ class PlugDensity:
 
     min_layer: float = 3.0
     blocks: int = 5
-    phi_top: float = math.nan
-    phi_below: float = math.nan
-    jump: float = math.nan
-    jump_err: float = math.nan
-    layers: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-    error_from: str = ""
+    phi_top = result("mean phi of the top layer")
+    phi_below = result("mean phi of the layer below")
+    jump = result("phi_top - phi_below")
+    jump_err = result("its standard error")
+    layers = result("(bottom, boundary, top) of the two layers [d]")
+    error_from = result("what the error is made of (text)")
 
     @property
     def significance(self) -> float:
@@ -399,6 +436,9 @@ class PlugDensity:
         return self.jump / self.jump_err if self.jump_err > 0 else math.nan
 
     def compute(self, p: Profile, surface_height: float, velocity_plug: float) -> PlugDensity:
+        self.phi_top = self.phi_below = self.jump = self.jump_err = math.nan
+        self.layers = (math.nan, math.nan, math.nan)
+        self.error_from = ""
         top = surface_height - 1.5
         room = 0.5 * (top - 2.0)
         if room <= 0.5:
@@ -427,7 +467,7 @@ class PlugDensity:
         self.jump_err = math.hypot(err_space, err_time)
         return self
 
-    def as_dict(self) -> dict[str, float | str | list[float]]:
+    def to_dict(self) -> dict[str, Any]:
         return {"phi_top": self.phi_top, "phi_below": self.phi_below, "jump": self.jump,
                 "jump_err": self.jump_err, "significance": self.significance,
                 "relative_jump": self.jump / self.phi_below if self.phi_below > 0 else math.nan,
@@ -435,7 +475,7 @@ class PlugDensity:
 
 
 @dataclass
-class PlugHistory:
+class PlugHistory(Analysis):
     """The plug through time, for flows that are still developing (SPEC §9: plugs at small sizes
     grow for hundreds of tau).
 
@@ -447,10 +487,10 @@ class PlugHistory:
     """
 
     block: float = 10.0
-    rows: list[dict[str, float]] = field(default_factory=list)
-    growth_rate: float = math.nan
-    growth_rate_err: float = math.nan
-    fit_window: tuple[float, float] = (math.nan, math.nan)
+    rows = result("one dict per block (the keys of plug_history.csv)")
+    growth_rate = result("dw_v/dt [d/tau]")
+    growth_rate_err = result("its standard error [d/tau]")
+    fit_window = result("(t0, t1) of the blocks fitted [tau]")
 
     def compute(self, prof: dict[str, np.ndarray], base_top: float,
                 t_from: float = -math.inf, t_to: float = math.inf) -> PlugHistory:  # fmt: skip
@@ -462,6 +502,8 @@ class PlugHistory:
             edges = np.append(edges, t1)
         ends = np.unique(prof["t_end"])
         self.rows = []
+        self.growth_rate = self.growth_rate_err = math.nan
+        self.fit_window = (math.nan, math.nan)
         for lo, hi in zip(edges[:-1], edges[1:], strict=True):
             if ((ends > lo + 1e-9) & (ends <= hi + 1e-9)).sum() < 2:
                 continue
@@ -487,7 +529,7 @@ class PlugHistory:
             self.fit_window = (float(fit[0]["t_start"]), float(fit[-1]["t_end"]))
         return self
 
-    def as_dict(self) -> dict[str, float | list[float]]:
+    def to_dict(self) -> dict[str, Any]:
         return {"block": self.block, "growth_rate": self.growth_rate,
                 "growth_rate_err": self.growth_rate_err, "fit_window": list(self.fit_window),
                 "blocks": len(self.rows)}  # fmt: skip
@@ -520,52 +562,97 @@ def modified_bagnold_rate(z, kappa, beta, c, h):
     return -G + np.sqrt(G * G + c * np.maximum(h - z, 0.0) / kappa)
 
 
+def _layer_density(p: Profile, surface_height: float) -> float:
+    """Bulk density of the flowing layer [m/d^3]: 1 d above the base to 1.5 d below the top."""
+    H = surface_height
+    return float(np.mean(p.rho[(p.z > 1.0) & (p.z < H - 1.5)])) if H > 3 else RHO_S * 0.58
+
+
+def _weights(p: Profile, layer: np.ndarray) -> np.ndarray | None:
+    if p.vx_err is not None and np.all(p.vx_err[layer] > 0):
+        return np.maximum(p.vx_err, 1e-3 * np.abs(p.vx).max())
+    return None
+
+
 @dataclass
-class BagnoldFit:
-    """Least-squares fits of the flowing layer's v_x(z) (SPEC §7).
+class BagnoldFit(Analysis):
+    """Eq. 12 fitted to the whole bed's v_x(z), 0 < z < h (h the free surface): Bagnold's
+    sigma = kappa gdot^2 with c = rho g sin(theta) from the layer's bulk density and a free
+    slip velocity at the base."""
 
-    ``compute(profile, theta, plug_thickness, surface_height)``: c = rho g sin(theta) with the
-    bulk density of the flowing layer; the Bagnold fit uses h = surface height (the whole bed
-    flows, eq. 12); the modified fit h = surface - w, on 0 < z < h. Both have a free slip velocity
-    at the base. Omega = beta / (kappa gdot) (eq. 14) at h/4, h/2, 3h/4 with the fit's gdot, its
-    error from the parameter covariance (Monte Carlo). ``linear_layer`` = 2 beta^2 / (kappa c)
-    [d]: the depth below the plug over which the linear term dominates the stress.
-    """
+    kappa = result("Fitted kappa [m/d]")
+    v_slip = result("Fitted slip velocity [sqrt(g d)]")
+    rms_residual = result("rms of v - fit [sqrt(g d)]")
+    h = result("fitted height [d] (the free surface)")
+    c = result("rho g sin(theta) [m g/d^3]")
 
-    bagnold: dict[str, float] = field(default_factory=dict)
-    modified_bagnold: dict[str, float] = field(default_factory=dict)
-    omega: dict[str, float] = field(default_factory=dict)
-    omega_err: dict[str, float] = field(default_factory=dict)
-    c: float = math.nan
-    h_flow: float = math.nan
-
-    def compute(self, p: Profile, theta_deg: float, plug_thickness: float,
-                surface_height: float, seed: int = 0) -> BagnoldFit:  # fmt: skip
-        th = math.radians(theta_deg)
+    def compute(self, p: Profile, theta_deg: float, surface_height: float,
+                weights_below: float | None = None) -> BagnoldFit:  # fmt: skip
+        """``weights_below`` [d]: the v_x errors weight the fit if every bin below this height
+        has one (default: the surface; the modified fit's flowing thickness in ``summarize``,
+        so that both fits weigh alike)."""
         H = surface_height
-        h = max(H - (plug_thickness if np.isfinite(plug_thickness) else 0.0), 1.0)
-        layer = (p.z > 0) & (p.z < h)
-        rho = float(np.mean(p.rho[(p.z > 1.0) & (p.z < H - 1.5)])) if H > 3 else RHO_S * 0.58
-        c = rho * math.sin(th)
-        self.c, self.h_flow = c, h
-        sig = None
-        if p.vx_err is not None and np.all(p.vx_err[layer] > 0):
-            sig = np.maximum(p.vx_err, 1e-3 * np.abs(p.vx).max())
-        # Bagnold over the whole bed.
+        self.c = c = _layer_density(p, H) * math.sin(math.radians(theta_deg))
+        self.h = H
         whole = (p.z > 0) & (p.z < H)
         z, v = p.z[whole], p.vx[whole]
+        top = H if weights_below is None else weights_below
+        sig = _weights(p, (p.z > 0) & (p.z < top))
         s = None if sig is None else sig[whole]
         popt, pcov = curve_fit(lambda zz, k, vs: bagnold_velocity(zz, k, c, H, vs), z, v,
                                p0=(1.0, max(v[0], 0.0)), sigma=s, bounds=([1e-8, -10], [1e8, 100]),
                                maxfev=20000)  # fmt: skip
         err = np.sqrt(np.diag(pcov))
         res = v - bagnold_velocity(z, popt[0], c, H, popt[1])
-        self.bagnold = {"kappa": float(popt[0]), "kappa_err": float(err[0]),
-                        "v_slip": float(popt[1]), "v_slip_err": float(err[1]),
-                        "rms_residual": float(np.sqrt(np.mean(res**2))), "h": H}  # fmt: skip
-        # Modified Bagnold over the flowing layer below the plug.
+        self.kappa = Fitted(float(popt[0]), float(err[0]))
+        self.v_slip = Fitted(float(popt[1]), float(err[1]))
+        self.rms_residual = float(np.sqrt(np.mean(res**2)))
+        return self
+
+    def velocity(self, z: np.ndarray) -> np.ndarray:
+        """The fitted v_x(z) [sqrt(g d)]."""
+        return bagnold_velocity(z, self.kappa.value, self.c, self.h, self.v_slip.value)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.kappa.items("kappa"), **self.v_slip.items("v_slip"),
+                "rms_residual": self.rms_residual, "h": self.h}
+
+    def plot(self, ax: Any = None) -> Any:
+        ax = self._axis(ax)
+        z = np.linspace(0, self.h, 200)
+        ax.plot(z, self.velocity(z), "b-", label=f"Bagnold, kappa = {self.kappa.value:.3g}")
+        return ax
+
+
+@dataclass
+class ModifiedBagnoldFit(Analysis):
+    """The modified Bagnold law kappa gdot^2 + beta gdot = c (h - z) (SPEC §7, eq. A5
+    corrected) fitted to v_x(z) of the flowing layer below the plug, 0 < z < h with
+    h = surface - plug thickness, with a free slip velocity; the best of four starts for beta.
+    ``linear_layer`` = 2 beta^2 / (kappa c) [d]: the depth below the plug over which the linear
+    term dominates the stress."""
+
+    kappa = result("Fitted kappa [m/d]")
+    beta = result("Fitted beta [m/(d tau)]")
+    v_slip = result("Fitted slip velocity [sqrt(g d)]")
+    rms_residual = result("rms of v - fit [sqrt(g d)]")
+    h = result("flowing thickness [d]")
+    c = result("rho g sin(theta) [m g/d^3]")
+    linear_layer = result("Fitted depth where beta gdot = kappa gdot^2 [d]")
+    covariance = result("(2, 2) covariance of (kappa, beta)")
+
+    def compute(self, p: Profile, theta_deg: float, plug_thickness: float,
+                surface_height: float,
+                start: BagnoldFit | None = None) -> ModifiedBagnoldFit:  # fmt: skip
+        """``start``: the Bagnold fit the search starts from (made here if None)."""
+        H = surface_height
+        self.h = h = max(H - (plug_thickness if np.isfinite(plug_thickness) else 0.0), 1.0)
+        self.c = c = _layer_density(p, H) * math.sin(math.radians(theta_deg))
+        layer = (p.z > 0) & (p.z < h)
+        sig = _weights(p, layer)
         z, v = p.z[layer], p.vx[layer]
         s = None if sig is None else sig[layer]
+        start = start or BagnoldFit().compute(p, theta_deg, H, weights_below=h)
 
         def model(zz, k, b, vs):
             return modified_bagnold_velocity(zz, k, b, c, h, vs)
@@ -574,7 +661,7 @@ class BagnoldFit:
         for b0 in (0.0, 1.0, 10.0, 50.0):
             try:
                 po, pc = curve_fit(
-                    model, z, v, p0=(self.bagnold["kappa"], b0, popt[1]), sigma=s,
+                    model, z, v, p0=(start.kappa.value, b0, start.v_slip.value), sigma=s,
                     bounds=([1e-8, 0.0, -10], [1e8, 1e6, 100]), maxfev=20000,
                 )  # fmt: skip
             except RuntimeError:
@@ -585,35 +672,83 @@ class BagnoldFit:
         assert best is not None, "modified Bagnold fit failed from every start"
         po, pc, r = best
         e = np.sqrt(np.abs(np.diag(pc)))
-        self.modified_bagnold = {
-            "kappa": float(po[0]), "kappa_err": float(e[0]), "beta": float(po[1]),
-            "beta_err": float(e[1]), "v_slip": float(po[2]), "v_slip_err": float(e[2]),
-            "rms_residual": r, "h": h,
-        }  # fmt: skip
+        self.kappa = Fitted(float(po[0]), float(e[0]))
+        self.beta = Fitted(float(po[1]), float(e[1]))
+        self.v_slip = Fitted(float(po[2]), float(e[2]))
+        self.rms_residual = r
+        self.covariance = pc[:2, :2]
         # Depth below the plug where the linear term's stress equals Bagnold's (beta gdot =
         # kappa gdot^2, so c s = 2 beta^2 / kappa): above it the shear rate, and with it I and
         # phi, fall off linearly to the plug. A phi step is no sharper than this, so a plug shows
         # one only where it is well under the flowing thickness h.
+        self.linear_layer = NAN
         if po[0] > 0 and po[1] > 0:
             ll = 2.0 * po[1] ** 2 / (po[0] * c)
-            self.modified_bagnold["linear_layer"] = float(ll)
-            self.modified_bagnold["linear_layer_err"] = float(
-                ll * math.hypot(2.0 * e[1] / po[1], e[0] / po[0]))
-        rng = np.random.default_rng(seed)
-        draws = rng.multivariate_normal(po[:2], pc[:2, :2], size=2000, check_valid="ignore")
-        draws = draws[(draws[:, 0] > 0) & (draws[:, 1] >= 0)]
-        for name, frac in (("h/4", 0.25), ("h/2", 0.5), ("3h/4", 0.75)):
-            zq = frac * h
-            g = modified_bagnold_rate(zq, po[0], po[1], c, h)
-            self.omega[name] = float(po[1] / (po[0] * g))
-            if draws.shape[0] > 10:
-                gd = modified_bagnold_rate(zq, draws[:, 0], draws[:, 1], c, h)
-                q16, q84 = np.percentile(draws[:, 1] / (draws[:, 0] * gd), [16, 84])
-                # Half the 68 % range: robust to draws with kappa near 0 (Omega unbounded).
-                self.omega_err[name] = float(0.5 * (q84 - q16))
-            else:
-                self.omega_err[name] = math.nan
+            self.linear_layer = Fitted(float(ll), float(ll * math.hypot(2.0 * e[1] / po[1],
+                                                                         e[0] / po[0])))
         return self
+
+    def velocity(self, z: np.ndarray) -> np.ndarray:
+        """The fitted v_x(z) [sqrt(g d)]."""
+        return modified_bagnold_velocity(z, self.kappa.value, self.beta.value, self.c, self.h,
+                                         self.v_slip.value)  # fmt: skip
+
+    def shear_rate(self, z: np.ndarray | float, kappa: Any = None, beta: Any = None) -> Any:
+        """The fitted gdot(z) [1/tau] (or that of other kappa, beta)."""
+        k = self.kappa.value if kappa is None else kappa
+        b = self.beta.value if beta is None else beta
+        return modified_bagnold_rate(z, k, b, self.c, self.h)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {**self.kappa.items("kappa"), **self.beta.items("beta"),
+               **self.v_slip.items("v_slip"), "rms_residual": self.rms_residual, "h": self.h}
+        if math.isfinite(self.linear_layer.value):
+            out.update(self.linear_layer.items("linear_layer"))
+        return out
+
+    def plot(self, ax: Any = None) -> Any:
+        ax = self._axis(ax)
+        z = np.linspace(0, self.h, 200)
+        ax.plot(z, self.velocity(z), "r-",
+                label=f"modified, kappa = {self.kappa.value:.3g}, beta = {self.beta.value:.3g}")
+        return ax
+
+
+#: Heights (fractions of the flowing thickness h) where Omega is reported.
+OMEGA_HEIGHTS = (("h/4", 0.25), ("h/2", 0.5), ("3h/4", 0.75))
+
+
+@dataclass
+class OmegaRatio(Analysis):
+    """Omega = beta / (kappa gdot) (eq. 14), the linear term's share against Bagnold's, at
+    h/4, h/2, 3h/4 with the fit's own gdot; its error from the covariance of (kappa, beta)
+    (``draws`` Monte-Carlo draws; half the 16-84 % range, robust to draws with kappa near 0)."""
+
+    draws: int = 2000
+    seed: int = 0
+    omega = result("{'h/4': Fitted, 'h/2': ..., '3h/4': ...} (dimensionless)")
+
+    def compute(self, fit: ModifiedBagnoldFit) -> OmegaRatio:
+        k, b = fit.kappa.value, fit.beta.value
+        rng = np.random.default_rng(self.seed)
+        draws = rng.multivariate_normal((k, b), fit.covariance, size=self.draws,
+                                        check_valid="ignore")  # fmt: skip
+        draws = draws[(draws[:, 0] > 0) & (draws[:, 1] >= 0)]
+        self.omega = {}
+        for name, frac in OMEGA_HEIGHTS:
+            zq = frac * fit.h
+            value = float(b / (k * fit.shear_rate(zq)))
+            err = math.nan
+            if draws.shape[0] > 10:
+                gd = fit.shear_rate(zq, draws[:, 0], draws[:, 1])
+                q16, q84 = np.percentile(draws[:, 1] / (draws[:, 0] * gd), [16, 84])
+                err = float(0.5 * (q84 - q16))
+            self.omega[name] = Fitted(value, err)
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"omega": {h: o.value for h, o in self.omega.items()},
+                "omega_err": {h: o.err for h, o in self.omega.items()}}
 
 
 def _above(f: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -659,7 +794,7 @@ def momentum_balance(p: Profile, theta_deg: float, surface_height: float) -> dic
 
 
 @dataclass
-class StressRheology:
+class StressRheology(Analysis):
     """Rheology from the measured stress (beyond the paper, SPEC §7): a direct fit of
     tau - tau_c = kappa gdot^2 + beta gdot in the flowing layer (tau_c = tau at the plug
     interface), mu = tau / sigma_zz against I = gdot d / sqrt(sigma_zz / rho_s) with the local
@@ -670,13 +805,14 @@ class StressRheology:
     stops (I -> 0), so b times the flowing layer's I is the density contrast a plug can show at
     all."""
 
-    direct: dict[str, float] = field(default_factory=dict)
-    mu_I: dict[str, list[float]] = field(default_factory=dict)
-    mu_I_fit: dict[str, float] = field(default_factory=dict)
-    phi_I: dict[str, float] = field(default_factory=dict)
+    direct = result("the direct fit: kappa, beta (and errors), tau_c, rms_residual (dict)")
+    mu_I = result("per flowing bin: z, I, mu, phi, shear_rate, tau, szz (dict of lists)")
+    mu_I_fit = result("mu = mu_0 + a I: mu_0, a (and errors), I range, rms (dict)")
+    phi_I = result("phi = phi_0 - b I: phi_0, b (and errors), I range, contrast_max (dict)")
 
     def compute(self, p: Profile, h_flow: float) -> StressRheology:
         assert p.tau is not None and p.szz is not None
+        self.direct, self.mu_I_fit, self.phi_I = {}, {}, {}
         g = p.shear_rate()
         sel = (p.z > 1.5) & (p.z < h_flow - 0.5) & (g > 0)
         tau_c = float(np.interp(h_flow, p.z, p.tau))

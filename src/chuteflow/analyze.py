@@ -15,6 +15,8 @@ from .analysis import (
     NO_FLOW_KE,
     STEADY_TOL,
     BagnoldFit,
+    ModifiedBagnoldFit,
+    OmegaRatio,
     PlugDensity,
     PlugFinder,
     PlugHistory,
@@ -26,33 +28,11 @@ from .analysis import (
     plug_eq11,
 )
 from .config import ConfigError, ContactConfig, from_dict, tomllib
-from .files import atomic_write_text
+from .constants import RHO_S
+from .files import atomic_write_text, read_csv, write_csv
 from .io import read_thermo
 from .measure import read_profiles
-
-UNITS = {
-    "surface_height": "d", "plug_thickness": "d", "plug_thickness_err": "d",
-    "plug_thickness_eq11": "d", "kappa": "m / d (sigma = kappa gdot^2: m g/d^2 per 1/tau^2)",
-    "beta": "m / (d tau) (sigma per 1/tau)", "omega": "1", "rms_residual": "sqrt(g d)",
-    "bond_number": "1 (peak cohesive force / m g)", "time": "tau",
-    "plug_density": "phi (volume fraction) of the top layer and the layer below; jump = their "
-                    "difference, significance = jump / jump_err",
-    "phi_I": "phi = phi_0 - b I (I = gdot d / sqrt(sigma_zz / rho_s), dimensionless)",
-    "mu_I_fit": "mu = tau / sigma_zz = mu_0 + a I (dimensionless)",
-    "plug_history": "block and fit_window in tau; growth_rate of the velocity plug in d / tau",
-}  # fmt: skip
-
-
-def _clean(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return None if not math.isfinite(float(x)) else float(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
+from .results import KEYS, clean, leaves, units
 
 
 def regime_rule_text(tol: float, span: str) -> str:
@@ -65,39 +45,38 @@ def regime_rule_text(tol: float, span: str) -> str:
 def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | None = None,
               regime_span: str = "the final 30 % of the flow time",
               ) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip
-    """All the numbers of SPEC §7 for one averaged profile; returns (summary, fit objects).
-    ``regime_span`` says in the regime rule which span the regime was judged on."""
+    """All the numbers of SPEC §7 for one averaged profile; returns (summary, analysis
+    objects). ``regime_span`` says in the regime rule which span the regime was judged on.
+    Every key of the summary is one of :data:`chuteflow.results.SCHEMA`."""
     plug = PlugFinder().compute(p)
     dens = PlugDensity().compute(p, plug.surface_height, plug.velocity_plug)
-    fits = BagnoldFit().compute(p, theta, plug.plug_thickness, plug.surface_height)
+    H, w = plug.surface_height, plug.plug_thickness
+    h_flow = max(H - (w if np.isfinite(w) else 0.0), 1.0)
+    bag = BagnoldFit().compute(p, theta, H, weights_below=h_flow)
+    mod = ModifiedBagnoldFit().compute(p, theta, w, H, start=bag)
+    om = OmegaRatio().compute(mod)
     cc = ContactConfig(A=A, l=l)
     out: dict[str, Any] = {
         "regime": None if regime is None else regime.regime,
         "regime_rule": {
-            **(regime.as_dict() if regime is not None else {}),
+            **(regime.to_dict() if regime is not None else {}),
             "rule": regime_rule_text(regime.tol if regime is not None else STEADY_TOL,
                                      regime_span),
         },
         "theta": theta, "A": A, "l": l,
-        "surface_height": plug.surface_height,
-        "plug_thickness": plug.plug_thickness,
-        "plug_thickness_err": plug.plug_thickness_err,
-        "plug_method": plug.method,
-        "plug_thickness_velocity": plug.velocity_plug,
-        "plug_phi_step": plug.phi_step,
-        "plug_density": dens.as_dict(),
+        **plug.to_dict(),
+        "plug_density": dens.to_dict(),
         "plug_thickness_eq11": plug_eq11(A, l, theta) if A > 0 else 0.0,
-        "bagnold": fits.bagnold,
-        "modified_bagnold": fits.modified_bagnold,
-        "omega": fits.omega,
-        "omega_err": fits.omega_err,
-        "flowing_thickness": fits.h_flow,
+        "bagnold": bag.to_dict(),
+        "modified_bagnold": mod.to_dict(),
+        **om.to_dict(),
+        "flowing_thickness": mod.h,
         "bond_number": cc.peak_cohesive_force(),
-        "units": UNITS,
+        "units": units(),
     }  # fmt: skip
-    objs: dict[str, Any] = {"plug": plug, "fits": fits}
+    objs: dict[str, Any] = {"plug": plug, "bagnold": bag, "modified_bagnold": mod, "omega": om}
     if p.tau is not None and p.szz is not None:
-        rh = StressRheology().compute(p, fits.h_flow)
+        rh = StressRheology().compute(p, mod.h)
         out["stress_fit"] = rh.direct
         out["momentum_balance"] = momentum_balance(p, theta, plug.surface_height)
         out["mu_I"] = {k: rh.mu_I.get(k, []) for k in ("z", "I", "mu", "phi")}
@@ -106,19 +85,20 @@ def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | Non
         objs["rheology"] = rh
         base_szz = float(np.interp(1.0, p.z, p.szz))
         out["cohesion_number_at_base"] = cc.peak_cohesive_force() / base_szz if base_szz else None
-    return _clean(out), objs
+    return clean(out), objs
 
 
-def _write_columns(path: Path, cols: dict[str, Any], fmt: str = ".8g") -> None:
-    """A CSV with a header row, one column per key (atomically)."""
-    rows = zip(*cols.values(), strict=True)
-    body = "\n".join(",".join(format(v, fmt) for v in row) for row in rows)
-    atomic_write_text(path, ",".join(cols) + "\n" + body + "\n")
+def check_schema(summary: dict[str, Any]) -> None:
+    """Refuse a summary with a key outside :data:`chuteflow.results.SCHEMA`."""
+    unknown = [k for k in leaves(summary) if k not in KEYS]
+    if unknown:
+        raise KeyError(f"summary keys missing from chuteflow.results.SCHEMA: {unknown}")
 
 
 def _write(outdir: Path, summary: dict[str, Any], p: Profile, objs: dict[str, Any],
            thermo: dict[str, np.ndarray] | None, theta: float) -> None:  # fmt: skip
     outdir.mkdir(parents=True, exist_ok=True)
+    check_schema(summary)
     atomic_write_text(outdir / "summary.json", json.dumps(summary, indent=1))
     cols = {"z": p.z, "phi": p.phi, "vx": p.vx, "shear_rate": p.shear_rate()}
     if p.vx_err is not None:
@@ -126,13 +106,13 @@ def _write(outdir: Path, summary: dict[str, Any], p: Profile, objs: dict[str, An
     if p.tau is not None:
         cols["tau"] = p.tau
         cols["szz"] = p.szz
-    _write_columns(outdir / "profile_mean.csv", cols)
+    write_csv(outdir / "profile_mean.csv", cols, fmt=".8g")
     figures.profiles(p, summary, objs, theta, outdir / "profiles.png")
     figures.fits(p, summary, objs, outdir / "fits.png")
     if "rheology" in objs and objs["rheology"].mu_I.get("z"):
         m = objs["rheology"].mu_I
         keys = ("z", "shear_rate", "tau", "szz", "I", "mu", "phi")
-        _write_columns(outdir / "rheology.csv", {k: m[k] for k in keys})
+        write_csv(outdir / "rheology.csv", {k: m[k] for k in keys}, fmt=".8g")
         figures.rheology(objs["rheology"], summary, outdir / "rheology.png")
     if thermo is not None:
         figures.kinetic_energy(thermo, summary, outdir / "kinetic_energy.png")
@@ -192,7 +172,7 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         _, raw = _read_commented_table(lt_path, 2)
         lifetimes = raw[raw[:, 1] == 0, 0] if raw.size else np.zeros(0)
         n_open = int((raw[:, 1] == 1).sum()) if raw.size else 0
-        summary["contact_lifetimes"] = _clean({
+        summary["contact_lifetimes"] = clean({
             "n_closed": int(lifetimes.size), "n_open": n_open,
             "mean": float(lifetimes.mean()) if lifetimes.size else None,
             "n_longer_than_0.3tau": int((lifetimes > 0.3).sum()),
@@ -206,7 +186,7 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     clusters = None
     if cl_path.exists():
         clusters = contact_clusters(cl_path, base_top, p, cfg.geometry.Lx * cfg.geometry.Ly)
-        summary["contact_clusters"] = _clean(clusters)
+        summary["contact_clusters"] = clean(clusters)
     if "start_from" in setup:  # a continuation: from which run, and that run's clock
         summary["start_from"] = {k: setup[k] for k in ("start_from", "start_time")}
     summary["averaged_windows"] = int(p.extra["n_windows"])
@@ -217,24 +197,21 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     block = min(10.0, max(round(span / 10.0, 1), 0.1))
     hist = PlugHistory(block=block).compute(
         prof, base_top, regime.window[0], math.inf if window is None else regime.window[1])
-    summary["plug_history"] = _clean(hist.as_dict())
+    summary["plug_history"] = clean(hist.to_dict())
     out = Path(outdir) if outdir else d / "analysis"
     _write(out, summary, p, objs, th, cfg.run.theta)
     if hist.rows:
-        _write_columns(out / "plug_history.csv",
-                       {k: [r[k] for r in hist.rows] for k in hist.rows[0]}, fmt=".6g")
+        write_csv(out / "plug_history.csv", rows=hist.rows)
         figures.plug_history(hist, summary, out / "plug_history.png")
     if clusters is not None and clusters["n_clusters"]:
-        _write_columns(out / "contact_clusters_hist.csv",
-                       {"size": clusters["sizes"], "per_snapshot": clusters["per_snapshot"]},
-                       fmt=".6g")  # fmt: skip
+        write_csv(out / "contact_clusters_hist.csv",
+                    {"size": clusters["sizes"], "per_snapshot": clusters["per_snapshot"]})
         figures.contact_clusters(clusters, summary, out / "contact_clusters.png")
     if lifetimes is not None and lifetimes.size:
         edges = np.arange(0.0, max(float(lifetimes.max()), 0.01) + 0.01, 0.01)
         counts, _ = np.histogram(lifetimes - 1e-12, bins=edges)
-        body = "\n".join(f"{a:.4g},{b:.4g},{c}" for a, b, c in zip(edges[:-1], edges[1:], counts,
-                                                                   strict=True))  # fmt: skip
-        atomic_write_text(out / "contact_lifetimes_hist.csv", "t_lo,t_hi,count\n" + body + "\n")
+        write_csv(out / "contact_lifetimes_hist.csv",
+                    {"t_lo": edges[:-1], "t_hi": edges[1:], "count": counts.tolist()}, fmt=".4g")
         figures.lifetimes(edges, counts, summary, out / "contact_lifetimes.png")
     return summary
 
@@ -255,7 +232,7 @@ def contact_clusters(path: Path, base_top: float, p: Profile, area: float,
     sizes, counts = np.unique(size, return_counts=True)
     edges = np.arange(0.0, float(p.z.max()) + dz, dz)
     in_cl, _ = np.histogram(z, bins=edges, weights=size)
-    n_bin, _ = np.histogram(p.z, bins=edges, weights=p.phi * area * (p.z[1] - p.z[0]) * 6 / np.pi)
+    n_bin, _ = np.histogram(p.z, bins=edges, weights=p.phi * area * (p.z[1] - p.z[0]) * RHO_S)
     with np.errstate(invalid="ignore", divide="ignore"):
         frac = np.where(n_bin > 0.5, in_cl / snaps / n_bin, np.nan)
     out.update(
@@ -270,9 +247,9 @@ def contact_clusters(path: Path, base_top: float, p: Profile, area: float,
 
 def _read_commented_table(path: Path, ncol: int) -> tuple[str, np.ndarray]:
     """A sampler's CSV (a ``#`` line, a header, numbers): the comment and the rows."""
-    lines = path.read_text().splitlines()
-    body = lines[2:]
-    return lines[0], np.loadtxt(body, delimiter=",", ndmin=2) if body else np.zeros((0, ncol))
+    comment, cols = read_csv(path)
+    rows = np.column_stack(list(cols.values())) if cols else np.zeros((0, ncol))
+    return "# " + comment, rows.reshape(-1, ncol)
 
 
 def _read_halt(d: Path) -> dict[str, Any] | None:

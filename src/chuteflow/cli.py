@@ -226,6 +226,14 @@ def _output_dir(path: str) -> None:
         raise ConfigError(f"-o {path}: cannot make this directory: {up} is not a directory")
     if not os.access(up, os.W_OK | os.X_OK):
         raise ConfigError(f"-o {path}: cannot make this directory: no permission in {up}")
+    try:  # what access() cannot tell (a read-only or virtual file system): try, undo
+        p.mkdir(parents=True)
+    except OSError as err:
+        raise ConfigError(f"-o {path}: cannot make this directory: {err.strerror}") from None
+    made = p
+    while made != up:
+        made.rmdir()
+        made = made.parent
 
 
 def _sweep_or_paper(args: argparse.Namespace) -> int:

@@ -16,7 +16,10 @@ import sys
 from pathlib import Path
 from typing import Any, Literal
 
+import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .constants import DT_PER_COLLISION, RHO_S
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -96,7 +99,7 @@ class GeometryConfig(_Section):
         if self.N is not None:
             return self.N
         H = 100.0 if self.H is None else self.H
-        return int(round(H * self.Lx * self.Ly * self.phi_fill * 6.0 / math.pi))
+        return int(round(H * self.Lx * self.Ly * self.phi_fill * RHO_S))
 
     @model_validator(mode="after")
     def _n_or_h(self) -> GeometryConfig:
@@ -219,14 +222,11 @@ class Config(_Section):
 
     @model_validator(mode="after")
     def _consistency(self) -> Config:
-        # SPEC §3-4: resolve a binary collision with at least 20 steps.
-        tc = self.contact.collision_time(0.5)
-        if self.run.dt > tc / 20.0:
-            raise ValueError(
-                f"run.dt = {self.run.dt:g} is above t_c/20 = {tc / 20:.4g} tau for kn = "
-                f"{self.contact.kn:g}, gamma_n = {self.contact.gamma_n:g}; allowed: "
-                f"0 < dt <= {tc / 20:.4g}"
-            )
+        problem = dt_problem(self.contact, self.run.dt) or box_problem(
+            (self.geometry.Lx, self.geometry.Ly), (True, True), self.contact, self.engine,
+            ("geometry.Lx", "geometry.Ly"))  # fmt: skip
+        if problem:
+            raise ValueError(problem)
         r, o = self.run, self.output
         if r.until == "steady":
             if r.average_time >= r.max_time:
@@ -239,34 +239,16 @@ class Config(_Section):
                     f"output.lifetime_time = {o.lifetime_time:g} must be below run.average_time"
                     f" = {r.average_time:g} tau: the lifetimes are sampled inside the window"
                 )
-        cell = 1.0 + self.contact.rc_value + self.engine.skin
-        for name in ("Lx", "Ly"):
-            L = getattr(self.geometry, name)
-            if L < 3 * cell:
-                raise ValueError(
-                    f"geometry.{name} = {L:g} is too small: a periodic side must be at least "
-                    f"3 (d + rc + skin) = {3 * cell:.4g} d"
-                )
         return self
 
     def to_toml(self) -> str:
-        """The full configuration (every key, defaults resolved) as TOML text."""
-        lines = []
-        if self.preset is not None:
-            lines.append(f'preset = "{self.preset}"\n')
+        """The full configuration (every key, defaults resolved; keys left to their default
+        rule, such as contact.kt = 2/7 kn, are left out) as TOML text (tomli_w)."""
+        doc: dict[str, Any] = {} if self.preset is None else {"preset": self.preset}
         for section in ("contact", "geometry", "run", "engine", "output"):
-            lines.append(f"[{section}]")
-            for key, value in getattr(self, section).model_dump().items():
-                if value is None:
-                    lines.append(f"# {key} = (default)")
-                elif isinstance(value, str):
-                    lines.append(f'{key} = "{value}"')
-                elif isinstance(value, bool):
-                    lines.append(f"{key} = {str(value).lower()}")
-                else:
-                    lines.append(f"{key} = {value!r}")
-            lines.append("")
-        return "\n".join(lines)
+            doc[section] = {k: v for k, v in getattr(self, section).model_dump().items()
+                            if v is not None}  # fmt: skip
+        return tomli_w.dumps(doc)
 
 
 # --- presets -------------------------------------------------------------------------------
@@ -319,7 +301,46 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _format_error(err: ValidationError) -> str:
+def dt_problem(contact: ContactConfig, dt: float, name: str = "run.dt") -> str | None:
+    """Why the time step dt [tau] is not allowed with ``contact``, or None: a binary collision
+    is resolved with at least DT_PER_COLLISION steps (SPEC §3-4)."""
+    top = contact.collision_time(0.5) / DT_PER_COLLISION
+    if 0.0 < dt <= top:
+        return None
+    why = "is not positive" if dt <= 0.0 else f"is above t_c/{DT_PER_COLLISION} = {top:.4g} tau"
+    return (f"{name} = {dt:g} {why} for kn = {contact.kn:g}, gamma_n = {contact.gamma_n:g}; "
+            f"allowed: 0 < dt <= {top:.4g}")  # fmt: skip
+
+
+def box_problem(box, periodic, contact: ContactConfig, engine: EngineConfig,
+                names=("box[0]", "box[1]")) -> str | None:  # fmt: skip
+    """Why a box side is too small, or None: a periodic side holds at least three cells of the
+    neighbour list's range d + rc + skin, so that no pair sees two images of one grain."""
+    cell = 1.0 + contact.rc_value + engine.skin
+    for a in range(2):
+        if periodic[a] and box[a] < 3 * cell:
+            return (f"{names[a]} = {box[a]:g} is too small for a periodic side: allowed >= "
+                    f"3 (d + rc + skin) = {3 * cell:.4g} d")  # fmt: skip
+    return None
+
+
+def check_box(box, periodic, contact: ContactConfig, engine: EngineConfig) -> None:
+    """Raise :class:`ConfigError` with :func:`box_problem`'s reason."""
+    problem = box_problem(box, periodic, contact, engine)
+    if problem:
+        raise ConfigError(problem)
+
+
+def validated(section: type[_Section], values: dict[str, Any]) -> Any:
+    """``section(**values)``, a validation error turned into a :class:`ConfigError`."""
+    try:
+        return section(**values)
+    except ValidationError as err:
+        raise ConfigError(format_error(err)) from None
+
+
+def format_error(err: ValidationError) -> str:
+    """A pydantic validation error as lines naming each setting and its allowed range."""
     msgs = []
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"])
@@ -354,7 +375,7 @@ def from_dict(data: dict[str, Any]) -> Config:
     try:
         return Config.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_format_error(err)) from None
+        raise ConfigError(format_error(err)) from None
 
 
 def preset(name: str, **overrides: Any) -> Config:

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .analysis import Profile, bagnold_velocity, modified_bagnold_velocity  # noqa: E402
+from .analysis import Profile  # noqa: E402
 
 
 def profiles(p: Profile, s: dict[str, Any], objs: dict[str, Any], theta: float,
@@ -73,33 +73,30 @@ def _filled(p: Profile) -> Profile:
 
 def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path,
          title: str = "") -> None:  # fmt: skip
-    """Bagnold and modified-Bagnold fits over the data (as the paper's Fig. 5)."""
-    f = objs["fits"]
+    """Bagnold and modified-Bagnold fits over the data (as the paper's Fig. 5); ``objs`` as
+    ``analyze.summarize`` returns them."""
+    bag, mod = objs["bagnold"], objs["modified_bagnold"]
     p = _filled(p)
     fig, ax = plt.subplots(1, 2, figsize=(9, 4.5))
-    z = np.linspace(0, s["surface_height"], 200)
-    b, m = s["bagnold"], s["modified_bagnold"]
     ax[0].errorbar(p.z, p.vx, yerr=p.vx_err, fmt="o", ms=3, color="k", label="measured")
-    ax[0].plot(z, bagnold_velocity(z, b["kappa"], f.c, b["h"], b["v_slip"]), "b-",
-               label=f"Bagnold, rms {b['rms_residual']:.3g}")  # fmt: skip
-    ax[0].plot(z, modified_bagnold_velocity(z, m["kappa"], m["beta"], f.c, m["h"], m["v_slip"]),
-               "r--", label=f"modified, rms {m['rms_residual']:.3g}")  # fmt: skip
+    bag.plot(ax[0])
+    mod.plot(ax[0])
     ax[0].set_xlabel("z above base [d]")
     ax[0].set_ylabel(r"$v_x$ [$\sqrt{gd}$]")
-    ax[0].legend(fontsize=8)
-    zz = p.z[(p.z > 0) & (p.z < s["surface_height"])]
-    vv = p.vx[(p.z > 0) & (p.z < s["surface_height"])]
-    ax[1].plot(zz, vv - bagnold_velocity(zz, b["kappa"], f.c, b["h"], b["v_slip"]), "bo", ms=3,
-               label="Bagnold")  # fmt: skip
-    vm = modified_bagnold_velocity(zz, m["kappa"], m["beta"], f.c, m["h"], m["v_slip"])
-    ax[1].plot(zz, vv - vm, "rs", ms=3, label="modified")
+    ax[0].legend(fontsize=7)
+    inside = (p.z > 0) & (p.z < s["surface_height"])
+    zz, vv = p.z[inside], p.vx[inside]
+    ax[1].plot(zz, vv - bag.velocity(zz), "bo", ms=3,
+               label=f"Bagnold, rms {bag.rms_residual:.3g}")  # fmt: skip
+    ax[1].plot(zz, vv - mod.velocity(zz), "rs", ms=3,
+               label=f"modified, rms {mod.rms_residual:.3g}")  # fmt: skip
     ax[1].axhline(0, color="k", lw=0.5)
     ax[1].set_xlabel("z above base [d]")
     ax[1].set_ylabel("residual [$\\sqrt{gd}$]")
     ax[1].legend(fontsize=8)
-    om = s["omega"]
+    om = objs["omega"].omega
     fig.suptitle((title + "\n" if title else "") + "Omega: "
-                 + ", ".join(f"{k} {v:.3g}" for k, v in om.items() if v is not None),
+                 + ", ".join(f"{k} {v.value:.3g} +- {v.err:.2g}" for k, v in om.items()),
                  fontsize=9 if title else None)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=120)

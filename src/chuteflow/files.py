@@ -1,10 +1,12 @@
-"""Atomic file writes: a reader sees the old content or the new, never a part."""
+"""Files, written atomically (a reader sees the old content or the new, never a part), and the
+tables (CSV) every output uses."""
 
 from __future__ import annotations
 
+import csv
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -34,3 +36,51 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 def atomic_savez(path: str | Path, **arrays: Any) -> None:
     atomic_write(path, lambda fh: np.savez(fh, **arrays), binary=True)
+
+
+def write_csv(path: str | Path, columns: Mapping[str, Sequence[Any]] | None = None,
+                rows: Sequence[Mapping[str, Any]] | None = None,
+                fmt: str | Mapping[str, str] = ".6g", comment: str | None = None,
+                names: Sequence[str] | None = None) -> None:  # fmt: skip
+    """A CSV file through the csv module, atomically: from ``columns`` (name -> values) or
+    ``rows`` (dicts with the keys ``names``, by default the first row's), a header line first
+    (after ``# comment`` if given).
+    Floats are written with ``fmt`` (one format, or one per column; others ``.6g``), None
+    as an empty cell, anything else as ``str``."""
+    if columns is not None:
+        names = list(columns)
+        rows = [dict(zip(names, r, strict=True)) for r in zip(*columns.values(), strict=True)]
+    else:
+        rows = list(rows or [])
+        names = list(names if names is not None else rows[0] if rows else [])
+
+    def cell(name: str, v: Any) -> str:
+        if v is None:
+            return ""
+        if isinstance(v, (float, np.floating)):
+            f = fmt if isinstance(fmt, str) else fmt.get(name, ".6g")
+            return format(float(v), f)
+        return str(v)
+
+    def write(fh: IO[Any]) -> None:
+        if comment is not None:
+            fh.write(f"# {comment}\n")
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(names)
+        w.writerows([cell(n, r.get(n)) for n in names] for r in rows)
+
+    atomic_write(path, write, binary=False)
+
+
+def read_csv(path: str | Path) -> tuple[str, dict[str, np.ndarray]]:
+    """A numeric CSV as :func:`write_csv` writes it: its comment ("" if none) and its columns
+    as float arrays (empty cells NaN)."""
+    with open(path, newline="") as fh:
+        lines = fh.read().splitlines()
+    comment = lines[0][1:].strip() if lines and lines[0].startswith("#") else ""
+    body = lines[1:] if comment or (lines and lines[0].startswith("#")) else lines
+    reader = csv.reader(body)
+    names = next(reader, [])
+    data = [[float(c) if c.strip() else np.nan for c in r] for r in reader if r]
+    arr = np.array(data, dtype=float).reshape(len(data), len(names))
+    return comment, {n: arr[:, k] for k, n in enumerate(names)}

@@ -68,7 +68,7 @@ def read_dump(path: str | Path) -> dict[str, np.ndarray | int]:
 
 def thermo_row(sim: Simulation, phase: str) -> dict[str, object]:
     ke, ke_rot = sim.kinetic_energy()
-    mob = ~sim.s["frozen"]
+    mob = ~sim.grains.frozen
     n_mob = max(int(np.count_nonzero(mob)), 1)
     return {
         "step": sim.step,
@@ -77,7 +77,7 @@ def thermo_row(sim: Simulation, phase: str) -> dict[str, object]:
         "ke": ke,
         "ke_rot": ke_rot,
         "ke_per_grain": (ke + ke_rot) / n_mob,
-        "vx_mean": float(sim.s["v"][mob, 0].mean()) if mob.any() else 0.0,
+        "vx_mean": float(sim.grains.v[mob, 0].mean()) if mob.any() else 0.0,
         "contacts": sim.contact_count(),
         "gx": float(sim.gravity[0]),
         "gz": float(sim.gravity[2]),

@@ -11,21 +11,19 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import os
-import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .config import Config, ContactConfig
+from .constants import RHO_S
 from .engine import Simulation
-from .io import atomic_write_text
-
-RHO_SPHERE = 6.0 / math.pi  # density of a grain of mass 1 and diameter 1
+from .files import atomic_write_text
 
 
 def _bin(name: str) -> str | None:
@@ -44,6 +42,16 @@ def lmp_executable() -> str:
             "and mpich)"
         )
     return exe
+
+
+def _formats() -> Any:
+    """``lammps.formats``, the pinned LAMMPS package's readers of its output files."""
+    try:
+        from lammps import formats
+    except ImportError:
+        raise RuntimeError("reading LAMMPS output needs the lammps package: pip install "
+                           "'chuteflow[lammps]'") from None  # fmt: skip
+    return formats
 
 
 def lammps_available() -> bool:
@@ -75,11 +83,14 @@ def run_lammps(workdir: str | Path, deck: str, ranks: int = 1) -> str:
     return text
 
 
-def thermo_table(log: str) -> np.ndarray:
-    """The numeric rows of a LAMMPS log's thermo output (all columns as floats)."""
-    rows = [ln.split() for ln in log.splitlines()
-            if re.match(r"^\s*\d+(\s+[-+0-9.eE]+)+\s*$", ln)]  # fmt: skip
-    return np.array([[float(v) for v in r] for r in rows])
+def thermo_table(log: str | Path) -> np.ndarray:
+    """The thermo output of every run in a LAMMPS log file (``lammps.formats.LogFile``), its
+    columns in thermo_style order, as one float array."""
+    runs = _formats().LogFile(str(log)).runs
+    if not runs:
+        raise RuntimeError(f"{log}: no thermo output in the LAMMPS log")
+    return np.vstack([np.column_stack([np.asarray(v, float) for v in r.values()])
+                      for r in runs])  # fmt: skip
 
 
 def write_data(sim: Simulation, path: str | Path, zpad: float = 2.0) -> None:
@@ -107,7 +118,7 @@ def write_data(sim: Simulation, path: str | Path, zpad: float = 2.0) -> None:
     typ = np.where(fr, 2, 1)
     ids = np.arange(1, n + 1)
     buf_a, buf_v = io.StringIO(), io.StringIO()
-    np.savetxt(buf_a, np.column_stack([ids, typ, np.ones(n), np.full(n, RHO_SPHERE), x]),
+    np.savetxt(buf_a, np.column_stack([ids, typ, np.ones(n), np.full(n, RHO_S), x]),
                fmt=["%d", "%d", "%d"] + ["%.17g"] * 4)  # fmt: skip
     np.savetxt(buf_v, np.column_stack([ids, v, w]), fmt=["%d"] + ["%.17g"] * 6)  # exact doubles
     text = "\n".join(lines) + "\n" + buf_a.getvalue() + "\nVelocities\n\n" + buf_v.getvalue()
@@ -131,9 +142,11 @@ def write_cohesion_table(contact: ContactConfig, path: str | Path, dr: float = 2
 
 def input_deck(contact: ContactConfig, dt: float, theta: float, data: str, steps: int,
                skin: float = 0.15, table: str | None = None, table_n: int = 0,
-               thermo_every: int = 1000, g: float = 1.0) -> str:  # fmt: skip
+               thermo_every: int = 1000, g: float = 1.0,
+               outputs: tuple[str, ...] = ()) -> str:  # fmt: skip
     """LAMMPS input for the chute model on the state in ``data``: gravity of magnitude ``g``
-    [g] tilted by ``theta`` [deg] (g = (sin theta, 0, -cos theta) g, SPEC §2)."""
+    [g] tilted by ``theta`` [deg] (g = (sin theta, 0, -cos theta) g, SPEC §2); ``outputs``:
+    commands (computes, fixes, dumps) placed before the thermo settings."""
     gran = (
         f"gran/hooke/history {contact.kn:.16g} {contact.kt_value:.16g} {contact.gamma_n:.16g} "
         f"{contact.gamma_t:.16g} {contact.mu:.16g} 1"
@@ -146,6 +159,7 @@ def input_deck(contact: ContactConfig, dt: float, theta: float, data: str, steps
         )
     else:
         pair = f"pair_style {gran}\npair_coeff * *\n"
+    extra = "".join(f"{line}\n" for line in outputs)
     return f"""# chuteflow model (SPEC §2-4) under LAMMPS
 units lj
 atom_style sphere
@@ -163,7 +177,7 @@ fix grav flow gravity {g:.16g} chute {theta:.16g}
 timestep {dt:.16g}
 compute ke_flow flow ke
 compute rot_flow flow erotate/sphere
-thermo {thermo_every}
+{extra}thermo {thermo_every}
 thermo_style custom step c_ke_flow c_rot_flow
 thermo_modify norm no format float %.16g
 run {steps}
@@ -197,9 +211,6 @@ def export(cfg: Config, outdir: str | Path, sim: Simulation | None = None) -> Pa
         tn, _ = write_cohesion_table(c, out / "cohesion.table")
         table = "cohesion.table"
     o = cfg.output
-    deck = input_deck(c, cfg.run.dt, cfg.run.theta, "state.data", cfg.run.steps,
-                      skin=cfg.engine.skin, table=table, table_n=tn,
-                      thermo_every=o.thermo_every)  # fmt: skip
     extra = [
         f"compute bins flow chunk/atom bin/1d z 0.0 {o.profile_dz:.16g} units box",
         f"fix prof flow ave/chunk {o.sample_every} {o.profile_window} "
@@ -209,7 +220,9 @@ def export(cfg: Config, outdir: str | Path, sim: Simulation | None = None) -> Pa
         (out / "dumps").mkdir(exist_ok=True)
         extra.append(f"dump snap all custom {o.dump_every} dumps/dump.*.lammpstrj id type x y z "
                      "ix iy iz vx vy vz omegax omegay omegaz fx fy fz radius")  # fmt: skip
-    deck = deck.replace("thermo ", "\n".join(extra) + "\nthermo ", 1)
+    deck = input_deck(c, cfg.run.dt, cfg.run.theta, "state.data", cfg.run.steps,
+                      skin=cfg.engine.skin, table=table, table_n=tn,
+                      thermo_every=o.thermo_every, outputs=tuple(extra))  # fmt: skip
     header = (
         f"# exported by chuteflow from preset {cfg.preset!r}; base top at z = {base_top:.6g} d\n"
         "# Differs from chuteflow in one point: the Coulomb cap of gran/hooke/history sees only\n"
@@ -222,15 +235,18 @@ def export(cfg: Config, outdir: str | Path, sim: Simulation | None = None) -> Pa
 
 
 def read_ave_chunk(path: str | Path) -> list[dict[str, np.ndarray]]:
-    """Blocks of a ``fix ave/chunk`` file: [{"step", "coord", "count", "density/mass", ...}]."""
-    lines = Path(path).read_text().splitlines()
-    names = lines[2].lstrip("#").split()[1:]  # after 'Chunk'
-    blocks, k = [], 3
-    while k < len(lines):
-        step, nch = (int(v) for v in lines[k].split()[:2])
-        rows = np.array([[float(v) for v in ln.split()] for ln in lines[k + 1 : k + 1 + nch]])
-        blocks.append({"step": step, **{n: rows[:, 1 + m] for m, n in enumerate(names)}})
-        k += 1 + nch
+    """Blocks of a 1-d ``fix ave/chunk`` file (``lammps.formats.AvgChunkFile``): one dict per
+    output step, {"step", "Coord1", "Ncount", and the averaged quantities ("density/mass",
+    "vx", ...)}, each an array over the chunks."""
+    f = _formats().AvgChunkFile(str(path))
+    names = [k for k in f.chunks[0] if k not in ("id", "coord", "ncount")] if f.chunks else []
+    blocks = []
+    for t, step in enumerate(f.timesteps):
+        b: dict[str, Any] = {"step": int(step),
+                             "Coord1": np.array([c["coord"][t][0] for c in f.chunks]),
+                             "Ncount": np.array([c["ncount"][t] for c in f.chunks])}
+        b.update({n: np.array([c[n][t] for c in f.chunks]) for n in names})
+        blocks.append(b)
     return blocks
 
 
@@ -243,7 +259,7 @@ def convert(outdir: str | Path, cfg: Config) -> Path:
     from .measure import PROFILE_COLUMNS
 
     out = Path(outdir)
-    tab = thermo_table((out / "log.lammps").read_text())
+    tab = thermo_table(out / "log.lammps")
     n_flow = int(np.count_nonzero(np.loadtxt(out / "state.data", skiprows=11,
                                              max_rows=_natoms(out), usecols=1) == 1))  # fmt: skip
     rows = ["step,time,phase,ke,ke_rot,ke_per_grain"]
@@ -261,7 +277,7 @@ def convert(outdir: str | Path, cfg: Config) -> Path:
         cols = {c: np.full(b["Coord1"].size, np.nan) for c in PROFILE_COLUMNS}
         cols.update(window=np.full(b["Coord1"].size, w), t_start=t_end - span, t_end=t_end,
                     samples=cfg.output.profile_window, z=b["Coord1"],
-                    phi=b["density/mass"] / RHO_SPHERE, rho=b["density/mass"], vx=b["vx"],
+                    phi=b["density/mass"] / RHO_S, rho=b["density/mass"], vx=b["vx"],
                     vz=b["vz"], vy=0.0)  # fmt: skip
         data = np.column_stack([np.broadcast_to(cols[c], b["Coord1"].shape)
                                 for c in PROFILE_COLUMNS])  # fmt: skip
@@ -274,7 +290,7 @@ def convert(outdir: str | Path, cfg: Config) -> Path:
     vx = np.mean([b["vx"][:nb] for b in use], axis=0)
     keep = z > 0
     body = "\n".join(f"{a:.8g},{b:.8g},{c:.8g}" for a, b, c in
-                     zip(z[keep], rho[keep] / RHO_SPHERE, vx[keep], strict=True))  # fmt: skip
+                     zip(z[keep], rho[keep] / RHO_S, vx[keep], strict=True))  # fmt: skip
     atomic_write_text(out / "profile.csv", "z,phi,vx\n" + body + "\n")
     return out
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
 from .cpumath import exp_neg as exp_neg_cpu
 
@@ -181,6 +182,21 @@ gap_force = make_gap_force(cohesive_force)
 pair_force = make_pair_force(cohesive_force, contact_force, gap_force)  # plain Python
 
 
+# The law's parameters as the one float64 array every kernel takes (``law_params``), read by
+# these names: params[P_KN], ... (module constants, frozen into the compiled kernels).
+PARAM_NAMES = ("kn", "kt", "gamma_n", "gamma_t", "mu", "A", "l", "rc", "dt", "cap_cohesion")
+P_KN, P_KT, P_GAMMA_N, P_GAMMA_T, P_MU, P_A, P_L, P_RC, P_DT, P_CAP = range(len(PARAM_NAMES))
+
+
+def law_params(contact, dt: float) -> np.ndarray:
+    """``PARAM_NAMES`` of a ``config.ContactConfig`` and the time step dt [tau]:
+    cap_cohesion is 1 where the Coulomb cap sees the cohesive force (``coulomb_cap =
+    "total"``, eq. 4), 0 as LAMMPS."""
+    c = contact
+    return np.array([c.kn, c.kt_value, c.gamma_n, c.gamma_t, c.mu, c.A, c.l, c.rc_value, dt,
+                     1.0 if c.coulomb_cap == "total" else 0.0], dtype=np.float64)  # fmt: skip
+
+
 def make_contact_ij(pair_force_compiled):
     """The contact law applied to listed pair k = (i, j) of the state arrays, for a backend's
     compiled ``pair_force``: one source for the CPU (njit) and the GPU (cuda.jit(device=True))."""
@@ -194,8 +210,8 @@ def make_contact_ij(pair_force_compiled):
             v[i, 0] - v[j, 0], v[i, 1] - v[j, 1], v[i, 2] - v[j, 2],
             w[i, 0] + w[j, 0], w[i, 1] + w[j, 1], w[i, 2] + w[j, 2],
             hist[k, 0], hist[k, 1], hist[k, 2],
-            m_eff, params[0], params[1], params[2], params[3], params[4], params[5],
-            params[6], params[7], dt, params[9],
+            m_eff, params[P_KN], params[P_KT], params[P_GAMMA_N], params[P_GAMMA_T],
+            params[P_MU], params[P_A], params[P_L], params[P_RC], dt, params[P_CAP],
         )  # fmt: skip
 
     return contact_ij

@@ -28,7 +28,8 @@ import numpy as np
 
 from .analysis import Profile, plug_eq11
 from .config import ConfigError
-from .files import atomic_write_text
+from .files import atomic_write_text, write_csv
+from .results import lookup
 from .sweep import (
     Member,
     Sweep,
@@ -38,8 +39,6 @@ from .sweep import (
     run_sweep,
     write_ke_panels,
 )
-
-STUDIES = ("phase", "A", "theta", "H", "kn")
 
 
 @dataclass
@@ -248,11 +247,8 @@ class Result:
         return float(g.H) if g.H is not None else float(g.N or 0)
 
     def get(self, *keys: str) -> float | None:
-        v: Any = self.s
-        for k in keys:
-            if not isinstance(v, dict) or v.get(k) is None:
-                return None
-            v = v[k]
+        """The summary's number at ``keys`` (a path of the results schema), else None."""
+        v = lookup(self.s, ".".join(keys))
         return float(v) if isinstance(v, (int, float)) else None
 
     def omega(self, hk: str) -> float | None:
@@ -349,11 +345,7 @@ def _save(fig, path: Path, note: str, rows: list[dict[str, Any]]) -> str:
     fig.savefig(path.with_suffix(".png"), dpi=120)
     _plt().close(fig)
     if rows:
-        cols = list(rows[0])
-        body = "\n".join(",".join("" if r.get(c) is None else
-                                  (f"{r[c]:.6g}" if isinstance(r[c], float) else str(r[c]))
-                                  for c in cols) for r in rows)  # fmt: skip
-        atomic_write_text(path.with_suffix(".csv"), ",".join(cols) + "\n" + body + "\n")
+        write_csv(path.with_suffix(".csv"), rows=rows)
     return path.with_suffix(".png").name
 
 

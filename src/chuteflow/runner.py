@@ -20,6 +20,7 @@ The loop is a list of operations with triggers (:mod:`.operations`).
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import sys
 from pathlib import Path
@@ -29,7 +30,8 @@ import numba
 
 from .config import Config, ConfigError, from_dict
 from .engine import BlowUpError, Simulation
-from .io import THERMO_UNITS, ThermoWriter, atomic_write_text, thermo_row, write_dump
+from .files import atomic_write_text, write_csv
+from .io import THERMO_UNITS, ThermoWriter, thermo_row, write_dump
 from .measure import PROFILE_UNITS, ContactClusters, ContactLifetimes, ProfileSampler
 from .operations import (
     Checkpoint,
@@ -272,14 +274,12 @@ def same_config(run_dir: str | Path, cfg: Config, extend: bool = False) -> bool:
 
 
 def _write_lifetimes(path: Path, lt: ContactLifetimes) -> None:
-    closed, opened = lt.closed_durations, lt.open_durations
-    rows = [f"{d:.6g},0" for d in closed] + [f"{d:.6g},1" for d in opened]
-    atomic_write_text(
-        path,
-        f"# contacts (centres within 1.01 d) with midpoint in {lt.zlo:.3f} <= z <= {lt.zhi:.3f} d;"
-        f" sampled every {lt.interval:g} tau over {lt.samples} samples\n"
-        "duration,still_open\n" + "\n".join(rows) + "\n",
-    )
+    rows = [{"duration": float(d), "still_open": 0} for d in lt.closed_durations]
+    rows += [{"duration": float(d), "still_open": 1} for d in lt.open_durations]
+    write_csv(path, rows=rows, names=("duration", "still_open"),
+                comment=f"contacts (centres within {math.sqrt(lt.r2):.6g} d) with midpoint in "
+                f"{lt.zlo:.3f} <= z <= {lt.zhi:.3f} d; sampled every {lt.interval:g} tau over "
+                f"{lt.samples} samples")  # fmt: skip
 
 
 def _toml_load(path: Path) -> dict:

@@ -39,7 +39,7 @@ def settle(
     """Run until the kinetic energy per flowing grain is below ``ke_per_grain`` [m g d] (after
     at least ``check_every`` steps) or ``max_time`` [tau] has passed. Returns the final KE/grain.
     """
-    n_mob = max(int(np.count_nonzero(~sim.s["frozen"])), 1)
+    n_mob = max(int(np.count_nonzero(~sim.grains.frozen)), 1)
     t_end = sim.time + max_time
     ke = math.inf
     while sim.time < t_end - 0.5 * sim.dt:

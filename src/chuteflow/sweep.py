@@ -32,6 +32,7 @@ tried again. Each member's configuration is validated before any work starts.
 
 from __future__ import annotations
 
+import csv
 import itertools
 import json
 import math
@@ -44,23 +45,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .config import Config, ConfigError, apply_overrides, from_dict, load, tomllib
-from .files import atomic_write_text
+import tomli_w
 
-# Summary keys copied into sweep.csv (dotted paths into summary.json).
-TABLE_KEYS = (
-    "regime", "regime_rule.relative_ke_change_over_window", "regime_rule.ke_per_grain",
-    "surface_height", "flowing_thickness", "plug_thickness", "plug_thickness_err",
-    "plug_thickness_eq11", "plug_method", "plug_thickness_velocity",
-    "bagnold.kappa", "bagnold.kappa_err", "bagnold.rms_residual",
-    "modified_bagnold.kappa", "modified_bagnold.kappa_err", "modified_bagnold.beta",
-    "modified_bagnold.beta_err", "modified_bagnold.rms_residual",
-    "omega.h/4", "omega.h/2", "omega.3h/4", "omega_err.h/4", "omega_err.h/2", "omega_err.3h/4",
-    "contact_lifetimes.n_closed", "contact_lifetimes.fraction_longer_than_0.3tau",
-    "bond_number", "plug_density.jump", "plug_density.jump_err", "plug_density.significance",
-    "plug_history.growth_rate", "plug_history.growth_rate_err", "phi_I.phi_0", "phi_I.b",
-    "mu_I_fit.mu_0", "mu_I_fit.a", "until.t_reached", "until.reason",
-)  # fmt: skip
+from .config import Config, ConfigError, apply_overrides, from_dict, load, tomllib
+from .files import atomic_write_text, write_csv
+from .results import TABLE_KEYS, lookup
 
 
 @dataclass
@@ -99,36 +88,20 @@ class Sweep:
 
     def to_toml(self) -> str:
         """The sweep with every member written out (what ``chuteflow sweep`` reads back)."""
-        lines = [f"base = {_toml_value(self.base_name)}", ""]
+        doc: dict[str, Any] = {"base": self.base_name}
         if self.common:
-            lines.append("[set]")
-            lines += [f"{_toml_value(k)} = {_toml_value(v)}" for k, v in self.common.items()]
-            lines.append("")
+            doc["set"] = dict(self.common)
+        doc["member"] = []
         for m in self.members:
-            own = {k: v for k, v in m.overrides.items()
-                   if k not in self.common or self.common[k] != v}  # fmt: skip
-            lines.append("[[member]]")
-            lines.append(f"name = {_toml_value(m.name)}")
+            row: dict[str, Any] = {"name": m.name}
             if m.studies:
-                lines.append(f"studies = {_toml_value(m.studies)}")
+                row["studies"] = list(m.studies)
             if m.start_from:
-                lines.append(f"start_from = {_toml_value(m.start_from)}")
-            body = ", ".join(f"{_toml_value(k)} = {_toml_value(v)}" for k, v in own.items())
-            lines.append(f"set = {{ {body} }}")
-            lines.append("")
-        return "\n".join(lines)
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return str(v).lower()
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
-    return str(v)
+                row["start_from"] = m.start_from
+            row["set"] = {k: v for k, v in m.overrides.items()
+                          if k not in self.common or self.common[k] != v}  # fmt: skip
+            doc["member"].append(row)
+        return tomli_w.dumps(doc)
 
 
 def _short(key: str) -> str:
@@ -299,22 +272,6 @@ def run_member(run_dir: str, cfg_data: dict[str, Any], threads: int,
     return info
 
 
-def _flat(summary: dict[str, Any], key: str) -> Any:
-    """``summary["omega"]["h/2"]`` for ``"omega.h/2"`` (keys may hold dots: longest match)."""
-    v: Any = summary
-    rest = key
-    while rest:
-        if not isinstance(v, dict):
-            return None
-        for k in sorted(v, key=len, reverse=True):
-            if rest == k or rest.startswith(k + "."):
-                v, rest = v[k], rest[len(k) + 1 :]
-                break
-        else:
-            return None
-    return v if not isinstance(v, (dict, list)) else None
-
-
 def member_row(sweep: Sweep, m: Member, outdir: Path) -> dict[str, Any]:
     """One row of sweep.csv."""
     d = outdir / "members" / m.name
@@ -332,8 +289,9 @@ def member_row(sweep: Sweep, m: Member, outdir: Path) -> dict[str, Any]:
     summary: dict[str, Any] = {}
     if (d / "analysis" / "summary.json").exists():
         summary = json.loads((d / "analysis" / "summary.json").read_text())
-    for k in TABLE_KEYS:
-        row[k] = _flat(summary, k)
+    for k in TABLE_KEYS:  # the results schema's table columns
+        v = lookup(summary, k)
+        row[k] = None if isinstance(v, (dict, list)) else v
     row["wall_s"] = st.get("wall_s")
     row["error"] = st.get("error") or st.get("analysis_error")
     return row
@@ -345,20 +303,9 @@ def _config_value(cfg: Config, key: str) -> Any:
 
 
 def write_table(sweep: Sweep, outdir: Path) -> Path:
-    """sweep.csv: one row per member (atomic)."""
-    rows = [member_row(sweep, m, outdir) for m in sweep.members]
-    cols = list(rows[0])
-
-    def fmt(v: Any) -> str:
-        if v is None:
-            return ""
-        if isinstance(v, float):
-            return f"{v:.6g}"
-        s = str(v)
-        return '"' + s.replace('"', "'") + '"' if ("," in s or "\n" in s) else s
-
-    text = ",".join(cols) + "\n" + "\n".join(",".join(fmt(r[c]) for c in cols) for r in rows)
-    atomic_write_text(outdir / "sweep.csv", text + "\n")
+    """sweep.csv: one row per member (atomic), its columns the varied keys and the results
+    schema's table keys."""
+    write_csv(outdir / "sweep.csv", rows=[member_row(sweep, m, outdir) for m in sweep.members])
     return outdir / "sweep.csv"
 
 
@@ -370,7 +317,7 @@ def write_ke_panels(sweep: Sweep, outdir: Path, path: Path | None = None) -> Pat
     from .io import read_thermo
 
     path = path or outdir / "ke_panels"
-    runs, rows = [], ["member,time,ke_per_grain,in_window"]
+    runs, rows = [], []
     for m in sweep.members:
         d = outdir / "members" / m.name
         if not (d / "thermo.csv").exists():
@@ -382,18 +329,18 @@ def write_ke_panels(sweep: Sweep, outdir: Path, path: Path | None = None) -> Pat
         win = s.get("steady_window") or [math.inf, -math.inf]
         flow = th["phase"] == "flow"
         for t, e in zip(th["time"][flow], th["ke_per_grain"][flow], strict=True):
-            rows.append(f"{m.name},{t:.6g},{e:.6g},{int(win[0] <= t <= win[1])}")
+            rows.append({"member": m.name, "time": float(t), "ke_per_grain": float(e),
+                         "in_window": int(win[0] <= t <= win[1])})
     if not runs:
         return None
     figures.ke_panels(runs, path.with_suffix(".png"))
-    atomic_write_text(path.with_suffix(".csv"), "\n".join(rows) + "\n")
+    write_csv(path.with_suffix(".csv"), rows=rows,
+              names=("member", "time", "ke_per_grain", "in_window"))
     return path.with_suffix(".png")
 
 
 def read_table(path: str | Path) -> list[dict[str, Any]]:
     """sweep.csv back as a list of dicts (numbers as floats, empty cells as None)."""
-    import csv
-
     out = []
     with open(path, newline="") as fh:
         for r in csv.DictReader(fh):

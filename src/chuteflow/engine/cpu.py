@@ -16,7 +16,8 @@ Steps 3 and 4 are one pass over the grains, and step 4 is fused with step 1 of t
 Grain mass is m = 1 and I = m d^2 / 10.
 Frozen grains are never moved; their contact forces are still computed.
 
-``params`` is the float64 array (kn, kt, gamma_n, gamma_t, mu, A, l, rc, dt, cap_cohesion).
+``params`` is ``model.law_params``'s array, read by name (``params[P_DT]``). The samplers'
+loops (profile sums, slab contacts) are here too, around ``measure.deposits``.
 """
 
 from __future__ import annotations
@@ -25,7 +26,19 @@ import numpy as np
 from numba import njit, prange
 
 from ..cpumath import fma
+from ..measure import deposits
+from ..measure.deposits import NACC
 from ..model import (
+    P_A,
+    P_CAP,
+    P_DT,
+    P_GAMMA_N,
+    P_GAMMA_T,
+    P_KN,
+    P_KT,
+    P_L,
+    P_MU,
+    P_RC,
     contact_force_cpu,
     gap_force_cpu,
     interaction_range2_cpu,
@@ -33,17 +46,16 @@ from ..model import (
     pair_force_cpu,
 )
 from . import integrator
+from .integrator import GATHER_HALF_KICK, GATHER_KICK_DRIFT
 from .space import min_image
-
-GATHER_ONLY = 0
-GATHER_HALF_KICK = 1
-GATHER_KICK_DRIFT = 2
-
 
 _half_kick = njit(cache=True, inline="always", error_model="numpy")(
     integrator.make_half_kick(fma)
 )
 _drift = njit(cache=True, inline="always", error_model="numpy")(integrator.make_drift(fma))
+_finish = njit(cache=True, inline="always", error_model="numpy")(
+    integrator.make_finish(_half_kick, _drift)
+)
 
 
 # The contact law on listed pair k = (i, j) of the state arrays (model.make_contact_ij).
@@ -120,9 +132,9 @@ def pair_pass(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_st
     thread still reads), is taken after the parallel loop. Histories of pairs not touching are
     zeroed; ``touch[k]`` (uint8) is 1 exactly where pair k touched at this pass. ``scratch`` is
     ``pass_scratch``'s; rows with ``wrap[i] = 0`` (``neighbor.wrapped_rows``) need no periodic
-    image; ``params[8]`` is dt for the law and the kick.
+    image; ``params[P_DT]`` is dt for the law and the kick.
     """
-    A, rc, dt = params[5], params[7], params[8]
+    A, rc, dt = params[P_A], params[P_RC], params[P_DT]
     rcut2 = interaction_range2_cpu(A, rc)
     cin, cout, gap, idx = scratch
     nchunk = chunk_start.shape[0] - 1
@@ -191,7 +203,7 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
             acc[j, b + 3 + a] += cout[3 + a, q]
     # 5. The gap pairs (A > 0): eq. 6 alone (SPEC §3: no damping or friction in the gap).
     if ng > 0:
-        _gap_forces(ng, gap, params[5], params[6])
+        _gap_forces(ng, gap, params[P_A], params[P_L])
         for q in range(ng):
             i = idx[IDX_GI, q]
             j = idx[IDX_GJ, q]
@@ -242,8 +254,8 @@ def _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, cin, gap, 
 def _contact_forces(nc, cin, cout, params):
     # model.contact_force on scratch columns 0..nc-1: forces and torques to ``cout``, the new
     # histories over the old ones in ``cin``.
-    kn, kt, gamma_n, gamma_t, mu = params[0], params[1], params[2], params[3], params[4]
-    A, l, dt, cap = params[5], params[6], params[8], params[9]
+    kn, kt, gamma_n, gamma_t = params[P_KN], params[P_KT], params[P_GAMMA_N], params[P_GAMMA_T]
+    mu, A, l, dt, cap = params[P_MU], params[P_A], params[P_L], params[P_DT], params[P_CAP]
     for q in range(nc):
         fx, fy, fz, tx, ty, tz, ux, uy, uz = contact_force_cpu(
             cin[0, q], cin[1, q], cin[2, q], cin[3, q], cin[4, q], cin[5, q],
@@ -276,7 +288,6 @@ def _gap_forces(ng, gap, A, l):
 def _gather_kick(i0, i1, x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
     # Grains i0..i1-1: force and torque from ``acc`` (left zero for the next step), then the
     # kick (and drift) per ``mode``; returns how many moved more than half the skin.
-    h = 0.5 * dt
     exceed = 0
     for i in range(i0, i1):
         f0 = acc[i, 0] + acc[i, 6]
@@ -296,13 +307,8 @@ def _gather_kick(i0, i1, x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_sk
             t[i, 0] = t0
             t[i, 1] = t1
             t[i, 2] = t2
-        if mode == GATHER_ONLY or frozen[i]:
-            continue
-        _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-        if mode == GATHER_KICK_DRIFT:
-            # The next step's first half kick, separate so rounding matches unfused steps.
-            _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-            exceed += _drift(i, x, v, dt, x_ref, half_skin2)
+        exceed += _finish(i, x, v, w, frozen, x_ref, f0, f1, f2, t0, t1, t2, g, dt, mode,
+                          half_skin2)  # fmt: skip
     return exceed
 
 
@@ -328,7 +334,7 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_star
     already kicked and drifted and needs a list rebuild before its forces (call again with
     ``first_drift=False``).
     """
-    dt = params[8]
+    dt = params[P_DT]
     if nsteps <= 0:
         return 0, False
     owner = chunk_owners(row_start, chunk_start, touch, nthreads)
@@ -376,3 +382,87 @@ def touching_pairs(x, row_start, nbr, Lbox, inv_L):
             if dx * dx + dy * dy + dz * dz < 1.0:
                 total += 1
     return total
+
+
+# --- the samplers' loops (``measure.deposits`` holds what each grain and pair adds) ----------
+
+
+@njit(cache=True, inline="always")
+def _add(acc, b, m, value):
+    acc[b, m] += value
+
+
+_grain_deposit = njit(cache=True, inline="always", error_model="numpy")(
+    deposits.make_grain_deposit(
+        njit(cache=True, inline="always")(deposits.slab_volume), _add
+    )
+)
+_pair_deposit = njit(cache=True, inline="always", error_model="numpy")(
+    deposits.make_pair_deposit(
+        contact_ij, min_image, njit(cache=True, inline="always")(deposits.branch_share), _add
+    )
+)
+_slab_contact = njit(cache=True, inline="always")(deposits.slab_contact)
+SAMPLE_CHUNKS = 8  # partial sums per sample, added in a fixed order (any thread count)
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def grain_sums(x, v, frozen, dz, nbins, acc):
+    """Add every grain's ``deposits.make_grain_deposit`` terms to ``acc`` (nbins, NACC)."""
+    n = x.shape[0]
+    part = np.zeros((SAMPLE_CHUNKS, nbins, NACC))
+    for c in prange(SAMPLE_CHUNKS):
+        pc = part[c]
+        for i in range(c * n // SAMPLE_CHUNKS, (c + 1) * n // SAMPLE_CHUNKS):
+            _grain_deposit(pc, i, x, v, frozen, dz, nbins)
+    for c in range(SAMPLE_CHUNKS):
+        for b in range(nbins):
+            for m in range(NACC):
+                acc[b, m] += part[c, b, m]
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def pair_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz, nbins, acc):
+    """Add every listed pair's ``deposits.make_pair_deposit`` terms to ``acc``."""
+    n = x.shape[0]
+    part = np.zeros((SAMPLE_CHUNKS, nbins, NACC))
+    rcut2 = interaction_range2_cpu(params[P_A], params[P_RC])
+    for c in prange(SAMPLE_CHUNKS):
+        pc = part[c]
+        for i in range(c * n // SAMPLE_CHUNKS, (c + 1) * n // SAMPLE_CHUNKS):
+            for k in range(row_start[i], row_start[i + 1]):
+                _pair_deposit(pc, i, k, x, v, w, frozen, nbr, hist, Lbox, inv_L, params, rcut2,
+                              dz, nbins)  # fmt: skip
+    for c in range(SAMPLE_CHUNKS):
+        for b in range(nbins):
+            for m in range(NACC):
+                acc[b, m] += part[c, b, m]
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def slab_contact_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
+    """Keys tag_lo * N + tag_hi of the listed pairs closer than sqrt(r2) whose midpoint lies in
+    zlo <= z <= zhi (unsorted)."""
+    n = x.shape[0]
+    counts = np.zeros(n, np.int64)
+    for i in prange(n):
+        k = 0
+        for q in range(row_start[i], row_start[i + 1]):
+            dx, dy, dz = min_image(x, i, nbr[q], Lbox, inv_L)
+            if _slab_contact(dx, dy, dz, x[i, 2], zlo, zhi, r2):
+                k += 1
+        counts[i] = k
+    start = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        start[i + 1] = start[i] + counts[i]
+    keys = np.empty(start[n], np.int64)
+    for i in prange(n):
+        k = start[i]
+        for q in range(row_start[i], row_start[i + 1]):
+            j = nbr[q]
+            dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
+            if _slab_contact(dx, dy, dz, x[i, 2], zlo, zhi, r2):
+                a, b = tag[i], tag[j]
+                keys[k] = min(a, b) * n + max(a, b)
+                k += 1
+    return keys

@@ -24,7 +24,12 @@ from typing import Any
 import numpy as np
 from numba import cuda
 
+from ..measure import deposits
+from ..measure.deposits import MOM, NACC
 from ..model import (
+    P_A,
+    P_DT,
+    P_RC,
     exp_neg,
     interaction_range2,
     make_cohesive_force,
@@ -34,7 +39,8 @@ from ..model import (
     make_pair_force,
 )
 from . import integrator
-from .neighbor import N_RUNS, carry_history, cell_grid, cell_run, touch_flags
+from .backend import CpuBackend
+from .neighbor import N_RUNS, carry_history, cell_grid, cell_run, make_scan_run, pair_list
 from .space import min_image_plain
 
 _cohesive_gpu = cuda.jit(device=True)(make_cohesive_force(cuda.jit(device=True)(exp_neg)))
@@ -47,9 +53,11 @@ _range2 = cuda.jit(device=True)(interaction_range2)
 _fma = getattr(cuda, "fma", None) or (lambda a, b, c: a * b + c)
 _half_kick = cuda.jit(device=True)(integrator.make_half_kick(_fma))
 _drift_one = cuda.jit(device=True)(integrator.make_drift(_fma))
+_finish = cuda.jit(device=True)(integrator.make_finish(_half_kick, _drift_one))
 _cell_run = cuda.jit(device=True)(cell_run)
 _carry_history = cuda.jit(device=True)(carry_history)
 _min_image = cuda.jit(device=True)(min_image_plain)
+_scan_run = cuda.jit(device=True)(make_scan_run(_min_image))
 THREADS = 128
 SCAN_BLOCK = 256  # elements per block of the prefix sum
 
@@ -90,7 +98,7 @@ def _pairs(grain, frozen, row_start, nbr, pair, cst, label, due):
     x, v, w = grain[:, G_X:G_X + 3], grain[:, G_V:G_V + 3], grain[:, G_W:G_W + 3]
     hist = pair[:, P_HIST:P_HIST + 3]
     Lbox, inv_L, params = cst[C_LBOX:C_LBOX + 3], cst[C_INVL:C_INVL + 3], cst[C_PARAMS:C_G]
-    rcut2 = _range2(params[5], params[7])
+    rcut2 = _range2(params[P_A], params[P_RC])
     for k in range(row_start[i], row_start[i + 1]):
         j = nbr[k]
         dx, dy, dz = _min_image(x, i, j, Lbox, inv_L)
@@ -98,7 +106,7 @@ def _pairs(grain, frozen, row_start, nbr, pair, cst, label, due):
             for m in range(9):
                 pair[k, m] = 0.0
             continue
-        r = contact_ij_gpu(i, j, k, dx, dy, dz, v, w, frozen, hist, params, params[8])
+        r = contact_ij_gpu(i, j, k, dx, dy, dz, v, w, frozen, hist, params, params[P_DT])
         for m in range(3):
             pair[k, P_F + m] = r[m]
             pair[k, P_T + m] = r[3 + m]
@@ -107,7 +115,7 @@ def _pairs(grain, frozen, row_start, nbr, pair, cst, label, due):
 
 @cuda.jit
 def _gather_kick(grain, frozen, row_start, rev_start, rev_pair, pair, cst, mode, label, due):
-    # mode 0: gather only; 1: + half kick; 2: + half kick, half kick, drift (next step).
+    # The sums, then integrator.make_finish per mode (integrator.GATHER_*).
     i = cuda.grid(1)
     if i >= grain.shape[0] or due[0] < label:
         return
@@ -133,19 +141,11 @@ def _gather_kick(grain, frozen, row_start, rev_start, rev_pair, pair, cst, mode,
     grain[i, G_T] = t0
     grain[i, G_T + 1] = t1
     grain[i, G_T + 2] = t2
-    if mode == 0 or frozen[i]:
-        return
     x, v, w, x_ref = (grain[:, G_X:G_X + 3], grain[:, G_V:G_V + 3], grain[:, G_W:G_W + 3],
                      grain[:, G_XREF:G_XREF + 3])
-    g = cst[C_G:C_G + 3]
-    dt = cst[C_DT]
-    h = 0.5 * dt
-    _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-    if mode == 2:
-        # The next step's first half kick, separate so rounding matches unfused steps.
-        _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-        if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
-            cuda.atomic.min(due, 0, label)
+    if _finish(i, x, v, w, frozen, x_ref, f0, f1, f2, t0, t1, t2, cst[C_G:C_G + 3], cst[C_DT],
+               mode, cst[C_HALF_SKIN2]):  # fmt: skip
+        cuda.atomic.min(due, 0, label)
 
 
 @cuda.jit
@@ -171,7 +171,7 @@ def grain_views(d: dict) -> None:
 
 
 # --- the neighbour-list rebuild on the device --------------------------------------------------
-# The same steps as Simulation._rebuild on the host: wrap the periodic sides, sort the grains by
+# The same steps as neighbor.rebuild on the host: wrap the periodic sides, sort the grains by
 # cell (stable: within a cell by their previous index), permute the per-grain arrays, count and
 # fill the half-list rows with the same 9-run scan, sort each row ascending, carry the
 # histories. Atomics only count or claim slots; every segment they fill is sorted afterwards, so
@@ -339,19 +339,6 @@ def _invert(order, new_of_old, cell, cell_sorted):
         cell_sorted[k] = cell[order[k]]
 
 
-@cuda.jit(device=True)
-def _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, nbr, base, k, write):
-    for j in range(max(ja, i + 1), jb):
-        if frozen[i] and frozen[j]:
-            continue
-        dx, dy, dz = _min_image(x, i, j, Lbox, inv_L)
-        if dx * dx + dy * dy + dz * dz < rlist2:
-            if write:
-                nbr[base + k] = j
-            k += 1
-    return k
-
-
 @cuda.jit
 def _list_rows(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist2,
                row_start, nbr, write):  # fmt: skip
@@ -361,10 +348,11 @@ def _list_rows(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L,
     if i >= x.shape[0]:
         return
     base = row_start[i] if write else 0
+    cap = row_start[i + 1] - base if write else 0
     k = 0
     for r in range(N_RUNS):
         ja, jb = _cell_run(i, r, cell_sorted, cell_start, ncell, periodic)
-        k = _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, nbr, base, k, write)
+        k = _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, nbr, base, k, cap)
     if not write:
         row_start[i + 1] = k
 
@@ -421,7 +409,7 @@ PER_GRAIN_1D = ("frozen", "tag")
 
 
 class DeviceList:
-    """The neighbour-list rebuild on the GPU for a :class:`CudaEngine`'s device arrays ``d``.
+    """The neighbour-list rebuild on the GPU for a :class:`CudaBackend`'s device arrays ``d``.
 
     Two numbers cross to the host per rebuild (the grains' bounding box, the pair count); the
     buffers come from a grow-only :class:`Pool`, the old list's arrays kept for the next."""
@@ -440,7 +428,7 @@ class DeviceList:
         _bounds[g, THREADS](d["x"], lohi)
         b = lohi.copy_to_host()
         # Bounds before wrapping: only open sides use them, and those are not wrapped.
-        lo, inv_cs, ncell = cell_grid(sim.box, sim.periodic, sim._rlist, b[:3], b[3:])
+        lo, inv_cs, ncell = cell_grid(sim.box, sim.periodic, sim.list_range, b[:3], b[3:])
         ntot = int(np.prod(ncell))
         cell = pool.get("cell", n)
         cell_start = pool.get("cell_start", ntot + 1, headroom=1.25)
@@ -469,7 +457,7 @@ class DeviceList:
         # Rows: count, prefix sum, fill, sort ascending (as neighbor._compact).
         row_start = pool.get("row_start", n + 1)
         _fill_i64[1, 1](row_start, 0, 1)
-        rl2 = sim._rlist * sim._rlist
+        rl2 = sim.list_range * sim.list_range
         args = (d["x"], d["frozen"], cell_sorted, cell_start, dn, self.periodic, c["Lbox"],
                 c["inv_L"], rl2, row_start)  # fmt: skip
         _list_rows[g, THREADS](*args, d["nbr"], 0)
@@ -509,76 +497,199 @@ class DeviceList:
         d.update(rev_start=rev_start, rev_pair=rev_pair)
 
 
-class CudaEngine:
-    """Runs a :class:`~chuteflow.engine.simulation.Simulation` on the GPU.
+# --- the samplers' loops (``measure.deposits`` holds what each grain and pair adds): the bins
+# take atomic adds, so GPU profiles agree with the CPU's to round-off but are not bit-reproducible
+# from run to run (the trajectory itself is).
 
-    The state stays on the device between ``run`` calls and the neighbour list is rebuilt
-    there. The host copy (``sim.s``) is fetched only when host code reads it after a run
-    (``host_stale``); the profile sampler runs on the device (``measure_cuda``) and reads none of
-    it. The device copy is uploaded again only when the host state changed
-    (``Simulation.host_changed``).
+
+@cuda.jit(device=True)
+def _atomic_add(acc, b, m, value):
+    cuda.atomic.add(acc, (b, m), value)
+
+
+_grain_deposit = cuda.jit(device=True)(
+    deposits.make_grain_deposit(cuda.jit(device=True)(deposits.slab_volume), _atomic_add)
+)
+_pair_deposit = cuda.jit(device=True)(
+    deposits.make_pair_deposit(contact_ij_gpu, _min_image,
+                               cuda.jit(device=True)(deposits.branch_share), _atomic_add)
+)  # fmt: skip
+_slab_contact = cuda.jit(device=True)(deposits.slab_contact)
+
+
+@cuda.jit
+def _grain_sums_gpu(x, v, frozen, dz, nbins, acc):
+    i = cuda.grid(1)
+    if i < x.shape[0]:
+        _grain_deposit(acc, i, x, v, frozen, dz, nbins)
+
+
+@cuda.jit
+def _pair_sums_gpu(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz, nbins, acc):
+    i = cuda.grid(1)
+    if i >= x.shape[0]:
+        return
+    rcut2 = _range2(params[P_A], params[P_RC])
+    for k in range(row_start[i], row_start[i + 1]):
+        _pair_deposit(acc, i, k, x, v, w, frozen, nbr, hist, Lbox, inv_L, params, rcut2, dz,
+                      nbins)  # fmt: skip
+
+
+@cuda.jit
+def _add_rows(acc, one):
+    b = cuda.grid(1)
+    if b < acc.shape[0]:
+        for m in range(acc.shape[1]):
+            acc[b, m] += one[b, m]
+
+
+@cuda.jit
+def _slab_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2, start, keys, write):
+    # Pass 1 (write = 0): each grain's count into start[i + 1]; pass 2: the keys.
+    i = cuda.grid(1)
+    n = x.shape[0]
+    if i >= n:
+        return
+    k = start[i] if write else 0
+    for q in range(row_start[i], row_start[i + 1]):
+        j = nbr[q]
+        dx, dy, dz = _min_image(x, i, j, Lbox, inv_L)
+        if _slab_contact(dx, dy, dz, x[i, 2], zlo, zhi, r2):
+            if write:
+                a, b = tag[i], tag[j]
+                keys[k] = min(a, b) * n + max(a, b)
+            k += 1
+    if not write:
+        start[i + 1] = k
+
+
+class CudaBackend(CpuBackend):
+    """Runs a :class:`~chuteflow.engine.simulation.Simulation` on the GPU: the CPU backend's
+    host work (the first list, forces at set-up, a rebuild after the law changed) plus a device
+    copy of the state that the steps and the samplers' loops use.
+
+    The state stays on the device between ``advance`` calls and the neighbour list is rebuilt
+    there. The host arrays are fetched (``to_host``) only when host code reads them after a
+    run (``host_stale``); the samplers run on the device and read none of them. The device
+    copy is uploaded again only after the host state changed (``host_changed``).
     """
 
-    def __init__(self, sim) -> None:  # a Simulation (not imported: it imports this module)
+    name = "cuda"
+
+    def __init__(self, sim) -> None:
         if not available():
             raise RuntimeError(
                 "device 'cuda': no CUDA GPU or driver found (pip install 'chuteflow[cuda]' on a "
                 "machine with an NVIDIA GPU; NUMBA_ENABLE_CUDASIM=1 runs the simulator)"
             )
-        self.sim = sim
-        self._version = -1  # the host state version on the device
+        super().__init__(sim)
         self.list = DeviceList(sim)
-        self._list_on_host = True  # False after a device rebuild, until the next download
-        self.host_stale = False  # True after a run, until download()
+        self._uploaded = False  # the device copy is the current state
+        self._list_on_host = True  # False after a device rebuild, until the next to_host
+        self.host_stale = False  # True after a run, until to_host()
         self.npair = 0
         self.batch = 64  # steps queued per read of the device
 
     def _upload(self) -> None:
-        self._version = getattr(self.sim, "_host_version", 0)
-        sim, s = self.sim, self.sim._s
-        grain = np.hstack([s[k] for k in GRAIN])
-        self.npair = int(s["nbr"].shape[0])
+        sim, g, p = self.sim, self.sim.grains, self.sim.pairs
+        grain = np.hstack([getattr(g, k) for k in GRAIN])
+        self.npair = p.npair
         pair = np.zeros((max(self.npair, 1), 9))  # every pair array non-empty
-        pair[: self.npair, P_HIST : P_HIST + 3] = s["hist"]
-        self.d = {k: cuda.to_device(np.ascontiguousarray(s[k]))
-                  for k in ("frozen", "tag", "image", "row_start")}  # fmt: skip
-        self.d["nbr"] = cuda.to_device(s["nbr"] if self.npair else np.zeros(1, np.int64))
+        pair[: self.npair, P_HIST : P_HIST + 3] = p.hist
+        self.d = {k: cuda.to_device(np.ascontiguousarray(getattr(g, k)))
+                  for k in ("frozen", "tag", "image")}  # fmt: skip
+        self.d["row_start"] = cuda.to_device(p.row_start)
+        self.d["nbr"] = cuda.to_device(p.nbr if self.npair else np.zeros(1, np.int64))
         self.d.update(grain=cuda.to_device(grain), pair=cuda.to_device(pair))
         grain_views(self.d)
         self.d["due"] = cuda.to_device(np.array([NO_REBUILD], np.int64))
         self.list.reverse(self.d, self.npair)
-        cst = np.concatenate([sim._Lbox, sim._inv_L, sim._params, sim.gravity,
-                              [sim.dt, sim._half_skin2]])  # fmt: skip
-        assert sim._params.shape == (NPARAM,) and cst.shape == (C_HALF_SKIN2 + 1,)
+        sp = sim.space
+        cst = np.concatenate([sp.Lbox, sp.inv_L, sim.params, sim.gravity,
+                              [sim.dt, sim.half_skin2]])  # fmt: skip
+        assert sim.params.shape == (NPARAM,) and cst.shape == (C_HALF_SKIN2 + 1,)
         self.cst = cuda.to_device(cst)
         # Views for the samplers and the rebuild, which take the arrays one by one.
         self.c = {"Lbox": self.cst[C_LBOX : C_LBOX + 3], "inv_L": self.cst[C_INVL : C_INVL + 3],
                   "params": self.cst[C_PARAMS:C_G], "g": self.cst[C_G : C_G + 3]}  # fmt: skip
         self._list_on_host = True
+        self._uploaded = True
 
     def ensure_uploaded(self) -> None:
         """Upload the host state if it changed since the device copy was made (gravity, a host
         rebuild, a first run)."""
-        if self._version != getattr(self.sim, "_host_version", 0):
+        if not self._uploaded:
             self._upload()
 
-    def download(self) -> None:
-        """Copy the device state into the host arrays (``sim.s``)."""
-        self.host_stale = False
-        s, d, p = self.sim._s, self.d, self.npair
+    def host_changed(self) -> None:
+        super().host_changed()
+        self._uploaded = False
+
+    def to_host(self) -> None:
+        """Copy the device state into the host arrays (``sim.grains``, ``sim.pairs``)."""
+        if not self.host_stale:
+            return
+        self.host_stale = False  # first: the simulation's arrays below are the host's as they are
+        sim, d, p = self.sim, self.d, self.npair
+        g = sim.grains
         grain = d["grain"].copy_to_host()
         for k in ("x", "v", "w", "f", "t"):
-            s[k] = np.ascontiguousarray(grain[:, GRAIN[k] : GRAIN[k] + 3])
-        s["hist"] = np.ascontiguousarray(d["pair"][:p].copy_to_host()[:, P_HIST:P_HIST + 3]) \
+            setattr(g, k, np.ascontiguousarray(grain[:, GRAIN[k] : GRAIN[k] + 3]))
+        hist = np.ascontiguousarray(d["pair"][:p].copy_to_host()[:, P_HIST:P_HIST + 3]) \
             if p else np.zeros((0, 3))  # fmt: skip
-        s["touch"] = touch_flags(s["hist"])  # should the CPU take over
-        if not self._list_on_host:  # the device renumbered and rebuilt: bring all of it back
-            for k in ("frozen", "tag", "image", "row_start"):
-                s[k] = d[k].copy_to_host()
-            s["x_ref"] = np.ascontiguousarray(grain[:, G_XREF : G_XREF + 3])
+        if self._list_on_host:
+            sim.pairs.hist = hist
+            sim.pairs.history_changed()  # should the CPU take over
+        else:  # the device renumbered and rebuilt: bring all of it back
+            for k in ("frozen", "tag", "image"):
+                setattr(g, k, d[k].copy_to_host())
+            g.x_ref = np.ascontiguousarray(grain[:, G_XREF : G_XREF + 3])
             nbr = d["nbr"][:p].copy_to_host() if p else np.zeros(0, np.int64)
-            self.sim._adopt_list(s["row_start"], nbr, s["hist"])
+            sim.pairs = pair_list(g.x, d["row_start"].copy_to_host(), nbr, hist, sim.space)
             self._list_on_host = True
+
+    # --- the samplers' loops on the device: only the sums and keys come back --------------
+
+    def new_sums(self, nbins: int, init: np.ndarray | None = None):
+        return cuda.to_device(np.zeros((nbins, NACC)) if init is None else init)
+
+    def add_profile_sums(self, sums, dz: float, nbins: int,
+                         momentum: tuple[np.ndarray, ...] = ()) -> None:  # fmt: skip
+        self.ensure_uploaded()
+        d, c, g = self.d, self.c, _grid_for(self.sim.n)
+        if momentum:  # this sample's grain sums alone first, for its momentum
+            one = cuda.to_device(np.zeros((nbins, NACC)))
+            _grain_sums_gpu[g, THREADS](d["x"], d["v"], d["frozen"], dz, nbins, one)
+            host = one.copy_to_host()
+            for m in momentum:
+                m[:] = host[:, MOM : MOM + 3]
+            _add_rows[_grid_for(nbins), THREADS](sums, one)
+        else:
+            _grain_sums_gpu[g, THREADS](d["x"], d["v"], d["frozen"], dz, nbins, sums)
+        _pair_sums_gpu[g, THREADS](d["x"], d["v"], d["w"], d["frozen"], d["row_start"], d["nbr"],
+                                   d["hist"], c["Lbox"], c["inv_L"], c["params"], dz, nbins,
+                                   sums)  # fmt: skip
+
+    def read_sums(self, sums) -> np.ndarray:
+        return sums.copy_to_host()
+
+    def slab_contact_keys(self, zlo: float, zhi: float, r2: float) -> np.ndarray:
+        self.ensure_uploaded()
+        d, c, n = self.d, self.c, self.sim.n
+        g = _grid_for(n)
+        start = cuda.device_array(n + 1, np.int64)
+        _fill_i64[_grid_for(n + 1), THREADS](start, 0, n + 1)
+        args = (d["x"], d["tag"], d["row_start"], d["nbr"], c["Lbox"], c["inv_L"], zlo, zhi, r2,
+                start)  # fmt: skip
+        keys = cuda.device_array(1, np.int64)
+        _slab_keys[g, THREADS](*args, keys, 0)
+        inclusive_scan(start, n + 1)
+        total = int(start[n : n + 1].copy_to_host()[0])
+        if total == 0:
+            return np.zeros(0, np.int64)
+        keys = cuda.device_array(total, np.int64)
+        _slab_keys[g, THREADS](*args, keys, 1)
+        return keys.copy_to_host()
 
     def _launch(self, kernel, *args) -> None:
         kernel[_grid_for(self.sim.n), THREADS](*args)
@@ -593,12 +704,12 @@ class CudaEngine:
         self._launch(_gather_kick, d["grain"], d["frozen"], d["row_start"], d["rev_start"],
                      d["rev_pair"], d["pair"], self.cst, mode, label, d["due"])  # fmt: skip
 
-    def _rebuild(self) -> None:
+    def _device_rebuild(self) -> None:
         self.npair = self.list.rebuild(self.d, self.c)
         self.sim.n_rebuilds += 1
         self._list_on_host = False
 
-    def run(self, steps: int) -> None:
+    def advance(self, steps: int) -> None:
         """``steps`` velocity-Verlet steps, the same scheme as ``cpu.advance``, queued ``batch``
         at a time: one read of the device (``due``) per batch while no rebuild is due."""
         if steps <= 0:
@@ -616,7 +727,7 @@ class CudaEngine:
             done = reached
             if due != NO_REBUILD:
                 d["due"].copy_to_device(np.array([NO_REBUILD], np.int64))
-                self._rebuild()
+                self._device_rebuild()
             if done >= steps:
                 break
             queued = min(self.batch, steps - done)

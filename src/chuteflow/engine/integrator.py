@@ -4,7 +4,12 @@ by ``numba.njit`` in ``cpu.py`` and ``cuda.jit(device=True)`` in ``cuda.py``. Ev
 explicit fused multiply-add, so that its rounding is fixed by this source, not by where a
 compiler chose to fuse (``cpumath.fma``). Grain mass m = 1, moment of inertia I = m d^2 / 10."""
 
-INV_INERTIA = 10.0  # 1 / I (SPEC §3)
+from ..constants import INV_INERTIA
+
+# What a pass does once a grain's force and torque are summed (``make_finish``).
+GATHER_ONLY = 0  # store them (forces at the current state, nothing advanced)
+GATHER_HALF_KICK = 1  # the step's second half kick (a call's last step)
+GATHER_KICK_DRIFT = 2  # that, then the next step's first half kick and drift
 
 
 def make_half_kick(fma):
@@ -33,3 +38,21 @@ def make_drift(fma):
         return 1 if fma(d0, d0, fma(d1, d1, d2 * d2)) > half_skin2 else 0
 
     return drift
+
+
+def make_finish(half_kick, drift):
+    """The end of a step for grain i from its summed force (f0, f1, f2) and torque (t0, t1, t2),
+    per ``mode``; returns 1 if the drift took it more than half the skin (a rebuild is due)."""
+
+    def finish(i, x, v, w, frozen, x_ref, f0, f1, f2, t0, t1, t2, g, dt, mode, half_skin2):
+        if mode == GATHER_ONLY or frozen[i]:
+            return 0
+        h = 0.5 * dt
+        half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
+        if mode != GATHER_KICK_DRIFT:
+            return 0
+        # The next step's first half kick, separate so rounding matches unfused steps.
+        half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
+        return drift(i, x, v, dt, x_ref, half_skin2)
+
+    return finish

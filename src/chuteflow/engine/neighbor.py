@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .space import min_image
+from .space import Space, min_image
+from .state import Grains, PairList, touch_flags
 
 MAX_CELLS_PER_SIDE = 4096
 MAX_TOTAL_CELLS = 1 << 23
@@ -78,19 +79,28 @@ def cell_sort(x, lo, inv_cs, ncell):
     return order, cell_start, cell_sorted
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _scan_range(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, out, k):
-    # Grains ja..jb-1 (a contiguous run of cells) against grain i; returns the new row length.
-    # Neighbours beyond the scratch capacity are counted but not written.
-    for j in range(max(ja, i + 1), jb):
-        if frozen[i] and frozen[j]:
-            continue
-        dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
-        if dx * dx + dy * dy + dz * dz < rlist2:
-            if k < out.shape[1]:
-                out[i, k] = j
-            k += 1
-    return k
+def make_scan_run(min_image):
+    """The row scan of one run of cells for a backend's ``min_image``: one source for the CPU
+    (``_scan_pairs``) and the GPU (``cuda._list_rows``)."""
+
+    def scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, out, base, k, cap):
+        """Grains ja..jb-1 (a contiguous run of cells) against grain i: each j > i within the
+        list range (frozen-frozen pairs left out) goes to ``out[base + k]`` while k < cap, and
+        is counted either way; returns the new count."""
+        for j in range(max(ja, i + 1), jb):
+            if frozen[i] and frozen[j]:
+                continue
+            dx, dy, dz = min_image(x, i, j, Lbox, inv_L)
+            if dx * dx + dy * dy + dz * dz < rlist2:
+                if k < cap:
+                    out[base + k] = j
+                k += 1
+        return k
+
+    return scan_run
+
+
+_scan_run = njit(cache=True, inline="always", error_model="numpy")(make_scan_run(min_image))
 
 
 def cell_run(i, r, cell_sorted, cell_start, ncell, periodic):
@@ -152,9 +162,10 @@ def _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L
     counts = np.zeros(n, np.int64)
     for i in prange(n):
         k = 0
+        row = out[i]
         for r in range(N_RUNS):
             ja, jb = _cell_run(i, r, cell_sorted, cell_start, ncell, periodic)
-            k = _scan_range(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, out, k)
+            k = _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, row, 0, k, row.shape[0])
         counts[i] = k
     return counts
 
@@ -238,12 +249,6 @@ def reach_chunks(n, row_start, nbr):
     return out[:m].copy()
 
 
-def touch_flags(hist: np.ndarray) -> np.ndarray:
-    """The CPU pass's per-pair flags (uint8): 1 where the tangential history is nonzero (it
-    may be 1 elsewhere too, never 0 where the history is not zero: ``cpu.pair_pass``)."""
-    return (hist != 0.0).any(axis=1).astype(np.uint8)
-
-
 @njit(parallel=True, cache=True, error_model="numpy")
 def wrapped_rows(x, row_start, nbr, Lbox, inv_L):
     """1 for each row with a pair that needs a periodic image, else 0 (uint8).
@@ -322,3 +327,39 @@ def transfer_history(old_row_start, old_nbr, old_hist, new_of_old, row_start, nb
     for oi in prange(old_row_start.shape[0] - 1):
         for k in range(old_row_start[oi], old_row_start[oi + 1]):
             _carry_history(oi, k, old_nbr, old_hist, new_of_old, row_start, nbr, hist)
+
+
+def pair_list(x: np.ndarray, row_start: np.ndarray, nbr: np.ndarray, hist: np.ndarray,
+              space: Space) -> PairList:  # fmt: skip
+    """A list (and its histories) for positions ``x``, with its derived arrays."""
+    row_start = np.ascontiguousarray(row_start, dtype=np.int64)
+    nbr = np.ascontiguousarray(nbr, dtype=np.int64)
+    hist = np.ascontiguousarray(hist, dtype=np.float64)
+    return PairList(row_start=row_start, nbr=nbr, hist=hist, touch=touch_flags(hist),
+                    wrap=wrapped_rows(x, row_start, nbr, space.Lbox, space.inv_L),
+                    chunk_start=reach_chunks(x.shape[0], row_start, nbr))  # fmt: skip
+
+
+def rebuild(grains: Grains, pairs: PairList, space: Space, rlist: float,
+            scratch: np.ndarray | None = None) -> tuple[Grains, PairList, np.ndarray]:  # fmt: skip
+    """Wrap the periodic sides, renumber the grains in cell order, build the list within
+    ``rlist`` [d] and carry the contact histories to it. Returns the new
+    ``(grains, pairs, scratch)`` (the scan's scratch, for the next rebuild)."""
+    space.wrap(grains.x, grains.image)
+    x = grains.x
+    lo, inv_cs, ncell = cell_grid(space.box, space.periodic, rlist, x.min(axis=0), x.max(axis=0))
+    order, cell_start, cell_sorted = cell_sort(x, lo, inv_cs, ncell)
+    for name in ("x", "v", "w", "f", "t", "frozen", "tag", "image"):
+        setattr(grains, name, permute(getattr(grains, name), order))
+    new_of_old = np.empty_like(order)
+    new_of_old[order] = np.arange(order.shape[0])
+    row_start, nbr, scratch = build_list(
+        grains.x, grains.frozen, cell_sorted, cell_start, ncell, space.periodic, space.Lbox,
+        space.inv_L, rlist, scratch,
+    )  # fmt: skip
+    hist = np.zeros((nbr.shape[0], 3))
+    if pairs.npair:
+        transfer_history(pairs.row_start, pairs.nbr, pairs.hist, new_of_old, row_start, nbr,
+                         hist)  # fmt: skip
+    grains.x_ref = grains.x.copy()
+    return grains, pair_list(grains.x, row_start, nbr, hist, space), scratch

@@ -1,9 +1,42 @@
 """Displacements under periodic boundaries (the minimum image): ``min_image`` for every CPU
 kernel, ``min_image_plain`` (the same with Python's round, which rounds half to even as
-np.rint does) for the GPU's device functions."""
+np.rint does) for the GPU's device functions, and ``Space``, the box they are used with."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
+
+@dataclass(frozen=True, eq=False)
+class Space:
+    """The box: side lengths ``box`` (Lx, Ly, 0) [d] and which of x, y, z are ``periodic`` (z
+    never: the top is open). ``Lbox`` and ``inv_L`` are L and 1/L on periodic sides and 0 on
+    open ones, the form every minimum-image kernel takes."""
+
+    box: np.ndarray
+    periodic: np.ndarray
+    Lbox: np.ndarray
+    inv_L: np.ndarray
+
+    @classmethod
+    def make(cls, box: Sequence[float], periodic: Sequence[bool]) -> Space:
+        b = np.array([float(box[0]), float(box[1]), 0.0])
+        p = np.array([bool(periodic[0]), bool(periodic[1]), False])
+        Lbox = np.where(p, b, 0.0)
+        inv_L = np.where(p, 1.0 / np.where(b > 0, b, 1.0), 0.0)
+        return cls(b, p, Lbox, inv_L)
+
+    def wrap(self, x: np.ndarray, image: np.ndarray) -> None:
+        """Periodic sides of x back into [0, L), the crossings counted in ``image``."""
+        for a in range(2):
+            if self.periodic[a]:
+                shift = np.floor(x[:, a] / self.box[a])
+                x[:, a] -= shift * self.box[a]
+                image[:, a] += shift.astype(np.int64)
 
 
 @njit(cache=True, inline="always", error_model="numpy")

@@ -1,0 +1,10 @@
+"""Constants of the model shared by the modules (SPEC §1: d = m = g = 1)."""
+
+import math
+
+RADIUS = 0.5  # grain radius [d]
+V_GRAIN = math.pi / 6.0  # grain volume [d^3]
+RHO_S = 6.0 / math.pi  # solid density [m / d^3]
+INV_INERTIA = 10.0  # 1 / I for a solid sphere, I = m d^2 / 10 (SPEC §3)
+DT_PER_COLLISION = 20  # a binary collision is resolved with at least this many steps (SPEC §4)
+LIFETIME_RANGE = 1.01  # centres closer than this [d] are a contact for the lifetimes (SPEC §6)

@@ -1,0 +1,100 @@
+"""The simulation state as typed arrays (jax-md's explicit state): the grains, and the half
+neighbour list with the contact histories it carries. Both are in cell order, renumbered at
+every list rebuild (``neighbor.rebuild``); ``Grains.tag`` holds each grain's original index."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+@dataclass(eq=False)
+class Grains:
+    """Per-grain arrays (N rows), z up, d = m = 1 (SPEC §1).
+
+    x [d] (periodic sides wrapped at rebuilds, free to drift out between them), v [sqrt(g d)],
+    w [1/tau], f [m g] and t [m g d] (contact force and torque at x, gravity excluded), frozen
+    (bool: never moved, a base), tag (original index, int64), image (periodic crossings, int64),
+    x_ref (x at the last rebuild [d], for the skin test).
+    """
+
+    x: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    f: np.ndarray
+    t: np.ndarray
+    frozen: np.ndarray
+    tag: np.ndarray
+    image: np.ndarray
+    x_ref: np.ndarray
+
+    @classmethod
+    def new(cls, x: np.ndarray, v: np.ndarray, w: np.ndarray, frozen: np.ndarray) -> Grains:
+        """Grains at rest in the order given (tags 0..N-1); frozen grains get v = w = 0."""
+        n = x.shape[0]
+        g = cls(
+            x=np.ascontiguousarray(x, dtype=np.float64).copy(),
+            v=np.ascontiguousarray(v, dtype=np.float64).copy(),
+            w=np.ascontiguousarray(w, dtype=np.float64).copy(),
+            f=np.zeros((n, 3)), t=np.zeros((n, 3)),
+            frozen=np.ascontiguousarray(frozen, dtype=np.bool_).copy(),
+            tag=np.arange(n, dtype=np.int64), image=np.zeros((n, 3), dtype=np.int64),
+            x_ref=np.ascontiguousarray(x, dtype=np.float64).copy(),
+        )  # fmt: skip
+        g.v[g.frozen] = 0.0
+        g.w[g.frozen] = 0.0
+        return g
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    @property
+    def n(self) -> int:
+        return int(self.x.shape[0])
+
+    def unsort(self, a: np.ndarray) -> np.ndarray:
+        """A per-grain array in the original order (row ``tag[i]`` gets ``a[i]``)."""
+        out = np.empty_like(a)
+        out[self.tag] = a
+        return out
+
+
+@dataclass(eq=False)
+class PairList:
+    """The half list in CSR form: row i holds the neighbours j > i (``nbr[row_start[i]:
+    row_start[i+1]]``) within d + rc + skin, ``hist`` (pairs, 3) the tangential spring of each
+    pair [d]. Derived from them (``neighbor.pair_list``): ``touch`` (uint8, 1 wherever the
+    history is nonzero), ``wrap`` (uint8 per row: 1 if a pair of the row needs a periodic image) and
+    ``chunk_start`` (the force chunks of ``neighbor.reach_chunks``)."""
+
+    row_start: np.ndarray
+    nbr: np.ndarray
+    hist: np.ndarray
+    touch: np.ndarray
+    wrap: np.ndarray
+    chunk_start: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int) -> PairList:
+        """No pairs yet (before the first rebuild)."""
+        z = np.zeros(0, np.int64)
+        return cls(row_start=np.zeros(n + 1, np.int64), nbr=z, hist=np.zeros((0, 3)),
+                   touch=np.zeros(0, np.uint8), wrap=np.zeros(n, np.uint8),
+                   chunk_start=np.array([0, n], np.int64))  # fmt: skip
+
+    @property
+    def npair(self) -> int:
+        return int(self.nbr.shape[0])
+
+    def history_changed(self) -> None:
+        """Flag every pair whose history is nonzero (after the history was written): the CPU
+        pass's flags must see every nonzero history."""
+        self.touch = touch_flags(self.hist)
+
+
+def touch_flags(hist: np.ndarray) -> np.ndarray:
+    """The CPU pass's per-pair flags (uint8): 1 where the tangential history is nonzero (it
+    may be 1 elsewhere too, never 0 where the history is not zero: ``cpu.pair_pass``)."""
+    return (hist != 0.0).any(axis=1).astype(np.uint8)

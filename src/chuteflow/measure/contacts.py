@@ -1,0 +1,176 @@
+"""Contacts sampled during a run (SPEC §6): their lifetimes in a slab (the paper's Fig. 8) and
+the clusters that long-lived contacts join (beyond the paper). The slab's contacts are found in
+the simulation's backend; only their keys come to the host."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..constants import LIFETIME_RANGE
+from ..files import write_csv
+
+if TYPE_CHECKING:
+    from ..engine import Simulation
+
+
+class ContactLifetimes:
+    """Durations of contacts in a slab (SPEC §6, the paper's Fig. 8).
+
+    Two grains are in contact while their centres are within ``contact_range`` [d]; a contact
+    counts for the slab while its midpoint is in ``zlo <= z <= zhi`` (z from the bottom of the
+    base). Sampled every ``interval`` [tau]: a contact first seen at t1 and last seen at t2 lasted
+    t2 - t1 + interval. Contacts already present at the first sample (unknown start) are left out;
+    those still open at the end are kept apart as ``open_durations`` (lower bounds).
+    """
+
+    def __init__(self, zlo: float, zhi: float, interval: float,
+                 contact_range: float = LIFETIME_RANGE) -> None:  # fmt: skip
+        if not zhi > zlo:
+            raise ValueError(f"ContactLifetimes: need zhi > zlo, got {zlo}, {zhi}")
+        self.zlo, self.zhi, self.interval = float(zlo), float(zhi), float(interval)
+        self.r2 = float(contact_range) ** 2
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample (the slab and interval stay)."""
+        self.keys = np.zeros(0, np.int64)
+        self.first = np.zeros(0)  # first seen [tau]; -inf when open at the first sample
+        self.durations: list[np.ndarray] = []
+        self.t_last = -math.inf
+        self.samples = 0
+
+    def sample(self, sim: Simulation) -> None:
+        """Add the contacts of the slab now (found in the simulation's backend)."""
+        now = np.sort(sim.backend.slab_contact_keys(self.zlo, self.zhi, self.r2))
+        t = sim.time
+        if self.samples:
+            ended = ~np.isin(self.keys, now, assume_unique=True)
+            d = self.t_last - self.first[ended] + self.interval
+            self.durations.append(d[np.isfinite(d)])
+        keep = np.isin(self.keys, now, assume_unique=True)
+        new = ~np.isin(now, self.keys, assume_unique=True)
+        keys = np.concatenate([self.keys[keep], now[new]])
+        start = t if self.samples else -math.inf  # unknown start for those open at the first
+        first = np.concatenate([self.first[keep], np.full(int(new.sum()), start)])
+        order = np.argsort(keys, kind="stable")
+        self.keys, self.first = keys[order], first[order]
+        self.t_last = t
+        self.samples += 1
+
+    @property
+    def closed_durations(self) -> np.ndarray:
+        """Durations of the contacts that began and ended while sampled [tau]."""
+        return np.concatenate(self.durations) if self.durations else np.zeros(0)
+
+    @property
+    def open_durations(self) -> np.ndarray:
+        """Lower bounds for the contacts still open at the last sample [tau]."""
+        d = self.t_last - self.first + self.interval
+        return d[np.isfinite(d)]
+
+    def histogram(self, bin_width: float = 0.01, t_max: float | None = None):
+        """Counts of closed durations in bins (0, w], (w, 2w], ... [tau]; returns (edges, n)."""
+        d = self.closed_durations
+        top = t_max if t_max is not None else max(float(d.max()) if d.size else bin_width,
+                                                  bin_width)  # fmt: skip
+        edges = np.arange(0.0, top + bin_width, bin_width)
+        n, _ = np.histogram(d - 1e-12, bins=edges)
+        return edges, n
+
+    def state(self, prefix: str = "lt_") -> dict[str, np.ndarray]:
+        st = {
+            "keys": self.keys, "first": self.first, "durations": self.closed_durations,
+            "zlo": np.float64(self.zlo), "zhi": np.float64(self.zhi),
+            "interval": np.float64(self.interval), "r2": np.float64(self.r2),
+            "t_last": np.float64(self.t_last), "samples": np.int64(self.samples),
+        }  # fmt: skip
+        return {prefix + k: v for k, v in st.items()}
+
+    def restore(self, st: dict[str, np.ndarray], prefix: str = "lt_") -> None:
+        def get(k: str) -> np.ndarray:
+            return st[prefix + k]
+
+        self.keys, self.first = get("keys").astype(np.int64), get("first").astype(float)
+        self.durations = [get("durations")] if get("durations").size else []
+        self.t_last, self.samples = float(get("t_last")), int(get("samples"))
+
+
+class ContactClusters:
+    """Connected clusters of long-lived contacts (the paper's outlook, beyond its Fig. 8).
+
+    Tracks every contact of the bed (centres closer than ``contact_range`` [d]; 1.0: touching)
+    at each sample, and every ``snapshot_every`` samples joins the flowing grains whose contact
+    has lasted at least ``min_age`` [tau] into clusters (connected components). A contact open
+    since before the first sample counts as long-lived once ``min_age`` has passed. ``rows``
+    holds, per cluster of two or more grains: the snapshot time [tau], its size [grains] and
+    its mean height [d from the bottom of the base]; ``snapshots`` and ``grains`` (the flowing
+    grains) normalise them.
+    """
+
+    def __init__(self, interval: float, min_age: float = 0.3, snapshot_every: int = 100,
+                 contact_range: float = 1.0) -> None:  # fmt: skip
+        self.tracker = ContactLifetimes(0.0, 1e12, interval, contact_range)
+        self.min_age, self.snapshot_every = float(min_age), int(snapshot_every)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample and cluster (the settings stay)."""
+        self.tracker.reset()
+        self.t_first = math.nan
+        self.snapshots = 0
+        self.grains = 0
+        self.rows: list[tuple[float, int, float]] = []
+
+    def sample(self, sim: Simulation) -> None:
+        if self.tracker.samples == 0:
+            self.t_first = sim.time
+        self.tracker.sample(sim)
+        if self.tracker.samples % self.snapshot_every == 0:
+            self._snapshot(sim)
+
+    def _snapshot(self, sim: Simulation) -> None:
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        t, lt = sim.time, self.tracker
+        if t - self.t_first < self.min_age - 1e-9:
+            return
+        age = t - lt.first + lt.interval  # inf for a contact open since the first sample
+        n = sim.n
+        a, b = np.divmod(lt.keys[age >= self.min_age - 1e-9], n)
+        frozen = sim.frozen
+        keep = ~frozen[a] & ~frozen[b]
+        a, b = a[keep], b[keep]
+        graph = coo_matrix((np.ones(a.size), (a, b)), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        size = np.bincount(label, minlength=n)
+        z = np.bincount(label, sim.positions[:, 2], minlength=n)
+        roots = np.flatnonzero(size >= 2)
+        self.rows += [(t, int(size[r]), float(z[r] / size[r])) for r in roots]
+        self.snapshots += 1
+        self.grains = int(np.count_nonzero(~frozen))
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {**self.tracker.state("cl_"), "cl_rows": np.array(self.rows).reshape(-1, 3),
+                "cl_t_first": np.float64(self.t_first), "cl_snapshots": np.int64(self.snapshots),
+                "cl_grains": np.int64(self.grains)}  # fmt: skip
+
+    def restore(self, st: dict[str, np.ndarray]) -> None:
+        self.tracker.restore(st, "cl_")
+        self.rows = [(float(t), int(s), float(z)) for t, s, z in st["cl_rows"]]
+        self.t_first = float(st["cl_t_first"])
+        self.snapshots, self.grains = int(st["cl_snapshots"]), int(st["cl_grains"])
+
+    def write(self, path: Path) -> None:
+        """``contact_clusters.csv``: time [tau], size [grains], z [d] per cluster."""
+        write_csv(
+            path, rows=[{"time": t, "size": n, "z": z} for t, n, z in self.rows],
+            names=("time", "size", "z"), fmt={"time": ".6g", "z": ".4f"},
+            comment="clusters of flowing grains joined by contacts (centres closer than range "
+            f"[d]) that lasted at least min_age [tau]; range={math.sqrt(self.tracker.r2):.6g} "
+            f"min_age={self.min_age:g} snapshots={self.snapshots} grains={self.grains}",
+        )

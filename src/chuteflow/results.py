@@ -1,0 +1,221 @@
+"""One schema for every number a run's analysis gives (``summary.json``), the columns of a
+sweep's table (``sweep.csv``) and what the paper's report reads: each key once, with its unit
+and meaning. Fitted numbers travel as :class:`Fitted` (a value that always carries its error)
+and are written as ``name`` and ``name_err`` side by side."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Fitted:
+    """A fitted number and its standard error (the same unit)."""
+
+    value: float
+    err: float
+
+    def __float__(self) -> float:
+        return float(self.value)
+
+    @property
+    def known(self) -> bool:
+        """Both finite and the error below the value's size (a fit that determined it)."""
+        return math.isfinite(self.value) and math.isfinite(self.err) and \
+            self.err < abs(self.value)  # fmt: skip
+
+    def items(self, name: str) -> dict[str, float]:
+        """``{name: value, name_err: err}``, the form every output uses."""
+        return {name: float(self.value), f"{name}_err": float(self.err)}
+
+
+NAN = Fitted(math.nan, math.nan)
+
+
+class NotComputed(AttributeError):
+    """A result of an analysis object was read before its ``compute``."""
+
+
+class result:  # noqa: N801 (a descriptor, used like ``property``)
+    """A result of an analysis object's ``compute`` (freud's manner): reading it before then
+    raises :class:`NotComputed`; the docstring holds its unit."""
+
+    def __init__(self, doc: str = "") -> None:
+        self.__doc__ = doc
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Any, objtype: type | None = None) -> Any:
+        if obj is None:
+            return self
+        try:
+            return obj.__dict__["_results"][self.name]
+        except KeyError:
+            raise NotComputed(f"{type(obj).__name__}.{self.name}: call compute() first") from None
+
+    def __set__(self, obj: Any, value: Any) -> None:
+        obj.__dict__.setdefault("_results", {})[self.name] = value
+
+
+@dataclass(frozen=True)
+class Key:
+    """A key of ``summary.json`` (a dotted path into its sections), its unit and meaning;
+    ``table``: also a column of ``sweep.csv``."""
+
+    name: str
+    unit: str
+    doc: str
+    table: bool = False
+
+
+def _fit(prefix: str, unit: dict[str, str], doc: str, table: tuple[str, ...] = ()) -> list[Key]:
+    out = []
+    for k, u in unit.items():
+        out.append(Key(f"{prefix}.{k}", u, f"{doc}: {k}", k in table))
+        if not k.startswith(("rms", "h", "I_", "tau_c", "contrast", "linear_layer")) or \
+                k == "linear_layer":  # fmt: skip
+            out.append(Key(f"{prefix}.{k}_err", u, f"{doc}: standard error of {k}",
+                           f"{k}_err" in table))  # fmt: skip
+    return out
+
+
+KAPPA = "m/d (sigma = kappa gdot^2, m g/d^2 per 1/tau^2)"
+BETA = "m/(d tau) (sigma per 1/tau)"
+V = "sqrt(g d)"
+_REGIME = "KE series over the regime's span"
+
+SCHEMA: tuple[Key, ...] = (
+    Key("regime", "", "steady, no_flow or unstable (analysis.Regime)", True),
+    Key("regime_rule.relative_ke_change_over_window", "1", f"{_REGIME}: trend", True),
+    Key("regime_rule.relative_ke_change_err", "1", f"{_REGIME}: its error"),
+    Key("regime_rule.ke_per_grain", "m g d", f"{_REGIME}: mean KE per grain", True),
+    Key("regime_rule.window", "tau", f"{_REGIME}: (t0, t1)"),
+    Key("regime_rule.settled", "", f"{_REGIME}: |change| + 2 err within the tolerance"),
+    Key("regime_rule.rule", "", "the regime rule in words, with its thresholds"),
+    Key("theta", "deg", "inclination"),
+    Key("A", "m g d", "cohesive well depth (eq. 6)"),
+    Key("l", "d", "cohesive well width"),
+    Key("surface_height", "d", "free surface above the base", True),
+    Key("flowing_thickness", "d", "h of the modified Bagnold fit (surface - plug)", True),
+    Key("plug_thickness", "d", "plug thickness w (analysis.PlugFinder)", True),
+    Key("plug_thickness_err", "d", "its uncertainty", True),
+    Key("plug_method", "", "volume_fraction_step or shear_rate", True),
+    Key("plug_thickness_velocity", "d", "plug from the shear rate alone", True),
+    Key("plug_thickness_eq11", "d", "eq. 11's plug thickness", True),
+    *[Key(f"plug_phi_step.{k}", u, f"phi step fit: {k}") for k, u in (
+        ("phi_below", "1"), ("jump", "1"), ("jump_err", "1"), ("z_p", "d"), ("z_p_err", "d"),
+        ("width", "d"), ("p_straight_line", "1"), ("shear_rate_at_step", "1 (of its maximum)"),
+        ("resolved", "1 (0 or 1)"))],
+    *[Key(f"plug_density.{k}", u, f"top layer against the layer below: {k}",
+          k in ("jump", "jump_err", "significance")) for k, u in (
+        ("phi_top", "1"), ("phi_below", "1"), ("jump", "1"), ("jump_err", "1"),
+        ("significance", "1 (jump / jump_err)"), ("relative_jump", "1"), ("layers", "d"),
+        ("error_from", ""))],
+    *_fit("bagnold", {"kappa": KAPPA, "v_slip": V, "rms_residual": V, "h": "d"},
+          "Bagnold fit, eq. 12", ("kappa", "kappa_err", "rms_residual")),
+    *_fit("modified_bagnold", {"kappa": KAPPA, "beta": BETA, "v_slip": V, "rms_residual": V,
+                               "h": "d", "linear_layer": "d"},
+          "modified Bagnold fit, eq. A5 corrected",
+          ("kappa", "kappa_err", "beta", "beta_err", "rms_residual")),
+    *[Key(f"omega.{h}", "1", f"Omega = beta / (kappa gdot) at {h} (eq. 14)", True)
+      for h in ("h/4", "h/2", "3h/4")],
+    *[Key(f"omega_err.{h}", "1", f"error of Omega at {h}", True) for h in ("h/4", "h/2", "3h/4")],
+    Key("bond_number", "1 (peak cohesive force / m g)", "cohesion against gravity", True),
+    *_fit("stress_fit", {"kappa": KAPPA, "beta": BETA, "tau_c": "m g/d^2",
+                         "rms_residual": "m g/d^2"},
+          "tau - tau_c = kappa gdot^2 + beta gdot from the measured stress"),
+    *[Key(f"momentum_balance.{a}_{b}_rel_dev", "1", f"measured {a} against the balance: {b}")
+      for a in ("tau", "tau_inertial", "szz", "szz_inertial") for b in ("max", "rms")],
+    *[Key(f"mu_I.{k}", u, f"mu(I) per bin: {k}") for k, u in (
+        ("z", "d"), ("I", "1"), ("mu", "1"), ("phi", "1"))],
+    *_fit("mu_I_fit", {"mu_0": "1", "a": "1", "I_min": "1", "I_max": "1", "rms_residual": "1"},
+          "mu = mu_0 + a I", ("mu_0", "a")),
+    *_fit("phi_I", {"phi_0": "1", "b": "1", "I_min": "1", "I_max": "1", "contrast_max": "1",
+                    "rms_residual": "1"}, "phi = phi_0 - b I", ("phi_0", "b")),
+    Key("cohesion_number_at_base", "1", "peak cohesive force / sigma_zz at the base"),
+    *[Key(f"contact_lifetimes.{k}", u, f"contacts in the slab (Fig. 8): {k}",
+          k in ("n_closed", "fraction_longer_than_0.3tau")) for k, u in (
+        ("n_closed", "1"), ("n_open", "1"), ("mean", "tau"), ("n_longer_than_0.3tau", "1"),
+        ("fraction_longer_than_0.3tau", "1"))],
+    *[Key(f"contact_clusters.{k}", u, f"clusters of long-lived contacts: {k}") for k, u in (
+        ("snapshots", "1"), ("grains", "1"), ("n_clusters", "1"), ("min_age", "tau"),
+        ("range", "d"), ("sizes", "grains"), ("per_snapshot", "1"),
+        ("clusters_per_snapshot", "1"), ("mean_size", "grains"), ("largest", "grains"),
+        ("fraction_of_grains", "1"), ("z_mid", "d"), ("fraction_by_z", "1"),
+        ("mean_height", "d"))],
+    *[Key(f"until.{k}", u, f"run.until = 'steady': {k}", k in ("t_reached", "reason"))
+      for k, u in (
+        ("until", ""), ("regime", ""), ("reason", ""), ("max_time_reached", ""),
+        ("flow_time", "tau"), ("t_reached", "tau"), ("window", "tau"),
+        ("relative_ke_change", "1"), ("relative_ke_change_err", "1"), ("settled", ""),
+        ("lifetimes_from", "tau"))],
+    Key("start_from.start_from", "", "the run this one continues"),
+    Key("start_from.start_time", "tau", "its clock at the start"),
+    Key("averaged_windows", "1", "profile windows averaged"),
+    Key("steady_window", "tau", "(t0, t1) averaged"),
+    *[Key(f"plug_history.{k}", u, f"velocity plug through time: {k}",
+          k in ("growth_rate", "growth_rate_err")) for k, u in (
+        ("block", "tau"), ("growth_rate", "d/tau"), ("growth_rate_err", "d/tau"),
+        ("fit_window", "tau"), ("blocks", "1"))],
+    Key("units", "", "the unit of every key (this schema)"),
+)  # fmt: skip
+KEYS = {k.name: k for k in SCHEMA}
+TABLE_KEYS = tuple(k.name for k in SCHEMA if k.table)
+
+
+def units() -> dict[str, str]:
+    """The unit of every key that has one (written into ``summary.json``)."""
+    return {k.name: k.unit for k in SCHEMA if k.unit}
+
+
+def leaves(summary: dict[str, Any], prefix: str = "") -> list[str]:
+    """The dotted keys of a summary's values (``units`` as one)."""
+    out = []
+    for k, v in summary.items():
+        name = prefix + k
+        if isinstance(v, dict) and name != "units":
+            out += leaves(v, name + ".")
+        else:
+            out.append(name)
+    return out
+
+
+def lookup(summary: dict[str, Any], key: str) -> Any:
+    """``summary["omega"]["h/2"]`` for ``"omega.h/2"`` (keys may hold dots: longest match);
+    None where the summary lacks it. A key outside :data:`SCHEMA` is refused."""
+    if key not in KEYS:
+        raise KeyError(f"{key!r} is not a key of the results schema (chuteflow.results)")
+    v: Any = summary
+    rest = key
+    while rest:
+        if not isinstance(v, dict):
+            return None
+        for k in sorted(v, key=len, reverse=True):
+            if rest == k or rest.startswith(k + "."):
+                v, rest = v[k], rest[len(k) + 1 :]
+                break
+        else:
+            return None
+    return v
+
+
+def clean(x: Any) -> Any:
+    """A value for JSON: numpy scalars as Python numbers, NaN and infinity as None."""
+    if isinstance(x, Fitted):
+        return clean([x.value, x.err])
+    if isinstance(x, dict):
+        return {k: clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [clean(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return None if not math.isfinite(float(x)) else float(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
