@@ -8,7 +8,7 @@ import pytest
 
 from chuteflow import ConfigError, cli
 from chuteflow.analysis import plug_eq11
-from chuteflow.paper import PLANS, Result, claims, context
+from chuteflow.paper import PLANS, Result, claims
 from chuteflow.sweep import default_layout, load_sweep, make_sweep, member_status, read_table
 from chuteflow.sweep import run_sweep as run_sweep_
 
@@ -223,10 +223,10 @@ def test_claims_verdicts_follow_the_numbers():
 
     linear = [a_member(a, 0.6 * plug_eq11(a, l, th), f) for a, f in
               ((0.0, 0.01), (0.03, 0.02), (0.06, 0.04), (0.09, 0.08))]  # fmt: skip
-    c = {x["claim"][:4]: x["verdict"] for x in claims(_fake(linear), pl)}
+    c = {x.claim[:4]: x.verdict for x in claims(_fake(linear), pl)}
     assert c["(i) "] == "held" and c["(v) "] == "held"
     above = [a_member(a, 1.5 * plug_eq11(a, l, th) + 1, 0.01) for a in (0.0, 0.03, 0.06, 0.09)]
-    c = {x["claim"][:4]: x["verdict"] for x in claims(_fake(above), pl)}
+    c = {x.claim[:4]: x.verdict for x in claims(_fake(above), pl)}
     assert c["(i) "] == "not held" and c["(v) "] == "not held"
 
     def ph(theta, A, regime):
@@ -234,10 +234,10 @@ def test_claims_verdicts_follow_the_numbers():
 
     good = [ph(20, 0, "no_flow"), ph(20, 0.1, "no_flow"), ph(24, 0, "steady"),
             ph(24, 0.1, "no_flow"), ph(28, 0, "unstable"), ph(28, 0.1, "steady")]  # fmt: skip
-    assert claims(_fake(good), pl)[5]["verdict"] == "held"
+    assert claims(_fake(good), pl)[5].verdict == "held"
     bad = [ph(20, 0, "unstable"), ph(20, 0.1, "steady"), ph(28, 0, "no_flow"),
            ph(28, 0.1, "no_flow")]  # fmt: skip
-    assert claims(_fake(bad), pl)[5]["verdict"] == "not held"
+    assert claims(_fake(bad), pl)[5].verdict == "not held"
 
 
 def test_omega_at_its_bound_zero_does_not_make_claim_iv():
@@ -253,9 +253,9 @@ def test_omega_at_its_bound_zero_does_not_make_claim_iv():
 
     zeros = [kn_member(5e4, 1.1e-16, 0.031), kn_member(8e5, 6.0e-20, 0.079)]
     c = claims(_fake(zeros), pl)[3]
-    assert c["verdict"] == "not held" and "0 within 2 sigma" in c["numbers"]
+    assert c.verdict == "not held" and "0 within 2 sigma" in c.numbers
     real = [kn_member(5e4, 0.9, 0.1), kn_member(8e5, 0.2, 0.1)]
-    assert claims(_fake(real), pl)[3]["verdict"] == "held"
+    assert claims(_fake(real), pl)[3].verdict == "held"
 
 
 def test_claims_rest_on_steady_members_only():
@@ -270,12 +270,12 @@ def test_claims_rest_on_steady_members_only():
     # The same plugs as a held claim (i), but on flows still accelerating: not judged.
     running = [a_member(a, "unstable") for a in (0.0, 0.03, 0.06, 0.09)]
     c = claims(_fake(running), pl)[0]
-    assert c["verdict"] == "inconclusive" and c["steady_members"] == "0 of 4"
-    assert "grain-steps" in c["numbers"] and "an estimate" in c["numbers"]
+    assert c.verdict == "inconclusive" and c.steady_members == "0 of 4"
+    assert "grain-steps" in c.numbers and "an estimate" in c.numbers
     mixed = [a_member(0.0, "steady"), a_member(0.03, "steady"), a_member(0.06, "steady"),
              a_member(0.09, "unstable")]  # fmt: skip
     c = claims(_fake(mixed), pl)[0]
-    assert c["verdict"] == "held" and c["steady_members"] == "3 of 4"
+    assert c.verdict == "held" and c.steady_members == "3 of 4"
 
 
 def test_report_counts_the_plugs_denser_than_the_flow():
@@ -287,7 +287,7 @@ def test_report_counts_the_plugs_denser_than_the_flow():
                  "plug_density": {"jump": jump, "significance": sig}})  # fmt: skip
 
     res = _fake([member(0.0, -0.002, -0.7), member(0.05, 0.004, 1.2), member(0.1, 0.03, 6.0)])
-    line = context(res, pl)[0]
+    line = claims(res, pl)[0].context
     assert "denser than the layer below at 3 sigma in 1 of 3" in line
     assert "-0.0020 to +0.0300" in line
 

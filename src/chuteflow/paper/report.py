@@ -1,0 +1,135 @@
+"""``report.md`` of a paper sweep, from :data:`TEMPLATE`: the claims with their verdicts,
+numbers and context, how steady the runs were, the figures and every member."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from string import Template
+
+from ..files import atomic_write_text
+from ..sweep import load_sweep, member_status, write_ke_panels
+from . import figures
+from .claims import claims
+from .members import HEIGHTS, Result, collect, ke_change
+from .plans import plan
+
+TEMPLATE = Template("""\
+# chuteflow paper report — scale `$scale`
+
+Made $made by `$command`; $n_done of $n_all members done ($n_failed failed, $n_pending pending).
+
+Scale: $note.
+
+## The paper's claims and what these runs say
+
+| claim | verdict | our numbers |
+|---|---|---|
+$claims_table
+
+Steady members each claim rests on: $steady_members
+
+Why, at this scale:
+
+$why
+
+How steady the runs were (SPEC §9): the regime rule and the relative change of the kinetic \
+energy over each member's averaging window (with run.until = 'steady', the last \
+run.average_time, judged as the run went; otherwise the final 30 % of the run); `unstable` \
+means still accelerating when the run ended. A * after the KE change marks a member judged \
+settled at 2 sigma over the last average_time (|change| + 2 err <= tol, what run.until = \
+'steady' waits for; the change shown is over the whole window, lifetimes' span included); a \
+member stopped at max_time is judged by the end-of-run rule (steady if |change| <= tol). Claims \
+(i)-(v) read steady members only; the column `from` says which members continued another \
+member's final state (`rest`: poured and settled). `ke_panels.png` shows every member's KE \
+with its window.
+
+Omega enters the figures and claims only where the modified-Bagnold fit determined it (kappa \
+known to better than 100 % and at least 5 % of the Bagnold fit's kappa, Omega's error below \
+max(|Omega|, 1)); the members table lists every fitted value.
+
+## Figures
+
+$figures
+
+## Members
+
+| member | studies | theta | A | H or N | kn | seed | from | status | regime | flow [tau] | \
+KE change | w [d] | eq. 11 [d] | Omega h/4, h/2, 3h/4 | > 0.3 tau |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
+$members
+$paper_A""")
+
+
+def _f3(v: float | None, fmt: str = ".3g") -> str:
+    return "" if v is None else format(v, fmt)
+
+
+def _member_row(r: Result) -> str:
+    c = r.m.config
+    om = ", ".join(_f3(r.get("omega", h)) for h in HEIGHTS) if r.s else ""
+    w = (f"{_f3(r.get('plug_thickness'), '.1f')} +- {_f3(r.get('plug_thickness_err'), '.1f')}"
+         if r.get("plug_thickness") is not None else "")  # fmt: skip
+    return (f"| {r.m.name} | {' '.join(r.m.studies)} | {c.run.theta:g} | {c.contact.A:g} | "
+            f"{r.size:g} | {c.contact.kn:g} | {c.run.seed} | {r.m.start_from or 'rest'} | "
+            f"{r.status} | {r.s.get('regime', '')} | {_f3(r.get('until', 'flow_time'), '.0f')} | "
+            f"{ke_change(r)} | {w} | {_f3(r.get('plug_thickness_eq11'), '.1f')} | {om} | "
+            f"{_f3(r.get('contact_lifetimes', 'fraction_longer_than_0.3tau'), '.3g')} |")
+
+
+def make_report(outdir: str | Path, scale: str | None = None, command: str | None = None,
+                reanalyze: bool = False) -> Path:  # fmt: skip
+    """Figures, ``claims.json`` and ``report.md`` from what the sweep has finished (pending
+    members are listed). ``reanalyze`` runs ``chuteflow analyze`` on every finished member
+    first (after a change to the analysis; the runs themselves are not touched)."""
+    out = Path(outdir)
+    if scale is None:
+        f = out / "paper_scale.txt"
+        scale = f.read_text().strip() if f.exists() else "laptop"
+    pl = plan(scale)
+    if reanalyze:
+        from ..analyze import analyze_run
+
+        for m in load_sweep(out / "sweep.toml").members:
+            d = out / "members" / m.name
+            if member_status(d).get("status") == "done":
+                analyze_run(d)
+    _, res = collect(out)
+    figdir = out / "figures"
+    figdir.mkdir(exist_ok=True)
+    note = pl.note
+    figs = [
+        figures.fig2_phase(res, figdir / "fig2_phase_diagram", note),
+        figures.fig3_profiles(res, pl, figdir / "fig3_velocity_profiles", note),
+        figures.fig4_plug(res, pl, figdir / "fig4_plug_thickness", note),
+        figures.fig5_fits(res, pl, figdir / "fig5_bagnold_fits", note),
+        figures.fig6_omega(res, pl, figdir / "fig6_omega_vs_A", note),
+        figures.fig7_kn(res, figdir / "fig7_omega_vs_kn", note),
+        figures.fig8_lifetimes(res, pl, figdir / "fig8_contact_lifetimes", note),
+    ]
+    ke = write_ke_panels(load_sweep(out / "sweep.toml"), out, figdir / "ke_panels")
+    figs.append(ke.name if ke else None)
+    cl = claims(res, pl)
+    atomic_write_text(out / "claims.json", json.dumps([c.to_dict() for c in cl], indent=1))
+
+    def tag(c) -> str:
+        return c.claim.split(")")[0] + ")"
+
+    text = TEMPLATE.substitute(
+        scale=scale, made=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        command=command or f"chuteflow paper --scale {scale} -o {outdir}",
+        n_done=sum(r.status == "done" for r in res), n_all=len(res),
+        n_failed=sum(r.status == "failed" for r in res),
+        n_pending=sum(r.status not in ("done", "failed") for r in res), note=note,
+        claims_table="\n".join(f"| {c.claim} | **{c.verdict}** | {c.numbers} |" for c in cl),
+        steady_members="; ".join(f"{tag(c)} {c.steady_members or '?'}" for c in cl),
+        why="\n".join(f"- {tag(c)} {c.context}" for c in cl),
+        figures="\n".join(f"![{f}](figures/{f})" for f in figs if f),
+        members="\n".join(_member_row(r) for r in res),
+        paper_A=("\nA at this scale and the paper's A it stands for: "
+                 + ", ".join(f"{a:g} ~ {b:g}" for a, b in pl.paper_A.items()) + "\n")
+        if pl.paper_A else "",
+    )  # fmt: skip
+    atomic_write_text(out / "report.md", text)
+    return out / "report.md"
