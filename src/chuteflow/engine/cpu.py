@@ -46,16 +46,13 @@ from ..model import (
     pair_force_cpu,
 )
 from . import integrator
-from .integrator import GATHER_HALF_KICK, GATHER_KICK_DRIFT
+from .integrator import GATHER_HALF_KICK, GATHER_KICK_DRIFT, GATHER_ONLY
 from .space import min_image
 
 _half_kick = njit(cache=True, inline="always", error_model="numpy")(
     integrator.make_half_kick(fma)
 )
 _drift = njit(cache=True, inline="always", error_model="numpy")(integrator.make_drift(fma))
-_finish = njit(cache=True, inline="always", error_model="numpy")(
-    integrator.make_finish(_half_kick, _drift)
-)
 
 
 # The contact law on listed pair k = (i, j) of the state arrays (model.make_contact_ij).
@@ -307,8 +304,17 @@ def _gather_kick(i0, i1, x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_sk
             t[i, 0] = t0
             t[i, 1] = t1
             t[i, 2] = t2
-        exceed += _finish(i, x, v, w, frozen, x_ref, f0, f1, f2, t0, t1, t2, g, dt, mode,
-                          half_skin2)  # fmt: skip
+        # The end of the step per mode, as cuda._gather_kick. Written out here: as a shared
+        # inlined function (integrator.make_finish, tried) the CPU pass was 20-30 % slower, its
+        # arrays passed through two levels of inlining costing calls per grain.
+        if mode == GATHER_ONLY or frozen[i]:
+            continue
+        h = 0.5 * dt
+        _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
+        if mode == GATHER_KICK_DRIFT:
+            # The next step's first half kick, separate so rounding matches unfused steps.
+            _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
+            exceed += _drift(i, x, v, dt, x_ref, half_skin2)
     return exceed
 
 

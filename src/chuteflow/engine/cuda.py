@@ -40,6 +40,7 @@ from ..model import (
 )
 from . import integrator
 from .backend import CpuBackend
+from .integrator import GATHER_HALF_KICK, GATHER_KICK_DRIFT, GATHER_ONLY
 from .neighbor import N_RUNS, carry_history, cell_grid, cell_run, make_scan_run, pair_list
 from .space import min_image_plain
 
@@ -53,7 +54,6 @@ _range2 = cuda.jit(device=True)(interaction_range2)
 _fma = getattr(cuda, "fma", None) or (lambda a, b, c: a * b + c)
 _half_kick = cuda.jit(device=True)(integrator.make_half_kick(_fma))
 _drift_one = cuda.jit(device=True)(integrator.make_drift(_fma))
-_finish = cuda.jit(device=True)(integrator.make_finish(_half_kick, _drift_one))
 _cell_run = cuda.jit(device=True)(cell_run)
 _carry_history = cuda.jit(device=True)(carry_history)
 _min_image = cuda.jit(device=True)(min_image_plain)
@@ -115,7 +115,7 @@ def _pairs(grain, frozen, row_start, nbr, pair, cst, label, due):
 
 @cuda.jit
 def _gather_kick(grain, frozen, row_start, rev_start, rev_pair, pair, cst, mode, label, due):
-    # The sums, then integrator.make_finish per mode (integrator.GATHER_*).
+    # The sums, then the end of the step per mode (integrator.GATHER_*), as cpu._gather_kick.
     i = cuda.grid(1)
     if i >= grain.shape[0] or due[0] < label:
         return
@@ -141,11 +141,19 @@ def _gather_kick(grain, frozen, row_start, rev_start, rev_pair, pair, cst, mode,
     grain[i, G_T] = t0
     grain[i, G_T + 1] = t1
     grain[i, G_T + 2] = t2
+    if mode == GATHER_ONLY or frozen[i]:
+        return
     x, v, w, x_ref = (grain[:, G_X:G_X + 3], grain[:, G_V:G_V + 3], grain[:, G_W:G_W + 3],
                      grain[:, G_XREF:G_XREF + 3])
-    if _finish(i, x, v, w, frozen, x_ref, f0, f1, f2, t0, t1, t2, cst[C_G:C_G + 3], cst[C_DT],
-               mode, cst[C_HALF_SKIN2]):  # fmt: skip
-        cuda.atomic.min(due, 0, label)
+    g = cst[C_G:C_G + 3]
+    dt = cst[C_DT]
+    h = 0.5 * dt
+    _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
+    if mode == GATHER_KICK_DRIFT:
+        # The next step's first half kick, separate so rounding matches unfused steps.
+        _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
+        if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
+            cuda.atomic.min(due, 0, label)
 
 
 @cuda.jit
@@ -733,5 +741,5 @@ class CudaBackend(CpuBackend):
             queued = min(self.batch, steps - done)
             for k in range(done, done + queued):
                 self._pairs(k)
-                self._gather(1 if k == steps - 1 else 2, k)
+                self._gather(GATHER_HALF_KICK if k == steps - 1 else GATHER_KICK_DRIFT, k)
         self.host_stale = True

@@ -39,20 +39,3 @@ def make_drift(fma):
 
     return drift
 
-
-def make_finish(half_kick, drift):
-    """The end of a step for grain i from its summed force (f0, f1, f2) and torque (t0, t1, t2),
-    per ``mode``; returns 1 if the drift took it more than half the skin (a rebuild is due)."""
-
-    def finish(i, x, v, w, frozen, x_ref, f0, f1, f2, t0, t1, t2, g, dt, mode, half_skin2):
-        if mode == GATHER_ONLY or frozen[i]:
-            return 0
-        h = 0.5 * dt
-        half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-        if mode != GATHER_KICK_DRIFT:
-            return 0
-        # The next step's first half kick, separate so rounding matches unfused steps.
-        half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-        return drift(i, x, v, dt, x_ref, half_skin2)
-
-    return finish
