@@ -20,6 +20,7 @@ from chuteflow.analysis import (
     PlugHistory,
     Profile,
     Regime,
+    StressFit,
     StressRheology,
     average_windows,
     momentum_balance,
@@ -175,6 +176,7 @@ def test_mu_of_I_fit_recovers_a_friction_law_and_analyze_draws_the_rheology(tmp_
     phi = 0.6 - 0.3 * inertial
     r = StressRheology().compute(Profile(z=z, phi=phi, vx=v, tau=tau, szz=szz), h_flow=H - w)
     f = r.mu_I_fit
+    assert r.friction.mu_0.value == f["mu_0"] and r.friction.a.err == f["a_err"] > 0
     assert f["mu_0"] == pytest.approx(0.38, abs=2e-3)
     assert f["a"] == pytest.approx(0.5, rel=0.03)
     assert f["I_max"] > 0.05
@@ -279,6 +281,8 @@ def test_an_analysis_refuses_its_results_before_compute_and_fits_carry_errors():
     plug = PlugFinder()
     with pytest.raises(NotComputed, match="PlugFinder.plug_thickness: call compute"):
         plug.plug_thickness  # noqa: B018
+    with pytest.raises(NotComputed, match="StressFit.kappa"):
+        StressFit().kappa  # noqa: B018
     H = 40.0
     z, v = integrate_law(1.5, 4.0, H, 0.0)
     mod = ModifiedBagnoldFit().compute(Profile(z=z, phi=bed(z, H), vx=v), THETA, 0.0, H)

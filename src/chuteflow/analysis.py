@@ -794,52 +794,149 @@ def momentum_balance(p: Profile, theta_deg: float, surface_height: float) -> dic
 
 
 @dataclass
-class StressRheology(Analysis):
-    """Rheology from the measured stress (beyond the paper, SPEC §7): a direct fit of
-    tau - tau_c = kappa gdot^2 + beta gdot in the flowing layer (tau_c = tau at the plug
-    interface), mu = tau / sigma_zz against I = gdot d / sqrt(sigma_zz / rho_s) with the local
-    friction law mu = mu_0 + a I fitted over the measured range of I (``mu_I_fit``; with
-    cohesion mu_0 also holds the cohesive part tau_c / sigma_zz, so it is not a grain friction),
-    and the dilatancy law phi = phi_0 - b I over the same bins (``phi_I``; GDR MiDi,
-    Eur. Phys. J. E 14, 341 (2004)): phi_0 is the volume fraction the law gives where the shear
-    stops (I -> 0), so b times the flowing layer's I is the density contrast a plug can show at
-    all."""
+class StressFit(Analysis):
+    """tau - tau_c = kappa gdot^2 + beta gdot fitted to the measured shear traction of the
+    flowing layer (1.5 d above the base to 0.5 d below h_flow, where gdot > 0), tau_c the
+    traction at the plug interface z = h_flow: the constitutive law read off the stress, not
+    the velocity. ``fitted`` is False where under 3 bins take part."""
 
-    direct = result("the direct fit: kappa, beta (and errors), tau_c, rms_residual (dict)")
+    fitted = result("whether enough bins took part")
+    kappa = result("Fitted kappa [m/d]")
+    beta = result("Fitted beta [m/(d tau)]")
+    tau_c = result("yield traction at the plug interface [m g/d^2]")
+    rms_residual = result("rms of the fit's residual [m g/d^2]")
+
+    def compute(self, p: Profile, h_flow: float) -> StressFit:
+        assert p.tau is not None
+        g = p.shear_rate()
+        sel = (p.z > 1.5) & (p.z < h_flow - 0.5) & (g > 0)
+        self.tau_c = float(np.interp(h_flow, p.z, p.tau))
+        self.fitted = bool(sel.sum() >= 3)
+        self.kappa = self.beta = NAN
+        self.rms_residual = math.nan
+        if self.fitted:
+            coef, e, rms = _linear_fit(np.column_stack([g[sel] ** 2, g[sel]]),
+                                       p.tau[sel] - self.tau_c)  # fmt: skip
+            self.kappa = Fitted(float(coef[0]), float(e[0]))
+            self.beta = Fitted(float(coef[1]), float(e[1]))
+            self.rms_residual = rms
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        if not self.fitted:
+            return {}
+        return {**self.kappa.items("kappa"), **self.beta.items("beta"), "tau_c": self.tau_c,
+                "rms_residual": self.rms_residual}
+
+
+@dataclass
+class _IFit(Analysis):
+    # A straight line in the inertial number I over the bins of ``StressRheology.mu_I``.
+    sign = 1.0  # +1: y = c0 + c1 I; -1: y = c0 - c1 I
+    names = ("", "")
+
+    fitted = result("whether 4 or more bins took part")
+    coef = result("(Fitted c0, Fitted c1)")
+    I_min = result("smallest I of the bins")
+    I_max = result("largest I of the bins")
+    rms_residual = result("rms of the fit's residual")
+
+    def compute(self, inertial: np.ndarray, y: np.ndarray) -> _IFit:
+        self.fitted = bool(inertial.size >= 4)
+        self.coef = (NAN, NAN)
+        self.I_min = self.I_max = self.rms_residual = math.nan
+        if self.fitted:
+            c, e, rms = _linear_fit(np.column_stack([np.ones(inertial.size),
+                                                     self.sign * inertial]), y)  # fmt: skip
+            self.coef = (Fitted(float(c[0]), float(e[0])), Fitted(float(c[1]), float(e[1])))
+            self.I_min, self.I_max = float(inertial.min()), float(inertial.max())
+            self.rms_residual = rms
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        if not self.fitted:
+            return {}
+        return {**self.coef[0].items(self.names[0]), **self.coef[1].items(self.names[1]),
+                "I_min": self.I_min, "I_max": self.I_max, "rms_residual": self.rms_residual}
+
+
+class FrictionLaw(_IFit):
+    """The local friction law mu = mu_0 + a I (``mu_0``, ``a``: Fitted); with cohesion mu_0
+    also holds the cohesive part tau_c / sigma_zz, so it is not a grain friction."""
+
+    names = ("mu_0", "a")
+
+    @property
+    def mu_0(self) -> Fitted:
+        return self.coef[0]
+
+    @property
+    def a(self) -> Fitted:
+        return self.coef[1]
+
+
+class DilatancyLaw(_IFit):
+    """The dilatancy law phi = phi_0 - b I (GDR MiDi, Eur. Phys. J. E 14, 341 (2004)):
+    phi_0 is the volume fraction where the shear stops (I -> 0), so b I_max
+    (``contrast_max``) is the most a plug can exceed the flow's most dilated phi by."""
+
+    sign = -1.0
+    names = ("phi_0", "b")
+
+    @property
+    def phi_0(self) -> Fitted:
+        return self.coef[0]
+
+    @property
+    def b(self) -> Fitted:
+        return self.coef[1]
+
+    def to_dict(self) -> dict[str, Any]:
+        out = super().to_dict()
+        if out:
+            rms = out.pop("rms_residual")
+            out.update(contrast_max=float(self.b.value * self.I_max), rms_residual=rms)
+        return out
+
+
+@dataclass
+class StressRheology(Analysis):
+    """Rheology from the measured stress (beyond the paper, SPEC §7), over the flowing layer's
+    bins: mu = tau / sigma_zz against I = gdot d / sqrt(sigma_zz / rho_s) per bin (``mu_I``),
+    and three fits, one class each: :class:`StressFit` (``stress``), :class:`FrictionLaw`
+    (``friction``) and :class:`DilatancyLaw` (``dilatancy``); ``direct``, ``mu_I_fit`` and
+    ``phi_I`` are their ``to_dict()``, as summary.json holds them."""
+
     mu_I = result("per flowing bin: z, I, mu, phi, shear_rate, tau, szz (dict of lists)")
-    mu_I_fit = result("mu = mu_0 + a I: mu_0, a (and errors), I range, rms (dict)")
-    phi_I = result("phi = phi_0 - b I: phi_0, b (and errors), I range, contrast_max (dict)")
+    stress = result("StressFit")
+    friction = result("FrictionLaw")
+    dilatancy = result("DilatancyLaw")
 
     def compute(self, p: Profile, h_flow: float) -> StressRheology:
         assert p.tau is not None and p.szz is not None
-        self.direct, self.mu_I_fit, self.phi_I = {}, {}, {}
+        self.stress = StressFit().compute(p, h_flow)
         g = p.shear_rate()
-        sel = (p.z > 1.5) & (p.z < h_flow - 0.5) & (g > 0)
-        tau_c = float(np.interp(h_flow, p.z, p.tau))
-        if sel.sum() >= 3:
-            coef, e, rms = _linear_fit(np.column_stack([g[sel] ** 2, g[sel]]), p.tau[sel] - tau_c)
-            self.direct = {"kappa": float(coef[0]), "kappa_err": float(e[0]),
-                           "beta": float(coef[1]), "beta_err": float(e[1]), "tau_c": tau_c,
-                           "rms_residual": rms}  # fmt: skip
-        ok = sel & (p.szz > 0)
+        ok = (p.z > 1.5) & (p.z < h_flow - 0.5) & (g > 0) & (p.szz > 0)
         mu = p.tau[ok] / p.szz[ok]
         inertial = g[ok] / np.sqrt(p.szz[ok] / RHO_S)
         self.mu_I = {"z": p.z[ok].tolist(), "I": inertial.tolist(), "mu": mu.tolist(),
                      "phi": p.phi[ok].tolist(), "shear_rate": g[ok].tolist(),
                      "tau": p.tau[ok].tolist(), "szz": p.szz[ok].tolist()}  # fmt: skip
-        if ok.sum() >= 4:
-            coef, e, rms = _linear_fit(np.column_stack([np.ones(ok.sum()), inertial]), mu)
-            self.mu_I_fit = {"mu_0": float(coef[0]), "mu_0_err": float(e[0]), "a": float(coef[1]),
-                             "a_err": float(e[1]), "I_min": float(inertial.min()),
-                             "I_max": float(inertial.max()), "rms_residual": rms}  # fmt: skip
-            coef, e, rms = _linear_fit(np.column_stack([np.ones(ok.sum()), -inertial]), p.phi[ok])
-            # b I_max: the most a plug (I -> 0) can exceed the flow's most dilated phi by.
-            self.phi_I = {"phi_0": float(coef[0]), "phi_0_err": float(e[0]), "b": float(coef[1]),
-                          "b_err": float(e[1]), "I_min": float(inertial.min()),
-                          "I_max": float(inertial.max()),
-                          "contrast_max": float(coef[1] * inertial.max()),
-                          "rms_residual": rms}  # fmt: skip
+        self.friction = FrictionLaw().compute(inertial, mu)
+        self.dilatancy = DilatancyLaw().compute(inertial, p.phi[ok])
         return self
+
+    @property
+    def direct(self) -> dict[str, Any]:
+        return self.stress.to_dict()
+
+    @property
+    def mu_I_fit(self) -> dict[str, Any]:
+        return self.friction.to_dict()
+
+    @property
+    def phi_I(self) -> dict[str, Any]:
+        return self.dilatancy.to_dict()
 
 
 def _linear_fit(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

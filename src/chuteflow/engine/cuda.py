@@ -41,7 +41,15 @@ from ..model import (
 from . import integrator
 from .backend import CpuBackend
 from .integrator import GATHER_HALF_KICK, GATHER_KICK_DRIFT, GATHER_ONLY
-from .neighbor import N_RUNS, carry_history, cell_grid, cell_run, make_scan_run, pair_list
+from .neighbor import (
+    N_RUNS,
+    carry_history,
+    cell_grid,
+    cell_run,
+    make_scan_run,
+    pair_list,
+    sort_segment,
+)
 from .space import min_image_plain
 
 _cohesive_gpu = cuda.jit(device=True)(make_cohesive_force(cuda.jit(device=True)(exp_neg)))
@@ -58,6 +66,7 @@ _cell_run = cuda.jit(device=True)(cell_run)
 _carry_history = cuda.jit(device=True)(carry_history)
 _min_image = cuda.jit(device=True)(min_image_plain)
 _scan_run = cuda.jit(device=True)(make_scan_run(_min_image))
+_sort_segment = cuda.jit(device=True)(sort_segment)
 THREADS = 128
 SCAN_BLOCK = 256  # elements per block of the prefix sum
 
@@ -311,17 +320,10 @@ def _claim_slots(key, start, fill, out, m):
 
 @cuda.jit
 def _sort_segments(start, vals, nseg):
-    # Each segment start[s]:start[s+1] of vals sorted ascending (insertion sort: they are short).
+    # Each segment start[s]:start[s+1] of vals sorted ascending (neighbor.sort_segment).
     s = cuda.grid(1)
-    if s >= nseg:
-        return
-    for p in range(start[s] + 1, start[s + 1]):
-        key = vals[p]
-        q = p - 1
-        while q >= start[s] and vals[q] > key:
-            vals[q + 1] = vals[q]
-            q -= 1
-        vals[q + 1] = key
+    if s < nseg:
+        _sort_segment(vals, start[s], start[s + 1])
 
 
 @cuda.jit

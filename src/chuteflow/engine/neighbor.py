@@ -184,18 +184,29 @@ def permute(a: np.ndarray, order: np.ndarray) -> np.ndarray:
     return _permute(a.reshape(a.shape[0], -1), order).reshape(a.shape)
 
 
+def sort_segment(vals, a, b):
+    """vals[a:b] sorted ascending in place (insertion sort: list rows are short). Plain:
+    compiled here and in ``cuda.py``, so that both backends' rows come out in the same order."""
+    for p in range(a + 1, b):
+        key = vals[p]
+        q = p - 1
+        while q >= a and vals[q] > key:
+            vals[q + 1] = vals[q]
+            q -= 1
+        vals[q + 1] = key
+
+
+_sort_segment = njit(cache=True, inline="always")(sort_segment)
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def _compact(out, row_start, nbr):
-    # Rows from the scratch into CSR, ascending j (insertion sort: rows are short).
+    # Rows from the scratch into CSR, each sorted ascending in j.
     for i in prange(row_start.shape[0] - 1):
         a, b = row_start[i], row_start[i + 1]
         for p in range(a, b):
-            key = out[i, p - a]
-            q = p - 1
-            while q >= a and nbr[q] > key:
-                nbr[q + 1] = nbr[q]
-                q -= 1
-            nbr[q + 1] = key
+            nbr[p] = out[i, p - a]
+        _sort_segment(nbr, a, b)
 
 
 @njit(cache=True)
