@@ -159,6 +159,15 @@ def test_run_writes_series_checkpoint_and_snapshots(tmp_path):
         assert (out / "analysis" / f).exists(), f
     assert set(summary["plug_density"]) >= {"phi_top", "phi_below", "jump", "jump_err"}
     assert 0 < summary["plug_history"]["block"] <= 10.0
+    # The windows also as NetCDF, with units: the same numbers as profiles.csv.
+    import xarray as xr
+
+    prof = read_profiles(out / "profiles.csv")
+    with xr.open_dataset(out / "analysis" / "profiles.nc", engine="scipy") as ds:
+        assert ds["szz"].attrs["units"] == "m g/d^2" and ds["z"].attrs["units"] == "d"
+        assert ds["phi"].shape == (np.unique(prof["window"]).size, ds.sizes["z"])
+        assert np.array_equal(ds["vx"].values.ravel(), prof["vx"])
+        assert np.array_equal(ds["t_end"].values, np.unique(prof["t_end"]))
 
 
 def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):

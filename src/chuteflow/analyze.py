@@ -29,7 +29,7 @@ from .analysis import (
 )
 from .config import ConfigError, ContactConfig, from_dict, tomllib
 from .constants import RHO_S
-from .files import atomic_write_text, read_csv, write_csv
+from .files import atomic_write, atomic_write_text, read_csv, write_csv
 from .io import read_thermo
 from .measure import read_profiles
 from .results import KEYS, clean, leaves, units
@@ -200,6 +200,7 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     summary["plug_history"] = clean(hist.to_dict())
     out = Path(outdir) if outdir else d / "analysis"
     _write(out, summary, p, objs, th, cfg.run.theta)
+    write_profiles_netcdf(prof, base_top, out / "profiles.nc")
     if hist.rows:
         write_csv(out / "plug_history.csv", rows=hist.rows)
         figures.plug_history(hist, summary, out / "plug_history.png")
@@ -214,6 +215,35 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                     {"t_lo": edges[:-1], "t_hi": edges[1:], "count": counts.tolist()}, fmt=".4g")
         figures.lifetimes(edges, counts, summary, out / "contact_lifetimes.png")
     return summary
+
+
+def write_profiles_netcdf(prof: dict[str, np.ndarray], base_top: float, path: Path) -> None:
+    """Every profile window of ``profiles.csv`` as NetCDF (xarray, the scipy engine: NetCDF 3),
+    atomically: each column a variable over (window, z) with its unit, t_start, t_end and
+    samples over window; z is the bin centre from the bottom of the base [d], the base top an
+    attribute. For tools that read NetCDF (ncview, xarray, Panoply); the dumps stay for OVITO and
+    ParaView."""
+    import xarray as xr
+
+    from .measure import PROFILE_UNITS
+
+    wins = np.unique(prof["window"])
+    first = prof["window"] == wins[0]
+    nz = int(first.sum())
+    per_window = ("t_start", "t_end", "samples")
+    shape = (wins.size, nz)
+    data = {k: (("window", "z"), v.reshape(shape), {"units": PROFILE_UNITS.get(k, "")})
+            for k, v in prof.items() if k not in ("window", "z", *per_window)}  # fmt: skip
+    coords = {"window": ("window", wins.astype(np.int64)),
+              "z": ("z", prof["z"][first], {"units": "d", "long_name": "bin centre above the "
+                                            "bottom of the base"}),
+              **{k: ("window", prof[k].reshape(shape)[:, 0], {"units": PROFILE_UNITS[k]})
+                 for k in per_window}}  # fmt: skip
+    ds = xr.Dataset(data, coords=coords, attrs={
+        "title": "chuteflow profiles: time-averaged windows (SPEC §6)", "base_top": base_top,
+        "conventions": "stress: eq. 8, compression positive; s?? = kinetic + contact"})
+    raw = ds.to_netcdf(engine="scipy")
+    atomic_write(path, lambda fh: fh.write(bytes(raw)), binary=True)
 
 
 def contact_clusters(path: Path, base_top: float, p: Profile, area: float,
