@@ -304,9 +304,9 @@ def _gather_kick(i0, i1, x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_sk
             t[i, 0] = t0
             t[i, 1] = t1
             t[i, 2] = t2
-        # The end of the step per mode, as cuda._gather_kick. Written out here: as a shared
-        # inlined function (integrator.make_finish, tried) the CPU pass was 20-30 % slower, its
-        # arrays passed through two levels of inlining costing calls per grain.
+        # The end of the step per mode, as cuda._gather_kick. Written out in each backend: as
+        # one shared inlined function its arrays pass through two levels of inlining, which
+        # costs calls per grain (this pass measured 20-30 % slower).
         if mode == GATHER_ONLY or frozen[i]:
             continue
         h = 0.5 * dt
