@@ -624,6 +624,12 @@ class BagnoldFit(Analysis):
         return ax
 
 
+def flowing_thickness(surface_height: float, plug_thickness: float) -> float:
+    """h [d]: the bed below the plug (the whole bed where the plug is unknown), at least 1 d."""
+    w = plug_thickness if np.isfinite(plug_thickness) else 0.0
+    return max(surface_height - w, 1.0)
+
+
 @dataclass
 class ModifiedBagnoldFit(Analysis):
     """The modified Bagnold law kappa gdot^2 + beta gdot = c (h - z) (SPEC §7, eq. A5
@@ -646,7 +652,7 @@ class ModifiedBagnoldFit(Analysis):
                 start: BagnoldFit | None = None) -> ModifiedBagnoldFit:  # fmt: skip
         """``start``: the Bagnold fit the search starts from (made here if None)."""
         H = surface_height
-        self.h = h = max(H - (plug_thickness if np.isfinite(plug_thickness) else 0.0), 1.0)
+        self.h = h = flowing_thickness(H, plug_thickness)
         self.c = c = _layer_density(p, H) * math.sin(math.radians(theta_deg))
         layer = (p.z > 0) & (p.z < h)
         sig = _weights(p, layer)

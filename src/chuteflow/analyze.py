@@ -24,6 +24,7 @@ from .analysis import (
     Regime,
     StressRheology,
     average_windows,
+    flowing_thickness,
     momentum_balance,
     plug_eq11,
 )
@@ -51,8 +52,7 @@ def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | Non
     plug = PlugFinder().compute(p)
     dens = PlugDensity().compute(p, plug.surface_height, plug.velocity_plug)
     H, w = plug.surface_height, plug.plug_thickness
-    h_flow = max(H - (w if np.isfinite(w) else 0.0), 1.0)
-    bag = BagnoldFit().compute(p, theta, H, weights_below=h_flow)
+    bag = BagnoldFit().compute(p, theta, H, weights_below=flowing_thickness(H, w))
     mod = ModifiedBagnoldFit().compute(p, theta, w, H, start=bag)
     om = OmegaRatio().compute(mod)
     cc = ContactConfig(A=A, l=l)
@@ -169,9 +169,9 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     lt_path = d / "contact_lifetimes.csv"
     lifetimes = None
     if lt_path.exists():
-        _, raw = _read_commented_table(lt_path, 2)
-        lifetimes = raw[raw[:, 1] == 0, 0] if raw.size else np.zeros(0)
-        n_open = int((raw[:, 1] == 1).sum()) if raw.size else 0
+        _, lt = read_csv(lt_path)
+        lifetimes = lt["duration"][lt["still_open"] == 0]
+        n_open = int((lt["still_open"] == 1).sum())
         summary["contact_lifetimes"] = clean({
             "n_closed": int(lifetimes.size), "n_open": n_open,
             "mean": float(lifetimes.mean()) if lifetimes.size else None,
@@ -251,10 +251,10 @@ def contact_clusters(path: Path, base_top: float, p: Profile, area: float,
     """What ``contact_clusters.csv`` says: per snapshot, how many clusters of long-lived
     contacts and of what size (``sizes``, ``per_snapshot``), and where they sit: the fraction of
     the flowing grains of each ``dz``-slab (z from the base top) that belong to one."""
-    head, raw = _read_commented_table(path, 3)
+    head, cl = read_csv(path)
     meta = dict(kv.split("=") for kv in head.split("; ")[-1].split())
     snaps, grains = int(meta["snapshots"]), int(meta["grains"])
-    size, z = raw[:, 1].astype(int), raw[:, 2] - base_top
+    size, z = cl["size"].astype(int), cl["z"] - base_top
     out: dict[str, Any] = {"snapshots": snaps, "grains": grains, "n_clusters": int(size.size),
                            "min_age": float(meta["min_age"]), "range": float(meta["range"])}
     if not snaps or not size.size:
@@ -273,13 +273,6 @@ def contact_clusters(path: Path, base_top: float, p: Profile, area: float,
         mean_height=float(np.average(z, weights=size)),
     )  # fmt: skip
     return out
-
-
-def _read_commented_table(path: Path, ncol: int) -> tuple[str, np.ndarray]:
-    """A sampler's CSV (a ``#`` line, a header, numbers): the comment and the rows."""
-    comment, cols = read_csv(path)
-    rows = np.column_stack(list(cols.values())) if cols else np.zeros((0, ncol))
-    return "# " + comment, rows.reshape(-1, ncol)
 
 
 def _read_halt(d: Path) -> dict[str, Any] | None:

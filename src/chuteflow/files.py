@@ -77,8 +77,9 @@ def read_csv(path: str | Path) -> tuple[str, dict[str, np.ndarray]]:
     as float arrays (empty cells NaN)."""
     with open(path, newline="") as fh:
         lines = fh.read().splitlines()
-    comment = lines[0][1:].strip() if lines and lines[0].startswith("#") else ""
-    body = lines[1:] if comment or (lines and lines[0].startswith("#")) else lines
+    commented = bool(lines) and lines[0].startswith("#")
+    comment = lines[0][1:].strip() if commented else ""
+    body = lines[1:] if commented else lines
     reader = csv.reader(body)
     names = next(reader, [])
     data = [[float(c) if c.strip() else np.nan for c in r] for r in reader if r]

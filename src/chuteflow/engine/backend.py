@@ -82,7 +82,7 @@ class CpuBackend:
             sim.grains, sim.pairs, sim.space, sim.list_range, self.list_scratch
         )
         sim.n_rebuilds += 1
-        sim.host_changed()
+        self.host_changed()  # the new list's touch flags are already its histories'
 
     def compute_forces(self) -> None:
         """Forces and torques at the current state, the contact histories held (dt = 0): as
@@ -120,8 +120,7 @@ class CpuBackend:
         pass
 
     def host_changed(self) -> None:
-        if self.acc.shape[0] != self.sim.n:
-            self.acc = np.zeros((self.sim.n, 12))
+        pass  # the host arrays are the state
 
     def new_sums(self, nbins: int, init: np.ndarray | None = None) -> np.ndarray:
         return np.zeros((nbins, NACC)) if init is None else np.array(init, dtype=np.float64)

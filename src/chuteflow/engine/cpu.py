@@ -412,6 +412,15 @@ _slab_contact = njit(cache=True, inline="always")(deposits.slab_contact)
 SAMPLE_CHUNKS = 8  # partial sums per sample, added in a fixed order (any thread count)
 
 
+@njit(cache=True, inline="always")
+def _add_parts(part, acc):
+    # The chunks' partial sums into ``acc``, chunk by chunk.
+    for c in range(part.shape[0]):
+        for b in range(part.shape[1]):
+            for m in range(part.shape[2]):
+                acc[b, m] += part[c, b, m]
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def grain_sums(x, v, frozen, dz, nbins, acc):
     """Add every grain's ``deposits.make_grain_deposit`` terms to ``acc`` (nbins, NACC)."""
@@ -421,10 +430,7 @@ def grain_sums(x, v, frozen, dz, nbins, acc):
         pc = part[c]
         for i in range(c * n // SAMPLE_CHUNKS, (c + 1) * n // SAMPLE_CHUNKS):
             _grain_deposit(pc, i, x, v, frozen, dz, nbins)
-    for c in range(SAMPLE_CHUNKS):
-        for b in range(nbins):
-            for m in range(NACC):
-                acc[b, m] += part[c, b, m]
+    _add_parts(part, acc)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -439,10 +445,7 @@ def pair_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz, nb
             for k in range(row_start[i], row_start[i + 1]):
                 _pair_deposit(pc, i, k, x, v, w, frozen, nbr, hist, Lbox, inv_L, params, rcut2,
                               dz, nbins)  # fmt: skip
-    for c in range(SAMPLE_CHUNKS):
-        for b in range(nbins):
-            for m in range(NACC):
-                acc[b, m] += part[c, b, m]
+    _add_parts(part, acc)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")

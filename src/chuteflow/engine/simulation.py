@@ -138,8 +138,6 @@ class Simulation:
         if any(periodic) and box is None:
             raise ConfigError("box: (Lx, Ly) is required when a side is periodic")
         box = (0.0, 0.0) if box is None else (float(box[0]), float(box[1]))
-        if device not in ("cpu", "cuda"):
-            raise ConfigError(f"device: {device!r} (allowed: 'cpu', 'cuda')")
         dt = float(contact.pop("dt", 1e-4))
         engine_keys = {k: contact.pop(k) for k in ("skin", "max_overlap") if k in contact}
         engine_keys["device"] = device
@@ -155,8 +153,7 @@ class Simulation:
     @property
     def grains(self) -> Grains:
         """The per-grain arrays (cell order), brought from the backend first if they lag."""
-        if self.backend.host_stale:
-            self.backend.to_host()
+        self.backend.to_host()
         return self._grains
 
     @grains.setter
@@ -166,8 +163,7 @@ class Simulation:
     @property
     def pairs(self) -> PairList:
         """The neighbour list and contact histories (cell order), as ``grains``."""
-        if self.backend.host_stale:
-            self.backend.to_host()
+        self.backend.to_host()
         return self._pairs
 
     @pairs.setter
