@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+from numba import uint64 as U
 
 from ..cpumath import fma
 from ..measure import deposits
@@ -127,7 +128,9 @@ def pair_pass(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_st
     takes chunk c's grains as soon as it has done c's rows if it also did c-1's; the first
     chunk of each thread, whose chunk before is another thread's (and whose positions that
     thread still reads), is taken after the parallel loop. Histories of pairs not touching are
-    zeroed; ``touch[k]`` (uint8) is 1 exactly where pair k touched at this pass. ``scratch`` is
+    zeroed (given that ``touch[k] = 0`` implies a zero history on entry, as
+    ``state.touch_flags`` makes it); ``touch[k]`` (uint8) is 1 exactly where pair k touched at
+    this pass. ``scratch`` is
     ``pass_scratch``'s; rows with ``wrap[i] = 0`` (``neighbor.wrapped_rows``) need no periodic
     image; ``params[P_DT]`` is dt for the law and the kick.
     """
@@ -158,41 +161,36 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
     # Rows i0..i1-1 in five loops, so that the law runs in loops with neither branches nor
     # indirect loads, which LLVM vectorizes (the whole pass is then ~1.5x faster at A = 0 and
     # ~1.7x at A = 0.8 than one loop over pairs with the law inside it).
-    # 1. Every pair's separation; the touching pairs (r < d) and, with cohesion, those in the
-    #    gap compacted into the scratch (the law's two kinds of pair, SPEC §3).
+    # 1. Every pair's separation and touch flag; the touching pairs (r < d) and, with cohesion,
+    #    those in the gap compacted into the scratch (the law's two kinds of pair, SPEC §3).
+    # Indices are cast to uint64 (``U``) in these loops: numba wraps negative signed indices
+    # around, a few instructions per access that the pass measured at ~8 % of its time.
     if rcut2 > 1.0:
-        nc, ng = _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, cin, gap,
-                              idx, True)  # fmt: skip
+        nc, ng = _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, touch,
+                              hist, cin, gap, idx, True)  # fmt: skip
     else:
-        nc, ng = _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, cin, gap,
-                              idx, False)  # fmt: skip
-    # 2. The touching pairs' velocities and histories; then the chunk's histories are cleared
-    #    (a pair out of contact forgets its history, SPEC §3) and step 4 restores the touching.
-    for q in range(nc):
-        i = idx[IDX_CI, q]
-        k = idx[IDX_CK, q]
-        j = nbr[k]
+        nc, ng = _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, touch,
+                              hist, cin, gap, idx, False)  # fmt: skip
+    # 2. The touching pairs' velocities and histories.
+    for q in range(U(nc)):
+        i = U(idx[IDX_CI, q])
+        k = U(idx[IDX_CK, q])
+        j = U(nbr[k])
         for a in range(3):
             cin[IN_DV + a, q] = v[i, a] - v[j, a]
             cin[IN_WS + a, q] = w[i, a] + w[j, a]
             cin[IN_U + a, q] = hist[k, a]
         cin[IN_MEFF, q] = 1.0 if (frozen[i] or frozen[j]) else 0.5  # SPEC §2: m against a wall
-    for k in range(row_start[i0], row_start[i1]):
-        touch[k] = 0
-        hist[k, 0] = 0.0
-        hist[k, 1] = 0.0
-        hist[k, 2] = 0.0
     # 3. The law on the touching pairs.
     _contact_forces(nc, cin, cout, params)
     # 4. Their forces and torques summed, their histories stored.
-    for q in range(nc):
-        i = idx[IDX_CI, q]
-        k = idx[IDX_CK, q]
-        j = nbr[k]
+    for q in range(U(nc)):
+        i = U(idx[IDX_CI, q])
+        k = U(idx[IDX_CK, q])
+        j = U(nbr[k])
         for a in range(3):
             hist[k, a] = cin[IN_U + a, q]
-        touch[k] = 1
-        b = 0 if j < i1 else 6  # j in this chunk, or in the next one
+        b = 0 if j < U(i1) else 6  # j in this chunk, or in the next one
         for a in range(3):
             acc[i, a] += cout[a, q]
             acc[j, b + a] -= cout[a, q]
@@ -201,19 +199,24 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
     # 5. The gap pairs (A > 0): eq. 6 alone (SPEC §3: no damping or friction in the gap).
     if ng > 0:
         _gap_forces(ng, gap, params[P_A], params[P_L])
-        for q in range(ng):
-            i = idx[IDX_GI, q]
-            j = idx[IDX_GJ, q]
-            b = 0 if j < i1 else 6
+        for q in range(U(ng)):
+            i = U(idx[IDX_GI, q])
+            j = U(idx[IDX_GJ, q])
+            b = 0 if j < U(i1) else 6
             for a in range(3):
                 acc[i, a] += gap[a, q]
                 acc[j, b + a] -= gap[a, q]
 
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
-def _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, cin, gap, idx, cohesive):
-    # Without a branch: each pair is written at the ends of both lists and kept where it counts.
-    # ``cohesive`` is a constant at each call, so the gap list costs nothing at A = 0.
+def _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, touch, hist, cin, gap,
+                 idx, cohesive):
+    # Without a branch on the distance: each pair is written at the ends of both lists and kept
+    # where it counts. ``cohesive`` is a constant at each call, so the gap list costs nothing at
+    # A = 0. The touch flags are set here; a pair that has just left contact (the one rare
+    # branch) forgets its history, so that, as touch = 0 implies a zero history on entry
+    # (``state.touch_flags``), every pair not touching has none on exit (SPEC §3), without a
+    # store to every pair's history.
     nc = 0
     ng = 0
     L0, L1, L2 = Lbox[0], Lbox[1], Lbox[2]
@@ -221,8 +224,8 @@ def _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, cin, gap, 
     for i in range(i0, i1):
         periodic_row = wrap[i] != 0
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]  # held: the stores below may alias x
-        for k in range(row_start[i], row_start[i + 1]):
-            j = nbr[k]
+        for k in range(U(row_start[i]), U(row_start[i + 1])):
+            j = U(nbr[k])
             dx = xi0 - x[j, 0]
             dy = xi1 - x[j, 1]
             dz = xi2 - x[j, 2]
@@ -231,18 +234,26 @@ def _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, cin, gap, 
                 dy -= L1 * np.rint(dy * iL1)
                 dz -= L2 * np.rint(dz * iL2)
             rsq = dx * dx + dy * dy + dz * dz
-            cin[IN_D, nc] = dx
-            cin[IN_D + 1, nc] = dy
-            cin[IN_D + 2, nc] = dz
-            idx[IDX_CI, nc] = i
-            idx[IDX_CK, nc] = k
-            nc += rsq < 1.0
+            now = rsq < 1.0
+            if touch[k] > now:  # just out of contact: the history is forgotten (SPEC §3)
+                hist[k, 0] = 0.0
+                hist[k, 1] = 0.0
+                hist[k, 2] = 0.0
+            touch[k] = now
+            qc = U(nc)
+            cin[IN_D, qc] = dx
+            cin[IN_D + 1, qc] = dy
+            cin[IN_D + 2, qc] = dz
+            idx[IDX_CI, qc] = i
+            idx[IDX_CK, qc] = k
+            nc += now
             if cohesive:
-                gap[0, ng] = dx
-                gap[1, ng] = dy
-                gap[2, ng] = dz
-                idx[IDX_GI, ng] = i
-                idx[IDX_GJ, ng] = j
+                qg = U(ng)
+                gap[0, qg] = dx
+                gap[1, qg] = dy
+                gap[2, qg] = dz
+                idx[IDX_GI, qg] = i
+                idx[IDX_GJ, qg] = j
                 ng += (rsq >= 1.0) & (rsq < rcut2)
     return nc, ng
 
@@ -286,7 +297,7 @@ def _gather_kick(i0, i1, x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_sk
     # Grains i0..i1-1: force and torque from ``acc`` (left zero for the next step), then the
     # kick (and drift) per ``mode``; returns how many moved more than half the skin.
     exceed = 0
-    for i in range(i0, i1):
+    for i in range(U(i0), U(i1)):
         f0 = acc[i, 0] + acc[i, 6]
         f1 = acc[i, 1] + acc[i, 7]
         f2 = acc[i, 2] + acc[i, 8]

@@ -45,6 +45,7 @@ from .neighbor import (
     N_RUNS,
     carry_history,
     cell_grid,
+    cell_of,
     cell_run,
     make_scan_run,
     pair_list,
@@ -62,6 +63,7 @@ _range2 = cuda.jit(device=True)(interaction_range2)
 _fma = getattr(cuda, "fma", None) or (lambda a, b, c: a * b + c)
 _half_kick = cuda.jit(device=True)(integrator.make_half_kick(_fma))
 _drift_one = cuda.jit(device=True)(integrator.make_drift(_fma))
+_cell_of = cuda.jit(device=True)(cell_of)
 _cell_run = cuda.jit(device=True)(cell_run)
 _carry_history = cuda.jit(device=True)(carry_history)
 _min_image = cuda.jit(device=True)(min_image_plain)
@@ -360,8 +362,9 @@ def _list_rows(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L,
     base = row_start[i] if write else 0
     cap = row_start[i + 1] - base if write else 0
     k = 0
+    cx, cy, cz = _cell_of(cell_sorted[i], ncell)
     for r in range(N_RUNS):
-        ja, jb = _cell_run(i, r, cell_sorted, cell_start, ncell, periodic)
+        ja, jb = _cell_run(cx, cy, cz, r, cell_start, ncell, periodic)
         k = _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, nbr, base, k, cap)
     if not write:
         row_start[i + 1] = k

@@ -103,9 +103,19 @@ def make_scan_run(min_image):
 _scan_run = njit(cache=True, inline="always", error_model="numpy")(make_scan_run(min_image))
 
 
-def cell_run(i, r, cell_sorted, cell_start, ncell, periodic):
-    """Grains ``ja:jb`` of the r-th (0..17) run of cells that can hold grain i's neighbours
-    (plain: compiled here for the CPU and in ``cuda.py`` for the GPU).
+def cell_of(c, ncell):
+    """Cell c's coordinates ``(cx, cy, cz)`` on the grid ``ncell`` (x fastest). Taken once
+    per grain, not per run of cells: 64-bit divisions cost tens of cycles, and with them in
+    ``cell_run`` the list scan took twice as long. Plain, as ``cell_run``."""
+    nxy = ncell[0] * ncell[1]
+    cxy = c % nxy
+    return cxy % ncell[0], cxy // ncell[0], c // nxy
+
+
+def cell_run(cx, cy, cz, r, cell_start, ncell, periodic):
+    """Grains ``ja:jb`` of the r-th (0..17) run of cells that can hold the neighbours of a
+    grain in cell (cx, cy, cz) (``cell_of``; plain: compiled here for the CPU and in
+    ``cuda.py`` for the GPU).
 
     Cells are numbered x fastest, so the three cells cx-1..cx+1 of one (y, z) row are one
     contiguous run of grains; a periodic x side that wraps adds a second run of one cell (odd r).
@@ -113,10 +123,6 @@ def cell_run(i, r, cell_sorted, cell_start, ncell, periodic):
     j < i, which the caller excludes.
     """
     nx, ny, nz = ncell[0], ncell[1], ncell[2]
-    c = cell_sorted[i]
-    cx = c % nx
-    cy = (c // nx) % ny
-    cz = c // (nx * ny)
     z = cz + r // 6 - 1
     y = cy + (r // 2) % 3 - 1
     part = r % 2
@@ -150,6 +156,7 @@ def cell_run(i, r, cell_sorted, cell_start, ncell, periodic):
     return cell_start[row + lo], cell_start[row + hi + 1]
 
 
+_cell_of = njit(cache=True, inline="always")(cell_of)
 _cell_run = njit(cache=True, inline="always")(cell_run)
 N_RUNS = 18
 
@@ -163,8 +170,9 @@ def _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L
     for i in prange(n):
         k = 0
         row = out[i]
+        cx, cy, cz = _cell_of(cell_sorted[i], ncell)
         for r in range(N_RUNS):
-            ja, jb = _cell_run(i, r, cell_sorted, cell_start, ncell, periodic)
+            ja, jb = _cell_run(cx, cy, cz, r, cell_start, ncell, periodic)
             k = _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, row, 0, k, row.shape[0])
         counts[i] = k
     return counts

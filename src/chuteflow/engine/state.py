@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(eq=False)
@@ -97,4 +98,13 @@ class PairList:
 def touch_flags(hist: np.ndarray) -> np.ndarray:
     """The CPU pass's per-pair flags (uint8): 1 where the tangential history is nonzero (it
     may be 1 elsewhere too, never 0 where the history is not zero: ``cpu.pair_pass``)."""
-    return (hist != 0.0).any(axis=1).astype(np.uint8)
+    return _touch_flags(np.ascontiguousarray(hist, dtype=np.float64).reshape(-1, 3))
+
+
+@njit(cache=True)
+def _touch_flags(hist):
+    # Compiled: at every rebuild, numpy's any(axis=1) took a tenth of the rebuild.
+    out = np.empty(hist.shape[0], np.uint8)
+    for k in range(hist.shape[0]):
+        out[k] = (hist[k, 0] != 0.0) | (hist[k, 1] != 0.0) | (hist[k, 2] != 0.0)
+    return out
