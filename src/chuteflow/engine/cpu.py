@@ -97,14 +97,19 @@ def chunk_owners(row_start, chunk_start, touch, nthreads):
 
 # The scratch of a thread's chunk (``pass_scratch``): rows of the touching pairs' inputs to the
 # law (IN_*) and of their forces and torques, the gap pairs' separations (their forces written
-# over them), and the pairs' indices (IDX_*).
+# over them), and the pairs' indices (IDX_*), packed two in one int64 (one store less per pair
+# and list in the distance loop): i << 32 | k for a contact (its j is nbr[k]), i << 32 | j for a
+# gap pair, so grains and listed pairs must number below 2^32 (``pass_scratch`` checks).
 IN_D, IN_DV, IN_WS, IN_U, IN_MEFF, N_IN = 0, 3, 6, 9, 12, 13
-IDX_CI, IDX_CK, IDX_GI, IDX_GJ, N_IDX = 0, 1, 2, 3, 4  # a contact's j is nbr[k]
+IDX_C, IDX_G, N_IDX = 0, 1, 2
+LOW32 = U(0xFFFFFFFF)
 
 
 @njit(cache=True)
 def pass_scratch(row_start, chunk_start, nthreads):
     """Scratch for ``pair_pass``, one slab per thread, as long as the longest chunk's pairs."""
+    if row_start[-1] >= 1 << 32:
+        raise ValueError("pair_pass packs pair indices in 32 bits: 2^32 listed pairs or more")
     cap = 1
     for c in range(chunk_start.shape[0] - 1):
         cap = max(cap, row_start[chunk_start[c + 1]] - row_start[chunk_start[c]])
@@ -173,8 +178,9 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
                               hist, cin, gap, idx, False)  # fmt: skip
     # 2. The touching pairs' velocities and histories.
     for q in range(U(nc)):
-        i = U(idx[IDX_CI, q])
-        k = U(idx[IDX_CK, q])
+        ik = U(idx[IDX_C, q])
+        i = ik >> U(32)
+        k = ik & LOW32
         j = U(nbr[k])
         for a in range(3):
             cin[IN_DV + a, q] = v[i, a] - v[j, a]
@@ -185,27 +191,43 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
     _contact_forces(nc, cin, cout, params)
     # 4. Their forces and torques summed, their histories stored.
     for q in range(U(nc)):
-        i = U(idx[IDX_CI, q])
-        k = U(idx[IDX_CK, q])
+        ik = U(idx[IDX_C, q])
+        i = ik >> U(32)
+        k = ik & LOW32
         j = U(nbr[k])
+        # Loaded once: the stores below may alias the scratch.
+        fx, fy, fz = cout[0, q], cout[1, q], cout[2, q]
+        tx, ty, tz = cout[3, q], cout[4, q], cout[5, q]
         for a in range(3):
             hist[k, a] = cin[IN_U + a, q]
         b = 0 if j < U(i1) else 6  # j in this chunk, or in the next one
-        for a in range(3):
-            acc[i, a] += cout[a, q]
-            acc[j, b + a] -= cout[a, q]
-            acc[i, 3 + a] += cout[3 + a, q]
-            acc[j, b + 3 + a] += cout[3 + a, q]
+        acc[i, 0] += fx
+        acc[i, 1] += fy
+        acc[i, 2] += fz
+        acc[i, 3] += tx
+        acc[i, 4] += ty
+        acc[i, 5] += tz
+        acc[j, b] -= fx
+        acc[j, b + 1] -= fy
+        acc[j, b + 2] -= fz
+        acc[j, b + 3] += tx
+        acc[j, b + 4] += ty
+        acc[j, b + 5] += tz
     # 5. The gap pairs (A > 0): eq. 6 alone (SPEC §3: no damping or friction in the gap).
     if ng > 0:
         _gap_forces(ng, gap, params[P_A], params[P_L])
         for q in range(U(ng)):
-            i = U(idx[IDX_GI, q])
-            j = U(idx[IDX_GJ, q])
+            ij = U(idx[IDX_G, q])
+            i = ij >> U(32)
+            j = ij & LOW32
             b = 0 if j < U(i1) else 6
-            for a in range(3):
-                acc[i, a] += gap[a, q]
-                acc[j, b + a] -= gap[a, q]
+            fx, fy, fz = gap[0, q], gap[1, q], gap[2, q]
+            acc[i, 0] += fx
+            acc[i, 1] += fy
+            acc[i, 2] += fz
+            acc[j, b] -= fx
+            acc[j, b + 1] -= fy
+            acc[j, b + 2] -= fz
 
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
@@ -224,6 +246,7 @@ def _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, touch, his
     for i in range(i0, i1):
         periodic_row = wrap[i] != 0
         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]  # held: the stores below may alias x
+        hi = U(i) << U(32)
         for k in range(U(row_start[i]), U(row_start[i + 1])):
             j = U(nbr[k])
             dx = xi0 - x[j, 0]
@@ -244,16 +267,14 @@ def _separations(i0, i1, x, row_start, nbr, wrap, Lbox, inv_L, rcut2, touch, his
             cin[IN_D, qc] = dx
             cin[IN_D + 1, qc] = dy
             cin[IN_D + 2, qc] = dz
-            idx[IDX_CI, qc] = i
-            idx[IDX_CK, qc] = k
+            idx[IDX_C, qc] = hi | k
             nc += now
             if cohesive:
                 qg = U(ng)
                 gap[0, qg] = dx
                 gap[1, qg] = dy
                 gap[2, qg] = dz
-                idx[IDX_GI, qg] = i
-                idx[IDX_GJ, qg] = j
+                idx[IDX_G, qg] = hi | j
                 ng += (rsq >= 1.0) & (rsq < rcut2)
     return nc, ng
 
