@@ -201,18 +201,8 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
         for a in range(3):
             hist[k, a] = cin[IN_U + a, q]
         b = 0 if j < U(i1) else 6  # j in this chunk, or in the next one
-        acc[i, 0] += fx
-        acc[i, 1] += fy
-        acc[i, 2] += fz
-        acc[i, 3] += tx
-        acc[i, 4] += ty
-        acc[i, 5] += tz
-        acc[j, b] -= fx
-        acc[j, b + 1] -= fy
-        acc[j, b + 2] -= fz
-        acc[j, b + 3] += tx
-        acc[j, b + 4] += ty
-        acc[j, b + 5] += tz
+        _add_pair(acc, i, 0, j, b, fx, fy, fz, -1.0)  # the force: -F on j
+        _add_pair(acc, i, 3, j, b + 3, tx, ty, tz, 1.0)  # the torque, the same on both
     # 5. The gap pairs (A > 0): eq. 6 alone (SPEC §3: no damping or friction in the gap).
     if ng > 0:
         _gap_forces(ng, gap, params[P_A], params[P_L])
@@ -221,13 +211,19 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
             i = ij >> U(32)
             j = ij & LOW32
             b = 0 if j < U(i1) else 6
-            fx, fy, fz = gap[0, q], gap[1, q], gap[2, q]
-            acc[i, 0] += fx
-            acc[i, 1] += fy
-            acc[i, 2] += fz
-            acc[j, b] -= fx
-            acc[j, b + 1] -= fy
-            acc[j, b + 2] -= fz
+            _add_pair(acc, i, 0, j, b, gap[0, q], gap[1, q], gap[2, q], -1.0)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _add_pair(acc, i, ci, j, cj, ax, ay, az, sj):
+    # (ax, ay, az) to grain i's columns ci.., sj times it to grain j's columns cj.. (sj = +-1:
+    # exact, the same sums as adding or subtracting).
+    acc[i, ci] += ax
+    acc[i, ci + 1] += ay
+    acc[i, ci + 2] += az
+    acc[j, cj] += sj * ax
+    acc[j, cj + 1] += sj * ay
+    acc[j, cj + 2] += sj * az
 
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
