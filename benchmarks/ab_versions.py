@@ -1,0 +1,133 @@
+"""Two or more versions of chuteflow timed interleaved in one process: the A/B that this noisy
+machine allows (separate runs differ by 15-40 %, more than most changes are worth).
+
+    python benchmarks/ab_versions.py 7f65bcf work [--A 0 0.8] [--threads 1 2] [--mode step]
+
+Each version is a git revision (``work`` is the working tree), exported to a temporary folder
+and imported under its own package name (``cf_<rev>``: the package imports itself relatively),
+so every version's kernels are compiled there (a minute or two each) and live side by side.
+The state is bench_engine.py's cached flowing chute (``--n``), loaded by each version. Blocks of
+each version and case are timed in turn, round after round, so that the machine's slow spells
+hit all of them; the table gives each one's best, first quartile and median block in ns per
+grain-step (``--mode step``: ``Simulation.run``, rebuilds included) or per grain and pass
+(``--mode pass``: one pair pass at dt = 0, 1 thread only, as profile_phases.py times it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import shutil
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_engine import flowing_state  # noqa: E402
+
+
+def export(rev: str, into: Path) -> str:
+    """Version ``rev``'s package as ``into/cf_<rev>``; returns the package name."""
+    name = "cf_" + "".join(c if c.isalnum() else "_" for c in rev)
+    dest = into / name
+    if rev == "work":  # a copy: numba's cache beside the sources must not be shared
+        shutil.copytree(ROOT / "src" / "chuteflow", dest,
+                        ignore=shutil.ignore_patterns("__pycache__"))  # fmt: skip
+        return name
+    archive = into / f"{name}.tar"
+    with archive.open("wb") as out:
+        subprocess.run(["git", "-C", str(ROOT), "archive", rev, "src/chuteflow"], stdout=out,
+                       check=True)  # fmt: skip
+    with tarfile.open(archive) as tar:
+        tar.extractall(into / f"{name}_tree", filter="data")
+    (into / f"{name}_tree" / "src" / "chuteflow").rename(dest)
+    return name
+
+
+def make_block(pkg: str, state: Path, A: float, threads: int, mode: str, steps: int):
+    """A function that runs one timed block and returns the grain-steps it did."""
+    sim_mod = importlib.import_module(f"{pkg}.engine.simulation")
+    sim = sim_mod.Simulation.load(state)[0]
+    sim.set_contact(sim.contact.model_copy(update={"A": A}))
+    sim.run(20, threads=threads)
+    if mode == "step":
+        def block() -> int:
+            numba.set_num_threads(threads)
+            sim.run(steps, threads=threads)
+            return steps * sim.n
+
+        return block
+    cpu = importlib.import_module(f"{pkg}.engine.cpu")
+    integ = importlib.import_module(f"{pkg}.engine.integrator")
+    model = importlib.import_module(f"{pkg}.model")
+    g, p, sp = sim.grains, sim.pairs, sim.space
+    owner = cpu.chunk_owners(p.row_start, p.chunk_start, p.touch, 1)
+    scratch = cpu.pass_scratch(p.row_start, p.chunk_start, 1)
+    held = sim.params.copy()
+    held[model.P_DT] = 0.0  # the state does not move between blocks
+    passes = max(steps // 10, 1)
+
+    def block() -> int:
+        numba.set_num_threads(1)
+        for _ in range(passes):
+            cpu.pair_pass(g.x, g.v, g.w, g.f, g.t, g.frozen, p.row_start, p.nbr, p.hist, p.touch,
+                          p.wrap, p.chunk_start, owner, sim.backend.acc, sp.Lbox, sp.inv_L, held,
+                          sim.gravity, integ.GATHER_ONLY, g.x_ref, sim.half_skin2, 1,
+                          scratch)  # fmt: skip
+        return passes * sim.n
+
+    return block
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("revs", nargs="+", help="git revisions; 'work' is the working tree")
+    ap.add_argument("--A", type=float, nargs="+", default=[0.0, 0.8])
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--mode", choices=("step", "pass"), default="step")
+    ap.add_argument("--n", type=int, default=6000, help="flowing grains of the state")
+    ap.add_argument("--steps", type=int, default=200, help="steps per block")
+    ap.add_argument("--rounds", type=int, default=16)
+    ap.add_argument("--cache", default=str(ROOT / "benchmarks" / ".cache"))
+    a = ap.parse_args()
+    state = Path(a.cache) / f"flowing_{a.n}.npz"
+    flowing_state(a.n, state)  # made once with the working tree's chuteflow
+    threads = [1] if a.mode == "pass" else a.threads
+    with tempfile.TemporaryDirectory() as tmp:
+        sys.path.insert(0, tmp)
+        cases = []
+        for rev in a.revs:
+            pkg = export(rev, Path(tmp))
+            for A in a.A:
+                for th in threads:
+                    print(f"compiling and warming {rev}, A = {A}, {th} thread(s)", flush=True)
+                    cases.append(((rev, A, th), make_block(pkg, state, A, th, a.mode, a.steps),
+                                  []))  # fmt: skip
+        for r in range(a.rounds):
+            for _, block, times in cases:
+                t0 = time.perf_counter()
+                work = block()
+                times.append((time.perf_counter() - t0) / work * 1e9)
+            print(f"round {r + 1}/{a.rounds}", end="\r", flush=True)
+    print()
+    unit = "ns per grain-step" if a.mode == "step" else "ns per grain and pass"
+    print(f"{a.n}-grain state, {a.mode} mode, {a.rounds} rounds of {a.steps} steps; {unit}")
+    print(f"{'version':>12} {'A':>5} {'threads':>7} {'best':>7} {'q25':>7} {'median':>7} "
+          f"{'best / first':>12}")  # fmt: skip
+    first = {}
+    for (rev, A, th), _, times in cases:
+        t = np.array(times)
+        first.setdefault((A, th), t.min())
+        print(f"{rev:>12} {A:5.2f} {th:7d} {t.min():7.1f} {np.quantile(t, 0.25):7.1f} "
+              f"{np.median(t):7.1f} {t.min() / first[(A, th)]:12.3f}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
