@@ -111,6 +111,31 @@ def test_results_do_not_depend_on_thread_count():
 
 
 
+def test_touch_flags_and_histories_follow_the_contacts_as_they_open_and_close():
+    # The pass sets each pair's flag in its distance loop and clears a history only where a pair
+    # has just left contact: after every call, flag = (r < d) and no history off contact.
+    x, v, w = gas(5, seed=5, speed=2.0)
+    sim = Simulation.from_grains(x, v, w, box=(6.0, 6.0), gravity=(0.3, 0, -1), A=0.3)
+    before, opened, closed = None, 0, 0
+    for _ in range(12):
+        sim.run(60)
+        g, p = sim.grains, sim.pairs
+        i = np.repeat(np.arange(sim.n), np.diff(p.row_start))
+        d = g.x[i] - g.x[p.nbr]
+        d -= sim.space.Lbox * np.rint(d * sim.space.inv_L)
+        touching = (d * d).sum(axis=1) < 1.0
+        assert np.array_equal(p.touch.astype(bool), touching)
+        assert not np.any(p.hist[~touching])
+        assert np.all(np.any(p.hist[touching] != 0.0, axis=1))
+        a, b = np.minimum(g.tag[i], g.tag[p.nbr]), np.maximum(g.tag[i], g.tag[p.nbr])
+        now = set(zip(a[touching].tolist(), b[touching].tolist(), strict=True))
+        if before is not None:
+            opened += len(now - before)
+            closed += len(before - now)
+        before = now
+    assert opened > 10 and closed > 10, (opened, closed)  # the transitions were exercised
+
+
 def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_forces():
     # A chute-like slab (periodic x, y; grains in cell order after the rebuild): chunk c's rows
     # may write to chunks c and c+1 only, so each grain's two accumulators have one writer each.
