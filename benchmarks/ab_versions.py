@@ -98,7 +98,8 @@ def main() -> None:
     ap.add_argument("--cache", default=str(ROOT / "benchmarks" / ".cache"))
     a = ap.parse_args()
     state = Path(a.cache) / f"flowing_{a.n}.npz"
-    flowing_state(a.n, state)  # made once with the working tree's chuteflow
+    if not state.exists():
+        flowing_state(a.n, state)  # made once, with the working tree's chuteflow
     threads = [1] if a.mode == "pass" else a.threads
     with tempfile.TemporaryDirectory() as tmp:
         sys.path.insert(0, tmp)

@@ -135,9 +135,9 @@ def pair_pass(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_st
     thread still reads), is taken after the parallel loop. Histories of pairs not touching are
     zeroed (given that ``touch[k] = 0`` implies a zero history on entry, as
     ``state.touch_flags`` makes it); ``touch[k]`` (uint8) is 1 exactly where pair k touched at
-    this pass. ``scratch`` is
-    ``pass_scratch``'s; rows with ``wrap[i] = 0`` (``neighbor.wrapped_rows``) need no periodic
-    image; ``params[P_DT]`` is dt for the law and the kick.
+    this pass. ``scratch`` is ``pass_scratch``'s; rows with ``wrap[i] = 0``
+    (``neighbor.wrapped_rows``) need no periodic image; ``params[P_DT]`` is dt for the law and
+    the kick.
     """
     A, rc, dt = params[P_A], params[P_RC], params[P_DT]
     rcut2 = interaction_range2_cpu(A, rc)
