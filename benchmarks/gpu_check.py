@@ -32,6 +32,8 @@ from pathlib import Path
 import numpy as np
 from numba import cuda  # a module global: the simulator swaps it inside kernels
 
+SKINS = (0.1, 0.2, 0.3)  # [d]; 0.1 is the default (config.EngineConfig.skin)
+
 
 def say(*args: object) -> None:
     print(*args, flush=True)
@@ -161,16 +163,19 @@ def parity(n_side: int, steps: int) -> float:
     return float(np.abs(a.positions - b.positions).max())
 
 
-def timed(x, v, frozen, box, A: float, steps: int, sample_every: int) -> dict[str, float]:
+def timed(x, v, frozen, box, A: float, steps: int, sample_every: int,
+          skin: float | None = None) -> dict[str, float]:  # fmt: skip
     from chuteflow import Simulation
     from chuteflow.measure import ProfileSampler
 
     th = math.radians(22.0)
+    kw = {} if skin is None else {"skin": skin}
     sim = Simulation.from_grains(x, v, frozen=frozen, box=box, device="cuda", A=A,
-                                 gravity=(math.sin(th), 0.0, -math.cos(th)))  # fmt: skip
+                                 gravity=(math.sin(th), 0.0, -math.cos(th)), **kw)  # fmt: skip
     sim.run(50)  # the first upload and a few steps outside the timing
     sampler = ProfileSampler(float(x[:, 2].max()) + 10.0, 1.0, 10**9) if sample_every else None
-    r0 = sim.n_rebuilds
+    eng = sim.backend
+    r0, reads0, launched0 = sim.n_rebuilds, eng.reads, eng.launched
     cuda.synchronize()
     t0 = time.perf_counter()
     if sampler is None:
@@ -184,7 +189,8 @@ def timed(x, v, frozen, box, A: float, steps: int, sample_every: int) -> dict[st
     done = steps if sampler is None else max(steps // sample_every, 1) * sample_every
     n = sim.n
     out = {"rate": n * done / wall, "rebuilds_per_1000": 1000.0 * (sim.n_rebuilds - r0) / done,
-           "pairs_per_grain": sim.backend.npair / n}
+           "pairs_per_grain": eng.npair / n, "reads_per_1000": 1000.0 * (eng.reads - reads0) / done,
+           "launches_per_step": (eng.launched - launched0) / done}  # fmt: skip
     out["contacts_per_grain"] = sim.contact_count() / n  # reads the host copy: after the timer
     out["ke_per_grain"] = sum(sim.kinetic_energy()) / max(int((~sim.frozen).sum()), 1)
     return out
@@ -212,7 +218,9 @@ def main() -> int:
     steps = a.steps if not a.tiny else 20
     every = 100 if not a.tiny else 10
     say(f"{'system':>6} {'grains':>7} {'case':>8} {'A':>4} {'pairs/gr':>8} {'contacts/gr':>11} "
-        f"{'reb/1000':>8} {'KE/grain':>9} {'grain-steps/s':>14} {'+ profiles/100':>15}")
+        f"{'reb/1000':>8} {'reads/1000':>10} {'launch/step':>11} {'KE/grain':>9} "
+        f"{'grain-steps/s':>14} {'+ profiles/100':>15}")  # fmt: skip
+    beds = {}
     for name, n in sizes.items():
         bed_file = a.beds / f"bed_{name}.npz" if a.beds else None
         if bed_file is not None and bed_file.exists():
@@ -234,7 +242,17 @@ def main() -> int:
                 rs = timed(x, v, frozen, L, A, steps, every)
                 say(f"{name:>6} {len(x):7d} {case:>8} {A:4.1f} {r['pairs_per_grain']:8.2f} "
                     f"{r['contacts_per_grain']:11.2f} {r['rebuilds_per_1000']:8.1f} "
+                    f"{r['reads_per_1000']:10.1f} {r['launches_per_step']:11.2f} "
                     f"{r['ke_per_grain']:9.3g} {r['rate']:14.3e} {rs['rate']:15.3e}")
+        beds[name] = (x, frozen)
+    # The skin trades rebuilds against list pairs; the best one depends on the device.
+    name = list(sizes)[-1]
+    x, frozen = beds[name]
+    v = flowing_velocities(x, frozen)
+    for skin in SKINS[:2] if a.tiny else SKINS:  # the tiny box is too narrow for 0.3
+        r = timed(x, v, frozen, L, 0.8, steps, 0, skin=skin)
+        say(f"skin {skin:.2f} d, {name} flowing, A = 0.8: {r['pairs_per_grain']:.2f} pairs/grain, "
+            f"{r['rebuilds_per_1000']:.1f} rebuilds/1000, {r['rate']:.3e} grain-steps/s")
     say(f"gpu_check: {time.perf_counter() - t_start:.0f} s")
     return 0 if ok else 1
 

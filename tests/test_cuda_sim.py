@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 SCRIPT = textwrap.dedent(
@@ -71,6 +72,15 @@ SCRIPT = textwrap.dedent(
     for name in ("positions", "velocities", "angular_velocities", "forces", "torques"):
         a, b = getattr(cpu_sim, name), getattr(gpu_sim, name)
         assert np.allclose(a, b, rtol=1e-9, atol=1e-11), (name, np.abs(a - b).max())
+    # Without cohesion a pair leaves contact straight out of range: its displacement must be
+    # zeroed then, in both planes of the double buffer.
+    kw0 = dict(kw, A=0.0)
+    a0 = Simulation.from_grains(X, V, **kw0).run(150)
+    b0 = Simulation.from_grains(X, V, device="cuda", **kw0).run(150)
+    assert a0.n_rebuilds == b0.n_rebuilds
+    assert np.array_equal(a0.pairs.nbr, b0.pairs.nbr)
+    assert np.allclose(a0.pairs.hist, b0.pairs.hist, rtol=1e-9, atol=1e-13)
+    assert np.allclose(a0.velocities, b0.velocities, rtol=1e-9, atol=1e-11)
     # The state stays on the device between run() calls; a host change is uploaded again.
     gpu_sim.set_gravity((0.0, 0.0, -1.0)); cpu_sim.set_gravity((0.0, 0.0, -1.0))
     gpu_sim.run(50); cpu_sim.run(50)
@@ -116,16 +126,21 @@ SCRIPT = textwrap.dedent(
     gpu_sim.run(1)  # the upload after the host change, outside the count
     copies.clear()
     r0, a0 = gpu_sim.n_rebuilds, eng.list.pool.allocations
+    reads0, launched0 = eng.reads, eng.launched
     gpu_sim.run(160)
     FakeCUDAArray.copy_to_host = plain
     reb = gpu_sim.n_rebuilds - r0
     assert reb >= 1, "no rebuild fell inside the counted run"
     # and the rebuilds reused the buffers of the ones before (the system did not grow)
     assert eng.list.pool.allocations == a0, (eng.list.pool.allocations, a0)
-    # one read per batch (10) and one at the start, and per rebuild: the due step, the
-    # bounding box, the pair count
-    assert len(copies) <= 160 // 16 + 1 + 3 * reb, (len(copies), reb)
-    assert len(copies) < 40
+    # every copy back is a read of the due step (one per batch) or one of the two numbers a
+    # rebuild reads (the bounding box, the pair count)
+    reads = eng.reads - reads0
+    assert len(copies) == reads + 2 * reb, (len(copies), reads, reb)
+    # one read per batch of 16 and one at the start, and at most one more per rebuild
+    assert reads <= 160 // 16 + 1 + reb, (reads, reb)
+    # no step launched for nothing while rebuilds are more than a batch apart
+    assert eng.launched - launched0 <= 160 + 16 * reb
     cpu_sim.set_gravity((0.4, 0.0, -0.9)); cpu_sim.run(161)
     assert cpu_sim.n_rebuilds - gpu_sim.n_rebuilds == 0
     assert np.allclose(cpu_sim.positions, gpu_sim.positions, rtol=1e-9, atol=1e-11)
@@ -141,3 +156,45 @@ def test_cuda_kernels_match_cpu_under_the_simulator():
                          timeout=900)  # fmt: skip
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert "OK" in res.stdout
+
+
+def _batches(intervals, most: int = 64) -> tuple[float, float]:
+    """Step kernels launched and reads of the device per step done, for rebuilds due after
+    each of ``intervals`` steps in turn, batches chosen by ``next_batch`` as ``advance`` does."""
+    from chuteflow.engine.cuda import next_batch
+
+    launched = reads = done = since = last = 0
+    for due in intervals:
+        while True:
+            b = next_batch(most, last, since)
+            launched += b
+            reads += 1
+            if since + b >= due:  # the batch reached the drift that makes the rebuild due
+                done += due - since
+                last, since = due, 0
+                break
+            since += b
+            done += b
+    return launched / done, reads / done
+
+
+def test_batches_end_where_the_next_rebuild_is_due():
+    # Rebuilds far apart: one read per 64 steps, a batch's tail after a rebuild the only loss.
+    launched, reads = _batches([640] * 20)
+    assert launched == pytest.approx(1.0) and reads == pytest.approx(1 / 64)
+    # Every 17 steps (a fast flow): whole batches of 64 would launch 64 kernels per 17 steps;
+    # batches that end at the expected rebuild launch none for nothing, one read per rebuild.
+    launched, reads = _batches([17] * 50)
+    assert launched < 1.0 + 64 / (17 * 50) and reads < 1 / 17 + 2 / (17 * 50)
+    # Irregular intervals: few steps launched for nothing, reads a few per rebuild.
+    rng = np.random.default_rng(0)
+    launched, reads = _batches(list(rng.integers(15, 20, 200)))
+    assert launched < 1.25 and reads < 3 / 15
+    # After short intervals a long stretch without a rebuild: the batch grows back to 64.
+    from chuteflow.engine.cuda import next_batch
+
+    sizes, since = [], 0
+    while since < 1000:
+        sizes.append(next_batch(64, 10, since))
+        since += sizes[-1]
+    assert sizes[0] == 10 and sizes[-1] == 64 and len(sizes) < 1000 / 64 + 8

@@ -1,17 +1,18 @@
 """GPU loop skeletons (numba-cuda) for the same model: the contact law is ``model.pair_force``
 compiled with ``cuda.jit(device=True)``; only the loops differ from ``cpu.py``.
 
-One thread per grain computes its half-list row (force and torque per pair into ``pf``/``pt``,
-the history in place); a second kernel gathers each grain's pairs, its own row (+) and the pairs
-where it is second (-, through a transposed index) in a fixed order, and kicks and drifts it: no
-atomics on forces, so results do not depend on scheduling. A grain that moved more than half the
-skin sets a flag; the neighbour list is then rebuilt on the GPU (:class:`DeviceList`) with the
-same rules as ``neighbor.py``, so the renumbering, the list and the carried histories are those
-of the CPU rebuild, entry for entry.
+One kernel per step, one thread per grain: it walks the grain's full neighbour row (each pair
+of the half list in the rows of both its grains), sums the forces and torques in registers in
+the row's fixed order, and kicks and drifts the grain: no per-pair force arrays and no atomics
+on forces, so results do not depend on scheduling. The state is double-buffered (a step reads
+one plane and writes the other). A grain that moved more than half the skin sets a flag; the
+neighbour list is then rebuilt on the GPU (:class:`DeviceList`) with the same rules as
+``neighbor.py``, so the renumbering, the half list and the carried histories are those of the
+CPU rebuild, entry for entry; the full list is made from the half list.
 
-A step's two kernels take packed arrays (``grain``, ``pair``, ``cst``: 15 array arguments a
-step where there were 26) and are queued a batch at a time, the host reading one number back
-per batch; the rebuild takes its buffers from a grow-only pool.
+Steps are queued a batch at a time with 7 array arguments each (packed: ``grain2``, ``hist2``,
+``cst``), the host reading one number back per batch; the rebuild takes its buffers from a
+grow-only pool.
 
 Runs under numba's CUDA simulator (``NUMBA_ENABLE_CUDASIM=1``) for tests without a GPU.
 """
@@ -40,7 +41,7 @@ from ..model import (
 )
 from . import integrator
 from .backend import CpuBackend
-from .integrator import GATHER_HALF_KICK, GATHER_KICK_DRIFT, GATHER_ONLY
+from .integrator import GATHER_HALF_KICK, GATHER_KICK_DRIFT
 from .neighbor import (
     N_RUNS,
     carry_history,
@@ -70,7 +71,7 @@ _min_image = cuda.jit(device=True)(min_image_plain)
 _scan_run = cuda.jit(device=True)(make_scan_run(_min_image))
 _sort_segment = cuda.jit(device=True)(sort_segment)
 THREADS = 128
-SCAN_BLOCK = 256  # elements per block of the prefix sum
+SCAN_BLOCK = 1024  # elements per block of the prefix sum (the most threads a block has)
 
 
 def available() -> bool:
@@ -87,88 +88,89 @@ def available() -> bool:
 # per batch, rebuilds the list and goes on from the step after it.
 NO_REBUILD = np.iinfo(np.int64).max
 
-# Packed arrays, so that a step's kernels take few arguments (numba-cuda's launch costs a few
-# microseconds per array argument): per grain ``grain`` (n, 18) = x | v | w | f | t | x_ref, per
-# listed pair ``pair`` (cap, 9) = history | force | torque, and the constants ``cst`` = Lbox (3),
-# inv_L (3), params (NPARAM), g (3), dt, half_skin2. The other kernels see them through views.
+# The state is double-buffered: a step reads plane ``s`` of ``grain2`` and ``hist2`` and writes
+# plane ``1 - s``, so that one kernel per step can take every grain's neighbours at time t while
+# it writes each grain's state at t + dt (no thread reads what another writes in the same step).
+# Per grain ``grain2[s]`` (n, 18) = x | v | w | f | t | x_ref; per listed pair ``hist2[s]``
+# (cap, 3), the tangential displacement; the constants ``cst`` = Lbox (3), inv_L (3), params
+# (NPARAM), g (3), dt, half_skin2. The rebuild and the samplers see the current plane through
+# views (``set_plane``). Few array arguments: numba-cuda's launch costs a few microseconds each.
 G_X, G_V, G_W, G_F, G_T, G_XREF = 0, 3, 6, 9, 12, 15  # columns of grain (kernels: constants)
-P_HIST, P_F, P_T = 0, 3, 6  # columns of pair
+N_GRAIN_COLS = 18
 GRAIN = {"x": G_X, "v": G_V, "w": G_W, "f": G_F, "t": G_T, "x_ref": G_XREF}
-PAIR = {"hist": P_HIST, "pf": P_F, "pt": P_T}
 NPARAM = 10
 C_LBOX, C_INVL, C_PARAMS = 0, 3, 6
 C_G = C_PARAMS + NPARAM
 C_DT, C_HALF_SKIN2 = C_G + 3, C_G + 4
+# An entry of the full list: the listed (half-list) pair k and the other grain j, as k << 32 | j.
+LOW32 = 0xFFFFFFFF
 
 
 @cuda.jit
-def _pairs(grain, frozen, row_start, nbr, pair, cst, label, due):
+def _step(grain2, frozen, fstart, fent, hist2, cst, s, mode, label, due):
+    # One velocity-Verlet step of grain i over its full row (each pair of the half list appears
+    # in the rows of both its grains): the forces are summed in registers, in the row's order.
+    # Both grains of pair k = (a, b), a < b, call the contact law with the same arguments (the
+    # separation r_a - r_b, the displacement hist[k]), so they get the same numbers to the bit;
+    # a adds the force, b subtracts it, both add the torque (equal radii), and a alone writes
+    # the new displacement. Then the end of the step per mode (GATHER_HALF_KICK or
+    # GATHER_KICK_DRIFT of integrator).
     i = cuda.grid(1)
-    if i >= grain.shape[0] or due[0] < label:
+    if i >= grain2.shape[1] or due[0] < label:
         return
-    x, v, w = grain[:, G_X:G_X + 3], grain[:, G_V:G_V + 3], grain[:, G_W:G_W + 3]
-    hist = pair[:, P_HIST:P_HIST + 3]
+    ga, gb = grain2[s], grain2[1 - s]
+    x, v, w = ga[:, G_X:G_X + 3], ga[:, G_V:G_V + 3], ga[:, G_W:G_W + 3]
+    hist, hist_new = hist2[s], hist2[1 - s]
     Lbox, inv_L, params = cst[C_LBOX:C_LBOX + 3], cst[C_INVL:C_INVL + 3], cst[C_PARAMS:C_G]
+    dt = params[P_DT]
     rcut2 = _range2(params[P_A], params[P_RC])
-    for k in range(row_start[i], row_start[i + 1]):
-        j = nbr[k]
-        dx, dy, dz = _min_image(x, i, j, Lbox, inv_L)
-        if dx * dx + dy * dy + dz * dz >= rcut2:
-            for m in range(9):
-                pair[k, m] = 0.0
-            continue
-        r = contact_ij_gpu(i, j, k, dx, dy, dz, v, w, frozen, hist, params, params[P_DT])
-        for m in range(3):
-            pair[k, P_F + m] = r[m]
-            pair[k, P_T + m] = r[3 + m]
-            pair[k, P_HIST + m] = r[6 + m]
-
-
-@cuda.jit
-def _gather_kick(grain, frozen, row_start, rev_start, rev_pair, pair, cst, mode, label, due):
-    # The sums, then the end of the step per mode (integrator.GATHER_*), as cpu._gather_kick.
-    i = cuda.grid(1)
-    if i >= grain.shape[0] or due[0] < label:
-        return
     f0 = f1 = f2 = t0 = t1 = t2 = 0.0
-    for k in range(row_start[i], row_start[i + 1]):
-        f0 += pair[k, P_F]
-        f1 += pair[k, P_F + 1]
-        f2 += pair[k, P_F + 2]
-        t0 += pair[k, P_T]
-        t1 += pair[k, P_T + 1]
-        t2 += pair[k, P_T + 2]
-    for q in range(rev_start[i], rev_start[i + 1]):
-        k = rev_pair[q]
-        f0 -= pair[k, P_F]
-        f1 -= pair[k, P_F + 1]
-        f2 -= pair[k, P_F + 2]
-        t0 += pair[k, P_T]
-        t1 += pair[k, P_T + 1]
-        t2 += pair[k, P_T + 2]
-    grain[i, G_F] = f0
-    grain[i, G_F + 1] = f1
-    grain[i, G_F + 2] = f2
-    grain[i, G_T] = t0
-    grain[i, G_T + 1] = t1
-    grain[i, G_T + 2] = t2
-    if mode == GATHER_ONLY or frozen[i]:
+    for q in range(fstart[i], fstart[i + 1]):
+        e = fent[q]
+        j = e & LOW32
+        k = e >> 32
+        a, b = (i, j) if i < j else (j, i)
+        dx, dy, dz = _min_image(x, a, b, Lbox, inv_L)
+        if dx * dx + dy * dy + dz * dz >= rcut2:
+            if a == i:
+                hist_new[k, 0] = 0.0
+                hist_new[k, 1] = 0.0
+                hist_new[k, 2] = 0.0
+            continue
+        r = contact_ij_gpu(a, b, k, dx, dy, dz, v, w, frozen, hist, params, dt)
+        if a == i:
+            f0 += r[0]
+            f1 += r[1]
+            f2 += r[2]
+            hist_new[k, 0], hist_new[k, 1], hist_new[k, 2] = r[6], r[7], r[8]
+        else:
+            f0 -= r[0]
+            f1 -= r[1]
+            f2 -= r[2]
+        t0 += r[3]
+        t1 += r[4]
+        t2 += r[5]
+    for m in range(N_GRAIN_COLS):
+        gb[i, m] = ga[i, m]
+    gb[i, G_F], gb[i, G_F + 1], gb[i, G_F + 2] = f0, f1, f2
+    gb[i, G_T], gb[i, G_T + 1], gb[i, G_T + 2] = t0, t1, t2
+    if frozen[i]:
         return
-    x, v, w, x_ref = (grain[:, G_X:G_X + 3], grain[:, G_V:G_V + 3], grain[:, G_W:G_W + 3],
-                     grain[:, G_XREF:G_XREF + 3])
+    x, v, w, x_ref = (gb[:, G_X:G_X + 3], gb[:, G_V:G_V + 3], gb[:, G_W:G_W + 3],
+                      gb[:, G_XREF:G_XREF + 3])  # fmt: skip
     g = cst[C_G:C_G + 3]
-    dt = cst[C_DT]
-    h = 0.5 * dt
+    h = 0.5 * cst[C_DT]
     _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
     if mode == GATHER_KICK_DRIFT:
         # The next step's first half kick, separate so rounding matches unfused steps.
         _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-        if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
+        if _drift_one(i, x, v, cst[C_DT], x_ref, cst[C_HALF_SKIN2]):
             cuda.atomic.min(due, 0, label)
 
 
 @cuda.jit
 def _kick_drift(grain, frozen, cst, label, due):
+    # A run's first half kick and drift, in place on the current plane.
     i = cuda.grid(1)
     if i >= grain.shape[0] or frozen[i]:
         return
@@ -181,12 +183,14 @@ def _kick_drift(grain, frozen, cst, label, due):
         cuda.atomic.min(due, 0, label)
 
 
-def grain_views(d: dict) -> None:
-    """``d["x"]``, ``d["v"]``, ... as (n, 3) views of ``d["grain"]``; the same for the pairs."""
+def set_plane(d: dict, s: int) -> None:
+    """Make plane ``s`` the current state: ``d["grain"]``, ``d["hist"]`` and the (n, 3) views
+    ``d["x"]``, ``d["v"]``, ... of it."""
+    d["plane"] = s
+    d["grain"] = d["grain2"][s]
+    d["hist"] = d["hist2"][s]
     for k, c in GRAIN.items():
         d[k] = d["grain"][:, c : c + 3]
-    for k, c in PAIR.items():
-        d[k] = d["pair"][:, c : c + 3]
 
 
 # --- the neighbour-list rebuild on the device --------------------------------------------------
@@ -202,6 +206,26 @@ def _fill_i64(a, value, m):
     i = cuda.grid(1)
     if i < m:
         a[i] = value
+
+
+@cuda.jit
+def _zero_two(a, ma, b, mb):
+    i = cuda.grid(1)
+    if i < ma:
+        a[i] = 0
+    if i < mb:
+        b[i] = 0
+
+
+@cuda.jit
+def _begin_rebuild(due, lohi):
+    # On the device, so that neither waits for the steps queued before (a copy to the device
+    # from the host's memory does).
+    if cuda.grid(1) == 0:
+        due[0] = NO_REBUILD
+        for a in range(3):
+            lohi[a] = math.inf
+            lohi[3 + a] = -math.inf
 
 
 @cuda.jit
@@ -230,7 +254,8 @@ def _bounds(x, lohi):
 
 
 @cuda.jit
-def _wrap_and_cell(x, image, Lbox, lo, inv_cs, ncell, cell, counts):
+def _wrap_and_cell(x, image, Lbox, cgrid, ncell, cell, counts):
+    # cgrid = lo (3) | inv_cs (3) of neighbor.cell_grid
     i = cuda.grid(1)
     if i >= x.shape[0]:
         return
@@ -239,9 +264,9 @@ def _wrap_and_cell(x, image, Lbox, lo, inv_cs, ncell, cell, counts):
             shift = math.floor(x[i, a] / Lbox[a])
             x[i, a] -= shift * Lbox[a]
             image[i, a] += int(shift)
-    cx = min(max(int(math.floor((x[i, 0] - lo[0]) * inv_cs[0])), 0), ncell[0] - 1)
-    cy = min(max(int(math.floor((x[i, 1] - lo[1]) * inv_cs[1])), 0), ncell[1] - 1)
-    cz = min(max(int(math.floor((x[i, 2] - lo[2]) * inv_cs[2])), 0), ncell[2] - 1)
+    cx = min(max(int(math.floor((x[i, 0] - cgrid[0]) * cgrid[3])), 0), ncell[0] - 1)
+    cy = min(max(int(math.floor((x[i, 1] - cgrid[1]) * cgrid[4])), 0), ncell[1] - 1)
+    cz = min(max(int(math.floor((x[i, 2] - cgrid[2]) * cgrid[5])), 0), ncell[2] - 1)
     c = (cz * ncell[1] + cy) * ncell[0] + cx
     cell[i] = c
     cuda.atomic.add(counts, c + 1, 1)
@@ -285,11 +310,16 @@ class Pool:
         self.bufs: dict[str, Any] = {}
         self.allocations = 0
 
-    def get(self, name: str, length: int, dtype=np.int64, width: int = 0, headroom: float = 1.0):
+    def get(self, name: str, length: int, dtype=np.int64, width: int = 0, headroom: float = 1.0,
+            planes: int = 0):  # fmt: skip
+        """A buffer of at least ``length`` rows: shape (cap,), (cap, width) or, with ``planes``,
+        (planes, cap, width)."""
         a = self.bufs.get(name)
-        if a is None or a.shape[0] < length or a.dtype != np.dtype(dtype):
+        rows = None if a is None else a.shape[1 if planes else 0]
+        if a is None or rows < length or a.dtype != np.dtype(dtype):
             cap = max(int(length * headroom), length, 1)
-            a = cuda.device_array((cap, width) if width else cap, dtype)
+            shape = (cap, width) if width else (cap,)
+            a = cuda.device_array((planes, *shape) if planes else shape, dtype)
             self.bufs[name] = a
             self.allocations += 1
         return a
@@ -329,36 +359,35 @@ def _sort_segments(start, vals, nseg):
 
 
 @cuda.jit
-def _permute_rows(src, dst, order):
-    i = cuda.grid(1)
-    if i < order.shape[0]:
-        for m in range(src.shape[1]):
-            dst[i, m] = src[order[i], m]
-
-
-@cuda.jit
-def _permute_1d(src, dst, order):
-    i = cuda.grid(1)
-    if i < order.shape[0]:
-        dst[i] = src[order[i]]
-
-
-@cuda.jit
-def _invert(order, new_of_old, cell, cell_sorted):
+def _permute_grains(order, cell, grain, image, frozen, tag, grain_new, image_new, frozen_new,
+                    tag_new, new_of_old, cell_sorted):  # fmt: skip
+    # Every per-grain array in cell order at once; x_ref = x, where the new list is built.
     k = cuda.grid(1)
-    if k < order.shape[0]:
-        new_of_old[order[k]] = k
-        cell_sorted[k] = cell[order[k]]
+    if k >= order.shape[0]:
+        return
+    o = order[k]
+    for m in range(N_GRAIN_COLS):
+        grain_new[k, m] = grain[o, m]
+    for m in range(3):
+        grain_new[k, G_XREF + m] = grain[o, G_X + m]
+        image_new[k, m] = image[o, m]
+    frozen_new[k] = frozen[o]
+    tag_new[k] = tag[o]
+    new_of_old[o] = k
+    cell_sorted[k] = cell[o]
 
 
 @cuda.jit
 def _list_rows(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist2,
-               row_start, nbr, write):  # fmt: skip
-    # Pass 1 (write = 0): row lengths into row_start[i + 1]. Pass 2: the rows into nbr.
-    # The same cell runs as neighbor._scan_pairs (neighbor.cell_run).
+               row_start, nbr, hist, write):  # fmt: skip
+    # Pass 1 (write = 0): row lengths into row_start[i + 1]. Pass 2: the rows into nbr, each
+    # sorted ascending (as neighbor._compact), their histories zeroed. The same cell runs as
+    # neighbor._scan_pairs (neighbor.cell_run).
     i = cuda.grid(1)
     if i >= x.shape[0]:
         return
+    if i == 0 and not write:
+        row_start[0] = 0
     base = row_start[i] if write else 0
     cap = row_start[i + 1] - base if write else 0
     k = 0
@@ -368,6 +397,11 @@ def _list_rows(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L,
         k = _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, nbr, base, k, cap)
     if not write:
         row_start[i + 1] = k
+        return
+    _sort_segment(nbr, base, base + k)
+    for q in range(base, base + k):
+        for m in range(3):
+            hist[q, m] = 0.0
 
 
 @cuda.jit
@@ -381,19 +415,13 @@ def _transfer_history(old_row_start, old_nbr, old_hist, new_of_old, row_start, n
 
 
 @cuda.jit
-def _zero_rows(a, m):
-    k = cuda.grid(1)
-    if k < m:
-        for c in range(a.shape[1]):
-            a[k, c] = 0.0
-
-
-@cuda.jit
-def _count_second(row_start, nbr, counts):
+def _count_second(row_start, nbr, counts, owner, fill):
     i = cuda.grid(1)
     if i < row_start.shape[0] - 1:
+        fill[i] = 0  # the claims come in a later kernel
         for k in range(row_start[i], row_start[i + 1]):
             cuda.atomic.add(counts, nbr[k] + 1, 1)
+            owner[k] = i
 
 
 @cuda.jit
@@ -406,26 +434,38 @@ def _claim_second(row_start, nbr, rev_start, fill, rev_pair):
 
 
 @cuda.jit
-def _copy_rows(src, dst):
+def _full_rows(row_start, nbr, rev_start, rev_pair, owner, fstart, fent):
+    # Grain i's full row: the pairs (a, i), a < i, in increasing a, then its own row (i, b):
+    # ascending in the other grain. Its start is the two lists' starts added.
     i = cuda.grid(1)
-    if i < src.shape[0]:
-        for m in range(src.shape[1]):
-            dst[i, m] = src[i, m]
+    n = row_start.shape[0] - 1
+    if i > n:
+        return
+    fstart[i] = row_start[i] + rev_start[i]
+    if i == n:
+        return
+    q = row_start[i] + rev_start[i]
+    for r in range(rev_start[i], rev_start[i + 1]):
+        k = rev_pair[r]
+        fent[q] = (k << 32) | owner[k]
+        q += 1
+    for k in range(row_start[i], row_start[i + 1]):
+        fent[q] = (k << 32) | nbr[k]
+        q += 1
 
 
 def _grid_for(n: int) -> int:
     return max((n + THREADS - 1) // THREADS, 1)
 
 
-PER_GRAIN_2D = ("grain", "image")
-PER_GRAIN_1D = ("frozen", "tag")
-
-
 class DeviceList:
     """The neighbour-list rebuild on the GPU for a :class:`CudaBackend`'s device arrays ``d``.
 
-    Two numbers cross to the host per rebuild (the grains' bounding box, the pair count); the
-    buffers come from a grow-only :class:`Pool`, the old list's arrays kept for the next."""
+    Two numbers cross to the host per rebuild (the grains' bounding box, the pair count) and
+    the cell grid goes back (two copies, when the device has nothing queued); the rest is 15
+    launches and 3 prefix sums (1 launch up to SCAN_BLOCK entries, 3 up to SCAN_BLOCK^2). The
+    buffers come from a grow-only :class:`Pool`, the old list's arrays kept for the next. The
+    new state is plane 0 of new double buffers."""
 
     def __init__(self, sim) -> None:
         self.sim = sim
@@ -437,7 +477,7 @@ class DeviceList:
         sim, n, pool = self.sim, self.sim.n, self.pool
         g = _grid_for(n)
         lohi = pool.get("lohi", 6, np.float64)
-        lohi.copy_to_device(np.array([np.inf] * 3 + [-np.inf] * 3))
+        _begin_rebuild[1, 1](d["due"], lohi)
         _bounds[g, THREADS](d["x"], lohi)
         b = lohi.copy_to_host()
         # Bounds before wrapping: only open sides use them, and those are not wrapped.
@@ -445,69 +485,73 @@ class DeviceList:
         ntot = int(np.prod(ncell))
         cell = pool.get("cell", n)
         cell_start = pool.get("cell_start", ntot + 1, headroom=1.25)
-        _fill_i64[_grid_for(ntot + 1), THREADS](cell_start, 0, ntot + 1)
-        dl, dinv = pool.get("lo", 3, np.float64), pool.get("inv_cs", 3, np.float64)
-        dn = pool.get("ncell", 3)
-        for dev, host in ((dl, lo), (dinv, inv_cs), (dn, ncell)):
-            dev.copy_to_device(np.ascontiguousarray(host, dtype=dev.dtype))
-        _wrap_and_cell[g, THREADS](d["x"], d["image"], c["Lbox"], dl, dinv, dn, cell, cell_start)
-        inclusive_scan(cell_start, ntot + 1, pool)
         fill = pool.get("fill", ntot, headroom=1.25)
-        _fill_i64[_grid_for(ntot), THREADS](fill, 0, ntot)
+        _zero_two[_grid_for(ntot + 1), THREADS](cell_start, ntot + 1, fill, ntot)
+        cgrid, dn = pool.get("cgrid", 6, np.float64), pool.get("ncell", 3)
+        cgrid.copy_to_device(np.concatenate([lo, inv_cs]))
+        dn.copy_to_device(np.ascontiguousarray(ncell, dtype=np.int64))
+        _wrap_and_cell[g, THREADS](d["x"], d["image"], c["Lbox"], cgrid, dn, cell, cell_start)
+        inclusive_scan(cell_start, ntot + 1, pool)
         order = pool.get("order", n)
         _claim_slots[g, THREADS](cell, cell_start, fill, order, n)
         _sort_segments[_grid_for(ntot), THREADS](cell_start, order, ntot)
-        for k in PER_GRAIN_2D + PER_GRAIN_1D:
+        new = {"grain2": pool.get("grain2", n, np.float64, N_GRAIN_COLS, planes=2)}
+        for k in ("image", "frozen", "tag"):
             src = d[k]
-            dst = pool.get("grain_" + k, n, src.dtype, src.shape[1] if src.ndim == 2 else 0)
-            (_permute_rows if k in PER_GRAIN_2D else _permute_1d)[g, THREADS](src, dst, order)
-            pool.swap("grain_" + k, src)
-            d[k] = dst
-        grain_views(d)
+            new[k] = pool.get("grain_" + k, n, src.dtype, src.shape[1] if src.ndim == 2 else 0)
         new_of_old = pool.get("new_of_old", n)
         cell_sorted = pool.get("cell_sorted", n)
-        _invert[g, THREADS](order, new_of_old, cell, cell_sorted)
-        # Rows: count, prefix sum, fill, sort ascending (as neighbor._compact).
+        _permute_grains[g, THREADS](order, cell, d["grain"], d["image"], d["frozen"], d["tag"],
+                                    new["grain2"][0], new["image"], new["frozen"], new["tag"],
+                                    new_of_old, cell_sorted)  # fmt: skip
+        for k, a in new.items():
+            pool.swap("grain_" + k if k != "grain2" else k, d[k])
+            d[k] = a
+        d["grain"] = d["grain2"][0]  # the old plane stays d["hist"]'s until the transfer
+        for k, col in GRAIN.items():
+            d[k] = d["grain"][:, col : col + 3]
+        # Rows: count, prefix sum, fill (each sorted, its histories zeroed), carry histories.
         row_start = pool.get("row_start", n + 1)
-        _fill_i64[1, 1](row_start, 0, 1)
         rl2 = sim.list_range * sim.list_range
         args = (d["x"], d["frozen"], cell_sorted, cell_start, dn, self.periodic, c["Lbox"],
                 c["inv_L"], rl2, row_start)  # fmt: skip
-        _list_rows[g, THREADS](*args, d["nbr"], 0)
+        _list_rows[g, THREADS](*args, d["nbr"], d["hist"], 0)
         inclusive_scan(row_start, n + 1, pool)
         npair = int(row_start[n : n + 1].copy_to_host()[0])
         cap = max(npair, 1)
         nbr = pool.get("nbr", cap, headroom=1.25)
-        _list_rows[g, THREADS](*args, nbr, 1)
-        _sort_segments[g, THREADS](row_start, nbr, n)
-        pair = pool.get("pair", cap, np.float64, 9, headroom=1.25)
-        _zero_rows[_grid_for(cap), THREADS](pair, cap)
+        hist2 = pool.get("hist2", cap, np.float64, 3, headroom=1.25, planes=2)
+        _list_rows[g, THREADS](*args, nbr, hist2[0], 1)
         _transfer_history[g, THREADS](d["row_start"], d["nbr"], d["hist"], new_of_old, row_start,
-                                      nbr, pair[:, P_HIST:P_HIST + 3])  # fmt: skip
-        for k, new in (("row_start", row_start), ("nbr", nbr), ("pair", pair)):
+                                      nbr, hist2[0])  # fmt: skip
+        for k, a in (("row_start", row_start), ("nbr", nbr), ("hist2", hist2)):
             pool.swap(k, d[k])  # the old list: the next rebuild's buffers
-            d[k] = new
-        grain_views(d)
+            d[k] = a
+        set_plane(d, 0)
         self.reverse(d, npair)
-        _copy_rows[g, THREADS](d["x"], d["x_ref"])
         return npair
 
     def reverse(self, d: dict, npair: int) -> None:
-        """For each grain j the pairs (i, j), i < j, in increasing pair index (the gather order
-        the host had before: a fixed order, so sums do not depend on scheduling)."""
+        """For each grain j the pairs (i, j), i < j, in increasing pair index, and from them and
+        the rows the full list that the step walks (``fstart``, ``fent``): a fixed order, so
+        sums do not depend on scheduling."""
         n, pool = self.sim.n, self.pool
         g = _grid_for(n)
         rev_start = pool.get("rev_start", n + 1)
         _fill_i64[_grid_for(n + 1), THREADS](rev_start, 0, n + 1)
-        _count_second[g, THREADS](d["row_start"], d["nbr"], rev_start)
-        inclusive_scan(rev_start, n + 1, pool)
-        fill = pool.get("rev_fill", n)
-        _fill_i64[g, THREADS](fill, 0, n)
         cap = max(npair, 1)
+        owner = pool.get("owner", cap, headroom=1.25)
+        fill = pool.get("rev_fill", n)
+        _count_second[g, THREADS](d["row_start"], d["nbr"], rev_start, owner, fill)
+        inclusive_scan(rev_start, n + 1, pool)
         rev_pair = pool.get("rev_pair", cap, headroom=1.25)
         _claim_second[g, THREADS](d["row_start"], d["nbr"], rev_start, fill, rev_pair)
         _sort_segments[g, THREADS](rev_start, rev_pair, n)
-        d.update(rev_start=rev_start, rev_pair=rev_pair)
+        fstart = pool.get("fstart", n + 1)
+        fent = pool.get("fent", 2 * cap, headroom=1.25)
+        _full_rows[_grid_for(n + 1), THREADS](d["row_start"], d["nbr"], rev_start, rev_pair, owner,
+                                              fstart, fent)  # fmt: skip
+        d.update(rev_start=rev_start, rev_pair=rev_pair, fstart=fstart, fent=fent)
 
 
 # --- the samplers' loops (``measure.deposits`` holds what each grain and pair adds): the bins
@@ -601,20 +645,27 @@ class CudaBackend(CpuBackend):
         self._list_on_host = True  # False after a device rebuild, until the next to_host
         self.host_stale = False  # True after a run, until to_host()
         self.npair = 0
-        self.batch = 64  # steps queued per read of the device
+        self.batch = 64  # at most this many steps queued per read of the device
+        self.interval = 0  # steps between the last two rebuilds (0: none seen yet)
+        self.since = 0  # steps since the last rebuild
+        # What the host did: reads of the device per batch, step kernels launched (those after
+        # a due rebuild return at once: launched, not done).
+        self.reads = 0
+        self.launched = 0
 
     def _upload(self) -> None:
         sim, g, p = self.sim, self.sim.grains, self.sim.pairs
         grain = np.hstack([getattr(g, k) for k in GRAIN])
         self.npair = p.npair
-        pair = np.zeros((max(self.npair, 1), 9))  # every pair array non-empty
-        pair[: self.npair, P_HIST : P_HIST + 3] = p.hist
+        hist2 = np.zeros((2, max(self.npair, 1), 3))  # every pair array non-empty
+        hist2[0, : self.npair] = p.hist
         self.d = {k: cuda.to_device(np.ascontiguousarray(getattr(g, k)))
                   for k in ("frozen", "tag", "image")}  # fmt: skip
         self.d["row_start"] = cuda.to_device(p.row_start)
         self.d["nbr"] = cuda.to_device(p.nbr if self.npair else np.zeros(1, np.int64))
-        self.d.update(grain=cuda.to_device(grain), pair=cuda.to_device(pair))
-        grain_views(self.d)
+        grain2 = np.stack([grain, grain])
+        self.d.update(grain2=cuda.to_device(grain2), hist2=cuda.to_device(hist2))
+        set_plane(self.d, 0)
         self.d["due"] = cuda.to_device(np.array([NO_REBUILD], np.int64))
         self.list.reverse(self.d, self.npair)
         sp = sim.space
@@ -648,8 +699,7 @@ class CudaBackend(CpuBackend):
         grain = d["grain"].copy_to_host()
         for k in ("x", "v", "w", "f", "t"):
             setattr(g, k, np.ascontiguousarray(grain[:, GRAIN[k] : GRAIN[k] + 3]))
-        hist = np.ascontiguousarray(d["pair"][:p].copy_to_host()[:, P_HIST:P_HIST + 3]) \
-            if p else np.zeros((0, 3))  # fmt: skip
+        hist = d["hist"][:p].copy_to_host() if p else np.zeros((0, 3))
         if self._list_on_host:
             sim.pairs.hist = hist
             sim.pairs.history_changed()  # should the CPU take over
@@ -704,47 +754,59 @@ class CudaBackend(CpuBackend):
         _slab_keys[g, THREADS](*args, keys, 1)
         return keys.copy_to_host()
 
-    def _launch(self, kernel, *args) -> None:
-        kernel[_grid_for(self.sim.n), THREADS](*args)
-
-    def _pairs(self, label: int) -> None:
-        d = self.d
-        self._launch(_pairs, d["grain"], d["frozen"], d["row_start"], d["nbr"], d["pair"],
-                     self.cst, label, d["due"])  # fmt: skip
-
-    def _gather(self, mode: int, label: int) -> None:
-        d = self.d
-        self._launch(_gather_kick, d["grain"], d["frozen"], d["row_start"], d["rev_start"],
-                     d["rev_pair"], d["pair"], self.cst, mode, label, d["due"])  # fmt: skip
-
     def _device_rebuild(self) -> None:
         self.npair = self.list.rebuild(self.d, self.c)
         self.sim.n_rebuilds += 1
         self._list_on_host = False
+        self.interval, self.since = self.since, 0
 
     def advance(self, steps: int) -> None:
-        """``steps`` velocity-Verlet steps, the same scheme as ``cpu.advance``, queued ``batch``
-        at a time: one read of the device (``due``) per batch while no rebuild is due."""
+        """``steps`` velocity-Verlet steps, the same scheme as ``cpu.advance``, queued a batch at
+        a time (:func:`next_batch`): one read of the device (``due``) per batch."""
         if steps <= 0:
             return
         self.ensure_uploaded()
         d, sim = self.d, self.sim
+        grid = _grid_for(sim.n)
         # Labels count from the run's first step; the first drift is step -1's.
-        self._launch(_kick_drift, d["grain"], d["frozen"], self.cst, -1, d["due"])
+        _kick_drift[grid, THREADS](d["grain"], d["frozen"], self.cst, -1, d["due"])
+        step = _step[grid, THREADS]
         done = queued = 0
         while True:
             due = int(d["due"].copy_to_host()[0])
-            # Steps done: the batch, or those up to the drift that asked for a rebuild.
+            self.reads += 1
+            # Steps done: the batch, or those up to the drift that asked for a rebuild; each
+            # step done flipped the plane.
             reached = done + queued if due == NO_REBUILD else due + 1
             sim.step += reached - done
+            self.since += reached - done
+            set_plane(d, (d["plane"] + reached - done) % 2)
             done = reached
             if due != NO_REBUILD:
-                d["due"].copy_to_device(np.array([NO_REBUILD], np.int64))
-                self._device_rebuild()
+                self._device_rebuild()  # which resets due on the device
             if done >= steps:
                 break
-            queued = min(self.batch, steps - done)
+            queued = min(next_batch(self.batch, self.interval, self.since), steps - done)
+            s = d["plane"]
             for k in range(done, done + queued):
-                self._pairs(k)
-                self._gather(GATHER_HALF_KICK if k == steps - 1 else GATHER_KICK_DRIFT, k)
+                mode = GATHER_HALF_KICK if k == steps - 1 else GATHER_KICK_DRIFT
+                step(d["grain2"], d["frozen"], d["fstart"], d["fent"], d["hist2"], self.cst, s,
+                     mode, k, d["due"])  # fmt: skip
+                s = 1 - s
+            self.launched += queued
         self.host_stale = True
+
+
+def next_batch(most: int, interval: int, since: int) -> int:
+    """Steps to queue before the next read of the device, at most ``most``, ``since`` steps
+    after the last rebuild, ``interval`` steps having passed between the two before it (0: not
+    known). A step queued after the one that makes a rebuild due is launched for nothing (a few
+    microseconds of the host each), a read costs a wait on the device: while rebuilds come
+    less often than ``most`` steps apart, one read per ``most`` steps; where they come more
+    often, the batch ends where the next is expected, and past that grows by half of the steps
+    since the rebuild per read, back to ``most``."""
+    if interval <= 0 or interval >= most:
+        return most
+    if since < interval:
+        return interval - since
+    return min(most, max(1, since // 2))
