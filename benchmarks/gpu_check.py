@@ -14,8 +14,12 @@ list pairs per grain, KE per grain). Two cases per size and A:
   height, with the surface speed U = 30 (h / 300)^(3/2) sqrt(g d) (an assumption: fast), so
   that the neighbour list is rebuilt as often as in a fast flow.
 
-Timers are read after ``cuda.synchronize()``. The last column adds the profile sampler every
-100 steps, on the device, as ``chuteflow run`` does. ``--save-beds DIR`` writes the settled
+Timers are read after ``cuda.synchronize()``. Beside the rate: the host's reads of the device
+per 1 000 steps, step kernels launched per step done (1.00: none for nothing), and ``wait``,
+the share of the wall time the host spent waiting in those reads (near 1: the device is the
+bottleneck; near 0: the launches are). The last column adds the profile sampler every 100
+steps, on the device, as ``chuteflow run`` does. Then the rate at three skins (the skin trades
+rebuilds for list pairs; the best one depends on the device). ``--save-beds DIR`` writes the settled
 beds (``bed_H100.npz`` ...) so that a later check can start from them (``--beds DIR``).
 """
 
@@ -175,7 +179,7 @@ def timed(x, v, frozen, box, A: float, steps: int, sample_every: int,
     sim.run(50)  # the first upload and a few steps outside the timing
     sampler = ProfileSampler(float(x[:, 2].max()) + 10.0, 1.0, 10**9) if sample_every else None
     eng = sim.backend
-    r0, reads0, launched0 = sim.n_rebuilds, eng.reads, eng.launched
+    r0, reads0, launched0, wait0 = sim.n_rebuilds, eng.reads, eng.launched, eng.wait_s
     cuda.synchronize()
     t0 = time.perf_counter()
     if sampler is None:
@@ -190,7 +194,8 @@ def timed(x, v, frozen, box, A: float, steps: int, sample_every: int,
     n = sim.n
     out = {"rate": n * done / wall, "rebuilds_per_1000": 1000.0 * (sim.n_rebuilds - r0) / done,
            "pairs_per_grain": eng.npair / n, "reads_per_1000": 1000.0 * (eng.reads - reads0) / done,
-           "launches_per_step": (eng.launched - launched0) / done}  # fmt: skip
+           "launches_per_step": (eng.launched - launched0) / done,
+           "wait_share": (eng.wait_s - wait0) / wall}  # fmt: skip
     out["contacts_per_grain"] = sim.contact_count() / n  # reads the host copy: after the timer
     out["ke_per_grain"] = sum(sim.kinetic_energy()) / max(int((~sim.frozen).sum()), 1)
     return out
@@ -218,7 +223,7 @@ def main() -> int:
     steps = a.steps if not a.tiny else 20
     every = 100 if not a.tiny else 10
     say(f"{'system':>6} {'grains':>7} {'case':>8} {'A':>4} {'pairs/gr':>8} {'contacts/gr':>11} "
-        f"{'reb/1000':>8} {'reads/1000':>10} {'launch/step':>11} {'KE/grain':>9} "
+        f"{'reb/1000':>8} {'reads/1000':>10} {'launch/step':>11} {'wait':>5} {'KE/grain':>9} "
         f"{'grain-steps/s':>14} {'+ profiles/100':>15}")  # fmt: skip
     beds = {}
     for name, n in sizes.items():
@@ -243,6 +248,7 @@ def main() -> int:
                 say(f"{name:>6} {len(x):7d} {case:>8} {A:4.1f} {r['pairs_per_grain']:8.2f} "
                     f"{r['contacts_per_grain']:11.2f} {r['rebuilds_per_1000']:8.1f} "
                     f"{r['reads_per_1000']:10.1f} {r['launches_per_step']:11.2f} "
+                    f"{r['wait_share']:5.2f} "
                     f"{r['ke_per_grain']:9.3g} {r['rate']:14.3e} {rs['rate']:15.3e}")
         beds[name] = (x, frozen)
     # The skin trades rebuilds against list pairs; the best one depends on the device.

@@ -81,6 +81,33 @@ SCRIPT = textwrap.dedent(
     assert np.array_equal(a0.pairs.nbr, b0.pairs.nbr)
     assert np.allclose(a0.pairs.hist, b0.pairs.hist, rtol=1e-9, atol=1e-13)
     assert np.allclose(a0.velocities, b0.velocities, rtol=1e-9, atol=1e-11)
+    # Buffers too small for a rebuild. Pairs: the rows are filled again into larger buffers
+    # before any step runs, the CPU's list. Cells: a coarser grid, a correct list numbered
+    # otherwise (the positions ... come in the grains' first order). Both grow for the next
+    # rebuild.
+    from chuteflow.engine.neighbor import cell_grid
+    ref = Simulation.from_grains(X, V, **kw).run(100)  # a rebuild at step 86
+    small_pairs = Simulation.from_grains(X, V, device="cuda", **kw).run(1)
+    lst = small_pairs.backend.list
+    lst.cap_pairs = 1
+    lst.pool.bufs.clear()  # (no larger buffer to fall back on)
+    small_pairs.run(99)
+    assert lst.cap_pairs > 1 and small_pairs.n_rebuilds == ref.n_rebuilds > 1
+    assert np.array_equal(ref.pairs.nbr, small_pairs.pairs.nbr)
+    assert np.allclose(ref.pairs.hist, small_pairs.pairs.hist, rtol=1e-9, atol=1e-13)
+    assert np.allclose(ref.positions, small_pairs.positions, rtol=1e-9, atol=1e-11)
+    small_cells = Simulation.from_grains(X, V, device="cuda", **kw).run(1)
+    lst = small_cells.backend.list
+    ncell = cell_grid(ref.box, ref.periodic, ref.list_range, X.min(0), X.max(0))[2]
+    assert ncell[2] > 2
+    lst.cap_cells = int(ncell[0] * ncell[1]) + 1  # room for one layer of cells only
+    lst.pool.bufs.clear()
+    small_cells.run(99)
+    assert lst.cap_cells > ncell[0] * ncell[1] + 1 and small_cells.n_rebuilds == ref.n_rebuilds > 1
+    assert not np.array_equal(ref.grains.tag, small_cells.grains.tag)  # numbered otherwise
+    for name in ("positions", "velocities", "angular_velocities"):
+        a, b = getattr(ref, name), getattr(small_cells, name)
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-11), (name, np.abs(a - b).max())
     # The state stays on the device between run() calls; a host change is uploaded again.
     gpu_sim.set_gravity((0.0, 0.0, -1.0)); cpu_sim.set_gravity((0.0, 0.0, -1.0))
     gpu_sim.run(50); cpu_sim.run(50)
@@ -133,12 +160,12 @@ SCRIPT = textwrap.dedent(
     assert reb >= 1, "no rebuild fell inside the counted run"
     # and the rebuilds reused the buffers of the ones before (the system did not grow)
     assert eng.list.pool.allocations == a0, (eng.list.pool.allocations, a0)
-    # every copy back is a read of the due step (one per batch) or one of the two numbers a
-    # rebuild reads (the bounding box, the pair count)
+    # every copy back is a read of the status (one per batch): a rebuild reads nothing
     reads = eng.reads - reads0
-    assert len(copies) == reads + 2 * reb, (len(copies), reads, reb)
-    # one read per batch of 16 and one at the start, and at most one more per rebuild
-    assert reads <= 160 // 16 + 1 + reb, (reads, reb)
+    assert len(copies) == reads, (len(copies), reads, reb)
+    # one read per batch of 16, one at the start and one at the end, and at most one more per
+    # rebuild
+    assert reads <= 160 // 16 + 2 + reb, (reads, reb)
     # no step launched for nothing while rebuilds are more than a batch apart
     assert eng.launched - launched0 <= 160 + 16 * reb
     cpu_sim.set_gravity((0.4, 0.0, -0.9)); cpu_sim.run(161)

@@ -50,8 +50,10 @@ def test_gpu_check_runs_every_path_under_the_simulator(tmp_path):
     assert [(r[2], r[3]) for r in rows] == [("settled", "0.0"), ("settled", "0.8"),
                                             ("flowing", "0.0"), ("flowing", "0.8")]
     assert all(float(r[-1]) > 0 and float(r[-2]) > 0 for r in rows)
-    # step kernels launched per step done, reads of the device per 1 000 steps
-    assert all(1.0 <= float(r[-4]) < 2.0 and 0 < float(r[-5]) <= 1000 for r in rows)
+    # step kernels launched per step done, reads of the device per 1 000 steps, the share of
+    # the time spent waiting for the device
+    assert all(1.0 <= float(r[-5]) < 2.0 and 0 < float(r[-6]) <= 1000 for r in rows)
+    assert all(0.0 <= float(r[-4]) <= 1.0 for r in rows)
     assert "skin 0.10 d" in out and "skin 0.20 d" in out
     assert (tmp_path / "beds" / "bed_tiny.npz").exists()
     # A second check starts from the saved bed.

@@ -11,8 +11,10 @@ neighbour list is then rebuilt on the GPU (:class:`DeviceList`) with the same ru
 CPU rebuild, entry for entry; the full list is made from the half list.
 
 Steps are queued a batch at a time with 7 array arguments each (packed: ``grain2``, ``hist2``,
-``cst``), the host reading one number back per batch; the rebuild takes its buffers from a
-grow-only pool.
+``cst``), the host reading one small status array back per batch (:func:`next_batch` ends a
+batch where the next rebuild is expected). The rebuild is queued whole and reads nothing back:
+the bounds and the cell grid stay on the device, its buffers are grow-only with an overflow
+flag in the status.
 
 Runs under numba's CUDA simulator (``NUMBA_ENABLE_CUDASIM=1``) for tests without a GPU.
 """
@@ -20,6 +22,7 @@ Runs under numba's CUDA simulator (``NUMBA_ENABLE_CUDASIM=1``) for tests without
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -43,9 +46,11 @@ from . import integrator
 from .backend import CpuBackend
 from .integrator import GATHER_HALF_KICK, GATHER_KICK_DRIFT
 from .neighbor import (
+    MAX_TOTAL_CELLS,
     N_RUNS,
     carry_history,
     cell_grid,
+    cell_grid_into,
     cell_of,
     cell_run,
     make_scan_run,
@@ -65,6 +70,7 @@ _fma = getattr(cuda, "fma", None) or (lambda a, b, c: a * b + c)
 _half_kick = cuda.jit(device=True)(integrator.make_half_kick(_fma))
 _drift_one = cuda.jit(device=True)(integrator.make_drift(_fma))
 _cell_of = cuda.jit(device=True)(cell_of)
+_cell_grid_into = cuda.jit(device=True)(cell_grid_into)
 _cell_run = cuda.jit(device=True)(cell_run)
 _carry_history = cuda.jit(device=True)(carry_history)
 _min_image = cuda.jit(device=True)(min_image_plain)
@@ -82,11 +88,19 @@ def available() -> bool:
         return False
 
 
-# Steps are queued in batches with no host check between them. ``due[0]`` holds the label of
-# the first step whose drift took a grain past half the skin (NO_REBUILD while none did): the
-# kernels of every later step of the batch return at once, and the host, reading ``due`` once
-# per batch, rebuilds the list and goes on from the step after it.
+# Steps are queued in batches with no host check between them. The status ``st`` (int64) is
+# the one array the host reads, once per batch: st[ST_DUE] holds the label of the first step
+# whose drift took a grain past half the skin (NO_REBUILD while none did), and the kernels of
+# every later step return at once; the host then queues a rebuild and goes on from the step
+# after it. The rebuild reads nothing back: it writes the pair count (st[ST_NPAIR]) and, where
+# a grow-only buffer was too small, a flag and the size it needed. Too few cells: the grid is
+# coarser (a correct list, another numbering than the CPU's) and the next rebuild gets more.
+# Too few pairs: the list is not written, st[ST_DUE] = REBUILD_FAILED makes the queued steps
+# return, and the host fills it again into larger buffers (``DeviceList.refill``).
 NO_REBUILD = np.iinfo(np.int64).max
+REBUILD_FAILED = -2  # below every step's label
+ST_DUE, ST_NPAIR, ST_FLAGS, ST_NEED_CELLS, ST_NEED_PAIRS = range(5)
+FLAG_CELLS, FLAG_PAIRS = 1, 2
 
 # The state is double-buffered: a step reads plane ``s`` of ``grain2`` and ``hist2`` and writes
 # plane ``1 - s``, so that one kernel per step can take every grain's neighbours at time t while
@@ -107,7 +121,7 @@ LOW32 = 0xFFFFFFFF
 
 
 @cuda.jit
-def _step(grain2, frozen, fstart, fent, hist2, cst, s, mode, label, due):
+def _step(grain2, frozen, fstart, fent, hist2, cst, s, mode, label, st):
     # One velocity-Verlet step of grain i over its full row (each pair of the half list appears
     # in the rows of both its grains): the forces are summed in registers, in the row's order.
     # Both grains of pair k = (a, b), a < b, call the contact law with the same arguments (the
@@ -116,7 +130,7 @@ def _step(grain2, frozen, fstart, fent, hist2, cst, s, mode, label, due):
     # the new displacement. Then the end of the step per mode (GATHER_HALF_KICK or
     # GATHER_KICK_DRIFT of integrator).
     i = cuda.grid(1)
-    if i >= grain2.shape[1] or due[0] < label:
+    if i >= grain2.shape[1] or st[ST_DUE] < label:
         return
     ga, gb = grain2[s], grain2[1 - s]
     x, v, w = ga[:, G_X:G_X + 3], ga[:, G_V:G_V + 3], ga[:, G_W:G_W + 3]
@@ -129,7 +143,7 @@ def _step(grain2, frozen, fstart, fent, hist2, cst, s, mode, label, due):
         e = fent[q]
         j = e & LOW32
         k = e >> 32
-        a, b = (i, j) if i < j else (j, i)
+        a, b = min(i, j), max(i, j)
         dx, dy, dz = _min_image(x, a, b, Lbox, inv_L)
         if dx * dx + dy * dy + dz * dz >= rcut2:
             if a == i:
@@ -165,11 +179,11 @@ def _step(grain2, frozen, fstart, fent, hist2, cst, s, mode, label, due):
         # The next step's first half kick, separate so rounding matches unfused steps.
         _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
         if _drift_one(i, x, v, cst[C_DT], x_ref, cst[C_HALF_SKIN2]):
-            cuda.atomic.min(due, 0, label)
+            cuda.atomic.min(st, ST_DUE, label)
 
 
 @cuda.jit
-def _kick_drift(grain, frozen, cst, label, due):
+def _kick_drift(grain, frozen, cst, label, st):
     # A run's first half kick and drift, in place on the current plane.
     i = cuda.grid(1)
     if i >= grain.shape[0] or frozen[i]:
@@ -180,7 +194,7 @@ def _kick_drift(grain, frozen, cst, label, due):
     _half_kick(i, v, w, grain[i, G_F], grain[i, G_F + 1], grain[i, G_F + 2], grain[i, G_T],
                grain[i, G_T + 1], grain[i, G_T + 2], cst[C_G:C_G + 3], 0.5 * dt)  # fmt: skip
     if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
-        cuda.atomic.min(due, 0, label)
+        cuda.atomic.min(st, ST_DUE, label)
 
 
 def set_plane(d: dict, s: int) -> None:
@@ -218,11 +232,12 @@ def _zero_two(a, ma, b, mb):
 
 
 @cuda.jit
-def _begin_rebuild(due, lohi):
+def _begin_rebuild(st, lohi):
     # On the device, so that neither waits for the steps queued before (a copy to the device
     # from the host's memory does).
     if cuda.grid(1) == 0:
-        due[0] = NO_REBUILD
+        st[ST_DUE] = NO_REBUILD
+        st[ST_FLAGS] = 0
         for a in range(3):
             lohi[a] = math.inf
             lohi[3 + a] = -math.inf
@@ -251,6 +266,20 @@ def _bounds(x, lohi):
         for a in range(3):
             cuda.atomic.min(lohi, a, sh[a, 0])
             cuda.atomic.max(lohi, 3 + a, sh[3 + a, 0])
+
+
+@cuda.jit
+def _cell_grid(lohi, Lbox, periodic, cs, cap, cgrid, ncell, st):
+    # neighbor.cell_grid on the device, the bounds read in place; coarser if the grid needs
+    # more than the cap - 1 cells that cell_start holds.
+    if cuda.grid(1) != 0:
+        return
+    _cell_grid_into(Lbox, periodic, cs, lohi, MAX_TOTAL_CELLS, cgrid, ncell)
+    need = ncell[0] * ncell[1] * ncell[2] + 1
+    if need > cap:
+        st[ST_FLAGS] |= FLAG_CELLS
+        st[ST_NEED_CELLS] = need
+        _cell_grid_into(Lbox, periodic, cs, lohi, cap - 1, cgrid, ncell)
 
 
 @cuda.jit
@@ -379,15 +408,26 @@ def _permute_grains(order, cell, grain, image, frozen, tag, grain_new, image_new
 
 @cuda.jit
 def _list_rows(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist2,
-               row_start, nbr, hist, write):  # fmt: skip
+               row_start, nbr, hist, cap, st, write):  # fmt: skip
     # Pass 1 (write = 0): row lengths into row_start[i + 1]. Pass 2: the rows into nbr, each
-    # sorted ascending (as neighbor._compact), their histories zeroed. The same cell runs as
-    # neighbor._scan_pairs (neighbor.cell_run).
+    # sorted ascending (as neighbor._compact), their histories zeroed, if all fit in ``cap``
+    # (else the flag, and no row written). The same cell runs as neighbor._scan_pairs.
     i = cuda.grid(1)
-    if i >= x.shape[0]:
+    n = x.shape[0]
+    if i >= n:
         return
-    if i == 0 and not write:
-        row_start[0] = 0
+    if not write:
+        if i == 0:
+            row_start[0] = 0
+    elif row_start[n] > cap:
+        if i == 0:
+            st[ST_FLAGS] |= FLAG_PAIRS
+            st[ST_NEED_PAIRS] = row_start[n]
+            st[ST_DUE] = REBUILD_FAILED
+        return
+    elif i == 0:
+        st[ST_NPAIR] = row_start[n]
+        st[ST_DUE] = NO_REBUILD
     base = row_start[i] if write else 0
     cap = row_start[i + 1] - base if write else 0
     k = 0
@@ -405,19 +445,19 @@ def _list_rows(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L,
 
 
 @cuda.jit
-def _transfer_history(old_row_start, old_nbr, old_hist, new_of_old, row_start, nbr, hist):
+def _transfer_history(old_row_start, old_nbr, old_hist, new_of_old, row_start, nbr, hist, st):
     # As neighbor.transfer_history: each open contact's displacement to its new slot.
     oi = cuda.grid(1)
-    if oi >= old_row_start.shape[0] - 1:
+    if oi >= old_row_start.shape[0] - 1 or st[ST_FLAGS] & FLAG_PAIRS:
         return
     for k in range(old_row_start[oi], old_row_start[oi + 1]):
         _carry_history(oi, k, old_nbr, old_hist, new_of_old, row_start, nbr, hist)
 
 
 @cuda.jit
-def _count_second(row_start, nbr, counts, owner, fill):
+def _count_second(row_start, nbr, counts, owner, fill, st):
     i = cuda.grid(1)
-    if i < row_start.shape[0] - 1:
+    if i < row_start.shape[0] - 1 and not st[ST_FLAGS] & FLAG_PAIRS:
         fill[i] = 0  # the claims come in a later kernel
         for k in range(row_start[i], row_start[i + 1]):
             cuda.atomic.add(counts, nbr[k] + 1, 1)
@@ -425,21 +465,21 @@ def _count_second(row_start, nbr, counts, owner, fill):
 
 
 @cuda.jit
-def _claim_second(row_start, nbr, rev_start, fill, rev_pair):
+def _claim_second(row_start, nbr, rev_start, fill, rev_pair, st):
     i = cuda.grid(1)
-    if i < row_start.shape[0] - 1:
+    if i < row_start.shape[0] - 1 and not st[ST_FLAGS] & FLAG_PAIRS:
         for k in range(row_start[i], row_start[i + 1]):
             j = nbr[k]
             rev_pair[rev_start[j] + cuda.atomic.add(fill, j, 1)] = k
 
 
 @cuda.jit
-def _full_rows(row_start, nbr, rev_start, rev_pair, owner, fstart, fent):
+def _full_rows(row_start, nbr, rev_start, rev_pair, owner, fstart, fent, st):
     # Grain i's full row: the pairs (a, i), a < i, in increasing a, then its own row (i, b):
     # ascending in the other grain. Its start is the two lists' starts added.
     i = cuda.grid(1)
     n = row_start.shape[0] - 1
-    if i > n:
+    if i > n or st[ST_FLAGS] & FLAG_PAIRS:
         return
     fstart[i] = row_start[i] + rev_start[i]
     if i == n:
@@ -461,40 +501,52 @@ def _grid_for(n: int) -> int:
 class DeviceList:
     """The neighbour-list rebuild on the GPU for a :class:`CudaBackend`'s device arrays ``d``.
 
-    Two numbers cross to the host per rebuild (the grains' bounding box, the pair count) and
-    the cell grid goes back (two copies, when the device has nothing queued); the rest is 15
-    launches and 3 prefix sums (1 launch up to SCAN_BLOCK entries, 3 up to SCAN_BLOCK^2). The
-    buffers come from a grow-only :class:`Pool`, the old list's arrays kept for the next. The
-    new state is plane 0 of new double buffers."""
+    Nothing is read back: the bounds and the cell grid stay on the device, the buffers are
+    grow-only (:class:`Pool`, the old list's arrays kept for the next), sized by ``cap_cells``
+    and ``cap_pairs``, and a rebuild that needs more sets a flag in the status ``d["st"]``,
+    which the host reads with the next batch's (``refill``). 15 launches and 3 prefix sums
+    (1 launch up to SCAN_BLOCK entries, 3 up to SCAN_BLOCK^2). The new state is plane 0 of new
+    double buffers."""
 
     def __init__(self, sim) -> None:
         self.sim = sim
         self.periodic = cuda.to_device(sim.periodic.astype(np.int64))
         self.pool = Pool()
+        self.cap_cells = 1  # set by size_for
+        self.cap_pairs = 1
+        self.pending: dict[str, Any] = {}  # what a refill needs of the last rebuild
 
-    def rebuild(self, d: dict, c: dict) -> int:
-        """Rebuild in place of ``d``'s entries (``c``: the constants); returns the pair count."""
-        sim, n, pool = self.sim, self.sim.n, self.pool
+    def size_for(self, x: np.ndarray, npair: int) -> None:
+        """Capacities for grains at ``x`` (host) with ``npair`` listed pairs: grown, with 25 %
+        headroom, where they are too small."""
+        sim = self.sim
+        _, _, ncell = cell_grid(sim.box, sim.periodic, sim.list_range, x.min(0), x.max(0))
+        self.grow(int(np.prod(ncell)) + 1, npair)
+
+    def grow(self, cells: int, pairs: int) -> None:
+        if cells > self.cap_cells:
+            self.cap_cells = int(1.25 * cells) + 1
+        if pairs > self.cap_pairs:
+            self.cap_pairs = int(1.25 * pairs) + 16
+
+    def rebuild(self, d: dict, c: dict) -> None:
+        """Rebuild in place of ``d``'s entries (``c``: the constants), all of it queued."""
+        sim, n, pool, st = self.sim, self.sim.n, self.pool, d["st"]
         g = _grid_for(n)
         lohi = pool.get("lohi", 6, np.float64)
-        _begin_rebuild[1, 1](d["due"], lohi)
-        _bounds[g, THREADS](d["x"], lohi)
-        b = lohi.copy_to_host()
-        # Bounds before wrapping: only open sides use them, and those are not wrapped.
-        lo, inv_cs, ncell = cell_grid(sim.box, sim.periodic, sim.list_range, b[:3], b[3:])
-        ntot = int(np.prod(ncell))
-        cell = pool.get("cell", n)
-        cell_start = pool.get("cell_start", ntot + 1, headroom=1.25)
-        fill = pool.get("fill", ntot, headroom=1.25)
-        _zero_two[_grid_for(ntot + 1), THREADS](cell_start, ntot + 1, fill, ntot)
+        _begin_rebuild[1, 1](st, lohi)
+        _bounds[g, THREADS](d["x"], lohi)  # before wrapping: open sides use them, not wrapped
+        ncap = self.cap_cells
         cgrid, dn = pool.get("cgrid", 6, np.float64), pool.get("ncell", 3)
-        cgrid.copy_to_device(np.concatenate([lo, inv_cs]))
-        dn.copy_to_device(np.ascontiguousarray(ncell, dtype=np.int64))
+        _cell_grid[1, 1](lohi, c["Lbox"], self.periodic, sim.list_range, ncap, cgrid, dn, st)
+        cell = pool.get("cell", n)
+        cell_start, fill = pool.get("cell_start", ncap), pool.get("fill", ncap)
+        _zero_two[_grid_for(ncap), THREADS](cell_start, ncap, fill, ncap)
         _wrap_and_cell[g, THREADS](d["x"], d["image"], c["Lbox"], cgrid, dn, cell, cell_start)
-        inclusive_scan(cell_start, ntot + 1, pool)
+        inclusive_scan(cell_start, ncap, pool)
         order = pool.get("order", n)
         _claim_slots[g, THREADS](cell, cell_start, fill, order, n)
-        _sort_segments[_grid_for(ntot), THREADS](cell_start, order, ntot)
+        _sort_segments[_grid_for(ncap - 1), THREADS](cell_start, order, ncap - 1)
         new = {"grain2": pool.get("grain2", n, np.float64, N_GRAIN_COLS, planes=2)}
         for k in ("image", "frozen", "tag"):
             src = d[k]
@@ -515,42 +567,63 @@ class DeviceList:
         rl2 = sim.list_range * sim.list_range
         args = (d["x"], d["frozen"], cell_sorted, cell_start, dn, self.periodic, c["Lbox"],
                 c["inv_L"], rl2, row_start)  # fmt: skip
-        _list_rows[g, THREADS](*args, d["nbr"], d["hist"], 0)
+        _list_rows[g, THREADS](*args, d["nbr"], d["hist"], 0, st, 0)
         inclusive_scan(row_start, n + 1, pool)
-        npair = int(row_start[n : n + 1].copy_to_host()[0])
-        cap = max(npair, 1)
-        nbr = pool.get("nbr", cap, headroom=1.25)
-        hist2 = pool.get("hist2", cap, np.float64, 3, headroom=1.25, planes=2)
-        _list_rows[g, THREADS](*args, nbr, hist2[0], 1)
-        _transfer_history[g, THREADS](d["row_start"], d["nbr"], d["hist"], new_of_old, row_start,
-                                      nbr, hist2[0])  # fmt: skip
-        for k, a in (("row_start", row_start), ("nbr", nbr), ("hist2", hist2)):
-            pool.swap(k, d[k])  # the old list: the next rebuild's buffers
+        cap = self.cap_pairs
+        self.pending = {"args": args, "old": (d["row_start"], d["nbr"], d["hist"]),
+                        "new_of_old": new_of_old}  # fmt: skip
+        pool.swap("row_start", d["row_start"])  # the old list: the next rebuild's buffers
+        d["row_start"] = row_start
+        self._fill(d, pool.get("nbr", cap), pool.get("hist2", cap, np.float64, 3, planes=2),
+                   swap=True)  # fmt: skip
+
+    def _fill(self, d: dict, nbr, hist2, swap: bool) -> None:
+        """The rows into ``nbr``, the histories carried into plane 0 of ``hist2``, the full
+        list (or nothing where they do not fit, the flag raised)."""
+        p, n, st = self.pending, self.sim.n, d["st"]
+        g = _grid_for(n)
+        cap = min(nbr.shape[0], hist2.shape[1])
+        _list_rows[g, THREADS](*p["args"], nbr, hist2[0], cap, st, 1)
+        _transfer_history[g, THREADS](*p["old"], p["new_of_old"], d["row_start"], nbr, hist2[0],
+                                      st)  # fmt: skip
+        for k, a in (("nbr", nbr), ("hist2", hist2)):
+            if swap:
+                self.pool.swap(k, d[k])
             d[k] = a
         set_plane(d, 0)
-        self.reverse(d, npair)
-        return npair
+        self.reverse(d, cap)
 
-    def reverse(self, d: dict, npair: int) -> None:
+    def refill(self, d: dict, need: int) -> None:
+        """After a rebuild whose ``need`` pairs did not fit (before any step): buffers for them
+        with headroom, fresh (the pool's hold the old list, which the transfer reads), and the
+        rows filled again from the counts the rebuild made."""
+        self.grow(0, need)
+        cap = self.cap_pairs
+        self.pool.allocations += 2
+        _begin_rebuild[1, 1](d["st"], self.pool.get("lohi", 6, np.float64))
+        self._fill(d, cuda.device_array(cap, np.int64), cuda.device_array((2, cap, 3)),
+                   swap=False)  # fmt: skip
+
+    def reverse(self, d: dict, cap: int) -> None:
         """For each grain j the pairs (i, j), i < j, in increasing pair index, and from them and
         the rows the full list that the step walks (``fstart``, ``fent``): a fixed order, so
-        sums do not depend on scheduling."""
-        n, pool = self.sim.n, self.pool
+        sums do not depend on scheduling. ``cap``: the most pairs there may be."""
+        n, pool, st = self.sim.n, self.pool, d["st"]
         g = _grid_for(n)
         rev_start = pool.get("rev_start", n + 1)
         _fill_i64[_grid_for(n + 1), THREADS](rev_start, 0, n + 1)
-        cap = max(npair, 1)
-        owner = pool.get("owner", cap, headroom=1.25)
+        cap = max(cap, 1)
+        owner = pool.get("owner", cap)
         fill = pool.get("rev_fill", n)
-        _count_second[g, THREADS](d["row_start"], d["nbr"], rev_start, owner, fill)
+        _count_second[g, THREADS](d["row_start"], d["nbr"], rev_start, owner, fill, st)
         inclusive_scan(rev_start, n + 1, pool)
-        rev_pair = pool.get("rev_pair", cap, headroom=1.25)
-        _claim_second[g, THREADS](d["row_start"], d["nbr"], rev_start, fill, rev_pair)
+        rev_pair = pool.get("rev_pair", cap)
+        _claim_second[g, THREADS](d["row_start"], d["nbr"], rev_start, fill, rev_pair, st)
         _sort_segments[g, THREADS](rev_start, rev_pair, n)
         fstart = pool.get("fstart", n + 1)
-        fent = pool.get("fent", 2 * cap, headroom=1.25)
+        fent = pool.get("fent", 2 * cap)
         _full_rows[_grid_for(n + 1), THREADS](d["row_start"], d["nbr"], rev_start, rev_pair, owner,
-                                              fstart, fent)  # fmt: skip
+                                              fstart, fent, st)  # fmt: skip
         d.update(rev_start=rev_start, rev_pair=rev_pair, fstart=fstart, fent=fent)
 
 
@@ -649,25 +722,34 @@ class CudaBackend(CpuBackend):
         self.interval = 0  # steps between the last two rebuilds (0: none seen yet)
         self.since = 0  # steps since the last rebuild
         # What the host did: reads of the device per batch, step kernels launched (those after
-        # a due rebuild return at once: launched, not done).
+        # a due rebuild return at once: launched, not done), seconds waiting in the reads (a
+        # share of the wall time near 1: the device is the bottleneck; near 0: the launches).
         self.reads = 0
         self.launched = 0
+        self.wait_s = 0.0
 
     def _upload(self) -> None:
         sim, g, p = self.sim, self.sim.grains, self.sim.pairs
         grain = np.hstack([getattr(g, k) for k in GRAIN])
         self.npair = p.npair
-        hist2 = np.zeros((2, max(self.npair, 1), 3))  # every pair array non-empty
+        # Pair arrays of the rebuilds' capacity: they join the pool's rotation at the next one.
+        self.list.size_for(g.x, self.npair)
+        cap = self.list.cap_pairs
+        hist2 = np.zeros((2, cap, 3))
         hist2[0, : self.npair] = p.hist
+        nbr = np.zeros(cap, np.int64)
+        nbr[: self.npair] = p.nbr
         self.d = {k: cuda.to_device(np.ascontiguousarray(getattr(g, k)))
                   for k in ("frozen", "tag", "image")}  # fmt: skip
         self.d["row_start"] = cuda.to_device(p.row_start)
-        self.d["nbr"] = cuda.to_device(p.nbr if self.npair else np.zeros(1, np.int64))
+        self.d["nbr"] = cuda.to_device(nbr)
         grain2 = np.stack([grain, grain])
         self.d.update(grain2=cuda.to_device(grain2), hist2=cuda.to_device(hist2))
         set_plane(self.d, 0)
-        self.d["due"] = cuda.to_device(np.array([NO_REBUILD], np.int64))
-        self.list.reverse(self.d, self.npair)
+        status = np.zeros(5, np.int64)
+        status[ST_DUE], status[ST_NPAIR] = NO_REBUILD, self.npair
+        self.d["st"] = cuda.to_device(status)
+        self.list.reverse(self.d, cap)
         sp = sim.space
         cst = np.concatenate([sp.Lbox, sp.inv_L, sim.params, sim.gravity,
                               [sim.dt, sim.half_skin2]])  # fmt: skip
@@ -678,6 +760,7 @@ class CudaBackend(CpuBackend):
                   "params": self.cst[C_PARAMS:C_G], "g": self.cst[C_G : C_G + 3]}  # fmt: skip
         self._list_on_host = True
         self._uploaded = True
+        self._step_kernel = None  # specialized for these arrays' types at the first step
 
     def ensure_uploaded(self) -> None:
         """Upload the host state if it changed since the device copy was made (gravity, a host
@@ -755,46 +838,76 @@ class CudaBackend(CpuBackend):
         return keys.copy_to_host()
 
     def _device_rebuild(self) -> None:
-        self.npair = self.list.rebuild(self.d, self.c)
+        self.list.rebuild(self.d, self.c)
         self.sim.n_rebuilds += 1
         self._list_on_host = False
         self.interval, self.since = self.since, 0
 
     def advance(self, steps: int) -> None:
         """``steps`` velocity-Verlet steps, the same scheme as ``cpu.advance``, queued a batch at
-        a time (:func:`next_batch`): one read of the device (``due``) per batch."""
+        a time (:func:`next_batch`): one read of the device (the status ``st``) per batch, and
+        one after a run's last rebuild."""
         if steps <= 0:
             return
         self.ensure_uploaded()
         d, sim = self.d, self.sim
         grid = _grid_for(sim.n)
         # Labels count from the run's first step; the first drift is step -1's.
-        _kick_drift[grid, THREADS](d["grain"], d["frozen"], self.cst, -1, d["due"])
-        step = _step[grid, THREADS]
+        _kick_drift[grid, THREADS](d["grain"], d["frozen"], self.cst, -1, d["st"])
         done = queued = 0
+        rebuilt = refilled = False
         while True:
-            due = int(d["due"].copy_to_host()[0])
+            t0 = time.perf_counter()
+            st = d["st"].copy_to_host()
+            self.wait_s += time.perf_counter() - t0
             self.reads += 1
-            # Steps done: the batch, or those up to the drift that asked for a rebuild; each
-            # step done flipped the plane.
-            reached = done + queued if due == NO_REBUILD else due + 1
+            due = int(st[ST_DUE])
+            if due == REBUILD_FAILED:  # the new list did not fit: no step after it ran
+                if refilled:
+                    raise RuntimeError(f"device rebuild: {st[ST_NEED_PAIRS]} pairs did not fit "
+                                       f"in {self.list.cap_pairs} after a refill")  # fmt: skip
+                self.npair = int(st[ST_NEED_PAIRS])
+                self.list.refill(d, self.npair)
+                reached = done
+            else:
+                self.npair = int(st[ST_NPAIR])
+                # Steps done: the batch, or those up to the drift that asked for a rebuild.
+                reached = done + queued if due == NO_REBUILD else due + 1
+            if st[ST_FLAGS] & FLAG_CELLS:  # the last grid was coarsened: more cells next time
+                self.list.grow(int(st[ST_NEED_CELLS]), 0)
             sim.step += reached - done
             self.since += reached - done
-            set_plane(d, (d["plane"] + reached - done) % 2)
+            set_plane(d, (d["plane"] + reached - done) % 2)  # each step flips the plane
             done = reached
-            if due != NO_REBUILD:
-                self._device_rebuild()  # which resets due on the device
-            if done >= steps:
+            refilled = due == REBUILD_FAILED
+            rebuilt = due not in (NO_REBUILD, REBUILD_FAILED)
+            if rebuilt:
+                self._device_rebuild()
+            if done >= steps and not rebuilt:  # (after a rebuild, a read of how it went)
                 break
             queued = min(next_batch(self.batch, self.interval, self.since), steps - done)
             s = d["plane"]
             for k in range(done, done + queued):
                 mode = GATHER_HALF_KICK if k == steps - 1 else GATHER_KICK_DRIFT
-                step(d["grain2"], d["frozen"], d["fstart"], d["fent"], d["hist2"], self.cst, s,
-                     mode, k, d["due"])  # fmt: skip
+                args = (d["grain2"], d["frozen"], d["fstart"], d["fent"], d["hist2"], self.cst, s,
+                        mode, k, d["st"])  # fmt: skip
+                if self._step_kernel is None:
+                    self._step_kernel = _specialized(_step, args)[grid, THREADS]
+                self._step_kernel(*args)
                 s = 1 - s
             self.launched += queued
         self.host_stale = True
+
+
+def _specialized(kernel, args):
+    """``kernel`` compiled for the types of ``args``: its launches skip the typing of every
+    argument (numba's dispatcher does that at each launch of a kernel compiled lazily). The
+    arrays' types stay those of the upload: the rebuild's buffers have the same dtype and
+    layout."""
+    try:
+        return kernel.specialize(*args)
+    except (AttributeError, NotImplementedError):  # a numba-cuda without it: typed per launch
+        return kernel
 
 
 def next_batch(most: int, interval: int, since: int) -> int:

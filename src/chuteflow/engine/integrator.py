@@ -6,7 +6,7 @@ compiler chose to fuse (``cpumath.fma``). Grain mass m = 1, moment of inertia I 
 
 from ..constants import INV_INERTIA
 
-# What a pass does once a grain's force and torque are summed (the backends' _gather_kick).
+# What a pass does once a grain's force and torque are summed (cpu._gather_kick, cuda._step).
 GATHER_ONLY = 0  # store them (forces at the current state, nothing advanced)
 GATHER_HALF_KICK = 1  # the step's second half kick (a call's last step)
 GATHER_KICK_DRIFT = 2  # that, then the next step's first half kick and drift

@@ -23,25 +23,43 @@ MAX_CELLS_PER_SIDE = 4096
 MAX_TOTAL_CELLS = 1 << 23
 
 
-def cell_grid(box, periodic, cs: float, xmin, xmax) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The cell grid ``(lo, inv_cs, ncell)`` for cells of side >= ``cs`` (the list range):
-    periodic sides split the box; open sides span the grains (``xmin``/``xmax`` per axis), with
-    at most MAX_CELLS_PER_SIDE cells, coarser where stray grains would make too many."""
-    lo = np.zeros(3)
-    inv_cs = np.zeros(3)
-    ncell = np.ones(3, np.int64)
+def cell_grid_into(box, periodic, cs, lohi, most, cgrid, ncell):
+    """The cell grid for cells of side >= ``cs`` (the list range) into ``cgrid`` = lo (3) |
+    inv_cs (3) and ``ncell`` (3): periodic sides split the box; open sides span the grains
+    (``lohi`` = min (3) | max (3) per axis), with at most MAX_CELLS_PER_SIDE cells, and the
+    open side with most cells halved while there are more than ``most`` in all (stray grains).
+    Plain: compiled here and in ``cuda.py``, so that both backends renumber the grains alike."""
     for a in range(3):
         if periodic[a]:
             ncell[a] = int(box[a] // cs)
-            inv_cs[a] = ncell[a] / box[a]
+            cgrid[a] = 0.0
+            cgrid[3 + a] = ncell[a] / box[a]
         else:
-            lo[a] = float(xmin[a]) - 1e-9
-            ncell[a] = min(int((float(xmax[a]) - lo[a]) // cs) + 1, MAX_CELLS_PER_SIDE)
-            inv_cs[a] = 1.0 / cs
-    while int(np.prod(ncell)) > MAX_TOTAL_CELLS:  # stray grains: coarser open sides
-        a = int(np.argmax(np.where(periodic, 0, ncell)))
-        ncell[a] = max(ncell[a] // 2, 1)
-    return lo, inv_cs, ncell
+            cgrid[a] = lohi[a] - 1e-9
+            ncell[a] = min(int((lohi[3 + a] - cgrid[a]) // cs) + 1, MAX_CELLS_PER_SIDE)
+            cgrid[3 + a] = 1.0 / cs
+    while ncell[0] * ncell[1] * ncell[2] > most:
+        top = -1
+        for a in range(3):
+            if not periodic[a] and (top < 0 or ncell[a] > ncell[top]):
+                top = a
+        if top < 0 or ncell[top] == 1:
+            break
+        ncell[top] = max(ncell[top] // 2, 1)
+
+
+_cell_grid_into = njit(cache=True)(cell_grid_into)
+
+
+def cell_grid(box, periodic, cs: float, xmin, xmax) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cell grid ``(lo, inv_cs, ncell)`` of :func:`cell_grid_into` for grains spanning
+    ``xmin``-``xmax``, at most MAX_TOTAL_CELLS cells."""
+    cgrid = np.zeros(6)
+    ncell = np.ones(3, np.int64)
+    lohi = np.concatenate([xmin, xmax]).astype(np.float64)
+    _cell_grid_into(np.asarray(box, np.float64), np.asarray(periodic, np.bool_), float(cs), lohi,
+                    MAX_TOTAL_CELLS, cgrid, ncell)  # fmt: skip
+    return cgrid[:3].copy(), cgrid[3:].copy(), ncell
 
 
 @njit(cache=True)
