@@ -333,20 +333,20 @@ def _add_block_offsets(a, m, sums):
 class Pool:
     """Grow-only device buffers by name, reused from one rebuild to the next: a rebuild then
     allocates nothing while the system does not grow (an allocation can stall the device).
-    Buffers for pairs get 25 % headroom; kernels are given the used length, not the shape."""
+    The headroom is in the lengths asked for (``DeviceList.grow``); kernels are given the used
+    length, not the shape."""
 
     def __init__(self) -> None:
         self.bufs: dict[str, Any] = {}
         self.allocations = 0
 
-    def get(self, name: str, length: int, dtype=np.int64, width: int = 0, headroom: float = 1.0,
-            planes: int = 0):  # fmt: skip
+    def get(self, name: str, length: int, dtype=np.int64, width: int = 0, planes: int = 0):
         """A buffer of at least ``length`` rows: shape (cap,), (cap, width) or, with ``planes``,
         (planes, cap, width)."""
         a = self.bufs.get(name)
         rows = None if a is None else a.shape[1 if planes else 0]
         if a is None or rows < length or a.dtype != np.dtype(dtype):
-            cap = max(int(length * headroom), length, 1)
+            cap = max(length, 1)
             shape = (cap, width) if width else (cap,)
             a = cuda.device_array((planes, *shape) if planes else shape, dtype)
             self.bufs[name] = a
