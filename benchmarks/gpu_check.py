@@ -19,7 +19,10 @@ per 1 000 steps, step kernels launched per step done (1.00: none for nothing), a
 the share of the wall time the host spent waiting in those reads (near 1: the device is the
 bottleneck; near 0: the launches are). The last column adds the profile sampler every 100
 steps, on the device, as ``chuteflow run`` does. Then the rate at three skins (the skin trades
-rebuilds for list pairs; the best one depends on the device). ``--save-beds DIR`` writes the settled
+rebuilds for list pairs; the best one depends on the device). Per size, the step kernel and
+the rebuild alone: microseconds on the device (timed by events while a spinning kernel keeps
+the device busy as the host queues them) and to launch or queue them on the host; where the
+second is the larger, launches bound the rate. ``--save-beds DIR`` writes the settled
 beds (``bed_H100.npz`` ...) so that a later check can start from them (``--beds DIR``).
 """
 
@@ -167,6 +170,71 @@ def parity(n_side: int, steps: int) -> float:
     return float(np.abs(a.positions - b.positions).max())
 
 
+@cuda.jit
+def spin(out, n):
+    # One thread busy for n dependent multiply-adds: work for the device while the host queues
+    # what an event pair then times alone.
+    if cuda.grid(1) == 0:
+        acc = out[0]
+        for _ in range(n):
+            acc = acc * 0.999999 + 1.0
+        out[0] = acc
+
+
+def device_time(queue, n_spin: int) -> tuple[float, float, bool]:
+    """(device seconds, host seconds, trusted) of what ``queue()`` launches. The device is kept
+    busy (``spin``) while the host queues it, so the events around it time the device's work
+    alone; trusted is False if the queueing outlasted the spin (then the time includes the
+    host's gaps: an upper bound)."""
+    buf = cuda.to_device(np.zeros(1))
+    before, start, end = cuda.event(), cuda.event(), cuda.event()
+    cuda.synchronize()
+    before.record()
+    spin[1, 1](buf, n_spin)
+    start.record()
+    t0 = time.perf_counter()
+    queue()
+    host = time.perf_counter() - t0
+    end.record()
+    end.synchronize()
+    spun = before.elapsed_time(start) / 1e3
+    return start.elapsed_time(end) / 1e3, host, host < spun
+
+
+def phases(x, v, frozen, box, A: float, reps: int, n_spin: int) -> dict[str, float]:
+    """The step kernel and the rebuild alone: microseconds on the device and to queue them."""
+    from chuteflow import Simulation
+    from chuteflow.engine.cuda import GATHER_HALF_KICK, ST_DUE, ST_FLAGS
+
+    th = math.radians(22.0)
+    sim = Simulation.from_grains(x, v, frozen=frozen, box=box, device="cuda", A=A,
+                                 gravity=(math.sin(th), 0.0, -math.cos(th)))  # fmt: skip
+    sim.run(10)
+    eng = sim.backend
+    d = eng.d
+
+    def steps() -> None:  # forces and a half kick, no drift: no rebuild falls due
+        s = d["plane"]
+        for _ in range(reps):
+            eng._step_kernel(d["grain2"], d["frozen"], d["fstart"], d["fent"], d["hist2"],
+                             eng.cst, s, GATHER_HALF_KICK, 0, d["st"])  # fmt: skip
+            s = 1 - s
+
+    def rebuilds() -> None:
+        for _ in range(reps // 10):
+            eng.list.rebuild(d, eng.c)
+
+    dev_s, host_s, ok_s = device_time(steps, n_spin)
+    dev_r, host_r, ok_r = device_time(rebuilds, n_spin)
+    st = d["st"].copy_to_host()
+    if st[ST_FLAGS] or st[ST_DUE] < 0:
+        raise SystemExit(f"gpu_check: a timed rebuild overflowed its buffers (status {st})")
+    nr = max(reps // 10, 1)
+    return {"step_device_us": 1e6 * dev_s / reps, "step_host_us": 1e6 * host_s / reps,
+            "rebuild_device_us": 1e6 * dev_r / nr, "rebuild_host_us": 1e6 * host_r / nr,
+            "trusted": ok_s and ok_r}
+
+
 def timed(x, v, frozen, box, A: float, steps: int, sample_every: int,
           skin: float | None = None) -> dict[str, float]:  # fmt: skip
     from chuteflow import Simulation
@@ -251,6 +319,12 @@ def main() -> int:
                     f"{r['wait_share']:5.2f} "
                     f"{r['ke_per_grain']:9.3g} {r['rate']:14.3e} {rs['rate']:15.3e}")
         beds[name] = (x, frozen)
+        p = phases(x, flowing_velocities(x, frozen), frozen, L, 0.8, 20 if a.tiny else 100,
+                   10 if a.tiny else 20_000_000)  # fmt: skip
+        say(f"phases, {name} flowing, A = 0.8: a step {p['step_device_us']:.1f} us on the "
+            f"device, {p['step_host_us']:.1f} us to launch; a rebuild "
+            f"{p['rebuild_device_us']:.0f} us on the device, {p['rebuild_host_us']:.0f} us to "
+            f"queue{'' if p['trusted'] else ' (device times: upper bounds, the spin was short)'}")
     # The skin trades rebuilds against list pairs; the best one depends on the device.
     name = list(sizes)[-1]
     x, frozen = beds[name]

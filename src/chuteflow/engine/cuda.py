@@ -25,6 +25,7 @@ import math
 import time
 from typing import Any
 
+import numba
 import numpy as np
 from numba import cuda
 
@@ -77,7 +78,10 @@ _min_image = cuda.jit(device=True)(min_image_plain)
 _scan_run = cuda.jit(device=True)(make_scan_run(_min_image))
 _sort_segment = cuda.jit(device=True)(sort_segment)
 THREADS = 128
-SCAN_BLOCK = 1024  # elements per block of the prefix sum (the most threads a block has)
+# Elements per block of the prefix sum: the most threads a block has (3 launches for up to 1e6
+# entries), but 256 under the simulator, which runs a Python thread per CUDA thread (a rebuild
+# took 10 s there with 1024, 3.6 s with 256).
+SCAN_BLOCK = 256 if numba.config.ENABLE_CUDASIM else 1024
 
 
 def available() -> bool:
