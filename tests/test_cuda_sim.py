@@ -75,16 +75,16 @@ SCRIPT = textwrap.dedent(
     # Without cohesion a pair leaves contact straight out of range: its displacement must be
     # zeroed then, in both planes of the double buffer.
     kw0 = dict(kw, A=0.0)
-    a0 = Simulation.from_grains(X, V, **kw0).run(150)
-    b0 = Simulation.from_grains(X, V, device="cuda", **kw0).run(150)
-    assert a0.n_rebuilds == b0.n_rebuilds
-    assert np.array_equal(a0.pairs.nbr, b0.pairs.nbr)
-    assert np.allclose(a0.pairs.hist, b0.pairs.hist, rtol=1e-9, atol=1e-13)
-    assert np.allclose(a0.velocities, b0.velocities, rtol=1e-9, atol=1e-11)
+    cpu0 = Simulation.from_grains(X, V, **kw0).run(150)
+    gpu0 = Simulation.from_grains(X, V, device="cuda", **kw0).run(150)
+    assert cpu0.n_rebuilds == gpu0.n_rebuilds
+    assert np.array_equal(cpu0.pairs.nbr, gpu0.pairs.nbr)
+    assert np.allclose(cpu0.pairs.hist, gpu0.pairs.hist, rtol=1e-9, atol=1e-13)
+    assert np.allclose(cpu0.velocities, gpu0.velocities, rtol=1e-9, atol=1e-11)
     # Buffers too small for a rebuild. Pairs: the rows are filled again into larger buffers
     # before any step runs, the CPU's list. Cells: a coarser grid, a correct list numbered
-    # otherwise (the positions ... come in the grains' first order). Both grow for the next
-    # rebuild.
+    # otherwise (positions and velocities come back in the grains' first order, so they still
+    # compare directly). Both grow for the next rebuild.
     from chuteflow.engine.neighbor import cell_grid
     ref = Simulation.from_grains(X, V, **kw).run(100)  # a rebuild at step 86
     small_pairs = Simulation.from_grains(X, V, device="cuda", **kw).run(1)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from typing import Any
 
 import numba
@@ -910,7 +911,9 @@ def _specialized(kernel, args):
     layout."""
     try:
         return kernel.specialize(*args)
-    except (AttributeError, NotImplementedError):  # a numba-cuda without it: typed per launch
+    except Exception as err:  # a numba-cuda without it: the same kernel, typed per launch
+        warnings.warn(f"cuda: the step kernel is not specialized ({err!r}); each launch types "
+                      "its arguments", RuntimeWarning, stacklevel=2)  # fmt: skip
         return kernel
 
 
