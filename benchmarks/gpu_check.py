@@ -187,6 +187,7 @@ def device_time(queue, n_spin: int) -> tuple[float, float, bool]:
     alone; trusted is False if the queueing outlasted the spin (then the time includes the
     host's gaps: an upper bound)."""
     buf = cuda.to_device(np.zeros(1))
+    spin[1, 1](buf, 1)  # compiled before the events (the spin's own time is compared below)
     before, start, end = cuda.event(), cuda.event(), cuda.event()
     cuda.synchronize()
     before.record()
