@@ -202,14 +202,20 @@ def device_time(queue, n_spin: int) -> tuple[float, float, bool]:
     return start.elapsed_time(end) / 1e3, host, host < spun
 
 
-def phases(x, v, frozen, box, A: float, reps: int, n_spin: int) -> dict[str, float]:
-    """The step kernel and the rebuild alone: microseconds on the device and to queue them."""
+def tilted(x, v, frozen, box, A: float, **kw):
+    """The bed on the device, tilted to 22 deg."""
     from chuteflow import Simulation
-    from chuteflow.engine.cuda import GATHER_HALF_KICK, ST_DUE, ST_FLAGS
 
     th = math.radians(22.0)
-    sim = Simulation.from_grains(x, v, frozen=frozen, box=box, device="cuda", A=A,
-                                 gravity=(math.sin(th), 0.0, -math.cos(th)))  # fmt: skip
+    return Simulation.from_grains(x, v, frozen=frozen, box=box, device="cuda", A=A,
+                                  gravity=(math.sin(th), 0.0, -math.cos(th)), **kw)  # fmt: skip
+
+
+def phases(x, v, frozen, box, A: float, reps: int, n_spin: int) -> dict[str, float]:
+    """The step kernel and the rebuild alone: microseconds on the device and to queue them."""
+    from chuteflow.engine.cuda import GATHER_HALF_KICK, ST_DUE, ST_FLAGS
+
+    sim = tilted(x, v, frozen, box, A)
     sim.run(10)
     eng = sim.backend
     d = eng.d
@@ -238,13 +244,9 @@ def phases(x, v, frozen, box, A: float, reps: int, n_spin: int) -> dict[str, flo
 
 def timed(x, v, frozen, box, A: float, steps: int, sample_every: int,
           skin: float | None = None) -> dict[str, float]:  # fmt: skip
-    from chuteflow import Simulation
     from chuteflow.measure import ProfileSampler
 
-    th = math.radians(22.0)
-    kw = {} if skin is None else {"skin": skin}
-    sim = Simulation.from_grains(x, v, frozen=frozen, box=box, device="cuda", A=A,
-                                 gravity=(math.sin(th), 0.0, -math.cos(th)), **kw)  # fmt: skip
+    sim = tilted(x, v, frozen, box, A, **({} if skin is None else {"skin": skin}))
     sim.run(50)  # the first upload and a few steps outside the timing
     sampler = ProfileSampler(float(x[:, 2].max()) + 10.0, 1.0, 10**9) if sample_every else None
     eng = sim.backend

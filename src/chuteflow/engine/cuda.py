@@ -112,15 +112,16 @@ FLAG_CELLS, FLAG_PAIRS = 1, 2
 # it writes each grain's state at t + dt (no thread reads what another writes in the same step).
 # Per grain ``grain2[s]`` (n, 18) = x | v | w | f | t | x_ref; per listed pair ``hist2[s]``
 # (cap, 3), the tangential displacement; the constants ``cst`` = Lbox (3), inv_L (3), params
-# (NPARAM), g (3), dt, half_skin2. The rebuild and the samplers see the current plane through
-# views (``set_plane``). Few array arguments: numba-cuda's launch costs a few microseconds each.
+# (NPARAM: dt among them, for the law and the kicks), g (3), half_skin2. The rebuild and the
+# samplers see the current plane through views (``set_plane``). Few array arguments:
+# numba-cuda's launch costs a few microseconds each.
 G_X, G_V, G_W, G_F, G_T, G_XREF = 0, 3, 6, 9, 12, 15  # columns of grain (kernels: constants)
 N_GRAIN_COLS = 18
 GRAIN = {"x": G_X, "v": G_V, "w": G_W, "f": G_F, "t": G_T, "x_ref": G_XREF}
 NPARAM = 10
 C_LBOX, C_INVL, C_PARAMS = 0, 3, 6
 C_G = C_PARAMS + NPARAM
-C_DT, C_HALF_SKIN2 = C_G + 3, C_G + 4
+C_HALF_SKIN2 = C_G + 3
 # An entry of the full list: the listed (half-list) pair k and the other grain j, as k << 32 | j.
 LOW32 = 0xFFFFFFFF
 
@@ -178,12 +179,12 @@ def _step(grain2, frozen, fstart, fent, hist2, cst, s, mode, label, st):
     x, v, w, x_ref = (gb[:, G_X:G_X + 3], gb[:, G_V:G_V + 3], gb[:, G_W:G_W + 3],
                       gb[:, G_XREF:G_XREF + 3])  # fmt: skip
     g = cst[C_G:C_G + 3]
-    h = 0.5 * cst[C_DT]
+    h = 0.5 * dt
     _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
     if mode == GATHER_KICK_DRIFT:
         # The next step's first half kick, separate so rounding matches unfused steps.
         _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-        if _drift_one(i, x, v, cst[C_DT], x_ref, cst[C_HALF_SKIN2]):
+        if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
             cuda.atomic.min(st, ST_DUE, label)
 
 
@@ -195,7 +196,7 @@ def _kick_drift(grain, frozen, cst, label, st):
         return
     x, v, w, x_ref = (grain[:, G_X:G_X + 3], grain[:, G_V:G_V + 3], grain[:, G_W:G_W + 3],
                      grain[:, G_XREF:G_XREF + 3])
-    dt = cst[C_DT]
+    dt = cst[C_PARAMS + P_DT]
     _half_kick(i, v, w, grain[i, G_F], grain[i, G_F + 1], grain[i, G_F + 2], grain[i, G_T],
                grain[i, G_T + 1], grain[i, G_T + 2], cst[C_G:C_G + 3], 0.5 * dt)  # fmt: skip
     if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
@@ -538,6 +539,7 @@ class DeviceList:
         """Rebuild in place of ``d``'s entries (``c``: the constants), all of it queued."""
         sim, n, pool, st = self.sim, self.sim.n, self.pool, d["st"]
         g = _grid_for(n)
+        old = (d["row_start"], d["nbr"], d["hist"])  # the transfer's source
         lohi = pool.get("lohi", 6, np.float64)
         _begin_rebuild[1, 1](st, lohi)
         _bounds[g, THREADS](d["x"], lohi)  # before wrapping: open sides use them, not wrapped
@@ -555,18 +557,16 @@ class DeviceList:
         new = {"grain2": pool.get("grain2", n, np.float64, N_GRAIN_COLS, planes=2)}
         for k in ("image", "frozen", "tag"):
             src = d[k]
-            new[k] = pool.get("grain_" + k, n, src.dtype, src.shape[1] if src.ndim == 2 else 0)
+            new[k] = pool.get(k, n, src.dtype, src.shape[1] if src.ndim == 2 else 0)
         new_of_old = pool.get("new_of_old", n)
         cell_sorted = pool.get("cell_sorted", n)
         _permute_grains[g, THREADS](order, cell, d["grain"], d["image"], d["frozen"], d["tag"],
                                     new["grain2"][0], new["image"], new["frozen"], new["tag"],
                                     new_of_old, cell_sorted)  # fmt: skip
         for k, a in new.items():
-            pool.swap("grain_" + k if k != "grain2" else k, d[k])
+            pool.swap(k, d[k])
             d[k] = a
-        d["grain"] = d["grain2"][0]  # the old plane stays d["hist"]'s until the transfer
-        for k, col in GRAIN.items():
-            d[k] = d["grain"][:, col : col + 3]
+        set_plane(d, 0)
         # Rows: count, prefix sum, fill (each sorted, its histories zeroed), carry histories.
         row_start = pool.get("row_start", n + 1)
         rl2 = sim.list_range * sim.list_range
@@ -575,8 +575,7 @@ class DeviceList:
         _list_rows[g, THREADS](*args, d["nbr"], d["hist"], 0, st, 0)
         inclusive_scan(row_start, n + 1, pool)
         cap = self.cap_pairs
-        self.pending = {"args": args, "old": (d["row_start"], d["nbr"], d["hist"]),
-                        "new_of_old": new_of_old}  # fmt: skip
+        self.pending = {"args": args, "old": old, "new_of_old": new_of_old}
         pool.swap("row_start", d["row_start"])  # the old list: the next rebuild's buffers
         d["row_start"] = row_start
         self._fill(d, pool.get("nbr", cap), pool.get("hist2", cap, np.float64, 3, planes=2),
@@ -756,8 +755,7 @@ class CudaBackend(CpuBackend):
         self.d["st"] = cuda.to_device(status)
         self.list.reverse(self.d, cap)
         sp = sim.space
-        cst = np.concatenate([sp.Lbox, sp.inv_L, sim.params, sim.gravity,
-                              [sim.dt, sim.half_skin2]])  # fmt: skip
+        cst = np.concatenate([sp.Lbox, sp.inv_L, sim.params, sim.gravity, [sim.half_skin2]])
         assert sim.params.shape == (NPARAM,) and cst.shape == (C_HALF_SKIN2 + 1,)
         self.cst = cuda.to_device(cst)
         # Views for the samplers and the rebuild, which take the arrays one by one.
