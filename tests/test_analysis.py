@@ -6,12 +6,14 @@ import math
 
 import numpy as np
 import pytest
+from helpers import ke_series
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 from chuteflow import cli
 from chuteflow.analysis import (
     RHO_S,
+    ApproachFit,
     BagnoldFit,
     ModifiedBagnoldFit,
     OmegaRatio,
@@ -332,6 +334,50 @@ def test_regime_rule_classifies_stopping_steady_and_accelerating_runs():
     assert Regime.compute(t, slowing).regime == "no_flow"
 
 
+@pytest.mark.parametrize("T", [60.0, 120.0])
+def test_approach_fit_extrapolates_an_exponential_approach_to_its_steady_value(T):
+    win = (200.0, 250.0)
+    for seed in range(10):  # the errors must hold for every realisation of the noise
+        t, e, true = ke_series(lambda t: 10.0 * (1 - np.exp(-t / T)), seed=seed)
+        fit = ApproachFit().compute(t, e, win)
+        gap = 1 - true[t >= win[0]].mean() / 10.0  # 0.024 (T = 60), 0.154 (T = 120)
+        assert fit.state in (("levelled", "approaching") if T == 60.0 else ("approaching",))
+        assert abs(fit.gap.value - gap) < 2 * fit.gap.err, (seed, fit.gap, gap)
+        assert fit.gap.err < (0.05 if T == 60.0 else 0.16)
+        assert abs(fit.relaxation_time.value - T) < 2 * fit.relaxation_time.err + 0.1 * T
+        assert abs(fit.ke_inf.value - 10.0) < 2 * fit.ke_inf.err + 0.2
+        # The trend rule calls the slower one steady over its last 50 tau (4 % change): the
+        # fit sees it about 15 % short of its steady value.
+        if T == 120.0 and seed == 3:
+            assert Regime.compute(t[t >= 200], e[t >= 200], window_frac=1.0).regime == "steady"
+            assert fit.gap.value > 0.1
+
+
+def test_approach_fit_sees_a_levelled_flow_a_runaway_and_a_flow_slowing_to_its_state():
+    win = (250.0, 300.0)
+    t, e, _ = ke_series(lambda t: 5.0 * (1 - np.exp(-t / 20.0)), t_end=300.0)
+    flat = ApproachFit().compute(t, e, win)
+    assert flat.state == "levelled" and abs(flat.gap.value) < 0.01
+    assert -0.05 <= flat.gap_range[0] and flat.gap_range[1] <= 0.05
+    # A KE flat from the start: levelled, whatever the noise (a span with no curvature whose
+    # straight line is flat counts as at its mean).
+    states = [ApproachFit().compute(*ke_series(lambda t: 5.0 + 0 * t, t_end=300.0,
+                                               seed=seed)[:2], win).state for seed in range(12)]
+    assert "no_approach" not in states and states.count("levelled") >= 9, states
+    t, e, _ = ke_series(lambda t: 0.5 * t + 0.002 * t**2, t_end=300.0)
+    run = ApproachFit().compute(t, e, win)
+    assert run.state == "no_approach" and math.isnan(run.gap.value)
+    t, e, true = ke_series(lambda t: 5.0 + 5.0 * np.exp(-t / 100.0), t_end=300.0)
+    slow = ApproachFit().compute(t, e, win)
+    gap = 1 - true[t >= win[0]].mean() / 5.0  # -0.065: above its steady value
+    assert slow.state == "approaching" and slow.gap.value < -0.03
+    assert abs(slow.gap.value - gap) < 2 * slow.gap.err
+    short = ApproachFit().compute(t[t < 30], e[t < 30])
+    assert short.state == "too_short" and math.isnan(short.gap.value)
+    with pytest.raises(ValueError, match="block = 0.0 tau"):
+        ApproachFit(block=0.0).compute(t, e)
+
+
 def test_analyze_profile_from_elsewhere_writes_summary_and_figures(tmp_path):
     H, w = 40.0, 12.0
     z = np.arange(0.5, 46, 1.0)
@@ -359,3 +405,35 @@ def test_analyze_profile_refuses_missing_columns(tmp_path, capsys):
     csv.write_text("z,vx\n1,0\n2,1\n")
     assert cli.main(["analyze", "--profile", str(csv), "--theta", "24", "-o", str(tmp_path)]) == 2
     assert "phi" in capsys.readouterr().err
+
+
+def test_steadiness_command_fits_every_member_of_a_ke_csv_and_refuses_bad_input(tmp_path,
+                                                                               capsys):
+    rows = ["member,time,ke_per_grain,in_window"]
+    for name, T in (("fast", 20.0), ("slow", 150.0)):
+        t, e, _ = ke_series(lambda t, T=T: 4.0 * (1 - np.exp(-t / T)), t_end=300.0)
+        rows += [f"{name},{a:.1f},{b:.6g},{int(a >= 250)}" for a, b in zip(t, e, strict=True)]
+    src = tmp_path / "ke_panels.csv"
+    src.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "steadiness.csv"
+    assert cli.main(["steadiness", str(src), "--csv", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "fast: approach: levelled" in text and "slow: approach: approaching" in text
+    import csv
+
+    with open(out, newline="") as fh:
+        fast, slow = ({k: (v if k in ("member", "state") else float(v)) for k, v in r.items()}
+                      for r in csv.DictReader(fh))  # fmt: skip
+    # slow: 1 - mean over 250-300 tau of (1 - e^(-t/150)) = 0.172
+    assert slow["member"] == "slow" and slow["gap"] == pytest.approx(0.172,
+                                                                     abs=2 * slow["gap_err"])
+    assert abs(fast["gap"]) < 0.02 and fast["window_t0"] == slow["window_t0"] == 250.0
+    for bad, msg in (("time,ke\n1,2\n", "needs the columns time and ke_per_grain"),
+                     ("time,ke_per_grain\n1,x\n", "line 2: not a number")):
+        (tmp_path / "bad.csv").write_text(bad)
+        assert cli.main(["steadiness", str(tmp_path / "bad.csv")]) == 2
+        assert msg in capsys.readouterr().err
+    assert cli.main(["steadiness", str(src), "--tol", "1.5"]) == 2
+    assert "--tol 1.5: must be in (0, 1)" in capsys.readouterr().err
+    assert cli.main(["steadiness", str(tmp_path)]) == 2  # a folder that is not a run
+    assert "thermo.csv is missing" in capsys.readouterr().err

@@ -6,7 +6,7 @@ import json
 import helpers
 import numpy as np
 import pytest
-from helpers import assert_same_final_state, whole_and_resumed
+from helpers import assert_same_final_state, ke_series, whole_and_resumed
 
 from chuteflow import ConfigError
 from chuteflow.analysis import STEADY_TOL, judge_until, ke_trend, runaway
@@ -26,10 +26,10 @@ def tiny(**over):
 # --- the judge, on series of known shape ---------------------------------------------------
 
 
-def _judge_as_it_runs(t, ke, vx, average_time, tol=STEADY_TOL):
+def _judge_as_it_runs(t, ke, vx, average_time, tol=STEADY_TOL, rule="trend"):
     """The first verdict a run sampled at ``t`` would reach, and when."""
     for k in range(3, t.size + 1):
-        v = judge_until(t[:k], ke[:k], vx[:k], average_time, tol)
+        v = judge_until(t[:k], ke[:k], vx[:k], average_time, tol, rule=rule)
         if v.regime is not None:
             return v, t[k - 1]
     return None, t[-1]
@@ -68,6 +68,27 @@ def test_judge_stops_a_pile_as_no_flow_and_a_runaway_as_unstable():
     v, t_stop = _judge_as_it_runs(t, 0.5 * vx**2, vx, average_time=30.0)
     assert v.regime == "unstable" and t_stop <= 201.0  # 4 spans of 50 tau
     assert runaway(t[:2100], 0.5 * vx[:2100] ** 2, vx[:2100], 30.0)
+
+
+def test_the_approach_rule_waits_for_a_slow_creep_the_trend_rule_lets_pass():
+    for seed in (1, 2):
+        # KE = 10 (1 - e^(-t/120)): over 50 tau the trend is under 5 % long before the KE is
+        # within 5 % of 10.
+        t, ke, true = ke_series(lambda t: 10.0 * (1 - np.exp(-t / 120.0)), t_end=800.0,
+                                seed=seed)  # fmt: skip
+        gaps, stops = [], []
+        for rule in ("trend", "approach"):
+            v, t_stop = _judge_as_it_runs(t, ke, np.sqrt(ke), 50.0, rule=rule)
+            assert v.regime == "steady", (rule, v.reason)
+            window = (t > t_stop - 50.0) & (t <= t_stop)
+            gaps.append(1 - true[window].mean() / 10.0)
+            stops.append(t_stop)
+        assert "approach levelled" in v.reason
+        assert stops[1] > stops[0] and gaps[0] > 0.06 and gaps[1] < 0.055, (stops, gaps)
+        # tried on a grid of the flow clock: tenths of average_time
+        assert stops[1] == pytest.approx(5.0 * round(stops[1] / 5.0), abs=0.11)
+    with pytest.raises(ValueError, match="rule = 'flat'"):
+        judge_until(t, ke, ke, 50.0, rule="flat")
 
 
 def test_a_slow_approach_is_not_called_a_runaway():
@@ -154,6 +175,34 @@ def test_a_small_bed_that_settles_stops_steady_with_its_window_in_the_flat_part(
     assert c["snapshots"] == 2 and c["grains"] == cfg.geometry.n_flowing()
     assert 0 < c["fraction_of_grains"] <= 1 and c["largest"] >= 2
     assert (out / "analysis" / "contact_clusters.png").exists()
+
+
+def test_the_approach_rule_stops_a_real_bed_no_sooner_than_the_trend_and_levelled(tmp_path):
+    # The bed above, with run.steady_rule = "approach".
+    cfg = tiny(contact={"gamma_n": 200.0},
+               geometry={"H": 10.0}, run={"theta": 25.0, "until": "steady", "max_time": 150.0,
+                                          "average_time": 10.0, "steady_tol": 0.1, "seed": 3,
+                                          "settle_max_time": 5.0, "steady_rule": "approach"},
+               output={"lifetime_time": 2.0, "thermo_every": 1000, "profile_window": 100,
+                       "checkpoint_every": 100000}, engine={"threads": 1})  # fmt: skip
+    out = run_job(cfg, tmp_path / "approach", progress=False)
+    h = _halt(out)
+    assert h["regime"] == "steady" and not h["max_time_reached"], h["reason"]
+    assert "approach levelled" in h["reason"]
+    th = read_thermo(out / "thermo.csv")
+    flow = th["phase"] == "flow"
+    t, ke, vx = th["time"][flow], th["ke_per_grain"][flow], th["vx_mean"][flow]
+    t_tilt = t[0] - (t[1] - t[0])
+    # The trend rule alone would have stopped on the same trajectory no later.
+    v, t_trend = _judge_as_it_runs(t - t_tilt, ke, vx, 10.0, 0.1)
+    assert v.regime == "steady" and t_trend + t_tilt <= h["t_reached"] + 1e-6
+    a = json.loads((out / "analysis" / "summary.json").read_text())["approach"]
+    assert a["state"] in ("levelled", "approaching") and abs(a["gap"]) < 0.1
+    # chuteflow steadiness on the run directory: the same fit on the same window.
+    from chuteflow.analyze import steadiness
+
+    (row,) = steadiness(out, tol=0.1)
+    assert row["state"] == a["state"] and row["gap"] == pytest.approx(a["gap"], rel=1e-9)
 
 
 def test_resume_of_an_until_steady_run_is_bit_identical(tmp_path):

@@ -174,17 +174,28 @@ class UntilVerdict:
     regime_obj: Regime | None = None
 
 
+#: With run.steady_rule = "approach": approach fits per average_time of flow, at most.
+APPROACH_CHECKS = 10
+
+
 def judge_until(time: np.ndarray, ke: np.ndarray, vx: np.ndarray, average_time: float,
-                tol: float = STEADY_TOL, stop_runaway: bool = True) -> UntilVerdict:
+                tol: float = STEADY_TOL, stop_runaway: bool = True,
+                rule: str = "trend") -> UntilVerdict:  # fmt: skip
     """The regime of a flow still running, from its KE series since the tilt (``time`` [tau]
     from the tilt, ``ke`` per grain [m g d], ``vx`` the mean v_x [sqrt(g d)]):
 
     - ``no_flow`` once the KE per grain is below ``NO_FLOW_KE`` and still falling (over the
       last tenth of average_time, at least 1 tau in);
-    - ``steady`` once the KE over the last full ``average_time`` is :attr:`Regime.settled`;
+    - ``steady`` once the KE over the last full ``average_time`` is :attr:`Regime.settled`
+      (``rule = "trend"``); with ``rule = "approach"`` it must also pass
+      :func:`approach_verdict`, tried at the first row of each ``1 / APPROACH_CHECKS`` of
+      average_time on the flow clock (a fixed grid: a resumed run tries where an unbroken one
+      does);
     - ``unstable`` where :func:`runaway` says so (``stop_runaway``); at max_time the caller
       judges the last window with :meth:`Regime.compute`.
     """
+    if rule not in ("trend", "approach"):
+        raise ValueError(f"judge_until: rule = {rule!r}; it must be 'trend' or 'approach'")
     t, e = np.asarray(time, float), np.asarray(ke, float)
     if t.size < 3:
         return UntilVerdict(None, "too few points")
@@ -197,13 +208,211 @@ def judge_until(time: np.ndarray, ke: np.ndarray, vx: np.ndarray, average_time: 
         sel = t >= t[-1] - average_time - 1e-9
         reg = Regime.compute(t[sel], e[sel], window_frac=1.0, tol=tol)
         if reg.settled:
-            return UntilVerdict("steady", f"KE change {reg.relative_change:+.3f} +- "
-                                f"{reg.relative_change_err:.3f} over the last {average_time:g} "
-                                f"tau (|change| + 2 err <= {tol:g})", reg)  # fmt: skip
+            trend = UntilVerdict("steady", f"KE change {reg.relative_change:+.3f} +- "
+                                 f"{reg.relative_change_err:.3f} over the last {average_time:g} "
+                                 f"tau (|change| + 2 err <= {tol:g})", reg)  # fmt: skip
+            if rule == "trend":
+                return trend
+            step = average_time / APPROACH_CHECKS
+            if math.floor(t[-2] / step) < math.floor(t[-1] / step):
+                return approach_verdict(t, e, trend, average_time, tol)
+            return UntilVerdict(None, "KE flat; the approach is tried next at "
+                                f"{step * math.ceil(t[-1] / step):g} tau", reg)  # fmt: skip
         if stop_runaway and runaway(t, e, vx, average_time, tol):
             return UntilVerdict("unstable", RUNAWAY_RULE, reg)
         return UntilVerdict(None, "not yet known", reg)
     return UntilVerdict(None, "shorter than average_time")
+
+
+#: Trailing spans of the flow, as fractions of its time since the tilt, that
+#: :class:`ApproachFit` fits: the spread of their answers is its systematic error (a flow
+#: mobilises from rest before its KE approaches the steady value exponentially).
+APPROACH_SPANS = (0.3, 0.4, 0.5, 0.6, 0.7)
+#: Length [tau] of the KE block means fitted (the KE is correlated over ~1-10 tau).
+APPROACH_BLOCK = 5.0
+#: Relaxation times tried, as multiples of a span's length.
+_APPROACH_T = np.geomspace(1.0 / 30.0, 30.0, 241)
+#: Blocks a span needs to be fitted.
+_APPROACH_MIN_BLOCKS = 8
+
+
+@dataclass
+class ApproachFit(Analysis):
+    """How far a flow's kinetic energy is from its steady value, by extrapolation (SPEC §9: the
+    remaining approach decays about exponentially, halving every ~100 tau at H ~ 36 d).
+
+    On each trailing span of ``spans`` the block means (``block`` tau) of the KE per grain are
+    fitted with KE(t) = ke_inf - D exp(-(t - t_end) / T): T on a grid, ke_inf and D by least
+    squares. A span of a rising series starts no earlier than the KE first reached half its
+    final mean. ``gap`` = 1 - <KE>_window / ke_inf is how far the averaging window's mean KE lies
+    below the steady value (negative: above it, a flow slowing down to its state). A span whose
+    best T is the grid's top (30 spans) shows no curvature: it counts as flat, at its mean, if
+    its straight line changes the KE by at most ``tol``, and otherwise as having seen no
+    levelling-off. Each result is the median over the spans that saw one; its error adds their
+    spread (half the range) and their median statistical error (from the fit's covariance, the
+    residuals giving the noise; for T the Delta chi^2 = 1 range) in quadrature. ``state``:
+
+    - ``levelled``: ``gap_range`` within +-``tol``;
+    - ``approaching``: a levelling-off seen on most spans, the gap not known within ``tol``;
+    - ``no_approach``: none seen on most spans (ke_inf is not determined: the KE grows about
+      linearly or faster);
+    - ``no_flow`` (the window's KE, or the extrapolated one, below ``NO_FLOW_KE``) or
+      ``too_short`` (no span of 8 blocks): no gap.
+    """
+
+    tol: float = STEADY_TOL
+    block: float = APPROACH_BLOCK
+    spans: tuple[float, ...] = APPROACH_SPANS
+    ke_inf = result("the extrapolated steady KE per grain [m g d] (Fitted)")
+    relaxation_time = result("T [tau] (Fitted)")
+    gap = result("1 - window mean KE / ke_inf [1] (Fitted)")
+    gap_range = result("(lo, hi) of the gap: the spans' estimates widened by their median "
+                       "statistical error [1]")
+    state = result("levelled, approaching, no_approach, no_flow or too_short")
+    window = result("(t0, t1) of the window whose mean KE the gap compares [tau]")
+    per_span = result("one dict per span fitted: span, t_from, ke_inf, T, gap, their errors")
+
+    def compute(self, time: np.ndarray, ke_per_grain: np.ndarray,
+                window: tuple[float, float] | None = None) -> ApproachFit:  # fmt: skip
+        """``time`` [tau] and ``ke_per_grain`` [m g d] of the flow since the tilt; ``window``
+        the averaging window (default: the last tenth of the series)."""
+        if not self.block > 0:
+            raise ValueError(f"ApproachFit: block = {self.block} tau; it must be > 0")
+        t, e = np.asarray(time, float), np.asarray(ke_per_grain, float)
+        if window is None:
+            window = (float(t[-1] - 0.1 * (t[-1] - t[0])), float(t[-1]))
+        self.window = (float(window[0]), float(window[1]))
+        inw = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
+        self.ke_inf = self.relaxation_time = self.gap = NAN
+        self.gap_range = (math.nan, math.nan)
+        self.per_span = []
+        if inw.sum() == 0 or t.size < 3:
+            self.state = "too_short"
+            return self
+        ke_w = float(e[inw].mean())
+        if ke_w < NO_FLOW_KE:
+            self.state = "no_flow"
+            return self
+        tb, eb = _block_means(t, e, self.block)
+        rising = eb[-1] > eb[0]
+        half = tb[np.argmax(eb >= 0.5 * ke_w)] if rising else -math.inf
+        for frac in self.spans:
+            t_from = max(float(t[-1] - frac * (t[-1] - t[0])), float(half))
+            sel = tb >= t_from
+            if sel.sum() >= _APPROACH_MIN_BLOCKS:
+                fit = _approach_span(tb[sel], eb[sel], ke_w, self.tol)
+                self.per_span.append({"span": frac, "t_from": t_from, **fit})
+        if not self.per_span:
+            self.state = "too_short"
+            return self
+        seen = [s for s in self.per_span if s["seen"]]
+        if 2 * len(seen) < len(self.per_span):
+            self.state = "no_approach"
+            return self
+
+        def summed(key: str, err: Any) -> tuple[Fitted, float]:
+            v = np.array([s[key] for s in seen])
+            if not np.isfinite(v).any():
+                return NAN, math.nan
+            stat = float(np.nanmedian([err(s) for s in seen]))
+            syst = 0.5 * float(np.nanmax(v) - np.nanmin(v))
+            return Fitted(float(np.nanmedian(v)), math.hypot(stat, syst)), stat
+
+        self.ke_inf, _ = summed("ke_inf", lambda s: s["ke_inf_err"])
+        self.relaxation_time, _ = summed("T", lambda s: 0.5 * (s["T_hi"] - s["T_lo"]))
+        self.gap, stat = summed("gap", lambda s: s["gap_err"])
+        g = [s["gap"] for s in seen if math.isfinite(s["gap"])]
+        self.gap_range = (min(g) - stat, max(g) + stat) if g else (math.nan, math.nan)
+        if not self.ke_inf.value >= NO_FLOW_KE:  # extrapolates to arrest
+            self.state = "no_flow"
+            self.gap = NAN
+        elif -self.tol <= self.gap_range[0] and self.gap_range[1] <= self.tol:
+            self.state = "levelled"
+        else:
+            self.state = "approaching"
+        return self
+
+    def curve(self, t: np.ndarray) -> np.ndarray:
+        """The median span's fitted KE(t) [m g d] over that span (NaN before it, or where
+        nothing was fitted)."""
+        t = np.asarray(t, float)
+        if self.state not in ("levelled", "approaching"):
+            return np.full_like(t, math.nan)
+        seen = sorted((s for s in self.per_span if s["seen"]), key=lambda s: s["gap"])
+        s = seen[len(seen) // 2]
+        fit = (np.full_like(t, s["ke_inf"]) if not math.isfinite(s["T"])
+               else s["ke_inf"] - s["D"] * np.exp(-(t - s["t_end"]) / s["T"]))  # fmt: skip
+        return np.where(t >= s["t_from"] - 1e-9, fit, math.nan)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"state": self.state, **self.gap.items("gap"), "gap_range": list(self.gap_range),
+                **self.ke_inf.items("ke_inf"), **self.relaxation_time.items("relaxation_time"),
+                "window": list(self.window), "spans": [s["span"] for s in self.per_span],
+                "gap_by_span": [s["gap"] for s in self.per_span]}  # fmt: skip
+
+
+def _block_means(t: np.ndarray, e: np.ndarray, block: float) -> tuple[np.ndarray, np.ndarray]:
+    k = ((t - t[0]) / block + 1e-9).astype(int)
+    n = np.bincount(k)
+    ok = n > 0
+    return np.bincount(k, t)[ok] / n[ok], np.bincount(k, e)[ok] / n[ok]
+
+
+def _approach_span(tb: np.ndarray, eb: np.ndarray, ke_w: float, tol: float) -> dict[str, Any]:
+    """KE = ke_inf - D exp(-(t - t_end)/T) on one span's block means, T on a grid: the best
+    fit, ke_inf's error from the fit's covariance (sigma^2 from its residuals), the range of the
+    T whose chi^2 is within 1 of the best's, and the gap with its error. Where the best T is the
+    grid's top the span shows no curvature: if its straight line changes the KE by at most
+    ``tol`` it is flat, at its mean (the line's error as the error); else it saw no
+    levelling-off (``seen`` False)."""
+    length = float(tb[-1] - tb[0])
+    rows = []
+    for T in _APPROACH_T * length:
+        X = np.column_stack([np.ones_like(tb), -np.exp(-(tb - tb[-1]) / T)])
+        coef, *_ = np.linalg.lstsq(X, eb, rcond=None)
+        res = eb - X @ coef
+        rows.append((float(res @ res), T, coef))
+    sse = np.array([r[0] for r in rows])
+    best = int(sse.argmin())
+    s2 = sse[best] / max(tb.size - 3, 1)
+    T_ok = [r[1] for r in rows if r[0] <= sse[best] + s2]
+    _, T, (k, D) = rows[best]
+    k, D = float(k), float(D)
+    # ke_inf's error from the full covariance (T included: extrapolation couples them).
+    x = np.exp(-(tb - tb[-1]) / T)
+    J = np.column_stack([np.ones_like(tb), -x, -D * x * (tb - tb[-1]) / T**2])
+    dk = math.sqrt(max(np.linalg.pinv(J.T @ J)[0, 0] * s2, 0.0))
+    T_lo, T_hi = min(T_ok), max(T_ok)
+    seen = True
+    if T >= 0.999 * _APPROACH_T[-1] * length:
+        (_, slope), (_, err), _ = _linear_fit(np.column_stack([np.ones_like(tb), tb]), eb)
+        k = float(eb.mean())
+        seen = abs(slope * length) <= tol * k
+        T = T_lo = T_hi = math.nan
+        D, dk = 0.0, err * length
+    ok = k > 0
+    return {"length": length, "t_end": float(tb[-1]), "T": float(T), "T_lo": float(T_lo),
+            "T_hi": float(T_hi), "ke_inf": k, "ke_inf_err": dk, "D": D,
+            "gap": 1.0 - ke_w / k if ok else math.nan,
+            "gap_err": ke_w * dk / k**2 if ok else math.nan, "seen": bool(seen)}
+
+
+def approach_verdict(time: np.ndarray, ke: np.ndarray, trend: UntilVerdict,
+                     average_time: float, tol: float = STEADY_TOL) -> UntilVerdict:  # fmt: skip
+    """``run.steady_rule = "approach"``: a flow whose KE the trend rule found flat
+    (``trend``) is steady only once :class:`ApproachFit` finds the last ``average_time``
+    levelled, its KE within ``tol`` of the extrapolated steady KE over the whole error range:
+    a slow creep that a 50 tau trend cannot see does not pass."""
+    t = np.asarray(time, float)
+    fit = ApproachFit(tol=tol).compute(t, ke, (float(t[-1] - average_time), float(t[-1])))
+    lo, hi = fit.gap_range
+    gap = (f"gap to the extrapolated steady KE {fit.gap.value:+.3f} +- {fit.gap.err:.3f} "
+           f"({lo:+.3f} to {hi:+.3f})" if math.isfinite(fit.gap.value) else "no gap fitted")
+    if fit.state == "levelled":
+        return UntilVerdict("steady", f"{trend.reason}; approach levelled: {gap}",
+                            trend.regime_obj)  # fmt: skip
+    return UntilVerdict(None, f"KE flat over the last {average_time:g} tau, but the approach "
+                        f"is {fit.state}: {gap}", trend.regime_obj)  # fmt: skip
 
 
 # --- profiles --------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from . import figures
 from .analysis import (
     NO_FLOW_KE,
     STEADY_TOL,
+    ApproachFit,
     BagnoldFit,
     ModifiedBagnoldFit,
     OmegaRatio,
@@ -41,6 +42,25 @@ def regime_rule_text(tol: float, span: str) -> str:
     pc = f"{100 * tol:g} %"
     return (f"over {span}: no_flow if KE/grain < {NO_FLOW_KE:g} or it falls > {pc}; steady if "
             f"|change| <= {pc} (settled: |change| + 2 err <= {pc}); unstable if it grows > {pc}")
+
+
+def approach_text(a: dict[str, Any] | None) -> str:
+    """One line for people of an ``approach`` (:meth:`ApproachFit.to_dict`, or a row of
+    :func:`steadiness`)."""
+    if not a:
+        return "approach: not fitted (no flow)"
+
+    def known(k: str) -> bool:
+        return a.get(k) is not None and math.isfinite(a[k])
+
+    if not known("gap"):
+        return f"approach: {a['state']}"
+    lo, hi = a.get("gap_range") or (a["gap_lo"], a["gap_hi"])
+    T = (f"relaxation time {a['relaxation_time']:.0f} +- {a['relaxation_time_err']:.0f} tau"
+         if known("relaxation_time") else "no curvature resolved")  # fmt: skip
+    return (f"approach: {a['state']}: the window's KE lies {100 * a['gap']:+.1f} +- "
+            f"{100 * a['gap_err']:.1f} % ({100 * lo:+.1f} to {100 * hi:+.1f}) below the "
+            f"extrapolated steady {a['ke_inf']:.3g} m g d per grain; {T}")
 
 
 def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | None = None,
@@ -115,7 +135,8 @@ def _write(outdir: Path, summary: dict[str, Any], p: Profile, objs: dict[str, An
         write_csv(outdir / "rheology.csv", {k: m[k] for k in keys}, fmt=".8g")
         figures.rheology(objs["rheology"], summary, outdir / "rheology.png")
     if thermo is not None:
-        figures.kinetic_energy(thermo, summary, outdir / "kinetic_energy.png")
+        figures.kinetic_energy(thermo, summary, outdir / "kinetic_energy.png",
+                               objs.get("approach"))
 
 
 def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
@@ -191,6 +212,11 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         summary["start_from"] = {k: setup[k] for k in ("start_from", "start_time")}
     summary["averaged_windows"] = int(p.extra["n_windows"])
     summary["steady_window"] = list(regime.window)
+    approach = None
+    if summary["regime"] in ("steady", "unstable"):
+        approach = ApproachFit(tol=tol).compute(th["time"][flow], th["ke_per_grain"][flow],
+                                                regime.window)  # fmt: skip
+        summary["approach"] = clean(approach.to_dict())
     # Blocks of 10 tau, or a tenth of a shorter flow: at least three blocks in the regime's
     # window (its final 30 %) for the growth rate.
     span = float(prof["t_end"].max() - prof["t_start"].min())
@@ -199,6 +225,8 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         prof, base_top, regime.window[0], math.inf if window is None else regime.window[1])
     summary["plug_history"] = clean(hist.to_dict())
     out = Path(outdir) if outdir else d / "analysis"
+    if approach is not None:
+        objs["approach"] = approach
     _write(out, summary, p, objs, th, cfg.run.theta)
     write_profiles_netcdf(prof, base_top, out / "profiles.nc")
     if hist.rows:
@@ -215,6 +243,61 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                     {"t_lo": edges[:-1], "t_hi": edges[1:], "count": counts.tolist()}, fmt=".4g")
         figures.lifetimes(edges, counts, summary, out / "contact_lifetimes.png")
     return summary
+
+
+#: The columns of ``chuteflow steadiness``'s table.
+STEADINESS_COLUMNS = ("member", "state", "gap", "gap_err", "gap_lo", "gap_hi", "ke_inf",
+                      "ke_inf_err", "relaxation_time", "relaxation_time_err", "window_t0",
+                      "window_t1")  # fmt: skip
+
+
+def steadiness(source: str | Path, tol: float = STEADY_TOL) -> list[dict[str, Any]]:
+    """:class:`ApproachFit` on the KE series of a run directory (its flow phase, the window of
+    its analysis where it has one) or of a CSV with columns ``time`` [tau] and
+    ``ke_per_grain`` [m g d], and optionally ``member`` (one series each, as a sweep's
+    ``ke_panels.csv``) and ``in_window`` (1 in the averaging window; default the last tenth)."""
+    import csv
+
+    src = Path(source)
+    series: dict[str, dict[str, list[float]]] = {}
+    if src.is_dir():
+        if not (src / "thermo.csv").exists():
+            raise ConfigError(f"steadiness: {src / 'thermo.csv'} is missing (is {src} a "
+                              "chuteflow run?)")  # fmt: skip
+        th = read_thermo(src / "thermo.csv")
+        flow = th["phase"] == "flow"
+        f = src / "analysis" / "summary.json"
+        win = json.loads(f.read_text()).get("steady_window") if f.exists() else None
+        t = th["time"][flow]
+        inw = (t >= win[0]) & (t <= win[1]) if win else np.zeros(t.size, bool)
+        series[src.name] = {"time": list(t), "ke": list(th["ke_per_grain"][flow]),
+                            "in": list(inw.astype(float))}  # fmt: skip
+    else:
+        try:
+            with open(src, newline="") as fh:
+                rows = list(csv.DictReader(fh))
+        except OSError as err:
+            raise ConfigError(f"steadiness: cannot read {src}: {err.strerror}") from None
+        if not rows or not {"time", "ke_per_grain"} <= set(rows[0]):
+            raise ConfigError(f"steadiness: {src} needs the columns time and ke_per_grain")
+        for line, r in enumerate(rows, start=2):
+            d = series.setdefault(r.get("member") or src.stem, {"time": [], "ke": [], "in": []})
+            try:
+                d["time"].append(float(r["time"]))
+                d["ke"].append(float(r["ke_per_grain"]))
+                d["in"].append(float(r.get("in_window") or 0))
+            except ValueError:
+                raise ConfigError(f"steadiness: {src}, line {line}: not a number") from None
+    out = []
+    for name, d in series.items():
+        t, e, inw = (np.asarray(d[k], float) for k in ("time", "ke", "in"))
+        win = (float(t[inw > 0].min()), float(t[inw > 0].max())) if (inw > 0).any() else None
+        a = ApproachFit(tol=tol).compute(t, e, win)
+        out.append({"member": name, "state": a.state, **a.gap.items("gap"),
+                    "gap_lo": a.gap_range[0], "gap_hi": a.gap_range[1],
+                    **a.ke_inf.items("ke_inf"), **a.relaxation_time.items("relaxation_time"),
+                    "window_t0": a.window[0], "window_t1": a.window[1]})  # fmt: skip
+    return out
 
 
 def write_profiles_netcdf(prof: dict[str, np.ndarray], base_top: float, path: Path) -> None:

@@ -1,4 +1,4 @@
-"""Command line: ``chuteflow run | config | analyze | lammps | sweep | paper``."""
+"""Command line: ``chuteflow run | config | analyze | steadiness | lammps | sweep | paper``."""
 
 from __future__ import annotations
 
@@ -100,6 +100,14 @@ def main(argv: list[str] | None = None) -> int:
                     "thermo.csv) and judge the regime there (default: the final 30 %% of the "
                     "flow)")
 
+    st = sub.add_parser("steadiness", help="how far a KE series is from its steady value, by "
+                        "extrapolating its approach (analysis.ApproachFit)")
+    st.add_argument("source", help="a run directory, or a CSV with columns time, ke_per_grain "
+                    "(and optionally member, in_window: a sweep's ke_panels.csv)")
+    st.add_argument("--csv", help="also write the table to this CSV file")
+    st.add_argument("--tol", type=float, default=None, help="gap counted as levelled "
+                    "(default: run.steady_tol's default, 0.05)")
+
     def cluster(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("-o", "--output", required=True, help="output directory")
         sp.add_argument("--scheduler", help="address of a running Dask scheduler (default: a "
@@ -133,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("sweep", "paper"):
             return _sweep_or_paper(args)
         if args.command == "analyze":
-            from .analyze import analyze_profile, analyze_run
+            from .analyze import analyze_profile, analyze_run, approach_text
 
             if args.profile:
                 if args.window:
@@ -150,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
                     "plug_thickness_eq11", "omega")  # fmt: skip
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
+            print(approach_text(summary.get("approach")))
             d = summary.get("plug_density") or {}
             if d.get("jump") is not None and d.get("jump_err") is not None:
                 print(f"plug_density: top layer phi {d['phi_top']:.4f}, below {d['phi_below']:.4f}"
@@ -158,6 +167,20 @@ def main(argv: list[str] | None = None) -> int:
             if m.get("a") is not None and f.get("b") is not None:
                 print(f"rheology: mu = {m['mu_0']:.3f} + {m['a']:.3g} I, phi = {f['phi_0']:.3f} "
                       f"- {f['b']:.3g} I, I in {m['I_min']:.3g}-{m['I_max']:.3g}")  # fmt: skip
+            return 0
+        if args.command == "steadiness":
+            from .analysis import STEADY_TOL
+            from .analyze import STEADINESS_COLUMNS, approach_text, steadiness
+            from .files import write_csv
+
+            tol = STEADY_TOL if args.tol is None else args.tol
+            if not 0 < tol < 1:
+                raise ConfigError(f"steadiness --tol {tol}: must be in (0, 1)")
+            rows = steadiness(args.source, tol)
+            for r in rows:
+                print(f"{r['member']}: {approach_text(r)}")
+            if args.csv:
+                write_csv(Path(args.csv), rows=rows, names=STEADINESS_COLUMNS)
             return 0
         if args.command == "lammps":
             from . import lammps
@@ -192,13 +215,19 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"\nchuteflow: interrupted; continue with --resume -o {args.output}",
                       file=sys.stderr)  # fmt: skip
                 return 130
+            import json
+
+            from .analyze import approach_text
+
             halt = out / "halt.json"
             if halt.exists():
-                import json
-
                 h = json.loads(halt.read_text())
                 print(f"chuteflow: stopped {h['regime']} after {h['flow_time']:.1f} tau of flow "
                       f"({h['reason']})")  # fmt: skip
+            summary = out / "analysis" / "summary.json"
+            if summary.exists():
+                a = json.loads(summary.read_text()).get("approach")
+                print(f"chuteflow: {approach_text(a)}")
             print(f"chuteflow: results in {out}")
             return 0
     except ConfigError as err:

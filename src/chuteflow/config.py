@@ -139,6 +139,14 @@ class RunConfig(_Section):
         description="steady: the KE changes by less than this (relative, 2 sigma) across the "
         "averaging window",
     )
+    steady_rule: Literal["trend", "approach"] = Field(
+        "trend",
+        description="with until = 'steady': 'trend' calls the flow steady once its KE over "
+        "the last average_time is flat to steady_tol at 2 sigma; 'approach' also needs the "
+        "approach fit (analysis.ApproachFit) to put that window's KE within steady_tol of the "
+        "extrapolated steady KE over its whole error range: longer runs, but a slow creep "
+        "cannot pass",
+    )
     stop_runaway: bool = Field(
         True,
         description="with until = 'steady': stop as unstable before max_time where the flow is "

@@ -147,8 +147,11 @@ def rheology(rh: Any, s: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def kinetic_energy(th: dict[str, np.ndarray], s: dict[str, Any], path: Path) -> None:
-    """Kinetic energy per grain against time, settling and flow, with the steady window."""
+def kinetic_energy(th: dict[str, np.ndarray], s: dict[str, Any], path: Path,
+                   approach: Any = None) -> None:  # fmt: skip
+    """Kinetic energy per grain against time, settling and flow, with the steady window and,
+    where given, the approach fit (:class:`~chuteflow.analysis.ApproachFit`): its curve over
+    the spans fitted and the extrapolated steady KE."""
     fig, ax = plt.subplots(figsize=(6, 4))
     for phase, col in (("settle", "0.5"), ("flow", "C0")):
         sel = th["phase"] == phase
@@ -156,6 +159,15 @@ def kinetic_energy(th: dict[str, np.ndarray], s: dict[str, Any], path: Path) -> 
     win = s.get("steady_window")
     if win:
         ax.axvspan(win[0], win[1], color="C1", alpha=0.2, label="averaging window")
+    if approach is not None and approach.state in ("levelled", "approaching"):
+        t0 = min(sp["t_from"] for sp in approach.per_span)
+        t = np.linspace(t0, float(th["time"][-1]), 200)
+        g = approach.gap
+        ax.plot(t, approach.curve(t), "k--", lw=1,
+                label=f"approach fit: gap {100 * g.value:.1f} $\\pm$ {100 * g.err:.1f} %")
+        ax.axhline(approach.ke_inf.value, color="k", ls=":", lw=1,
+                   label=f"extrapolated steady KE, T = {approach.relaxation_time.value:.0f} "
+                   r"$\tau$")
     ax.set_yscale("log")
     ax.set_xlabel(r"t [$\tau$]")
     ax.set_ylabel("KE per grain [m g d]")
@@ -209,7 +221,8 @@ def lifetimes(edges: np.ndarray, counts: np.ndarray, s: dict[str, Any], path: Pa
 def ke_panels(runs: list[tuple[str, dict[str, np.ndarray], dict[str, Any]]],
               path: Path) -> None:  # fmt: skip
     """Small multiples: each run's KE per grain against flow time (linear axes, so that a
-    flat window looks flat) with its averaging window shaded and its regime in the title.
+    flat window looks flat) with its averaging window shaded, its regime and the approach fit's
+    gap in the title, and the extrapolated steady KE dotted.
     ``runs``: (name, thermo series, summary) per run."""
     n = max(len(runs), 1)
     ncol = min(n, 5)
@@ -225,7 +238,12 @@ def ke_panels(runs: list[tuple[str, dict[str, np.ndarray], dict[str, Any]]],
         if win:
             ax.axvspan(win[0], win[1], color=colors.get(reg, "C1"), alpha=0.25)
         start = s.get("start_from")
-        ax.set_title(f"{name}\n{reg}" + (" (continued)" if start else ""), fontsize=7,
+        a = s.get("approach") or {}
+        gap = ""
+        if a.get("gap") is not None:
+            ax.axhline(a["ke_inf"], color="k", ls=":", lw=0.8)
+            gap = f", gap {100 * a['gap']:+.0f} $\\pm$ {100 * a['gap_err']:.0f} %"
+        ax.set_title(f"{name}\n{reg}" + (" (continued)" if start else "") + gap, fontsize=7,
                      color=colors.get(reg, "k"))  # fmt: skip
         ax.tick_params(labelsize=6)
         ax.set_ylim(bottom=0)

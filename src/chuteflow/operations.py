@@ -224,15 +224,18 @@ class Thermo(Operation):
 
 class UntilRegime(Operation):
     """``run.until = "steady"``: after each thermo row, judges the flow so far
-    (:func:`analysis.judge_until`) and stops the run once its regime is known. Once the judge
+    (:func:`analysis.judge_until` with run.steady_rule) and stops the run once its regime is
+    known. Once the judge
     says steady (at ``t_reached``, over the last average_time), the contact lifetimes are
     sampled for lifetime_time more and the run stops: its averaging window is the span judged
     steady and the lifetime_time after it. At max_time the last average_time is judged with
     :meth:`Regime.compute`, the lifetimes having been sampled over the last lifetime_time."""
 
     def __init__(self, every: int, average_time: float, tol: float, stop_runaway: bool,
-                 lifetimes: LifetimeSampling, lifetime_time: float, dt: float) -> None:  # fmt: skip
+                 lifetimes: LifetimeSampling, lifetime_time: float, dt: float,
+                 rule: str = "trend") -> None:  # fmt: skip
         self.trigger = Trigger(every, at_end=True)
+        self.rule = rule
         self.average_time, self.tol, self.stop_runaway = average_time, tol, stop_runaway
         self.lifetimes, self.lifetime_time = lifetimes, lifetime_time
         self.lifetime_steps = int(round(lifetime_time / dt))
@@ -248,7 +251,8 @@ class UntilRegime(Operation):
         t, ke, vx = np.array(self.series).T
         at_end = run.done >= run.end
         if math.isnan(self.t_reached):
-            verdict = judge_until(t, ke, vx, self.average_time, self.tol, self.stop_runaway)
+            verdict = judge_until(t, ke, vx, self.average_time, self.tol, self.stop_runaway,
+                                  self.rule)  # fmt: skip
             if verdict.regime == "steady":
                 self.t_reached, self.reason = now, verdict.reason
                 if not self.lifetimes.armed:

@@ -154,6 +154,14 @@ SCHEMA: tuple[Key, ...] = (
         ("flow_time", "tau"), ("t_reached", "tau"), ("window", "tau"),
         ("relative_ke_change", "1"), ("relative_ke_change_err", "1"), ("settled", ""),
         ("lifetimes_from", "tau"))],
+    Key("approach.state", "", "the KE's approach to steady flow (analysis.ApproachFit): "
+        "levelled, approaching, no_approach, no_flow or too_short", True),
+    *_fit("approach", {"gap": "1 (1 - window mean KE / extrapolated steady KE)",
+                       "ke_inf": "m g d", "relaxation_time": "tau"},
+          "the KE's approach to steady flow", ("gap", "gap_err", "relaxation_time")),
+    *[Key(f"approach.{k}", u, f"the KE's approach to steady flow: {k}") for k, u in (
+        ("gap_range", "1"), ("window", "tau"), ("spans", "1 (of the flow time)"),
+        ("gap_by_span", "1"))],
     Key("start_from.start_from", "", "the run this one continues"),
     Key("start_from.start_time", "tau", "its clock at the start"),
     Key("averaged_windows", "1", "profile windows averaged"),

@@ -125,7 +125,7 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
                             Thermo(thermo, o.thermo_every)]  # fmt: skip
     if r.until == "steady":
         ops.append(UntilRegime(o.thermo_every, r.average_time, r.steady_tol, r.stop_runaway,
-                               lt, o.lifetime_time, r.dt))  # fmt: skip
+                               lt, o.lifetime_time, r.dt, r.steady_rule))  # fmt: skip
     ops.append(Checkpoint(ck, o.checkpoint_every))
     if o.dump_every:
         ops.append(Dump(out / "dumps", o.dump_every))

@@ -180,6 +180,13 @@ def steadiness(rs: list[Result]) -> str:
     until = [r for r in flowing if r.m.config.run.until == "steady"]
     span = (f"; the KE of the flowing ones changed by {100 * min(ch):+.1f} to "
             f"{100 * max(ch):+.1f} % over their averaging windows") if ch else ""  # fmt: skip
+    gaps = [r.s["approach"] for r in flowing if (r.s.get("approach") or {}).get("gap")
+            is not None]  # fmt: skip
+    if gaps:
+        lv = sum(a["state"] == "levelled" for a in gaps)
+        span += (f"; the window's KE lay {100 * min(a['gap'] for a in gaps):+.1f} to "
+                 f"{100 * max(a['gap'] for a in gaps):+.1f} % below the extrapolated steady KE "
+                 f"(approach fit), levelled to within tol in {lv} of {len(gaps)}")
     if until:
         settled = sum(verdict_change(r)[2] for r in until)
         capped = sum(bool(r.get("until", "max_time_reached")) for r in until)
@@ -187,6 +194,17 @@ def steadiness(rs: list[Result]) -> str:
                  f"tol), {capped} stopped at max_time and judged by the end-of-run rule")
     return (f"{len(rs)} members, {min(t):.0f}-{max(t):.0f} tau of flow, regimes "
             + ", ".join(f"{k} {v}" for k, v in sorted(regs.items())) + span)
+
+
+def approach_gap(r: Result) -> str:
+    """The approach fit's gap to the extrapolated steady KE, in %, with its error and state."""
+    a = r.s.get("approach") if r.s else None
+    if not a:
+        return ""
+    if a.get("gap") is None:
+        return a["state"]
+    mark = "" if a["state"] == "approaching" else f" ({a['state']})"
+    return f"{100 * a['gap']:+.1f} +- {100 * a['gap_err']:.1f}{mark}"
 
 
 def ke_change(r: Result) -> str:

@@ -12,7 +12,7 @@ from ..files import atomic_write_text
 from ..sweep import load_sweep, member_status, write_ke_panels
 from . import figures
 from .claims import claims
-from .members import HEIGHTS, Result, collect, ke_change
+from .members import HEIGHTS, Result, approach_gap, collect, ke_change
 from .plans import plan
 
 TEMPLATE = Template("""\
@@ -42,8 +42,11 @@ settled at 2 sigma over the last average_time (|change| + 2 err <= tol, what run
 'steady' waits for; the change shown is over the whole window, lifetimes' span included); a \
 member stopped at max_time is judged by the end-of-run rule (steady if |change| <= tol). Claims \
 (i)-(v) read steady members only; the column `from` says which members continued another \
-member's final state (`rest`: poured and settled). `ke_panels.png` shows every member's KE \
-with its window.
+member's final state (`rest`: poured and settled). The column `gap` is how far the window's \
+mean KE lies below the steady KE extrapolated by an exponential fit to the approach \
+(`analysis.ApproachFit`, in %, with its error; negative: above it; `levelled`: within tol \
+throughout its range): a trend under tol can still leave a slow approach far from its end. \
+`ke_panels.png` shows every member's KE with its window and the extrapolated steady KE.
 
 Omega enters the figures and claims only where the modified-Bagnold fit determined it (kappa \
 known to better than 100 % and at least 5 % of the Bagnold fit's kappa, Omega's error below \
@@ -56,8 +59,8 @@ $figures
 ## Members
 
 | member | studies | theta | A | H or N | kn | seed | from | status | regime | flow [tau] | \
-KE change | w [d] | eq. 11 [d] | Omega h/4, h/2, 3h/4 | > 0.3 tau |
-|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
+KE change | gap [%] | w [d] | eq. 11 [d] | Omega h/4, h/2, 3h/4 | > 0.3 tau |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
 $members
 $paper_A""")
 
@@ -74,7 +77,8 @@ def _member_row(r: Result) -> str:
     return (f"| {r.m.name} | {' '.join(r.m.studies)} | {c.run.theta:g} | {c.contact.A:g} | "
             f"{r.size:g} | {c.contact.kn:g} | {c.run.seed} | {r.m.start_from or 'rest'} | "
             f"{r.status} | {r.s.get('regime', '')} | {_f3(r.get('until', 'flow_time'), '.0f')} | "
-            f"{ke_change(r)} | {w} | {_f3(r.get('plug_thickness_eq11'), '.1f')} | {om} | "
+            f"{ke_change(r)} | {approach_gap(r)} | {w} | "
+            f"{_f3(r.get('plug_thickness_eq11'), '.1f')} | {om} | "
             f"{_f3(r.get('contact_lifetimes', 'fraction_longer_than_0.3tau'), '.3g')} |")
 
 
