@@ -45,12 +45,12 @@ def tiny(**over):
     return preset("quick", **base)
 
 
-def ke_series(ke, t_end=250.0, noise=0.02, seed=3):
-    """A KE series sampled every 0.1 tau with AR(1) noise (correlation time 2 tau, relative
-    amplitude ``noise``), as a chute's thermo.csv has it."""
+def ke_series(ke, t_end=250.0, noise=0.02, seed=3, corr=2.0):
+    """A KE series sampled every 0.1 tau with AR(1) noise (correlation time ``corr`` tau,
+    relative amplitude ``noise``), as a chute's thermo.csv has it."""
     t = np.arange(0.0, t_end + 1e-9, 0.1)
     rng = np.random.default_rng(seed)
-    a = math.exp(-0.1 / 2.0)
+    a = math.exp(-0.1 / corr)
     x = np.zeros(t.size)
     for i in range(1, t.size):
         x[i] = a * x[i - 1] + math.sqrt(1 - a * a) * rng.normal()

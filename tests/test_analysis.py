@@ -353,6 +353,20 @@ def test_approach_fit_extrapolates_an_exponential_approach_to_its_steady_value(T
             assert fit.gap.value > 0.1
 
 
+def test_approach_fit_errors_hold_for_a_ke_that_wanders_slowly():
+    # Noise correlated over 15 tau, as a small bed's KE wanders: the residuals of 5 tau blocks
+    # are correlated, and the errors must grow with them (the AR(1) factor) to keep holding.
+    held = 0
+    for T in (60.0, 120.0):
+        for seed in range(20):
+            t, e, true = ke_series(lambda t, T=T: 10.0 * (1 - np.exp(-t / T)), seed=seed,
+                                   corr=15.0, noise=0.03)  # fmt: skip
+            fit = ApproachFit().compute(t, e, (200.0, 250.0))
+            gap = 1 - true[t >= 200.0].mean() / 10.0
+            held += abs(fit.gap.value - gap) < 2 * fit.gap.err
+    assert held >= 38, held  # 36 of 40 without the factor
+
+
 def test_approach_fit_sees_a_levelled_flow_a_runaway_and_a_flow_slowing_to_its_state():
     win = (250.0, 300.0)
     t, e, _ = ke_series(lambda t: 5.0 * (1 - np.exp(-t / 20.0)), t_end=300.0)

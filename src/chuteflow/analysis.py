@@ -250,7 +250,8 @@ class ApproachFit(Analysis):
     its straight line changes the KE by at most ``tol``, and otherwise as having seen no
     levelling-off. Each result is the median over the spans that saw one; its error adds their
     spread (half the range) and their median statistical error (from the fit's covariance, the
-    residuals giving the noise; for T the Delta chi^2 = 1 range) in quadrature. ``state``:
+    residuals giving the noise, scaled by their lag-1 autocorrelation; for T the Delta chi^2 = 1
+    range) in quadrature. ``state``:
 
     - ``levelled``: ``gap_range`` within +-``tol``;
     - ``approaching``: a levelling-off seen on most spans, the gap not known within ``tol``;
@@ -293,6 +294,9 @@ class ApproachFit(Analysis):
         if ke_w < NO_FLOW_KE:
             self.state = "no_flow"
             return self
+        _, wb = _block_means(t[inw], e[inw], self.block)  # the window mean's own error
+        ke_w_err = (float(np.std(wb, ddof=1)) * math.sqrt(_ar1_factor(wb) / wb.size)
+                    if wb.size >= 3 else 0.0)  # fmt: skip
         tb, eb = _block_means(t, e, self.block)
         rising = eb[-1] > eb[0]
         half = tb[np.argmax(eb >= 0.5 * ke_w)] if rising else -math.inf
@@ -300,7 +304,7 @@ class ApproachFit(Analysis):
             t_from = max(float(t[-1] - frac * (t[-1] - t[0])), float(half))
             sel = tb >= t_from
             if sel.sum() >= _APPROACH_MIN_BLOCKS:
-                fit = _approach_span(tb[sel], eb[sel], ke_w, self.tol)
+                fit = _approach_span(tb[sel], eb[sel], ke_w, ke_w_err, self.tol)
                 self.per_span.append({"span": frac, "t_from": t_from, **fit})
         if not self.per_span:
             self.state = "too_short"
@@ -358,10 +362,13 @@ def _block_means(t: np.ndarray, e: np.ndarray, block: float) -> tuple[np.ndarray
     return np.bincount(k, t)[ok] / n[ok], np.bincount(k, e)[ok] / n[ok]
 
 
-def _approach_span(tb: np.ndarray, eb: np.ndarray, ke_w: float, tol: float) -> dict[str, Any]:
+def _approach_span(tb: np.ndarray, eb: np.ndarray, ke_w: float, ke_w_err: float,
+                   tol: float) -> dict[str, Any]:  # fmt: skip
     """KE = ke_inf - D exp(-(t - t_end)/T) on one span's block means, T on a grid: the best
-    fit, ke_inf's error from the fit's covariance (sigma^2 from its residuals), the range of the
-    T whose chi^2 is within 1 of the best's, and the gap with its error. Where the best T is the
+    fit, ke_inf's error from the fit's covariance (sigma^2 from its residuals, scaled for their
+    correlation), the range of the
+    T whose chi^2 is within 1 of the best's, and the gap with its error (KE_inf's and that of
+    the window's mean, ``ke_w_err``, together). Where the best T is the
     grid's top the span shows no curvature: if its straight line changes the KE by at most
     ``tol`` it is flat, at its mean (the line's error as the error); else it saw no
     levelling-off (``seen`` False)."""
@@ -374,27 +381,41 @@ def _approach_span(tb: np.ndarray, eb: np.ndarray, ke_w: float, tol: float) -> d
         rows.append((float(res @ res), T, coef))
     sse = np.array([r[0] for r in rows])
     best = int(sse.argmin())
-    s2 = sse[best] / max(tb.size - 3, 1)
-    T_ok = [r[1] for r in rows if r[0] <= sse[best] + s2]
     _, T, (k, D) = rows[best]
     k, D = float(k), float(D)
-    # ke_inf's error from the full covariance (T included: extrapolation couples them).
     x = np.exp(-(tb - tb[-1]) / T)
+    # The KE wanders on scales longer than a block (residuals correlated by 0.5-0.8 from one
+    # 5 tau block to the next in the laptop runs): the noise variance is scaled by the AR(1)
+    # factor (1 + rho) / (1 - rho) of the residuals.
+    s2 = sse[best] / max(tb.size - 3, 1) * _ar1_factor(eb - k + D * x)
+    T_ok = [r[1] for r in rows if r[0] <= sse[best] + s2]
+    # ke_inf's error from the full covariance (T included: extrapolation couples them).
     J = np.column_stack([np.ones_like(tb), -x, -D * x * (tb - tb[-1]) / T**2])
     dk = math.sqrt(max(np.linalg.pinv(J.T @ J)[0, 0] * s2, 0.0))
     T_lo, T_hi = min(T_ok), max(T_ok)
     seen = True
     if T >= 0.999 * _APPROACH_T[-1] * length:
-        (_, slope), (_, err), _ = _linear_fit(np.column_stack([np.ones_like(tb), tb]), eb)
+        X = np.column_stack([np.ones_like(tb), tb])
+        (a, slope), (_, err), _ = _linear_fit(X, eb)
         k = float(eb.mean())
         seen = abs(slope * length) <= tol * k
         T = T_lo = T_hi = math.nan
-        D, dk = 0.0, err * length
+        D, dk = 0.0, err * length * math.sqrt(_ar1_factor(eb - a - slope * tb))
     ok = k > 0
     return {"length": length, "t_end": float(tb[-1]), "T": float(T), "T_lo": float(T_lo),
             "T_hi": float(T_hi), "ke_inf": k, "ke_inf_err": dk, "D": D,
             "gap": 1.0 - ke_w / k if ok else math.nan,
-            "gap_err": ke_w * dk / k**2 if ok else math.nan, "seen": bool(seen)}
+            "gap_err": math.hypot(ke_w * dk / k**2, ke_w_err / k) if ok else math.nan,
+            "seen": bool(seen)}
+
+
+def _ar1_factor(res: np.ndarray) -> float:
+    """(1 + rho) / (1 - rho) for the lag-1 autocorrelation rho of residuals (rho in [0, 0.9]):
+    how much a correlated series' noise variance exceeds what its scatter shows."""
+    r = np.asarray(res, float) - float(np.mean(res))
+    den = float(r @ r)
+    rho = min(max(float(r[:-1] @ r[1:]) / den, 0.0), 0.9) if den > 0 and r.size > 2 else 0.0
+    return (1.0 + rho) / (1.0 - rho)
 
 
 def approach_verdict(time: np.ndarray, ke: np.ndarray, trend: UntilVerdict,
