@@ -225,11 +225,11 @@ class Thermo(Operation):
 class UntilRegime(Operation):
     """``run.until = "steady"``: after each thermo row, judges the flow so far
     (:func:`analysis.judge_until` with run.steady_rule) and stops the run once its regime is
-    known. Once the judge
-    says steady (at ``t_reached``, over the last average_time), the contact lifetimes are
-    sampled for lifetime_time more and the run stops: its averaging window is the span judged
-    steady and the lifetime_time after it. At max_time the last average_time is judged with
-    :meth:`Regime.compute`, the lifetimes having been sampled over the last lifetime_time."""
+    known. Once the judge says steady (at ``t_reached``, over the last average_time), the
+    contact lifetimes are sampled for lifetime_time more and the run stops: its averaging
+    window is the span judged steady and the lifetime_time after it. At max_time the last
+    average_time is judged with :meth:`Regime.compute`, the lifetimes having been sampled over
+    the last lifetime_time."""
 
     def __init__(self, every: int, average_time: float, tol: float, stop_runaway: bool,
                  lifetimes: LifetimeSampling, lifetime_time: float, dt: float,
