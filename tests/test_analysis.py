@@ -429,8 +429,9 @@ def test_steadiness_command_fits_every_member_of_a_ke_csv_and_refuses_bad_input(
         rows += [f"{name},{a:.1f},{b:.6g},{int(a >= 250)}" for a, b in zip(t, e, strict=True)]
     src = tmp_path / "ke_panels.csv"
     src.write_text("\n".join(rows) + "\n")
-    out = tmp_path / "steadiness.csv"
-    assert cli.main(["steadiness", str(src), "--csv", str(out)]) == 0
+    out, png = tmp_path / "steadiness.csv", tmp_path / "steadiness.png"
+    assert cli.main(["steadiness", str(src), "--csv", str(out), "--plot", str(png)]) == 0
+    assert png.stat().st_size > 10_000
     text = capsys.readouterr().out
     assert "fast: approach: levelled" in text and "slow: approach: approaching" in text
     import csv

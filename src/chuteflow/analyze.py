@@ -251,11 +251,13 @@ STEADINESS_COLUMNS = ("member", "state", "gap", "gap_err", "gap_lo", "gap_hi", "
                       "window_t1")  # fmt: skip
 
 
-def steadiness(source: str | Path, tol: float = STEADY_TOL) -> list[dict[str, Any]]:
+def steadiness(source: str | Path, tol: float = STEADY_TOL,
+               plot: str | Path | None = None) -> list[dict[str, Any]]:  # fmt: skip
     """:class:`ApproachFit` on the KE series of a run directory (its flow phase, the window of
     its analysis where it has one) or of a CSV with columns ``time`` [tau] and
     ``ke_per_grain`` [m g d], and optionally ``member`` (one series each, as a sweep's
-    ``ke_panels.csv``) and ``in_window`` (1 in the averaging window; default the last tenth)."""
+    ``ke_panels.csv``) and ``in_window`` (1 in the averaging window; default the last tenth).
+    ``plot``: also draw every series with its window and extrapolated steady KE there (PNG)."""
     import csv
 
     src = Path(source)
@@ -288,15 +290,20 @@ def steadiness(source: str | Path, tol: float = STEADY_TOL) -> list[dict[str, An
                 d["in"].append(float(r.get("in_window") or 0))
             except ValueError:
                 raise ConfigError(f"steadiness: {src}, line {line}: not a number") from None
-    out = []
+    out, panels = [], []
     for name, d in series.items():
         t, e, inw = (np.asarray(d[k], float) for k in ("time", "ke", "in"))
         win = (float(t[inw > 0].min()), float(t[inw > 0].max())) if (inw > 0).any() else None
         a = ApproachFit(tol=tol).compute(t, e, win)
+        panels.append((name, {"phase": np.full(t.size, "flow"), "time": t, "ke_per_grain": e},
+                       {"regime": a.state, "steady_window": list(a.window),
+                        "approach": clean(a.to_dict())}))  # fmt: skip
         out.append({"member": name, "state": a.state, **a.gap.items("gap"),
                     "gap_lo": a.gap_range[0], "gap_hi": a.gap_range[1],
                     **a.ke_inf.items("ke_inf"), **a.relaxation_time.items("relaxation_time"),
                     "window_t0": a.window[0], "window_t1": a.window[1]})  # fmt: skip
+    if plot is not None and panels:
+        figures.ke_panels(panels, Path(plot))
     return out
 
 

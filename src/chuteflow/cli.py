@@ -105,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("source", help="a run directory, or a CSV with columns time, ke_per_grain "
                     "(and optionally member, in_window: a sweep's ke_panels.csv)")
     st.add_argument("--csv", help="also write the table to this CSV file")
+    st.add_argument("--plot", help="also draw every series with its fit to this PNG file")
     st.add_argument("--tol", type=float, default=None, help="gap counted as levelled "
                     "(default: run.steady_tol's default, 0.05)")
 
@@ -176,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
             tol = STEADY_TOL if args.tol is None else args.tol
             if not 0 < tol < 1:
                 raise ConfigError(f"steadiness --tol {tol}: must be in (0, 1)")
-            rows = steadiness(args.source, tol)
+            rows = steadiness(args.source, tol, args.plot)
             for r in rows:
                 print(f"{r['member']}: {approach_text(r)}")
             if args.csv:

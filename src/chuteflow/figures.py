@@ -228,7 +228,8 @@ def ke_panels(runs: list[tuple[str, dict[str, np.ndarray], dict[str, Any]]],
     ncol = min(n, 5)
     nrow = math.ceil(n / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(2.8 * ncol, 2.2 * nrow), squeeze=False)
-    colors = {"steady": "C2", "unstable": "C3", "no_flow": "0.4"}
+    colors = {"steady": "C2", "unstable": "C3", "no_flow": "0.4", "levelled": "C2",
+              "approaching": "C1", "no_approach": "C3"}  # regimes, or approach states
     for ax, (name, th, s) in zip(axes.flat, runs, strict=False):
         flow = th["phase"] == "flow"
         t = th["time"][flow]
