@@ -170,6 +170,18 @@ def test_run_writes_series_checkpoint_and_snapshots(tmp_path):
         assert np.array_equal(ds["t_end"].values, np.unique(prof["t_end"]))
 
 
+def test_atomic_writes_get_the_mode_a_plain_open_would_give(tmp_path, monkeypatch):
+    # Results on a shared cluster must be readable by the group, not mkstemp's 0600.
+    from chuteflow import files
+
+    monkeypatch.setattr(files, "_UMASK", 0o022)
+    files.atomic_write_text(tmp_path / "summary.json", "{}")
+    files.write_csv(tmp_path / "table.csv", {"a": [1.0]})
+    files.atomic_savez(tmp_path / "state.npz", x=np.zeros(2))
+    for f in ("summary.json", "table.csv", "state.npz"):
+        assert (tmp_path / f).stat().st_mode & 0o777 == 0o644, f
+
+
 def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):
     cfg = tiny()
     whole, cut = whole_and_resumed(cfg, tmp_path, stop_after=1500)

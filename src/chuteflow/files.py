@@ -13,12 +13,26 @@ from typing import IO, Any
 import numpy as np
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: The process's umask, read once at import (reading it means setting it, which is not safe
+#: while a Dask worker's threads write).
+_UMASK = _read_umask()
+
+
 def atomic_write(path: str | Path, write: Callable[[IO[Any]], None], binary: bool) -> None:
-    """Call ``write(fh)`` on a temporary file beside ``path``, fsync it, then rename it."""
+    """Call ``write(fh)`` on a temporary file beside ``path``, fsync it, then rename it. The
+    file gets the mode a plain ``open`` would give (0666 less the umask), not mkstemp's 0600,
+    so that others sharing a cluster's results can read them."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb" if binary else "w") as fh:
             write(fh)
             fh.flush()
