@@ -60,11 +60,7 @@ def ke_trend(time: np.ndarray, ke: np.ndarray) -> tuple[float, float, float]:
     span = float(t[-1] - t[0])
     nb = min(TREND_BLOCKS, t.size // 2)
     if nb >= 4 and span > 0:
-        k = np.minimum(((t - t[0]) / span * nb).astype(int), nb - 1)
-        cnt = np.bincount(k, minlength=nb)
-        ok = cnt > 0
-        tb = np.bincount(k, t, nb)[ok] / cnt[ok]
-        eb = np.bincount(k, e, nb)[ok] / cnt[ok]
+        tb, eb = _means_by_block(np.minimum(((t - t[0]) / span * nb).astype(int), nb - 1), t, e)
     else:
         tb, eb = t, e
     if tb.size < 3:
@@ -355,11 +351,17 @@ class ApproachFit(Analysis):
                 "gap_by_span": [s["gap"] for s in self.per_span]}  # fmt: skip
 
 
-def _block_means(t: np.ndarray, e: np.ndarray, block: float) -> tuple[np.ndarray, np.ndarray]:
-    k = ((t - t[0]) / block + 1e-9).astype(int)
+def _means_by_block(k: np.ndarray, t: np.ndarray, e: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The means of ``t`` and ``e`` over each block index of ``k`` that has points."""
     n = np.bincount(k)
     ok = n > 0
     return np.bincount(k, t)[ok] / n[ok], np.bincount(k, e)[ok] / n[ok]
+
+
+def _block_means(t: np.ndarray, e: np.ndarray, block: float) -> tuple[np.ndarray, np.ndarray]:
+    """Means over consecutive blocks of ``block`` tau from t[0]."""
+    return _means_by_block(((t - t[0]) / block + 1e-9).astype(int), t, e)
 
 
 def _approach_span(tb: np.ndarray, eb: np.ndarray, ke_w: float, ke_w_err: float,

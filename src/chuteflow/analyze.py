@@ -245,12 +245,6 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     return summary
 
 
-#: The columns of ``chuteflow steadiness``'s table.
-STEADINESS_COLUMNS = ("member", "state", "gap", "gap_err", "gap_lo", "gap_hi", "ke_inf",
-                      "ke_inf_err", "relaxation_time", "relaxation_time_err", "window_t0",
-                      "window_t1")  # fmt: skip
-
-
 def steadiness(source: str | Path, tol: float = STEADY_TOL,
                plot: str | Path | None = None) -> list[dict[str, Any]]:  # fmt: skip
     """:class:`ApproachFit` on the KE series of a run directory (its flow phase, the window of

@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "steadiness":
             from .analysis import STEADY_TOL
-            from .analyze import STEADINESS_COLUMNS, approach_text, steadiness
+            from .analyze import approach_text, steadiness
             from .files import write_csv
 
             tol = STEADY_TOL if args.tol is None else args.tol
@@ -181,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
             for r in rows:
                 print(f"{r['member']}: {approach_text(r)}")
             if args.csv:
-                write_csv(Path(args.csv), rows=rows, names=STEADINESS_COLUMNS)
+                write_csv(Path(args.csv), rows=rows)
             return 0
         if args.command == "lammps":
             from . import lammps
