@@ -449,6 +449,7 @@ def test_steadiness_command_fits_every_member_of_a_ke_csv_and_refuses_bad_input(
         assert cli.main(["steadiness", str(tmp_path / "bad.csv")]) == 2
         assert msg in capsys.readouterr().err
     assert cli.main(["steadiness", str(src), "--tol", "1.5"]) == 2
-    assert "--tol 1.5: must be in (0, 1)" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--tol 1.5" in err and "run.steady_tol: Input should be less than 1" in err
     assert cli.main(["steadiness", str(tmp_path)]) == 2  # a folder that is not a run
     assert "thermo.csv is missing" in capsys.readouterr().err

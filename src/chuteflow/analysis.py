@@ -15,7 +15,7 @@ import numpy as np
 from scipy.optimize import curve_fit
 from scipy.stats import f as f_dist
 
-from .constants import RHO_S
+from .constants import RHO_S, STEADY_TOL
 from .results import NAN, Fitted, result
 
 
@@ -44,8 +44,6 @@ class Analysis:
 
 #: KE per grain [m g d] below which a bed counts as arrested (a speed of about 0.014 sqrt(g d)).
 NO_FLOW_KE = 1e-4
-#: Relative change of the kinetic energy over the final window that still counts as steady.
-STEADY_TOL = 0.05
 #: Blocks the window is cut into for the trend's error (the KE is correlated over ~1 tau).
 TREND_BLOCKS = 10
 

@@ -170,13 +170,15 @@ def main(argv: list[str] | None = None) -> int:
                       f"- {f['b']:.3g} I, I in {m['I_min']:.3g}-{m['I_max']:.3g}")  # fmt: skip
             return 0
         if args.command == "steadiness":
-            from .analysis import STEADY_TOL
             from .analyze import approach_text, steadiness
+            from .config import from_dict
             from .files import write_csv
 
-            tol = STEADY_TOL if args.tol is None else args.tol
-            if not 0 < tol < 1:
-                raise ConfigError(f"steadiness --tol {tol}: must be in (0, 1)")
+            try:  # the schema's bounds on run.steady_tol
+                tol = from_dict({"run": {"steady_tol": args.tol}} if args.tol is not None
+                                else {}).run.steady_tol  # fmt: skip
+            except ConfigError as err:
+                raise ConfigError(f"steadiness --tol {args.tol}: {err}") from None
             rows = steadiness(args.source, tol, args.plot)
             for r in rows:
                 print(f"{r['member']}: {approach_text(r)}")

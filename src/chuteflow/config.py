@@ -19,7 +19,7 @@ from typing import Any, Literal
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .constants import DT_PER_COLLISION, RHO_S
+from .constants import DT_PER_COLLISION, RHO_S, STEADY_TOL
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -135,7 +135,7 @@ class RunConfig(_Section):
         "the averaging window of the profiles [tau]",
     )
     steady_tol: float = Field(
-        0.05, gt=0, lt=1,
+        STEADY_TOL, gt=0, lt=1,
         description="steady: the KE changes by less than this (relative, 2 sigma) across the "
         "averaging window",
     )
