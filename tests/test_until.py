@@ -9,7 +9,7 @@ import pytest
 from helpers import assert_same_final_state, ke_series, whole_and_resumed
 
 from chuteflow import ConfigError
-from chuteflow.analysis import STEADY_TOL, judge_until, ke_trend, runaway
+from chuteflow.analysis import judge_as_it_runs, judge_until, ke_trend, runaway
 from chuteflow.engine import Simulation
 from chuteflow.io import read_thermo
 from chuteflow.runner import run_job
@@ -26,15 +26,6 @@ def tiny(**over):
 # --- the judge, on series of known shape ---------------------------------------------------
 
 
-def _judge_as_it_runs(t, ke, vx, average_time, tol=STEADY_TOL, rule="trend"):
-    """The first verdict a run sampled at ``t`` would reach, and when."""
-    for k in range(3, t.size + 1):
-        v = judge_until(t[:k], ke[:k], vx[:k], average_time, tol, rule=rule)
-        if v.regime is not None:
-            return v, t[k - 1]
-    return None, t[-1]
-
-
 def test_ke_trend_error_is_honest_for_a_flat_noisy_series():
     rng = np.random.default_rng(0)
     t = np.linspace(0, 50, 501)
@@ -49,7 +40,7 @@ def test_judge_stops_an_approach_to_steady_flow_inside_its_flat_part():
     t = np.arange(0.1, 400, 0.1)
     ke = 2.0 * (1 - np.exp(-t / 40.0)) ** 2 * (1 + rng.normal(0, 0.02, t.size))
     vx = np.sqrt(ke)
-    v, t_stop = _judge_as_it_runs(t, ke, vx, average_time=50.0)
+    v, t_stop = judge_as_it_runs(t, ke, vx, average_time=50.0)
     assert v.regime == "steady"
     # KE within 5 % of its plateau over the whole window: 2 (1 - e^(-t/40))^2 > 0.95 * 2.
     t_flat = -40.0 * np.log(1 - np.sqrt(0.95))
@@ -60,12 +51,12 @@ def test_judge_stops_an_approach_to_steady_flow_inside_its_flat_part():
 def test_judge_stops_a_pile_as_no_flow_and_a_runaway_as_unstable():
     t = np.arange(0.1, 100, 0.1)
     pile = 1e-3 * np.exp(-t / 2.0)
-    v, t_stop = _judge_as_it_runs(t, pile, np.sqrt(pile), average_time=50.0)
+    v, t_stop = judge_as_it_runs(t, pile, np.sqrt(pile), average_time=50.0)
     assert v.regime == "no_flow" and t_stop < 15.0
     # Constant acceleration (beyond the steepest steady angle): v = 0.1 t.
     t = np.arange(0.1, 400, 0.1)
     vx = 0.1 * t
-    v, t_stop = _judge_as_it_runs(t, 0.5 * vx**2, vx, average_time=30.0)
+    v, t_stop = judge_as_it_runs(t, 0.5 * vx**2, vx, average_time=30.0)
     assert v.regime == "unstable" and t_stop <= 201.0  # 4 spans of 50 tau
     assert runaway(t[:2100], 0.5 * vx[:2100] ** 2, vx[:2100], 30.0)
 
@@ -78,7 +69,7 @@ def test_the_approach_rule_waits_for_a_slow_creep_the_trend_rule_lets_pass():
                                 seed=seed)  # fmt: skip
         gaps, stops = [], []
         for rule in ("trend", "approach"):
-            v, t_stop = _judge_as_it_runs(t, ke, np.sqrt(ke), 50.0, rule=rule)
+            v, t_stop = judge_as_it_runs(t, ke, np.sqrt(ke), 50.0, rule=rule)
             assert v.regime == "steady", (rule, v.reason)
             window = (t > t_stop - 50.0) & (t <= t_stop)
             gaps.append(1 - true[window].mean() / 10.0)
@@ -96,7 +87,7 @@ def test_a_slow_approach_is_not_called_a_runaway():
     vx = 5.0 * (1 - np.exp(-t / 150.0))  # halves every ~100 tau, as SPEC §9's 36 d bed
     for k in range(1000, t.size, 500):
         assert not runaway(t[:k], 0.5 * vx[:k] ** 2, vx[:k], average_time=50.0)
-    v, _ = _judge_as_it_runs(t, 0.5 * vx**2, vx, average_time=50.0)
+    v, _ = judge_as_it_runs(t, 0.5 * vx**2, vx, average_time=50.0)
     assert v is None or v.regime == "steady"
 
 
@@ -194,7 +185,7 @@ def test_the_approach_rule_stops_a_real_bed_no_sooner_than_the_trend_and_levelle
     t, ke, vx = th["time"][flow], th["ke_per_grain"][flow], th["vx_mean"][flow]
     t_tilt = t[0] - (t[1] - t[0])
     # The trend rule alone would have stopped on the same trajectory no later.
-    v, t_trend = _judge_as_it_runs(t - t_tilt, ke, vx, 10.0, 0.1)
+    v, t_trend = judge_as_it_runs(t - t_tilt, ke, vx, 10.0, 0.1)
     assert v.regime == "steady" and t_trend + t_tilt <= h["t_reached"] + 1e-6
     a = json.loads((out / "analysis" / "summary.json").read_text())["approach"]
     assert a["state"] in ("levelled", "approaching") and abs(a["gap"]) < 0.1

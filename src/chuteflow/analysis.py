@@ -218,6 +218,21 @@ def judge_until(time: np.ndarray, ke: np.ndarray, vx: np.ndarray, average_time: 
     return UntilVerdict(None, "shorter than average_time")
 
 
+def judge_as_it_runs(time: np.ndarray, ke: np.ndarray, vx: np.ndarray, average_time: float,
+                     tol: float = STEADY_TOL, rule: str = "trend"
+                     ) -> tuple[UntilVerdict | None, float]:  # fmt: skip
+    """The first verdict :func:`judge_until` reaches on a finished series, judged after each
+    row as ``UntilRegime`` judges a running flow, and the flow time [tau] of that row (None and
+    the last time if none). The judges do not touch the dynamics, so on the series of a run
+    made with one rule this says where the other would have stopped the same trajectory."""
+    t, e, v = (np.asarray(a, float) for a in (time, ke, vx))
+    for k in range(3, t.size + 1):
+        verdict = judge_until(t[:k], e[:k], v[:k], average_time, tol, rule=rule)
+        if verdict.regime is not None:
+            return verdict, float(t[k - 1])
+    return None, float(t[-1]) if t.size else math.nan
+
+
 #: Trailing spans of the flow, as fractions of its time since the tilt, that
 #: :class:`ApproachFit` fits: the spread of their answers is its systematic error (a flow
 #: mobilises from rest before its KE approaches the steady value exponentially).
