@@ -346,8 +346,9 @@ class ApproachFit(Analysis):
         return self
 
     def curve(self, t: np.ndarray) -> np.ndarray:
-        """The median span's fitted KE(t) [m g d] over that span (NaN before it, or where
-        nothing was fitted)."""
+        """The fitted KE(t) [m g d] of the span whose gap is the median (of an even count of
+        spans, the larger of the middle two, where the results average them), over that span
+        (NaN before it, or where nothing was fitted)."""
         t = np.asarray(t, float)
         if self.state not in ("levelled", "approaching"):
             return np.full_like(t, math.nan)
