@@ -119,14 +119,17 @@ PLANS: dict[str, Plan] = {
     ),  # fmt: skip
     # Where steady flow exists on a 10 x 10 x 24 d bed, measured (README): at 25 deg A = 0 and
     # A = 0.1 settle after ~290 and ~170 tau of flow; A = 0.15-0.2 flow intermittently; 20 deg
-    # stops. Members run until their regime is known (at most 400 tau); A = 0.025 and 0.075
-    # continue the steady states of A = 0 and 0.05 (SPEC §5: the phase diagram is from rest).
+    # stops. Members run until their regime is known; A = 0.025 and 0.075 continue the steady
+    # states of A = 0 and 0.05 (SPEC §5: the phase diagram is from rest). A flat 50 tau trend
+    # left the slow members (A = 0, 26-30 deg, H = 30 d) 4-15 % short of steady
+    # (reports/laptop/README.md): they run until the approach fit finds them levelled, at
+    # most 700 tau.
     "laptop": Plan(
         scale="laptop", base="quick",
         common={"geometry.Lx": 10.0, "geometry.Ly": 10.0, "geometry.H": 24.0,
-                "run.theta": 25.0, "run.until": "steady", "run.max_time": 400.0,
-                "run.average_time": 50.0, "run.seed": 1, "output.dump_every": 0,
-                "output.checkpoint_every": 50_000},
+                "run.theta": 25.0, "run.until": "steady", "run.steady_rule": "approach",
+                "run.max_time": 700.0, "run.average_time": 50.0, "run.seed": 1,
+                "output.dump_every": 0, "output.checkpoint_every": 50_000},
         studies={
             "phase": {"grid": {"run.theta": [20.0, 25.0, 30.0], "contact.A": [0.0, 0.1]}},
             "A": {"grid": {"contact.A": _LAP_A},
@@ -137,8 +140,8 @@ PLANS: dict[str, Plan] = {
             "kn": {"set": {"contact.A": 0.0}, "grid": {"contact.kn": [5e4, 2e5, 8e5]}},
         },
         ref_theta=25.0, theta_A=0.1,
-        note="laptop: 10x10 d footprint, H = 24 d (18-30), theta = 25 (26), until steady (at "
-             "most 400 tau); A scaled by (24/300) sin25/sin22 to keep eq. 11's w/H (SPEC §8)",
+        note="laptop: 10x10 d footprint, H = 24 d (18-30), theta = 25 (26), until levelled (at "
+             "most 700 tau); A scaled by (24/300) sin25/sin22 to keep eq. 11's w/H (SPEC §8)",
         paper_A={a: round(_paper_A(a), 3) for a in _LAP_A},
     ),  # fmt: skip
     "full": Plan(
