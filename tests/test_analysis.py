@@ -15,6 +15,7 @@ from chuteflow.analysis import (
     RHO_S,
     ApproachFit,
     BagnoldFit,
+    JackknifeErrors,
     ModifiedBagnoldFit,
     OmegaRatio,
     PlugDensity,
@@ -453,3 +454,61 @@ def test_steadiness_command_fits_every_member_of_a_ke_csv_and_refuses_bad_input(
     assert "--tol 1.5" in err and "run.steady_tol: Input should be less than 1" in err
     assert cli.main(["steadiness", str(tmp_path)]) == 2  # a folder that is not a run
     assert "thermo.csv is missing" in capsys.readouterr().err
+
+
+def test_jackknife_errors_see_a_profile_whose_shape_wanders_and_the_fit_does_not():
+    # beta wanders (AR(1), 30 %, correlated over 3 windows), so the 60 windows hold ~10
+    # independent shapes; the fit's covariance takes all 60 as independent. (A wander slower
+    # than a block, 15 windows, the jackknife sees only in part: a third of the scatter.)
+    H, n_win = 40.0, 60
+    grid = np.round(np.arange(1.0, 8.01, 0.25), 2)
+    laws = {b: integrate_law(2.0, b, H, 0.0, dz=1.0) for b in grid}
+    rho = math.exp(-1.0 / 3.0)
+
+    def omega(p):
+        mod = ModifiedBagnoldFit().compute(p, THETA, plug_thickness=0.0, surface_height=H)
+        o = OmegaRatio().compute(mod).omega["h/2"]
+        return {"omega": o.value, "fit_err": o.err}
+
+    full, fit_err, jk_err = [], [], []
+    for seed in range(16):
+        rng = np.random.default_rng(seed)
+        a = np.zeros(n_win)
+        a[0] = rng.normal()
+        for k in range(1, n_win):
+            a[k] = rho * a[k - 1] + math.sqrt(1 - rho * rho) * rng.normal()
+        betas = grid[np.abs(grid[None, :] - (4.0 * (1 + 0.3 * a))[:, None]).argmin(axis=1)]
+        noise = rng.normal(0, 0.01, (n_win, 46))
+
+        def vx(z, t, betas=betas, noise=noise):
+            k = int(t)
+            zl, vl = laws[betas[k]]
+            return np.interp(z, zl, vl) * (1 + noise[k]) * (z < H)
+
+        prof = windows(lambda z, t, k: bed(z, H), vx, t_end=float(n_win))
+        m = omega(average_windows(prof, -math.inf, 0.0))
+        jk = JackknifeErrors(blocks=6).compute(prof, -math.inf, 0.0, omega)
+        assert jk.block_time == pytest.approx(10.0)
+        full.append(m["omega"])
+        fit_err.append(m["fit_err"])
+        jk_err.append(jk.errors["omega"])
+    full, fit_err, jk_err = map(np.array, (full, fit_err, jk_err))
+    scatter = full.std(ddof=1)
+    assert scatter > 5 * np.median(fit_err)  # the fit's error misses the wander
+    assert 0.5 < np.median(jk_err) / scatter < 1.6  # the jackknife's sees it (0.74 here)
+    assert np.sum(np.abs(full - full.mean()) < 2 * jk_err) >= 11  # 12 of 16 here
+    with pytest.raises(ValueError, match="blocks = 1"):
+        JackknifeErrors(blocks=1).compute(prof, -math.inf, 0.0, omega)
+    assert JackknifeErrors(blocks=40).compute(prof, -math.inf, 0.0, omega).errors == {}
+    # In the summary: each error the larger of the fit's and the jackknife's, both kept.
+    from chuteflow.analyze import check_schema, jackknife_errors, summarize
+
+    s, _ = summarize(average_windows(prof, -math.inf, 0.0), THETA, 0.0, 0.01)
+    s["jackknife"] = jackknife_errors(s, prof, -math.inf, math.inf, 0.0, THETA, 0.0, 0.01)
+    check_schema(s)
+    jk = s["jackknife"]
+    assert jk["blocks"] == 6 and {"omega_err.h/2", "plug_thickness_err"} <= set(jk["err"])
+    for key, e in jk["err"].items():
+        section, _, leaf = key.partition(".")
+        assert (s[section][leaf] if leaf else s[section]) == max(e, jk["fit_err"][key]), key
+    assert s["omega_err"]["h/2"] == jk["err"]["omega_err.h/2"] > jk["fit_err"]["omega_err.h/2"]

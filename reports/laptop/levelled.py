@@ -3,16 +3,16 @@
 Each member of ``sweeps/laptop-levelled.toml`` ran with ``run.steady_rule = "approach"``. The
 judges do not touch the dynamics, so up to the step at which the trend rule would have said
 steady the run *is* the trend-rule run. This replays the trend rule on the member's KE series
-(``analysis.judge_as_it_runs``), analyses that
-window (``analyze_run --window``: the 50 tau judged and the lifetime_time after it) and sets
-its numbers beside those of the levelled window the run stopped on::
+(``analysis.judge_as_it_runs``), analyses that window (``analyze_run`` with the window: the
+50 tau judged and the lifetime_time after it) and sets its numbers beside those of the window
+the run stopped on (levelled, or the last before max_time)::
 
     python reports/laptop/levelled.py runs/laptop-levelled -o reports/laptop
 
 writes ``levelled.csv`` (one row per member and rule) and ``levelled.png`` (each KE with both
-windows). ``shortfall`` is 1 - KE(trend window) / KE(final window): how far the trend rule's
-window lies below the window the run stopped on (levelled, or the last at max_time), with the
-standard errors of the two means from 5 tau blocks, their AR(1) factor included.
+windows), and prints the table of ``reports/laptop/README.md``. ``shortfall`` is
+1 - KE(trend window) / KE(final window), with the standard errors of the two means from 5 tau
+blocks, their AR(1) factor included.
 """
 
 from __future__ import annotations
@@ -136,14 +136,20 @@ def main() -> None:
     out = Path(args.output)
     write_csv(out / "levelled.csv", rows=rows)
     figure(plots, out / "levelled.png")
+    print("| member | rule | window [tau] | KE per grain | below the final window [%] | "
+          "approach fit: state, gap [%] | w [d] | Omega h/4, h/2, 3h/4 |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         short = r["shortfall"]
-        print(f"{r['member']:28s} {r['rule']:8s} stops at {r['t_stop']:6.1f} tau, KE "
-              f"{r['ke_per_grain']:.3g} +- {r['ke_err']:.2g}"
-              + ("" if short is None else f", {100 * short:+.1f} % short of the final window")
-              + f"; approach {r['approach.state']} ({100 * (r['approach.gap'] or math.nan):+.1f}"
-              f" %); plug {r['plug_thickness']:.2f} d; Omega {r['omega.h/4']:.2f}, "
-              f"{r['omega.h/2']:.2f}, {r['omega.3h/4']:.2f}")
+        below = "" if short is None else f"{100 * short:+.1f} +- {100 * r['shortfall_err']:.1f}"
+        gap = r["approach.gap"]
+        om = ", ".join(f"{r[f'omega.{h}']:.2f} +- {r[f'omega_err.{h}']:.2f}"
+                       for h in ("h/4", "h/2", "3h/4"))
+        print(f"| {r['member']} | {r['rule']} | {r['window_from']:.0f}-{r['t_stop']:.0f} | "
+              f"{r['ke_per_grain']:.2f} +- {r['ke_err']:.2f} | {below} | {r['approach.state']}, "
+              f"{100 * (gap if gap is not None else math.nan):+.1f} +- "
+              f"{100 * (r['approach.gap_err'] or math.nan):.1f} | {r['plug_thickness']:.1f} +- "
+              f"{r['plug_thickness_err']:.1f} | {om} |")
 
 if __name__ == "__main__":
     main()

@@ -721,6 +721,58 @@ class PlugDensity(Analysis):
 
 
 @dataclass
+class JackknifeErrors(Analysis):
+    """Errors of the numbers fitted to a time-averaged profile from a delete-one-block
+    jackknife over its windows. The windows averaged are cut into ``blocks`` consecutive
+    blocks; each number is measured again on the average of all windows but one block's, and
+    its standard error is sqrt((n - 1) / n * sum (x_i - mean x)^2) over the n blocks.
+
+    A fit's covariance takes the profile's windows as independent (``vx_err`` is their scatter
+    over sqrt(n)), but the shape of a flowing layer's profile wanders over tens of tau: in
+    25 tau windows of one steady run (30 deg, A = 0.1) Omega(h/4) ranged over 1.7-8.2 against
+    fit errors of 0.25-2.7 (reports/laptop/README.md). Blocks of ~10 tau see a wander faster
+    than a block (tested: 0.74 of the true scatter where the fit's error gave 0.08); a slower
+    one they see in part only (a third, for a wander over 1.5 blocks)."""
+
+    blocks: int = 6
+    errors = result("{key: jackknife standard error} of each number measured on every block")
+    values = result("{key: [the number without block i]}")
+    block_time = result("mean length of a block [tau]")
+
+    def compute(self, prof: dict[str, np.ndarray], t_from: float, base_top: float,
+                measure: Any, t_to: float = math.inf) -> JackknifeErrors:  # fmt: skip
+        """``prof``: ``profiles.csv`` as read; the windows ending in (t_from, t_to] [tau];
+        ``measure``: Profile -> {key: number} (NaN or None where it could not be measured)."""
+        if self.blocks < 2:
+            raise ValueError(f"JackknifeErrors: blocks = {self.blocks}; it must be >= 2")
+        sel = (prof["t_end"] > t_from + 1e-9) & (prof["t_end"] <= t_to + 1e-9)
+        wins = np.unique(prof["window"][sel])
+        self.errors, self.values, self.block_time = {}, {}, math.nan
+        if wins.size < 2 * self.blocks:  # a block of one window says nothing about time
+            return self
+        t = prof["t_end"][sel]
+        self.block_time = float(t.max() - prof["t_start"][sel].min()) / self.blocks
+        rows = []
+        for block in np.array_split(wins, self.blocks):
+            keep = sel & ~np.isin(prof["window"], block)
+            sub = {k: v[keep] for k, v in prof.items()}
+            try:
+                rows.append(measure(average_windows(sub, -math.inf, base_top)))
+            except (ValueError, RuntimeError, AssertionError):  # a fit that failed
+                rows.append({})
+        n = len(rows)
+        for key in sorted(set().union(*rows)):
+            x = np.array([math.nan if r.get(key) is None else r[key] for r in rows], float)
+            if np.all(np.isfinite(x)):
+                self.values[key] = x.tolist()
+                self.errors[key] = float(np.sqrt((n - 1) / n * ((x - x.mean()) ** 2).sum()))
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"blocks": self.blocks, "block_time": self.block_time, "err": self.errors}
+
+
+@dataclass
 class PlugHistory(Analysis):
     """The plug through time, for flows that are still developing (SPEC §9: plugs at small sizes
     grow for hundreds of tau).

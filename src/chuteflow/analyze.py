@@ -16,6 +16,7 @@ from .analysis import (
     STEADY_TOL,
     ApproachFit,
     BagnoldFit,
+    JackknifeErrors,
     ModifiedBagnoldFit,
     OmegaRatio,
     PlugDensity,
@@ -34,7 +35,7 @@ from .constants import RHO_S
 from .files import atomic_write, atomic_write_text, read_csv, write_csv
 from .io import read_thermo
 from .measure import read_profiles
-from .results import KEYS, clean, leaves, units
+from .results import JACKKNIFE_ERRORS, KEYS, clean, leaves, lookup, units
 
 
 def regime_rule_text(tol: float, span: str) -> str:
@@ -108,6 +109,34 @@ def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | Non
     return clean(out), objs
 
 
+def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_from: float,
+                     t_to: float, base_top: float, theta: float, A: float, l: float
+                     ) -> dict[str, Any]:  # fmt: skip
+    """:class:`JackknifeErrors` of the :data:`JACKKNIFE_ERRORS` numbers over the windows
+    ending in (t_from, t_to], each measured by :func:`summarize`. Each error of ``summary``
+    becomes the larger of its fit's and the jackknife's (in place); returns the summary's
+    ``jackknife`` section, the fits' own errors kept in ``fit_err``."""
+
+    def measure(p: Profile) -> dict[str, Any]:
+        s, _ = summarize(p, theta, A, l)
+        return {k: lookup(s, k) for k in JACKKNIFE_ERRORS}
+
+    jk = JackknifeErrors().compute(prof, t_from, base_top, measure, t_to)
+    out = jk.to_dict()
+    out["err"], out["fit_err"] = {}, {}
+    for key, err_key in JACKKNIFE_ERRORS.items():
+        fit = lookup(summary, err_key)
+        if key not in jk.errors or not isinstance(fit, (int, float)):
+            continue
+        section, _, leaf = err_key.partition(".")
+        if leaf:
+            summary[section][leaf] = max(fit, jk.errors[key])
+        else:
+            summary[section] = max(fit, jk.errors[key])
+        out["err"][err_key], out["fit_err"][err_key] = jk.errors[key], fit
+    return clean(out)
+
+
 def check_schema(summary: dict[str, Any]) -> None:
     """Refuse a summary with a key outside :data:`chuteflow.results.SCHEMA`."""
     unknown = [k for k in leaves(summary) if k not in KEYS]
@@ -170,6 +199,7 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         regime_span = "the final 30 % of the flow time"
     else:
         t0, t1 = (float(v) for v in window)
+        window = (t0, t1)
         where = f"analyze --window {t0:g} {t1:g}"
         if not t1 > t0:
             raise ConfigError(f"{where}: T1 must be greater than T0")
@@ -187,6 +217,9 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                        else "the span given by --window")
     summary, objs = summarize(p, cfg.run.theta, cfg.contact.A, cfg.contact.l, regime,
                               regime_span)  # fmt: skip
+    t_from, t_to = (regime.window[0], math.inf) if window is None else window
+    summary["jackknife"] = jackknife_errors(summary, prof, t_from, t_to, base_top,
+                                            cfg.run.theta, cfg.contact.A, cfg.contact.l)
     lt_path = d / "contact_lifetimes.csv"
     lifetimes = None
     if lt_path.exists():

@@ -89,6 +89,21 @@ BETA = "m/(d tau) (sigma per 1/tau)"
 V = "sqrt(g d)"
 _REGIME = "KE series over the regime's span"
 
+#: The numbers whose errors the jackknife over the averaged windows checks, each with the key
+#: of its error in the summary: that error becomes the larger of the fit's and the jackknife's.
+JACKKNIFE_ERRORS = {
+    "plug_thickness": "plug_thickness_err",
+    "bagnold.kappa": "bagnold.kappa_err",
+    "modified_bagnold.kappa": "modified_bagnold.kappa_err",
+    "modified_bagnold.beta": "modified_bagnold.beta_err",
+    **{f"omega.{h}": f"omega_err.{h}" for h in ("h/4", "h/2", "3h/4")},
+    "mu_I_fit.mu_0": "mu_I_fit.mu_0_err",
+    "mu_I_fit.a": "mu_I_fit.a_err",
+    "phi_I.phi_0": "phi_I.phi_0_err",
+    "phi_I.b": "phi_I.b_err",
+}
+
+
 SCHEMA: tuple[Key, ...] = (
     Key("regime", "", "steady, no_flow or unstable (analysis.Regime)", True),
     Key("regime_rule.relative_ke_change_over_window", "1", f"{_REGIME}: trend", True),
@@ -170,6 +185,12 @@ SCHEMA: tuple[Key, ...] = (
           k in ("growth_rate", "growth_rate_err")) for k, u in (
         ("block", "tau"), ("growth_rate", "d/tau"), ("growth_rate_err", "d/tau"),
         ("fit_window", "tau"), ("blocks", "1"))],
+    Key("jackknife.blocks", "1", "blocks of the averaged windows left out in turn "
+        "(analysis.JackknifeErrors)"),
+    Key("jackknife.block_time", "tau", "the length of a block"),
+    *[Key(f"jackknife.{part}.{e}", "that of the number", f"{what} of {k}")
+      for k, e in JACKKNIFE_ERRORS.items()
+      for part, what in (("err", "jackknife standard error"), ("fit_err", "the fit's error"))],
     Key("units", "", "the unit of every key (this schema)"),
 )  # fmt: skip
 KEYS = {k.name: k for k in SCHEMA}
