@@ -109,7 +109,7 @@ def figure(plots: list[dict], path: Path) -> None:
         ax.plot(p["t"], p["ke"], lw=0.4, color="0.7")
         ax.plot(c, means, lw=1.2, color="k", label="5 tau means")
         for rule, (w, m, ke_inf) in p["windows"].items():
-            ax.axvspan(*w, color=colours[rule], alpha=0.25, label=f"{rule} window")
+            ax.axvspan(*w, color=colours[rule], alpha=0.25, label=f"{rule} rule's window")
             ax.hlines(m, *w, color=colours[rule], lw=2)
             if ke_inf is not None:
                 ax.axhline(ke_inf, color=colours[rule], ls=":", lw=1)
@@ -145,11 +145,10 @@ def main() -> None:
         gap = r["approach.gap"]
         om = ", ".join(f"{r[f'omega.{h}']:.2f} +- {r[f'omega_err.{h}']:.2f}"
                        for h in ("h/4", "h/2", "3h/4"))
+        gap = "-" if gap is None else f"{100 * gap:+.1f} +- {100 * r['approach.gap_err']:.1f}"
         print(f"| {r['member']} | {r['rule']} | {r['window_from']:.0f}-{r['t_stop']:.0f} | "
               f"{r['ke_per_grain']:.2f} +- {r['ke_err']:.2f} | {below} | {r['approach.state']}, "
-              f"{100 * (gap if gap is not None else math.nan):+.1f} +- "
-              f"{100 * (r['approach.gap_err'] or math.nan):.1f} | {r['plug_thickness']:.1f} +- "
-              f"{r['plug_thickness_err']:.1f} | {om} |")
+              f"{gap} | {r['plug_thickness']:.1f} +- {r['plug_thickness_err']:.1f} | {om} |")
 
 if __name__ == "__main__":
     main()

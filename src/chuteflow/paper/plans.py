@@ -121,7 +121,7 @@ PLANS: dict[str, Plan] = {
     # A = 0.1 settle after ~290 and ~170 tau of flow; A = 0.15-0.2 flow intermittently; 20 deg
     # stops. Members run until their regime is known; A = 0.025 and 0.075 continue the steady
     # states of A = 0 and 0.05 (SPEC §5: the phase diagram is from rest). A flat 50 tau trend
-    # left the slow members (A = 0, 26-30 deg, H = 30 d) 4-15 % short of steady
+    # left the slow members (A = 0, 26-30 deg, H = 30 d) 1-19 % short of steady
     # (reports/laptop/README.md): they run until the approach fit finds them levelled, at
     # most 700 tau.
     "laptop": Plan(
