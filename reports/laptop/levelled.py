@@ -29,14 +29,20 @@ import tomllib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from chuteflow.analysis import ApproachFit, _ar1_factor, _block_means, judge_as_it_runs  # noqa: E402
+from chuteflow.analysis import (  # noqa: E402
+    ApproachFit,
+    block_means,
+    judge_as_it_runs,
+    mean_with_error,
+)
 from chuteflow.analyze import analyze_run  # noqa: E402
 from chuteflow.config import from_dict  # noqa: E402
 from chuteflow.files import write_csv  # noqa: E402
 from chuteflow.io import read_thermo  # noqa: E402
 from chuteflow.results import lookup  # noqa: E402
 
-COLUMNS = ("regime", "plug_thickness", "plug_thickness_err", "plug_thickness_eq11",
+COLUMNS = ("approach.state", "approach.gap", "approach.gap_err", "approach.relaxation_time",
+           "regime", "plug_thickness", "plug_thickness_err", "plug_thickness_eq11",
            "bagnold.rms_residual", "modified_bagnold.rms_residual", "omega.h/4", "omega.h/2",
            "omega.3h/4", "omega_err.h/4", "omega_err.h/2", "omega_err.3h/4", "mu_I_fit.mu_0",
            "phi_I.phi_0", "contact_lifetimes.fraction_longer_than_0.3tau")  # fmt: skip
@@ -46,12 +52,7 @@ BLOCK = 5.0  # tau, as the approach fit's blocks
 def window_mean(t: np.ndarray, ke: np.ndarray, t0: float, t1: float) -> tuple[float, float]:
     """Mean KE over (t0, t1] and its standard error from 5 tau blocks (AR(1)-corrected)."""
     sel = (t > t0) & (t <= t1 + 1e-9)
-    _, means = _block_means(t[sel], ke[sel], BLOCK)
-    m = float(ke[sel].mean())
-    if means.size < 3:
-        return m, math.nan
-    resid = means - means.mean()
-    return m, float(np.sqrt(resid.var(ddof=1) / means.size * _ar1_factor(resid)))
+    return mean_with_error(t[sel], ke[sel], BLOCK)
 
 
 def member(d: Path) -> tuple[list[dict], dict]:
@@ -87,14 +88,10 @@ def member(d: Path) -> tuple[list[dict], dict]:
             short = 1.0 - m / ke_lev
             row["shortfall"] = short
             row["shortfall_err"] = math.hypot(err / ke_lev, m * ke_lev_err / ke_lev**2)
-        row["approach.state"] = lookup(s, "approach.state")
-        row["approach.gap"] = lookup(s, "approach.gap")
-        row["approach.gap_err"] = lookup(s, "approach.gap_err")
-        row["approach.relaxation_time"] = lookup(s, "approach.relaxation_time")
         for k in COLUMNS:
             v = lookup(s, k)
             row[k] = None if isinstance(v, (dict, list)) else v
-        row["regime"] = regime
+        row["regime"] = regime  # the run's verdict on that window, not the summary's trend
         rows.append(row)
         plot["windows"][rule] = (w, m, lookup(s, "approach.ke_inf"))
     return rows, plot
@@ -105,7 +102,7 @@ def figure(plots: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(n, 1, figsize=(7, 2.2 * n), squeeze=False, sharex=True)
     colours = {"trend": "tab:orange", "approach": "tab:green"}
     for ax, p in zip(axes[:, 0], plots, strict=True):
-        c, means = _block_means(p["t"], p["ke"], BLOCK)
+        c, means = block_means(p["t"], p["ke"], BLOCK)
         ax.plot(p["t"], p["ke"], lw=0.4, color="0.7")
         ax.plot(c, means, lw=1.2, color="k", label="5 tau means")
         for rule, (w, m, ke_inf) in p["windows"].items():

@@ -299,14 +299,13 @@ class ApproachFit(Analysis):
         if inw.sum() == 0 or t.size < 3:
             self.state = "too_short"
             return self
-        ke_w = float(e[inw].mean())
+        ke_w, ke_w_err = mean_with_error(t[inw], e[inw], self.block)
         if ke_w < NO_FLOW_KE:
             self.state = "no_flow"
             return self
-        _, wb = _block_means(t[inw], e[inw], self.block)  # the window mean's own error
-        ke_w_err = (float(np.std(wb, ddof=1)) * math.sqrt(_ar1_factor(wb) / wb.size)
-                    if wb.size >= 3 else 0.0)  # fmt: skip
-        tb, eb = _block_means(t, e, self.block)
+        if not math.isfinite(ke_w_err):
+            ke_w_err = 0.0
+        tb, eb = block_means(t, e, self.block)
         rising = eb[-1] > eb[0]
         half = tb[np.argmax(eb >= 0.5 * ke_w)] if rising else -math.inf
         for frac in self.spans:
@@ -373,9 +372,19 @@ def _means_by_block(k: np.ndarray, t: np.ndarray, e: np.ndarray
     return np.bincount(k, t)[ok] / n[ok], np.bincount(k, e)[ok] / n[ok]
 
 
-def _block_means(t: np.ndarray, e: np.ndarray, block: float) -> tuple[np.ndarray, np.ndarray]:
-    """Means over consecutive blocks of ``block`` tau from t[0]."""
+def block_means(t: np.ndarray, e: np.ndarray, block: float) -> tuple[np.ndarray, np.ndarray]:
+    """Means of ``t`` and ``e`` over consecutive blocks of ``block`` tau from t[0]."""
     return _means_by_block(((t - t[0]) / block + 1e-9).astype(int), t, e)
+
+
+def mean_with_error(t: np.ndarray, e: np.ndarray, block: float) -> tuple[float, float]:
+    """The mean of a series ``e`` sampled at ``t`` [tau] and its standard error from its means
+    over ``block`` tau blocks, their variance scaled by the AR(1) factor (NaN with fewer than 3
+    blocks)."""
+    _, b = block_means(t, e, block)
+    err = (float(np.std(b, ddof=1)) * math.sqrt(_ar1_factor(b) / b.size) if b.size >= 3
+           else math.nan)  # fmt: skip
+    return float(np.mean(e)), err
 
 
 def _approach_span(tb: np.ndarray, eb: np.ndarray, ke_w: float, ke_w_err: float,
@@ -767,9 +776,6 @@ class JackknifeErrors(Analysis):
                 self.values[key] = x.tolist()
                 self.errors[key] = float(np.sqrt((n - 1) / n * ((x - x.mean()) ** 2).sum()))
         return self
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"blocks": self.blocks, "block_time": self.block_time, "err": self.errors}
 
 
 @dataclass

@@ -122,8 +122,8 @@ def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_fro
         return {k: lookup(s, k) for k in JACKKNIFE_ERRORS}
 
     jk = JackknifeErrors().compute(prof, t_from, base_top, measure, t_to)
-    out = jk.to_dict()
-    out["err"], out["fit_err"] = {}, {}
+    out: dict[str, Any] = {"blocks": jk.blocks, "block_time": jk.block_time, "err": {},
+                           "fit_err": {}}  # fmt: skip
     for key, err_key in JACKKNIFE_ERRORS.items():
         fit = lookup(summary, err_key)
         if key not in jk.errors or not isinstance(fit, (int, float)):
