@@ -136,7 +136,9 @@ PLANS: dict[str, Plan] = {
                   "points": [{"contact.A": 0.1, "run.seed": 2}],
                   "from": {"contact.A": {0.025: 0.0, 0.075: 0.05}}},
             "theta": {"set": {"contact.A": 0.1}, "grid": {"run.theta": [25.0, 26.0]}},
-            "H": {"set": {"contact.A": 0.05}, "grid": {"geometry.H": [18.0, 24.0, 30.0]}},
+            # H = 30 d relaxes over ~320 tau and still crept at 700 (reports/laptop).
+            "H": {"set": {"contact.A": 0.05}, "grid": {"geometry.H": [18.0, 24.0]},
+                  "points": [{"geometry.H": 30.0, "run.max_time": 1000.0}]},
             "kn": {"set": {"contact.A": 0.0}, "grid": {"contact.kn": [5e4, 2e5, 8e5]}},
         },
         ref_theta=25.0, theta_A=0.1,
