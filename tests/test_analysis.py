@@ -29,6 +29,7 @@ from chuteflow.analysis import (
     momentum_balance,
     plug_eq11,
 )
+from chuteflow.analyze import summarize
 
 THETA = 24.0
 PHI = 0.58
@@ -109,6 +110,62 @@ def test_plug_finder_falls_back_to_shear_rate_without_a_step():
     plug = PlugFinder().compute(Profile(z=z, phi=bed(z, H), vx=np.interp(z, zl, vl)))
     assert plug.method == "shear_rate"
     assert plug.plug_thickness == pytest.approx(w, abs=2.5)
+
+
+def test_velocity_plug_moves_with_the_plug_between_bin_centres():
+    # The threshold's crossing is found between bin centres: a plug 0.25 d thicker gives a
+    # w_v 0.25 d larger, not the same bin or the next (w_v, and h with it, moved by whole bins).
+    H, z = 40.0, np.arange(0.5, 46, 1.0)
+    wv = []
+    for w in (10.0, 10.25, 10.5, 10.75):
+        zl, vl = integrate_law(2.0, 3.0, H, w, dz=0.05)
+        plug = PlugFinder().compute(Profile(z=z, phi=bed(z, H), vx=np.interp(z, zl, vl)))
+        lo, hi = plug.velocity_plug_range
+        assert lo < plug.velocity_plug < hi
+        assert plug.plug_thickness_err == pytest.approx(0.5 * (hi - lo))
+        wv.append(plug.velocity_plug)
+    assert np.diff(wv) == pytest.approx([0.25] * 3, abs=0.08)
+
+
+@pytest.mark.parametrize("kappa,beta,w", [(1.5, 4.0, 12.0), (1.0, 6.0, 6.3)])
+def test_free_h_fit_recovers_the_law_where_a_threshold_plug_biases_it(kappa, beta, w):
+    # The exact law with a rigid plug, in 1 d bins. The shear-rate threshold puts the plug
+    # where gdot is a tenth of its maximum, over a d below h: with h fixed there the fit
+    # finds Omega far too low. With h fitted (the law's own yield point) it is exact, and
+    # summarize fits h where the plug came from the shear rate.
+    H, z = 40.0, np.arange(0.5, 46, 1.0)
+    zl, vl = integrate_law(kappa, beta, H, w, dz=0.05)
+    p = Profile(z=z, phi=bed(z, H), vx=np.interp(z, zl, vl))
+    plug = PlugFinder().compute(p)
+    assert plug.method == "shear_rate" and plug.plug_thickness > w + 1.0
+    h = H - w
+    g = brentq(lambda g: kappa * g * g + beta * g - C * h / 2, 0, 1e4)
+    truth = beta / (kappa * g)
+    fixed = ModifiedBagnoldFit().compute(p, THETA, plug.plug_thickness, plug.surface_height)
+    assert OmegaRatio().compute(fixed).omega["h/2"].value < 0.6 * truth
+    free = ModifiedBagnoldFit(free_h=True).compute(p, THETA, plug.plug_thickness,
+                                                   plug.surface_height)  # fmt: skip
+    assert free.h == pytest.approx(h, abs=0.1)
+    assert free.kappa.value == pytest.approx(kappa, rel=0.02)
+    assert free.beta.value == pytest.approx(beta, rel=0.02)
+    assert OmegaRatio().compute(free).omega["h/2"].value == pytest.approx(truth, rel=0.03)
+    s, _ = summarize(p, THETA, 0.1, 0.01)
+    assert s["modified_bagnold"]["h_from"] == "fit"
+    assert s["flowing_thickness"] == pytest.approx(h, abs=0.1)
+    assert s["omega"]["h/2"] == pytest.approx(truth, rel=0.03)
+
+
+def test_free_h_fit_holds_h_at_the_surface_where_there_is_no_plug():
+    # Bagnold sheared to its surface (no cohesion, no yield point in the bed): the fitted h
+    # runs into the surface, so it is held there and the law's other numbers fitted again.
+    H, z = 40.0, np.arange(0.5, 46, 1.0)
+    zl, vl = integrate_law(2.0, 0.0, H, 0.0, dz=0.05)
+    s, _ = summarize(Profile(z=z, phi=bed(z, H), vx=np.interp(z, zl, vl)), THETA, 0.0, 0.01)
+    m = s["modified_bagnold"]
+    assert m["h_from"] == "surface" and m["h_err"] == 0.0
+    assert m["h"] == pytest.approx(s["surface_height"] - 0.5)
+    assert m["kappa"] == pytest.approx(2.0, rel=0.05)
+    assert s["omega"]["h/2"] == pytest.approx(0.0, abs=0.01)
 
 
 def test_plug_finder_takes_no_density_change_inside_the_sheared_layer_for_a_plug():

@@ -5,7 +5,8 @@ judges do not touch the dynamics, so up to the step at which the trend rule woul
 steady the run *is* the trend-rule run. This replays the trend rule on the member's KE series
 (``analysis.judge_as_it_runs``), analyses that window (``analyze_run`` with the window: the
 50 tau judged and the lifetime_time after it) and sets its numbers beside those of the window
-the run stopped on (levelled, or the last before max_time)::
+the run stopped on (levelled, or the last before max_time), both analysed with the code of
+now (the final window's into the member's own ``analysis``)::
 
     python reports/laptop/levelled.py runs/laptop-levelled -o reports/laptop
 
@@ -43,7 +44,10 @@ from chuteflow.results import lookup  # noqa: E402
 
 COLUMNS = ("approach.state", "approach.gap", "approach.gap_err", "approach.relaxation_time",
            "regime", "plug_thickness", "plug_thickness_err", "plug_thickness_eq11",
-           "bagnold.rms_residual", "modified_bagnold.rms_residual", "omega.h/4", "omega.h/2",
+           "bagnold.rms_residual", "modified_bagnold.rms_residual", "modified_bagnold.h",
+           "modified_bagnold.h_err", "modified_bagnold.h_from", "modified_bagnold.kappa",
+           "modified_bagnold.kappa_err", "modified_bagnold.beta", "modified_bagnold.beta_err",
+           "stress_fit.kappa", "stress_fit.kappa_err", "omega.h/4", "omega.h/2",
            "omega.3h/4", "omega_err.h/4", "omega_err.h/2", "omega_err.3h/4", "mu_I_fit.mu_0",
            "phi_I.phi_0", "contact_lifetimes.fraction_longer_than_0.3tau")  # fmt: skip
 BLOCK = 5.0  # tau, as the approach fit's blocks
@@ -67,7 +71,7 @@ def member(d: Path) -> tuple[list[dict], dict]:
     verdict, t_trend = judge_as_it_runs(t, ke, vx, avg, tol, "trend")
     if verdict is None or verdict.regime != "steady":
         t_trend = None
-    lev = json.loads((d / "analysis" / "summary.json").read_text())
+    lev = analyze_run(d)  # its halt.json's window
     lw = [w - t_tilt for w in lev["steady_window"]]
     ke_lev, ke_lev_err = window_mean(t, ke, *lw)  # the final window's
     windows = [("approach", lw, lev, halt["regime"])]
@@ -134,18 +138,24 @@ def main() -> None:
     write_csv(out / "levelled.csv", rows=rows)
     figure(plots, out / "levelled.png")
     print("| member | rule | window [tau] | KE per grain | below the final window [%] | "
-          "approach fit: state, gap [%] | w [d] | Omega h/4, h/2, 3h/4 |")
-    print("|---|---|---|---|---|---|---|---|")
+          "approach fit: state, gap [%] | w [d] | h [d] | kappa: velocity, stress | "
+          "Omega h/4, h/2, 3h/4 |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         short = r["shortfall"]
         below = "" if short is None else f"{100 * short:+.1f} +- {100 * r['shortfall_err']:.1f}"
         gap = r["approach.gap"]
-        om = ", ".join(f"{r[f'omega.{h}']:.2f} +- {r[f'omega_err.{h}']:.2f}"
+        om = ", ".join(f"{r[f'omega.{h}']:.3g} +- {r[f'omega_err.{h}']:.2g}"
                        for h in ("h/4", "h/2", "3h/4"))
+        mb = "modified_bagnold."
+        flow = f"{r[mb + 'h']:.1f} +- {r[mb + 'h_err']:.1f} ({r[mb + 'h_from']})"
+        kap = (f"{r[mb + 'kappa']:.3g} +- {r[mb + 'kappa_err']:.2g}, "
+               f"{r['stress_fit.kappa']:.3g} +- {r['stress_fit.kappa_err']:.2g}")
         gap = "-" if gap is None else f"{100 * gap:+.1f} +- {100 * r['approach.gap_err']:.1f}"
         print(f"| {r['member']} | {r['rule']} | {r['window_from']:.0f}-{r['t_stop']:.0f} | "
               f"{r['ke_per_grain']:.2f} +- {r['ke_err']:.2f} | {below} | {r['approach.state']}, "
-              f"{gap} | {r['plug_thickness']:.1f} +- {r['plug_thickness_err']:.1f} | {om} |")
+              f"{gap} | {r['plug_thickness']:.1f} +- {r['plug_thickness_err']:.1f} | {flow} | "
+              f"{kap} | {om} |")
 
 if __name__ == "__main__":
     main()

@@ -567,6 +567,23 @@ def _step(z, lo, jump, zp, width):
     return lo + 0.5 * jump * (1.0 + np.tanh((z - zp) / width))
 
 
+def _velocity_plug(z: np.ndarray, g: np.ndarray, h: float, inside: np.ndarray,
+                   thr: float) -> float:  # fmt: skip
+    """h - z_v [d]: z_v where |gdot| last falls below ``thr`` going up, between bin centres
+    (linear), so that w_v, and the flowing thickness with it, moves smoothly with the
+    profile rather than by whole bins."""
+    if not inside.any() or not thr > 0:
+        return 0.0
+    top = int(np.flatnonzero(inside).max())
+    for k in range(top, -1, -1):
+        if g[k] >= thr:
+            zv = float(z[k])
+            if k < top:
+                zv += float((g[k] - thr) / (g[k] - g[k + 1]) * (z[k + 1] - z[k]))
+            return max(h - zv, 0.0)
+    return max(h - float(z[0]), 0.0)
+
+
 @dataclass
 class PlugFinder(Analysis):
     """The plug interface (SPEC §7).
@@ -578,9 +595,10 @@ class PlugFinder(Analysis):
     (F-test, p < 0.01: a gradient is not a plug), and the shear rate at z_p is at most half its
     maximum (a plug rides on the flowing layer: a density change inside the sheared layer, such
     as the looser layer by the rough base, is not its interface). From the velocity: z_v is the
-    lowest height
-    above which the shear rate stays below ``rate_frac`` of its maximum; w_v = h_surface - z_v.
-    ``plug_thickness`` is the phi-based value where the step is resolved, else the
+    lowest height above which the shear rate stays below ``rate_frac`` of its maximum (found
+    between bin centres); w_v = h_surface - z_v, uncertain by half its change between half and
+    twice ``rate_frac`` (at least half a bin): a rigid plug's edge is sharp, a creeping one's
+    is not. ``plug_thickness`` is the phi-based value where the step is resolved, else the
     velocity-based one (``method`` says which).
     """
 
@@ -590,6 +608,7 @@ class PlugFinder(Analysis):
     method = result("'volume_fraction_step' or 'shear_rate'")
     phi_step = result("the step fit's parameters (dict; 'resolved' 0 or 1)")
     velocity_plug = result("w_v [d], from the shear rate")
+    velocity_plug_range = result("(w_v, w_v) [d] at half and twice ``rate_frac``")
     surface_height = result("h [d], the free surface (free_surface)")
 
     def compute(self, p: Profile) -> PlugFinder:
@@ -626,13 +645,9 @@ class PlugFinder(Analysis):
                 }  # fmt: skip
             except (RuntimeError, ValueError):
                 pass
-        zv = h
-        if gmax > 0:
-            for k in range(int(np.flatnonzero(inside).max()), -1, -1):
-                if g[k] >= self.rate_frac * gmax:
-                    zv = float(p.z[k])
-                    break
-        self.velocity_plug = max(h - zv, 0.0)
+        self.velocity_plug = _velocity_plug(p.z, g, h, inside, self.rate_frac * gmax)
+        self.velocity_plug_range = tuple(_velocity_plug(p.z, g, h, inside, f * gmax)
+                                         for f in (0.5 * self.rate_frac, 2.0 * self.rate_frac))
         if self.phi_step.get("resolved"):
             s = self.phi_step
             self.plug_thickness = h - s["z_p"]
@@ -640,14 +655,19 @@ class PlugFinder(Analysis):
             self.method = "volume_fraction_step"
         else:
             self.plug_thickness = self.velocity_plug
-            self.plug_thickness_err = float(np.median(np.diff(p.z)))
+            lo, hi = self.velocity_plug_range
+            # How sharp the plug's edge is: a rigid plug's shear rate falls to zero within a
+            # bin, a creeping one's over several d.
+            self.plug_thickness_err = max(0.5 * (hi - lo), 0.5 * float(np.median(np.diff(p.z))))
             self.method = "shear_rate"
         return self
 
     def to_dict(self) -> dict[str, Any]:
         return {"surface_height": self.surface_height, "plug_thickness": self.plug_thickness,
                 "plug_thickness_err": self.plug_thickness_err, "plug_method": self.method,
-                "plug_thickness_velocity": self.velocity_plug, "plug_phi_step": self.phi_step}
+                "plug_thickness_velocity": self.velocity_plug,
+                "plug_thickness_velocity_range": list(self.velocity_plug_range),
+                "plug_phi_step": self.phi_step}
 
     def plot(self, ax: Any = None) -> Any:
         """The free surface and the plug's interface as horizontal lines (z up)."""
@@ -928,6 +948,25 @@ class BagnoldFit(Analysis):
         return ax
 
 
+def _best_fit(model: Any, z: np.ndarray, v: np.ndarray, sigma: np.ndarray | None,
+              starts: list[tuple[float, ...]], bounds: tuple[list[float], list[float]]
+              ) -> tuple[np.ndarray, np.ndarray, float]:  # fmt: skip
+    """curve_fit from each start (clipped into ``bounds``); the fit of least rms residual:
+    (parameters, covariance, rms)."""
+    best = None
+    for p0 in starts:
+        p0 = tuple(np.clip(p0, bounds[0], bounds[1]))
+        try:
+            po, pc = curve_fit(model, z, v, p0=p0, sigma=sigma, bounds=bounds, maxfev=20000)
+        except (RuntimeError, np.linalg.LinAlgError):  # e.g. a bed at rest: no shape to fit
+            continue
+        r = float(np.sqrt(np.mean((v - model(z, *po)) ** 2)))
+        if best is None or r < best[2]:
+            best = (po, pc, r)
+    assert best is not None, "modified Bagnold fit failed from every start"
+    return best
+
+
 def flowing_thickness(surface_height: float, plug_thickness: float) -> float:
     """h [d]: the bed below the plug (the whole bed where the plug is unknown), at least 1 d."""
     w = plug_thickness if np.isfinite(plug_thickness) else 0.0
@@ -937,56 +976,80 @@ def flowing_thickness(surface_height: float, plug_thickness: float) -> float:
 @dataclass
 class ModifiedBagnoldFit(Analysis):
     """The modified Bagnold law kappa gdot^2 + beta gdot = c (h - z) (SPEC §7, eq. A5
-    corrected) fitted to v_x(z) of the flowing layer below the plug, 0 < z < h with
-    h = surface - plug thickness, with a free slip velocity; the best of four starts for beta.
-    ``linear_layer`` = 2 beta^2 / (kappa c) [d]: the depth below the plug over which the linear
-    term dominates the stress."""
+    corrected) fitted to v_x(z), with a free slip velocity; the best of several starts.
 
+    h is where the law's stress reaches the yield stress sigma_c = c w (eq. 13) and gdot
+    reaches zero. With ``free_h`` False it is h = surface - plug thickness and the fit takes
+    the flowing layer 0 < z < h (SPEC §7, for a plug whose interface is measured). With
+    ``free_h`` True h is a fourth parameter, the law's own yield point, fitted to the whole bed
+    up to 1 d below the surface with the plug riding at v(h): a plug found from a shear-rate
+    threshold sits where gdot is still a tenth of its maximum, and gdot of the law falls
+    linearly to zero over the last few d below h, so fixing h there biases kappa and beta
+    (tested: Omega 2-4 times low on the exact law). Where the fitted h reaches the surface
+    (no yield point in the bed, as without cohesion) h is held there, 0.5 d below it, and the
+    other three fitted again. ``linear_layer`` = 2 beta^2 / (kappa c)
+    [d]: the depth below the plug over which the linear term dominates the stress."""
+
+    free_h: bool = False
     kappa = result("Fitted kappa [m/d]")
     beta = result("Fitted beta [m/(d tau)]")
     v_slip = result("Fitted slip velocity [sqrt(g d)]")
     rms_residual = result("rms of v - fit [sqrt(g d)]")
     h = result("flowing thickness [d]")
+    h_err = result("its standard error [d] (0 where h is given)")
+    h_from = result("'plug' (h given), 'fit' (h fitted) or 'surface' (the fit's yield point "
+                    "reached the surface: no plug, h its top)")
     c = result("rho g sin(theta) [m g/d^3]")
     linear_layer = result("Fitted depth where beta gdot = kappa gdot^2 [d]")
-    covariance = result("(2, 2) covariance of (kappa, beta)")
+    covariance = result("covariance of (kappa, beta), and h where it is fitted")
 
     def compute(self, p: Profile, theta_deg: float, plug_thickness: float,
                 surface_height: float,
                 start: BagnoldFit | None = None) -> ModifiedBagnoldFit:  # fmt: skip
-        """``start``: the Bagnold fit the search starts from (made here if None)."""
+        """``plug_thickness``: w [d], the plug (with ``free_h``: where the search for h
+        starts); ``start``: the Bagnold fit the search starts from (made here if None)."""
         H = surface_height
-        self.h = h = flowing_thickness(H, plug_thickness)
+        h0 = flowing_thickness(H, plug_thickness)
         self.c = c = _layer_density(p, H) * math.sin(math.radians(theta_deg))
-        layer = (p.z > 0) & (p.z < h)
+        layer = (p.z > 0) & (p.z < (max(H - 1.0, 1.0) if self.free_h else h0))
         sig = _weights(p, layer)
         z, v = p.z[layer], p.vx[layer]
         s = None if sig is None else sig[layer]
-        start = start or BagnoldFit().compute(p, theta_deg, H, weights_below=h)
+        start = start or BagnoldFit().compute(p, theta_deg, H, weights_below=h0)
+        k0, vs0 = start.kappa.value, start.v_slip.value
+        b0s = (0.0, 1.0, 10.0, 50.0)
+        lo, hi = [1e-8, 0.0, -10], [1e8, 1e6, 100]
 
-        def model(zz, k, b, vs):
-            return modified_bagnold_velocity(zz, k, b, c, h, vs)
+        def fixed(hh):
+            def model(zz, k, b, vs):
+                return modified_bagnold_velocity(zz, k, b, c, hh, vs)
 
-        best = None
-        for b0 in (0.0, 1.0, 10.0, 50.0):
-            try:
-                po, pc = curve_fit(
-                    model, z, v, p0=(start.kappa.value, b0, start.v_slip.value), sigma=s,
-                    bounds=([1e-8, 0.0, -10], [1e8, 1e6, 100]), maxfev=20000,
-                )  # fmt: skip
-            except RuntimeError:
-                continue
-            r = float(np.sqrt(np.mean((v - model(z, *po)) ** 2)))
-            if best is None or r < best[2]:
-                best = (po, pc, r)
-        assert best is not None, "modified Bagnold fit failed from every start"
-        po, pc, r = best
+            return _best_fit(model, z, v, s, [(k0, b0, vs0) for b0 in b0s], (lo, hi))
+
+        self.h_from, self.h, self.h_err = "plug", h0, 0.0
+        if self.free_h:
+            def model(zz, k, b, hh, vs):
+                return modified_bagnold_velocity(zz, k, b, c, hh, vs)
+
+            hi_h = max(H - 0.5, 1.5)
+            starts = [(k0, b0, hh, vs0) for hh in dict.fromkeys((h0, 0.5 * (h0 + hi_h), hi_h - 0.5))
+                      for b0 in b0s]  # fmt: skip
+            po, pc, r = _best_fit(model, z, v, s, starts,
+                                  (lo[:2] + [1.0] + lo[2:], hi[:2] + [hi_h] + hi[2:]))
+            if po[2] > hi_h - 1e-3:  # no yield point below the surface: no plug, h is its top
+                (po, pc, r), self.h_from, self.h = fixed(hi_h), "surface", hi_h
+                self.covariance = pc[:2, :2]
+            else:
+                self.h_from, self.h, self.h_err = "fit", float(po[2]), float(np.sqrt(pc[2, 2]))
+                self.covariance = pc[:3, :3]
+        else:
+            po, pc, r = fixed(h0)
+            self.covariance = pc[:2, :2]
         e = np.sqrt(np.abs(np.diag(pc)))
         self.kappa = Fitted(float(po[0]), float(e[0]))
         self.beta = Fitted(float(po[1]), float(e[1]))
-        self.v_slip = Fitted(float(po[2]), float(e[2]))
+        self.v_slip = Fitted(float(po[-1]), float(e[-1]))
         self.rms_residual = r
-        self.covariance = pc[:2, :2]
         # Depth below the plug where the linear term's stress equals Bagnold's (beta gdot =
         # kappa gdot^2, so c s = 2 beta^2 / kappa): above it the shear rate, and with it I and
         # phi, fall off linearly to the plug. A phi step is no sharper than this, so a plug shows
@@ -1011,7 +1074,8 @@ class ModifiedBagnoldFit(Analysis):
 
     def to_dict(self) -> dict[str, Any]:
         out = {**self.kappa.items("kappa"), **self.beta.items("beta"),
-               **self.v_slip.items("v_slip"), "rms_residual": self.rms_residual, "h": self.h}
+               **self.v_slip.items("v_slip"), "rms_residual": self.rms_residual, "h": self.h,
+               "h_err": self.h_err, "h_from": self.h_from}
         if math.isfinite(self.linear_layer.value):
             out.update(self.linear_layer.items("linear_layer"))
         return out
@@ -1031,8 +1095,9 @@ OMEGA_HEIGHTS = (("h/4", 0.25), ("h/2", 0.5), ("3h/4", 0.75))
 @dataclass
 class OmegaRatio(Analysis):
     """Omega = beta / (kappa gdot) (eq. 14), the linear term's share against Bagnold's, at
-    h/4, h/2, 3h/4 with the fit's own gdot; its error from the covariance of (kappa, beta)
-    (``draws`` Monte-Carlo draws; half the 16-84 % range, robust to draws with kappa near 0)."""
+    h/4, h/2, 3h/4 with the fit's own gdot; its error from the covariance of (kappa, beta),
+    and h where the fit found it (``draws`` Monte-Carlo draws; half the 16-84 % range, robust
+    to draws with kappa near 0)."""
 
     draws: int = 2000
     seed: int = 0
@@ -1040,17 +1105,22 @@ class OmegaRatio(Analysis):
 
     def compute(self, fit: ModifiedBagnoldFit) -> OmegaRatio:
         k, b = fit.kappa.value, fit.beta.value
+        mean = (k, b, fit.h)[: fit.covariance.shape[0]]
         rng = np.random.default_rng(self.seed)
-        draws = rng.multivariate_normal((k, b), fit.covariance, size=self.draws,
-                                        check_valid="ignore")  # fmt: skip
-        draws = draws[(draws[:, 0] > 0) & (draws[:, 1] >= 0)]
+        draws = np.empty((0, len(mean)))
+        if np.all(np.isfinite(fit.covariance)):  # not where the fit could not estimate it
+            draws = rng.multivariate_normal(mean, fit.covariance, size=self.draws,
+                                            check_valid="ignore")  # fmt: skip
+        if draws.shape[1] == 2:  # h given: every draw at the fit's h
+            draws = np.column_stack([draws, np.full(len(draws), fit.h)])
+        draws = draws[(draws[:, 0] > 0) & (draws[:, 1] >= 0) & (draws[:, 2] > 0)]
         self.omega = {}
         for name, frac in OMEGA_HEIGHTS:
-            zq = frac * fit.h
-            value = float(b / (k * fit.shear_rate(zq)))
+            value = float(b / (k * fit.shear_rate(frac * fit.h)))
             err = math.nan
             if draws.shape[0] > 10:
-                gd = fit.shear_rate(zq, draws[:, 0], draws[:, 1])
+                gd = modified_bagnold_rate(frac * draws[:, 2], draws[:, 0], draws[:, 1], fit.c,
+                                           draws[:, 2])  # fmt: skip
                 q16, q84 = np.percentile(draws[:, 1] / (draws[:, 0] * gd), [16, 84])
                 err = float(0.5 * (q84 - q16))
             self.omega[name] = Fitted(value, err)

@@ -74,7 +74,9 @@ def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | Non
     dens = PlugDensity().compute(p, plug.surface_height, plug.velocity_plug)
     H, w = plug.surface_height, plug.plug_thickness
     bag = BagnoldFit().compute(p, theta, H, weights_below=flowing_thickness(H, w))
-    mod = ModifiedBagnoldFit().compute(p, theta, w, H, start=bag)
+    # h from the law's yield point unless the plug's interface was measured (a phi step).
+    mod = ModifiedBagnoldFit(free_h=plug.method != "volume_fraction_step").compute(
+        p, theta, w, H, start=bag)
     om = OmegaRatio().compute(mod)
     cc = ContactConfig(A=A, l=l)
     out: dict[str, Any] = {

@@ -44,6 +44,9 @@ def profiles(p: Profile, s: dict[str, Any], objs: dict[str, Any], theta: float,
             a.axhline(h - w, color="r", lw=1, ls="--", label=f"plug ({s['plug_method']})")
         if s.get("plug_thickness_eq11"):
             a.axhline(h - s["plug_thickness_eq11"], color="g", lw=1, ls="-.", label="eq. 11")
+        mb = s.get("modified_bagnold") or {}
+        if mb.get("h_from") == "fit" and mb.get("h") is not None and mb["h"] < h:
+            a.axhline(mb["h"], color="m", lw=1, ls="-", label="yield point (modified Bagnold)")
     if p.tau is not None:
         th = math.radians(theta)
         rho = p.rho

@@ -96,6 +96,7 @@ JACKKNIFE_ERRORS = {
     "bagnold.kappa": "bagnold.kappa_err",
     "modified_bagnold.kappa": "modified_bagnold.kappa_err",
     "modified_bagnold.beta": "modified_bagnold.beta_err",
+    "modified_bagnold.h": "modified_bagnold.h_err",
     **{f"omega.{h}": f"omega_err.{h}" for h in ("h/4", "h/2", "3h/4")},
     "mu_I_fit.mu_0": "mu_I_fit.mu_0_err",
     "mu_I_fit.a": "mu_I_fit.a_err",
@@ -121,6 +122,7 @@ SCHEMA: tuple[Key, ...] = (
     Key("plug_thickness_err", "d", "its uncertainty", True),
     Key("plug_method", "", "volume_fraction_step or shear_rate", True),
     Key("plug_thickness_velocity", "d", "plug from the shear rate alone", True),
+    Key("plug_thickness_velocity_range", "d", "it at half and twice the shear-rate criterion"),
     Key("plug_thickness_eq11", "d", "eq. 11's plug thickness", True),
     *[Key(f"plug_phi_step.{k}", u, f"phi step fit: {k}") for k, u in (
         ("phi_below", "1"), ("jump", "1"), ("jump_err", "1"), ("z_p", "d"), ("z_p_err", "d"),
@@ -134,7 +136,8 @@ SCHEMA: tuple[Key, ...] = (
     *_fit("bagnold", {"kappa": KAPPA, "v_slip": V, "rms_residual": V, "h": "d"},
           "Bagnold fit, eq. 12", ("kappa", "kappa_err", "rms_residual")),
     *_fit("modified_bagnold", {"kappa": KAPPA, "beta": BETA, "v_slip": V, "rms_residual": V,
-                               "h": "d", "linear_layer": "d"},
+                               "h": "d", "h_err": "d", "h_from": "'fit' or 'plug'",
+                               "linear_layer": "d"},
           "modified Bagnold fit, eq. A5 corrected",
           ("kappa", "kappa_err", "beta", "beta_err", "rms_residual")),
     *[Key(f"omega.{h}", "1", f"Omega = beta / (kappa gdot) at {h} (eq. 14)", True)

@@ -90,7 +90,13 @@ def _plug_context(rs: list[Result]) -> str:
 def _omega_context(rs: list[Result]) -> str:
     tot = sum(1 for r in rs for h in HEIGHTS if r.get("omega", h) is not None)
     ok = sum(1 for r in rs for h in HEIGHTS if r.omega(h) is not None)
-    return f"Omega determined by the fit in {ok} of {tot} (member, height) cases"
+    lin = [r.m.name for r in rs if finite(k := r.get("modified_bagnold", "kappa"),
+                                        e := r.get("modified_bagnold", "kappa_err"))
+           and k < 2 * e]  # fmt: skip
+    tail = (f"; kappa within 2 sigma of 0 in {len(lin)} members ({', '.join(lin)}): their "
+            "flowing layer's stress is linear in the shear rate within its errors (a Bingham "
+            "law), so Omega has a lower bound only" if lin else "")
+    return f"Omega determined by the fit in {ok} of {tot} (member, height) cases{tail}"
 
 
 def plug_grows_with_A(res: list[Result], every: list[Result], pl: Plan) -> Claim:
@@ -181,7 +187,8 @@ def omega_trends(res: list[Result], every: list[Result], pl: Plan) -> Claim:
         ok.append(f >= MOST)
     if with_h:
         parts.append(f"Omega(h/4) < Omega(h/2) < Omega(3h/4) in {sum(with_h)} of {len(with_h)} "
-                     "members")
+                     "members (the law's form makes it so wherever beta > 0: gdot falls with "
+                     "height)")
         ok.append(float(np.mean(with_h)) >= MOST)
     if with_th:
         parts.append(f"Omega lower at the steeper theta in {sum(with_th)} of {len(with_th)} "
