@@ -311,6 +311,11 @@ def test_paper_smoke_scale_end_to_end(tmp_path, capsys):
     assert cli.main(["paper", "--scale", "smoke", "-o", str(out), "--quiet"]) == 0
     assert (out / "members" / rows[0]["member"] / "member.json").read_text() == stamp
     assert math.isfinite(rows[0]["n_grains"])
+    # After a change to the analysis: every member analysed again, and sweep.csv with it.
+    (out / "sweep.csv").unlink()
+    assert cli.main(["paper", "--scale", "smoke", "-o", str(out), "--report-only",
+                     "--reanalyze", "--quiet"]) == 0
+    assert [r["member"] for r in read_table(out / "sweep.csv")] == [r["member"] for r in rows]
 
 
 def test_a_ramp_in_A_continues_each_member_from_the_one_before(tmp_path):

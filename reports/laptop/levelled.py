@@ -145,9 +145,11 @@ def main() -> None:
         short = r["shortfall"]
         below = "" if short is None else f"{100 * short:+.1f} +- {100 * r['shortfall_err']:.1f}"
         gap = r["approach.gap"]
-        om = ", ".join(f"{r[f'omega.{h}']:.3g} +- {r[f'omega_err.{h}']:.2g}"
-                       for h in ("h/4", "h/2", "3h/4"))
         mb = "modified_bagnold."
+        om = ", ".join(f"{r[f'omega.{h}']:.2f} +- {r[f'omega_err.{h}']:.2f}"
+                       for h in ("h/4", "h/2", "3h/4"))
+        if r[mb + "kappa"] < 2 * r[mb + "kappa_err"]:  # Omega = beta / (kappa gdot) unbounded
+            om = "not determined: kappa within 2 sigma of 0"
         flow = f"{r[mb + 'h']:.1f} +- {r[mb + 'h_err']:.1f} ({r[mb + 'h_from']})"
         kap = (f"{r[mb + 'kappa']:.3g} +- {r[mb + 'kappa_err']:.2g}, "
                f"{r['stress_fit.kappa']:.3g} +- {r['stress_fit.kappa_err']:.2g}")

@@ -139,7 +139,7 @@ SCHEMA: tuple[Key, ...] = (
                                "h": "d", "h_err": "d", "h_from": "'fit' or 'plug'",
                                "linear_layer": "d"},
           "modified Bagnold fit, eq. A5 corrected",
-          ("kappa", "kappa_err", "beta", "beta_err", "rms_residual")),
+          ("kappa", "kappa_err", "beta", "beta_err", "rms_residual", "h", "h_err", "h_from")),
     *[Key(f"omega.{h}", "1", f"Omega = beta / (kappa gdot) at {h} (eq. 14)", True)
       for h in ("h/4", "h/2", "3h/4")],
     *[Key(f"omega_err.{h}", "1", f"error of Omega at {h}", True) for h in ("h/4", "h/2", "3h/4")],

@@ -9,7 +9,7 @@ from pathlib import Path
 from string import Template
 
 from ..files import atomic_write_text
-from ..sweep import load_sweep, member_status, write_ke_panels
+from ..sweep import load_sweep, member_status, write_ke_panels, write_table
 from . import figures
 from .claims import claims
 from .members import HEIGHTS, Result, approach_gap, collect, ke_change
@@ -86,7 +86,8 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
                 reanalyze: bool = False) -> Path:  # fmt: skip
     """Figures, ``claims.json`` and ``report.md`` from what the sweep has finished (pending
     members are listed). ``reanalyze`` runs ``chuteflow analyze`` on every finished member
-    first (after a change to the analysis; the runs themselves are not touched)."""
+    first, and writes ``sweep.csv`` again (after a change to the analysis; the runs
+    themselves are not touched)."""
     out = Path(outdir)
     if scale is None:
         f = out / "paper_scale.txt"
@@ -95,10 +96,12 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
     if reanalyze:
         from ..analyze import analyze_run
 
-        for m in load_sweep(out / "sweep.toml").members:
+        sw = load_sweep(out / "sweep.toml")
+        for m in sw.members:
             d = out / "members" / m.name
             if member_status(d).get("status") == "done":
                 analyze_run(d)
+        write_table(sw, out)  # sweep.csv from the new summaries
     _, res = collect(out)
     figdir = out / "figures"
     figdir.mkdir(exist_ok=True)
