@@ -292,6 +292,19 @@ def test_report_counts_the_plugs_denser_than_the_flow():
     assert "-0.0020 to +0.0300" in line
 
 
+def test_a_mean_over_seeds_is_no_surer_than_its_members():
+    from chuteflow.paper.members import mean_over_seeds
+
+    # Two seeds that agree by chance: the members' own errors bound the mean's.
+    m, e, n = mean_over_seeds([5.02, 4.88], [2.08, 2.23])
+    assert (m, n) == (pytest.approx(4.95), 2) and e == pytest.approx(2.155 / math.sqrt(2))
+    # Seeds that scatter more than their errors: the spread between them.
+    assert mean_over_seeds([1.0, 3.0], [0.1, 0.1])[1] == pytest.approx(1.0)
+    # No own errors (a fraction counted): the spread alone; one member: its own error.
+    assert mean_over_seeds([0.75, 0.745], [None, None])[1] == pytest.approx(0.0025)
+    assert mean_over_seeds([2.0, None], [0.3, None]) == (2.0, 0.3, 1)
+
+
 def test_paper_smoke_scale_end_to_end(tmp_path, capsys):
     out = tmp_path / "paper"
     assert cli.main(["paper", "--scale", "smoke", "-o", str(out), "--quiet"]) == 0

@@ -94,14 +94,19 @@ def study(res: list[Result], name: str) -> list[Result]:
 
 
 def mean_over_seeds(vals: list[float | None], errs: list[float | None]) -> tuple[float, float, int]:
-    """Mean over seeds and its error: the standard error between seeds when there are several,
-    else the member's own fit uncertainty (nan when there is none)."""
+    """Mean over seeds and its error: with several seeds the standard error between them, but
+    no less than the members' mean own uncertainty over sqrt(n) (two seeds that agree by
+    chance say little about the scatter); with one, its own uncertainty (nan when none)."""
     v = [(x, e) for x, e in zip(vals, errs, strict=True) if x is not None and math.isfinite(x)]
     if not v:
         return math.nan, math.nan, 0
     x = np.array([a for a, _ in v])
     if len(x) > 1:
-        return float(x.mean()), float(x.std(ddof=1) / math.sqrt(len(x))), len(x)
+        own = [e for _, e in v if e is not None and math.isfinite(e)]
+        se = float(x.std(ddof=1) / math.sqrt(len(x)))
+        if own:
+            se = max(se, float(np.mean(own)) / math.sqrt(len(x)))
+        return float(x.mean()), se, len(x)
     e = v[0][1]
     return float(x[0]), float(e) if e is not None else math.nan, 1
 
