@@ -1066,11 +1066,12 @@ class ModifiedBagnoldFit(Analysis):
         return modified_bagnold_velocity(z, self.kappa.value, self.beta.value, self.c, self.h,
                                          self.v_slip.value)  # fmt: skip
 
-    def shear_rate(self, z: np.ndarray | float, kappa: Any = None, beta: Any = None) -> Any:
-        """The fitted gdot(z) [1/tau] (or that of other kappa, beta)."""
+    def shear_rate(self, z: np.ndarray | float, kappa: Any = None, beta: Any = None,
+                   h: Any = None) -> Any:  # fmt: skip
+        """The fitted gdot(z) [1/tau] (or that of other kappa, beta, h)."""
         k = self.kappa.value if kappa is None else kappa
         b = self.beta.value if beta is None else beta
-        return modified_bagnold_rate(z, k, b, self.c, self.h)
+        return modified_bagnold_rate(z, k, b, self.c, self.h if h is None else h)
 
     def to_dict(self) -> dict[str, Any]:
         out = {**self.kappa.items("kappa"), **self.beta.items("beta"),
@@ -1119,8 +1120,7 @@ class OmegaRatio(Analysis):
             value = float(b / (k * fit.shear_rate(frac * fit.h)))
             err = math.nan
             if draws.shape[0] > 10:
-                gd = modified_bagnold_rate(frac * draws[:, 2], draws[:, 0], draws[:, 1], fit.c,
-                                           draws[:, 2])  # fmt: skip
+                gd = fit.shear_rate(frac * draws[:, 2], *draws.T)
                 q16, q84 = np.percentile(draws[:, 1] / (draws[:, 0] * gd), [16, 84])
                 err = float(0.5 * (q84 - q16))
             self.omega[name] = Fitted(value, err)

@@ -136,7 +136,7 @@ SCHEMA: tuple[Key, ...] = (
     *_fit("bagnold", {"kappa": KAPPA, "v_slip": V, "rms_residual": V, "h": "d"},
           "Bagnold fit, eq. 12", ("kappa", "kappa_err", "rms_residual")),
     *_fit("modified_bagnold", {"kappa": KAPPA, "beta": BETA, "v_slip": V, "rms_residual": V,
-                               "h": "d", "h_err": "d", "h_from": "'fit' or 'plug'",
+                               "h": "d", "h_err": "d", "h_from": "'fit', 'plug' or 'surface'",
                                "linear_layer": "d"},
           "modified Bagnold fit, eq. A5 corrected",
           ("kappa", "kappa_err", "beta", "beta_err", "rms_residual", "h", "h_err", "h_from")),
