@@ -156,15 +156,23 @@ def test_paper_plans_validate_and_keep_w_over_H():
         assert plug_eq11(a_lap, 0.01, lap.ref_theta) / 24.0 == pytest.approx(
             plug_eq11(a_paper, 0.01, 22.0) / 300.0, rel=2e-3)  # fmt: skip
     # The laptop's members run until steady; the A ramp continues two members from their
-    # neighbours, which run first, and the phase diagram's members all start from rest.
+    # neighbours, the theta series at A = 0.025 and 0.05 the A study's 25 deg flows (a point's
+    # own "from", across studies); parents run first, the phase diagram starts from rest.
     sw = lap.sweep()
     by = {m.name: m for m in sw.members}
     assert all(m.config.run.until == "steady" for m in sw.members)
     cont = {m.name: m.start_from for m in sw.members if m.start_from}
+    steeper = {f"th{th}_A{a}_H24_s1_fromth25": p for a, p in (
+        ("0.025", "th25_A0.025_H24_s1_fromA0"), ("0.05", "th25_A0.05_H24_s1"))
+        for th in (26, 27)}  # fmt: skip
     assert cont == {"th25_A0.025_H24_s1_fromA0": "th25_A0_H24_s1",
-                    "th25_A0.075_H24_s1_fromA0.05": "th25_A0.05_H24_s1"}
+                    "th25_A0.075_H24_s1_fromA0.05": "th25_A0.05_H24_s1", **steeper}
     assert not any("phase" in by[name].studies for name in cont)
     assert by["th25_A0.025_H24_s1_fromA0"].config.contact.A == 0.025
+    m = by["th27_A0.025_H24_s1_fromth25"]
+    assert (m.config.run.theta, m.config.contact.A, m.studies) == (27.0, 0.025, ["theta"])
+    order = [m.name for m in sw.members]
+    assert all(order.index(p) < order.index(c) for c, p in cont.items())
     full = PLANS["full"].sweep()
     assert all(m.config.engine.device == "cuda" for m in full.members)
     assert {m.config.geometry.N for m in full.members} == {42_000, 83_000, 125_000}

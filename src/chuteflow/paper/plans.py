@@ -20,6 +20,8 @@ class Plan:
     "points": [{key: value}, ...], "from": {key: {value: parent_value}}}: the grid's points and
     the listed ones; ``from`` makes the member whose ``key`` is ``value``
     continue the final state of the member of the same study whose ``key`` is ``parent_value``.
+    A listed point may carry its own ``"from": {key: parent_value}``: it continues the member,
+    of this study or an earlier one, that differs from it only there.
     ``ref_theta``: the inclination of the A study; ``theta_A``: the A of the theta series (Fig. 3b);
     ``note``: what was scaled, printed on every figure."""
 
@@ -39,6 +41,7 @@ class Plan:
 
         base = load(None, self.base)
         merged: dict[str, dict[str, Any]] = {}
+        known: dict[str, str] = {}  # every study's members so far: configuration -> key
         short = {"contact.A": "A", "run.theta": "th", "contact.kn": "kn"}
         for study, spec in self.studies.items():
             grid = spec.get("grid", {})
@@ -47,24 +50,33 @@ class Plan:
             points = [dict(zip(keys, combo, strict=True))
                       for combo in itertools.product(*(grid[k] for k in keys))]  # fmt: skip
             for point in points + list(spec.get("points", [])):
+                point = dict(point)
+                own = point.pop("from", None)
                 over = {**self.common, **spec.get("set", {}), **point}
                 cfg = apply_overrides(base, over, where=f"paper {self.scale} {study}:")
                 same = json.dumps(cfg.model_dump(), sort_keys=True)
                 ident, parent, via = same, None, None
-                for key, links in spec.get("from", {}).items():
-                    if point.get(key) in links:
-                        up = apply_overrides(base, {**over, key: links[point[key]]})
-                        parent = ours.get(json.dumps(up.model_dump(), sort_keys=True))
-                        if parent is None:
-                            raise ConfigError(f"paper {self.scale} {study}: {key} = "
-                                              f"{point[key]} continues {links[point[key]]}, "
-                                              "which must come before it in the grid")
-                        ident = f"{same}|from:{parent}"
-                        via = f"{short.get(key, key)}{links[point[key]]:g}"
+                if own is not None:
+                    links_of = [(key, {over.get(key): up}) for key, up in own.items()]
+                    pool = {**known, **ours}
+                else:
+                    links_of = [(key, links) for key, links in spec.get("from", {}).items()
+                                if point.get(key) in links]  # fmt: skip
+                    pool = ours
+                for key, links in links_of:
+                    up = apply_overrides(base, {**over, key: links[over.get(key)]})
+                    parent = pool.get(json.dumps(up.model_dump(), sort_keys=True))
+                    if parent is None:
+                        raise ConfigError(f"paper {self.scale} {study}: {key} = "
+                                          f"{over.get(key)} continues {links[over.get(key)]}, "
+                                          "which must come before it in the plan")
+                    ident = f"{same}|from:{parent}"
+                    via = f"{short.get(key, key)}{links[over.get(key)]:g}"
                 entry = merged.setdefault(ident, {"set": over, "studies": [], "cfg": cfg,
                                                   "parent": parent, "via": via})  # fmt: skip
                 entry["studies"].append(study)
                 ours[same] = ident
+            known.update(ours)
         # Names from the physics (theta, A, H or N, kn, seed), not from run lengths: a plan
         # that runs longer extends the same members.
         names: dict[str, list[dict[str, Any]]] = {}
@@ -135,7 +147,12 @@ PLANS: dict[str, Plan] = {
             "A": {"grid": {"contact.A": _LAP_A},
                   "points": [{"contact.A": 0.1, "run.seed": 2}],
                   "from": {"contact.A": {0.025: 0.0, 0.075: 0.05}}},
-            "theta": {"set": {"contact.A": 0.1}, "grid": {"run.theta": [25.0, 26.0]}},
+            # At A = 0.1 the modified Bagnold law's kappa is zero within its errors, so Omega
+            # is unbounded there (reports/laptop); at A = 0.025 and 0.05 it is determined. The
+            # steeper members continue the 25 deg steady flows of the A study.
+            "theta": {"set": {"contact.A": 0.1}, "grid": {"run.theta": [25.0, 26.0]},
+                      "points": [{"run.theta": th, "contact.A": a, "from": {"run.theta": 25.0}}
+                                 for a in (0.025, 0.05) for th in (26.0, 27.0)]},
             # H = 30 d relaxes over ~320 tau and still crept at 700 (reports/laptop).
             "H": {"set": {"contact.A": 0.05}, "grid": {"geometry.H": [18.0, 24.0]},
                   "points": [{"geometry.H": 30.0, "run.max_time": 1000.0}]},
