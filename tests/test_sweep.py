@@ -9,6 +9,7 @@ import pytest
 from chuteflow import ConfigError, cli
 from chuteflow.analysis import plug_eq11
 from chuteflow.paper import PLANS, Result, claims
+from chuteflow.paper.members import HEIGHTS
 from chuteflow.sweep import default_layout, load_sweep, make_sweep, member_status, read_table
 from chuteflow.sweep import run_sweep as run_sweep_
 
@@ -179,6 +180,15 @@ def test_paper_plans_validate_and_keep_w_over_H():
     assert max(m.config.run.steps for m in full.members) == 10_000_000
 
 
+def test_a_plan_point_continues_only_a_member_planned_before_it():
+    from dataclasses import replace
+
+    lap = PLANS["laptop"]
+    orphan = {"points": [{"run.theta": 28.0, "contact.A": 0.2, "from": {"run.theta": 25.0}}]}
+    with pytest.raises(ConfigError, match="run.theta = 28.0 continues 25.0"):
+        replace(lap, studies={**lap.studies, "theta": orphan}).sweep()
+
+
 def test_committed_sweep_files_are_the_plans():
     from pathlib import Path
 
@@ -246,6 +256,32 @@ def test_claims_verdicts_follow_the_numbers():
     bad = [ph(20, 0, "unstable"), ph(20, 0.1, "steady"), ph(28, 0, "no_flow"),
            ph(28, 0.1, "no_flow")]  # fmt: skip
     assert claims(_fake(bad), pl)[5].verdict == "not held"
+
+
+def test_claim_iii_reads_omega_against_theta_with_its_errors():
+    pl = PLANS["laptop"]
+
+    def member(theta, A, om, studies):
+        return ({"run.theta": theta, "contact.A": A}, studies,
+                {"regime": "steady", "omega": dict(zip(HEIGHTS, om, strict=True)),
+                 "omega_err": dict(zip(HEIGHTS, [0.1 * o for o in om], strict=True)),
+                 "modified_bagnold": {"kappa": 10.0, "kappa_err": 2.0},
+                 "bagnold": {"kappa": 30.0}})  # fmt: skip
+
+    def series(fall):
+        out = [member(25.0, 0.025, (1.0, 2.0, 3.0), ["A"])]
+        for th in (25.0, 26.0, 27.0):
+            k = (th - 24.0) if not fall else 1.0 / (th - 24.0)
+            both = ["theta", "A"] if th == 25.0 else ["theta"]
+            out.append(member(th, 0.05, (4 * k, 5 * k, 6 * k), both))
+        return out
+
+    held = next(c for c in claims(_fake(series(fall=True)), pl) if c.claim.startswith("(iii)"))
+    assert held.verdict == "held", held.numbers
+    assert "Omega falls with theta in 100 % of the 3" in held.numbers
+    assert "3 beyond 2" in held.numbers
+    rises = next(c for c in claims(_fake(series(fall=False)), pl) if c.claim.startswith("(iii)"))
+    assert rises.verdict == "partly held" and "in 0 % of the 3" in rises.numbers
 
 
 def test_omega_at_its_bound_zero_does_not_make_claim_iv():

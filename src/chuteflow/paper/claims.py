@@ -173,12 +173,16 @@ def omega_trends(res: list[Result], every: list[Result], pl: Plan) -> Claim:
         o = [r.omega(hk) for hk in HEIGHTS]
         if finite(*o):
             with_h.append(o[0] < o[1] < o[2])
+    th_sig = []  # (Omega at the shallowest theta - at the steepest) / its error
     for a in sorted({r.A for r in rs}):
         for hk in HEIGHTS:
             pts = [p for p in group([r for r in rs if r.A == a], lambda r: r.theta,
-                                    lambda r, hk=hk: r.omega(hk)) if finite(p[1])]
+                                    lambda r, hk=hk: r.omega(hk),
+                                    lambda r, hk=hk: r.omega_err(hk)) if finite(p[1])]
             if len(pts) >= 2:
-                with_th.append(pts[-1][1] < pts[0][1])
+                with_th.append(spearman([p[0] for p in pts], [p[1] for p in pts]))
+                e = math.hypot(_err_or_floor(pts[0]), _err_or_floor(pts[-1]))
+                th_sig.append((pts[0][1] - pts[-1][1]) / e)
     parts, ok = [], []
     if with_a:
         f = float(np.mean([w > 0 for w in with_a if math.isfinite(w)] or [0]))
@@ -191,9 +195,14 @@ def omega_trends(res: list[Result], every: list[Result], pl: Plan) -> Claim:
                      "height)")
         ok.append(float(np.mean(with_h)) >= MOST)
     if with_th:
-        parts.append(f"Omega lower at the steeper theta in {sum(with_th)} of {len(with_th)} "
-                     "(A, height) pairs")
-        ok.append(float(np.mean(with_th)) >= MOST)
+        f = float(np.mean([w < 0 for w in with_th if math.isfinite(w)] or [0]))
+        sig = sum(z > SIGNIFICANT for z in th_sig)
+        parts.append(f"Omega falls with theta in {100 * f:.0f} % of the {len(with_th)} "
+                     f"(A, height) series (Spearman rho: "
+                     f"{', '.join(f'{w:.2f}' for w in with_th)}; shallowest minus steepest: "
+                     f"{', '.join(f'{z:+.1f}' for z in th_sig)} sigma, {sig} beyond "
+                     f"{SIGNIFICANT:g})")  # fmt: skip
+        ok.append(f >= MOST)
     for got, what in ((with_a, "A"), (with_h, "height"), (with_th, "theta")):
         if not got:
             parts.append(f"no determined Omega values to compare in {what}")

@@ -152,6 +152,9 @@ def fig5_fits(res: list[Result], pl: Plan, path: Path, note: str) -> str | None:
     return path.with_suffix(".png").name
 
 
+_THETA_FILLS = ("full", "none", "left", "bottom")  # Fig. 6: one marker fill per theta
+
+
 def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 4.5))
@@ -163,15 +166,17 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
         for k, (hk, mk) in enumerate(zip(HEIGHTS, ("D", "s", "^"), strict=True)):
             pts = group(sel, lambda r: r.A, lambda r, hk=hk: r.omega(hk),
                          lambda r, hk=hk: r.omega_err(hk))  # fmt: skip
+            fill = _THETA_FILLS[min(j, len(_THETA_FILLS) - 1)]
             ax.errorbar([p[0] for p in pts], [p[1] for p in pts], yerr=[p[2] for p in pts],
-                        fmt=mk, mfc=f"C{k}" if j == 0 else "none", mec=f"C{k}", ecolor=f"C{k}",
-                        capsize=2, label=rf"$\theta$={th:g}, z={hk}")  # fmt: skip
+                        fmt=mk, fillstyle=fill, mfc="none" if fill == "none" else f"C{k}",
+                        mec=f"C{k}", ecolor=f"C{k}", capsize=2,
+                        label=rf"$\theta$={th:g}, z={hk}")  # fmt: skip
             rows += [{"theta": th, "height": hk, "A": a, "omega": m, "omega_err": e, "n": n}
                      for a, m, e, n in pts]  # fmt: skip
     ax.set_xlabel(r"A [$m g d$]")
     ax.set_ylabel(r"$\Omega = \beta / (\kappa \dot\gamma)$")
     ax.set_yscale("symlog", linthresh=0.1)
-    ax.set_title("Fig. 6: Omega against A (closed: lower theta, open: higher)")
+    ax.set_title("Fig. 6: Omega against A (closed: lowest theta, then open, half, ...)")
     ax.legend(fontsize=6, ncol=2)
     return _save(fig, path, note, rows)
 
