@@ -237,12 +237,17 @@ def test_claims_verdicts_follow_the_numbers():
     def a_member(A, w, frac):
         return ({"contact.A": A, "run.theta": th}, ["A"],
                 {"plug_thickness": w, "plug_thickness_err": 0.5, "regime": "steady",
+                 "surface_height": 24.0,
+                 "modified_bagnold": {"h": 23.0 - w, "h_err": 0.2, "h_from": "fit"},
                  "contact_lifetimes": {"fraction_longer_than_0.3tau": frac}})  # fmt: skip
 
     linear = [a_member(a, 0.6 * plug_eq11(a, l, th), f) for a, f in
               ((0.0, 0.01), (0.03, 0.02), (0.06, 0.04), (0.09, 0.08))]  # fmt: skip
-    c = {x.claim[:4]: x.verdict for x in claims(_fake(linear), pl)}
+    got = claims(_fake(linear), pl)
+    c = {x.claim[:4]: x.verdict for x in got}
     assert c["(i) "] == "held" and c["(v) "] == "held"
+    # The law's yield point, 1 d below the threshold's w here, is reported beside it.
+    assert f"A=0.06: {1.0 + 0.6 * plug_eq11(0.06, l, th):.1f}+-0.2" in got[0].context
     above = [a_member(a, 1.5 * plug_eq11(a, l, th) + 1, 0.01) for a in (0.0, 0.03, 0.06, 0.09)]
     c = {x.claim[:4]: x.verdict for x in claims(_fake(above), pl)}
     assert c["(i) "] == "not held" and c["(v) "] == "not held"

@@ -122,16 +122,29 @@ def plug_grows_with_A(res: list[Result], every: list[Result], pl: Plan) -> Claim
     ratio = ", ".join(f"A={a:g}: w={m:.1f}+-{s:.1f} d vs eq.11 {q:.1f} d"
                       for a, m, s, q in zip(x, y, e, eq, strict=True))  # fmt: skip
     held = slope > SIGNIFICANT * serr and below
+    context += _yield_context(a_rs, lambda r: r.A, "A")
     return Claim(name, "held" if held else "not held",
                  f"slope dw/dA = {slope:.0f} +- {serr:.0f} d (eq. 11: "
                  f"{plug_eq11(1.0, l, pl.ref_theta):.0f}); {ratio}", context)  # fmt: skip
+
+
+def _yield_context(rs: list[Result], key, what: str) -> str:
+    """The plug as the modified Bagnold law's yield point sees it, beside the threshold's w."""
+    pts = [p for p in group([r for r in rs if r.steady], key, lambda r: r.yield_depth(),
+                            lambda r: r.yield_depth_err()) if finite(p[1])]  # fmt: skip
+    if not pts:
+        return ""
+    listed = ", ".join(f"{what}={p[0]:g}: {p[1]:.1f}+-{_err_or_floor(p):.1f}" for p in pts)
+    return (f" The modified Bagnold law's yield point lies, below the surface [d]: {listed} "
+            "(its fit to the whole profile; 0.5 d where it found none).")
 
 
 def plug_independent_of_H(res: list[Result], every: list[Result], pl: Plan) -> Claim:
     """(ii) w does not depend on H: one weighted mean fits every H (chi-square p > SAME_P)."""
     name = "(ii) w does not depend on H"
     h_rs = study(every, "H")
-    context = f"H study: {steadiness(h_rs)}. {_plug_context(h_rs)}."
+    context = (f"H study: {steadiness(h_rs)}. {_plug_context(h_rs)}."
+               + _yield_context(h_rs, lambda r: r.size, "H"))
     hp = [p for p in group(study(res, "H"), lambda r: r.size,
                            lambda r: r.get("plug_thickness"),
                            lambda r: r.get("plug_thickness_err")) if finite(p[1])]  # fmt: skip

@@ -68,6 +68,20 @@ class Result:
     def omega_err(self, hk: str) -> float | None:
         return self.get("omega_err", hk) if self.omega(hk) is not None else None
 
+    def yield_depth(self) -> float | None:
+        """How far below the surface the modified Bagnold law's yield point lies [d]: a second
+        plug thickness, from the whole profile's fit rather than a shear-rate threshold (0.5 d,
+        the top half bin, where the fit found none)."""
+        top, h = self.get("surface_height"), self.get("modified_bagnold", "h")
+        return top - h if finite(top, h) else None
+
+    def yield_depth_err(self) -> float | None:
+        if self.yield_depth() is None:
+            return None
+        e = self.get("modified_bagnold", "h_err")
+        return max(e if finite(e) else 0.0, 0.5 if self.s.get("modified_bagnold", {}).get(
+            "h_from") == "surface" else 0.0) or None  # fmt: skip
+
     def profile(self) -> Profile | None:
         f = self.dir / "analysis" / "profile_mean.csv"
         if not f.exists():
