@@ -155,6 +155,40 @@ def test_free_h_fit_recovers_the_law_where_a_threshold_plug_biases_it(kappa, bet
     assert s["omega"]["h/2"] == pytest.approx(truth, rel=0.03)
 
 
+def test_omega_lower_bound_covers_the_truth_and_bounds_a_bingham_layer():
+    # The exact law with noise of 0.01 sqrt(g d) per bin: Omega's one-sided 95 % bound lies
+    # below the true Omega in most noise draws (not half: the fit's value; not all, with a
+    # bound near 0 that says nothing). Measured: 50 of 60, as the fit's error is ~10 % below
+    # the draws' scatter on 46 bins and the ratio is biased up by a third of it.
+    H, z, kappa, beta, w = 40.0, np.arange(0.5, 46, 1.0), 1.5, 4.0, 12.0
+    zl, vl = integrate_law(kappa, beta, H, w, dz=0.05)
+    v0 = np.interp(z, zl, vl)
+    g = brentq(lambda g: kappa * g * g + beta * g - C * (H - w) / 2, 0, 1e4)
+    truth = beta / (kappa * g)
+    below, bounds = [], []
+    for seed in range(60):
+        vx = v0 + np.random.default_rng(seed).normal(0.0, 0.01, z.size)
+        p = Profile(z=z, phi=bed(z, H), vx=vx, vx_err=np.full(z.size, 0.01))
+        mod = ModifiedBagnoldFit(free_h=True).compute(p, THETA, w, H)
+        lo = OmegaRatio(draws=1000).lower_bound(mod)["h/2"]
+        below.append(lo < truth)
+        bounds.append(lo)
+    assert 0.8 <= np.mean(below) < 0.99
+    assert np.median(bounds) > 0.5 * truth
+    # A flowing layer with almost no Bagnold term, and kappa's error (say the jackknife's)
+    # twice kappa: Omega has no value, half the draws have kappa <= 0, but it has a bound,
+    # far above the Omega of the law above, and a lower one where the errors are larger.
+    zl, vl = integrate_law(0.05, 6.0, H, w, dz=0.05)
+    vx = np.interp(z, zl, vl) + np.random.default_rng(1).normal(0.0, 0.01, z.size)
+    p = Profile(z=z, phi=bed(z, H), vx=vx, vx_err=np.full(z.size, 0.01))
+    mod = ModifiedBagnoldFit(free_h=True).compute(p, THETA, w, H)
+    errs = (2 * mod.kappa.value, mod.beta.err, mod.h_err)
+    lo = OmegaRatio().lower_bound(mod, errs)["h/2"]
+    assert 5 * truth < lo < OmegaRatio().compute(mod).omega["h/2"].value
+    wider = OmegaRatio().lower_bound(mod, (3 * errs[0], *errs[1:]))["h/2"]
+    assert 0 < wider < 0.7 * lo
+
+
 def test_free_h_fit_holds_h_at_the_surface_where_there_is_no_plug():
     # Bagnold sheared to its surface (no cohesion, no yield point in the bed): the fitted h
     # runs into the surface, so it is held there and the law's other numbers fitted again.

@@ -1091,6 +1091,7 @@ class ModifiedBagnoldFit(Analysis):
 
 #: Heights (fractions of the flowing thickness h) where Omega is reported.
 OMEGA_HEIGHTS = (("h/4", 0.25), ("h/2", 0.5), ("3h/4", 0.75))
+OMEGA_BOUND_CAP = 1e9  # a lower bound of Omega where kappa <= 0 in most draws (JSON has no inf)
 
 
 @dataclass
@@ -1125,6 +1126,40 @@ class OmegaRatio(Analysis):
                 err = float(0.5 * (q84 - q16))
             self.omega[name] = Fitted(value, err)
         return self
+
+    def lower_bound(self, fit: ModifiedBagnoldFit, errors: tuple[float, ...] | None = None,
+                    level: float = 0.05) -> dict[str, float]:  # fmt: skip
+        """Omega's one-sided lower bound at each height: the ``level`` quantile of Omega over
+        draws of (kappa, beta, h) where a draw with kappa <= 0 counts as Omega = inf (no
+        Bagnold term left) and one with beta < 0 as 0. Where kappa is zero within its errors
+        (a Bingham-like flowing layer) Omega has no value but still this bound: Fig. 6's
+        arrows; OMEGA_BOUND_CAP where the quantile is infinite. ``errors``: the parameters'
+        errors to draw with (say the jackknife's where larger than the fit's); the fit's
+        correlations are kept. NaN where the fit gave no
+        covariance."""
+        cov = np.asarray(fit.covariance, float)
+        if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
+            return {name: math.nan for name, _ in OMEGA_HEIGHTS}
+        sd = np.sqrt(np.diag(cov))
+        if errors is not None:
+            want = np.array([e if e is not None and np.isfinite(e) and e > 0 else s_
+                             for e, s_ in zip(errors[: sd.size], sd, strict=True)])  # fmt: skip
+            cov = cov * np.outer(want / sd, want / sd)
+        mean = np.array((fit.kappa.value, fit.beta.value, fit.h)[: sd.size])
+        draws = np.random.default_rng(self.seed).multivariate_normal(
+            mean, cov, size=self.draws, check_valid="ignore")
+        if draws.shape[1] == 2:
+            draws = np.column_stack([draws, np.full(len(draws), fit.h)])
+        k, b, h = draws.T
+        out = {}
+        for name, frac in OMEGA_HEIGHTS:
+            om = np.full(len(draws), math.inf)
+            ok = k > 0
+            gd = fit.shear_rate(frac * h[ok], k[ok], np.maximum(b[ok], 0.0), h[ok])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                om[ok] = np.where(gd > 0, np.maximum(b[ok], 0.0) / (k[ok] * gd), math.inf)
+            out[name] = min(float(np.quantile(om, level)), OMEGA_BOUND_CAP)
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         return {"omega": {h: o.value for h, o in self.omega.items()},

@@ -222,6 +222,10 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     t_from, t_to = (regime.window[0], math.inf) if window is None else window
     summary["jackknife"] = jackknife_errors(summary, prof, t_from, t_to, base_top,
                                             cfg.run.theta, cfg.contact.A, cfg.contact.l)
+    mb = summary["modified_bagnold"]
+    summary["omega_lower"] = clean(objs["omega"].lower_bound(
+        objs["modified_bagnold"], tuple(mb.get(k, math.nan) for k in
+                                        ("kappa_err", "beta_err", "h_err"))))  # fmt: skip
     lt_path = d / "contact_lifetimes.csv"
     lifetimes = None
     if lt_path.exists():

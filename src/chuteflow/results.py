@@ -143,6 +143,9 @@ SCHEMA: tuple[Key, ...] = (
     *[Key(f"omega.{h}", "1", f"Omega = beta / (kappa gdot) at {h} (eq. 14)", True)
       for h in ("h/4", "h/2", "3h/4")],
     *[Key(f"omega_err.{h}", "1", f"error of Omega at {h}", True) for h in ("h/4", "h/2", "3h/4")],
+    *[Key(f"omega_lower.{h}", "1", f"Omega > this at {h}, one-sided 95 % (kappa <= 0: inf; "
+          "the larger of the fit's and the jackknife's errors)", True)
+      for h in ("h/4", "h/2", "3h/4")],
     Key("bond_number", "1 (peak cohesive force / m g)", "cohesion against gravity", True),
     *_fit("stress_fit", {"kappa": KAPPA, "beta": BETA, "tau_c": "m g/d^2",
                          "rms_residual": "m g/d^2"},

@@ -19,6 +19,7 @@ from .members import (
     finite,
     group,
     mean_over_seeds,
+    omega_bounds,
     omega_members,
     pm,
     spearman,
@@ -93,9 +94,12 @@ def _omega_context(rs: list[Result]) -> str:
     lin = [r.m.name for r in rs if finite(k := r.get("modified_bagnold", "kappa"),
                                         e := r.get("modified_bagnold", "kappa_err"))
            and k < 2 * e]  # fmt: skip
+    bounds = [f"{r.m.name} {b:.3g}" for r in rs if (b := r.omega_lower("h/2")) is not None]
     tail = (f"; kappa within 2 sigma of 0 in {len(lin)} members ({', '.join(lin)}): their "
             "flowing layer's stress is linear in the shear rate within its errors (a Bingham "
             "law), so Omega has a lower bound only" if lin else "")
+    if bounds:
+        tail += f"; Omega(h/2) above, at 95 %: {', '.join(bounds)}"
     return f"Omega determined by the fit in {ok} of {tot} (member, height) cases{tail}"
 
 
@@ -176,10 +180,19 @@ def omega_trends(res: list[Result], every: list[Result], pl: Plan) -> Claim:
                   else "."))  # fmt: skip
     rs = omega_members(res)
     with_a, with_h, with_th = [], [], []
+    bounded = []  # (theta, height, A) whose lower bound lies above every value at smaller A
     for th in sorted({r.theta for r in rs}):
         for hk in HEIGHTS:
-            pts = [p for p in group([r for r in rs if r.theta == th], lambda r: r.A,
-                                    lambda r, hk=hk: r.omega(hk)) if finite(p[1])]
+            sel = [r for r in rs if r.theta == th]
+            pts = [p for p in group(sel, lambda r: r.A, lambda r, hk=hk: r.omega(hk))
+                   if finite(p[1])]  # fmt: skip
+            # An A whose Omega is bounded below only keeps its rank where the bound lies above
+            # every value at smaller A: the true value is higher still.
+            for a, lo, _, _ in omega_bounds(sel, lambda r: r.A, hk):
+                below = [p[1] for p in pts if p[0] < a]
+                if below and lo > max(below) and all(p[0] != a for p in pts):
+                    pts = sorted(pts + [(a, lo, math.nan, 1)])
+                    bounded.append((th, hk, a))
             if len(pts) >= 2:
                 with_a.append(spearman([p[0] for p in pts], [p[1] for p in pts]))
     for r in rs:
@@ -199,8 +212,10 @@ def omega_trends(res: list[Result], every: list[Result], pl: Plan) -> Claim:
     parts, ok = [], []
     if with_a:
         f = float(np.mean([w > 0 for w in with_a if math.isfinite(w)] or [0]))
+        via = (f"; {len(bounded)} of their points are lower bounds above every value at "
+               "smaller A" if bounded else "")
         parts.append(f"Omega rises with A in {100 * f:.0f} % of the {len(with_a)} (theta, height) "
-                     f"series (Spearman rho: {', '.join(f'{w:.2f}' for w in with_a)})")
+                     f"series (Spearman rho: {', '.join(f'{w:.2f}' for w in with_a)}{via})")
         ok.append(f >= MOST)
     if with_h:
         parts.append(f"Omega(h/4) < Omega(h/2) < Omega(3h/4) in {sum(with_h)} of {len(with_h)} "

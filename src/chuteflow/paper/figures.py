@@ -10,7 +10,7 @@ import numpy as np
 
 from ..analysis import plug_eq11
 from ..files import read_csv, write_csv
-from .members import HEIGHTS, Result, group, omega_members, study, w_points
+from .members import HEIGHTS, Result, group, omega_bounds, omega_members, study, w_points
 from .plans import Plan
 
 
@@ -173,10 +173,20 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
                         label=rf"$\theta$={th:g}, z={hk}")  # fmt: skip
             rows += [{"theta": th, "height": hk, "A": a, "omega": m, "omega_err": e, "n": n}
                      for a, m, e, n in pts]  # fmt: skip
+            # Omega bounded below only (kappa zero within its errors): the 95 % bound, an arrow.
+            lo = omega_bounds(sel, lambda r: r.A, hk)
+            if lo:
+                ax.errorbar([p[0] for p in lo], [p[1] for p in lo],
+                            yerr=[0.5 * p[1] for p in lo], lolims=True, fmt=mk,
+                            fillstyle=fill, mfc="none" if fill == "none" else f"C{k}",
+                            mec=f"C{k}", ecolor=f"C{k}", capsize=2)  # fmt: skip
+                rows += [{"theta": th, "height": hk, "A": a, "omega_lower": m, "n": n}
+                         for a, m, _, n in lo]  # fmt: skip
     ax.set_xlabel(r"A [$m g d$]")
     ax.set_ylabel(r"$\Omega = \beta / (\kappa \dot\gamma)$")
     ax.set_yscale("symlog", linthresh=0.1)
-    ax.set_title("Fig. 6: Omega against A (closed: lowest theta, then open, half, ...)")
+    ax.set_title("Fig. 6: Omega against A (closed: lowest theta, then open, half, ...; "
+                 "arrows: 95 % lower bounds)", fontsize=9)
     ax.legend(fontsize=6, ncol=2)
     return _save(fig, path, note, rows)
 

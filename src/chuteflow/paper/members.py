@@ -68,6 +68,12 @@ class Result:
     def omega_err(self, hk: str) -> float | None:
         return self.get("omega_err", hk) if self.omega(hk) is not None else None
 
+    def omega_lower(self, hk: str) -> float | None:
+        """Omega's one-sided 95 % lower bound at ``hk`` where Omega itself is not determined
+        (kappa zero within its errors), else None."""
+        b = self.get("omega_lower", hk)
+        return b if self.omega(hk) is None and finite(b) and b > 0 else None
+
     def yield_depth(self) -> float | None:
         """How far below the surface the modified Bagnold law's yield point lies [d]: a second
         plug thickness, from the whole profile's fit rather than a shear-rate threshold (0.5 d,
@@ -137,6 +143,17 @@ def group(rs: list[Result], key, value, err=None) -> list[tuple[float, float, fl
 
 
 HEIGHTS = ("h/4", "h/2", "3h/4")
+
+
+def omega_bounds(rs: list[Result], key, hk: str) -> list[tuple[float, float, float, int]]:
+    """[(x, bound, nan, n)]: per distinct key(r), the least of its members' lower bounds of
+    Omega at ``hk`` (a mean of bounds bounds nothing), where any member has one."""
+    out = []
+    for x in sorted({key(r) for r in rs}):
+        b = [v for r in rs if key(r) == x and (v := r.omega_lower(hk)) is not None]
+        if b:
+            out.append((x, min(b), math.nan, len(b)))
+    return out
 
 
 def omega_members(res: list[Result]) -> list[Result]:

@@ -59,7 +59,8 @@ $figures
 ## Members
 
 | member | studies | theta | A | H or N | kn | seed | from | status | regime | flow [tau] | \
-KE change | gap [%] | w [d] | eq. 11 [d] | Omega h/4, h/2, 3h/4 | > 0.3 tau |
+KE change | gap [%] | w [d] | eq. 11 [d] | Omega h/4, h/2, 3h/4 (> bound; (not determined)) | \
+> 0.3 tau |
 |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
 $members
 $paper_A""")
@@ -69,9 +70,18 @@ def _f3(v: float | None, fmt: str = ".3g") -> str:
     return "" if v is None else format(v, fmt)
 
 
+def _omega_cell(r: Result, hk: str) -> str:
+    # Determined: value +- error; kappa zero within its errors: "> " its 95 % lower bound.
+    if (o := r.omega(hk)) is not None:
+        return f"{o:.3g} +- {r.omega_err(hk):.2g}"
+    if (b := r.omega_lower(hk)) is not None:
+        return f"> {b:.3g}"
+    return f"({_f3(r.get('omega', hk))})" if r.get("omega", hk) is not None else ""
+
+
 def _member_row(r: Result) -> str:
     c = r.m.config
-    om = ", ".join(_f3(r.get("omega", h)) for h in HEIGHTS) if r.s else ""
+    om = ", ".join(_omega_cell(r, h) for h in HEIGHTS) if r.s else ""
     w = (f"{_f3(r.get('plug_thickness'), '.1f')} +- {_f3(r.get('plug_thickness_err'), '.1f')}"
          if r.get("plug_thickness") is not None else "")  # fmt: skip
     return (f"| {r.m.name} | {' '.join(r.m.studies)} | {c.run.theta:g} | {c.contact.A:g} | "
