@@ -48,7 +48,8 @@ COLUMNS = ("approach.state", "approach.gap", "approach.gap_err", "approach.relax
            "modified_bagnold.h_err", "modified_bagnold.h_from", "modified_bagnold.kappa",
            "modified_bagnold.kappa_err", "modified_bagnold.beta", "modified_bagnold.beta_err",
            "stress_fit.kappa", "stress_fit.kappa_err", "omega.h/4", "omega.h/2",
-           "omega.3h/4", "omega_err.h/4", "omega_err.h/2", "omega_err.3h/4", "mu_I_fit.mu_0",
+           "omega.3h/4", "omega_err.h/4", "omega_err.h/2", "omega_err.3h/4",
+           "omega_lower.h/4", "omega_lower.h/2", "omega_lower.3h/4", "mu_I_fit.mu_0",
            "phi_I.phi_0", "contact_lifetimes.fraction_longer_than_0.3tau")  # fmt: skip
 BLOCK = 5.0  # tau, as the approach fit's blocks
 
@@ -149,7 +150,9 @@ def main() -> None:
         om = ", ".join(f"{r[f'omega.{h}']:.2f} +- {r[f'omega_err.{h}']:.2f}"
                        for h in ("h/4", "h/2", "3h/4"))
         if r[mb + "kappa"] < 2 * r[mb + "kappa_err"]:  # Omega = beta / (kappa gdot) unbounded
-            om = "not determined: kappa within 2 sigma of 0"
+            om = "kappa within 2 sigma of 0: > " + ", ".join(
+                "-" if (b := r[f"omega_lower.{h}"]) is None else f"{b:.3g}"
+                for h in ("h/4", "h/2", "3h/4"))  # fmt: skip
         flow = f"{r[mb + 'h']:.1f} +- {r[mb + 'h_err']:.1f} ({r[mb + 'h_from']})"
         kap = (f"{r[mb + 'kappa']:.3g} +- {r[mb + 'kappa_err']:.2g}, "
                f"{r['stress_fit.kappa']:.3g} +- {r['stress_fit.kappa_err']:.2g}")
