@@ -270,7 +270,8 @@ def test_claim_iii_reads_omega_against_theta_with_its_errors():
         return ({"run.theta": theta, "contact.A": A}, studies,
                 {"regime": "steady", "omega": dict(zip(HEIGHTS, om, strict=True)),
                  "omega_err": dict(zip(HEIGHTS, [0.1 * o for o in om], strict=True)),
-                 "modified_bagnold": {"kappa": 10.0, "kappa_err": 2.0},
+                 "modified_bagnold": {"kappa": 10.0, "kappa_err": 2.0, "beta": 40 - theta,
+                                      "beta_err": 0.5},
                  "bagnold": {"kappa": 30.0}})  # fmt: skip
 
     def series(fall):
@@ -285,6 +286,8 @@ def test_claim_iii_reads_omega_against_theta_with_its_errors():
     assert held.verdict == "held", held.numbers
     assert "Omega falls with theta in 100 % of the 3" in held.numbers
     assert "3 beyond 2" in held.numbers
+    # Beside Omega, its two terms against theta (the paper's reason for the fall acts on beta).
+    assert "A=0.05, theta 25, 26, 27: beta 15+-0.5, 14+-0.5, 13+-0.5; kappa 10+-2" in held.context
     rises = next(c for c in claims(_fake(series(fall=False)), pl) if c.claim.startswith("(iii)"))
     assert rises.verdict == "partly held" and "in 0 % of the 3" in rises.numbers
 

@@ -167,6 +167,35 @@ def plug_independent_of_H(res: list[Result], every: list[Result], pl: Plan) -> C
                  context)  # fmt: skip
 
 
+def _theta_terms(rs: list[Result]) -> str:
+    """The two terms of Omega against theta at fixed A: the paper's reason for a fall (fewer
+    long-lived contacts in a faster flow) acts on beta, while kappa changes with the flow's
+    density; Omega = beta / (kappa gdot) mixes them."""
+    out = []
+    for a in sorted({r.A for r in rs if r.A > 0}):
+        sel = [r for r in rs if r.A == a and r.omega("h/2") is not None]
+        if len({r.theta for r in sel}) < 2:
+            continue
+        terms = []
+        for what, key in (("beta", "beta"), ("kappa", "kappa")):
+            pts = group(sel, lambda r: r.theta, lambda r, k=key: r.get("modified_bagnold", k),
+                        lambda r, k=key: r.get("modified_bagnold", f"{k}_err"))  # fmt: skip
+            if not all(finite(p[1]) for p in pts):
+                continue
+            terms.append(f"{what} " + ", ".join(f"{p[1]:.3g}+-{_err_or_floor(p):.2g}"
+                                                for p in pts))  # fmt: skip
+        lt = group(sel, lambda r: r.theta,
+                   lambda r: r.get("contact_lifetimes", "fraction_longer_than_0.3tau"))
+        if all(finite(p[1]) for p in lt):
+            terms.append("contacts > 0.3 tau " + ", ".join(f"{p[1]:.2f}" for p in lt))
+        if not terms:
+            continue
+        ths = ", ".join(f"{p:g}" for p in sorted({r.theta for r in sel}))
+        out.append(f"A={a:g}, theta {ths}: {'; '.join(terms)}")
+    return (" The modified Bagnold law's terms against theta (Omega = beta / (kappa gdot)): "
+            + " | ".join(out) + "." if out else "")
+
+
 def omega_trends(res: list[Result], every: list[Result], pl: Plan) -> Claim:
     """(iii) Omega grows with A and with height, and falls with theta: each in at least MOST of
     the series that can show it."""
@@ -179,6 +208,7 @@ def omega_trends(res: list[Result], every: list[Result], pl: Plan) -> Claim:
                                                                          for r in om_all)
                   else "."))  # fmt: skip
     rs = omega_members(res)
+    context += _theta_terms(rs)
     with_a, with_h, with_th = [], [], []
     bounded = []  # (theta, height, A) whose lower bound lies above every value at smaller A
     for th in sorted({r.theta for r in rs}):
