@@ -291,6 +291,26 @@ def test_claim_iii_reads_omega_against_theta_with_its_errors():
     rises = next(c for c in claims(_fake(series(fall=False)), pl) if c.claim.startswith("(iii)"))
     assert rises.verdict == "partly held" and "in 0 % of the 3" in rises.numbers
 
+    # A Bingham-like member (kappa within its errors of 0) has only a lower bound on Omega: it
+    # keeps its rank where the bound lies above every value at smaller A, and only then.
+    def bingham(A, lo):
+        over, studies, s = member(25.0, A, (1.0, 1.0, 1.0), ["A"])
+        s["modified_bagnold"] = {"kappa": 1.0, "kappa_err": 3.0}
+        s["omega_lower"] = dict.fromkeys(HEIGHTS, lo)
+        return over, studies, s
+
+    base = [member(25.0, a, (o, o + 1, o + 2), ["A"]) for a, o in ((0.025, 1.0), (0.05, 2.0))]
+    for lo, counted in ((9.0, True), (2.5, False)):
+        c = next(c for c in claims(_fake(base + [bingham(0.1, lo)]), pl)
+                 if c.claim.startswith("(iii)"))  # fmt: skip
+        assert ("3 of their points are lower bounds" in c.numbers) == counted, c.numbers
+        assert "Omega rises with A in 100 % of the 3" in c.numbers
+        assert f"at 95 %: A=0.1 {lo:g}" in c.context
+    # Two bounds have no known order: only the first above the values counts.
+    c = next(c for c in claims(_fake(base + [bingham(0.075, 3.0), bingham(0.1, 9.0)]), pl)
+             if c.claim.startswith("(iii)"))  # fmt: skip
+    assert "3 of their points are lower bounds" in c.numbers, c.numbers
+
 
 def test_omega_at_its_bound_zero_does_not_make_claim_iv():
     # At A = 0 the modified-Bagnold fit puts Omega at its bound 0 (1e-16, 6e-20): a "fall"

@@ -217,12 +217,14 @@ def omega_trends(res: list[Result], every: list[Result], pl: Plan) -> Claim:
             pts = [p for p in group(sel, lambda r: r.A, lambda r, hk=hk: r.omega(hk))
                    if finite(p[1])]  # fmt: skip
             # An A whose Omega is bounded below only keeps its rank where the bound lies above
-            # every value at smaller A: the true value is higher still.
+            # every value, all at smaller A: the true value is higher still. One such point
+            # per series (two bounds have no known order).
+            top = max((p[0] for p in pts), default=math.inf)
             for a, lo, _, _ in omega_bounds(sel, lambda r: r.A, hk):
-                below = [p[1] for p in pts if p[0] < a]
-                if below and lo > max(below) and all(p[0] != a for p in pts):
-                    pts = sorted(pts + [(a, lo, math.nan, 1)])
+                if a > top and lo > max(p[1] for p in pts):
+                    pts = pts + [(a, lo, math.nan, 1)]
                     bounded.append((th, hk, a))
+                    break
             if len(pts) >= 2:
                 with_a.append(spearman([p[0] for p in pts], [p[1] for p in pts]))
     for r in rs:
