@@ -24,9 +24,13 @@ def _plt():
 
 
 def _save(fig, path: Path, note: str, rows: list[dict[str, Any]]) -> str:
-    fig.text(0.5, 0.005, f"[{note}]", ha="center", va="bottom", fontsize=6.5, color="0.35",
-             wrap=True)  # fmt: skip
-    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    # Wrapped here: matplotlib's wrap=True measures from the text's anchor, so a centred
+    # note ran off the figure's right edge.
+    width = int(fig.get_figwidth() * 20)
+    lines = textwrap.wrap(f"[{note}]", width)
+    fig.text(0.5, 0.005, "\n".join(lines), ha="center", va="bottom", fontsize=6.5,
+             color="0.35")  # fmt: skip
+    fig.tight_layout(rect=(0, 0.02 + 0.02 * len(lines), 1, 1))
     fig.savefig(path.with_suffix(".png"), dpi=120)
     _plt().close(fig)
     if rows:
@@ -161,13 +165,15 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     rows = []
     rs = omega_members(res)
     thetas = sorted({r.theta for r in rs})
+    span = max((r.A for r in rs), default=1.0) - min((r.A for r in rs), default=0.0) or 1.0
     for j, th in enumerate(thetas):
         sel = [r for r in rs if r.theta == th]
+        dx = 0.015 * span * (j - 0.5 * (len(thetas) - 1))  # side by side, not on top
         for k, (hk, mk) in enumerate(zip(HEIGHTS, ("D", "s", "^"), strict=True)):
             pts = group(sel, lambda r: r.A, lambda r, hk=hk: r.omega(hk),
                          lambda r, hk=hk: r.omega_err(hk))  # fmt: skip
             fill = _THETA_FILLS[min(j, len(_THETA_FILLS) - 1)]
-            ax.errorbar([p[0] for p in pts], [p[1] for p in pts], yerr=[p[2] for p in pts],
+            ax.errorbar([p[0] + dx for p in pts], [p[1] for p in pts], yerr=[p[2] for p in pts],
                         fmt=mk, fillstyle=fill, mfc="none" if fill == "none" else f"C{k}",
                         mec=f"C{k}", ecolor=f"C{k}", capsize=2,
                         label=rf"$\theta$={th:g}, z={hk}")  # fmt: skip
@@ -176,8 +182,8 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
             # Omega bounded below only (kappa zero within its errors): the 95 % bound, an arrow.
             lo = omega_bounds(sel, lambda r: r.A, hk)
             if lo:
-                ax.errorbar([p[0] for p in lo], [p[1] for p in lo],
-                            yerr=[0.5 * p[1] for p in lo], lolims=True, fmt=mk,
+                ax.errorbar([p[0] + dx for p in lo], [p[1] for p in lo],
+                            yerr=[p[1] for p in lo], lolims=True, fmt=mk,
                             fillstyle=fill, mfc="none" if fill == "none" else f"C{k}",
                             mec=f"C{k}", ecolor=f"C{k}", capsize=2)  # fmt: skip
                 rows += [{"theta": th, "height": hk, "A": a, "omega_lower": m, "n": n}
@@ -185,8 +191,8 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     ax.set_xlabel(r"A [$m g d$]")
     ax.set_ylabel(r"$\Omega = \beta / (\kappa \dot\gamma)$")
     ax.set_yscale("symlog", linthresh=0.1)
-    ax.set_title("Fig. 6: Omega against A (closed: lowest theta, then open, half, ...; "
-                 "arrows: 95 % lower bounds)", fontsize=9)
+    ax.set_title("Fig. 6: Omega against A (closed: lowest theta, then open, half, ...;\n"
+                 "thetas side by side; arrows: 95 % lower bounds)", fontsize=9)
     ax.legend(fontsize=6, ncol=2)
     return _save(fig, path, note, rows)
 

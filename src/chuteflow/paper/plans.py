@@ -159,7 +159,7 @@ PLANS: dict[str, Plan] = {
             "kn": {"set": {"contact.A": 0.0}, "grid": {"contact.kn": [5e4, 2e5, 8e5]}},
         },
         ref_theta=25.0, theta_A=0.1,
-        note="laptop: 10x10 d footprint, H = 24 d (18-30), theta = 25 (26), until levelled (at "
+        note="laptop: 10x10 d footprint, H = 24 d (18-30), theta = 25 (26-27), until levelled (at "
              "most 700 tau); A scaled by (24/300) sin25/sin22 to keep eq. 11's w/H (SPEC §8)",
         paper_A={a: round(_paper_A(a), 3) for a in _LAP_A},
     ),  # fmt: skip
