@@ -30,6 +30,7 @@ from chuteflow.analysis import (
     plug_eq11,
 )
 from chuteflow.analyze import summarize
+from chuteflow.results import assign, lookup
 
 THETA = 24.0
 PHI = 0.58
@@ -254,6 +255,11 @@ def test_stress_rheology_recovers_the_law_and_the_dilatancy_from_a_measured_prof
     assert r.phi_I["contrast_max"] == pytest.approx(0.3 * inertial[z > 1.5].max(), rel=0.03)
     # mu(I): mu = tan(theta) in every flowing bin.
     assert np.allclose(r.mu_I["mu"], math.tan(math.radians(THETA)))
+    # Omega from the stress's law and the measured gdot, against the law's own at h/2.
+    g = brentq(lambda g: kappa * g * g + beta * g - C * h / 2, 0, 1e4)
+    assert r.stress.omega["h/2"].value == pytest.approx(beta / (kappa * g), rel=0.03)
+    assert 0 < r.stress.omega["h/2"].err < 0.05 * r.stress.omega["h/2"].value
+    assert r.direct["omega"]["3h/4"] > r.direct["omega"]["h/2"] > r.direct["omega"]["h/4"]
 
 
 def test_mu_of_I_fit_recovers_a_friction_law_and_analyze_draws_the_rheology(tmp_path):
@@ -547,6 +553,22 @@ def test_steadiness_command_fits_every_member_of_a_ke_csv_and_refuses_bad_input(
     assert "thermo.csv is missing" in capsys.readouterr().err
 
 
+def test_assign_sets_what_lookup_reads_at_any_depth():
+    # The jackknife writes its errors back with assign: the stress fit's Omega errors sit two
+    # levels down, under a key with a "/" in it.
+    s = {"omega_err": {"h/2": 1.0}, "plug_thickness_err": 2.0,
+         "stress_fit": {"kappa_err": 3.0, "omega_err": {"h/2": 4.0}}}  # fmt: skip
+    for i, key in enumerate(("omega_err.h/2", "plug_thickness_err", "stress_fit.kappa_err",
+                             "stress_fit.omega_err.h/2")):  # fmt: skip
+        assign(s, key, 10.0 + i)
+        assert lookup(s, key) == 10.0 + i
+    assert s["stress_fit"]["omega_err"] == {"h/2": 13.0} and len(s["stress_fit"]) == 2
+    with pytest.raises(KeyError, match="not in this summary"):
+        assign({"omega_err": {}}, "omega_err.h/2", 1.0)
+    with pytest.raises(KeyError, match="not a key of the results schema"):
+        assign(s, "stress_fit.nonsense", 1.0)
+
+
 def test_jackknife_errors_see_a_profile_whose_shape_wanders_and_the_fit_does_not():
     # beta wanders (AR(1), 30 %, correlated over 3 windows), so the 60 windows hold ~10
     # independent shapes; the fit's covariance takes all 60 as independent. (A wander slower
@@ -600,6 +622,5 @@ def test_jackknife_errors_see_a_profile_whose_shape_wanders_and_the_fit_does_not
     jk = s["jackknife"]
     assert jk["blocks"] == 6 and {"omega_err.h/2", "plug_thickness_err"} <= set(jk["err"])
     for key, e in jk["err"].items():
-        section, _, leaf = key.partition(".")
-        assert (s[section][leaf] if leaf else s[section]) == max(e, jk["fit_err"][key]), key
+        assert lookup(s, key) == max(e, jk["fit_err"][key]), key
     assert s["omega_err"]["h/2"] == jk["err"]["omega_err.h/2"] > jk["fit_err"]["omega_err.h/2"]

@@ -272,6 +272,7 @@ def test_claim_iii_reads_omega_against_theta_with_its_errors():
                  "omega_err": dict(zip(HEIGHTS, [0.1 * o for o in om], strict=True)),
                  "modified_bagnold": {"kappa": 10.0, "kappa_err": 2.0, "beta": 40 - theta,
                                       "beta_err": 0.5},
+                 "stress_fit": {"omega": {"h/2": 2 * om[1]}, "omega_err": {"h/2": 0.5}},
                  "bagnold": {"kappa": 30.0}})  # fmt: skip
 
     def series(fall):
@@ -288,6 +289,7 @@ def test_claim_iii_reads_omega_against_theta_with_its_errors():
     assert "3 beyond 2" in held.numbers
     # Beside Omega, its two terms against theta (the paper's reason for the fall acts on beta).
     assert "A=0.05, theta 25, 26, 27: beta 15+-0.5, 14+-0.5, 13+-0.5; kappa 10+-2" in held.context
+    assert "Omega(h/2) from the measured stress's fit 10+-0.5, 5+-0.5, 3.33+-0.5" in held.context
     rises = next(c for c in claims(_fake(series(fall=False)), pl) if c.claim.startswith("(iii)"))
     assert rises.verdict == "partly held" and "in 0 % of the 3" in rises.numbers
 

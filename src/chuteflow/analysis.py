@@ -1213,13 +1213,17 @@ class StressFit(Analysis):
     """tau - tau_c = kappa gdot^2 + beta gdot fitted to the measured shear traction of the
     flowing layer (1.5 d above the base to 0.5 d below h_flow, where gdot > 0), tau_c the
     traction at the plug interface z = h_flow: the constitutive law read off the stress, not
-    the velocity. ``fitted`` is False where under 3 bins take part."""
+    the velocity. ``fitted`` is False where under 3 bins take part. ``omega``: eq. 14's
+    Omega = beta / (kappa gdot) from these kappa and beta and the measured gdot at h_flow/4,
+    h_flow/2, 3 h_flow/4, an estimate independent of the velocity fit (error by linear
+    propagation, the fit's kappa-beta covariance kept)."""
 
     fitted = result("whether enough bins took part")
     kappa = result("Fitted kappa [m/d]")
     beta = result("Fitted beta [m/(d tau)]")
     tau_c = result("yield traction at the plug interface [m g/d^2]")
     rms_residual = result("rms of the fit's residual [m g/d^2]")
+    omega = result("{'h/4': Fitted, 'h/2': ..., '3h/4': ...} (dimensionless)")
 
     def compute(self, p: Profile, h_flow: float) -> StressFit:
         assert p.tau is not None
@@ -1229,19 +1233,30 @@ class StressFit(Analysis):
         self.fitted = bool(sel.sum() >= 3)
         self.kappa = self.beta = NAN
         self.rms_residual = math.nan
+        self.omega = {name: NAN for name, _ in OMEGA_HEIGHTS}
         if self.fitted:
-            coef, e, rms = _linear_fit(np.column_stack([g[sel] ** 2, g[sel]]),
-                                       p.tau[sel] - self.tau_c)  # fmt: skip
+            coef, e, rms, cov = _linear_fit(np.column_stack([g[sel] ** 2, g[sel]]),
+                                            p.tau[sel] - self.tau_c, with_cov=True)  # fmt: skip
             self.kappa = Fitted(float(coef[0]), float(e[0]))
             self.beta = Fitted(float(coef[1]), float(e[1]))
             self.rms_residual = rms
+            k, b = coef
+            for name, frac in OMEGA_HEIGHTS:
+                gd = float(np.interp(frac * h_flow, p.z, g))
+                if k > 0 and gd > 0:
+                    om = b / (k * gd)
+                    grad = np.array([-om / k, 1.0 / (k * gd)])  # dOmega / d(kappa, beta)
+                    self.omega[name] = Fitted(float(om), float(np.sqrt(max(grad @ cov @ grad,
+                                                                           0.0))))  # fmt: skip
         return self
 
     def to_dict(self) -> dict[str, Any]:
         if not self.fitted:
             return {}
         return {**self.kappa.items("kappa"), **self.beta.items("beta"), "tau_c": self.tau_c,
-                "rms_residual": self.rms_residual}
+                "rms_residual": self.rms_residual,
+                "omega": {h: o.value for h, o in self.omega.items()},
+                "omega_err": {h: o.err for h, o in self.omega.items()}}  # fmt: skip
 
 
 @dataclass
@@ -1354,10 +1369,11 @@ class StressRheology(Analysis):
         return self.dilatancy.to_dict()
 
 
-def _linear_fit(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def _linear_fit(X: np.ndarray, y: np.ndarray, with_cov: bool = False) -> tuple[Any, ...]:
     """Least squares y ~ X c: the coefficients, their standard errors (from the residuals'
-    variance) and the rms residual."""
+    variance) and the rms residual; with ``with_cov`` the covariance too."""
     coef, *_ = np.linalg.lstsq(X, y, rcond=None)
     res = y - X @ coef
     cov = np.linalg.pinv(X.T @ X) * float(res @ res) / max(len(y) - X.shape[1], 1)
-    return coef, np.sqrt(np.abs(np.diag(cov))), float(np.sqrt(np.mean(res**2)))
+    out = (coef, np.sqrt(np.abs(np.diag(cov))), float(np.sqrt(np.mean(res**2))))
+    return (*out, cov) if with_cov else out

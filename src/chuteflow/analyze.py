@@ -35,7 +35,7 @@ from .constants import RHO_S
 from .files import atomic_write, atomic_write_text, read_csv, write_csv
 from .io import read_thermo
 from .measure import read_profiles
-from .results import JACKKNIFE_ERRORS, KEYS, clean, leaves, lookup, units
+from .results import JACKKNIFE_ERRORS, KEYS, assign, clean, leaves, lookup, units
 
 
 def regime_rule_text(tol: float, span: str) -> str:
@@ -130,11 +130,7 @@ def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_fro
         fit = lookup(summary, err_key)
         if key not in jk.errors or not isinstance(fit, (int, float)):
             continue
-        section, _, leaf = err_key.partition(".")
-        if leaf:
-            summary[section][leaf] = max(fit, jk.errors[key])
-        else:
-            summary[section] = max(fit, jk.errors[key])
+        assign(summary, err_key, max(fit, jk.errors[key]))
         out["err"][err_key], out["fit_err"][err_key] = jk.errors[key], fit
     return clean(out)
 

@@ -98,6 +98,9 @@ JACKKNIFE_ERRORS = {
     "modified_bagnold.beta": "modified_bagnold.beta_err",
     "modified_bagnold.h": "modified_bagnold.h_err",
     **{f"omega.{h}": f"omega_err.{h}" for h in ("h/4", "h/2", "3h/4")},
+    "stress_fit.kappa": "stress_fit.kappa_err",
+    "stress_fit.beta": "stress_fit.beta_err",
+    **{f"stress_fit.omega.{h}": f"stress_fit.omega_err.{h}" for h in ("h/4", "h/2", "3h/4")},
     "mu_I_fit.mu_0": "mu_I_fit.mu_0_err",
     "mu_I_fit.a": "mu_I_fit.a_err",
     "phi_I.phi_0": "phi_I.phi_0_err",
@@ -150,6 +153,11 @@ SCHEMA: tuple[Key, ...] = (
     *_fit("stress_fit", {"kappa": KAPPA, "beta": BETA, "tau_c": "m g/d^2",
                          "rms_residual": "m g/d^2"},
           "tau - tau_c = kappa gdot^2 + beta gdot from the measured stress"),
+    *[Key(f"stress_fit.omega.{h}", "1", f"Omega at {h} from the stress fit's kappa and beta "
+          "and the measured gdot (independent of the velocity fit)", h == "h/2")
+      for h in ("h/4", "h/2", "3h/4")],
+    *[Key(f"stress_fit.omega_err.{h}", "1", f"error of the stress fit's Omega at {h}",
+          h == "h/2") for h in ("h/4", "h/2", "3h/4")],
     *[Key(f"momentum_balance.{a}_{b}_rel_dev", "1", f"measured {a} against the balance: {b}")
       for a in ("tau", "tau_inertial", "szz", "szz_inertial") for b in ("max", "rms")],
     *[Key(f"mu_I.{k}", u, f"mu(I) per bin: {k}") for k, u in (
@@ -237,6 +245,25 @@ def lookup(summary: dict[str, Any], key: str) -> Any:
         else:
             return None
     return v
+
+
+def assign(summary: dict[str, Any], key: str, value: Any) -> None:
+    """Set the number that :func:`lookup` reads at ``key`` (a leaf the summary has)."""
+    if key not in KEYS:
+        raise KeyError(f"{key!r} is not a key of the results schema (chuteflow.results)")
+    v: Any = summary
+    rest = key
+    while isinstance(v, dict):
+        if rest in v and not isinstance(v[rest], dict):
+            v[rest] = value
+            return
+        for k in sorted(v, key=len, reverse=True):
+            if rest.startswith(k + "."):
+                v, rest = v[k], rest[len(k) + 1 :]
+                break
+        else:
+            break
+    raise KeyError(f"{key!r} is not in this summary")
 
 
 def clean(x: Any) -> Any:

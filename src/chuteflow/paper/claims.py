@@ -184,6 +184,11 @@ def _theta_terms(rs: list[Result]) -> str:
                 continue
             terms.append(f"{what} " + ", ".join(f"{p[1]:.3g}+-{_err_or_floor(p):.2g}"
                                                 for p in pts))  # fmt: skip
+        so = group(sel, lambda r: r.theta, lambda r: r.get("stress_fit", "omega", "h/2"),
+                   lambda r: r.get("stress_fit", "omega_err", "h/2"))  # fmt: skip
+        if all(finite(p[1]) for p in so):
+            terms.append("Omega(h/2) from the measured stress's fit " + ", ".join(
+                f"{p[1]:.3g}+-{_err_or_floor(p):.2g}" for p in so))  # fmt: skip
         lt = group(sel, lambda r: r.theta,
                    lambda r: r.get("contact_lifetimes", "fraction_longer_than_0.3tau"))
         if all(finite(p[1]) for p in lt):
