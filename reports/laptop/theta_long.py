@@ -1,0 +1,156 @@
+"""Omega against theta on longer windows: the theta series of the laptop report, continued.
+
+The report's theta series (A = 0.025 and 0.05 at 25, 26, 27 deg) averaged 60 tau per member, and
+Omega's fall or rise with theta came out under 2 sigma. This continues each of the six members
+from its final (steady) state for ``--tau`` more tau with the same configuration, analyses the
+whole continuation as one window (``chuteflow analyze --window``, so its jackknife has blocks of
+a sixth of it) and tabulates Omega from the velocity fit and from the measured stress's fit,
+beta and kappa of both, and how steady each continuation was::
+
+    python reports/laptop/theta_long.py runs/paper-laptop-levelled -o runs/theta-long \\
+        --report reports/laptop
+
+writes ``theta_long.csv`` and ``theta_long.png`` (Omega(h/2) against theta, both fits, both A)
+into ``--report`` and prints the table of ``reports/laptop/README.md``. A finished
+continuation is not run again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import matplotlib
+import tomllib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from chuteflow.analysis import mean_with_error  # noqa: E402
+from chuteflow.config import from_dict  # noqa: E402
+from chuteflow.files import write_csv  # noqa: E402
+from chuteflow.io import read_thermo  # noqa: E402
+from chuteflow.results import lookup  # noqa: E402
+
+MEMBERS = {(a, th): name for a, names in (
+    (0.025, ("th25_A0.025_H24_s1_fromA0", "th26_A0.025_H24_s1_fromth25",
+             "th27_A0.025_H24_s1_fromth25")),
+    (0.05, ("th25_A0.05_H24_s1", "th26_A0.05_H24_s1_fromth25", "th27_A0.05_H24_s1_fromth25")))
+    for th, name in zip((25.0, 26.0, 27.0), names, strict=True)}  # fmt: skip
+KEYS = ("modified_bagnold.kappa", "modified_bagnold.kappa_err", "modified_bagnold.beta",
+        "modified_bagnold.beta_err", "modified_bagnold.h", "omega.h/2", "omega_err.h/2",
+        "omega_lower.h/2", "stress_fit.kappa", "stress_fit.kappa_err", "stress_fit.beta",
+        "stress_fit.beta_err", "stress_fit.omega.h/2", "stress_fit.omega_err.h/2",
+        "plug_thickness", "plug_thickness_err",
+        "contact_lifetimes.fraction_longer_than_0.3tau")  # fmt: skip
+
+
+def _skip(t) -> float:
+    # The first 5 tau of a continuation (a tenth of a short one) are left out.
+    return min(5.0, 0.1 * float(t[-1] - t[0]))
+
+
+def continue_member(src: Path, out: Path, tau: float) -> Path:
+    """``chuteflow run`` from ``src``'s final state for ``tau`` more, same configuration."""
+    if (out / "analysis" / "summary.json").exists():
+        return out
+    cfg = from_dict(tomllib.loads((src / "config.toml").read_text()))
+    steps = int(round(tau / cfg.run.dt))
+    cmd = ["chuteflow", "run", str(src / "config.toml"), "--start-from", str(src),
+           "--until", "steps", "--set", f"run.steps={steps}", "--threads", "1", "--quiet",
+           "-o", str(out)]  # fmt: skip
+    if (out / "checkpoint.npz").exists():
+        cmd.append("--resume")
+    subprocess.run(cmd, check=True)
+    th = read_thermo(out / "thermo.csv")
+    t = th["time"][th["phase"] == "flow"]
+    # The whole continuation but its start, as one averaging window.
+    subprocess.run(["chuteflow", "analyze", str(out), "--window", f"{t[0] + _skip(t):g}",
+                    f"{t[-1]:g}"], check=True, capture_output=True)  # fmt: skip
+    return out
+
+
+def row(a: float, theta: float, d: Path) -> dict[str, float | str | None]:
+    s = json.loads((d / "analysis" / "summary.json").read_text())
+    th = read_thermo(d / "thermo.csv")
+    flow = th["phase"] == "flow"
+    t, ke = th["time"][flow], th["ke_per_grain"][flow]
+    sel = t >= t[0] + _skip(t)
+    block = min(5.0, 0.05 * float(t[-1] - t[0]))
+    mean, err = mean_with_error(t[sel], ke[sel], block)
+    half = t[sel][0] + 0.5 * (t[sel][-1] - t[sel][0])
+    first, _ = mean_with_error(t[sel & (t < half)], ke[sel & (t < half)], block)
+    last, _ = mean_with_error(t[sel & (t >= half)], ke[sel & (t >= half)], block)
+    out: dict[str, float | str | None] = {
+        "A": a, "theta": theta, "member": d.name, "window_tau": float(t[sel][-1] - t[sel][0]),
+        "ke_per_grain": mean, "ke_err": err, "ke_change_halves": last / first - 1.0}
+    out.update({k: lookup(s, k) for k in KEYS})
+    return out
+
+
+def figure(rows: list[dict], path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    for k, a in enumerate(sorted({r["A"] for r in rows})):
+        sel = sorted((r for r in rows if r["A"] == a), key=lambda r: r["theta"])
+        for dx, key, mk, lab in ((-0.05, "omega", "o", "velocity fit"),
+                                 (0.05, "stress_fit.omega", "s", "measured stress's fit")):
+            y = [r[f"{key}.h/2"] for r in sel]
+            e = [r[f"{key.replace('omega', 'omega_err')}.h/2"] for r in sel]
+            ax.errorbar([r["theta"] + dx for r in sel], [math.nan if v is None else v for v in y],
+                        yerr=[math.nan if v is None else v for v in e], fmt=mk, color=f"C{k}",
+                        mfc="none" if mk == "s" else f"C{k}", capsize=2,
+                        label=f"A = {a:g}, {lab}")  # fmt: skip
+    ax.set_xlabel(r"$\theta$ [deg]")
+    ax.set_ylabel(r"$\Omega(h/2) = \beta / (\kappa \dot\gamma)$")
+    ax.set_yscale("log")
+    ax.set_xticks([25, 26, 27])
+    ax.set_title("Omega against theta, continued steady flows (10 x 10 x 24 d)", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("paper_run", help="the laptop report's run directory")
+    ap.add_argument("-o", "--output", required=True, help="where the continuations go")
+    ap.add_argument("--report", default="reports/laptop", help="where the table goes")
+    ap.add_argument("--tau", type=float, default=100.0, help="tau of flow to add")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    src, out = Path(args.paper_run) / "members", Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    with ThreadPoolExecutor(args.workers) as pool:
+        done = dict(zip(MEMBERS, pool.map(
+            lambda key: continue_member(src / MEMBERS[key], out / MEMBERS[key], args.tau),
+            MEMBERS), strict=True))  # fmt: skip
+    rows = [row(a, th, d) for (a, th), d in done.items()]
+    rep = Path(args.report)
+    write_csv(rep / "theta_long.csv", rows=rows)
+    figure(rows, rep / "theta_long.png")
+
+    def pm(r: dict, v: str, e: str, fmt: str = ".3g") -> str:
+        return "-" if r[v] is None else f"{r[v]:{fmt}} +- {r[e]:.2g}"
+
+    print("| A | theta | window [tau] | KE per grain | KE, 2nd half / 1st - 1 | contacts > 0.3 tau "
+          "| beta: velocity, stress | kappa: velocity, stress | Omega(h/2): velocity, stress |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        mb, sf = "modified_bagnold.", "stress_fit."
+        frac = r["contact_lifetimes.fraction_longer_than_0.3tau"]
+        print(f"| {r['A']:g} | {r['theta']:g} | {r['window_tau']:.0f} | "
+              f"{r['ke_per_grain']:.2f} +- {r['ke_err']:.2f} | "
+              f"{100 * r['ke_change_halves']:+.1f} % | {frac if frac is None else f'{frac:.2f}'} | "
+              f"{pm(r, mb + 'beta', mb + 'beta_err')}, {pm(r, sf + 'beta', sf + 'beta_err')} | "
+              f"{pm(r, mb + 'kappa', mb + 'kappa_err')}, {pm(r, sf + 'kappa', sf + 'kappa_err')} | "
+              f"{pm(r, 'omega.h/2', 'omega_err.h/2')}, "
+              f"{pm(r, sf + 'omega.h/2', sf + 'omega_err.h/2')} |")
+
+
+if __name__ == "__main__":
+    main()
