@@ -553,6 +553,40 @@ def test_steadiness_command_fits_every_member_of_a_ke_csv_and_refuses_bad_input(
     assert "thermo.csv is missing" in capsys.readouterr().err
 
 
+def test_jackknife_drift_sees_a_law_that_moves_within_the_window():
+    # beta ramps from 3 to 5 over 60 windows (a law still moving while the KE may look flat),
+    # with 1 % noise: the drift of Omega across the window is the ramp's change in Omega, to
+    # 15 % (8 % here), and far beyond its error; reversed in time, it changes sign.
+    H, n_win = 40.0, 60
+    grid = np.round(np.arange(3.0, 5.01, 0.05), 2)
+    laws = {b: integrate_law(2.0, b, H, 0.0, dz=1.0) for b in grid}
+    noise = np.random.default_rng(3).normal(0, 0.01, (n_win, 46))
+
+    def omega(p):
+        mod = ModifiedBagnoldFit().compute(p, THETA, plug_thickness=0.0, surface_height=H)
+        return {"omega": OmegaRatio().compute(mod).omega["h/2"].value}
+
+    def run(betas):
+        def vx(z, t):
+            k = int(t)
+            zl, vl = laws[betas[k]]
+            return np.interp(z, zl, vl) * (1 + noise[k]) * (z < H)
+
+        prof = windows(lambda z, t, k: bed(z, H), vx, t_end=float(n_win))
+        return JackknifeErrors(blocks=6).compute(prof, -math.inf, 0.0, omega).drift["omega"]
+
+    ramp = grid[np.round(np.linspace(0, grid.size - 1, n_win)).astype(int)]
+    z = np.arange(0.5, 46, 1.0)
+    ends = [omega(Profile(z=z, phi=bed(z, H), vx=np.interp(z, *laws[b]) * (z < H)))["omega"]
+            for b in (3.0, 5.0)]  # fmt: skip
+    change, err = run(ramp)
+    assert change == pytest.approx(ends[1] - ends[0], rel=0.15)
+    assert change > 5 * err > 0
+    back, err_back = run(ramp[::-1])
+    assert back == pytest.approx(ends[0] - ends[1], rel=0.15)
+    assert -back > 5 * err_back > 0
+
+
 def test_assign_sets_what_lookup_reads_at_any_depth():
     # The jackknife writes its errors back with assign: the stress fit's Omega errors sit two
     # levels down, under a key with a "/" in it.
@@ -610,6 +644,8 @@ def test_jackknife_errors_see_a_profile_whose_shape_wanders_and_the_fit_does_not
     assert scatter > 5 * np.median(fit_err)  # the fit's error misses the wander
     assert 0.5 < np.median(jk_err) / scatter < 1.6  # the jackknife's sees it (0.74 here)
     assert np.sum(np.abs(full - full.mean()) < 2 * jk_err) >= 11  # 12 of 16 here
+    # A wander with no trend shows no drift across the window beyond its errors.
+    assert abs(jk.drift["omega"][0]) < 3 * jk.drift["omega"][1]
     with pytest.raises(ValueError, match="blocks = 1"):
         JackknifeErrors(blocks=1).compute(prof, -math.inf, 0.0, omega)
     assert JackknifeErrors(blocks=40).compute(prof, -math.inf, 0.0, omega).errors == {}

@@ -283,7 +283,13 @@ def test_claim_iii_reads_omega_against_theta_with_its_errors():
             out.append(member(th, 0.05, (4 * k, 5 * k, 6 * k), both))
         return out
 
-    held = next(c for c in claims(_fake(series(fall=True)), pl) if c.claim.startswith("(iii)"))
+    falling = series(fall=True)
+    # One member's law moved within its window by more than twice the drift's error.
+    for (_, _, summ), d in zip(falling, ((3.0, 1.0), (0.5, 1.0)), strict=False):
+        summ["jackknife"] = {"drift": {"omega.h/2": d[0]}, "drift_err": {"omega.h/2": d[1]}}
+    held = next(c for c in claims(_fake(falling), pl) if c.claim.startswith("(iii)"))
+    assert "the law still moving within the window" in held.context
+    assert "in 1 of 2: theta=25_A=0.025 +3+-1." in held.context
     assert held.verdict == "held", held.numbers
     assert "Omega falls with theta in 100 % of the 3" in held.numbers
     assert "3 beyond 2" in held.numbers

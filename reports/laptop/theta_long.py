@@ -12,7 +12,7 @@ beta and kappa of both, and how steady each continuation was::
 
 writes ``theta_long.csv`` and ``theta_long.png`` (Omega(h/2) against theta, both fits, both A)
 into ``--report`` and prints the table of ``reports/laptop/README.md``. A finished
-continuation is not run again.
+continuation is not run again (``--reanalyze`` analyses it again).
 """
 
 from __future__ import annotations
@@ -45,7 +45,8 @@ KEYS = ("modified_bagnold.kappa", "modified_bagnold.kappa_err", "modified_bagnol
         "modified_bagnold.beta_err", "modified_bagnold.h", "omega.h/2", "omega_err.h/2",
         "omega_lower.h/2", "stress_fit.kappa", "stress_fit.kappa_err", "stress_fit.beta",
         "stress_fit.beta_err", "stress_fit.omega.h/2", "stress_fit.omega_err.h/2",
-        "plug_thickness", "plug_thickness_err",
+        "plug_thickness", "plug_thickness_err", "jackknife.drift.omega.h/2",
+        "jackknife.drift_err.omega.h/2",
         "contact_lifetimes.fraction_longer_than_0.3tau")  # fmt: skip
 
 
@@ -54,9 +55,10 @@ def _skip(t) -> float:
     return min(5.0, 0.1 * float(t[-1] - t[0]))
 
 
-def continue_member(src: Path, out: Path, tau: float) -> Path:
-    """``chuteflow run`` from ``src``'s final state for ``tau`` more, same configuration."""
-    if (out / "analysis" / "summary.json").exists():
+def continue_member(src: Path, out: Path, tau: float, reanalyze: bool = False) -> Path:
+    """``chuteflow run`` from ``src``'s final state for ``tau`` more, same configuration, then
+    ``chuteflow analyze`` on it (only that with ``reanalyze``, where it ran already)."""
+    if (out / "analysis" / "summary.json").exists() and not reanalyze:
         return out
     cfg = from_dict(tomllib.loads((src / "config.toml").read_text()))
     steps = int(round(tau / cfg.run.dt))
@@ -65,7 +67,8 @@ def continue_member(src: Path, out: Path, tau: float) -> Path:
            "-o", str(out)]  # fmt: skip
     if (out / "checkpoint.npz").exists():
         cmd.append("--resume")
-    subprocess.run(cmd, check=True)
+    if not (reanalyze and (out / "analysis" / "summary.json").exists()):
+        subprocess.run(cmd, check=True)
     th = read_thermo(out / "thermo.csv")
     t = th["time"][th["phase"] == "flow"]
     # The whole continuation but its start, as one averaging window.
@@ -122,12 +125,16 @@ def main() -> None:
     ap.add_argument("--report", default="reports/laptop", help="where the table goes")
     ap.add_argument("--tau", type=float, default=100.0, help="tau of flow to add")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--reanalyze", action="store_true",
+                    help="analyse the finished continuations again (after a change to the "
+                         "analysis)")  # fmt: skip
     args = ap.parse_args()
     src, out = Path(args.paper_run) / "members", Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(args.workers) as pool:
         done = dict(zip(MEMBERS, pool.map(
-            lambda key: continue_member(src / MEMBERS[key], out / MEMBERS[key], args.tau),
+            lambda key: continue_member(src / MEMBERS[key], out / MEMBERS[key], args.tau,
+                                        args.reanalyze),
             MEMBERS), strict=True))  # fmt: skip
     rows = [row(a, th, d) for (a, th), d in done.items()]
     rep = Path(args.report)
@@ -138,8 +145,9 @@ def main() -> None:
         return "-" if r[v] is None else f"{r[v]:{fmt}} +- {r[e]:.2g}"
 
     print("| A | theta | window [tau] | KE per grain | KE, 2nd half / 1st - 1 | contacts > 0.3 tau "
-          "| beta: velocity, stress | kappa: velocity, stress | Omega(h/2): velocity, stress |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| beta: velocity, stress | kappa: velocity, stress | Omega(h/2): velocity, stress "
+          "| Omega(h/2) change across the window |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         mb, sf = "modified_bagnold.", "stress_fit."
         frac = r["contact_lifetimes.fraction_longer_than_0.3tau"]
@@ -149,7 +157,8 @@ def main() -> None:
               f"{pm(r, mb + 'beta', mb + 'beta_err')}, {pm(r, sf + 'beta', sf + 'beta_err')} | "
               f"{pm(r, mb + 'kappa', mb + 'kappa_err')}, {pm(r, sf + 'kappa', sf + 'kappa_err')} | "
               f"{pm(r, 'omega.h/2', 'omega_err.h/2')}, "
-              f"{pm(r, sf + 'omega.h/2', sf + 'omega_err.h/2')} |")
+              f"{pm(r, sf + 'omega.h/2', sf + 'omega_err.h/2')} | "
+              f"{pm(r, 'jackknife.drift.omega.h/2', 'jackknife.drift_err.omega.h/2', '+.3g')} |")
 
 
 if __name__ == "__main__":

@@ -761,12 +761,19 @@ class JackknifeErrors(Analysis):
     25 tau windows of one steady run (30 deg, A = 0.1) Omega(h/4) ranged over 1.7-8.2 against
     fit errors of 0.25-2.7 (reports/laptop/README.md). Blocks of ~10 tau see a wander faster
     than a block (tested: 0.74 of the true scatter where the fit's error gave 0.08); a slower
-    one they see in part only (a third, for a wander over 1.5 blocks)."""
+    one they see in part only (a third, for a wander over 1.5 blocks).
+
+    ``drift``: how much each number changed across the averaged span, a straight line through
+    the blocks' pseudo-values n x - (n - 1) x_(i) (each close to the number of block i alone)
+    against time, with its standard error from the line's residuals. A flow whose KE has
+    levelled can still carry a flowing layer whose law moves: on the laptop's 10 x 10 x 24 d
+    beds beta and kappa traded off by 40 % within single 60-95 tau windows (reports/laptop)."""
 
     blocks: int = 6
     errors = result("{key: jackknife standard error} of each number measured on every block")
     values = result("{key: [the number without block i]}")
     block_time = result("mean length of a block [tau]")
+    drift = result("{key: (change across the span, its standard error)} (needs 3+ blocks)")
 
     def compute(self, prof: dict[str, np.ndarray], t_from: float, base_top: float,
                 measure: Any, t_to: float = math.inf) -> JackknifeErrors:  # fmt: skip
@@ -776,26 +783,44 @@ class JackknifeErrors(Analysis):
             raise ValueError(f"JackknifeErrors: blocks = {self.blocks}; it must be >= 2")
         sel = (prof["t_end"] > t_from + 1e-9) & (prof["t_end"] <= t_to + 1e-9)
         wins = np.unique(prof["window"][sel])
-        self.errors, self.values, self.block_time = {}, {}, math.nan
+        self.errors, self.values, self.drift, self.block_time = {}, {}, {}, math.nan
         if wins.size < 2 * self.blocks:  # a block of one window says nothing about time
             return self
         t = prof["t_end"][sel]
         self.block_time = float(t.max() - prof["t_start"][sel].min()) / self.blocks
-        rows = []
-        for block in np.array_split(wins, self.blocks):
-            keep = sel & ~np.isin(prof["window"], block)
-            sub = {k: v[keep] for k, v in prof.items()}
+
+        def measured(keep: np.ndarray) -> dict[str, Any]:
             try:
-                rows.append(measure(average_windows(sub, -math.inf, base_top)))
+                return measure(average_windows({k: v[keep] for k, v in prof.items()},
+                                               -math.inf, base_top))  # fmt: skip
             except (ValueError, RuntimeError, AssertionError):  # a fit that failed
-                rows.append({})
+                return {}
+
+        parts = np.array_split(wins, self.blocks)
+        rows = [measured(sel & ~np.isin(prof["window"], block)) for block in parts]
+        whole = measured(sel) if self.blocks >= 3 else {}
+        centre = np.array([prof["t_end"][np.isin(prof["window"], b)].mean() for b in parts])
         n = len(rows)
         for key in sorted(set().union(*rows)):
             x = np.array([math.nan if r.get(key) is None else r[key] for r in rows], float)
             if np.all(np.isfinite(x)):
                 self.values[key] = x.tolist()
                 self.errors[key] = float(np.sqrt((n - 1) / n * ((x - x.mean()) ** 2).sum()))
+                w = whole.get(key)
+                if w is not None and math.isfinite(w):
+                    self.drift[key] = _drift(centre, n * w - (n - 1) * x,
+                                             self.block_time * n)  # fmt: skip
         return self
+
+
+def _drift(t: np.ndarray, y: np.ndarray, span: float) -> tuple[float, float]:
+    # The change of a least-squares line through (t, y) over ``span``, and its standard
+    # error from the residuals (n - 2 degrees of freedom).
+    X = np.column_stack([t - t.mean(), np.ones(t.size)])
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    res = y - X @ coef
+    s2 = float(res @ res) / max(t.size - 2, 1)
+    return float(coef[0] * span), float(math.sqrt(s2 / float(X[:, 0] @ X[:, 0])) * span)
 
 
 @dataclass

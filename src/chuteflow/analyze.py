@@ -125,7 +125,9 @@ def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_fro
 
     jk = JackknifeErrors().compute(prof, t_from, base_top, measure, t_to)
     out: dict[str, Any] = {"blocks": jk.blocks, "block_time": jk.block_time, "err": {},
-                           "fit_err": {}}  # fmt: skip
+                           "fit_err": {}, "drift": {}, "drift_err": {}}  # fmt: skip
+    for key, (change, err) in jk.drift.items():
+        out["drift"][key], out["drift_err"][key] = change, err
     for key, err_key in JACKKNIFE_ERRORS.items():
         fit = lookup(summary, err_key)
         if key not in jk.errors or not isinstance(fit, (int, float)):

@@ -205,6 +205,11 @@ SCHEMA: tuple[Key, ...] = (
     *[Key(f"jackknife.{part}.{e}", "that of the number", f"{what} of {k}")
       for k, e in JACKKNIFE_ERRORS.items()
       for part, what in (("err", "jackknife standard error"), ("fit_err", "the fit's error"))],
+    *[Key(f"jackknife.{part}.{k}", "that of the number", f"{what} of {k} across the averaged "
+          "span (a line through the blocks' pseudo-values)", k in ("omega.h/2",
+                                                                   "modified_bagnold.beta"))
+      for k in JACKKNIFE_ERRORS
+      for part, what in (("drift", "change"), ("drift_err", "standard error of the change"))],
     Key("units", "", "the unit of every key (this schema)"),
 )  # fmt: skip
 KEYS = {k.name: k for k in SCHEMA}

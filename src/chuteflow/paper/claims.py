@@ -100,6 +100,14 @@ def _omega_context(rs: list[Result]) -> str:
             "law), so Omega has a lower bound only" if lin else "")
     if bounds:
         tail += f"; Omega(h/2) above, at 95 %: {', '.join(bounds)}"
+    moved = [f"{r.m.name} {d[0]:+.3g}+-{d[1]:.2g}" for r in rs
+             if r.omega("h/2") is not None and (d := r.law_drift()) is not None
+             and abs(d[0]) > SIGNIFICANT * d[1]]  # fmt: skip
+    n_d = sum(1 for r in rs if r.omega("h/2") is not None and r.law_drift() is not None)
+    if n_d:
+        tail += (f"; the law still moving within the window (Omega(h/2)'s change across it "
+                 f"beyond {SIGNIFICANT:g} sigma) in {len(moved)} of {n_d}"
+                 + (f": {', '.join(moved)}" if moved else ""))
     return f"Omega determined by the fit in {ok} of {tot} (member, height) cases{tail}"
 
 

@@ -74,6 +74,12 @@ class Result:
         b = self.get("omega_lower", hk)
         return b if self.omega(hk) is None and finite(b) and b > 0 else None
 
+    def law_drift(self, key: str = "omega.h/2") -> tuple[float, float] | None:
+        """How much ``key`` changed across the averaging window (the jackknife blocks' line)
+        and its error, where measured: a levelled KE does not make a steady law."""
+        c, e = self.get("jackknife", "drift", key), self.get("jackknife", "drift_err", key)
+        return (c, e) if finite(c, e) else None
+
     def yield_depth(self) -> float | None:
         """How far below the surface the modified Bagnold law's yield point lies [d]: a second
         plug thickness, from the whole profile's fit rather than a shear-rate threshold (0.5 d,

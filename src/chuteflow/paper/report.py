@@ -50,7 +50,10 @@ throughout its range): a trend under tol can still leave a slow approach far fro
 
 Omega enters the figures and claims only where the modified-Bagnold fit determined it (kappa \
 known to better than 100 % and at least 5 % of the Bagnold fit's kappa, Omega's error below \
-max(|Omega|, 1)); the members table lists every fitted value.
+max(|Omega|, 1)); the members table lists every fitted value ("> b": the 95 % lower bound where \
+kappa is zero within its errors). "Omega(h/2) change across the window" is how much it moved \
+within the averaging window (a line through the jackknife blocks): a levelled KE does not make \
+a steady law.
 
 ## Figures
 
@@ -60,8 +63,8 @@ $figures
 
 | member | studies | theta | A | H or N | kn | seed | from | status | regime | flow [tau] | \
 KE change | gap [%] | w [d] | eq. 11 [d] | Omega h/4, h/2, 3h/4 (> bound; (not determined)) | \
-> 0.3 tau |
-|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
+Omega(h/2) change across the window | > 0.3 tau |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
 $members
 $paper_A""")
 
@@ -82,13 +85,15 @@ def _omega_cell(r: Result, hk: str) -> str:
 def _member_row(r: Result) -> str:
     c = r.m.config
     om = ", ".join(_omega_cell(r, h) for h in HEIGHTS) if r.s else ""
+    d = r.law_drift() if r.omega("h/2") is not None else None
+    drift = "" if d is None else f"{d[0]:+.3g} +- {d[1]:.2g}"
     w = (f"{_f3(r.get('plug_thickness'), '.1f')} +- {_f3(r.get('plug_thickness_err'), '.1f')}"
          if r.get("plug_thickness") is not None else "")  # fmt: skip
     return (f"| {r.m.name} | {' '.join(r.m.studies)} | {c.run.theta:g} | {c.contact.A:g} | "
             f"{r.size:g} | {c.contact.kn:g} | {c.run.seed} | {r.m.start_from or 'rest'} | "
             f"{r.status} | {r.s.get('regime', '')} | {_f3(r.get('until', 'flow_time'), '.0f')} | "
             f"{ke_change(r)} | {approach_gap(r)} | {w} | "
-            f"{_f3(r.get('plug_thickness_eq11'), '.1f')} | {om} | "
+            f"{_f3(r.get('plug_thickness_eq11'), '.1f')} | {om} | {drift} | "
             f"{_f3(r.get('contact_lifetimes', 'fraction_longer_than_0.3tau'), '.3g')} |")
 
 
