@@ -285,11 +285,12 @@ def test_claim_iii_reads_omega_against_theta_with_its_errors():
 
     falling = series(fall=True)
     # One member's law moved within its window by more than twice the drift's error.
-    for (_, _, summ), d in zip(falling, ((3.0, 1.0), (0.5, 1.0)), strict=False):
+    # (Omega at 0 "moved" by round-off does not count: not beyond Omega's own error.)
+    for (_, _, summ), d in zip(falling, ((3.0, 1.0), (0.5, 1.0), (0.2, 0.01)), strict=False):
         summ["jackknife"] = {"drift": {"omega.h/2": d[0]}, "drift_err": {"omega.h/2": d[1]}}
     held = next(c for c in claims(_fake(falling), pl) if c.claim.startswith("(iii)"))
     assert "the law still moving within the window" in held.context
-    assert "in 1 of 2: theta=25_A=0.025 +3+-1." in held.context
+    assert "in 1 of 3: theta=25_A=0.025 +3+-1." in held.context
     assert held.verdict == "held", held.numbers
     assert "Omega falls with theta in 100 % of the 3" in held.numbers
     assert "3 beyond 2" in held.numbers
