@@ -120,7 +120,12 @@ def figure(rows: list[dict], path: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("paper_run", help="the laptop report's run directory")
+    ap.add_argument("paper_run", help="the laptop report's run directory (its members/ are "
+                                      "continued), or with --flat a folder of runs by name")
+    ap.add_argument("--flat", action="store_true",
+                    help="paper_run holds the runs themselves (say an earlier -o of this script, "
+                         "to continue the continuations)")
+    ap.add_argument("--only", nargs="*", default=None, help="continue only these members")
     ap.add_argument("-o", "--output", required=True, help="where the continuations go")
     ap.add_argument("--report", default="reports/laptop", help="where the table goes")
     ap.add_argument("--tau", type=float, default=100.0, help="tau of flow to add")
@@ -129,13 +134,15 @@ def main() -> None:
                     help="analyse the finished continuations again (after a change to the "
                          "analysis)")  # fmt: skip
     args = ap.parse_args()
-    src, out = Path(args.paper_run) / "members", Path(args.output)
+    src = Path(args.paper_run) if args.flat else Path(args.paper_run) / "members"
+    out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
+    chosen = [k for k in MEMBERS if args.only is None or MEMBERS[k] in args.only]
     with ThreadPoolExecutor(args.workers) as pool:
-        done = dict(zip(MEMBERS, pool.map(
+        done = dict(zip(chosen, pool.map(
             lambda key: continue_member(src / MEMBERS[key], out / MEMBERS[key], args.tau,
                                         args.reanalyze),
-            MEMBERS), strict=True))  # fmt: skip
+            chosen), strict=True))  # fmt: skip
     rows = [row(a, th, d) for (a, th), d in done.items()]
     rep = Path(args.report)
     write_csv(rep / "theta_long.csv", rows=rows)
