@@ -776,9 +776,12 @@ class JackknifeErrors(Analysis):
     drift = result("{key: (change across the span, its standard error)} (needs 3+ blocks)")
 
     def compute(self, prof: dict[str, np.ndarray], t_from: float, base_top: float,
-                measure: Any, t_to: float = math.inf) -> JackknifeErrors:  # fmt: skip
+                measure: Any, t_to: float = math.inf,
+                whole: dict[str, Any] | None = None) -> JackknifeErrors:  # fmt: skip
         """``prof``: ``profiles.csv`` as read; the windows ending in (t_from, t_to] [tau];
-        ``measure``: Profile -> {key: number} (NaN or None where it could not be measured)."""
+        ``measure``: Profile -> {key: number} (NaN or None where it could not be measured);
+        ``whole``: its numbers on all those windows, where the caller has them (else they are
+        measured here, for the drift)."""
         if self.blocks < 2:
             raise ValueError(f"JackknifeErrors: blocks = {self.blocks}; it must be >= 2")
         sel = (prof["t_end"] > t_from + 1e-9) & (prof["t_end"] <= t_to + 1e-9)
@@ -798,7 +801,10 @@ class JackknifeErrors(Analysis):
 
         parts = np.array_split(wins, self.blocks)
         rows = [measured(sel & ~np.isin(prof["window"], block)) for block in parts]
-        whole = measured(sel) if self.blocks >= 3 else {}
+        if self.blocks < 3:
+            whole = {}
+        elif whole is None:
+            whole = measured(sel)
         centre = np.array([prof["t_end"][np.isin(prof["window"], b)].mean() for b in parts])
         n = len(rows)
         for key in sorted(set().union(*rows)):
@@ -1130,16 +1136,21 @@ class OmegaRatio(Analysis):
     seed: int = 0
     omega = result("{'h/4': Fitted, 'h/2': ..., '3h/4': ...} (dimensionless)")
 
+    def _draws(self, fit: ModifiedBagnoldFit, cov: np.ndarray) -> np.ndarray:
+        """(``draws``, 3) draws of (kappa, beta, h) about the fit's values with covariance
+        ``cov``; where h was given, every draw at the fit's h."""
+        mean = (fit.kappa.value, fit.beta.value, fit.h)[: cov.shape[0]]
+        draws = np.random.default_rng(self.seed).multivariate_normal(
+            mean, cov, size=self.draws, check_valid="ignore")
+        if draws.shape[1] == 2:
+            draws = np.column_stack([draws, np.full(len(draws), fit.h)])
+        return draws
+
     def compute(self, fit: ModifiedBagnoldFit) -> OmegaRatio:
         k, b = fit.kappa.value, fit.beta.value
-        mean = (k, b, fit.h)[: fit.covariance.shape[0]]
-        rng = np.random.default_rng(self.seed)
-        draws = np.empty((0, len(mean)))
+        draws = np.empty((0, 3))
         if np.all(np.isfinite(fit.covariance)):  # not where the fit could not estimate it
-            draws = rng.multivariate_normal(mean, fit.covariance, size=self.draws,
-                                            check_valid="ignore")  # fmt: skip
-        if draws.shape[1] == 2:  # h given: every draw at the fit's h
-            draws = np.column_stack([draws, np.full(len(draws), fit.h)])
+            draws = self._draws(fit, fit.covariance)
         draws = draws[(draws[:, 0] > 0) & (draws[:, 1] >= 0) & (draws[:, 2] > 0)]
         self.omega = {}
         for name, frac in OMEGA_HEIGHTS:
@@ -1170,15 +1181,10 @@ class OmegaRatio(Analysis):
             want = np.array([e if e is not None and np.isfinite(e) and e > 0 else s_
                              for e, s_ in zip(errors[: sd.size], sd, strict=True)])  # fmt: skip
             cov = cov * np.outer(want / sd, want / sd)
-        mean = np.array((fit.kappa.value, fit.beta.value, fit.h)[: sd.size])
-        draws = np.random.default_rng(self.seed).multivariate_normal(
-            mean, cov, size=self.draws, check_valid="ignore")
-        if draws.shape[1] == 2:
-            draws = np.column_stack([draws, np.full(len(draws), fit.h)])
-        k, b, h = draws.T
+        k, b, h = self._draws(fit, cov).T
         out = {}
         for name, frac in OMEGA_HEIGHTS:
-            om = np.full(len(draws), math.inf)
+            om = np.full(k.size, math.inf)
             ok = k > 0
             gd = fit.shear_rate(frac * h[ok], k[ok], np.maximum(b[ok], 0.0), h[ok])
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -1187,8 +1193,13 @@ class OmegaRatio(Analysis):
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return {"omega": {h: o.value for h, o in self.omega.items()},
-                "omega_err": {h: o.err for h, o in self.omega.items()}}
+        return _omega_items(self.omega)
+
+
+def _omega_items(omega: dict[str, Fitted]) -> dict[str, Any]:
+    # {'h/4': Fitted, ...} as the summary holds it: values and errors apart.
+    return {"omega": {h: o.value for h, o in omega.items()},
+            "omega_err": {h: o.err for h, o in omega.items()}}
 
 
 def _above(f: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -1279,9 +1290,7 @@ class StressFit(Analysis):
         if not self.fitted:
             return {}
         return {**self.kappa.items("kappa"), **self.beta.items("beta"), "tau_c": self.tau_c,
-                "rms_residual": self.rms_residual,
-                "omega": {h: o.value for h, o in self.omega.items()},
-                "omega_err": {h: o.err for h, o in self.omega.items()}}  # fmt: skip
+                "rms_residual": self.rms_residual, **_omega_items(self.omega)}
 
 
 @dataclass

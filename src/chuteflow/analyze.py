@@ -115,7 +115,8 @@ def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_fro
                      t_to: float, base_top: float, theta: float, A: float, l: float
                      ) -> dict[str, Any]:  # fmt: skip
     """:class:`JackknifeErrors` of the :data:`JACKKNIFE_ERRORS` numbers over the windows
-    ending in (t_from, t_to], each measured by :func:`summarize`. Each error of ``summary``
+    ending in (t_from, t_to], each measured by :func:`summarize`; ``summary`` is that of the
+    same windows (its numbers are the drift's whole-window values). Each error of ``summary``
     becomes the larger of its fit's and the jackknife's (in place); returns the summary's
     ``jackknife`` section, the fits' own errors kept in ``fit_err``."""
 
@@ -123,7 +124,8 @@ def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_fro
         s, _ = summarize(p, theta, A, l)
         return {k: lookup(s, k) for k in JACKKNIFE_ERRORS}
 
-    jk = JackknifeErrors().compute(prof, t_from, base_top, measure, t_to)
+    jk = JackknifeErrors().compute(prof, t_from, base_top, measure, t_to,
+                                   whole={k: lookup(summary, k) for k in JACKKNIFE_ERRORS})
     out: dict[str, Any] = {"blocks": jk.blocks, "block_time": jk.block_time, "err": {},
                            "fit_err": {}, "drift": {}, "drift_err": {}}  # fmt: skip
     for key, (change, err) in jk.drift.items():

@@ -233,42 +233,37 @@ def leaves(summary: dict[str, Any], prefix: str = "") -> list[str]:
     return out
 
 
-def lookup(summary: dict[str, Any], key: str) -> Any:
-    """``summary["omega"]["h/2"]`` for ``"omega.h/2"`` (keys may hold dots: longest match);
-    None where the summary lacks it. A key outside :data:`SCHEMA` is refused."""
-    if key not in KEYS:
-        raise KeyError(f"{key!r} is not a key of the results schema (chuteflow.results)")
-    v: Any = summary
-    rest = key
-    while rest:
-        if not isinstance(v, dict):
-            return None
-        for k in sorted(v, key=len, reverse=True):
-            if rest == k or rest.startswith(k + "."):
-                v, rest = v[k], rest[len(k) + 1 :]
-                break
-        else:
-            return None
-    return v
-
-
-def assign(summary: dict[str, Any], key: str, value: Any) -> None:
-    """Set the number that :func:`lookup` reads at ``key`` (a leaf the summary has)."""
+def _locate(summary: dict[str, Any], key: str) -> tuple[dict[str, Any], str] | None:
+    # The section holding ``key`` and the key there (keys may hold dots: longest match).
     if key not in KEYS:
         raise KeyError(f"{key!r} is not a key of the results schema (chuteflow.results)")
     v: Any = summary
     rest = key
     while isinstance(v, dict):
-        if rest in v and not isinstance(v[rest], dict):
-            v[rest] = value
-            return
+        if rest in v:
+            return v, rest
         for k in sorted(v, key=len, reverse=True):
             if rest.startswith(k + "."):
                 v, rest = v[k], rest[len(k) + 1 :]
                 break
         else:
-            break
-    raise KeyError(f"{key!r} is not in this summary")
+            return None
+    return None
+
+
+def lookup(summary: dict[str, Any], key: str) -> Any:
+    """``summary["omega"]["h/2"]`` for ``"omega.h/2"`` (keys may hold dots: longest match);
+    None where the summary lacks it. A key outside :data:`SCHEMA` is refused."""
+    found = _locate(summary, key)
+    return None if found is None else found[0][found[1]]
+
+
+def assign(summary: dict[str, Any], key: str, value: Any) -> None:
+    """Set the number that :func:`lookup` reads at ``key`` (a leaf the summary has)."""
+    found = _locate(summary, key)
+    if found is None or isinstance(found[0][found[1]], dict):
+        raise KeyError(f"{key!r} is not in this summary")
+    found[0][found[1]] = value
 
 
 def clean(x: Any) -> Any:

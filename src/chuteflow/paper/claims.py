@@ -102,10 +102,11 @@ def _omega_context(rs: list[Result]) -> str:
         tail += f"; Omega(h/2) above, at 95 %: {', '.join(bounds)}"
     # Moved: by more than SIGNIFICANT errors of the change and than Omega's own error (at
     # A = 0 Omega sits at its bound 0, and round-off "moves" it by 1e-13 at many sigma).
-    moved = [f"{r.m.name} {d[0]:+.3g}+-{d[1]:.2g}" for r in rs
-             if r.omega("h/2") is not None and (d := r.law_drift()) is not None
-             and abs(d[0]) > max(SIGNIFICANT * d[1], r.omega_err("h/2") or 0.0)]  # fmt: skip
-    n_d = sum(1 for r in rs if r.omega("h/2") is not None and r.law_drift() is not None)
+    drifts = [(r, d) for r in rs
+              if r.omega("h/2") is not None and (d := r.law_drift()) is not None]  # fmt: skip
+    moved = [f"{r.m.name} {d[0]:+.3g}+-{d[1]:.2g}" for r, d in drifts
+             if abs(d[0]) > max(SIGNIFICANT * d[1], r.omega_err("h/2") or 0.0)]  # fmt: skip
+    n_d = len(drifts)
     if n_d:
         tail += (f"; the law still moving within the window (Omega(h/2)'s change across it "
                  f"beyond {SIGNIFICANT:g} sigma and Omega's error) in {len(moved)} of {n_d}"

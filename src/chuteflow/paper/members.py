@@ -91,8 +91,9 @@ class Result:
         if self.yield_depth() is None:
             return None
         e = self.get("modified_bagnold", "h_err")
-        return max(e if finite(e) else 0.0, 0.5 if self.s.get("modified_bagnold", {}).get(
-            "h_from") == "surface" else 0.0) or None  # fmt: skip
+        if self.s.get("modified_bagnold", {}).get("h_from") == "surface":
+            e = max(e or 0.0, 0.5)
+        return e if finite(e) and e > 0 else None
 
     def profile(self) -> Profile | None:
         f = self.dir / "analysis" / "profile_mean.csv"
