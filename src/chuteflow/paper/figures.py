@@ -173,19 +173,17 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
             pts = group(sel, lambda r: r.A, lambda r, hk=hk: r.omega(hk),
                          lambda r, hk=hk: r.omega_err(hk))  # fmt: skip
             fill = _THETA_FILLS[min(j, len(_THETA_FILLS) - 1)]
+            style = {"fmt": mk, "fillstyle": fill, "mfc": "none" if fill == "none" else f"C{k}",
+                     "mec": f"C{k}", "ecolor": f"C{k}", "capsize": 2}  # fmt: skip
             ax.errorbar([p[0] + dx for p in pts], [p[1] for p in pts], yerr=[p[2] for p in pts],
-                        fmt=mk, fillstyle=fill, mfc="none" if fill == "none" else f"C{k}",
-                        mec=f"C{k}", ecolor=f"C{k}", capsize=2,
-                        label=rf"$\theta$={th:g}, z={hk}")  # fmt: skip
+                        label=rf"$\theta$={th:g}, z={hk}", **style)  # fmt: skip
             rows += [{"theta": th, "height": hk, "A": a, "omega": m, "omega_err": e, "n": n}
                      for a, m, e, n in pts]  # fmt: skip
             # Omega bounded below only (kappa zero within its errors): the 95 % bound, an arrow.
             lo = omega_bounds(sel, lambda r: r.A, hk)
             if lo:
                 ax.errorbar([p[0] + dx for p in lo], [p[1] for p in lo],
-                            yerr=[p[1] for p in lo], lolims=True, fmt=mk,
-                            fillstyle=fill, mfc="none" if fill == "none" else f"C{k}",
-                            mec=f"C{k}", ecolor=f"C{k}", capsize=2)  # fmt: skip
+                            yerr=[p[1] for p in lo], lolims=True, **style)  # fmt: skip
                 rows += [{"theta": th, "height": hk, "A": a, "omega_lower": m, "n": n}
                          for a, m, _, n in lo]  # fmt: skip
     ax.set_xlabel(r"A [$m g d$]")
