@@ -244,3 +244,83 @@ def test_a_continued_run_starts_from_its_parents_final_state(tmp_path):
     with pytest.raises(ConfigError, match="no finished run"):
         run_job(tiny(run={"start_from": str(tmp_path / "nothing")}), tmp_path / "bad2",
                 progress=False)  # fmt: skip
+
+
+def test_a_replicated_bed_is_its_parent_tiled_and_moves_as_its_copies(tmp_path):
+    # A settled bed at 20 deg: dense, its contacts open with histories.
+    parent = run_job(tiny(contact={"A": 0.05}, run={"steps": 2000, "theta": 20.0,
+                                                    "settle_max_time": 8.0}),
+                     tmp_path / "parent", progress=False, analyze=False)  # fmt: skip
+    p, _ = Simulation.load(parent / "final.npz")
+    n, L = p.n, p.box[:2]
+    g, pl = p.grains, p.pairs
+    is_open = (pl.hist != 0).any(axis=1)
+    row = np.repeat(np.arange(n), np.diff(pl.row_start))
+    across = (np.rint((g.x[row, :2] - g.x[pl.nbr, :2]) / L) != 0).any(axis=1)
+    open_pairs = int(is_open.sum())
+    assert open_pairs > 100 and (is_open & across).sum() > 5  # some across the periodic faces
+    r = p.replicate(2, 3)
+    assert r.n == 6 * n and np.allclose(r.box[:2], (2 * L[0], 3 * L[1]))
+    # Every copy feels its original's forces: each open contact (across the faces too) found
+    # its partner in the right copy, with its history.
+    assert int((r.pairs.hist != 0).any(axis=1).sum()) == 6 * open_pairs
+    shift = np.array([[ix * L[0], iy * L[1], 0.0] for ix in range(2) for iy in range(3)])
+
+    def copies(a):
+        return a.reshape(6, n, 3)
+
+    for name in ("forces", "torques", "velocities", "angular_velocities"):
+        assert np.array_equal(copies(getattr(r, name)), np.broadcast_to(getattr(p, name),
+                              (6, n, 3))), name  # fmt: skip
+    # Without a kick the copies move as the original, to round-off, through rebuilds.
+    before = p.n_rebuilds
+    p.run(400)
+    r.run(400)
+    assert p.n_rebuilds > before
+    dx = copies(r.positions) - p.positions[None] - shift[:, None]
+    dx[..., :2] -= np.rint(dx[..., :2] / L) * L
+    assert np.abs(dx).max() < 1e-9
+    assert np.abs(copies(r.velocities) - p.velocities[None]).max() < 1e-8
+    # A kick parts them: flowing grains only, of the rms asked for.
+    k = p.replicate(2, 1, kick=1e-3, seed=5)
+    dv = k.velocities.reshape(2, n, 3) - p.velocities[None]
+    assert np.all(dv[:, p.frozen] == 0.0)
+    assert np.std(dv[:, ~p.frozen]) == pytest.approx(1e-3, rel=0.1)
+    with pytest.raises(ConfigError, match="replicate"):
+        p.replicate(0, 2)
+
+
+def test_a_run_may_start_from_its_parent_tiled(tmp_path):
+    parent = run_job(tiny(run={"steps": 1000}), tmp_path / "parent", progress=False,
+                     analyze=False)  # fmt: skip
+    wide = tiny(geometry={"Lx": 10.0, "Ly": 5.0},
+                run={"steps": 0, "start_from": str(parent), "replicate": (2, 1)})
+    child = run_job(wide, tmp_path / "child", progress=False, analyze=False)
+    info = json.loads((child / "setup.json").read_text())
+    pinfo = json.loads((parent / "setup.json").read_text())
+    assert info["replicate"] == [2, 1]
+    assert info["n_flowing"] == 2 * pinfo["n_flowing"] and info["n_base"] == 2 * pinfo["n_base"]
+    # It starts from the parent's final state, twice, kicked by run.replicate_kick.
+    p, _ = Simulation.load(parent / "final.npz")
+    c, _ = Simulation.load(child / "final.npz")
+    assert c.step == p.step and c.n == 2 * p.n
+    dx = c.positions.reshape(2, p.n, 3) - p.positions[None]
+    dx[1, :, 0] -= 5.0
+    dx[..., :2] -= np.rint(dx[..., :2] / 5.0) * 5.0
+    assert np.abs(dx).max() < 1e-12
+    dv = c.velocities.reshape(2, p.n, 3) - p.velocities[None]
+    assert 0 < np.abs(dv).max() < 1e-5  # the default kick, 1e-6 rms
+    # And runs on: the series goes on from the parent's clock.
+    more = tiny(geometry={"Lx": 10.0, "Ly": 5.0},
+                run={"steps": 500, "start_from": str(parent), "replicate": (2, 1)})
+    th = read_thermo(run_job(more, tmp_path / "more", progress=False, analyze=False)
+                     / "thermo.csv")  # fmt: skip
+    assert th["time"][-1] == pytest.approx(p.time + 500 * p.dt)
+    # The geometry must be the parent's tiled; replicate needs a parent.
+    with pytest.raises(ConfigError, match="tiled 2 x 1"):
+        run_job(tiny(run={"start_from": str(parent), "replicate": (2, 1)}), tmp_path / "bad",
+                progress=False)  # fmt: skip
+    with pytest.raises(ConfigError, match="needs run.start_from"):
+        tiny(run={"replicate": (2, 1)})
+    with pytest.raises(ConfigError, match="allowed 1 to 64"):
+        tiny(run={"start_from": str(parent), "replicate": (0, 1)})

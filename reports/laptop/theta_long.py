@@ -50,14 +50,19 @@ KEYS = ("modified_bagnold.kappa", "modified_bagnold.kappa_err", "modified_bagnol
         "contact_lifetimes.fraction_longer_than_0.3tau")  # fmt: skip
 
 
+SKIP = 5.0  # tau left out at the start of a continuation (--skip)
+
+
 def _skip(t) -> float:
-    # The first 5 tau of a continuation (a tenth of a short one) are left out.
-    return min(5.0, 0.1 * float(t[-1] - t[0]))
+    # The first SKIP tau of a continuation (a tenth of a short one) are left out.
+    return min(SKIP, 0.1 * float(t[-1] - t[0]))
 
 
-def continue_member(src: Path, out: Path, tau: float, reanalyze: bool = False) -> Path:
-    """``chuteflow run`` from ``src``'s final state for ``tau`` more, same configuration, then
-    ``chuteflow analyze`` on it (only that with ``reanalyze``, where it ran already)."""
+def continue_member(src: Path, out: Path, tau: float, reanalyze: bool = False,
+                    replicate: tuple[int, int] | None = None) -> Path:  # fmt: skip
+    """``chuteflow run`` from ``src``'s final state for ``tau`` more, same configuration
+    (``replicate``: tiled so, ``chuteflow run --replicate``), then ``chuteflow analyze`` on
+    it (only that with ``reanalyze``, where it ran already)."""
     if (out / "analysis" / "summary.json").exists() and not reanalyze:
         return out
     cfg = from_dict(tomllib.loads((src / "config.toml").read_text()))
@@ -65,6 +70,8 @@ def continue_member(src: Path, out: Path, tau: float, reanalyze: bool = False) -
     cmd = ["chuteflow", "run", str(src / "config.toml"), "--start-from", str(src),
            "--until", "steps", "--set", f"run.steps={steps}", "--threads", "1", "--quiet",
            "-o", str(out)]  # fmt: skip
+    if replicate:
+        cmd += ["--replicate", *map(str, replicate)]
     if (out / "checkpoint.npz").exists():
         cmd.append("--resume")
     if not (reanalyze and (out / "analysis" / "summary.json").exists()):
@@ -95,7 +102,7 @@ def row(a: float, theta: float, d: Path) -> dict[str, float | str | None]:
     return out
 
 
-def figure(rows: list[dict], path: Path) -> None:
+def figure(rows: list[dict], path: Path, size: str) -> None:
     fig, ax = plt.subplots(figsize=(6, 4.2))
     for k, a in enumerate(sorted({r["A"] for r in rows})):
         sel = sorted((r for r in rows if r["A"] == a), key=lambda r: r["theta"])
@@ -111,7 +118,7 @@ def figure(rows: list[dict], path: Path) -> None:
     ax.set_ylabel(r"$\Omega(h/2) = \beta / (\kappa \dot\gamma)$")
     ax.set_yscale("log")
     ax.set_xticks([25, 26, 27])
-    ax.set_title("Omega against theta, continued steady flows (10 x 10 x 24 d)", fontsize=9)
+    ax.set_title(f"Omega against theta, continued steady flows ({size})", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -130,10 +137,19 @@ def main() -> None:
     ap.add_argument("--report", default="reports/laptop", help="where the table goes")
     ap.add_argument("--tau", type=float, default=100.0, help="tau of flow to add")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--replicate", type=int, nargs=2, metavar=("NX", "NY"),
+                    help="tile each member NX x NY times first (a wider bed, already flowing)")
+    ap.add_argument("--skip", type=float, default=5.0,
+                    help="tau left out at the start of each continuation (default %(default)g; "
+                         "a tiled bed's copies must part first)")
+    ap.add_argument("--name", default="theta_long",
+                    help="stem of the table and figure in --report (default %(default)s)")
     ap.add_argument("--reanalyze", action="store_true",
                     help="analyse the finished continuations again (after a change to the "
                          "analysis)")  # fmt: skip
     args = ap.parse_args()
+    global SKIP
+    SKIP = args.skip
     src = Path(args.paper_run) if args.flat else Path(args.paper_run) / "members"
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
@@ -141,12 +157,13 @@ def main() -> None:
     with ThreadPoolExecutor(args.workers) as pool:
         done = dict(zip(chosen, pool.map(
             lambda key: continue_member(src / MEMBERS[key], out / MEMBERS[key], args.tau,
-                                        args.reanalyze),
+                                        args.reanalyze, args.replicate),
             chosen), strict=True))  # fmt: skip
     rows = [row(a, th, d) for (a, th), d in done.items()]
     rep = Path(args.report)
-    write_csv(rep / "theta_long.csv", rows=rows)
-    figure(rows, rep / "theta_long.png")
+    write_csv(rep / f"{args.name}.csv", rows=rows)
+    g = from_dict(tomllib.loads((next(iter(done.values())) / "config.toml").read_text())).geometry
+    figure(rows, rep / f"{args.name}.png", f"{g.Lx:g} x {g.Ly:g} x {g.H:g} d")
 
     def pm(r: dict, v: str, e: str, fmt: str = ".3g") -> str:
         return "-" if r[v] is None else f"{r[v]:{fmt}} +- {r[e]:.2g}"

@@ -34,6 +34,8 @@ def _config_from_args(args: argparse.Namespace) -> Config:
         if saved.exists():
             args.config = str(saved)
     cfg = load(args.config, args.preset)
+    if getattr(args, "start_from", None):  # first: --set run.replicate needs it
+        cfg = apply_overrides(cfg, {"run.start_from": str(Path(args.start_from).resolve())})
     cfg = _apply_sets(cfg, args.set or [])
     if args.threads is not None:
         cfg = _apply_sets(cfg, [f"engine.threads={args.threads}"])
@@ -41,9 +43,19 @@ def _config_from_args(args: argparse.Namespace) -> Config:
         cfg = _apply_sets(cfg, [f'engine.device="{args.device}"'])
     if getattr(args, "until", None):
         cfg = apply_overrides(cfg, {"run.until": args.until})
-    if getattr(args, "start_from", None):
-        cfg = apply_overrides(cfg, {"run.start_from": str(Path(args.start_from).resolve())})
+    if getattr(args, "replicate", None):
+        cfg = _replicated(cfg, *args.replicate)
     return cfg
+
+
+def _replicated(cfg: Config, nx: int, ny: int) -> Config:
+    """``--replicate NX NY``: run.replicate, and the geometry of the parent tiled so."""
+    over: dict[str, Any] = {"run.replicate": [nx, ny]}
+    parent = Path(str(cfg.run.start_from)) / "config.toml" if cfg.run.start_from else None
+    if parent is not None and parent.exists():
+        g = load(parent).geometry.replicated(nx, ny)
+        over.update({f"geometry.{k}": v for k, v in g.model_dump().items() if v is not None})
+    return apply_overrides(cfg, over)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,6 +85,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--start-from", metavar="DIR",
                    help="run.start_from: continue from that finished run's final state (same "
                    "geometry; theta, A, kn may differ)")
+    r.add_argument("--replicate", type=int, nargs=2, metavar=("NX", "NY"),
+                   help="with --start-from: tile its final state NX x NY times along x and y "
+                   "(run.replicate; the geometry follows from the parent's)")
 
     c = sub.add_parser("config", help="print the resolved configuration as TOML")
     common(c)

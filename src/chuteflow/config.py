@@ -94,6 +94,12 @@ class GeometryConfig(_Section):
         1.0, ge=0.5, le=5.0, description="thickness of the frozen base slice [d] (SPEC §2)"
     )
 
+    def replicated(self, nx: int, ny: int) -> GeometryConfig:
+        """This geometry tiled nx x ny times along x and y (``run.replicate``): H stays, N
+        (if given) grows with the area."""
+        return self.model_copy(update={"Lx": self.Lx * nx, "Ly": self.Ly * ny,
+                                       "N": None if self.N is None else self.N * nx * ny})
+
     def n_flowing(self) -> int:
         """Number of flowing grains: N if given, else H Lx Ly phi_fill / (pi/6)."""
         if self.N is not None:
@@ -157,6 +163,28 @@ class RunConfig(_Section):
         description="a finished run's directory: start from its final state (continuation) "
         "instead of a poured and settled bed; its geometry must match",
     )
+    replicate: tuple[int, int] = Field(
+        (1, 1),
+        description="with start_from: the parent's final state tiled nx x ny times along x and "
+        "y, as LAMMPS's replicate (a wider bed already in the parent's flow); geometry.Lx and "
+        "Ly (and N, if given) are then nx, ny (nx ny) times the parent's",
+    )
+    replicate_kick: float = Field(
+        1e-6, ge=0, le=0.1,
+        description="with replicate: rms velocity [sqrt(g d)] per component of a seeded random "
+        "kick to every flowing grain, so that the copies part at once (0: exact copies, "
+        "parted by round-off only)",
+    )
+
+    @model_validator(mode="after")
+    def _replicate(self) -> RunConfig:
+        nx, ny = self.replicate
+        if not (1 <= nx <= 64 and 1 <= ny <= 64):
+            raise ValueError(f"run.replicate = [{nx}, {ny}]: each allowed 1 to 64")
+        if (nx, ny) != (1, 1) and self.start_from is None:
+            raise ValueError(f"run.replicate = [{nx}, {ny}] tiles a parent's final state: it "
+                             "needs run.start_from")  # fmt: skip
+        return self
 
     @property
     def flow_steps(self) -> int:

@@ -140,8 +140,11 @@ def _parent(cfg: Config) -> tuple[Path, Config]:
     if not (d / "final.npz").exists() or not (d / "config.toml").exists():
         raise ConfigError(f"{where}: no finished run there (final.npz and config.toml needed)")
     parent = from_dict(_toml_load(d / "config.toml"))
-    if parent.geometry != cfg.geometry:
-        raise ConfigError(f"{where}: its geometry ({parent.geometry}) differs from this run's "
+    nx, ny = cfg.run.replicate
+    expected = parent.geometry.replicated(nx, ny)
+    if expected != cfg.geometry:
+        tiled = f", tiled {nx} x {ny} (run.replicate)," if (nx, ny) != (1, 1) else ""
+        raise ConfigError(f"{where}: its geometry{tiled} ({expected}) differs from this run's "
                           f"({cfg.geometry}); a continuation keeps the grains")  # fmt: skip
     return d, parent
 
@@ -210,11 +213,17 @@ def _continue_from(cfg: Config) -> tuple[Simulation, dict, float, tuple[float, f
     d, parent = _parent(cfg)
     sim, extra = Simulation.load(d / "final.npz")
     sim.engine = cfg.engine
+    nx, ny = cfg.run.replicate
+    if (nx, ny) != (1, 1):
+        sim = sim.replicate(nx, ny, cfg.run.replicate_kick, cfg.run.seed)
     if parent.contact != cfg.contact or parent.run.dt != cfg.run.dt:
         sim.set_contact(cfg.contact, cfg.run.dt)
     info = json.loads((d / "setup.json").read_text())
     info.update(start_from=str(d.resolve()), start_time=sim.time,
                 start_from_flow_time=(sim.step - int(extra["flow_start"])) * parent.run.dt)
+    if (nx, ny) != (1, 1):
+        info.update(replicate=[nx, ny], n_base=float(sim.frozen.sum()),
+                    n_flowing=float(sim.n - sim.frozen.sum()))
     zmax = float(extra["prof_nbins"] * extra["prof_dz"])
     return sim, info, zmax, (float(extra["lt_zlo"]), float(extra["lt_zhi"]))
 

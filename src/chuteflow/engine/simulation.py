@@ -19,9 +19,9 @@ from ..files import atomic_savez
 from ..model import law_params
 from . import cpu
 from .backend import Backend, CpuBackend
-from .neighbor import pair_list
+from .neighbor import pair_list, rebuild
 from .space import Space
-from .state import Grains, PairList
+from .state import Grains, PairList, tile
 
 
 def make_backend(sim: Simulation) -> Backend:
@@ -147,6 +147,45 @@ class Simulation:
         if problem:
             raise ConfigError(problem)
         return cls(pos, vel, ang, fr, box, periodic, gravity, cc, dt, ec)
+
+    def replicate(self, nx: int, ny: int, kick: float = 0.0, seed: int = 0) -> Simulation:
+        """This state tiled nx x ny times along the periodic x and y, as a new simulation
+        (LAMMPS's ``replicate``): a wider bed that is already in the state this one reached,
+        velocities, spins and contact histories included. Grain c N + i (tag) is copy c's
+        grain i, copy c = ix * ny + iy lying at (ix Lx, iy Ly).
+
+        Exact copies stay in step until round-off parts them; ``kick`` [sqrt(g d)] adds a
+        Gaussian velocity of that rms per component to every flowing grain (seeded) so that
+        they part at once. The clock and the law carry over.
+        """
+        nx, ny = int(nx), int(ny)
+        if nx < 1 or ny < 1:
+            raise ConfigError(f"replicate: nx = {nx}, ny = {ny}: allowed >= 1")
+        for a, k in ((0, nx), (1, ny)):
+            if k > 1 and not self.periodic[a]:
+                raise ConfigError(f"replicate: side {'xy'[a]} is not periodic; only periodic "
+                                  "sides can be tiled")  # fmt: skip
+        if kick < 0 or not np.isfinite(kick):
+            raise ConfigError(f"replicate: kick = {kick}: allowed >= 0")
+        g, p = self.grains, self.pairs
+        tiled, row_start, nbr, hist = tile(g, p, self.box, nx, ny)
+        if kick > 0:
+            mob = ~tiled.frozen
+            noise = np.random.default_rng(seed).normal(0.0, kick, (int(mob.sum()), 3))
+            tiled.v[mob] += noise
+        space = Space.make((self.box[0] * nx, self.box[1] * ny), self.periodic[:2])
+        pairs = PairList(row_start=row_start, nbr=nbr, hist=hist,
+                         touch=np.zeros(nbr.shape[0], np.uint8),
+                         wrap=np.zeros(tiled.n, np.uint8),
+                         chunk_start=np.array([0, tiled.n], np.int64))  # fmt: skip
+        # Into cell order, the histories carried to the half list (and their signs with it).
+        tiled, pairs, _ = rebuild(tiled, pairs, space, self.list_range)
+        sim = Simulation(tiled.x, tiled.v, tiled.w, tiled.frozen, space.box, space.periodic,
+                         self.gravity, self.contact, self.dt, self.engine,
+                         restore=(tiled, pairs, self.step, self.n_rebuilds))  # fmt: skip
+        if kick > 0:  # the forces' damping terms see the new velocities
+            sim.backend.compute_forces()
+        return sim
 
     # --- the state ---------------------------------------------------------------------------
 

@@ -108,3 +108,43 @@ def _touch_flags(hist):
     for k in range(hist.shape[0]):
         out[k] = (hist[k, 0] != 0.0) | (hist[k, 1] != 0.0) | (hist[k, 2] != 0.0)
     return out
+
+
+def tile(grains: Grains, pairs: PairList, box: np.ndarray, nx: int,
+         ny: int) -> tuple[Grains, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """The state repeated nx x ny times along the periodic x and y (LAMMPS's ``replicate``).
+
+    Copy c = ix * ny + iy is shifted by (ix Lx, iy Ly); its grains get tags c N + tag and
+    image flags 0 (the wider box's unwrapped record starts here). Returns the grains and a
+    pair list ``(row_start, nbr, hist)`` in which row c N + i holds copy c's pairs of grain
+    i, each with its partner in the copy the pair's periodic image points to, the history
+    unchanged (r_row - r_nbr, as before): not a half list in cell order, so the caller
+    rebuilds (``neighbor.rebuild``, which carries the histories) before any force pass.
+    """
+    n, npair, L = grains.n, pairs.npair, np.asarray(box, dtype=np.float64)[:2]
+    ix, iy = np.divmod(np.arange(nx * ny), ny)
+    shift = np.zeros((nx * ny, 3))
+    shift[:, 0], shift[:, 1] = ix * L[0], iy * L[1]
+
+    def rep(a: np.ndarray) -> np.ndarray:
+        return np.tile(a, (nx * ny,) + (1,) * (a.ndim - 1))
+
+    tiled = Grains(
+        x=(grains.x[None] + shift[:, None]).reshape(-1, 3),
+        v=rep(grains.v), w=rep(grains.w), f=rep(grains.f), t=rep(grains.t),
+        frozen=rep(grains.frozen),
+        tag=(np.arange(nx * ny)[:, None] * n + grains.tag[None]).reshape(-1),
+        image=np.zeros((nx * ny * n, 3), np.int64),
+        x_ref=(grains.x_ref[None] + shift[:, None]).reshape(-1, 3),
+    )  # fmt: skip
+    # The periodic image each pair uses: r_i - r_j - s L is its minimum image, so copy
+    # (ix, iy) of i meets copy (ix + sx, iy + sy) of j.
+    row = np.repeat(np.arange(n), np.diff(pairs.row_start))
+    s = np.rint((grains.x[row, :2] - grains.x[pairs.nbr, :2]) / L).astype(np.int64)
+    jx = np.mod(ix[:, None] + s[None, :, 0], nx)
+    jy = np.mod(iy[:, None] + s[None, :, 1], ny)
+    nbr = ((jx * ny + jy) * n + pairs.nbr[None]).reshape(-1)
+    row_start = np.empty(nx * ny * n + 1, np.int64)
+    row_start[:-1] = (np.arange(nx * ny)[:, None] * npair + pairs.row_start[None, :-1]).reshape(-1)
+    row_start[-1] = nx * ny * npair
+    return tiled, row_start, nbr, rep(pairs.hist)
