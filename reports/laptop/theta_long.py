@@ -59,7 +59,8 @@ def _skip(t) -> float:
 
 
 def continue_member(src: Path, out: Path, tau: float, reanalyze: bool = False,
-                    replicate: tuple[int, int] | None = None) -> Path:  # fmt: skip
+                    replicate: tuple[int, int] | None = None,
+                    sets: list[str] | None = None) -> Path:  # fmt: skip
     """``chuteflow run`` from ``src``'s final state for ``tau`` more, same configuration
     (``replicate``: tiled so, ``chuteflow run --replicate``), then ``chuteflow analyze`` on
     it (only that with ``reanalyze``, where it ran already)."""
@@ -72,6 +73,8 @@ def continue_member(src: Path, out: Path, tau: float, reanalyze: bool = False,
            "-o", str(out)]  # fmt: skip
     if replicate:
         cmd += ["--replicate", *map(str, replicate)]
+    for item in sets or []:
+        cmd += ["--set", item]
     if (out / "checkpoint.npz").exists():
         cmd.append("--resume")
     if not (reanalyze and (out / "analysis" / "summary.json").exists()):
@@ -142,6 +145,8 @@ def main() -> None:
     ap.add_argument("--skip", type=float, default=5.0,
                     help="tau left out at the start of each continuation (default %(default)g; "
                          "a tiled bed's copies must part first)")
+    ap.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                    help="another setting for the continuations (chuteflow run --set)")
     ap.add_argument("--name", default="theta_long",
                     help="stem of the table and figure in --report (default %(default)s)")
     ap.add_argument("--reanalyze", action="store_true",
@@ -157,7 +162,7 @@ def main() -> None:
     with ThreadPoolExecutor(args.workers) as pool:
         done = dict(zip(chosen, pool.map(
             lambda key: continue_member(src / MEMBERS[key], out / MEMBERS[key], args.tau,
-                                        args.reanalyze, args.replicate),
+                                        args.reanalyze, args.replicate, args.set),
             chosen), strict=True))  # fmt: skip
     rows = [row(a, th, d) for (a, th), d in done.items()]
     rep = Path(args.report)
