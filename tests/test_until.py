@@ -10,6 +10,7 @@ from helpers import assert_same_final_state, ke_series, whole_and_resumed
 
 from chuteflow import ConfigError
 from chuteflow.analysis import judge_as_it_runs, judge_until, ke_trend, runaway
+from chuteflow.cli import main
 from chuteflow.engine import Simulation
 from chuteflow.io import read_thermo
 from chuteflow.runner import run_job
@@ -316,6 +317,12 @@ def test_a_run_may_start_from_its_parent_tiled(tmp_path):
     th = read_thermo(run_job(more, tmp_path / "more", progress=False, analyze=False)
                      / "thermo.csv")  # fmt: skip
     assert th["time"][-1] == pytest.approx(p.time + 500 * p.dt)
+    # On the command line the geometry follows from the parent's.
+    assert main(["run", str(parent / "config.toml"), "--start-from", str(parent),
+                 "--replicate", "1", "2", "-o", str(tmp_path / "cli"), "--set", "run.steps=0",
+                 "--quiet"]) == 0
+    cli = json.loads((tmp_path / "cli" / "setup.json").read_text())
+    assert cli["replicate"] == [1, 2] and cli["n_flowing"] == 2 * pinfo["n_flowing"]
     # The geometry must be the parent's tiled; replicate needs a parent.
     with pytest.raises(ConfigError, match="tiled 2 x 1"):
         run_job(tiny(run={"start_from": str(parent), "replicate": (2, 1)}), tmp_path / "bad",

@@ -1,0 +1,136 @@
+"""How a tiled bed's copies part, and how its kinetic energy wanders per copy and as a whole.
+
+A run started with ``chuteflow run --replicate NX NY`` begins as NX x NY identical copies of its
+parent (``run.replicate_kick`` apart). Until they part, the wider bed is the small one counted
+several times; once they have, its KE averages the copies' wanders. From the run's snapshots
+(``output.dump_every``; grain tag c N + i is copy c's grain i) this measures, against the time
+since the tiling:
+
+- ``corr``: the correlation of counterpart grains' velocity fluctuations (v minus the copy's own
+  mean velocity profile, 1 d bins) between each copy and copy 0, averaged over the copies: 1
+  for exact copies, ~0 once they have parted;
+- each copy's KE per flowing grain and the whole bed's.
+
+Then, over the snapshots after ``--skip`` tau, how much the whole bed's KE wanders against a
+single copy's (the standard deviation of means over ``--block`` tau): if the copies wander
+independently, the whole wanders half as much as a copy in a 2 x 2 tiling::
+
+    python reports/laptop/replica_parting.py runs/wide2x2/th25_A0.05_H24_s1 \\
+        -o reports/laptop/wide/th25_A0.05
+
+writes ``parting.csv`` and ``parting.png`` to ``-o`` and prints the summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from chuteflow.config import load  # noqa: E402
+from chuteflow.files import write_csv  # noqa: E402
+from chuteflow.io import read_dump  # noqa: E402
+
+
+def fluctuations(z: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """v minus its mean in 1 d bins of z (one copy's flowing grains)."""
+    b = np.floor(z).astype(np.int64)
+    b -= b.min()
+    out = np.empty_like(v)
+    count = np.bincount(b)
+    for a in range(3):
+        mean = np.bincount(b, v[:, a], minlength=count.size) / np.maximum(count, 1)
+        out[:, a] = v[:, a] - mean[b]
+    return out
+
+
+def frame(path: Path, ncopy: int) -> dict[str, object]:
+    """Per-copy KE per flowing grain and the copies' fluctuation correlation with copy 0."""
+    d = read_dump(path)
+    order = np.argsort(d["id"])
+    flowing = (d["type"][order] == 1).reshape(ncopy, -1)[0]  # the same grains in every copy
+    v = np.stack([d[k][order] for k in ("vx", "vy", "vz")], axis=1).reshape(ncopy, -1, 3)
+    z = d["z"][order].reshape(ncopy, -1)
+    v, z = v[:, flowing], z[:, flowing]
+    ke = 0.5 * (v * v).sum(axis=2).mean(axis=1)
+    dv = np.stack([fluctuations(z[c], v[c]) for c in range(ncopy)])
+    corr = [float((dv[c] * dv[0]).sum() / np.sqrt((dv[c] ** 2).sum() * (dv[0] ** 2).sum()))
+            for c in range(1, ncopy)]  # fmt: skip
+    return {"step": int(d["step"]), "ke": ke, "corr": float(np.mean(corr))}
+
+
+def block_spread(t: np.ndarray, y: np.ndarray, block: float) -> float:
+    """Standard deviation of the means of y over consecutive blocks of ``block`` tau."""
+    k = np.floor((t - t[0]) / block).astype(np.int64)
+    full = np.bincount(k) >= 0.8 * block / np.median(np.diff(t))
+    means = (np.bincount(k, y) / np.maximum(np.bincount(k), 1))[full]
+    return float(np.std(means, ddof=1)) if means.size > 2 else float("nan")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("run_dir", help="a run started with chuteflow run --replicate")
+    ap.add_argument("-o", "--output", required=True)
+    ap.add_argument("--skip", type=float, default=30.0, help="tau after the tiling left out "
+                    "of the wander (default %(default)g)")
+    ap.add_argument("--block", type=float, default=10.0, help="block of the wander [tau]")
+    args = ap.parse_args()
+    run = Path(args.run_dir)
+    setup = json.loads((run / "setup.json").read_text())
+    nx, ny = setup["replicate"]
+    ncopy = nx * ny
+    dt = load(run / "config.toml").run.dt
+    dumps = sorted((run / "dumps").glob("dump.*.lammpstrj"), key=lambda p: int(p.suffixes[0][1:]))
+    frames = [frame(p, ncopy) for p in dumps]
+    t0 = setup["start_time"]
+    t = np.array([f["step"] * dt for f in frames]) - t0
+    ke = np.array([f["ke"] for f in frames])
+    corr = np.array([f["corr"] for f in frames])
+    rows = [{"time_since_tiling": float(t[i]), "corr": float(corr[i]),
+             "ke_whole": float(ke[i].mean()),
+             **{f"ke_copy{c}": float(ke[i, c]) for c in range(ncopy)}}
+            for i in range(t.size)]  # fmt: skip
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(out / "parting.csv", rows=rows)
+    later = t >= args.skip
+    whole = block_spread(t[later], ke[later].mean(axis=1), args.block)
+    copy = float(np.mean([block_spread(t[later], ke[later, c], args.block)
+                          for c in range(ncopy)]))  # fmt: skip
+    mean_ke = float(ke[later].mean())
+    parted = t[np.argmax(corr < 0.1)] if (corr < 0.1).any() else float("nan")
+    summary = {"replicate": [nx, ny], "snapshots": int(t.size), "span_tau": float(t[-1]),
+               "corr_below_0.1_after_tau": float(parted),
+               "corr_mean_after_skip": float(corr[later].mean()),
+               "ke_per_grain_after_skip": mean_ke,
+               f"ke_wander_whole_{args.block:g}tau": whole / mean_ke,
+               f"ke_wander_copy_{args.block:g}tau": copy / mean_ke,
+               "wander_ratio_whole_over_copy": whole / copy}  # fmt: skip
+    (out / "parting.json").write_text(json.dumps(summary, indent=1))
+    print(json.dumps(summary, indent=1))
+
+    fig, (a, b) = plt.subplots(2, 1, figsize=(6.5, 6), sharex=True)
+    a.semilogy(t, np.clip(corr, 1e-4, None), "k.-", ms=3)
+    a.axhline(0.1, color="0.6", lw=0.8, ls="--")
+    a.set_ylabel("velocity-fluctuation correlation\nwith copy 0 (mean over copies)")
+    a.set_title(f"{run.name}: {nx} x {ny} tiling, its copies parting", fontsize=9)
+    for c in range(ncopy):
+        b.plot(t, ke[:, c], lw=0.7, label=f"copy {c}")
+    b.plot(t, ke.mean(axis=1), "k", lw=1.6, label="whole bed")
+    b.axvline(args.skip, color="0.6", lw=0.8, ls="--")
+    b.set_xlabel("time since the tiling [tau]")
+    b.set_ylabel("KE per flowing grain [m g d]")
+    b.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    fig.savefig(out / "parting.png", dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
