@@ -58,13 +58,27 @@ def _skip(t) -> float:
     return min(SKIP, 0.1 * float(t[-1] - t[0]))
 
 
+def windows(t, parts: int = 0) -> list[tuple[float, float]]:
+    """The averaging window (the continuation but its start), then ``parts`` equal pieces of
+    it [tau]."""
+    lo, hi = float(t[0] + _skip(t)), float(t[-1])
+    step = (hi - lo) / max(parts, 1)
+    return [(lo, hi)] + [(lo + k * step, lo + (k + 1) * step) for k in range(parts)]
+
+
+def analysis_dir(out: Path, part: int) -> Path:
+    return out / ("analysis" if part == 0 else f"analysis_part{part}")
+
+
 def continue_member(src: Path, out: Path, tau: float, reanalyze: bool = False,
                     replicate: tuple[int, int] | None = None,
-                    sets: list[str] | None = None) -> Path:  # fmt: skip
+                    sets: list[str] | None = None, parts: int = 0) -> Path:  # fmt: skip
     """``chuteflow run`` from ``src``'s final state for ``tau`` more, same configuration
     (``replicate``: tiled so, ``chuteflow run --replicate``), then ``chuteflow analyze`` on
-    it (only that with ``reanalyze``, where it ran already)."""
-    if (out / "analysis" / "summary.json").exists() and not reanalyze:
+    it, and on each of ``parts`` pieces of its window (only that with ``reanalyze``, where it
+    ran already)."""
+    if all((analysis_dir(out, k) / "summary.json").exists() for k in range(parts + 1)) and \
+            not reanalyze:  # fmt: skip
         return out
     cfg = from_dict(tomllib.loads((src / "config.toml").read_text()))
     steps = int(round(tau / cfg.run.dt))
@@ -77,29 +91,34 @@ def continue_member(src: Path, out: Path, tau: float, reanalyze: bool = False,
         cmd += ["--set", item]
     if (out / "checkpoint.npz").exists():
         cmd.append("--resume")
-    if not (reanalyze and (out / "analysis" / "summary.json").exists()):
+    if not (out / "final.npz").exists():
         subprocess.run(cmd, check=True)
     th = read_thermo(out / "thermo.csv")
     t = th["time"][th["phase"] == "flow"]
-    # The whole continuation but its start, as one averaging window.
-    subprocess.run(["chuteflow", "analyze", str(out), "--window", f"{t[0] + _skip(t):g}",
-                    f"{t[-1]:g}"], check=True, capture_output=True)  # fmt: skip
+    for k, (lo, hi) in enumerate(windows(t, parts)):
+        subprocess.run(["chuteflow", "analyze", str(out), "--window", f"{lo:g}", f"{hi:g}",
+                        "-o", str(analysis_dir(out, k))], check=True,
+                       capture_output=True)  # fmt: skip
     return out
 
 
-def row(a: float, theta: float, d: Path) -> dict[str, float | str | None]:
-    s = json.loads((d / "analysis" / "summary.json").read_text())
+def row(a: float, theta: float, d: Path, part: int = 0,
+        parts: int = 0) -> dict[str, float | str | None]:  # fmt: skip
+    """The numbers of one member's window (``part`` 0) or of piece ``part`` of ``parts``."""
+    s = json.loads((analysis_dir(d, part) / "summary.json").read_text())
     th = read_thermo(d / "thermo.csv")
     flow = th["phase"] == "flow"
     t, ke = th["time"][flow], th["ke_per_grain"][flow]
-    sel = t >= t[0] + _skip(t)
+    lo, hi = windows(t, parts)[part]
+    sel = (t >= lo) & (t <= hi)
     block = min(5.0, 0.05 * float(t[-1] - t[0]))
     mean, err = mean_with_error(t[sel], ke[sel], block)
     half = t[sel][0] + 0.5 * (t[sel][-1] - t[sel][0])
     first, _ = mean_with_error(t[sel & (t < half)], ke[sel & (t < half)], block)
     last, _ = mean_with_error(t[sel & (t >= half)], ke[sel & (t >= half)], block)
     out: dict[str, float | str | None] = {
-        "A": a, "theta": theta, "member": d.name, "window_tau": float(t[sel][-1] - t[sel][0]),
+        "A": a, "theta": theta, "member": d.name, "part": part,
+        "window_tau": float(t[sel][-1] - t[sel][0]),
         "ke_per_grain": mean, "ke_err": err, "ke_change_halves": last / first - 1.0}
     out.update({k: lookup(s, k) for k in KEYS})
     return out
@@ -149,6 +168,9 @@ def main() -> None:
                     help="another setting for the continuations (chuteflow run --set)")
     ap.add_argument("--name", default="theta_long",
                     help="stem of the table and figure in --report (default %(default)s)")
+    ap.add_argument("--parts", type=int, default=0,
+                    help="also analyse this many equal pieces of each window (rows with part "
+                         "1, 2, ...; the figure shows the whole windows)")
     ap.add_argument("--reanalyze", action="store_true",
                     help="analyse the finished continuations again (after a change to the "
                          "analysis)")  # fmt: skip
@@ -162,25 +184,29 @@ def main() -> None:
     with ThreadPoolExecutor(args.workers) as pool:
         done = dict(zip(chosen, pool.map(
             lambda key: continue_member(src / MEMBERS[key], out / MEMBERS[key], args.tau,
-                                        args.reanalyze, args.replicate, args.set),
+                                        args.reanalyze, args.replicate, args.set,
+                                        args.parts),
             chosen), strict=True))  # fmt: skip
-    rows = [row(a, th, d) for (a, th), d in done.items()]
+    rows = [row(a, th, d, k, args.parts) for (a, th), d in done.items()
+            for k in range(args.parts + 1)]
     rep = Path(args.report)
     write_csv(rep / f"{args.name}.csv", rows=rows)
     g = from_dict(tomllib.loads((next(iter(done.values())) / "config.toml").read_text())).geometry
-    figure(rows, rep / f"{args.name}.png", f"{g.Lx:g} x {g.Ly:g} x {g.H:g} d")
+    figure([r for r in rows if r["part"] == 0], rep / f"{args.name}.png",
+           f"{g.Lx:g} x {g.Ly:g} x {g.H:g} d")
 
     def pm(r: dict, v: str, e: str, fmt: str = ".3g") -> str:
         return "-" if r[v] is None else f"{r[v]:{fmt}} +- {r[e]:.2g}"
 
-    print("| A | theta | window [tau] | KE per grain | KE, 2nd half / 1st - 1 | contacts > 0.3 tau "
-          "| beta: velocity, stress | kappa: velocity, stress | Omega(h/2): velocity, stress "
-          "| Omega(h/2) change across the window |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| A | theta | part | window [tau] | KE per grain | KE, 2nd half / 1st - 1 "
+          "| contacts > 0.3 tau | beta: velocity, stress | kappa: velocity, stress "
+          "| Omega(h/2): velocity, stress | Omega(h/2) change across the window |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         mb, sf = "modified_bagnold.", "stress_fit."
         frac = r["contact_lifetimes.fraction_longer_than_0.3tau"]
-        print(f"| {r['A']:g} | {r['theta']:g} | {r['window_tau']:.0f} | "
+        print(f"| {r['A']:g} | {r['theta']:g} | {r['part'] or 'all'} | "
+              f"{r['window_tau']:.0f} | "
               f"{r['ke_per_grain']:.2f} +- {r['ke_err']:.2f} | "
               f"{100 * r['ke_change_halves']:+.1f} % | {frac if frac is None else f'{frac:.2f}'} | "
               f"{pm(r, mb + 'beta', mb + 'beta_err')}, {pm(r, sf + 'beta', sf + 'beta_err')} | "
