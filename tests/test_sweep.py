@@ -417,11 +417,13 @@ def test_a_ramp_in_A_continues_each_member_from_the_one_before(tmp_path):
     text = ('base = "quick"\n[set]\n' + common + '"contact.A" = 0.0\n'
             '[[member]]\nname = "A0"\n'
             '[[member]]\nname = "A0.05"\nstart_from = "A0"\nset = {"contact.A" = 0.05}\n'
-            '[[member]]\nname = "A0.1"\nstart_from = "A0.05"\nset = {"contact.A" = 0.1}\n')
+            '[[member]]\nname = "A0.1"\nstart_from = "A0.05"\nset = {"contact.A" = 0.1}\n'
+            '[[member]]\nname = "wide"\nstart_from = "A0.1"\nset = {"contact.A" = 0.1, '
+            '"run.replicate" = [2, 1], "geometry.Lx" = 10.0, "run.steps" = 300}\n')
     sw = load_sweep(_write(tmp_path / "ramp.toml", text))
-    assert [m.start_from for m in sw.members] == [None, "A0", "A0.05"]
+    assert [m.start_from for m in sw.members] == [None, "A0", "A0.05", "A0.1"]
     back = load_sweep(_write(tmp_path / "back.toml", sw.to_toml()))
-    assert [m.start_from for m in back.members] == [None, "A0", "A0.05"]
+    assert [m.start_from for m in back.members] == [None, "A0", "A0.05", "A0.1"]
     # Two Dask workers: each continuation must still wait for the member it continues.
     run_sweep_(sw, tmp_path / "out", workers=2, threads=1, progress=False)
     rows = {r["member"]: r for r in read_table(tmp_path / "out" / "sweep.csv")}
@@ -436,6 +438,17 @@ def test_a_ramp_in_A_continues_each_member_from_the_one_before(tmp_path):
     s = json.loads((m / "A0.1" / "analysis" / "summary.json").read_text())
     assert s["start_from"]["start_from"] == str((m / "A0.05").resolve())
     assert (tmp_path / "out" / "ke_panels.png").exists()
+    # A member may tile its parent: the geometry must be the parent's tiled.
+    wide = json.loads((m / "wide" / "setup.json").read_text())
+    assert wide["replicate"] == [2, 1] and wide["start_from"] == str((m / "A0.1").resolve())
+    tile = '"run.replicate" = [2, 1], "geometry.Lx" = 10.0'
+    for wrong, match in (('"run.replicate" = [2, 1], "geometry.Lx" = 5.0', "tiled 2 x 1"),
+                         ('"geometry.Lx" = 10.0', "another geometry")):
+        with pytest.raises(ConfigError, match=match):
+            load_sweep(_write(tmp_path / "w.toml", text.replace(tile, wrong)))
+    orphan = text.replace('name = "wide"\nstart_from = "A0.1"\n', 'name = "wide"\n')
+    with pytest.raises(ConfigError, match="give the member a start_from"):
+        load_sweep(_write(tmp_path / "o.toml", orphan))
     # A chain must name members of the sweep, without loops.
     bad = text.replace('start_from = "A0"', 'start_from = "nobody"')
     with pytest.raises(ConfigError, match="nobody"):

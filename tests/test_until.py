@@ -328,6 +328,7 @@ def test_a_run_may_start_from_its_parent_tiled(tmp_path):
         run_job(tiny(run={"start_from": str(parent), "replicate": (2, 1)}), tmp_path / "bad",
                 progress=False)  # fmt: skip
     with pytest.raises(ConfigError, match="needs run.start_from"):
-        tiny(run={"replicate": (2, 1)})
+        run_job(tiny(run={"replicate": (2, 1)}), tmp_path / "bad3", progress=False)
+    assert not (tmp_path / "bad3").exists()
     with pytest.raises(ConfigError, match="allowed 1 to 64"):
         tiny(run={"start_from": str(parent), "replicate": (0, 1)})

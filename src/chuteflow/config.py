@@ -181,10 +181,7 @@ class RunConfig(_Section):
         nx, ny = self.replicate
         if not (1 <= nx <= 64 and 1 <= ny <= 64):
             raise ValueError(f"run.replicate = [{nx}, {ny}]: each allowed 1 to 64")
-        if (nx, ny) != (1, 1) and self.start_from is None:
-            raise ValueError(f"run.replicate = [{nx}, {ny}] tiles a parent's final state: it "
-                             "needs run.start_from")  # fmt: skip
-        return self
+        return self  # that it has a parent (run.start_from) is checked where it runs
 
     @property
     def flow_steps(self) -> int:

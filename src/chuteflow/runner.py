@@ -61,6 +61,9 @@ def run_job(cfg: Config, outdir: str | Path, resume: bool = False, progress: boo
             f"{out} already holds a run: continue it with --resume, or start again with "
             "--overwrite"
         )
+    if cfg.run.replicate != (1, 1) and cfg.run.start_from is None:
+        raise ConfigError(f"run.replicate = {list(cfg.run.replicate)} tiles a parent's final "
+                          "state: it needs run.start_from")  # fmt: skip
     if cfg.run.start_from is not None and not resume:
         _parent(cfg)  # refused before any work
     try:

@@ -161,13 +161,19 @@ def _check_chains(members: list[Member], where: str) -> None:
     for m in members:
         seen = [m.name]
         p = m
+        if m.start_from is None and m.config.run.replicate != (1, 1):
+            raise ConfigError(f"{where}, member {m.name!r}: run.replicate tiles a parent's "
+                              "final state: give the member a start_from")  # fmt: skip
         while p.start_from is not None:
             if p.start_from not in by:
                 raise ConfigError(f"{where}, member {p.name!r}: start_from = {p.start_from!r} "
                                   "is not a member of this sweep")  # fmt: skip
-            if by[p.start_from].config.geometry != p.config.geometry:
+            nx, ny = p.config.run.replicate
+            if by[p.start_from].config.geometry.replicated(nx, ny) != p.config.geometry:
+                tiled = f" tiled {nx} x {ny} (run.replicate)" if (nx, ny) != (1, 1) else ""
                 raise ConfigError(f"{where}, member {p.name!r}: start_from = {p.start_from!r} "
-                                  "has another geometry (a continuation keeps the grains)")
+                                  f"has another geometry{tiled} (a continuation keeps the "
+                                  "grains)")  # fmt: skip
             p = by[p.start_from]
             if p.name in seen:
                 raise ConfigError(f"{where}: start_from loops: {' -> '.join(seen + [p.name])}")
