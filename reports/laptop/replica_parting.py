@@ -9,11 +9,16 @@ since the tiling:
 - ``corr``: the correlation of counterpart grains' velocity fluctuations (v minus the copy's own
   mean velocity profile, 1 d bins) between each copy and copy 0, averaged over the copies: 1
   for exact copies, ~0 once they have parted;
-- each copy's KE per flowing grain and the whole bed's.
+- each copy's KE per flowing grain and the whole bed's, and each copy's mean v_x in the top
+  ``--top`` d (the plug);
+- how the copies' KE and top-layer v_x series correlate with copy 0's after ``--skip``: ~1
+  for a mode that spans the box (one plug riding on the whole bed), ~0 for copies that wander
+  on their own.
 
 Then, over the snapshots after ``--skip`` tau, how much the whole bed's KE wanders against a
 single copy's (the standard deviation of means over ``--block`` tau): if the copies wander
-independently, the whole wanders half as much as a copy in a 2 x 2 tiling::
+independently, the whole wanders half as much as a copy in a 2 x 2 tiling. The same from the
+whole bed's thermo series, and from its parent's (the small bed it was tiled from)::
 
     python reports/laptop/replica_parting.py runs/wide2x2/th25_A0.05_H24_s1 \\
         -o reports/laptop/wide/th25_A0.05
@@ -35,7 +40,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from chuteflow.config import load  # noqa: E402
 from chuteflow.files import write_csv  # noqa: E402
-from chuteflow.io import read_dump  # noqa: E402
+from chuteflow.io import read_dump, read_thermo  # noqa: E402
 
 
 def fluctuations(z: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -50,8 +55,9 @@ def fluctuations(z: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out
 
 
-def frame(path: Path, ncopy: int) -> dict[str, object]:
-    """Per-copy KE per flowing grain and the copies' fluctuation correlation with copy 0."""
+def frame(path: Path, ncopy: int, top: float) -> dict[str, object]:
+    """Per-copy KE per flowing grain and mean v_x of the grains within ``top`` d of the bed's
+    top (the plug), and the copies' fluctuation correlation with copy 0."""
     d = read_dump(path)
     order = np.argsort(d["id"])
     flowing = (d["type"][order] == 1).reshape(ncopy, -1)[0]  # the same grains in every copy
@@ -59,10 +65,22 @@ def frame(path: Path, ncopy: int) -> dict[str, object]:
     z = d["z"][order].reshape(ncopy, -1)
     v, z = v[:, flowing], z[:, flowing]
     ke = 0.5 * (v * v).sum(axis=2).mean(axis=1)
+    surface = np.quantile(z, 0.99)  # one surface for all copies: the same slab in each
+    vx_top = np.array([v[c, z[c] > surface - top, 0].mean() for c in range(ncopy)])
     dv = np.stack([fluctuations(z[c], v[c]) for c in range(ncopy)])
     corr = [float((dv[c] * dv[0]).sum() / np.sqrt((dv[c] ** 2).sum() * (dv[0] ** 2).sum()))
             for c in range(1, ncopy)]  # fmt: skip
-    return {"step": int(d["step"]), "ke": ke, "corr": float(np.mean(corr))}
+    return {"step": int(d["step"]), "ke": ke, "vx_top": vx_top, "corr": float(np.mean(corr))}
+
+
+def copy_correlation(y: np.ndarray, t: np.ndarray | None = None) -> float:
+    """Mean Pearson correlation between copy 0's series and each other copy's (y: (T, ncopy)):
+    ~1 where the copies move together (a mode spanning the box), ~0 where independently.
+    With ``t``, of the series less each one's straight line (the fluctuations about a trend)."""
+    if t is not None:
+        y = y - np.stack([np.polyval(np.polyfit(t, y[:, c], 1), t) for c in range(y.shape[1])],
+                         axis=1)  # fmt: skip
+    return float(np.mean([np.corrcoef(y[:, 0], y[:, c])[0, 1] for c in range(1, y.shape[1])]))
 
 
 def block_spread(t: np.ndarray, y: np.ndarray, block: float) -> float:
@@ -80,6 +98,8 @@ def main() -> None:
     ap.add_argument("--skip", type=float, default=30.0, help="tau after the tiling left out "
                     "of the wander (default %(default)g)")
     ap.add_argument("--block", type=float, default=10.0, help="block of the wander [tau]")
+    ap.add_argument("--top", type=float, default=3.0, help="the top layer's depth [d] "
+                    "(default %(default)g, the plug's scale)")
     args = ap.parse_args()
     run = Path(args.run_dir)
     setup = json.loads((run / "setup.json").read_text())
@@ -87,14 +107,16 @@ def main() -> None:
     ncopy = nx * ny
     dt = load(run / "config.toml").run.dt
     dumps = sorted((run / "dumps").glob("dump.*.lammpstrj"), key=lambda p: int(p.suffixes[0][1:]))
-    frames = [frame(p, ncopy) for p in dumps]
+    frames = [frame(p, ncopy, args.top) for p in dumps]
     t0 = setup["start_time"]
     t = np.array([f["step"] * dt for f in frames]) - t0
     ke = np.array([f["ke"] for f in frames])
     corr = np.array([f["corr"] for f in frames])
+    vx_top = np.array([f["vx_top"] for f in frames])
     rows = [{"time_since_tiling": float(t[i]), "corr": float(corr[i]),
              "ke_whole": float(ke[i].mean()),
-             **{f"ke_copy{c}": float(ke[i, c]) for c in range(ncopy)}}
+             **{f"ke_copy{c}": float(ke[i, c]) for c in range(ncopy)},
+             **{f"vx_top_copy{c}": float(vx_top[i, c]) for c in range(ncopy)}}
             for i in range(t.size)]  # fmt: skip
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
@@ -105,13 +127,29 @@ def main() -> None:
                           for c in range(ncopy)]))  # fmt: skip
     mean_ke = float(ke[later].mean())
     parted = t[np.argmax(corr < 0.1)] if (corr < 0.1).any() else float("nan")
+    # The same wander from the series of the whole bed and of its parent (the small bed).
+    series = {}
+    for name, d in (("whole_series", run), ("parent_series", Path(setup["start_from"]))):
+        th = read_thermo(d / "thermo.csv")
+        f = th["phase"] == "flow"
+        tt, kk = th["time"][f], th["ke_per_grain"][f]
+        keep = tt >= tt[0] + (args.skip if d == run else 5.0)
+        series[f"ke_wander_{name}_{args.block:g}tau"] = (
+            block_spread(tt[keep], kk[keep], args.block) / float(kk[keep].mean()))
+        series[f"{name}_tau"] = float(tt[keep][-1] - tt[keep][0])
     summary = {"replicate": [nx, ny], "snapshots": int(t.size), "span_tau": float(t[-1]),
                "corr_below_0.1_after_tau": float(parted),
                "corr_mean_after_skip": float(corr[later].mean()),
                "ke_per_grain_after_skip": mean_ke,
                f"ke_wander_whole_{args.block:g}tau": whole / mean_ke,
                f"ke_wander_copy_{args.block:g}tau": copy / mean_ke,
-               "wander_ratio_whole_over_copy": whole / copy}  # fmt: skip
+               "wander_ratio_whole_over_copy": whole / copy,
+               "ke_series_corr_between_copies": copy_correlation(ke[later]),
+               "ke_detrended_corr_between_copies": copy_correlation(ke[later], t[later]),
+               f"vx_top{args.top:g}d_series_corr_between_copies": copy_correlation(vx_top[later]),
+               f"vx_top{args.top:g}d_detrended_corr_between_copies":
+                   copy_correlation(vx_top[later], t[later]),
+               **series}  # fmt: skip
     (out / "parting.json").write_text(json.dumps(summary, indent=1))
     print(json.dumps(summary, indent=1))
 
