@@ -154,8 +154,9 @@ def main() -> None:
     print(json.dumps(summary, indent=1))
 
     fig, (a, b) = plt.subplots(2, 1, figsize=(6.5, 6), sharex=True)
-    a.semilogy(t, np.clip(corr, 1e-4, None), "k.-", ms=3)
-    a.axhline(0.1, color="0.6", lw=0.8, ls="--")
+    a.plot(t, corr, "k.-", ms=3)
+    a.axhline(0.0, color="0.6", lw=0.8)
+    a.set_xscale("symlog", linthresh=10.0)
     a.set_ylabel("velocity-fluctuation correlation\nwith copy 0 (mean over copies)")
     a.set_title(f"{run.name}: {nx} x {ny} tiling, its copies parting", fontsize=9)
     for c in range(ncopy):
