@@ -156,7 +156,6 @@ def main() -> None:
     fig, (a, b) = plt.subplots(2, 1, figsize=(6.5, 6), sharex=True)
     a.plot(t, corr, "k.-", ms=3)
     a.axhline(0.0, color="0.6", lw=0.8)
-    a.set_xscale("symlog", linthresh=10.0)
     a.set_ylabel("velocity-fluctuation correlation\nwith copy 0 (mean over copies)")
     a.set_title(f"{run.name}: {nx} x {ny} tiling, its copies parting", fontsize=9)
     for c in range(ncopy):
