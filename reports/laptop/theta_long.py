@@ -12,7 +12,10 @@ beta and kappa of both, and how steady each continuation was::
 
 writes ``theta_long.csv`` and ``theta_long.png`` (Omega(h/2) against theta, both fits, both A)
 into ``--report`` and prints the table of ``reports/laptop/README.md``. A finished
-continuation is not run again (``--reanalyze`` analyses it again).
+continuation is not run again (``--reanalyze`` analyses it again). ``--replicate NX NY`` tiles
+each member first (a wider bed, ``chuteflow run --replicate``), ``--parts K`` also analyses K
+equal pieces of each window, ``--skip`` sets the tau left out at the start and ``--set`` passes
+settings to the runs ("A wider bed" in ``reports/laptop/README.md``).
 """
 
 from __future__ import annotations
