@@ -38,6 +38,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from chuteflow.analysis import block_means  # noqa: E402
 from chuteflow.config import load  # noqa: E402
 from chuteflow.files import write_csv  # noqa: E402
 from chuteflow.io import read_dump, read_thermo  # noqa: E402
@@ -84,10 +85,11 @@ def copy_correlation(y: np.ndarray, t: np.ndarray | None = None) -> float:
 
 
 def block_spread(t: np.ndarray, y: np.ndarray, block: float) -> float:
-    """Standard deviation of the means of y over consecutive blocks of ``block`` tau."""
-    k = np.floor((t - t[0]) / block).astype(np.int64)
-    full = np.bincount(k) >= 0.8 * block / np.median(np.diff(t))
-    means = (np.bincount(k, y) / np.maximum(np.bincount(k), 1))[full]
+    """Standard deviation of the means of y over consecutive blocks of ``block`` tau, a last
+    block under 80 % full left out."""
+    _, means = block_means(t, y, block)
+    if (t[-1] - t[0]) / block % 1.0 < 0.8 - 1e-9:
+        means = means[:-1]
     return float(np.std(means, ddof=1)) if means.size > 2 else float("nan")
 
 

@@ -56,15 +56,10 @@ KEYS = ("modified_bagnold.kappa", "modified_bagnold.kappa_err", "modified_bagnol
 SKIP = 5.0  # tau left out at the start of a continuation (--skip)
 
 
-def _skip(t) -> float:
-    # The first SKIP tau of a continuation (a tenth of a short one) are left out.
-    return min(SKIP, 0.1 * float(t[-1] - t[0]))
-
-
-def windows(t, parts: int = 0) -> list[tuple[float, float]]:
-    """The averaging window (the continuation but its start), then ``parts`` equal pieces of
-    it [tau]."""
-    lo, hi = float(t[0] + _skip(t)), float(t[-1])
+def windows(t, parts: int = 0, skip: float = SKIP) -> list[tuple[float, float]]:
+    """The averaging window (the continuation but its first ``skip`` tau, or a tenth of a
+    short one), then ``parts`` equal pieces of it [tau]."""
+    lo, hi = float(t[0] + min(skip, 0.1 * float(t[-1] - t[0]))), float(t[-1])
     step = (hi - lo) / max(parts, 1)
     return [(lo, hi)] + [(lo + k * step, lo + (k + 1) * step) for k in range(parts)]
 
@@ -75,7 +70,8 @@ def analysis_dir(out: Path, part: int) -> Path:
 
 def continue_member(src: Path, out: Path, tau: float, reanalyze: bool = False,
                     replicate: tuple[int, int] | None = None,
-                    sets: list[str] | None = None, parts: int = 0) -> Path:  # fmt: skip
+                    sets: list[str] | None = None, parts: int = 0,
+                    skip: float = SKIP) -> Path:  # fmt: skip
     """``chuteflow run`` from ``src``'s final state for ``tau`` more, same configuration
     (``replicate``: tiled so, ``chuteflow run --replicate``), then ``chuteflow analyze`` on
     it, and on each of ``parts`` pieces of its window (only that with ``reanalyze``, where it
@@ -98,21 +94,21 @@ def continue_member(src: Path, out: Path, tau: float, reanalyze: bool = False,
         subprocess.run(cmd, check=True)
     th = read_thermo(out / "thermo.csv")
     t = th["time"][th["phase"] == "flow"]
-    for k, (lo, hi) in enumerate(windows(t, parts)):
+    for k, (lo, hi) in enumerate(windows(t, parts, skip)):
         subprocess.run(["chuteflow", "analyze", str(out), "--window", f"{lo:g}", f"{hi:g}",
                         "-o", str(analysis_dir(out, k))], check=True,
                        capture_output=True)  # fmt: skip
     return out
 
 
-def row(a: float, theta: float, d: Path, part: int = 0,
-        parts: int = 0) -> dict[str, float | str | None]:  # fmt: skip
+def row(a: float, theta: float, d: Path, part: int = 0, parts: int = 0,
+        skip: float = SKIP) -> dict[str, float | str | None]:  # fmt: skip
     """The numbers of one member's window (``part`` 0) or of piece ``part`` of ``parts``."""
     s = json.loads((analysis_dir(d, part) / "summary.json").read_text())
     th = read_thermo(d / "thermo.csv")
     flow = th["phase"] == "flow"
     t, ke = th["time"][flow], th["ke_per_grain"][flow]
-    lo, hi = windows(t, parts)[part]
+    lo, hi = windows(t, parts, skip)[part]
     sel = (t >= lo) & (t <= hi)
     block = min(5.0, 0.05 * float(t[-1] - t[0]))
     mean, err = mean_with_error(t[sel], ke[sel], block)
@@ -164,7 +160,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--replicate", type=int, nargs=2, metavar=("NX", "NY"),
                     help="tile each member NX x NY times first (a wider bed, already flowing)")
-    ap.add_argument("--skip", type=float, default=5.0,
+    ap.add_argument("--skip", type=float, default=SKIP,
                     help="tau left out at the start of each continuation (default %(default)g; "
                          "a tiled bed's copies must part first)")
     ap.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
@@ -178,8 +174,6 @@ def main() -> None:
                     help="analyse the finished continuations again (after a change to the "
                          "analysis)")  # fmt: skip
     args = ap.parse_args()
-    global SKIP
-    SKIP = args.skip
     src = Path(args.paper_run) if args.flat else Path(args.paper_run) / "members"
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
@@ -188,9 +182,9 @@ def main() -> None:
         done = dict(zip(chosen, pool.map(
             lambda key: continue_member(src / MEMBERS[key], out / MEMBERS[key], args.tau,
                                         args.reanalyze, args.replicate, args.set,
-                                        args.parts),
+                                        args.parts, args.skip),
             chosen), strict=True))  # fmt: skip
-    rows = [row(a, th, d, k, args.parts) for (a, th), d in done.items()
+    rows = [row(a, th, d, k, args.parts, args.skip) for (a, th), d in done.items()
             for k in range(args.parts + 1)]
     rep = Path(args.report)
     write_csv(rep / f"{args.name}.csv", rows=rows)
