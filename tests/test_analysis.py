@@ -660,3 +660,49 @@ def test_jackknife_errors_see_a_profile_whose_shape_wanders_and_the_fit_does_not
     for key, e in jk["err"].items():
         assert lookup(s, key) == max(e, jk["fit_err"][key]), key
     assert s["omega_err"]["h/2"] == jk["err"]["omega_err.h/2"] > jk["fit_err"]["omega_err.h/2"]
+
+
+def _censored_contacts(rng, n, tau, span, shared=1):
+    # Contacts that begin uniformly in a sampled span and live exp(tau); those still open at
+    # its end are censored there. ``shared``: contacts in groups with one lifetime (correlated).
+    groups = -(-n // shared)
+    start = np.repeat(rng.uniform(0.0, span, groups), shared)[:n]
+    life = np.repeat(rng.exponential(tau, groups), shared)[:n]
+    still_open = start + life > span
+    return np.where(still_open, span - start, life), still_open, start
+
+
+def test_contact_survival_undoes_the_censoring_that_biases_the_closed_fraction():
+    from chuteflow.analysis import ContactSurvival
+
+    rng = np.random.default_rng(3)
+    truth = math.exp(-0.3 / 1.5)
+    ok = []
+    for _ in range(20):
+        d, op, st = _censored_contacts(rng, 8000, 1.5, 10.0)
+        cs = ContactSurvival().compute(d, op, st)
+        ok.append(abs(cs.probe_value - truth) < 2 * cs.probe_err)
+        # The histogram's closed contacts: long ones outlast the window, so too few long.
+        assert cs.closed_fraction < truth - 3 * cs.probe_err
+        assert cs.n_open > 0.1 * d.size
+    assert sum(ok) >= 16  # ~95 % within 2 sigma
+    assert cs.median == pytest.approx(1.5 * math.log(2), rel=0.1)
+    # Independent contacts: the jackknife and Greenwood agree. Contacts in groups of 40 that
+    # share their lifetime: Greenwood counts each as news, the jackknife over start time sees
+    # the groups (about sqrt(40) larger).
+    assert cs.probe_err_jackknife == pytest.approx(cs.probe_err_greenwood, rel=0.6)
+    d, op, st = _censored_contacts(rng, 4000, 1.5, 10.0, shared=40)
+    cs = ContactSurvival(blocks=10).compute(d, op, st)
+    assert cs.probe_err_jackknife > 3 * cs.probe_err_greenwood
+    assert cs.probe_err == cs.probe_err_jackknife and "jackknife" in cs.error_from
+    # Without start times: Greenwood's alone, and said so.
+    cs = ContactSurvival().compute(d, op)
+    assert cs.probe_err == cs.probe_err_greenwood and "Greenwood" in cs.error_from
+    # Exact on a small sample: S drops by 1/at-risk at each ending, not at a censoring.
+    cs = ContactSurvival().compute(np.array([0.1, 0.2, 0.4, 0.5]),
+                                   np.array([False, True, False, True]))  # fmt: skip
+    assert cs.survival == pytest.approx([0.75, 0.75, 0.375, 0.375])
+    assert cs.probe_value == 0.75 and cs.median == 0.4
+    assert cs.probe_err_greenwood == pytest.approx(0.75 * math.sqrt(1 / 12))
+    with pytest.raises(ValueError, match="probe"):
+        ContactSurvival(probe=0.0).compute(d, op)

@@ -109,6 +109,16 @@ def test_contact_lifetime_of_a_binary_collision_matches_its_kinematics():
         lt.sample(sim)
     assert lt.closed_durations == pytest.approx([0.02629], abs=2e-4)
     assert lt.open_durations.size == 0
+    # First seen when the centres come within 1.01 d: 0.01 d closing at relative speed 1.
+    assert lt.closed_starts == pytest.approx([0.01], abs=2e-4)
+    # A checkpoint from before start times were kept restores them as unknown.
+    old = {k: v for k, v in lt.state().items() if k != "lt_starts"}
+    lt3 = ContactLifetimes(0.0, 10.0, 1e-4)
+    lt3.restore(old)
+    assert lt3.closed_durations == pytest.approx(lt.closed_durations)
+    assert np.isnan(lt3.closed_starts).all() and lt3.closed_starts.size == 1
+    lt3.restore(lt.state())
+    assert lt3.closed_starts == pytest.approx(lt.closed_starts)
     # Outside the slab nothing is recorded; a contact open at the first sample is left out.
     lt2 = ContactLifetimes(6.0, 10.0, 1e-4)
     sim2 = Simulation.from_grains(x, v, box=(20.0, 20.0), gravity=(0, 0, 0))

@@ -12,6 +12,7 @@ from chuteflow import ConfigError
 from chuteflow.analysis import judge_as_it_runs, judge_until, ke_trend, runaway
 from chuteflow.cli import main
 from chuteflow.engine import Simulation
+from chuteflow.files import read_csv
 from chuteflow.io import read_thermo
 from chuteflow.runner import run_job
 
@@ -161,7 +162,15 @@ def test_a_small_bed_that_settles_stops_steady_with_its_window_in_the_flat_part(
     s = json.loads((out / "analysis" / "summary.json").read_text())
     assert s["regime"] == "steady" and s["steady_window"][0] >= t0 - 1.0
     assert s["steady_window"][1] == pytest.approx(t1, abs=0.01)
-    assert s["contact_lifetimes"]["n_closed"] > 0
+    lt = s["contact_lifetimes"]
+    assert lt["n_closed"] > 0
+    # Their survival, the open contacts censored, with errors from blocks of start time
+    # (which the run writes) within the span sampled.
+    assert 0 < lt["survival_0.3tau"] <= 1 and lt["survival_0.3tau_err"] > 0
+    assert "jackknife" in lt["survival_error_from"]
+    _, rows = read_csv(out / "contact_lifetimes.csv")
+    assert np.all((rows["start"] >= h["lifetimes_from"] - 1e-6) & (rows["start"] <= t1 + 1e-6))
+    assert (out / "analysis" / "contact_survival.csv").exists()
     # The clusters of long-lived contacts, from the same last lifetime_time (once per tau).
     c = s["contact_clusters"]
     assert c["snapshots"] == 2 and c["grains"] == cfg.geometry.n_flowing()

@@ -811,12 +811,19 @@ class JackknifeErrors(Analysis):
             x = np.array([math.nan if r.get(key) is None else r[key] for r in rows], float)
             if np.all(np.isfinite(x)):
                 self.values[key] = x.tolist()
-                self.errors[key] = float(np.sqrt((n - 1) / n * ((x - x.mean()) ** 2).sum()))
+                self.errors[key] = jackknife_se(x)
                 w = whole.get(key)
                 if w is not None and math.isfinite(w):
                     self.drift[key] = _drift(centre, n * w - (n - 1) * x,
                                              self.block_time * n)  # fmt: skip
         return self
+
+
+def jackknife_se(x: np.ndarray) -> float:
+    """The delete-one jackknife's standard error from the n values without one block each:
+    sqrt((n - 1) / n * sum (x_i - mean x)^2)."""
+    n = x.size
+    return float(np.sqrt((n - 1) / n * ((x - x.mean()) ** 2).sum()))
 
 
 def _drift(t: np.ndarray, y: np.ndarray, span: float) -> tuple[float, float]:
@@ -1411,3 +1418,139 @@ def _linear_fit(X: np.ndarray, y: np.ndarray, with_cov: bool = False) -> tuple[A
     cov = np.linalg.pinv(X.T @ X) * float(res @ res) / max(len(y) - X.shape[1], 1)
     out = (coef, np.sqrt(np.abs(np.diag(cov))), float(np.sqrt(np.mean(res**2))))
     return (*out, cov) if with_cov else out
+
+
+# --- contact lifetimes -----------------------------------------------------------------------
+
+
+def _kaplan_meier(d: np.ndarray, ended: np.ndarray) -> tuple[np.ndarray, ...]:
+    # The product-limit estimate over the distinct durations: (times, at risk, ended there,
+    # S just after each time). A contact censored at t was still at risk at t.
+    t, inv = np.unique(d, return_inverse=True)
+    deaths = np.bincount(inv, weights=ended.astype(float), minlength=t.size)
+    leaving = np.bincount(inv, minlength=t.size).astype(float)
+    at_risk = d.size - np.concatenate([[0.0], np.cumsum(leaving)[:-1]])
+    s = np.cumprod(1.0 - deaths / at_risk)
+    return t, at_risk, deaths, s
+
+
+def _survival_at(t: np.ndarray, s: np.ndarray, when: float) -> float:
+    k = np.searchsorted(t, when, side="right")  # S at the last time <= when
+    return 1.0 if k == 0 else float(s[k - 1])
+
+
+@dataclass
+class ContactSurvival(Analysis):
+    """How long contacts last: the Kaplan-Meier survival S(t) = P(lifetime > t) of the contacts
+    that began while the slab was sampled (SPEC §6, beyond the paper's Fig. 8).
+
+    The paper's histogram counts the contacts that both began and ended in its 10 tau window;
+    a long contact is less likely to end in it, and one still open at the end is not counted,
+    so the closed contacts' fraction above ``probe`` is biased low (on the quick job's bed
+    0.75 of closed contacts outlast 0.3 tau where 17 % of all were still open at the end). Here
+    the open ones count as censored at their observed duration (the product-limit estimator).
+
+    Errors: Greenwood's formula takes contacts as independent, which they are not (grains
+    share contacts, a plug moves as one); where the contacts' start times are known, a
+    delete-one-block jackknife over ``blocks`` equal spans of start time, which sees that
+    correlation. ``probe_err`` is the larger of the two.
+
+    ``compute(durations, still_open, starts=None)``: durations [tau] (a contact seen at t1 to
+    t2 every dt lasted t2 - t1 + dt; an open one at least that), booleans, first-seen times
+    [tau]. Durations are rounded to 1e-9 tau so that the sampling grid's round-off does not
+    split a time."""
+
+    probe: float = 0.3
+    blocks: int = 6
+    times = result("the distinct durations [tau]")
+    survival = result("S just after each of ``times`` (1)")
+    survival_err = result("Greenwood's standard error of ``survival`` (1)")
+    probe_value = result("S(probe): the share of contacts that last longer than probe (1)")
+    probe_err = result("its standard error: the larger of Greenwood's and the jackknife's")
+    probe_err_greenwood = result("Greenwood's (contacts taken as independent)")
+    probe_err_jackknife = result("the jackknife's over blocks of start time (NaN: no starts)")
+    median = result("the shortest time with S <= 1/2 [tau] (NaN if S stays above)")
+    closed_fraction = result("the closed contacts' fraction longer than probe, as a histogram "
+                             "of the closed ones gives it (1)")
+    n_closed = result("contacts that ended while sampled")
+    n_open = result("contacts still open at the last sample (censored)")
+    closed = result("the closed contacts' durations, sorted [tau]")
+
+    def compute(self, durations: np.ndarray, still_open: np.ndarray,
+                starts: np.ndarray | None = None) -> ContactSurvival:  # fmt: skip
+        if not self.probe > 0:
+            raise ValueError(f"ContactSurvival: probe = {self.probe} tau; it must be > 0")
+        if self.blocks < 2:
+            raise ValueError(f"ContactSurvival: blocks = {self.blocks}; it must be >= 2")
+        d = np.round(np.asarray(durations, float), 9)
+        ended = ~np.asarray(still_open, bool)
+        if d.shape != ended.shape:
+            raise ValueError("ContactSurvival: durations and still_open differ in length")
+        self.n_closed, self.n_open = int(ended.sum()), int((~ended).sum())
+        self.closed = np.sort(d[ended])
+        self.closed_fraction = float((d[ended] > self.probe).mean()) if ended.any() else NAN.value
+        if d.size == 0:
+            self.times = self.survival = self.survival_err = np.zeros(0)
+            self.probe_value = self.probe_err = self.probe_err_greenwood = math.nan
+            self.probe_err_jackknife = self.median = math.nan
+            return self
+        t, at_risk, deaths, s = _kaplan_meier(d, ended)
+        # Greenwood; where every contact at risk ended, S is 0 from there and so is its error.
+        live = at_risk > deaths
+        terms = np.divide(deaths, at_risk * (at_risk - deaths), out=np.zeros_like(deaths),
+                          where=live)
+        var = np.where(np.cumsum(~live) == 0, s**2 * np.cumsum(terms), 0.0)
+        self.times, self.survival, self.survival_err = t, s, np.sqrt(var)
+        k = np.searchsorted(t, self.probe, side="right")
+        self.probe_value = _survival_at(t, s, self.probe)
+        self.probe_err_greenwood = 0.0 if k == 0 else float(self.survival_err[k - 1])
+        below = np.flatnonzero(s <= 0.5)
+        self.median = float(t[below[0]]) if below.size else math.nan
+        self.probe_err_jackknife = math.nan
+        if starts is not None:
+            st = np.asarray(starts, float)
+            if st.shape == d.shape and st.size and np.all(np.isfinite(st)):
+                edges = np.linspace(st.min(), st.max(), self.blocks + 1)
+                block = np.clip(np.searchsorted(edges, st, side="right") - 1, 0, self.blocks - 1)
+                x = []
+                for b in range(self.blocks):
+                    keep = block != b
+                    if keep.any():
+                        tb, _, _, sb = _kaplan_meier(d[keep], ended[keep])
+                        x.append(_survival_at(tb, sb, self.probe))
+                if len(x) == self.blocks:
+                    self.probe_err_jackknife = jackknife_se(np.array(x))
+        self.probe_err = float(np.nanmax([self.probe_err_greenwood, self.probe_err_jackknife]))
+        return self
+
+    @property
+    def error_from(self) -> str:
+        return ("the larger of Greenwood's formula and a jackknife over "
+                f"{self.blocks} blocks of start time"
+                if math.isfinite(self.probe_err_jackknife)
+                else "Greenwood's formula (no start times: contacts taken as independent)")
+
+    def to_dict(self) -> dict[str, Any]:
+        p = f"{self.probe:g}tau"
+        return {f"survival_{p}": self.probe_value, f"survival_{p}_err": self.probe_err,
+                f"survival_{p}_err_greenwood": self.probe_err_greenwood,
+                f"survival_{p}_err_jackknife": self.probe_err_jackknife,
+                "survival_error_from": self.error_from, "median_lifetime": self.median}
+
+    def plot(self, ax: Any = None) -> Any:
+        """S(t) with its Greenwood band, beside the closed contacts' own (the histogram's)."""
+        ax = self._axis(ax)
+        ax.step(self.times, self.survival, where="post", color="C0",
+                label="Kaplan-Meier (open contacts censored)")
+        lo, hi = self.survival - self.survival_err, self.survival + self.survival_err
+        ax.fill_between(self.times, lo, hi, step="post", color="C0", alpha=0.25, lw=0)
+        c = self.closed
+        if c.size:
+            ax.step(c, 1.0 - np.arange(1, c.size + 1) / c.size, where="post", color="C1",
+                    ls="--", label="closed contacts only (the histogram's)")
+        ax.axvline(self.probe, color="r", ls="--", lw=1)
+        ax.set_xscale("log")
+        ax.set_xlabel(r"contact duration $t$ [$\tau$]")
+        ax.set_ylabel(r"$S(t)$ = share lasting longer")
+        ax.legend(fontsize=8)
+        return ax

@@ -16,6 +16,7 @@ from .analysis import (
     STEADY_TOL,
     ApproachFit,
     BagnoldFit,
+    ContactSurvival,
     JackknifeErrors,
     ModifiedBagnoldFit,
     OmegaRatio,
@@ -227,17 +228,20 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         objs["modified_bagnold"], tuple(mb.get(k, math.nan) for k in
                                         ("kappa_err", "beta_err", "h_err"))))  # fmt: skip
     lt_path = d / "contact_lifetimes.csv"
-    lifetimes = None
+    lifetimes = survival = None
     if lt_path.exists():
         _, lt = read_csv(lt_path)
-        lifetimes = lt["duration"][lt["still_open"] == 0]
-        n_open = int((lt["still_open"] == 1).sum())
+        still_open = lt["still_open"] == 1
+        lifetimes = lt["duration"][~still_open]
+        # Runs before 2026-12-18 wrote no start times: Greenwood's errors only.
+        survival = ContactSurvival().compute(lt["duration"], still_open, lt.get("start"))
         summary["contact_lifetimes"] = clean({
-            "n_closed": int(lifetimes.size), "n_open": n_open,
+            "n_closed": int(lifetimes.size), "n_open": int(still_open.sum()),
             "mean": float(lifetimes.mean()) if lifetimes.size else None,
             "n_longer_than_0.3tau": int((lifetimes > 0.3).sum()),
             "fraction_longer_than_0.3tau": float((lifetimes > 0.3).mean())
             if lifetimes.size else None,
+            **(survival.to_dict() if survival.n_closed + survival.n_open else {}),
         })  # fmt: skip
     if halt is not None:  # the verdict the run stopped on (its rule_window is the whole span)
         summary["until"] = halt
@@ -280,7 +284,12 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         counts, _ = np.histogram(lifetimes - 1e-12, bins=edges)
         write_csv(out / "contact_lifetimes_hist.csv",
                     {"t_lo": edges[:-1], "t_hi": edges[1:], "count": counts.tolist()}, fmt=".4g")
-        figures.lifetimes(edges, counts, summary, out / "contact_lifetimes.png")
+        write_csv(out / "contact_survival.csv",
+                  {"t": survival.times, "survival": survival.survival,
+                   "survival_err": survival.survival_err}, fmt=".6g",
+                  comment="Kaplan-Meier S(t) = share of the slab's contacts lasting longer than "
+                  "t [tau], contacts still open at the end censored; survival_err: Greenwood")
+        figures.lifetimes(edges, counts, summary, out / "contact_lifetimes.png", survival)
     return summary
 
 

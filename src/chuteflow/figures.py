@@ -211,9 +211,13 @@ def plug_history(hist: Any, s: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def lifetimes(edges: np.ndarray, counts: np.ndarray, s: dict[str, Any], path: Path) -> None:
-    """Histogram of contact durations, 0.01 tau bins (as the paper's Fig. 8)."""
-    fig, ax = plt.subplots(figsize=(6, 4))
+def lifetimes(edges: np.ndarray, counts: np.ndarray, s: dict[str, Any], path: Path,
+              survival: Any = None) -> None:  # fmt: skip
+    """Histogram of the closed contacts' durations, 0.01 tau bins (as the paper's Fig. 8), and
+    beside it the survival of all contacts (``analysis.ContactSurvival``) where given."""
+    fig, axes = plt.subplots(1, 2 if survival is not None else 1,
+                             figsize=(11 if survival is not None else 6, 4), squeeze=False)
+    ax = axes[0, 0]
     ax.bar(edges[:-1], counts, width=np.diff(edges), align="edge", color="C0")
     ax.set_yscale("log")
     ax.axvline(0.3, color="r", ls="--", lw=1, label=r"0.3 $\tau$")
@@ -221,6 +225,11 @@ def lifetimes(edges: np.ndarray, counts: np.ndarray, s: dict[str, Any], path: Pa
     ax.set_ylabel("count")
     ax.set_title(f"A = {s['A']}, theta = {s['theta']} deg")
     ax.legend()
+    if survival is not None:
+        survival.plot(axes[0, 1])
+        axes[0, 1].set_title(f"S(0.3 tau) = {survival.probe_value:.3f} +- "
+                             f"{survival.probe_err:.3f} (closed only "
+                             f"{survival.closed_fraction:.3f})", fontsize=9)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -167,10 +167,19 @@ SCHEMA: tuple[Key, ...] = (
     *_fit("phi_I", {"phi_0": "1", "b": "1", "I_min": "1", "I_max": "1", "contrast_max": "1",
                     "rms_residual": "1"}, "phi = phi_0 - b I", ("phi_0", "b")),
     Key("cohesion_number_at_base", "1", "peak cohesive force / sigma_zz at the base"),
-    *[Key(f"contact_lifetimes.{k}", u, f"contacts in the slab (Fig. 8): {k}",
-          k in ("n_closed", "fraction_longer_than_0.3tau")) for k, u in (
-        ("n_closed", "1"), ("n_open", "1"), ("mean", "tau"), ("n_longer_than_0.3tau", "1"),
-        ("fraction_longer_than_0.3tau", "1"))],
+    *[Key(f"contact_lifetimes.{k}", u, f"contacts in the slab (Fig. 8): {k}{why}",
+          k in ("n_closed", "fraction_longer_than_0.3tau", "survival_0.3tau",
+                "survival_0.3tau_err")) for k, u, why in (
+        ("n_closed", "1", ""), ("n_open", "1", " (still open at the end)"),
+        ("mean", "tau", " (of the closed ones: short, as long ones outlast the window)"),
+        ("n_longer_than_0.3tau", "1", " (closed)"),
+        ("fraction_longer_than_0.3tau", "1", " (of the closed ones, as the histogram)"),
+        ("survival_0.3tau", "1", " (Kaplan-Meier S(0.3 tau): the share of all that last "
+         "longer, the open ones censored)"),
+        ("survival_0.3tau_err", "1", ""), ("survival_0.3tau_err_greenwood", "1", ""),
+        ("survival_0.3tau_err_jackknife", "1", " (over blocks of start time)"),
+        ("survival_error_from", "", ""),
+        ("median_lifetime", "tau", " (Kaplan-Meier: where S falls to 1/2)"))],
     *[Key(f"contact_clusters.{k}", u, f"clusters of long-lived contacts: {k}") for k, u in (
         ("snapshots", "1"), ("grains", "1"), ("n_clusters", "1"), ("min_age", "tau"),
         ("range", "d"), ("sizes", "grains"), ("per_snapshot", "1"),

@@ -286,9 +286,11 @@ def same_config(run_dir: str | Path, cfg: Config, extend: bool = False) -> bool:
 
 
 def _write_lifetimes(path: Path, lt: ContactLifetimes) -> None:
-    rows = [{"duration": float(d), "still_open": 0} for d in lt.closed_durations]
-    rows += [{"duration": float(d), "still_open": 1} for d in lt.open_durations]
-    write_csv(path, rows=rows, names=("duration", "still_open"),
+    rows = [{"duration": float(d), "still_open": 0, "start": float(t)}
+            for d, t in zip(lt.closed_durations, lt.closed_starts, strict=True)]
+    rows += [{"duration": float(d), "still_open": 1, "start": float(t)}
+             for d, t in zip(lt.open_durations, lt.open_starts, strict=True)]
+    write_csv(path, rows=rows, names=("duration", "still_open", "start"),
                 comment=f"contacts (centres within {math.sqrt(lt.r2):.6g} d) with midpoint in "
                 f"{lt.zlo:.3f} <= z <= {lt.zhi:.3f} d; sampled every {lt.interval:g} tau over "
                 f"{lt.samples} samples")  # fmt: skip

@@ -24,7 +24,9 @@ class ContactLifetimes:
     counts for the slab while its midpoint is in ``zlo <= z <= zhi`` (z from the bottom of the
     base). Sampled every ``interval`` [tau]: a contact first seen at t1 and last seen at t2 lasted
     t2 - t1 + interval. Contacts already present at the first sample (unknown start) are left out;
-    those still open at the end are kept apart as ``open_durations`` (lower bounds).
+    those still open at the end are kept apart as ``open_durations`` (lower bounds: censored).
+    ``closed_starts`` and ``open_starts`` [tau] are when each was first seen, for errors from
+    blocks in time (:class:`chuteflow.analysis.ContactSurvival`).
     """
 
     def __init__(self, zlo: float, zhi: float, interval: float,
@@ -40,6 +42,7 @@ class ContactLifetimes:
         self.keys = np.zeros(0, np.int64)
         self.first = np.zeros(0)  # first seen [tau]; -inf when open at the first sample
         self.durations: list[np.ndarray] = []
+        self.starts: list[np.ndarray] = []
         self.t_last = -math.inf
         self.samples = 0
 
@@ -50,7 +53,9 @@ class ContactLifetimes:
         if self.samples:
             ended = ~np.isin(self.keys, now, assume_unique=True)
             d = self.t_last - self.first[ended] + self.interval
-            self.durations.append(d[np.isfinite(d)])
+            seen = np.isfinite(d)
+            self.durations.append(d[seen])
+            self.starts.append(self.first[ended][seen])
         keep = np.isin(self.keys, now, assume_unique=True)
         new = ~np.isin(now, self.keys, assume_unique=True)
         keys = np.concatenate([self.keys[keep], now[new]])
@@ -67,10 +72,21 @@ class ContactLifetimes:
         return np.concatenate(self.durations) if self.durations else np.zeros(0)
 
     @property
+    def closed_starts(self) -> np.ndarray:
+        """When each closed contact was first seen [tau] (NaN where a checkpoint written
+        before starts were kept held it)."""
+        return np.concatenate(self.starts) if self.starts else np.zeros(0)
+
+    @property
     def open_durations(self) -> np.ndarray:
         """Lower bounds for the contacts still open at the last sample [tau]."""
         d = self.t_last - self.first + self.interval
         return d[np.isfinite(d)]
+
+    @property
+    def open_starts(self) -> np.ndarray:
+        """When each contact still open at the last sample was first seen [tau]."""
+        return self.first[np.isfinite(self.first)]
 
     def histogram(self, bin_width: float = 0.01, t_max: float | None = None):
         """Counts of closed durations in bins (0, w], (w, 2w], ... [tau]; returns (edges, n)."""
@@ -84,6 +100,7 @@ class ContactLifetimes:
     def state(self, prefix: str = "lt_") -> dict[str, np.ndarray]:
         st = {
             "keys": self.keys, "first": self.first, "durations": self.closed_durations,
+            "starts": self.closed_starts,
             "zlo": np.float64(self.zlo), "zhi": np.float64(self.zhi),
             "interval": np.float64(self.interval), "r2": np.float64(self.r2),
             "t_last": np.float64(self.t_last), "samples": np.int64(self.samples),
@@ -95,7 +112,11 @@ class ContactLifetimes:
             return st[prefix + k]
 
         self.keys, self.first = get("keys").astype(np.int64), get("first").astype(float)
-        self.durations = [get("durations")] if get("durations").size else []
+        d = get("durations")
+        self.durations = [d] if d.size else []
+        # A checkpoint from before the starts were kept: unknown (NaN), one per duration.
+        s = st[prefix + "starts"] if prefix + "starts" in st else np.full(d.size, np.nan)
+        self.starts = [s.astype(float)] if d.size else []
         self.t_last, self.samples = float(get("t_last")), int(get("samples"))
 
 

@@ -18,6 +18,7 @@ from .members import (
     Result,
     finite,
     group,
+    lasting_share,
     mean_over_seeds,
     omega_bounds,
     omega_members,
@@ -200,10 +201,11 @@ def _theta_terms(rs: list[Result]) -> str:
         if all(finite(p[1]) for p in so):
             terms.append("Omega(h/2) from the measured stress's fit " + ", ".join(
                 f"{p[1]:.3g}+-{_err_or_floor(p):.2g}" for p in so))  # fmt: skip
-        lt = group(sel, lambda r: r.theta,
-                   lambda r: r.get("contact_lifetimes", "fraction_longer_than_0.3tau"))
+        lt = group(sel, lambda r: r.theta, lambda r: lasting_share(r)[0],
+                   lambda r: lasting_share(r)[1])
         if all(finite(p[1]) for p in lt):
-            terms.append("contacts > 0.3 tau " + ", ".join(f"{p[1]:.2f}" for p in lt))
+            terms.append("contacts > 0.3 tau " + ", ".join(
+                f"{p[1]:.2f}" + (f"+-{p[2]:.2f}" if finite(p[2]) else "") for p in lt))
         if not terms:
             continue
         ths = ", ".join(f"{p:g}" for p in sorted({r.theta for r in sel}))
@@ -330,17 +332,26 @@ def long_contacts_with_cohesion(res: list[Result], every: list[Result], pl: Plan
         return Claim(name, "inconclusive", "no lifetime data", context)
     lo_a, hi_a = min(r.A for r in la), max(r.A for r in la)
 
+    surv = all(r.get("contact_lifetimes", "survival_0.3tau") is not None for r in la)
+
     def frac(a: float) -> tuple[float, float, int]:
         sel = [r for r in la if r.A == a]
+        if surv:  # the share of all contacts, open ones censored, with its error
+            return mean_over_seeds(
+                [r.get("contact_lifetimes", "survival_0.3tau") for r in sel],
+                [r.get("contact_lifetimes", "survival_0.3tau_err") for r in sel])
         return mean_over_seeds([r.get("contact_lifetimes", "fraction_longer_than_0.3tau")
                                 for r in sel], [None] * len(sel))  # fmt: skip
 
     f0, f1 = frac(lo_a), frac(hi_a)
     e = math.hypot(f0[1] if finite(f0[1]) else 0.0, f1[1] if finite(f1[1]) else 0.0)
     held = finite(f0[0], f1[0]) and f1[0] > f0[0] + SIGNIFICANT * e
+    what = ("share of contacts lasting > 0.3 tau (Kaplan-Meier, open ones censored)" if surv
+            else "closed contacts' fraction > 0.3 tau (no errors: summaries without the "
+            "survival; `chuteflow paper --report-only --reanalyze` adds it)")
     return Claim(name, "held" if held else ("inconclusive" if not finite(f0[0], f1[0])
                                             else "not held"),
-                 f"fraction > 0.3 tau: A={lo_a:g}: {pm(*f0[:2])}; A={hi_a:g}: {pm(*f1[:2])} "
+                 f"{what}: A={lo_a:g}: {pm(*f0[:2])}; A={hi_a:g}: {pm(*f1[:2])} "
                  f"(ratio {f1[0] / f0[0] if f0[0] else math.inf:.2g})", context)  # fmt: skip
 
 

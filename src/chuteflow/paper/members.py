@@ -116,6 +116,15 @@ def collect(outdir: Path) -> tuple[Sweep, list[Result]]:
     return sw, res
 
 
+def lasting_share(r: Result) -> tuple[float | None, float | None]:
+    """The share of contacts lasting over 0.3 tau and its error: the survival (open contacts
+    censored) where the summary has it, else the closed contacts' fraction, without error."""
+    s = r.get("contact_lifetimes", "survival_0.3tau")
+    if s is not None:
+        return s, r.get("contact_lifetimes", "survival_0.3tau_err")
+    return r.get("contact_lifetimes", "fraction_longer_than_0.3tau"), None
+
+
 def study(res: list[Result], name: str) -> list[Result]:
     return [r for r in res if name in r.m.studies and r.s]
 

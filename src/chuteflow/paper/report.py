@@ -12,7 +12,7 @@ from ..files import atomic_write_text
 from ..sweep import load_sweep, member_status, write_ke_panels, write_table
 from . import figures
 from .claims import claims
-from .members import HEIGHTS, Result, approach_gap, collect, ke_change
+from .members import HEIGHTS, Result, approach_gap, collect, ke_change, lasting_share
 from .plans import plan
 
 TEMPLATE = Template("""\
@@ -63,7 +63,7 @@ $figures
 
 | member | studies | theta | A | H or N | kn | seed | from | status | regime | flow [tau] | \
 KE change | gap [%] | w [d] | eq. 11 [d] | Omega h/4, h/2, 3h/4 (> bound; (not determined)) | \
-Omega(h/2) change across the window | > 0.3 tau |
+Omega(h/2) change across the window | share > 0.3 tau |
 |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
 $members
 $paper_A""")
@@ -94,7 +94,12 @@ def _member_row(r: Result) -> str:
             f"{r.status} | {r.s.get('regime', '')} | {_f3(r.get('until', 'flow_time'), '.0f')} | "
             f"{ke_change(r)} | {approach_gap(r)} | {w} | "
             f"{_f3(r.get('plug_thickness_eq11'), '.1f')} | {om} | {drift} | "
-            f"{_f3(r.get('contact_lifetimes', 'fraction_longer_than_0.3tau'), '.3g')} |")
+            f"{_lasting_cell(r)} |")
+
+
+def _lasting_cell(r: Result) -> str:
+    v, e = lasting_share(r)
+    return _f3(v, ".3g") + (f" +- {_f3(e, '.2g')}" if e is not None else "")
 
 
 def make_report(outdir: str | Path, scale: str | None = None, command: str | None = None,
