@@ -205,7 +205,7 @@ def _theta_terms(rs: list[Result]) -> str:
                    lambda r: lasting_share(r)[1])
         if all(finite(p[1]) for p in lt):
             terms.append("contacts > 0.3 tau " + ", ".join(
-                f"{p[1]:.2f}" + (f"+-{p[2]:.2f}" if finite(p[2]) else "") for p in lt))
+                f"{p[1]:.2f}" + (f"+-{p[2]:.2g}" if finite(p[2]) else "") for p in lt))
         if not terms:
             continue
         ths = ", ".join(f"{p:g}" for p in sorted({r.theta for r in sel}))

@@ -230,10 +230,43 @@ def _lifetime_hist(rs: list[Result]) -> tuple[np.ndarray, np.ndarray] | None:
     return lo, np.array([total[x] for x in lo])
 
 
+def _survival_panel(ax, rs: list[Result], csv: Path) -> None:
+    rows: dict[str, list[float]] = {"A": [], "seed": [], "t": [], "survival": [],
+                                    "survival_err": []}
+    As = sorted({r.A for r in rs})
+    cmap = _plt().get_cmap("viridis")
+    for r in sorted(rs, key=lambda r: (r.A, r.m.config.run.seed)):
+        f = r.dir / "analysis" / "contact_survival.csv" if r.dir is not None else None
+        if f is None or not f.exists():
+            continue
+        _, d = read_csv(f)
+        col = cmap(As.index(r.A) / max(len(As) - 1, 1))
+        s03 = r.get("contact_lifetimes", "survival_0.3tau")
+        lab = f"A = {r.A:g}, seed {r.m.config.run.seed}" + (
+            f": S(0.3) = {s03:.2f}" if s03 is not None else "")
+        ax.step(d["t"], d["survival"], where="post", color=col, label=lab, lw=1)
+        for k, v in (("A", r.A), ("seed", r.m.config.run.seed)):
+            rows[k] += [v] * d["t"].size
+        for k in ("t", "survival", "survival_err"):
+            rows[k] += d[k].tolist()
+    if rows["t"]:
+        write_csv(csv, rows)
+    ax.axvline(0.3, color="r", ls="--", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel(r"contact duration $t$ [$\tau$]")
+    ax.set_ylabel(r"$S(t)$: share lasting longer (open ones censored)")
+    ax.set_title("beyond the paper: contact survival (Kaplan-Meier)")
+    ax.legend(fontsize=7)
+
+
 def fig8_lifetimes(res: list[Result], pl: Plan, path: Path, note: str) -> str:
+    """The paper's histogram at the weakest and strongest A, and beside it (beyond the paper)
+    every A member's survival S(t), the contacts still open at the end censored
+    (``analysis.ContactSurvival``; its data in ``*_survival.csv``)."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig, (ax, ax_s) = plt.subplots(1, 2, figsize=(11, 4.5))
     rs = [r for r in study(res, "A") if r.theta == pl.ref_theta]
+    _survival_panel(ax_s, rs, path.with_name(path.stem + "_survival.csv"))
     rows = []
     if rs:
         for a, col in ((min(r.A for r in rs), "k"), (max(r.A for r in rs), "0.55")):
