@@ -397,6 +397,9 @@ def test_paper_smoke_scale_end_to_end(tmp_path, capsys):
     assert all((out / "figures" / f).with_suffix(".csv").exists() for f in figs)
     cl = json.loads((out / "claims.json").read_text())
     assert len(cl) == 6
+    # Claim (v) reads the contacts' survival, with errors; Fig. 8 draws it (data beside).
+    assert "Kaplan-Meier" in cl[4]["numbers"], cl[4]
+    assert (out / "figures" / "fig8_contact_lifetimes_survival.csv").exists()
     assert all(c["verdict"] in ("held", "not held", "partly held", "inconclusive") for c in cl)
     report = (out / "report.md").read_text()
     assert "scale `smoke`" in report and all(f"figures/{f}" in report for f in figs)
