@@ -251,6 +251,14 @@ def test_claims_verdicts_follow_the_numbers():
     above = [a_member(a, 1.5 * plug_eq11(a, l, th) + 1, 0.01) for a in (0.0, 0.03, 0.06, 0.09)]
     c = {x.claim[:4]: x.verdict for x in claims(_fake(above), pl)}
     assert c["(i) "] == "not held" and c["(v) "] == "not held"
+    # With the survival in the summaries, (v) reads it and its errors: a rise within them is
+    # not held, one of many sigma is.
+    for s_hi, err, verdict in ((0.45, 0.05, "not held"), (0.79, 0.005, "held")):
+        surv = [a_member(a, 0.6 * plug_eq11(a, l, th), 0.01) for a in (0.0, 0.09)]
+        for (_, _, summ), v in zip(surv, (0.40, s_hi), strict=True):
+            summ["contact_lifetimes"].update({"survival_0.3tau": v, "survival_0.3tau_err": err})
+        got = claims(_fake(surv), pl)[4]
+        assert got.verdict == verdict and "Kaplan-Meier" in got.numbers, got
 
     def ph(theta, A, regime):
         return ({"run.theta": theta, "contact.A": A}, ["phase"], {"regime": regime})
