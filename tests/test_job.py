@@ -208,6 +208,29 @@ def test_a_finished_run_extended_by_resume_equals_the_longer_run(tmp_path):
         run_job(short, tmp_path / "ext", resume=True, progress=False)
 
 
+def test_a_failed_analysis_leaves_the_finished_run_and_says_why(tmp_path, monkeypatch):
+    import sys
+
+    import chuteflow.analyze
+
+    def broken(*args, **kwargs):
+        raise ValueError("no fit")
+
+    # The analysis fails, or cannot even be imported (a module changed under a long run):
+    # either way the run's files stand and analysis_error.txt says why.
+    for name, patch in (("fit", lambda: monkeypatch.setattr(chuteflow.analyze, "analyze_run",
+                                                             broken)),
+                        ("import", lambda: monkeypatch.setitem(sys.modules, "chuteflow.analyze",
+                                                               None))):  # fmt: skip
+        patch()
+        out = run_job(tiny(), tmp_path / name, progress=False)
+        for f in ("final.npz", "thermo.csv", "profiles.csv", "contact_lifetimes.csv"):
+            assert (out / f).exists(), (name, f)
+        why = (out / "analysis_error.txt").read_text()
+        assert ("ValueError: no fit" if name == "fit" else "chuteflow.analyze") in why, why
+        assert not (out / "analysis" / "summary.json").exists()
+
+
 def test_resume_refuses_a_changed_configuration(tmp_path):
     cfg = tiny()
     with pytest.raises(KeyboardInterrupt):

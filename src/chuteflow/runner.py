@@ -95,9 +95,9 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         lt.clusters.write(out / "contact_clusters.csv")
     sampler = next(op for op in run.operations if isinstance(op, ProfileSampling)).sampler
     if analyze and sampler.n_windows >= 1:
-        from .analyze import analyze_run
+        try:  # the import too: a long run must not be lost to a module changed under it
+            from .analyze import analyze_run
 
-        try:
             analyze_run(out)
         except Exception as err:  # the run's data stand; say why the analysis did not
             atomic_write_text(out / "analysis_error.txt", f"{type(err).__name__}: {err}\n")
