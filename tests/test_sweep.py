@@ -454,7 +454,7 @@ def test_a_ramp_in_A_continues_each_member_from_the_one_before(tmp_path):
     assert wide["replicate"] == [2, 1] and wide["start_from"] == str((m / "A0.1").resolve())
     tile = '"run.replicate" = [2, 1], "geometry.Lx" = 10.0'
     for wrong, match in (('"run.replicate" = [2, 1], "geometry.Lx" = 5.0', "tiled 2 x 1"),
-                         ('"geometry.Lx" = 10.0', "another geometry")):
+                         ('"geometry.Lx" = 10.0', "differs from this run's")):
         with pytest.raises(ConfigError, match=match):
             load_sweep(_write(tmp_path / "w.toml", text.replace(tile, wrong)))
     orphan = text.replace('name = "wide"\nstart_from = "A0.1"\n', 'name = "wide"\n')

@@ -100,6 +100,17 @@ class GeometryConfig(_Section):
         return self.model_copy(update={"Lx": self.Lx * nx, "Ly": self.Ly * ny,
                                        "N": None if self.N is None else self.N * nx * ny})
 
+    def continuation_mismatch(self, child: GeometryConfig, nx: int = 1,
+                              ny: int = 1) -> str | None:  # fmt: skip
+        """Why ``child`` cannot continue this geometry's final state tiled nx x ny (a
+        continuation keeps the grains), or None where it can; the caller names the setting."""
+        expected = self.replicated(nx, ny)
+        if expected == child:
+            return None
+        tiled = f", tiled {nx} x {ny} (run.replicate)," if (nx, ny) != (1, 1) else ""
+        return (f"its geometry{tiled} ({expected}) differs from this run's ({child}); a "
+                "continuation keeps the grains")
+
     def n_flowing(self) -> int:
         """Number of flowing grains: N if given, else H Lx Ly phi_fill / (pi/6)."""
         if self.N is not None:

@@ -143,12 +143,9 @@ def _parent(cfg: Config) -> tuple[Path, Config]:
     if not (d / "final.npz").exists() or not (d / "config.toml").exists():
         raise ConfigError(f"{where}: no finished run there (final.npz and config.toml needed)")
     parent = from_dict(_toml_load(d / "config.toml"))
-    nx, ny = cfg.run.replicate
-    expected = parent.geometry.replicated(nx, ny)
-    if expected != cfg.geometry:
-        tiled = f", tiled {nx} x {ny} (run.replicate)," if (nx, ny) != (1, 1) else ""
-        raise ConfigError(f"{where}: its geometry{tiled} ({expected}) differs from this run's "
-                          f"({cfg.geometry}); a continuation keeps the grains")  # fmt: skip
+    why = parent.geometry.continuation_mismatch(cfg.geometry, *cfg.run.replicate)
+    if why:
+        raise ConfigError(f"{where}: {why}")
     return d, parent
 
 

@@ -168,12 +168,11 @@ def _check_chains(members: list[Member], where: str) -> None:
             if p.start_from not in by:
                 raise ConfigError(f"{where}, member {p.name!r}: start_from = {p.start_from!r} "
                                   "is not a member of this sweep")  # fmt: skip
-            nx, ny = p.config.run.replicate
-            if by[p.start_from].config.geometry.replicated(nx, ny) != p.config.geometry:
-                tiled = f" tiled {nx} x {ny} (run.replicate)" if (nx, ny) != (1, 1) else ""
-                raise ConfigError(f"{where}, member {p.name!r}: start_from = {p.start_from!r} "
-                                  f"has another geometry{tiled} (a continuation keeps the "
-                                  "grains)")  # fmt: skip
+            why = by[p.start_from].config.geometry.continuation_mismatch(
+                p.config.geometry, *p.config.run.replicate)
+            if why:
+                raise ConfigError(f"{where}, member {p.name!r}: start_from = {p.start_from!r}: "
+                                  f"{why}")  # fmt: skip
             p = by[p.start_from]
             if p.name in seen:
                 raise ConfigError(f"{where}: start_from loops: {' -> '.join(seen + [p.name])}")
