@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numba
+import numpy as np
 
 from .config import Config, ConfigError, from_dict
 from .engine import BlowUpError, Simulation
@@ -283,11 +284,10 @@ def same_config(run_dir: str | Path, cfg: Config, extend: bool = False) -> bool:
 
 
 def _write_lifetimes(path: Path, lt: ContactLifetimes) -> None:
-    rows = [{"duration": float(d), "still_open": 0, "start": float(t)}
-            for d, t in zip(lt.closed_durations, lt.closed_starts, strict=True)]
-    rows += [{"duration": float(d), "still_open": 1, "start": float(t)}
-             for d, t in zip(lt.open_durations, lt.open_starts, strict=True)]
-    write_csv(path, rows=rows, names=("duration", "still_open", "start"),
+    closed, still = lt.closed_durations, lt.open_durations
+    write_csv(path, {"duration": np.concatenate([closed, still]),
+                     "still_open": np.repeat([0, 1], [closed.size, still.size]),
+                     "start": np.concatenate([lt.closed_starts, lt.open_starts])},
                 comment=f"contacts (centres within {math.sqrt(lt.r2):.6g} d) with midpoint in "
                 f"{lt.zlo:.3f} <= z <= {lt.zhi:.3f} d; sampled every {lt.interval:g} tau over "
                 f"{lt.samples} samples")  # fmt: skip
