@@ -143,7 +143,10 @@ PLANS: dict[str, Plan] = {
                 "run.max_time": 700.0, "run.average_time": 50.0, "run.seed": 1,
                 "output.dump_every": 0, "output.checkpoint_every": 50_000},
         studies={
-            "phase": {"grid": {"run.theta": [20.0, 25.0, 30.0], "contact.A": [0.0, 0.1]}},
+            # 30 deg at A = 0.1 still approached at 700 tau, its relaxation time ~330 tau.
+            "phase": {"grid": {"run.theta": [20.0, 25.0], "contact.A": [0.0, 0.1]},
+                      "points": [{"run.theta": 30.0, "contact.A": 0.0},
+                                 {"run.theta": 30.0, "contact.A": 0.1, "run.max_time": 1300.0}]},
             "A": {"grid": {"contact.A": _LAP_A},
                   "points": [{"contact.A": 0.1, "run.seed": 2}],
                   "from": {"contact.A": {0.025: 0.0, 0.075: 0.05}}},
@@ -153,9 +156,9 @@ PLANS: dict[str, Plan] = {
             "theta": {"set": {"contact.A": 0.1}, "grid": {"run.theta": [25.0, 26.0]},
                       "points": [{"run.theta": th, "contact.A": a, "from": {"run.theta": 25.0}}
                                  for a in (0.025, 0.05) for th in (26.0, 27.0)]},
-            # H = 30 d relaxes over ~320 tau and still crept at 700 (reports/laptop).
+            # H = 30 d relaxes over ~320 tau, still crept at 700 and at 1 000 (reports/laptop).
             "H": {"set": {"contact.A": 0.05}, "grid": {"geometry.H": [18.0, 24.0]},
-                  "points": [{"geometry.H": 30.0, "run.max_time": 1000.0}]},
+                  "points": [{"geometry.H": 30.0, "run.max_time": 1600.0}]},
             "kn": {"set": {"contact.A": 0.0}, "grid": {"contact.kn": [5e4, 2e5, 8e5]}},
         },
         ref_theta=25.0, theta_A=0.1,
