@@ -465,6 +465,32 @@ def test_approach_fit_errors_hold_for_a_ke_that_wanders_slowly():
     assert held >= 38, held  # 36 of 40 without the factor
 
 
+def test_approach_fit_measures_how_far_window_means_wander_about_the_approach():
+    # AR(1) noise of 5 % and correlation time tc: a 50 tau window's mean scatters by
+    # 5 % sqrt((2 tc / W)(1 - (tc / W)(1 - exp(-W / tc)))), 1.4 % at tc = 2, 3.9 % at 30.
+    W, med = 50.0, {}
+    for tc in (2.0, 30.0):
+        want = 0.05 * math.sqrt(2 * tc / W * (1 - tc / W * (1 - math.exp(-W / tc))))
+        got = []
+        for seed in range(16):
+            t, e, _ = ke_series(lambda t: 10.0 * (1 - np.exp(-t / 60.0)), t_end=600.0,
+                                noise=0.05, corr=tc, seed=seed)  # fmt: skip
+            fit = ApproachFit().compute(t, e, (600.0 - W, 600.0))
+            if fit.state in ("levelled", "approaching"):
+                assert fit.wander_stretches == 8  # the 0.7 span: 420 tau
+                got.append(fit.wander)
+        assert len(got) >= 10
+        med[tc] = float(np.median(got))
+        # The fit takes a little of the wander out: low by 10-25 % on these series.
+        assert 0.6 * want < med[tc] < 1.05 * want, (tc, med[tc], want)
+    assert med[30.0] > 2 * med[2.0]
+    # Fewer than 3 window-length stretches: not measured.
+    t, e, _ = ke_series(lambda t: 10.0 * (1 - np.exp(-t / 30.0)))
+    short = ApproachFit().compute(t, e, (150.0, 250.0))
+    assert short.state == "levelled" and short.wander_stretches == 1
+    assert math.isnan(short.wander) and math.isnan(short.to_dict()["wander"])
+
+
 def test_approach_fit_sees_a_levelled_flow_a_runaway_and_a_flow_slowing_to_its_state():
     win = (250.0, 300.0)
     t, e, _ = ke_series(lambda t: 5.0 * (1 - np.exp(-t / 20.0)), t_end=300.0)

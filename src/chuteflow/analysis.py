@@ -281,6 +281,11 @@ class ApproachFit(Analysis):
     state = result("levelled, approaching, no_approach, no_flow or too_short")
     window = result("(t0, t1) of the window whose mean KE the gap compares [tau]")
     per_span = result("one dict per span fitted: span, t_from, ke_inf, T, gap, their errors")
+    wander = result("the standard deviation of window-length means of the KE about the fitted "
+                    "approach, over the longest span that saw one, relative to ke_inf [1]: "
+                    "how far the KE of a window like this one wanders on scales that its own "
+                    "errors cannot see (NaN with fewer than 3 such stretches)")
+    wander_stretches = result("how many window-length stretches ``wander`` is the scatter of")
 
     def compute(self, time: np.ndarray, ke_per_grain: np.ndarray,
                 window: tuple[float, float] | None = None) -> ApproachFit:  # fmt: skip
@@ -296,6 +301,7 @@ class ApproachFit(Analysis):
         self.ke_inf = self.relaxation_time = self.gap = NAN
         self.gap_range = (math.nan, math.nan)
         self.per_span = []
+        self.wander, self.wander_stretches = math.nan, 0
         if inw.sum() == 0 or t.size < 3:
             self.state = "too_short"
             return self
@@ -342,7 +348,25 @@ class ApproachFit(Analysis):
             self.state = "levelled"
         else:
             self.state = "approaching"
+        if self.state != "no_flow":
+            self._measure_wander(tb, eb, seen)
         return self
+
+    def _measure_wander(self, tb: np.ndarray, eb: np.ndarray, seen: list[dict[str, Any]]
+                        ) -> None:  # fmt: skip
+        # The longest span has the most window-length stretches; its fit takes out the approach
+        # (and a little of the wander with its three parameters, so this leans low).
+        s = max(seen, key=lambda s: s["length"])
+        sel = tb >= s["t_from"] - 1e-9
+        fit = (np.full(int(sel.sum()), s["ke_inf"]) if not math.isfinite(s["T"])
+               else s["ke_inf"] - s["D"] * np.exp(-(tb[sel] - s["t_end"]) / s["T"]))  # fmt: skip
+        r = eb[sel] - fit
+        m = max(int(round((self.window[1] - self.window[0]) / self.block)), 1)
+        n = r.size // m
+        self.wander_stretches = int(n)
+        if n >= 3 and s["ke_inf"] > 0:
+            means = r[r.size - n * m:].reshape(n, m).mean(axis=1)
+            self.wander = float(np.std(means, ddof=1)) / s["ke_inf"]
 
     def curve(self, t: np.ndarray) -> np.ndarray:
         """The fitted KE(t) [m g d] of the span whose gap is the median (of an even count of
@@ -361,7 +385,8 @@ class ApproachFit(Analysis):
         return {"state": self.state, **self.gap.items("gap"), "gap_range": list(self.gap_range),
                 **self.ke_inf.items("ke_inf"), **self.relaxation_time.items("relaxation_time"),
                 "window": list(self.window), "spans": [s["span"] for s in self.per_span],
-                "gap_by_span": [s["gap"] for s in self.per_span]}  # fmt: skip
+                "gap_by_span": [s["gap"] for s in self.per_span], "wander": self.wander,
+                "wander_stretches": self.wander_stretches}  # fmt: skip
 
 
 def _means_by_block(k: np.ndarray, t: np.ndarray, e: np.ndarray

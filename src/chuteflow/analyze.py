@@ -60,9 +60,11 @@ def approach_text(a: dict[str, Any] | None) -> str:
     lo, hi = a.get("gap_range") or (a["gap_lo"], a["gap_hi"])
     T = (f"relaxation time {a['relaxation_time']:.0f} +- {a['relaxation_time_err']:.0f} tau"
          if known("relaxation_time") else "no curvature resolved")  # fmt: skip
+    wander = (f"; means over the window's length wander by {100 * a['wander']:.1f} % about the "
+              f"fit ({a['wander_stretches']} stretches)" if known("wander") else "")
     return (f"approach: {a['state']}: the window's KE lies {100 * a['gap']:+.1f} +- "
             f"{100 * a['gap_err']:.1f} % ({100 * lo:+.1f} to {100 * hi:+.1f}) below the "
-            f"extrapolated steady {a['ke_inf']:.3g} m g d per grain; {T}")
+            f"extrapolated steady {a['ke_inf']:.3g} m g d per grain; {T}{wander}")
 
 
 def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | None = None,
@@ -343,6 +345,7 @@ def steadiness(source: str | Path, tol: float = STEADY_TOL,
         out.append({"member": name, "state": a.state, **a.gap.items("gap"),
                     "gap_lo": a.gap_range[0], "gap_hi": a.gap_range[1],
                     **a.ke_inf.items("ke_inf"), **a.relaxation_time.items("relaxation_time"),
+                    "wander": a.wander, "wander_stretches": a.wander_stretches,
                     "window_t0": a.window[0], "window_t1": a.window[1]})  # fmt: skip
     if plot is not None and panels:
         figures.ke_panels(panels, Path(plot))

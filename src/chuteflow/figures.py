@@ -176,6 +176,11 @@ def kinetic_energy(th: dict[str, np.ndarray], s: dict[str, Any], path: Path,
         ax.axhline(approach.ke_inf.value, color="k", ls=":", lw=1,
                    label=f"extrapolated steady KE, T = {approach.relaxation_time.value:.0f} "
                    r"$\tau$")
+        if np.isfinite(approach.wander):
+            k, dk = approach.ke_inf.value, approach.wander * approach.ke_inf.value
+            ax.axhspan(k - dk, k + dk, color="k", alpha=0.08, lw=0,
+                       label=f"window means wander: $\\pm$ {100 * approach.wander:.1f} % "
+                       f"({approach.wander_stretches} stretches)")
     ax.set_yscale("log")
     ax.set_xlabel(r"t [$\tau$]")
     ax.set_ylabel("KE per grain [m g d]")

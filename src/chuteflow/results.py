@@ -200,6 +200,9 @@ SCHEMA: tuple[Key, ...] = (
     *[Key(f"approach.{k}", u, f"the KE's approach to steady flow: {k}") for k, u in (
         ("gap_range", "1"), ("window", "tau"), ("spans", "1 (of the flow time)"),
         ("gap_by_span", "1"))],
+    Key("approach.wander", "1", "the standard deviation of window-length means of the KE about "
+        "its fitted approach, relative to the steady KE: its wander slower than the window", True),
+    Key("approach.wander_stretches", "1", "the window-length stretches approach.wander is from"),
     Key("start_from.start_from", "", "the run this one continues"),
     Key("start_from.start_time", "tau", "its clock at the start"),
     Key("averaged_windows", "1", "profile windows averaged"),

@@ -239,6 +239,11 @@ def steadiness(rs: list[Result]) -> str:
         span += (f"; the window's KE lay {100 * min(a['gap'] for a in gaps):+.1f} to "
                  f"{100 * max(a['gap'] for a in gaps):+.1f} % below the extrapolated steady KE "
                  f"(approach fit), levelled to within tol in {lv} of {len(gaps)}")
+        wa = [a["wander"] for a in gaps if a.get("wander") is not None
+              and math.isfinite(a["wander"])]  # fmt: skip
+        if wa:
+            span += (f"; window-length means of the KE wandered by {100 * min(wa):.1f} to "
+                     f"{100 * max(wa):.1f} % about that fit ({len(wa)} measured)")
     if until:
         settled = sum(verdict_change(r)[2] for r in until)
         capped = sum(bool(r.get("until", "max_time_reached")) for r in until)
@@ -257,6 +262,15 @@ def approach_gap(r: Result) -> str:
         return a["state"]
     mark = "" if a["state"] == "approaching" else f" ({a['state']})"
     return f"{100 * a['gap']:+.1f} +- {100 * a['gap_err']:.1f}{mark}"
+
+
+def approach_wander(r: Result) -> str:
+    """How far window-length means of the KE scatter about the approach fit, in %, and over
+    how many stretches ("" where not measured)."""
+    a = r.s.get("approach") if r.s else None
+    if not a or a.get("wander") is None or not math.isfinite(a["wander"]):
+        return ""
+    return f"{100 * a['wander']:.1f} ({a['wander_stretches']})"
 
 
 def ke_change(r: Result) -> str:

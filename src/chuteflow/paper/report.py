@@ -12,7 +12,15 @@ from ..files import atomic_write_text
 from ..sweep import load_sweep, member_status, write_ke_panels, write_table
 from . import figures
 from .claims import claims
-from .members import HEIGHTS, Result, approach_gap, collect, ke_change, lasting_share
+from .members import (
+    HEIGHTS,
+    Result,
+    approach_gap,
+    approach_wander,
+    collect,
+    ke_change,
+    lasting_share,
+)
 from .plans import plan
 
 TEMPLATE = Template("""\
@@ -46,6 +54,9 @@ member's final state (`rest`: poured and settled). The column `gap` is how far t
 mean KE lies below the steady KE extrapolated by an exponential fit to the approach \
 (`analysis.ApproachFit`, in %, with its error; negative: above it; `levelled`: within tol \
 throughout its range): a trend under tol can still leave a slow approach far from its end. \
+The column `wander` is how much means over a window's length scatter about that fit over the \
+longest span fitted (`approach.wander`, in %, and how many such stretches): a wander slower \
+than the window, which the window's own errors cannot see. \
 `ke_panels.png` shows every member's KE with its window and the extrapolated steady KE.
 
 Omega enters the figures and claims only where the modified-Bagnold fit determined it (kappa \
@@ -62,9 +73,10 @@ $figures
 ## Members
 
 | member | studies | theta | A | H or N | kn | seed | from | status | regime | flow [tau] | \
-KE change | gap [%] | w [d] | eq. 11 [d] | Omega h/4, h/2, 3h/4 (> bound; (not determined)) | \
+KE change | gap [%] | wander [%] (stretches) | w [d] | eq. 11 [d] | \
+Omega h/4, h/2, 3h/4 (> bound; (not determined)) | \
 Omega(h/2) change across the window | share > 0.3 tau |
-|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
+|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
 $members
 $paper_A""")
 
@@ -92,7 +104,7 @@ def _member_row(r: Result) -> str:
     return (f"| {r.m.name} | {' '.join(r.m.studies)} | {c.run.theta:g} | {c.contact.A:g} | "
             f"{r.size:g} | {c.contact.kn:g} | {c.run.seed} | {r.m.start_from or 'rest'} | "
             f"{r.status} | {r.s.get('regime', '')} | {_f3(r.get('until', 'flow_time'), '.0f')} | "
-            f"{ke_change(r)} | {approach_gap(r)} | {w} | "
+            f"{ke_change(r)} | {approach_gap(r)} | {approach_wander(r)} | {w} | "
             f"{_f3(r.get('plug_thickness_eq11'), '.1f')} | {om} | {drift} | "
             f"{_lasting_cell(r)} |")
 
