@@ -1495,6 +1495,7 @@ class ContactSurvival(Analysis):
     probe_err_greenwood = result("Greenwood's (contacts taken as independent)")
     probe_err_jackknife = result("the jackknife's over blocks of start time (NaN: no starts)")
     median = result("the shortest time with S <= 1/2 [tau] (NaN if S stays above)")
+    closed_longer = result("how many closed contacts lasted longer than probe")
     closed_fraction = result("the closed contacts' fraction longer than probe, as a histogram "
                              "of the closed ones gives it (1)")
     n_closed = result("contacts that ended while sampled")
@@ -1513,7 +1514,8 @@ class ContactSurvival(Analysis):
             raise ValueError("ContactSurvival: durations and still_open differ in length")
         self.n_closed, self.n_open = int(ended.sum()), int((~ended).sum())
         self.closed = np.sort(d[ended])
-        self.closed_fraction = float((d[ended] > self.probe).mean()) if ended.any() else NAN.value
+        self.closed_longer = int((self.closed > self.probe).sum())
+        self.closed_fraction = self.closed_longer / self.n_closed if ended.any() else NAN.value
         if d.size == 0:
             self.times = self.survival = self.survival_err = np.zeros(0)
             self.probe_value = self.probe_err = self.probe_err_greenwood = math.nan

@@ -240,9 +240,8 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         summary["contact_lifetimes"] = clean({
             "n_closed": int(lifetimes.size), "n_open": int(still_open.sum()),
             "mean": float(lifetimes.mean()) if lifetimes.size else None,
-            "n_longer_than_0.3tau": int((lifetimes > 0.3).sum()),
-            "fraction_longer_than_0.3tau": float((lifetimes > 0.3).mean())
-            if lifetimes.size else None,
+            "n_longer_than_0.3tau": survival.closed_longer,
+            "fraction_longer_than_0.3tau": survival.closed_fraction if lifetimes.size else None,
             **(survival.to_dict() if survival.n_closed + survival.n_open else {}),
         })  # fmt: skip
     if halt is not None:  # the verdict the run stopped on (its rule_window is the whole span)
