@@ -467,3 +467,21 @@ def test_a_ramp_in_A_continues_each_member_from_the_one_before(tmp_path):
     loop = text.replace('name = "A0"\n', 'name = "A0"\nstart_from = "A0.1"\n', 1)
     with pytest.raises(ConfigError, match="loops"):
         load_sweep(_write(tmp_path / "loop.toml", loop))
+
+
+def test_a_figures_steadiness_note_counts_states_gaps_and_wander():
+    from chuteflow.paper.members import approach_wander, steadiness_note
+
+    def m(A, regime, approach):
+        return ({"contact.A": A}, ["A"], {"regime": regime, "approach": approach})
+
+    rs = _fake([m(0.0, "steady", {"state": "levelled", "gap": 0.012, "wander": 0.004,
+                                  "wander_stretches": 5}),
+                m(0.05, "steady", {"state": "approaching", "gap": -0.031, "wander": float("nan"),
+                                   "wander_stretches": 2}),
+                m(0.1, "no_flow", None)])  # fmt: skip
+    note = steadiness_note(rs)
+    assert note.startswith("how steady (2 flowing): 1 approaching, 1 levelled")
+    assert "window KE -3.1 to +1.2 % below" in note and "wander 0.4-0.4 %" in note
+    assert approach_wander(rs[0]) == "0.4 (5)" and approach_wander(rs[1]) == ""
+    assert steadiness_note(rs[2:]) == "no flowing members"

@@ -10,7 +10,16 @@ import numpy as np
 
 from ..analysis import plug_eq11
 from ..files import read_csv, write_csv
-from .members import HEIGHTS, Result, group, omega_bounds, omega_members, study, w_points
+from .members import (
+    HEIGHTS,
+    Result,
+    group,
+    omega_bounds,
+    omega_members,
+    steadiness_note,
+    study,
+    w_points,
+)
 from .plans import Plan
 
 
@@ -23,7 +32,10 @@ def _plt():
     return plt
 
 
-def _save(fig, path: Path, note: str, rows: list[dict[str, Any]]) -> str:
+def _save(fig, path: Path, note: str, rows: list[dict[str, Any]], drawn: list[Result]) -> str:
+    """Writes the PNG, with the plan's note and how steady the ``drawn`` members were beneath
+    it, and its data as CSV."""
+    note = f"{note}; {steadiness_note(drawn)}"
     # Wrapped here: matplotlib's wrap=True measures from the text's anchor, so a centred
     # note ran off the figure's right edge.
     width = int(fig.get_figwidth() * 20)
@@ -52,19 +64,22 @@ def fig2_phase(res: list[Result], path: Path, note: str) -> str:
     for r in study(res, "phase"):
         rows.append({"theta": r.theta, "A": r.A, "size": r.size, "regime": r.s.get("regime"),
                      "relative_ke_change": r.get("regime_rule", "relative_ke_change_over_window"),
-                     "member": r.m.name})  # fmt: skip
+                     "approach": (r.s.get("approach") or {}).get("state"),
+                     "gap": r.get("approach", "gap"),
+                     "wander": r.get("approach", "wander"), "member": r.m.name})  # fmt: skip
     ax.set_xlabel(r"$\theta$ [deg]")
     ax.set_ylabel(r"A [$m g d$]")
     ax.set_title("Fig. 2: phase diagram")
     ax.margins(0.12)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    return _save(fig, path, note, rows)
+    return _save(fig, path, note, rows, study(res, "phase"))
 
 
 def fig3_profiles(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(13, 4.5))
     rows: list[dict[str, Any]] = []
+    drawn: list[Result] = []
 
     def first_seed(rs: list[Result], key) -> list[Result]:
         out: dict[float, Result] = {}
@@ -83,6 +98,7 @@ def fig3_profiles(res: list[Result], pl: Plan, path: Path, note: str) -> str:
             p = r.profile()
             if p is None:
                 continue
+            drawn += [r] if r not in drawn else []
             h = r.s.get("surface_height") or float(p.z.max())
             z = (h - p.z) if tag == "c" else p.z
             ok = p.z <= h + 0.5
@@ -97,7 +113,7 @@ def fig3_profiles(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     ax[0].set_title(rf"Fig. 3a: A series, $\theta$ = {pl.ref_theta:g}")
     ax[1].set_title(f"Fig. 3b: theta series, A = {pl.theta_A:g}")
     ax[2].set_title("Fig. 3c: H series against depth")
-    return _save(fig, path, note, rows)
+    return _save(fig, path, note, rows, drawn)
 
 
 def fig4_plug(res: list[Result], pl: Plan, path: Path, note: str) -> str:
@@ -133,7 +149,7 @@ def fig4_plug(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     ax[1].set_ylabel("z above base [d]")
     ax[1].set_title("Fig. 4b: volume fraction at the plug")
     ax[1].legend(fontsize=8)
-    return _save(fig, path, note, rows)
+    return _save(fig, path, note, rows, cand)
 
 
 def fig5_fits(res: list[Result], pl: Plan, path: Path, note: str) -> str | None:
@@ -151,7 +167,7 @@ def fig5_fits(res: list[Result], pl: Plan, path: Path, note: str) -> str | None:
     s, objs = summarize(p, r.theta, c.A, c.l)
     figures.fits(p, s, objs, path.with_suffix(".png"),
                  title=f"Fig. 5: A = {c.A:g}, theta = {r.theta:g} ({r.m.name})\n"
-                 + textwrap.fill(f"[{note}]", 120))  # fmt: skip
+                 + textwrap.fill(f"[{note}; {steadiness_note([r])}]", 120))  # fmt: skip
     write_csv(path.with_suffix(".csv"), {"z": p.z, "vx": p.vx, "phi": p.phi})
     return path.with_suffix(".png").name
 
@@ -192,7 +208,7 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     ax.set_title("Fig. 6: Omega against A (closed: lowest theta, then open, half, ...;\n"
                  "thetas side by side; arrows: 95 % lower bounds)", fontsize=9)
     ax.legend(fontsize=6, ncol=2)
-    return _save(fig, path, note, rows)
+    return _save(fig, path, note, rows, rs)
 
 
 def fig7_kn(res: list[Result], path: Path, note: str) -> str:
@@ -211,7 +227,7 @@ def fig7_kn(res: list[Result], path: Path, note: str) -> str:
     ax.set_ylabel(r"$\Omega$")
     ax.set_title("Fig. 7: Omega against kn, A = 0")
     ax.legend(fontsize=8)
-    return _save(fig, path, note, rows)
+    return _save(fig, path, note, rows, study(res, "kn"))
 
 
 def _lifetime_hist(rs: list[Result]) -> tuple[np.ndarray, np.ndarray] | None:
@@ -290,4 +306,4 @@ def fig8_lifetimes(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     ax.set_ylabel("fraction of contacts per 0.05 tau bin")
     ax.set_title(rf"Fig. 8: contact lifetimes, $\theta$ = {pl.ref_theta:g}")
     ax.legend(fontsize=8)
-    return _save(fig, path, note, rows)
+    return _save(fig, path, note, rows, rs)

@@ -264,6 +264,29 @@ def approach_gap(r: Result) -> str:
     return f"{100 * a['gap']:+.1f} +- {100 * a['gap_err']:.1f}{mark}"
 
 
+def steadiness_note(rs: list[Result]) -> str:
+    """How steady the flows a figure draws were, in one line: the approach fit's states, the
+    windows' gaps to the extrapolated steady KE and how far window means wander."""
+    flowing = [r for r in rs if r.s and r.s.get("regime") != "no_flow"]
+    if not flowing:
+        return "no flowing members"
+    appr = [r.s.get("approach") or {} for r in flowing]
+    states: dict[str, int] = {}
+    for a, r in zip(appr, flowing, strict=True):
+        k = a.get("state") or r.s.get("regime") or "?"
+        states[k] = states.get(k, 0) + 1
+    out = (f"how steady ({len(flowing)} flowing): "
+           + ", ".join(f"{n} {k}" for k, n in sorted(states.items())))
+    gaps = [a["gap"] for a in appr if a.get("gap") is not None and math.isfinite(a["gap"])]
+    if gaps:
+        out += (f"; window KE {100 * min(gaps):+.1f} to {100 * max(gaps):+.1f} % below the "
+                "extrapolated steady KE")
+    wa = [a["wander"] for a in appr if a.get("wander") is not None and math.isfinite(a["wander"])]
+    if wa:
+        out += f"; window means wander {100 * min(wa):.1f}-{100 * max(wa):.1f} %"
+    return out
+
+
 def approach_wander(r: Result) -> str:
     """How far window-length means of the KE scatter about the approach fit, in %, and over
     how many stretches ("" where not measured)."""
