@@ -472,19 +472,19 @@ def test_approach_fit_measures_how_far_window_means_wander_about_the_approach():
     for tc in (2.0, 30.0):
         want = 0.05 * math.sqrt(2 * tc / W * (1 - tc / W * (1 - math.exp(-W / tc))))
         got = []
-        for seed in range(16):
+        for seed in range(24):
             t, e, _ = ke_series(lambda t: 10.0 * (1 - np.exp(-t / 60.0)), t_end=600.0,
                                 noise=0.05, corr=tc, seed=seed)  # fmt: skip
             fit = ApproachFit().compute(t, e, (600.0 - W, 600.0))
             if fit.state in ("levelled", "approaching"):
                 assert fit.wander_stretches == 8  # the 0.7 span: 420 tau
                 got.append(fit.wander)
-        assert len(got) >= 10
+        assert len(got) >= 15
         med[tc] = float(np.median(got))
-        # The fit takes a little of the wander out: low by 10-25 % on these series.
-        assert 0.6 * want < med[tc] < 1.05 * want, (tc, med[tc], want)
+        rms = float(np.sqrt(np.mean(np.square(got))))
+        assert 0.8 * want < rms < 1.25 * want, (tc, rms, want)  # 1.05 and 0.90 here
     assert med[30.0] > 2 * med[2.0]
-    # Fewer than 3 window-length stretches: not measured.
+    # Fewer than 4 window-length stretches: not measured.
     t, e, _ = ke_series(lambda t: 10.0 * (1 - np.exp(-t / 30.0)))
     short = ApproachFit().compute(t, e, (150.0, 250.0))
     assert short.state == "levelled" and short.wander_stretches == 1

@@ -284,7 +284,7 @@ class ApproachFit(Analysis):
     wander = result("the standard deviation of window-length means of the KE about the fitted "
                     "approach, over the longest span that saw one, relative to ke_inf [1]: "
                     "how far the KE of a window like this one wanders on scales that its own "
-                    "errors cannot see (NaN with fewer than 3 such stretches)")
+                    "errors cannot see (NaN with fewer than 4 such stretches)")
     wander_stretches = result("how many window-length stretches ``wander`` is the scatter of")
 
     def compute(self, time: np.ndarray, ke_per_grain: np.ndarray,
@@ -354,8 +354,10 @@ class ApproachFit(Analysis):
 
     def _measure_wander(self, tb: np.ndarray, eb: np.ndarray, seen: list[dict[str, Any]]
                         ) -> None:  # fmt: skip
-        # The longest span has the most window-length stretches; its fit takes out the approach
-        # (and a little of the wander with its three parameters, so this leans low).
+        # The longest span has the most window-length stretches. Its fit's three parameters
+        # vary on the scale of the span and take out some of the wander too: the scatter of
+        # the stretches' means has n - 3 degrees of freedom (calibrated on AR(1) series,
+        # tests).
         s = max(seen, key=lambda s: s["length"])
         sel = tb >= s["t_from"] - 1e-9
         fit = (np.full(int(sel.sum()), s["ke_inf"]) if not math.isfinite(s["T"])
@@ -364,9 +366,9 @@ class ApproachFit(Analysis):
         m = max(int(round((self.window[1] - self.window[0]) / self.block)), 1)
         n = r.size // m
         self.wander_stretches = int(n)
-        if n >= 3 and s["ke_inf"] > 0:
+        if n >= 4 and s["ke_inf"] > 0:
             means = r[r.size - n * m:].reshape(n, m).mean(axis=1)
-            self.wander = float(np.std(means, ddof=1)) / s["ke_inf"]
+            self.wander = float(np.std(means, ddof=3)) / s["ke_inf"]
 
     def curve(self, t: np.ndarray) -> np.ndarray:
         """The fitted KE(t) [m g d] of the span whose gap is the median (of an even count of
