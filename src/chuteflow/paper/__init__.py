@@ -6,8 +6,9 @@ base. Members shared by studies run once. ``--scale`` chooses:
 
 - ``smoke``: plumbing only (tiny beds, a few hundred steps of flow); minutes, in CI.
 - ``laptop``: a 10 x 10 footprint, beds of 18-30 d, each member run until its regime is known
-  (a steady one until the approach fit finds it levelled; at most 700 tau), A scaled so that
-  eq. 11's w/H is that of the paper's H = 300 runs (SPEC §8); about 3 h on 2 cores, resumable.
+  (a steady one until the approach fit finds it levelled; at most 700 tau, the two slowest
+  1 300 and 1 600), A scaled so that eq. 11's w/H is that of the paper's H = 300 runs
+  (SPEC §8); about 4 h on 2 cores, resumable.
 - ``full``: the paper's sizes (42 000-125 000 grains, 10^7 steps) on a GPU.
 
 Output: DIR/sweep.toml, DIR/sweep.csv, DIR/members/*, DIR/figures/figN_*.png + .csv, DIR/report.md.

@@ -135,7 +135,7 @@ PLANS: dict[str, Plan] = {
     # states of A = 0 and 0.05 (SPEC §5: the phase diagram is from rest). A flat 50 tau trend
     # left the slow members (A = 0, 26-30 deg, H = 30 d) 1-19 % short of steady
     # (reports/laptop/README.md): they run until the approach fit finds them levelled, at
-    # most 700 tau.
+    # most 700 tau (30 deg at A = 0.1 levelled at 840, H = 30 d at 1 150).
     "laptop": Plan(
         scale="laptop", base="quick",
         common={"geometry.Lx": 10.0, "geometry.Ly": 10.0, "geometry.H": 24.0,
@@ -163,7 +163,8 @@ PLANS: dict[str, Plan] = {
         },
         ref_theta=25.0, theta_A=0.1,
         note="laptop: 10x10 d footprint, H = 24 d (18-30), theta = 25 (26-27), until levelled (at "
-             "most 700 tau); A scaled by (24/300) sin25/sin22 to keep eq. 11's w/H (SPEC §8)",
+             "most 700 tau; 1 300 at 30 deg, 1 600 at H = 30 d); A scaled by (24/300) "
+             "sin25/sin22 to keep eq. 11's w/H (SPEC §8)",
         paper_A={a: round(_paper_A(a), 3) for a in _LAP_A},
     ),  # fmt: skip
     "full": Plan(
