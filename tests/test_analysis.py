@@ -25,6 +25,7 @@ from chuteflow.analysis import (
     Regime,
     StressFit,
     StressRheology,
+    WindowScatter,
     average_windows,
     momentum_balance,
     plug_eq11,
@@ -611,6 +612,53 @@ def test_jackknife_drift_sees_a_law_that_moves_within_the_window():
     back, err_back = run(ramp[::-1])
     assert back == pytest.approx(ends[0] - ends[1], rel=0.15)
     assert -back > 5 * err_back > 0
+
+
+def test_window_scatter_sees_a_law_that_wanders_slower_than_the_window():
+    # beta holds one value per 50 tau stretch (3.0-5.0) and is constant within each: the
+    # jackknife within the last window sees nothing, the scatter over the stretches is that
+    # of the laws' Omega. The KE is flat, so every stretch of the approach fit's span counts.
+    H, length = 40.0, 50.0
+    betas = [4.0, 3.0, 5.0, 3.5, 4.5, 4.0, 3.25, 4.75]  # the last window first, going back
+    laws = {b: integrate_law(2.0, b, H, 0.0, dz=1.0) for b in set(betas)}
+    n_win = int(length) * len(betas)
+
+    def omega(p):
+        mod = ModifiedBagnoldFit().compute(p, THETA, plug_thickness=0.0, surface_height=H)
+        return {"omega": OmegaRatio().compute(mod).omega["h/2"].value}
+
+    def vx(z, t):
+        zl, vl = laws[betas[len(betas) - 1 - int(t // length)]]
+        return np.interp(z, zl, vl) * (z < H)
+
+    prof = windows(lambda z, t, k: bed(z, H), vx, t_end=float(n_win))
+    t, e, _ = ke_series(lambda t: 5.0 + 0 * t, t_end=float(n_win), seed=1)
+    win = (n_win - length, float(n_win))
+    appr = ApproachFit().compute(t, e, win)
+    assert appr.state == "levelled"
+    whole = omega(average_windows(prof, win[0], 0.0))
+    ws = WindowScatter().compute(prof, appr, 0.0, omega, whole)
+    # The longest span fitted is the last 70 % of the flow: 5 whole stretches of 50 tau.
+    assert len(ws.stretches) == 5 and ws.stretches[1] == (n_win - 2 * length, n_win - length)
+    z = np.arange(0.5, 46, 1.0)
+    want = [omega(Profile(z=z, phi=bed(z, H), vx=np.interp(z, *laws[b]) * (z < H)))["omega"]
+            for b in betas[:5]]  # fmt: skip
+    assert ws.values["omega"] == pytest.approx(want, rel=1e-6)
+    assert ws.sd["omega"] == pytest.approx(np.std(want, ddof=1), rel=1e-6)
+    assert JackknifeErrors(blocks=6).compute(prof, win[0], 0.0, omega).errors["omega"] < (
+        0.01 * ws.sd["omega"])
+    # A flow still approaching: only the stretches whose KE lies within tol of the window's.
+    t, e, _ = ke_series(lambda t: 5.0 * (1 - 0.4 * np.exp(-t / 150.0)), t_end=float(n_win),
+                        noise=0.002, seed=1)  # fmt: skip
+    slow = ApproachFit().compute(t, e, win)
+    near = WindowScatter().compute(prof, slow, 0.0, omega, whole)
+    c = slow.longest_curve(np.array([win[0], win[1]])).mean()
+    for a, b in near.stretches:
+        assert abs(slow.longest_curve(np.linspace(a, b, 21)).mean() / c - 1) < 0.05 + 0.01
+    assert 1 < len(near.stretches) < 5
+    few = WindowScatter(min_stretches=len(near.stretches) + 1).compute(prof, slow, 0.0, omega,
+                                                                       whole)  # fmt: skip
+    assert math.isnan(few.sd["omega"])
 
 
 def test_assign_sets_what_lookup_reads_at_any_depth():

@@ -360,9 +360,7 @@ class ApproachFit(Analysis):
         # tests).
         s = max(seen, key=lambda s: s["length"])
         sel = tb >= s["t_from"] - 1e-9
-        fit = (np.full(int(sel.sum()), s["ke_inf"]) if not math.isfinite(s["T"])
-               else s["ke_inf"] - s["D"] * np.exp(-(tb[sel] - s["t_end"]) / s["T"]))  # fmt: skip
-        r = eb[sel] - fit
+        r = eb[sel] - _span_curve(s, tb[sel])
         m = max(int(round((self.window[1] - self.window[0]) / self.block)), 1)
         n = r.size // m
         self.wander_stretches = int(n)
@@ -378,10 +376,16 @@ class ApproachFit(Analysis):
         if self.state not in ("levelled", "approaching"):
             return np.full_like(t, math.nan)
         seen = sorted((s for s in self.per_span if s["seen"]), key=lambda s: s["gap"])
-        s = seen[len(seen) // 2]
-        fit = (np.full_like(t, s["ke_inf"]) if not math.isfinite(s["T"])
-               else s["ke_inf"] - s["D"] * np.exp(-(t - s["t_end"]) / s["T"]))  # fmt: skip
-        return np.where(t >= s["t_from"] - 1e-9, fit, math.nan)
+        return _span_curve(seen[len(seen) // 2], t)
+
+    def longest_curve(self, t: np.ndarray) -> np.ndarray:
+        """The fitted KE(t) [m g d] of the longest span that saw a levelling-off, over that
+        span (NaN before it, or where nothing was fitted): what ``wander`` is measured about."""
+        t = np.asarray(t, float)
+        seen = [s for s in self.per_span if s["seen"]]
+        if self.state not in ("levelled", "approaching") or not seen:
+            return np.full_like(t, math.nan)
+        return _span_curve(max(seen, key=lambda s: s["length"]), t)
 
     def to_dict(self) -> dict[str, Any]:
         return {"state": self.state, **self.gap.items("gap"), "gap_range": list(self.gap_range),
@@ -389,6 +393,13 @@ class ApproachFit(Analysis):
                 "window": list(self.window), "spans": [s["span"] for s in self.per_span],
                 "gap_by_span": [s["gap"] for s in self.per_span], "wander": self.wander,
                 "wander_stretches": self.wander_stretches}  # fmt: skip
+
+
+def _span_curve(s: dict[str, Any], t: np.ndarray) -> np.ndarray:
+    # One span's fitted KE(t): flat at its mean where it saw no curvature; NaN before it.
+    fit = (np.full_like(t, s["ke_inf"]) if not math.isfinite(s["T"])
+           else s["ke_inf"] - s["D"] * np.exp(-(t - s["t_end"]) / s["T"]))  # fmt: skip
+    return np.where(t >= s["t_from"] - 1e-9, fit, math.nan)
 
 
 def _means_by_block(k: np.ndarray, t: np.ndarray, e: np.ndarray
@@ -851,6 +862,68 @@ def jackknife_se(x: np.ndarray) -> float:
     sqrt((n - 1) / n * sum (x_i - mean x)^2)."""
     n = x.size
     return float(np.sqrt((n - 1) / n * ((x - x.mean()) ** 2).sum()))
+
+
+@dataclass
+class WindowScatter(Analysis):
+    """The numbers of an averaging window measured again on the earlier stretches of the
+    window's length of the same levelled flow: their scatter is how far the window's numbers
+    could lie from the flow's, wander slower than the window included, which neither the
+    fits' errors nor the jackknife within the window can see (on the laptop's beds Omega moved
+    by up to 2.7 of its errors from one 95 tau window to the next, reports/laptop).
+
+    Stretches run back from the window's start, each as long as the window, while the approach
+    fit's curve (:meth:`ApproachFit.longest_curve`) over the stretch lies within ``tol`` of its
+    value over the window: a stretch of a flow still approaching is a different flow, not a
+    sample of this one. ``sd``: each number's standard deviation over the window and those
+    stretches (n - 1 degrees of freedom; NaN under ``min_stretches``), the error of one
+    window's value as an estimate of the flow's."""
+
+    tol: float = STEADY_TOL
+    max_stretches: int = 12
+    min_stretches: int = 3
+    stretches = result("(t0, t1) [tau] of each stretch measured, the window first")
+    values = result("{key: [the number on each stretch]} (NaN where a fit failed)")
+    sd = result("{key: standard deviation over the stretches}")
+
+    def compute(self, prof: dict[str, np.ndarray], approach: ApproachFit, base_top: float,
+                measure: Any, window_values: dict[str, Any]) -> WindowScatter:  # fmt: skip
+        """``prof``: ``profiles.csv`` as read; ``approach`` fitted on the flow's KE with its
+        window; ``measure``: Profile -> {key: number}; ``window_values``: those numbers on the
+        window itself."""
+        w0, w1 = approach.window
+        length = w1 - w0
+        self.stretches, self.values, self.sd = [(w0, w1)], {}, {}
+        if not length > 0:
+            return self
+        ref = float(np.mean(approach.longest_curve(np.linspace(w0, w1, 21))))
+        first = float(prof["t_start"].min())
+        while len(self.stretches) < self.max_stretches:
+            b = self.stretches[-1][0]
+            a = b - length
+            if a < first - 1e-9:
+                break
+            c = float(np.mean(approach.longest_curve(np.linspace(a, b, 21))))
+            if not (math.isfinite(c) and abs(c / ref - 1.0) <= self.tol):
+                break
+            self.stretches.append((a, b))
+        rows = [dict(window_values)]
+        for a, b in self.stretches[1:]:
+            try:
+                rows.append(measure(average_windows(prof, a, base_top, t_to=b)))
+            except (ValueError, RuntimeError, AssertionError):  # a fit that failed
+                rows.append({})
+        for key in window_values:
+            x = np.array([math.nan if r.get(key) is None else r[key] for r in rows], float)
+            self.values[key] = x.tolist()
+            ok = x[np.isfinite(x)]
+            self.sd[key] = (float(np.std(ok, ddof=1)) if ok.size >= self.min_stretches
+                            else math.nan)  # fmt: skip
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"n": len(self.stretches), "stretches": [list(s) for s in self.stretches],
+                "sd": dict(self.sd)}
 
 
 def _drift(t: np.ndarray, y: np.ndarray, span: float) -> tuple[float, float]:

@@ -26,6 +26,7 @@ from .analysis import (
     Profile,
     Regime,
     StressRheology,
+    WindowScatter,
     average_windows,
     flowing_thickness,
     momentum_balance,
@@ -114,6 +115,16 @@ def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | Non
     return clean(out), objs
 
 
+def _measurer(theta: float, A: float, l: float) -> Any:
+    """Profile -> the :data:`JACKKNIFE_ERRORS` numbers, as :func:`summarize` measures them."""
+
+    def measure(p: Profile) -> dict[str, Any]:
+        s, _ = summarize(p, theta, A, l)
+        return {k: lookup(s, k) for k in JACKKNIFE_ERRORS}
+
+    return measure
+
+
 def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_from: float,
                      t_to: float, base_top: float, theta: float, A: float, l: float
                      ) -> dict[str, Any]:  # fmt: skip
@@ -123,11 +134,7 @@ def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_fro
     becomes the larger of its fit's and the jackknife's (in place); returns the summary's
     ``jackknife`` section, the fits' own errors kept in ``fit_err``."""
 
-    def measure(p: Profile) -> dict[str, Any]:
-        s, _ = summarize(p, theta, A, l)
-        return {k: lookup(s, k) for k in JACKKNIFE_ERRORS}
-
-    jk = JackknifeErrors().compute(prof, t_from, base_top, measure, t_to,
+    jk = JackknifeErrors().compute(prof, t_from, base_top, _measurer(theta, A, l), t_to,
                                    whole={k: lookup(summary, k) for k in JACKKNIFE_ERRORS})
     out: dict[str, Any] = {"blocks": jk.blocks, "block_time": jk.block_time, "err": {},
                            "fit_err": {}, "drift": {}, "drift_err": {}}  # fmt: skip
@@ -140,6 +147,21 @@ def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_fro
         assign(summary, err_key, max(fit, jk.errors[key]))
         out["err"][err_key], out["fit_err"][err_key] = jk.errors[key], fit
     return clean(out)
+
+
+def window_scatter(summary: dict[str, Any], prof: dict[str, np.ndarray], approach: ApproachFit,
+                   base_top: float, theta: float, A: float, l: float) -> dict[str, Any]:
+    """:class:`WindowScatter` of the :data:`JACKKNIFE_ERRORS` numbers: the window's and those of
+    the earlier stretches of its length of the same levelled flow. Each error of ``summary``
+    becomes the larger of what it was (fit, jackknife) and the numbers' scatter over the
+    stretches, where there are enough (in place); returns the summary's ``window_scatter``."""
+    ws = WindowScatter().compute(prof, approach, base_top, _measurer(theta, A, l),
+                                 {k: lookup(summary, k) for k in JACKKNIFE_ERRORS})
+    for key, err_key in JACKKNIFE_ERRORS.items():
+        err, sd = lookup(summary, err_key), ws.sd.get(key, math.nan)
+        if isinstance(err, (int, float)) and math.isfinite(sd):
+            assign(summary, err_key, max(err, sd))
+    return clean(ws.to_dict())
 
 
 def check_schema(summary: dict[str, Any]) -> None:
@@ -222,9 +244,20 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                        else "the span given by --window")
     summary, objs = summarize(p, cfg.run.theta, cfg.contact.A, cfg.contact.l, regime,
                               regime_span)  # fmt: skip
+    if halt is not None:  # the verdict the run stopped on (its rule_window is the whole span)
+        summary["until"] = halt
+        summary["regime"] = halt["regime"]
     t_from, t_to = (regime.window[0], math.inf) if window is None else window
     summary["jackknife"] = jackknife_errors(summary, prof, t_from, t_to, base_top,
                                             cfg.run.theta, cfg.contact.A, cfg.contact.l)
+    approach = None
+    if summary["regime"] in ("steady", "unstable"):
+        approach = ApproachFit(tol=tol).compute(th["time"][flow], th["ke_per_grain"][flow],
+                                                regime.window)  # fmt: skip
+        summary["approach"] = clean(approach.to_dict())
+        if approach.state in ("levelled", "approaching"):
+            summary["window_scatter"] = window_scatter(summary, prof, approach, base_top,
+                                                       cfg.run.theta, cfg.contact.A, cfg.contact.l)
     mb = summary["modified_bagnold"]
     summary["omega_lower"] = clean(objs["omega"].lower_bound(
         objs["modified_bagnold"], tuple(mb.get(k, math.nan) for k in
@@ -244,9 +277,6 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
             "fraction_longer_than_0.3tau": survival.closed_fraction if lifetimes.size else None,
             **(survival.to_dict() if survival.n_closed + survival.n_open else {}),
         })  # fmt: skip
-    if halt is not None:  # the verdict the run stopped on (its rule_window is the whole span)
-        summary["until"] = halt
-        summary["regime"] = halt["regime"]
     cl_path = d / "contact_clusters.csv"
     clusters = None
     if cl_path.exists():
@@ -256,11 +286,6 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         summary["start_from"] = {k: setup[k] for k in ("start_from", "start_time")}
     summary["averaged_windows"] = int(p.extra["n_windows"])
     summary["steady_window"] = list(regime.window)
-    approach = None
-    if summary["regime"] in ("steady", "unstable"):
-        approach = ApproachFit(tol=tol).compute(th["time"][flow], th["ke_per_grain"][flow],
-                                                regime.window)  # fmt: skip
-        summary["approach"] = clean(approach.to_dict())
     # Blocks of 10 tau, or a tenth of a shorter flow: at least three blocks in the regime's
     # window (its final 30 %) for the growth rate.
     span = float(prof["t_end"].max() - prof["t_start"].min())

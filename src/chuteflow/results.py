@@ -222,6 +222,12 @@ SCHEMA: tuple[Key, ...] = (
                                                                    "modified_bagnold.beta"))
       for k in JACKKNIFE_ERRORS
       for part, what in (("drift", "change"), ("drift_err", "standard error of the change"))],
+    Key("window_scatter.n", "1", "the averaging window and the earlier stretches of its length "
+        "of the same levelled flow measured (analysis.WindowScatter)"),
+    Key("window_scatter.stretches", "tau", "(t0, t1) of each, the window first"),
+    *[Key(f"window_scatter.sd.{k}", "that of the number", f"standard deviation of {k} over the "
+          "stretches: one window's error with the flow's slow wander", k == "omega.h/2")
+      for k in JACKKNIFE_ERRORS],
     Key("units", "", "the unit of every key (this schema)"),
 )  # fmt: skip
 KEYS = {k.name: k for k in SCHEMA}

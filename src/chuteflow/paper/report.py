@@ -64,7 +64,10 @@ known to better than 100 % and at least 5 % of the Bagnold fit's kappa, Omega's 
 max(|Omega|, 1)); the members table lists every fitted value ("> b": the 95 % lower bound where \
 kappa is zero within its errors). "Omega(h/2) change across the window" is how much it moved \
 within the averaging window (a line through the jackknife blocks): a levelled KE does not make \
-a steady law.
+a steady law. Every fitted number's error is the largest of the fit's own, a jackknife's over \
+sixths of the window and, where the flow had held within tol of the window's KE for at least \
+three windows' lengths, the number's scatter over those stretches (`window_scatter`; the \
+column `windows` counts them, the averaging window included): the window-to-window wander.
 
 ## Figures
 
@@ -75,8 +78,8 @@ $figures
 | member | studies | theta | A | H or N | kn | seed | from | status | regime | flow [tau] | \
 KE change | gap [%] | wander [%] (stretches) | w [d] | eq. 11 [d] | \
 Omega h/4, h/2, 3h/4 (> bound; (not determined)) | \
-Omega(h/2) change across the window | share > 0.3 tau |
-|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
+Omega(h/2) change across the window | windows | share > 0.3 tau |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
 $members
 $paper_A""")
 
@@ -106,6 +109,7 @@ def _member_row(r: Result) -> str:
             f"{r.status} | {r.s.get('regime', '')} | {_f3(r.get('until', 'flow_time'), '.0f')} | "
             f"{ke_change(r)} | {approach_gap(r)} | {approach_wander(r)} | {w} | "
             f"{_f3(r.get('plug_thickness_eq11'), '.1f')} | {om} | {drift} | "
+            f"{_f3(r.get('window_scatter', 'n'), '.0f')} | "
             f"{_lasting_cell(r)} |")
 
 
