@@ -659,6 +659,8 @@ def test_window_scatter_sees_a_law_that_wanders_slower_than_the_window():
     few = WindowScatter(min_stretches=len(near.stretches) + 1).compute(prof, slow, 0.0, omega,
                                                                        whole)  # fmt: skip
     assert math.isnan(few.sd["omega"])
+    with pytest.raises(ValueError, match="min_stretches = 1 "):
+        WindowScatter(min_stretches=1).compute(prof, slow, 0.0, omega, whole)
 
 
 def test_assign_sets_what_lookup_reads_at_any_depth():

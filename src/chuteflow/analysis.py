@@ -891,6 +891,10 @@ class WindowScatter(Analysis):
         """``prof``: ``profiles.csv`` as read; ``approach`` fitted on the flow's KE with its
         window; ``measure``: Profile -> {key: number}; ``window_values``: those numbers on the
         window itself."""
+        if not (self.tol > 0 and self.max_stretches >= 1 and self.min_stretches >= 2):
+            raise ValueError(f"WindowScatter: tol = {self.tol} (> 0), max_stretches = "
+                             f"{self.max_stretches} (>= 1), min_stretches = "
+                             f"{self.min_stretches} (>= 2)")
         w0, w1 = approach.window
         length = w1 - w0
         self.stretches, self.values, self.sd = [(w0, w1)], {}, {}
