@@ -219,6 +219,12 @@ def verdict_change(r: Result) -> tuple[float | None, float | None, bool]:
             bool(r.get("regime_rule", "settled")))  # fmt: skip
 
 
+def _approach_values(flowing: list[Result], key: str) -> list[float]:
+    """The approach fit's finite ``key`` (gap, wander) of each flowing member that has one."""
+    vals = [(r.s.get("approach") or {}).get(key) for r in flowing]
+    return [float(v) for v in vals if v is not None and math.isfinite(v)]
+
+
 def steadiness(rs: list[Result]) -> str:
     if not rs:
         return "no finished members"
@@ -239,8 +245,7 @@ def steadiness(rs: list[Result]) -> str:
         span += (f"; the window's KE lay {100 * min(a['gap'] for a in gaps):+.1f} to "
                  f"{100 * max(a['gap'] for a in gaps):+.1f} % below the extrapolated steady KE "
                  f"(approach fit), levelled to within tol in {lv} of {len(gaps)}")
-        wa = [a["wander"] for a in gaps if a.get("wander") is not None
-              and math.isfinite(a["wander"])]  # fmt: skip
+        wa = _approach_values(flowing, "wander")
         if wa:
             span += (f"; window-length means of the KE wandered by {100 * min(wa):.1f} to "
                      f"{100 * max(wa):.1f} % about that fit ({len(wa)} measured)")
@@ -277,11 +282,11 @@ def steadiness_note(rs: list[Result]) -> str:
         states[k] = states.get(k, 0) + 1
     out = (f"how steady ({len(flowing)} flowing): "
            + ", ".join(f"{n} {k}" for k, n in sorted(states.items())))
-    gaps = [a["gap"] for a in appr if a.get("gap") is not None and math.isfinite(a["gap"])]
+    gaps = _approach_values(flowing, "gap")
     if gaps:
         out += (f"; window KE {100 * min(gaps):+.1f} to {100 * max(gaps):+.1f} % below the "
                 "extrapolated steady KE")
-    wa = [a["wander"] for a in appr if a.get("wander") is not None and math.isfinite(a["wander"])]
+    wa = _approach_values(flowing, "wander")
     if wa:
         out += f"; window means wander {100 * min(wa):.1f}-{100 * max(wa):.1f} %"
     return out
