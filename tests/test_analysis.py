@@ -782,3 +782,15 @@ def test_contact_survival_undoes_the_censoring_that_biases_the_closed_fraction()
     assert cs.probe_err_greenwood == pytest.approx(0.75 * math.sqrt(1 / 12))
     with pytest.raises(ValueError, match="probe"):
         ContactSurvival(probe=0.0).compute(d, op)
+
+
+def test_errors_text_says_whether_the_wander_between_windows_is_in_the_errors():
+    from chuteflow.analyze import errors_text
+
+    jk = {"blocks": 6, "err": {"omega_err.h/2": 0.3}}
+    with_ws = {"jackknife": jk, "window_scatter": {"n": 5, "sd": {"omega.h/2": 0.4}}}
+    assert errors_text(with_ws).endswith("a jackknife over 6 blocks of the window, the scatter "
+                                         "over 5 windows of this flow")  # fmt: skip
+    short = {"jackknife": jk, "window_scatter": {"n": 2, "sd": {"omega.h/2": None}}}
+    assert "not in them (the flow held level for 2 window(s), 3 needed)" in errors_text(short)
+    assert errors_text({}) == "errors: the larger of the fit's own"

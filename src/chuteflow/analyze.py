@@ -68,6 +68,23 @@ def approach_text(a: dict[str, Any] | None) -> str:
             f"extrapolated steady {a['ke_inf']:.3g} m g d per grain; {T}{wander}")
 
 
+def errors_text(summary: dict[str, Any]) -> str:
+    """One line for people: what the fitted numbers' errors of a run's summary include."""
+    jk = summary.get("jackknife") or {}
+    parts = ["the fit's own"]
+    if jk.get("err"):
+        parts.append(f"a jackknife over {jk['blocks']} blocks of the window")
+    ws = summary.get("window_scatter") or {}
+    n = ws.get("n", 0)
+    if any(v is not None for v in (ws.get("sd") or {}).values()):
+        parts.append(f"the scatter over {n} windows of this flow")
+        tail = ""
+    else:
+        tail = (f"; the wander between windows is not in them (the flow held level for {n} "
+                "window(s), 3 needed)" if ws else "")
+    return "errors: the larger of " + ", ".join(parts) + tail
+
+
 def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | None = None,
               regime_span: str = "the final 30 % of the flow time",
               ) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip

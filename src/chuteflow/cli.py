@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("sweep", "paper"):
             return _sweep_or_paper(args)
         if args.command == "analyze":
-            from .analyze import analyze_profile, analyze_run, approach_text
+            from .analyze import analyze_profile, analyze_run, approach_text, errors_text
 
             if args.profile:
                 if args.window:
@@ -175,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
             print(approach_text(summary.get("approach")))
+            print(errors_text(summary))
             d = summary.get("plug_density") or {}
             if d.get("jump") is not None and d.get("jump_err") is not None:
                 print(f"plug_density: top layer phi {d['phi_top']:.4f}, below {d['phi_below']:.4f}"
@@ -235,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 130
             import json
 
-            from .analyze import approach_text
+            from .analyze import approach_text, errors_text
 
             halt = out / "halt.json"
             if halt.exists():
@@ -244,8 +245,9 @@ def main(argv: list[str] | None = None) -> int:
                       f"({h['reason']})")  # fmt: skip
             summary = out / "analysis" / "summary.json"
             if summary.exists():
-                a = json.loads(summary.read_text()).get("approach")
-                print(f"chuteflow: {approach_text(a)}")
+                s = json.loads(summary.read_text())
+                print(f"chuteflow: {approach_text(s.get('approach'))}")
+                print(f"chuteflow: {errors_text(s)}")
             print(f"chuteflow: results in {out}")
             return 0
     except ConfigError as err:
