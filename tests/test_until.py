@@ -206,6 +206,38 @@ def test_the_approach_rule_stops_a_real_bed_no_sooner_than_the_trend_and_levelle
     assert row["state"] == a["state"] and row["gap"] == pytest.approx(a["gap"], rel=1e-9)
 
 
+def test_more_windows_after_steady_run_on_and_extend_a_finished_run_bit_for_bit(tmp_path):
+    # The settling bed above, run on for 3 windows once judged steady: the last one is
+    # averaged, the two before it give the errors their scatter between windows. The same
+    # run stopped after 1 window and extended to 3 ends the same, bit for bit.
+    def cfg(windows):
+        return tiny(contact={"gamma_n": 200.0}, geometry={"H": 10.0},
+                    run={"theta": 25.0, "until": "steady", "max_time": 150.0,
+                         "average_time": 10.0, "steady_tol": 0.1, "seed": 3,
+                         "settle_max_time": 5.0, "steady_windows": windows},
+                    output={"lifetime_time": 2.0, "thermo_every": 1000, "profile_window": 100,
+                            "checkpoint_every": 100000}, engine={"threads": 1})  # fmt: skip
+
+    three = run_job(cfg(3), tmp_path / "three", progress=False)
+    one = run_job(cfg(1), tmp_path / "ext", progress=False, analyze=False)
+    h1, h3 = _halt(one), _halt(three)
+    assert h1["regime"] == h3["regime"] == "steady" and not h3["max_time_reached"]
+    assert h3["t_reached"] == h1["t_reached"]  # the same verdict, the same trajectory
+    t0, t1 = h3["window"]
+    assert t0 == pytest.approx(h3["t_reached"] + 10.0, abs=1e-6)  # the third window's start
+    assert t1 - t0 == pytest.approx(12.0, abs=0.15)
+    assert t0 <= h3["lifetimes_from"] <= t1 - 2.0 + 1e-6
+    ws = json.loads((three / "analysis" / "summary.json").read_text())["window_scatter"]
+    assert ws["n"] >= 3 and ws["stretches"][1] == pytest.approx([2 * t0 - t1, t0], abs=1e-6)
+    ext = run_job(cfg(3), one, resume=True, progress=False, analyze=False)
+    assert_same_final_state(three, ext)
+    for f in ("thermo.csv", "profiles.csv", "halt.json", "contact_lifetimes.csv"):
+        assert (three / f).read_text() == (ext / f).read_text(), f
+    # Fewer windows than the run already has: refused, before any work.
+    with pytest.raises(ConfigError, match="run.steady_windows may change"):
+        run_job(cfg(2), ext, resume=True, progress=False)
+
+
 def test_resume_of_an_until_steady_run_is_bit_identical(tmp_path):
     # steady_tol tiny: never judged steady before max_time, whatever the trajectory's details.
     cfg = tiny(run={"theta": 40.0, "until": "steady", "max_time": 0.6, "average_time": 0.2,

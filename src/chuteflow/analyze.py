@@ -167,12 +167,14 @@ def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_fro
 
 
 def window_scatter(summary: dict[str, Any], prof: dict[str, np.ndarray], approach: ApproachFit,
-                   base_top: float, theta: float, A: float, l: float) -> dict[str, Any]:
+                   base_top: float, theta: float, A: float, l: float,
+                   tol: float = STEADY_TOL) -> dict[str, Any]:  # fmt: skip
     """:class:`WindowScatter` of the :data:`JACKKNIFE_ERRORS` numbers: the window's and those of
     the earlier stretches of its length of the same levelled flow. Each error of ``summary``
     becomes the larger of what it was (fit, jackknife) and the numbers' scatter over the
-    stretches, where there are enough (in place); returns the summary's ``window_scatter``."""
-    ws = WindowScatter().compute(prof, approach, base_top, _measurer(theta, A, l),
+    stretches, where there are enough (in place); returns the summary's ``window_scatter``.
+    ``tol``: how close to the window's KE a stretch's must be (run.steady_tol)."""
+    ws = WindowScatter(tol=tol).compute(prof, approach, base_top, _measurer(theta, A, l),
                                  {k: lookup(summary, k) for k in JACKKNIFE_ERRORS})
     for key, err_key in JACKKNIFE_ERRORS.items():
         err, sd = lookup(summary, err_key), ws.sd.get(key, math.nan)
@@ -274,7 +276,8 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         summary["approach"] = clean(approach.to_dict())
         if approach.state in ("levelled", "approaching"):
             summary["window_scatter"] = window_scatter(summary, prof, approach, base_top,
-                                                       cfg.run.theta, cfg.contact.A, cfg.contact.l)
+                                                       cfg.run.theta, cfg.contact.A, cfg.contact.l,
+                                                       tol)  # fmt: skip
     mb = summary["modified_bagnold"]
     summary["omega_lower"] = clean(objs["omega"].lower_bound(
         objs["modified_bagnold"], tuple(mb.get(k, math.nan) for k in

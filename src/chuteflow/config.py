@@ -164,6 +164,13 @@ class RunConfig(_Section):
         "extrapolated steady KE over its whole error range: longer runs, but a slow creep "
         "cannot pass",
     )
+    steady_windows: int = Field(
+        1, ge=1, le=20,
+        description="with until = 'steady': once the flow is judged steady, it runs on for "
+        "this many average_time windows in all, the last one averaged (with the lifetimes' "
+        "span after it); the earlier ones give each fitted number's scatter between windows, "
+        "the wander a window's own errors cannot see (analysis.WindowScatter needs 3)",
+    )
     stop_runaway: bool = Field(
         True,
         description="with until = 'steady': stop as unstable before max_time where the flow is "

@@ -225,17 +225,19 @@ class Thermo(Operation):
 class UntilRegime(Operation):
     """``run.until = "steady"``: after each thermo row, judges the flow so far
     (:func:`analysis.judge_until` with run.steady_rule) and stops the run once its regime is
-    known. Once the judge says steady (at ``t_reached``, over the last average_time), the
-    contact lifetimes are sampled for lifetime_time more and the run stops: its averaging
-    window is the span judged steady and the lifetime_time after it. At max_time the last
-    average_time is judged with :meth:`Regime.compute`, the lifetimes having been sampled over
-    the last lifetime_time."""
+    known. Once the judge says steady (at ``t_reached``, over the last average_time), the flow
+    runs on for ``windows - 1`` more average_time windows, then the contact lifetimes are
+    sampled for lifetime_time more and the run stops: its averaging window is the last
+    average_time (with one window, the span judged steady) and the lifetime_time after it; the
+    windows before it are there for the errors (:class:`analysis.WindowScatter`). At max_time
+    the last average_time is judged with :meth:`Regime.compute`, the lifetimes having been
+    sampled over the last lifetime_time."""
 
     def __init__(self, every: int, average_time: float, tol: float, stop_runaway: bool,
                  lifetimes: LifetimeSampling, lifetime_time: float, dt: float,
-                 rule: str = "trend") -> None:  # fmt: skip
+                 rule: str = "trend", windows: int = 1) -> None:  # fmt: skip
         self.trigger = Trigger(every, at_end=True)
-        self.rule = rule
+        self.rule, self.windows = rule, windows
         self.average_time, self.tol, self.stop_runaway = average_time, tol, stop_runaway
         self.lifetimes, self.lifetime_time = lifetimes, lifetime_time
         self.lifetime_steps = int(round(lifetime_time / dt))
@@ -255,7 +257,7 @@ class UntilRegime(Operation):
                                   self.rule)  # fmt: skip
             if verdict.regime == "steady":
                 self.t_reached, self.reason = now, verdict.reason
-                if not self.lifetimes.armed:
+                if not self.lifetimes.armed and self.windows == 1:
                     self.lifetimes.arm(True)
             elif verdict.regime is not None:
                 self._stop(run, verdict.regime, verdict.reason, now - self.average_time,
@@ -271,9 +273,16 @@ class UntilRegime(Operation):
                 return
             elif run.done >= run.end - self.lifetime_steps and not self.lifetimes.armed:
                 self.lifetimes.arm(True)  # the last lifetime_time before max_time
-        if not math.isnan(self.t_reached) and (
+        if math.isnan(self.t_reached):
+            return
+        last = self.t_reached + (self.windows - 1) * self.average_time  # the averaged window's end
+        if not self.lifetimes.armed and (now >= last - 1e-9
+                                         or run.done >= run.end - self.lifetime_steps):
+            self.lifetimes.arm(True)
+        if self.lifetimes.armed and (
                 at_end or self.lifetimes.sampled_time(run) >= self.lifetime_time - 1e-9):
-            t0 = self.t_reached - self.average_time
+            t0 = (self.t_reached if self.windows == 1
+                  else min(last, now - self.lifetime_time)) - self.average_time  # fmt: skip
             reg = self._trend_since(t, ke, t0)
             self._stop(run, "steady", self.reason, t0, reg, max_time=at_end, settled=True)
 

@@ -129,7 +129,8 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
                             Thermo(thermo, o.thermo_every)]  # fmt: skip
     if r.until == "steady":
         ops.append(UntilRegime(o.thermo_every, r.average_time, r.steady_tol, r.stop_runaway,
-                               lt, o.lifetime_time, r.dt, r.steady_rule))  # fmt: skip
+                               lt, o.lifetime_time, r.dt, r.steady_rule,
+                               r.steady_windows))  # fmt: skip
     ops.append(Checkpoint(ck, o.checkpoint_every))
     if o.dump_every:
         ops.append(Dump(out / "dumps", o.dump_every))
@@ -233,12 +234,13 @@ def _resume(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
     if not ck.exists():
         raise ConfigError(f"--resume: no checkpoint in {out}")
     extending = False
+    saved_windows = from_dict(_toml_load(out / "config.toml")).run.steady_windows
     if not same_config(out, cfg):
         if not same_config(out, cfg, extend=True):
             raise ConfigError(
                 f"--resume: the configuration differs from the one in {out / 'config.toml'}"
-                " (only engine.threads, engine.device and a larger run.steps or run.max_time "
-                "may change)"
+                " (only engine.threads, engine.device and a larger run.steps, run.max_time or "
+                "run.steady_windows may change)"
             )
         extending = True  # a longer run: carry on to the new end
         atomic_write_text(out / "config.toml", cfg.to_toml())
@@ -258,11 +260,19 @@ def _resume(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
               _operations(cfg, out, ck, sampler, lifetimes, thermo, sim.n, progress))
     run.restore(extra)
     if extending:
-        if run.halt is not None and run.halt.get("max_time_reached"):
-            run.halt = None  # a longer max_time: the judge carries on
+        lt = next(op for op in run.operations if isinstance(op, LifetimeSampling))
+        judge = next((op for op in run.operations if isinstance(op, UntilRegime)), None)
+        # More windows after a steady verdict: it stands, the flow runs on to the new last
+        # window, and the lifetimes are sampled afresh after that.
+        more = (judge is not None and not math.isnan(judge.t_reached)
+                and cfg.run.steady_windows > saved_windows)  # fmt: skip
+        if run.halt is not None and (run.halt.get("max_time_reached")
+                                     or (more and run.halt.get("regime") == "steady")):
+            run.halt = None  # a longer max_time or more windows: the judge carries on
+        if more and run.halt is None:
+            lt.arm(False)
         if run.halt is None:  # carrying on: an earlier verdict no longer stands
             (out / "halt.json").unlink(missing_ok=True)
-        lt = next(op for op in run.operations if isinstance(op, LifetimeSampling))
         if cfg.run.until == "steps" and run.done <= lt.trigger.after:
             # The lifetimes belong to the last lifetime_time of the flow: sample them afresh
             # before the new end.
@@ -272,13 +282,15 @@ def _resume(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
 
 def same_config(run_dir: str | Path, cfg: Config, extend: bool = False) -> bool:
     """Whether ``run_dir/config.toml`` is ``cfg`` up to the settings a resume may change
-    (engine threads and device; with ``extend``, also a run.steps at least the saved one)."""
+    (engine threads and device; with ``extend``, also a run.steps, run.max_time and
+    run.steady_windows at least the saved ones)."""
     saved = from_dict(_toml_load(Path(run_dir) / "config.toml"))
     free: dict[str, Any] = {"engine": {"threads", "device"}}
     if extend:
-        if cfg.run.steps < saved.run.steps or cfg.run.max_time < saved.run.max_time:
+        if (cfg.run.steps < saved.run.steps or cfg.run.max_time < saved.run.max_time
+                or cfg.run.steady_windows < saved.run.steady_windows):  # fmt: skip
             return False
-        free["run"] = {"steps", "max_time"}
+        free["run"] = {"steps", "max_time", "steady_windows"}
     free["preset"] = True  # a label: the values it stood for are compared
     return saved.model_dump(exclude=free) == cfg.model_dump(exclude=free)
 

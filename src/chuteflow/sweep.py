@@ -371,7 +371,8 @@ def _check_previous(sweep: Sweep, outdir: Path) -> None:
         if (d / "config.toml").exists() and not same_config(d, m.config, extend=True):
             raise ConfigError(
                 f"sweep: {d} holds a run of another configuration than member {m.name!r} "
-                "(a larger run.steps would extend it; anything else may not change); use "
+                "(a larger run.steps, run.max_time or run.steady_windows would extend it; "
+                "anything else may not change); use "
                 "another -o DIR, or remove that directory"
             )
 
