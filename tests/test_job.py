@@ -304,3 +304,24 @@ def test_analyze_a_run_still_going_and_a_chosen_window(tmp_path, capsys):
     capsys.readouterr()
     assert cli.main(["analyze", str(out), "--window", "900", "901", "-o", str(tmp_path)]) == 2
     assert "--window 900 901" in capsys.readouterr().err
+
+
+def test_a_resumed_runs_progress_counts_only_its_own_steps(capsys):
+    # Resumed at step 4 000 000, the bar starts there: 1 000 steps in 0.2 s are ~5e3 steps/s,
+    # not the 4e6 steps before the resume over the same 0.2 s (tqdm rates past 0.1 s).
+    import time
+    from types import SimpleNamespace
+
+    from chuteflow.operations import Progress
+
+    p = Progress(1000, 5_000_000, 2500, enabled=True)
+    run = SimpleNamespace(done=4_000_000, last_row={"ke_per_grain": 1.0},
+                          sim=SimpleNamespace(time=400.0))  # fmt: skip
+    time.sleep(0.2)
+    p.act(run)
+    time.sleep(0.2)
+    run.done += 1000
+    p.act(run)
+    assert p.bar.n == 4_001_000 and p.bar.format_dict["rate"] < 1e6
+    p.close(run)
+    assert Progress(1000, 10, 1, enabled=False).bar is None

@@ -345,15 +345,20 @@ class Progress(Operation):
     max_time where the run stops by its regime)."""
 
     def __init__(self, every: int, total: int, n: int, enabled: bool, label: str = "flow") -> None:
-        from tqdm import tqdm
-
         self.trigger, self.n = Trigger(every, at_end=True), n
-        self.bar = tqdm(total=total, desc=label, unit="step", unit_scale=True,
-                        disable=not enabled, dynamic_ncols=True, leave=True)  # fmt: skip
+        self.total, self.label, self.enabled = total, label, enabled
+        self.bar: Any = None
 
     def act(self, run: Run) -> None:
-        if self.bar.disable:
+        if not self.enabled:
             return
+        if self.bar is None:
+            # Opened at the first report, from where the run stands: a resumed run's earlier
+            # steps count neither for its rate nor for its ETA.
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, initial=run.done, desc=self.label, unit="step",
+                            unit_scale=True, dynamic_ncols=True, leave=True)  # fmt: skip
         self.bar.update(run.done - self.bar.n)
         rate = self.bar.format_dict.get("rate") or 0.0
         ke = float(run.last_row["ke_per_grain"]) if run.last_row else math.nan  # type: ignore[arg-type]
@@ -361,4 +366,5 @@ class Progress(Operation):
                                  f"{rate * self.n / 1e6:.1f} M grain-steps/s", refresh=False)
 
     def close(self, run: Run) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
