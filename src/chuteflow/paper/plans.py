@@ -63,8 +63,11 @@ class Plan:
                     links_of = [(key, links) for key, links in spec.get("from", {}).items()
                                 if point.get(key) in links]  # fmt: skip
                     pool = ours
+                # How long the member runs on once steady is its own: the parent is found
+                # without it.
+                mine = {k: v for k, v in over.items() if k != "run.steady_windows"}
                 for key, links in links_of:
-                    up = apply_overrides(base, {**over, key: links[over.get(key)]})
+                    up = apply_overrides(base, {**mine, key: links[over.get(key)]})
                     parent = pool.get(json.dumps(up.model_dump(), sort_keys=True))
                     if parent is None:
                         raise ConfigError(f"paper {self.scale} {study}: {key} = "
@@ -152,10 +155,14 @@ PLANS: dict[str, Plan] = {
                   "from": {"contact.A": {0.025: 0.0, 0.075: 0.05}}},
             # At A = 0.1 the modified Bagnold law's kappa is zero within its errors, so Omega
             # is unbounded there (reports/laptop); at A = 0.025 and 0.05 it is determined. The
-            # steeper members continue the 25 deg steady flows of the A study.
-            "theta": {"set": {"contact.A": 0.1}, "grid": {"run.theta": [25.0, 26.0]},
-                      "points": [{"run.theta": th, "contact.A": a, "from": {"run.theta": 25.0}}
-                                 for a in (0.025, 0.05) for th in (26.0, 27.0)]},
+            # steeper members continue the 25 deg steady flows of the A study. They run on for
+            # 3 windows once steady: a continued flow has no earlier windows of its own for the
+            # errors' wander between windows, and Omega wanders by more than a window's errors.
+            "theta": {"set": {"contact.A": 0.1}, "grid": {"run.theta": [25.0]},
+                      "points": [{"run.theta": 26.0, "run.steady_windows": 3},
+                                 *({"run.theta": th, "contact.A": a, "run.steady_windows": 3,
+                                    "from": {"run.theta": 25.0}}
+                                   for a in (0.025, 0.05) for th in (26.0, 27.0))]},
             # H = 30 d relaxes over ~320 tau, still crept at 700 and at 1 000 (reports/laptop).
             "H": {"set": {"contact.A": 0.05}, "grid": {"geometry.H": [18.0, 24.0]},
                   "points": [{"geometry.H": 30.0, "run.max_time": 1600.0}]},
