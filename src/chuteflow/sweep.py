@@ -378,7 +378,8 @@ def _check_previous(sweep: Sweep, outdir: Path) -> None:
 
 
 def _is_done(d: Path, m: Member) -> bool:
-    """Finished, and at the member's length (a larger run.steps extends a finished run)."""
+    """Finished, and at the member's length (a larger run.steps, run.max_time or
+    run.steady_windows extends a finished run)."""
     from .runner import same_config
 
     return member_status(d).get("status") == "done" and same_config(d, m.config)
