@@ -358,7 +358,7 @@ class ApproachFit(Analysis):
         # vary on the scale of the span and take out some of the wander too: the scatter of
         # the stretches' means has n - 3 degrees of freedom (calibrated on AR(1) series,
         # tests).
-        s = max(seen, key=lambda s: s["length"])
+        s = _longest(seen)
         sel = tb >= s["t_from"] - 1e-9
         r = eb[sel] - _span_curve(s, tb[sel])
         m = max(int(round((self.window[1] - self.window[0]) / self.block)), 1)
@@ -385,7 +385,7 @@ class ApproachFit(Analysis):
         seen = [s for s in self.per_span if s["seen"]]
         if self.state not in ("levelled", "approaching") or not seen:
             return np.full_like(t, math.nan)
-        return _span_curve(max(seen, key=lambda s: s["length"]), t)
+        return _span_curve(_longest(seen), t)
 
     def to_dict(self) -> dict[str, Any]:
         return {"state": self.state, **self.gap.items("gap"), "gap_range": list(self.gap_range),
@@ -393,6 +393,11 @@ class ApproachFit(Analysis):
                 "window": list(self.window), "spans": [s["span"] for s in self.per_span],
                 "gap_by_span": [s["gap"] for s in self.per_span], "wander": self.wander,
                 "wander_stretches": self.wander_stretches}  # fmt: skip
+
+
+def _longest(spans: list[dict[str, Any]]) -> dict[str, Any]:
+    # The longest span fitted: the most window-length stretches for the wander.
+    return max(spans, key=lambda s: s["length"])
 
 
 def _span_curve(s: dict[str, Any], t: np.ndarray) -> np.ndarray:

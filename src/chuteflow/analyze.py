@@ -157,13 +157,21 @@ def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_fro
                            "fit_err": {}, "drift": {}, "drift_err": {}}  # fmt: skip
     for key, (change, err) in jk.drift.items():
         out["drift"][key], out["drift_err"][key] = change, err
-    for key, err_key in JACKKNIFE_ERRORS.items():
-        fit = lookup(summary, err_key)
-        if key not in jk.errors or not isinstance(fit, (int, float)):
-            continue
-        assign(summary, err_key, max(fit, jk.errors[key]))
-        out["err"][err_key], out["fit_err"][err_key] = jk.errors[key], fit
+    for err_key, (was, err) in _widen_errors(summary, jk.errors).items():
+        out["err"][err_key], out["fit_err"][err_key] = err, was
     return clean(out)
+
+
+def _widen_errors(summary: dict[str, Any], errors: dict[str, float]) -> dict[str, tuple]:
+    """Each :data:`JACKKNIFE_ERRORS` error of ``summary`` becomes the larger of what it was and
+    ``errors[number]`` where that is finite (in place); returns {error key: (was, given)}."""
+    out = {}
+    for key, err_key in JACKKNIFE_ERRORS.items():
+        was, err = lookup(summary, err_key), errors.get(key, math.nan)
+        if isinstance(was, (int, float)) and math.isfinite(err):
+            assign(summary, err_key, max(was, err))
+            out[err_key] = (was, err)
+    return out
 
 
 def window_scatter(summary: dict[str, Any], prof: dict[str, np.ndarray], approach: ApproachFit,
@@ -176,10 +184,7 @@ def window_scatter(summary: dict[str, Any], prof: dict[str, np.ndarray], approac
     ``tol``: how close to the window's KE a stretch's must be (run.steady_tol)."""
     ws = WindowScatter(tol=tol).compute(prof, approach, base_top, _measurer(theta, A, l),
                                  {k: lookup(summary, k) for k in JACKKNIFE_ERRORS})
-    for key, err_key in JACKKNIFE_ERRORS.items():
-        err, sd = lookup(summary, err_key), ws.sd.get(key, math.nan)
-        if isinstance(err, (int, float)) and math.isfinite(sd):
-            assign(summary, err_key, max(err, sd))
+    _widen_errors(summary, ws.sd)
     return clean(ws.to_dict())
 
 

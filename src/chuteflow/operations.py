@@ -257,8 +257,6 @@ class UntilRegime(Operation):
                                   self.rule)  # fmt: skip
             if verdict.regime == "steady":
                 self.t_reached, self.reason = now, verdict.reason
-                if not self.lifetimes.armed and self.windows == 1:
-                    self.lifetimes.arm(True)
             elif verdict.regime is not None:
                 self._stop(run, verdict.regime, verdict.reason, now - self.average_time,
                            verdict.regime_obj)  # fmt: skip

@@ -234,9 +234,9 @@ def _resume(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
     if not ck.exists():
         raise ConfigError(f"--resume: no checkpoint in {out}")
     extending = False
-    saved_windows = from_dict(_toml_load(out / "config.toml")).run.steady_windows
-    if not same_config(out, cfg):
-        if not same_config(out, cfg, extend=True):
+    saved = from_dict(_toml_load(out / "config.toml"))
+    if not _same(saved, cfg):
+        if not _same(saved, cfg, extend=True):
             raise ConfigError(
                 f"--resume: the configuration differs from the one in {out / 'config.toml'}"
                 " (only engine.threads, engine.device and a larger run.steps, run.max_time or "
@@ -265,7 +265,7 @@ def _resume(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
         # More windows after a steady verdict: it stands, the flow runs on to the new last
         # window, and the lifetimes are sampled afresh after that.
         more = (judge is not None and not math.isnan(judge.t_reached)
-                and cfg.run.steady_windows > saved_windows)  # fmt: skip
+                and cfg.run.steady_windows > saved.run.steady_windows)  # fmt: skip
         if run.halt is not None and (run.halt.get("max_time_reached")
                                      or (more and run.halt.get("regime") == "steady")):
             run.halt = None  # a longer max_time or more windows: the judge carries on
@@ -284,13 +284,19 @@ def same_config(run_dir: str | Path, cfg: Config, extend: bool = False) -> bool:
     """Whether ``run_dir/config.toml`` is ``cfg`` up to the settings a resume may change
     (engine threads and device; with ``extend``, also a run.steps, run.max_time and
     run.steady_windows at least the saved ones)."""
-    saved = from_dict(_toml_load(Path(run_dir) / "config.toml"))
+    return _same(from_dict(_toml_load(Path(run_dir) / "config.toml")), cfg, extend)
+
+
+#: The run settings that a resume may raise: a longer run of the same trajectory.
+_EXTENDABLE = ("steps", "max_time", "steady_windows")
+
+
+def _same(saved: Config, cfg: Config, extend: bool = False) -> bool:
     free: dict[str, Any] = {"engine": {"threads", "device"}}
     if extend:
-        if (cfg.run.steps < saved.run.steps or cfg.run.max_time < saved.run.max_time
-                or cfg.run.steady_windows < saved.run.steady_windows):  # fmt: skip
+        if any(getattr(cfg.run, k) < getattr(saved.run, k) for k in _EXTENDABLE):
             return False
-        free["run"] = {"steps", "max_time", "steady_windows"}
+        free["run"] = set(_EXTENDABLE)
     free["preset"] = True  # a label: the values it stood for are compared
     return saved.model_dump(exclude=free) == cfg.model_dump(exclude=free)
 
