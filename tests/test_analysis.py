@@ -753,16 +753,20 @@ def test_contact_survival_undoes_the_censoring_that_biases_the_closed_fraction()
 
     rng = np.random.default_rng(3)
     truth = math.exp(-0.3 / 1.5)
-    ok = []
+    ok, medians, median_errs = [], [], []
     for _ in range(20):
         d, op, st = _censored_contacts(rng, 8000, 1.5, 10.0)
         cs = ContactSurvival().compute(d, op, st)
         ok.append(abs(cs.probe_value - truth) < 2 * cs.probe_err)
+        medians.append(cs.median)
+        median_errs.append(cs.median_err)
         # The histogram's closed contacts: long ones outlast the window, so too few long.
         assert cs.closed_fraction < truth - 3 * cs.probe_err
         assert cs.n_open > 0.1 * d.size
     assert sum(ok) >= 16  # ~95 % within 2 sigma
     assert cs.median == pytest.approx(1.5 * math.log(2), rel=0.1)
+    # The median's jackknife error is the scatter of the medians between samples.
+    assert np.mean(median_errs) == pytest.approx(np.std(medians, ddof=1), rel=0.5)
     # Independent contacts: the jackknife and Greenwood agree. Contacts in groups of 40 that
     # share their lifetime: Greenwood counts each as news, the jackknife over start time sees
     # the groups (about sqrt(40) larger).
@@ -782,6 +786,46 @@ def test_contact_survival_undoes_the_censoring_that_biases_the_closed_fraction()
     assert cs.probe_err_greenwood == pytest.approx(0.75 * math.sqrt(1 / 12))
     with pytest.raises(ValueError, match="probe"):
         ContactSurvival(probe=0.0).compute(d, op)
+
+
+def test_survival_by_height_finds_the_strain_a_contact_lasts_and_the_plug():
+    from chuteflow.analysis import Profile, SurvivalByHeight
+
+    # A flowing layer 0-14 d under a plug 14-20 d: v_x grows as Bagnold's, the plug rides
+    # on it. Contacts in each 2 d bin live exp() lives whose median is 0.4 / |dv_x/dz| there
+    # (the bin's mean, as the analysis takes it); the plug's outlast the 10 tau sampled.
+    z = np.arange(0.5, 24.0, 1.0)
+    h = 14.0
+    v = 3.0 * (1.0 - (1.0 - np.minimum(z, h) / h) ** 1.5)
+    phi = np.where(z < 20.0, 0.58, 0.0)
+    p = Profile(z=z, phi=phi, vx=v)
+    g = np.abs(p.shear_rate())
+    rng = np.random.default_rng(5)
+    parts = []
+    for lo in np.arange(0.0, 20.0, 2.0):
+        rate = g[(z >= lo) & (z < lo + 2.0)].mean()
+        tau = 0.4 / rate / math.log(2) if lo + 2.0 <= h else 1e4
+        d, op, st = _censored_contacts(rng, 3000, tau, 10.0)
+        parts.append((d, op, st, rng.uniform(lo, lo + 2.0, d.size)))
+    d, op, st, zc = (np.concatenate(a) for a in zip(*parts, strict=True))
+    sbh = SurvivalByHeight().compute(d, op, zc, st, p, plug_thickness=20.0 - h)
+    assert sbh.plug_edge == pytest.approx(h, abs=0.3)  # free_surface: phi's half at 20 d
+    assert sbh.z.size == 10 and np.all(sbh.n == 3000)
+    flow = sbh.z < h
+    assert sbh.strain[flow] == pytest.approx(0.4, rel=0.1)
+    assert sbh.strain_flowing.value == pytest.approx(0.4, abs=3 * sbh.strain_flowing.err)
+    assert sbh.strain_spread < 0.1
+    assert np.all(np.isnan(sbh.median[~flow]))  # the plug's contacts outlast the sampling
+    assert sbh.plug.probe_value > 0.99 > sbh.flowing.probe_value + 10 * sbh.flowing.probe_err
+    assert np.all(np.isfinite(sbh.median_err[flow])) and np.all(sbh.survival_err[flow] > 0)
+    out = sbh.to_dict()
+    assert out["plug"]["n"] == 3 * 3000 and out["strain_flowing"] == sbh.strain_flowing.value
+    # Without a profile: no strain and no plug, every contact in the one "flowing" whole.
+    bare = SurvivalByHeight().compute(d, op, zc, st)
+    assert bare.plug is None and np.isnan(bare.strain_flowing.value)
+    assert "plug" not in bare.to_dict() and bare.to_dict()["flowing"]["n"] == d.size
+    with pytest.raises(ValueError, match="dz"):
+        SurvivalByHeight(dz=0.0).compute(d, op, zc)
 
 
 def test_errors_text_says_whether_the_wander_between_windows_is_in_the_errors():

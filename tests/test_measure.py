@@ -130,6 +130,36 @@ def test_contact_lifetime_of_a_binary_collision_matches_its_kinematics():
     assert n.sum() == 1 and n[2] == 1  # 0.02 < 0.0263 <= 0.03
 
 
+def test_contact_lifetimes_keep_the_height_of_each_contact():
+    # A head-on collision along a line 30 deg above x: the midpoint stays at 5 + 0.51 sin 30.
+    u = np.array([math.cos(math.pi / 6), 0.0, math.sin(math.pi / 6)])
+    x = np.array([[5.0, 5.0, 5.0], [5.0, 5.0, 5.0] + 1.02 * u])
+    v = np.array([0.5 * u, -0.5 * u])
+    zmid = 5.0 + 0.51 * 0.5
+    for zlo, zhi, seen in ((-math.inf, math.inf, 1), (5.2, 5.3, 1), (5.0, 5.2, 0)):
+        sim = Simulation.from_grains(x, v, box=(20.0, 20.0), gravity=(0, 0, 0))
+        lt = ContactLifetimes(zlo, zhi, 1e-4)
+        for _ in range(400):
+            sim.run(1)
+            lt.sample(sim)
+        # The slab takes the midpoint (grain 1 at z = 5.0 lies outside 5.2-5.3; so does
+        # grain 2 at 5.51).
+        assert lt.closed_durations.size == seen
+        if seen:
+            assert lt.closed_durations == pytest.approx([0.02629], abs=2e-4)
+            assert lt.closed_heights == pytest.approx([zmid], abs=1e-6)
+        if zlo == -math.inf:
+            bed = lt
+    # Heights come back from a checkpoint, and as unknown from one written before they were
+    # kept.
+    lt2 = ContactLifetimes(-math.inf, math.inf, 1e-4)
+    lt2.restore(bed.state())
+    assert lt2.closed_heights == pytest.approx([zmid], abs=1e-6)
+    old = {k: a for k, a in bed.state().items() if k not in ("lt_heights", "lt_zfirst")}
+    lt2.restore(old)
+    assert np.isnan(lt2.closed_heights).all() and lt2.closed_heights.size == 1
+
+
 def _small_chute(theta, seed, H=18.0):
     cfg = preset(
         "quick",

@@ -176,6 +176,16 @@ def test_a_small_bed_that_settles_stops_steady_with_its_window_in_the_flat_part(
     assert c["snapshots"] == 2 and c["grains"] == cfg.geometry.n_flowing()
     assert 0 < c["fraction_of_grains"] <= 1 and c["largest"] >= 2
     assert (out / "analysis" / "contact_clusters.png").exists()
+    # The bed's touching contacts by height, over the same span: every height of the bed.
+    _, bed = read_csv(out / "contact_lifetimes_bed.csv")
+    assert np.all((bed["start"] >= h["lifetimes_from"] - 1e-6) & (bed["start"] <= t1 + 1e-6))
+    z = bed["z"] - json.loads((out / "setup.json").read_text())["base_top"]
+    assert z.min() < 1.0 and z.max() > s["surface_height"] - 2.0
+    by = s["contact_survival_by_height"]
+    assert by["flowing"]["n"] > 100 and 0 < by["flowing"]["survival"] <= 1
+    _, rows = read_csv(out / "analysis" / "contact_survival_by_height.csv")
+    assert rows["n"].sum() == bed["duration"].size
+    assert (out / "analysis" / "contact_survival_by_height.png").exists()
 
 
 def test_the_approach_rule_stops_a_real_bed_no_sooner_than_the_trend_and_levelled(tmp_path):
@@ -246,7 +256,7 @@ def test_resume_of_an_until_steady_run_is_bit_identical(tmp_path):
     whole, cut = whole_and_resumed(cfg, tmp_path, stop_after=2500)
     assert_same_final_state(whole, cut)
     for f in ("thermo.csv", "profiles.csv", "halt.json", "contact_lifetimes.csv",
-              "contact_clusters.csv"):
+              "contact_clusters.csv", "contact_lifetimes_bed.csv"):
         assert (whole / f).read_text() == (cut / f).read_text(), f
     # A longer max_time carries on from where max_time stopped it, judging as it goes.
     assert _halt(whole)["max_time_reached"]

@@ -1543,6 +1543,11 @@ def _kaplan_meier(d: np.ndarray, ended: np.ndarray) -> tuple[np.ndarray, ...]:
     return t, at_risk, deaths, s
 
 
+def _median_of(t: np.ndarray, s: np.ndarray) -> float:
+    below = np.flatnonzero(s <= 0.5)  # the shortest time with S <= 1/2 (NaN if S stays above)
+    return float(t[below[0]]) if below.size else math.nan
+
+
 def _survival_at(t: np.ndarray, s: np.ndarray, when: float) -> float:
     k = np.searchsorted(t, when, side="right")  # S at the last time <= when
     return 1.0 if k == 0 else float(s[k - 1])
@@ -1579,6 +1584,9 @@ class ContactSurvival(Analysis):
     probe_err_greenwood = result("Greenwood's (contacts taken as independent)")
     probe_err_jackknife = result("the jackknife's over blocks of start time (NaN: no starts)")
     median = result("the shortest time with S <= 1/2 [tau] (NaN if S stays above)")
+    median_err = result("its jackknife standard error over blocks of start time, at least half "
+                        "the durations' grid (the sampling interval) [tau] (NaN: no starts, or "
+                        "S stays above 1/2 without a block)")
     closed_longer = result("how many closed contacts lasted longer than probe")
     closed_fraction = result("the closed contacts' fraction longer than probe, as a histogram "
                              "of the closed ones gives it (1)")
@@ -1603,7 +1611,7 @@ class ContactSurvival(Analysis):
         if d.size == 0:
             self.times = self.survival = self.survival_err = np.zeros(0)
             self.probe_value = self.probe_err = self.probe_err_greenwood = math.nan
-            self.probe_err_jackknife = self.median = math.nan
+            self.probe_err_jackknife = self.median = self.median_err = math.nan
             return self
         t, at_risk, deaths, s = _kaplan_meier(d, ended)
         # Greenwood; where every contact at risk ended, S is 0 from there and so is its error.
@@ -1615,22 +1623,28 @@ class ContactSurvival(Analysis):
         k = np.searchsorted(t, self.probe, side="right")
         self.probe_value = _survival_at(t, s, self.probe)
         self.probe_err_greenwood = 0.0 if k == 0 else float(self.survival_err[k - 1])
-        below = np.flatnonzero(s <= 0.5)
-        self.median = float(t[below[0]]) if below.size else math.nan
-        self.probe_err_jackknife = math.nan
+        self.median = _median_of(t, s)
+        self.probe_err_jackknife = self.median_err = math.nan
         if starts is not None:
             st = np.asarray(starts, float)
             if st.shape == d.shape and st.size and np.all(np.isfinite(st)):
                 edges = np.linspace(st.min(), st.max(), self.blocks + 1)
                 block = np.clip(np.searchsorted(edges, st, side="right") - 1, 0, self.blocks - 1)
-                x = []
+                x, med = [], []
                 for b in range(self.blocks):
                     keep = block != b
                     if keep.any():
                         tb, _, _, sb = _kaplan_meier(d[keep], ended[keep])
                         x.append(_survival_at(tb, sb, self.probe))
+                        med.append(_median_of(tb, sb))
                 if len(x) == self.blocks:
                     self.probe_err_jackknife = jackknife_se(np.array(x))
+                    if np.all(np.isfinite(med)):
+                        # The durations are multiples of the sampling interval: a median
+                        # the blocks all agree on is still known only to that grid.
+                        step = np.diff(t)
+                        grid = float(step.min()) if step.size else 0.0
+                        self.median_err = max(jackknife_se(np.array(med)), 0.5 * grid)
         self.probe_err = float(np.nanmax([self.probe_err_greenwood, self.probe_err_jackknife]))
         return self
 
@@ -1646,7 +1660,8 @@ class ContactSurvival(Analysis):
         return {f"survival_{p}": self.probe_value, f"survival_{p}_err": self.probe_err,
                 f"survival_{p}_err_greenwood": self.probe_err_greenwood,
                 f"survival_{p}_err_jackknife": self.probe_err_jackknife,
-                "survival_error_from": self.error_from, "median_lifetime": self.median}
+                "survival_error_from": self.error_from, "median_lifetime": self.median,
+                "median_lifetime_err": self.median_err}
 
     def plot(self, ax: Any = None) -> Any:
         """S(t) with its Greenwood band, beside the closed contacts' own (the histogram's)."""
@@ -1664,4 +1679,135 @@ class ContactSurvival(Analysis):
         ax.set_xlabel(r"contact duration $t$ [$\tau$]")
         ax.set_ylabel(r"$S(t)$ = share lasting longer")
         ax.legend(fontsize=8)
+        return ax
+
+
+@dataclass
+class SurvivalByHeight(Analysis):
+    """How long contacts last at each height of the bed, and the strain a contact lasts (beyond
+    the paper, whose Fig. 8 is one slab): in a sheared layer a contact is carried apart by the
+    shear, so its lifetime should scale as 1/|dv_x/dz|; in the plug it outlasts the sampling.
+
+    Contacts are binned by their midpoint's height when first seen, in bins of ``dz`` [d] from
+    the top of the base; per bin the Kaplan-Meier survival (:class:`ContactSurvival`, the
+    contacts still open at the end censored) gives S(``probe``) and the median lifetime with
+    their errors. With a profile, each bin's mean |dv_x/dz| over the profile's bins inside it,
+    and ``strain`` = median x |dv_x/dz|: the shear strain over which half the contacts broke.
+    ``plug`` and ``flowing`` are the survival of all contacts above and below the plug's edge
+    (h - w), ``strain_flowing`` the mean strain over the flowing layer's bins (at least
+    ``min_contacts`` contacts each) with its standard error, and ``strain_spread`` their
+    relative standard deviation: a lifetime set by the shear alone gives a spread as small as
+    the bins' errors allow.
+
+    ``compute(durations, still_open, z, starts=None, profile=None, plug_thickness=0)``:
+    durations [tau], booleans, heights [d from the top of the base], first-seen times [tau],
+    a :class:`Profile` (z from the top of the base) and w [d]."""
+
+    probe: float = 0.3
+    dz: float = 2.0
+    min_contacts: int = 100
+    z = result("the bins' centres [d from the top of the base]")
+    n = result("contacts per bin (closed and still open)")
+    survival = result("S(probe) per bin (1)")
+    survival_err = result("its standard error per bin (ContactSurvival.probe_err)")
+    median = result("median lifetime per bin [tau] (NaN where S stays above 1/2)")
+    median_err = result("its jackknife standard error per bin [tau]")
+    shear_rate = result("mean |dv_x/dz| per bin [1/tau] (NaN without a profile)")
+    strain = result("median x |dv_x/dz| per bin (1)")
+    plug_edge = result("h - w [d from the top of the base] (NaN without a profile)")
+    surface_height = result("h [d from the top of the base] (NaN without a profile)")
+    flowing_bins = result("which bins ``strain_flowing`` is the mean of (booleans)")
+    plug = result("ContactSurvival of the contacts above the plug's edge (None: no plug)")
+    flowing = result("ContactSurvival of those below it (all of them without a profile)")
+    strain_flowing = result("mean of ``strain`` over the flowing layer's bins (Fitted)")
+    strain_spread = result("their standard deviation relative to the mean (1)")
+
+    def compute(self, durations: np.ndarray, still_open: np.ndarray, z: np.ndarray,
+                starts: np.ndarray | None = None, profile: Profile | None = None,
+                plug_thickness: float = 0.0) -> SurvivalByHeight:  # fmt: skip
+        if not (self.dz > 0 and self.min_contacts >= 1):
+            raise ValueError(f"SurvivalByHeight: dz = {self.dz} d (> 0), min_contacts = "
+                             f"{self.min_contacts} (>= 1)")
+        d, opened, z = (np.asarray(a) for a in (durations, still_open, z))
+        st = None if starts is None else np.asarray(starts, float)
+        if not d.shape == opened.shape == z.shape:
+            raise ValueError("SurvivalByHeight: durations, still_open and z differ in length")
+        ok = np.isfinite(z)
+        d, opened, z, st = d[ok], opened[ok], z[ok], None if st is None else st[ok]
+
+        def survival(sel: np.ndarray) -> ContactSurvival:
+            return ContactSurvival(self.probe).compute(
+                d[sel], opened[sel], None if st is None else st[sel])
+
+        # From the base's top up; the contacts with base grains, whose midpoints can lie a
+        # little below it, count in the first bin.
+        edges = np.arange(0.0, max(float(z.max()) if z.size else 0.0, 0.0) + self.dz, self.dz)
+        if edges.size < 2:
+            edges = np.array([0.0, self.dz])
+        k = np.clip(np.searchsorted(edges, z, side="right") - 1, 0, edges.size - 2)
+        self.z = 0.5 * (edges[:-1] + edges[1:])
+        self.n = np.bincount(k, minlength=self.z.size)
+        fits = [survival(k == b) for b in range(self.z.size)]
+        self.survival = np.array([f.probe_value for f in fits])
+        self.survival_err = np.array([f.probe_err for f in fits])
+        self.median = np.array([f.median for f in fits])
+        self.median_err = np.array([f.median_err for f in fits])
+        self.shear_rate = np.full(self.z.size, math.nan)
+        self.plug_edge = self.surface_height = math.nan
+        if profile is not None:
+            g = np.abs(profile.shear_rate())
+            for b in range(self.z.size):
+                inside = (profile.z >= edges[b]) & (profile.z < edges[b + 1])
+                if inside.any():
+                    self.shear_rate[b] = float(g[inside].mean())
+            self.surface_height = free_surface(profile)[0]
+            self.plug_edge = self.surface_height - plug_thickness
+        self.strain = self.median * self.shear_rate
+        if math.isfinite(self.plug_edge) and plug_thickness > 0:
+            self.plug, self.flowing = survival(z > self.plug_edge), survival(z <= self.plug_edge)
+        else:
+            self.plug, self.flowing = None, survival(np.ones(z.size, bool))
+        flow = ((edges[1:] <= self.plug_edge if math.isfinite(self.plug_edge)
+                 else np.ones(self.z.size, bool))
+                & (self.n >= self.min_contacts) & np.isfinite(self.strain))  # fmt: skip
+        self.flowing_bins = flow
+        x = self.strain[flow]
+        if x.size >= 2:
+            mean = float(x.mean())
+            self.strain_flowing = Fitted(mean, float(x.std(ddof=1)) / math.sqrt(x.size))
+            self.strain_spread = float(x.std(ddof=1)) / mean if mean > 0 else math.nan
+        else:
+            self.strain_flowing, self.strain_spread = NAN, math.nan
+        return self
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One row per bin, for ``contact_survival_by_height.csv``."""
+        keys = ("z", "n", "survival", "survival_err", "median", "median_err", "shear_rate",
+                "strain")
+        return [{k: getattr(self, k)[b] for k in keys} for b in range(self.z.size)]
+
+    def to_dict(self) -> dict[str, Any]:
+        def part(s: ContactSurvival) -> dict[str, Any]:
+            return {"n": s.n_closed + s.n_open, "survival": s.probe_value,
+                    "survival_err": s.probe_err, "median": s.median, "median_err": s.median_err}
+
+        parts = {k: part(s) for k, s in (("plug", self.plug), ("flowing", self.flowing))
+                 if s is not None}  # fmt: skip
+        return {"probe": self.probe, "dz": self.dz, "plug_edge": self.plug_edge, **parts,
+                **self.strain_flowing.items("strain_flowing"),
+                "strain_spread": self.strain_spread}  # fmt: skip
+
+    def plot(self, ax: Any = None) -> Any:
+        """S(probe) against height (bins of at least ``min_contacts``), with the plug's edge
+        and the free surface."""
+        ax = self._axis(ax)
+        k = self.n >= self.min_contacts
+        ax.errorbar(self.survival[k], self.z[k], xerr=self.survival_err[k], fmt="o-", ms=3,
+                    capsize=2)  # fmt: skip
+        if math.isfinite(self.plug_edge):
+            ax.axhline(self.plug_edge, color="r", ls="--", lw=1, label="plug edge h - w")
+            ax.axhline(self.surface_height, color="k", ls=":", lw=0.8, label="free surface")
+            ax.legend(fontsize=8)
+        ax.set_xlabel(rf"$S({self.probe:g}\tau)$ = share lasting longer")
+        ax.set_ylabel("z above the base [d]")
         return ax

@@ -26,6 +26,7 @@ from .analysis import (
     Profile,
     Regime,
     StressRheology,
+    SurvivalByHeight,
     WindowScatter,
     average_windows,
     flowing_thickness,
@@ -302,6 +303,10 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
             "fraction_longer_than_0.3tau": survival.closed_fraction if lifetimes.size else None,
             **(survival.to_dict() if survival.n_closed + survival.n_open else {}),
         })  # fmt: skip
+    by_height = survival_by_height(d / "contact_lifetimes_bed.csv", base_top, p,
+                                   objs["plug"].plug_thickness)
+    if by_height is not None:
+        summary["contact_survival_by_height"] = clean(by_height.to_dict())
     cl_path = d / "contact_clusters.csv"
     clusters = None
     if cl_path.exists():
@@ -330,6 +335,13 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         write_csv(out / "contact_clusters_hist.csv",
                     {"size": clusters["sizes"], "per_snapshot": clusters["per_snapshot"]})
         figures.contact_clusters(clusters, summary, out / "contact_clusters.png")
+    if by_height is not None:
+        write_csv(out / "contact_survival_by_height.csv", rows=by_height.rows(), fmt=".6g",
+                  comment=f"the bed's contacts by their midpoint's height when first seen: z "
+                  f"[d above the base], n, S({by_height.probe:g} tau) and its error, the median "
+                  "lifetime [tau] and its error, the mean |dv_x/dz| [1/tau] and the median's "
+                  "strain (median x |dv_x/dz|)")  # fmt: skip
+        figures.survival_by_height(by_height, summary, out / "contact_survival_by_height.png")
     if lifetimes is not None and lifetimes.size:
         edges = np.arange(0.0, max(float(lifetimes.max()), 0.01) + 0.01, 0.01)
         counts, _ = np.histogram(lifetimes - 1e-12, bins=edges)
@@ -428,6 +440,20 @@ def write_profiles_netcdf(prof: dict[str, np.ndarray], base_top: float, path: Pa
         "conventions": "stress: eq. 8, compression positive; s?? = kinetic + contact"})
     raw = ds.to_netcdf(engine="scipy")
     atomic_write(path, lambda fh: fh.write(bytes(raw)), binary=True)
+
+
+def survival_by_height(path: Path, base_top: float, p: Profile,
+                       plug_thickness: float) -> SurvivalByHeight | None:  # fmt: skip
+    """What ``contact_lifetimes_bed.csv`` (the bed's contacts, written since 2026-12-18)
+    says by height, beside the window's profile; None without the file or a
+    contact in it."""
+    if not path.exists():
+        return None
+    _, lt = read_csv(path)
+    if not lt or lt["duration"].size == 0:
+        return None
+    return SurvivalByHeight().compute(lt["duration"], lt["still_open"] == 1,
+                                      lt["z"] - base_top, lt["start"], p, plug_thickness)
 
 
 def contact_clusters(path: Path, base_top: float, p: Profile, area: float,

@@ -299,3 +299,34 @@ def contact_clusters(c: dict[str, Any], s: dict[str, Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def survival_by_height(sbh: Any, s: dict[str, Any], path: Path) -> None:
+    """The bed's contacts by height (``analysis.SurvivalByHeight``): the share that
+    outlast the probe, and the median lifetime beside 1/|dv_x/dz| scaled by the flowing layer's
+    strain, each against height with the plug's edge."""
+    fig, ax = plt.subplots(1, 2, figsize=(9, 4), sharey=True)
+    sbh.plot(ax[0])
+    ok = np.isfinite(sbh.median) & (sbh.n >= sbh.min_contacts)
+    ax[1].errorbar(sbh.median[ok], sbh.z[ok], xerr=np.nan_to_num(sbh.median_err[ok]), fmt="o",
+                   ms=3, capsize=2, label="median lifetime")  # fmt: skip
+    gamma = sbh.strain_flowing.value
+    if math.isfinite(gamma):  # over the bins the strain is the mean of
+        f = sbh.flowing_bins
+        ax[1].plot(gamma / sbh.shear_rate[f], sbh.z[f], "C1--",
+                   label=rf"{gamma:.2g} / |$\dot\gamma$| (the flowing layer's strain)")
+    if math.isfinite(sbh.plug_edge):
+        ax[1].axhline(sbh.plug_edge, color="r", ls="--", lw=1)
+        ax[1].axhline(sbh.surface_height, color="k", ls=":", lw=0.8)
+    ax[1].set_xscale("log")
+    ticker = matplotlib.ticker
+    ax[1].xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax[1].xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    ax[1].xaxis.set_minor_formatter(ticker.NullFormatter())
+    ax[1].set_xlabel(r"lifetime [$\tau$]")
+    ax[1].legend(fontsize=7)
+    fig.suptitle(f"contacts over the bed: A = {s.get('A')}, theta = {s.get('theta')}"
+                 f" deg, regime {s.get('regime')}", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

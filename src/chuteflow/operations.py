@@ -161,13 +161,16 @@ class LifetimeSampling(Operation):
     """Samples the contacts of the lifetime slab (:class:`ContactLifetimes`) while ``armed``:
     from ``after`` on (the last lifetime_time of a run of fixed length), or from when the
     until-steady judge arms it; and, every ``cluster_stride``-th time, the bed's contacts for
-    the clusters of long-lived contacts (:class:`ContactClusters`)."""
+    the clusters of long-lived contacts (:class:`ContactClusters`) and for the lifetimes by
+    height (``bed``: a :class:`ContactLifetimes` over the whole bed; a checkpoint written
+    before it was kept starts it afresh)."""
 
     def __init__(self, lifetimes: ContactLifetimes, every: int, after: int = 0,
                  armed: bool = True, clusters: ContactClusters | None = None,
-                 cluster_stride: int = 5) -> None:  # fmt: skip
+                 cluster_stride: int = 5, bed: ContactLifetimes | None = None
+                 ) -> None:  # fmt: skip
         self.lifetimes, self.trigger = lifetimes, Trigger(every, after=after)
-        self.clusters, self.cluster_stride = clusters, cluster_stride
+        self.clusters, self.cluster_stride, self.bed = clusters, cluster_stride, bed
         self.armed = armed
         self.since = math.nan  # flow time [tau] of the first sample since armed
 
@@ -179,17 +182,19 @@ class LifetimeSampling(Operation):
         if self.armed:
             if self.lifetimes.samples == 0:
                 self.since = run.flow_time
-            if self.clusters is not None and self.lifetimes.samples % self.cluster_stride == 0:
-                self.clusters.sample(run.sim)
+            if self.lifetimes.samples % self.cluster_stride == 0:
+                for tracker in (self.clusters, self.bed):
+                    if tracker is not None:
+                        tracker.sample(run.sim)
             self.lifetimes.sample(run.sim)
 
     def arm(self, on: bool) -> None:
         """Start (or stop) sampling afresh."""
         self.armed = on
         self.since = math.nan
-        self.lifetimes.reset()
-        if self.clusters is not None:
-            self.clusters.reset()
+        for tracker in (self.lifetimes, self.clusters, self.bed):
+            if tracker is not None:
+                tracker.reset()
 
     def sampled_time(self, run: Run) -> float:
         return run.flow_time - self.since if self.lifetimes.samples else 0.0
@@ -197,7 +202,8 @@ class LifetimeSampling(Operation):
     def state(self) -> dict[str, np.ndarray]:
         return {**self.lifetimes.state(), "lt_armed": np.array(self.armed),
                 "lt_since": np.array(self.since),
-                **(self.clusters.state() if self.clusters is not None else {})}  # fmt: skip
+                **(self.clusters.state() if self.clusters is not None else {}),
+                **(self.bed.state("bed_") if self.bed is not None else {})}  # fmt: skip
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
         self.lifetimes.restore(state)
@@ -205,6 +211,11 @@ class LifetimeSampling(Operation):
         self.since = float(state["lt_since"])
         if self.clusters is not None:
             self.clusters.restore(state)
+        if self.bed is not None:
+            if "bed_keys" in state:
+                self.bed.restore(state, "bed_")
+            else:
+                self.bed.reset()
 
 
 class Thermo(Operation):

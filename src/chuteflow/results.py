@@ -179,7 +179,22 @@ SCHEMA: tuple[Key, ...] = (
         ("survival_0.3tau_err", "1", ""), ("survival_0.3tau_err_greenwood", "1", ""),
         ("survival_0.3tau_err_jackknife", "1", " (over blocks of start time)"),
         ("survival_error_from", "", ""),
-        ("median_lifetime", "tau", " (Kaplan-Meier: where S falls to 1/2)"))],
+        ("median_lifetime", "tau", " (Kaplan-Meier: where S falls to 1/2)"),
+        ("median_lifetime_err", "tau", " (jackknife over blocks of start time)"))],
+    *[Key(f"contact_survival_by_height.{k}", u, "the bed's contacts (centres within 1.01 d) by "
+          f"height (analysis.SurvivalByHeight): {k}{why}", k in (
+              "plug.survival", "plug.survival_err", "flowing.survival", "flowing.survival_err",
+              "strain_flowing", "strain_flowing_err")) for k, u, why in (
+        ("probe", "tau", " (S at this duration)"), ("dz", "d", " (bin width)"),
+        ("plug_edge", "d", " (h - w above the base)"),
+        *[(f"{part}.{k}", u, f" ({where}){why}") for part, where in (
+            ("plug", "contacts above the plug's edge"), ("flowing", "contacts below it"))
+          for k, u, why in (("n", "1", ""), ("survival", "1", ": S(probe)"),
+                            ("survival_err", "1", ""), ("median", "tau", ": median lifetime"),
+                            ("median_err", "tau", ""))],
+        ("strain_flowing", "1", " (median lifetime x |dv_x/dz|, mean over the flowing "
+         "layer's bins)"), ("strain_flowing_err", "1", ""),
+        ("strain_spread", "1", " (the bins' relative standard deviation)"))],
     *[Key(f"contact_clusters.{k}", u, f"clusters of long-lived contacts: {k}") for k, u in (
         ("snapshots", "1"), ("grains", "1"), ("n_clusters", "1"), ("min_age", "tau"),
         ("range", "d"), ("sizes", "grains"), ("per_snapshot", "1"),

@@ -7,6 +7,8 @@ Output directory layout::
     thermo.csv         kinetic-energy series (units in thermo_units.json)
     profiles.csv       z-binned profiles and stress, one block per window (profile_units.json)
     contact_lifetimes.csv  durations of contacts in the slab over the last lifetime_time tau
+    contact_lifetimes_bed.csv  the same anywhere in the bed (lifetimes by height)
+    contact_clusters.csv   clusters of long-lived contacts over the same span
     settled.npz        state after settling, before tilting
     checkpoint.npz     last good state (atomic; --resume continues from it)
     dumps/dump.<step>.lammpstrj   snapshots (LAMMPS text dump; OVITO, ParaView)
@@ -30,6 +32,7 @@ import numba
 import numpy as np
 
 from .config import Config, ConfigError, from_dict
+from .constants import LIFETIME_RANGE
 from .engine import BlowUpError, Simulation
 from .files import atomic_write_text, write_csv
 from .io import THERMO_UNITS, ThermoWriter, thermo_row, write_dump
@@ -92,6 +95,8 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         atomic_write_text(out / "halt.json", json.dumps(run.halt, indent=1))
     lt = next(op for op in run.operations if isinstance(op, LifetimeSampling))
     _write_lifetimes(out / "contact_lifetimes.csv", lt.lifetimes)
+    if lt.bed is not None:
+        _write_lifetimes(out / "contact_lifetimes_bed.csv", lt.bed)
     if lt.clusters is not None:
         lt.clusters.write(out / "contact_clusters.csv")
     sampler = next(op for op in run.operations if isinstance(op, ProfileSampling)).sampler
@@ -112,19 +117,22 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
     """The operations of a run, in the order they act at a step (:mod:`.operations`)."""
     o, r = cfg.output, cfg.run
     total = r.flow_steps
-    # The bed's contacts every 5th lifetime sample, clustered once per tau.
+    # The bed's contacts every 5th lifetime sample: touching ones clustered once per tau, and
+    # those within the lifetimes' range (the slab's, Fig. 8) for the lifetimes by height.
+    # Touching alone would not do for lifetimes: cohesive neighbours resting in the well
+    # touch and part every few samples (the quick job: median 0.02 tau against 1.05).
     stride = 5
     interval = o.lifetime_every * stride * r.dt
     clusters = ContactClusters(interval, o.cluster_age, max(int(round(1.0 / interval)), 1),
                                o.cluster_range)  # fmt: skip
+    bed = ContactLifetimes(-math.inf, math.inf, interval, LIFETIME_RANGE)
+    kw = {"clusters": clusters, "cluster_stride": stride, "bed": bed}
     if r.until == "steady":  # armed by the judge once the flow is steady
-        lt = LifetimeSampling(lifetimes, o.lifetime_every, armed=False, clusters=clusters,
-                              cluster_stride=stride)  # fmt: skip
+        lt = LifetimeSampling(lifetimes, o.lifetime_every, armed=False, **kw)
     else:  # over the last lifetime_time of the flow
         lt_steps = int(round(o.lifetime_time / r.dt))
         after = max(total - lt_steps, 0) if lt_steps else total
-        lt = LifetimeSampling(lifetimes, o.lifetime_every, after=after, clusters=clusters,
-                              cluster_stride=stride)  # fmt: skip
+        lt = LifetimeSampling(lifetimes, o.lifetime_every, after=after, **kw)
     ops: list[Operation] = [ProfileSampling(sampler, o.sample_every), lt,
                             Thermo(thermo, o.thermo_every)]  # fmt: skip
     if r.until == "steady":
@@ -159,7 +167,7 @@ def _start(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
     # Nothing of an earlier run may survive (--overwrite): its files would mix with ours.
     stale = ("profiles.csv", "contact_lifetimes.csv", "final.npz", "final.lammpstrj",
              "blowup.txt", "analysis_error.txt", "checkpoint.npz", "settled.npz", "halt.json",
-             "contact_clusters.csv")
+             "contact_clusters.csv", "contact_lifetimes_bed.csv")
     for name in stale:
         (out / name).unlink(missing_ok=True)
     for sub in ("dumps", "analysis"):
@@ -303,12 +311,15 @@ def _same(saved: Config, cfg: Config, extend: bool = False) -> bool:
 
 def _write_lifetimes(path: Path, lt: ContactLifetimes) -> None:
     closed, still = lt.closed_durations, lt.open_durations
+    where = (f"with midpoint in {lt.zlo:.3f} <= z <= {lt.zhi:.3f} d" if math.isfinite(lt.zhi)
+             else "anywhere in the bed")  # fmt: skip
     write_csv(path, {"duration": np.concatenate([closed, still]),
                      "still_open": np.repeat([0, 1], [closed.size, still.size]),
-                     "start": np.concatenate([lt.closed_starts, lt.open_starts])},
-                comment=f"contacts (centres within {math.sqrt(lt.r2):.6g} d) with midpoint in "
-                f"{lt.zlo:.3f} <= z <= {lt.zhi:.3f} d; sampled every {lt.interval:g} tau over "
-                f"{lt.samples} samples")  # fmt: skip
+                     "start": np.concatenate([lt.closed_starts, lt.open_starts]),
+                     "z": np.concatenate([lt.closed_heights, lt.open_heights])},
+                comment=f"contacts (centres within {math.sqrt(lt.r2):.6g} d) {where}; sampled "
+                f"every {lt.interval:g} tau over {lt.samples} samples; z: the midpoint's height "
+                "when first seen [d from the bottom of the base]")  # fmt: skip
 
 
 def _toml_load(path: Path) -> dict:

@@ -60,9 +60,10 @@ class Backend(Protocol):
     def read_sums(self, sums: Any) -> np.ndarray:
         """The sums as a host array."""
 
-    def slab_contact_keys(self, zlo: float, zhi: float, r2: float) -> np.ndarray:
+    def slab_contacts(self, zlo: float, zhi: float, r2: float
+                      ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         """Keys tag_lo * N + tag_hi of the listed pairs closer than sqrt(r2) whose midpoint is
-        in zlo <= z <= zhi (host, unsorted)."""
+        in zlo <= z <= zhi, and the midpoints' heights [d] (host, unsorted, in one order)."""
 
 
 class CpuBackend:
@@ -139,7 +140,8 @@ class CpuBackend:
     def read_sums(self, sums: np.ndarray) -> np.ndarray:
         return sums
 
-    def slab_contact_keys(self, zlo: float, zhi: float, r2: float) -> np.ndarray:
+    def slab_contacts(self, zlo: float, zhi: float, r2: float
+                      ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         g, p, sp = self.sim.grains, self.sim.pairs, self.sim.space
-        return cpu.slab_contact_keys(g.x, g.tag, p.row_start, p.nbr, sp.Lbox, sp.inv_L, zlo,
-                                     zhi, r2)  # fmt: skip
+        return cpu.slab_contacts(g.x, g.tag, p.row_start, p.nbr, sp.Lbox, sp.inv_L, zlo, zhi,
+                                 r2)  # fmt: skip

@@ -477,9 +477,9 @@ def pair_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz, nb
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def slab_contact_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
+def slab_contacts(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
     """Keys tag_lo * N + tag_hi of the listed pairs closer than sqrt(r2) whose midpoint lies in
-    zlo <= z <= zhi (unsorted)."""
+    zlo <= z <= zhi, and the midpoints' heights [d] (unsorted, in the same order)."""
     n = x.shape[0]
     counts = np.zeros(n, np.int64)
     for i in prange(n):
@@ -493,6 +493,7 @@ def slab_contact_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
     for i in range(n):
         start[i + 1] = start[i] + counts[i]
     keys = np.empty(start[n], np.int64)
+    zmid = np.empty(start[n])
     for i in prange(n):
         k = start[i]
         for q in range(row_start[i], row_start[i + 1]):
@@ -501,5 +502,6 @@ def slab_contact_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
             if _slab_contact(dx, dy, dz, x[i, 2], zlo, zhi, r2):
                 a, b = tag[i], tag[j]
                 keys[k] = min(a, b) * n + max(a, b)
+                zmid[k] = x[i, 2] - 0.5 * dz
                 k += 1
-    return keys
+    return keys, zmid

@@ -678,8 +678,8 @@ def _add_rows(acc, one):
 
 
 @cuda.jit
-def _slab_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2, start, keys, write):
-    # Pass 1 (write = 0): each grain's count into start[i + 1]; pass 2: the keys.
+def _slab_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2, start, keys, zmid, write):
+    # Pass 1 (write = 0): each grain's count into start[i + 1]; pass 2: the keys and heights.
     i = cuda.grid(1)
     n = x.shape[0]
     if i >= n:
@@ -692,6 +692,7 @@ def _slab_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2, start, keys, w
             if write:
                 a, b = tag[i], tag[j]
                 keys[k] = min(a, b) * n + max(a, b)
+                zmid[k] = x[i, 2] - 0.5 * dz
             k += 1
     if not write:
         start[i + 1] = k
@@ -822,7 +823,8 @@ class CudaBackend(CpuBackend):
     def read_sums(self, sums) -> np.ndarray:
         return sums.copy_to_host()
 
-    def slab_contact_keys(self, zlo: float, zhi: float, r2: float) -> np.ndarray:
+    def slab_contacts(self, zlo: float, zhi: float, r2: float
+                      ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         self.ensure_uploaded()
         d, c, n = self.d, self.c, self.sim.n
         g = _grid_for(n)
@@ -830,15 +832,15 @@ class CudaBackend(CpuBackend):
         _fill_i64[_grid_for(n + 1), THREADS](start, 0, n + 1)
         args = (d["x"], d["tag"], d["row_start"], d["nbr"], c["Lbox"], c["inv_L"], zlo, zhi, r2,
                 start)  # fmt: skip
-        keys = cuda.device_array(1, np.int64)
-        _slab_keys[g, THREADS](*args, keys, 0)
+        keys, zmid = cuda.device_array(1, np.int64), cuda.device_array(1)
+        _slab_keys[g, THREADS](*args, keys, zmid, 0)
         inclusive_scan(start, n + 1)
         total = int(start[n : n + 1].copy_to_host()[0])
         if total == 0:
-            return np.zeros(0, np.int64)
-        keys = cuda.device_array(total, np.int64)
-        _slab_keys[g, THREADS](*args, keys, 1)
-        return keys.copy_to_host()
+            return np.zeros(0, np.int64), np.zeros(0)
+        keys, zmid = cuda.device_array(total, np.int64), cuda.device_array(total)
+        _slab_keys[g, THREADS](*args, keys, zmid, 1)
+        return keys.copy_to_host(), zmid.copy_to_host()
 
     def _device_rebuild(self) -> None:
         self.list.rebuild(self.d, self.c)

@@ -26,7 +26,9 @@ class ContactLifetimes:
     t2 - t1 + interval. Contacts already present at the first sample (unknown start) are left out;
     those still open at the end are kept apart as ``open_durations`` (lower bounds: censored).
     ``closed_starts`` and ``open_starts`` [tau] are when each was first seen, for errors from
-    blocks in time (:class:`chuteflow.analysis.ContactSurvival`).
+    blocks in time (:class:`chuteflow.analysis.ContactSurvival`); ``closed_heights`` and
+    ``open_heights`` [d from the bottom of the base] where its midpoint was then, for lifetimes
+    by height (:class:`chuteflow.analysis.SurvivalByHeight`).
     """
 
     def __init__(self, zlo: float, zhi: float, interval: float,
@@ -41,14 +43,18 @@ class ContactLifetimes:
         """Forget every sample (the slab and interval stay)."""
         self.keys = np.zeros(0, np.int64)
         self.first = np.zeros(0)  # first seen [tau]; -inf when open at the first sample
+        self.zfirst = np.zeros(0)  # the midpoint's height when first seen [d]
         self.durations: list[np.ndarray] = []
         self.starts: list[np.ndarray] = []
+        self.heights: list[np.ndarray] = []
         self.t_last = -math.inf
         self.samples = 0
 
     def sample(self, sim: Simulation) -> None:
         """Add the contacts of the slab now (found in the simulation's backend)."""
-        now = np.sort(sim.backend.slab_contact_keys(self.zlo, self.zhi, self.r2))
+        now, znow = sim.backend.slab_contacts(self.zlo, self.zhi, self.r2)
+        by_key = np.argsort(now, kind="stable")
+        now, znow = now[by_key], znow[by_key]
         t = sim.time
         if self.samples:
             ended = ~np.isin(self.keys, now, assume_unique=True)
@@ -56,13 +62,15 @@ class ContactLifetimes:
             seen = np.isfinite(d)
             self.durations.append(d[seen])
             self.starts.append(self.first[ended][seen])
+            self.heights.append(self.zfirst[ended][seen])
         keep = np.isin(self.keys, now, assume_unique=True)
         new = ~np.isin(now, self.keys, assume_unique=True)
         keys = np.concatenate([self.keys[keep], now[new]])
         start = t if self.samples else -math.inf  # unknown start for those open at the first
         first = np.concatenate([self.first[keep], np.full(int(new.sum()), start)])
+        zfirst = np.concatenate([self.zfirst[keep], znow[new]])
         order = np.argsort(keys, kind="stable")
-        self.keys, self.first = keys[order], first[order]
+        self.keys, self.first, self.zfirst = keys[order], first[order], zfirst[order]
         self.t_last = t
         self.samples += 1
 
@@ -78,6 +86,12 @@ class ContactLifetimes:
         return np.concatenate(self.starts) if self.starts else np.zeros(0)
 
     @property
+    def closed_heights(self) -> np.ndarray:
+        """Where each closed contact's midpoint was when first seen [d from the bottom of the
+        base] (NaN where a checkpoint written before heights were kept held it)."""
+        return np.concatenate(self.heights) if self.heights else np.zeros(0)
+
+    @property
     def open_durations(self) -> np.ndarray:
         """Lower bounds for the contacts still open at the last sample [tau]."""
         d = self.t_last - self.first + self.interval
@@ -87,6 +101,12 @@ class ContactLifetimes:
     def open_starts(self) -> np.ndarray:
         """When each contact still open at the last sample was first seen [tau]."""
         return self.first[np.isfinite(self.first)]
+
+    @property
+    def open_heights(self) -> np.ndarray:
+        """Where each contact still open at the last sample had its midpoint when first seen
+        [d from the bottom of the base]."""
+        return self.zfirst[np.isfinite(self.first)]
 
     def histogram(self, bin_width: float = 0.01, t_max: float | None = None):
         """Counts of closed durations in bins (0, w], (w, 2w], ... [tau]; returns (edges, n)."""
@@ -99,8 +119,9 @@ class ContactLifetimes:
 
     def state(self, prefix: str = "lt_") -> dict[str, np.ndarray]:
         st = {
-            "keys": self.keys, "first": self.first, "durations": self.closed_durations,
-            "starts": self.closed_starts,
+            "keys": self.keys, "first": self.first, "zfirst": self.zfirst,
+            "durations": self.closed_durations, "starts": self.closed_starts,
+            "heights": self.closed_heights,
             "zlo": np.float64(self.zlo), "zhi": np.float64(self.zhi),
             "interval": np.float64(self.interval), "r2": np.float64(self.r2),
             "t_last": np.float64(self.t_last), "samples": np.int64(self.samples),
@@ -111,12 +132,16 @@ class ContactLifetimes:
         def get(k: str) -> np.ndarray:
             return st[prefix + k]
 
+        def kept(k: str, size: int) -> np.ndarray:
+            # A checkpoint from before this was kept: unknown (NaN), one per contact.
+            return st[prefix + k].astype(float) if prefix + k in st else np.full(size, np.nan)
+
         self.keys, self.first = get("keys").astype(np.int64), get("first").astype(float)
+        self.zfirst = kept("zfirst", self.keys.size)
         d = get("durations")
         self.durations = [d] if d.size else []
-        # A checkpoint from before the starts were kept: unknown (NaN), one per duration.
-        s = st[prefix + "starts"] if prefix + "starts" in st else np.full(d.size, np.nan)
-        self.starts = [s.astype(float)] if d.size else []
+        self.starts = [kept("starts", d.size)] if d.size else []
+        self.heights = [kept("heights", d.size)] if d.size else []
         self.t_last, self.samples = float(get("t_last")), int(get("samples"))
 
 
@@ -134,7 +159,7 @@ class ContactClusters:
 
     def __init__(self, interval: float, min_age: float = 0.3, snapshot_every: int = 100,
                  contact_range: float = 1.0) -> None:  # fmt: skip
-        self.tracker = ContactLifetimes(0.0, 1e12, interval, contact_range)
+        self.tracker = ContactLifetimes(-math.inf, math.inf, interval, contact_range)
         self.min_age, self.snapshot_every = float(min_age), int(snapshot_every)
         self.reset()
 
