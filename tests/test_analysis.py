@@ -767,6 +767,12 @@ def test_contact_survival_undoes_the_censoring_that_biases_the_closed_fraction()
     assert cs.median == pytest.approx(1.5 * math.log(2), rel=0.1)
     # The median's jackknife error is the scatter of the medians between samples.
     assert np.mean(median_errs) == pytest.approx(np.std(medians, ddof=1), rel=0.5)
+    # Durations on a sampling grid (0.1 tau) coarser than the median's scatter: the blocks
+    # agree on the median to the grid point (S = 0.55 at 0.3, 0.45 at 0.4), which is all that
+    # is known, half a step either way.
+    d, op, st = _censored_contacts(rng, 20000, 0.5, 10.0)
+    grid = ContactSurvival().compute(np.ceil(d / 0.1) * 0.1, op, st)
+    assert grid.median == pytest.approx(0.4) and grid.median_err == pytest.approx(0.05)
     # Independent contacts: the jackknife and Greenwood agree. Contacts in groups of 40 that
     # share their lifetime: Greenwood counts each as news, the jackknife over start time sees
     # the groups (about sqrt(40) larger).

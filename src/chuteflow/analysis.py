@@ -42,6 +42,10 @@ class Analysis:
 
 # --- regime ----------------------------------------------------------------------------------
 
+#: Evaluations a least-squares fit may take from one start. The fits of real runs converge in
+#: under 150 (the quick job and its A = 0 twin); a start that has not converged by then does
+#: not (on a 4 d test bed, 20 000 evaluations and 10 s each, then a failure).
+MAXFEV = 2000
 #: KE per grain [m g d] below which a bed counts as arrested (a speed of about 0.014 sqrt(g d)).
 NO_FLOW_KE = 1e-4
 #: Blocks the window is cut into for the trend's error (the KE is correlated over ~1 tau).
@@ -667,7 +671,7 @@ class PlugFinder(Analysis):
             try:
                 p0 = (phi[: len(phi) // 2].mean(), 0.02, 0.5 * (z[0] + z[-1]), 2.0)
                 bounds = ([0, -0.5, z[0], 0.3], [1, 0.5, z[-1], 0.5 * (z[-1] - z[0])])
-                popt, pcov = curve_fit(_step, z, phi, p0=p0, bounds=bounds, maxfev=20000)
+                popt, pcov = curve_fit(_step, z, phi, p0=p0, bounds=bounds, maxfev=MAXFEV)
                 err = np.sqrt(np.diag(pcov))
                 # A step, not noise or a gentle gradient: the jump at 3 sigma, its place
                 # known to 2 d, and a better fit than a straight line (F-test, p < 0.01).
@@ -1072,7 +1076,7 @@ class BagnoldFit(Analysis):
         s = None if sig is None else sig[whole]
         popt, pcov = curve_fit(lambda zz, k, vs: bagnold_velocity(zz, k, c, H, vs), z, v,
                                p0=(1.0, max(v[0], 0.0)), sigma=s, bounds=([1e-8, -10], [1e8, 100]),
-                               maxfev=20000)  # fmt: skip
+                               maxfev=MAXFEV)  # fmt: skip
         err = np.sqrt(np.diag(pcov))
         res = v - bagnold_velocity(z, popt[0], c, H, popt[1])
         self.kappa = Fitted(float(popt[0]), float(err[0]))
@@ -1104,7 +1108,7 @@ def _best_fit(model: Any, z: np.ndarray, v: np.ndarray, sigma: np.ndarray | None
     for p0 in starts:
         p0 = tuple(np.clip(p0, bounds[0], bounds[1]))
         try:
-            po, pc = curve_fit(model, z, v, p0=p0, sigma=sigma, bounds=bounds, maxfev=20000)
+            po, pc = curve_fit(model, z, v, p0=p0, sigma=sigma, bounds=bounds, maxfev=MAXFEV)
         except (RuntimeError, np.linalg.LinAlgError):  # e.g. a bed at rest: no shape to fit
             continue
         r = float(np.sqrt(np.mean((v - model(z, *po)) ** 2)))

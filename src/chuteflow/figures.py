@@ -318,13 +318,17 @@ def survival_by_height(sbh: Any, s: dict[str, Any], path: Path) -> None:
     if math.isfinite(sbh.plug_edge):
         ax[1].axhline(sbh.plug_edge, color="r", ls="--", lw=1)
         ax[1].axhline(sbh.surface_height, color="k", ls=":", lw=0.8)
-    ax[1].set_xscale("log")
-    ticker = matplotlib.ticker
-    ax[1].xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
-    ax[1].xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
-    ax[1].xaxis.set_minor_formatter(ticker.NullFormatter())
+    if ok.any():  # a short run's contacts may all outlast its sampling: no median
+        ax[1].set_xscale("log")
+        ticker = matplotlib.ticker
+        ax[1].xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax[1].xaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+        ax[1].xaxis.set_minor_formatter(ticker.NullFormatter())
+        ax[1].legend(fontsize=7)
+    else:
+        ax[1].text(0.5, 0.5, "no median lifetime:\nthe contacts outlast the sampling",
+                   transform=ax[1].transAxes, ha="center", fontsize=8)
     ax[1].set_xlabel(r"lifetime [$\tau$]")
-    ax[1].legend(fontsize=7)
     fig.suptitle(f"contacts over the bed: A = {s.get('A')}, theta = {s.get('theta')}"
                  f" deg, regime {s.get('regime')}", fontsize=9)  # fmt: skip
     fig.tight_layout()
