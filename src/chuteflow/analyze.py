@@ -444,9 +444,8 @@ def write_profiles_netcdf(prof: dict[str, np.ndarray], base_top: float, path: Pa
 
 def survival_by_height(path: Path, base_top: float, p: Profile,
                        plug_thickness: float) -> SurvivalByHeight | None:  # fmt: skip
-    """What ``contact_lifetimes_bed.csv`` (the bed's contacts, written since 2026-12-18)
-    says by height, beside the window's profile; None without the file or a
-    contact in it."""
+    """What ``contact_lifetimes_bed.csv`` (the bed's contacts, written since 2026-12-18) says
+    by height, beside the window's profile; None without the file or a contact in it."""
     if not path.exists():
         return None
     _, lt = read_csv(path)
