@@ -834,6 +834,76 @@ def test_survival_by_height_finds_the_strain_a_contact_lasts_and_the_plug():
         SurvivalByHeight(dz=0.0).compute(d, op, zc)
 
 
+def _normals_at(rng, angle_deg, spread_deg, size):
+    # Unit normals pointing up, in-plane angles about angle_deg, a little out of the x-z plane.
+    a = np.radians(rng.normal(angle_deg, spread_deg, size))
+    tilt = rng.normal(0.0, 0.2, size)
+    n = np.stack([np.cos(a), tilt, np.sin(a)], axis=1)
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    return n * np.where(n[:, 2] < 0, -1.0, 1.0)[:, None]
+
+
+def test_contact_orientation_finds_the_axes_contacts_form_and_break_along():
+    from chuteflow.analysis import ContactOrientation, Profile
+
+    # A linear shear v_x = 0.2 z under a plug above 14 d. Contacts are born about 130 deg
+    # and die about 60 deg (short ones) or 80 deg (long ones); the plug's, at 90 deg, are left
+    # out of the layer.
+    z = np.arange(0.5, 24.0, 1.0)
+    v = 0.2 * np.minimum(z, 14.0)
+    p = Profile(z=z, phi=np.where(z < 20.0, 0.58, 0.0), vx=v)
+    rng = np.random.default_rng(3)
+    m = 6000
+    d = rng.exponential(1.0, m)
+    short = d < math.log(2)
+    n0 = _normals_at(rng, 130.0, 15.0, m)
+    n1 = np.where(short[:, None], _normals_at(rng, 60.0, 15.0, m), _normals_at(rng, 80.0, 15.0, m))
+    zc = rng.uniform(0.0, 12.0, m)
+    plug = _normals_at(rng, 90.0, 5.0, 500)
+    args = (np.concatenate([d, np.full(500, 20.0)]), np.concatenate([np.zeros(m, bool),
+            np.ones(500, bool)]), np.concatenate([zc, rng.uniform(15.0, 19.0, 500)]),
+            np.concatenate([n0, plug]), np.concatenate([n1, plug]),
+            rng.uniform(0.0, 10.0, m + 500))  # fmt: skip
+    co = ContactOrientation().compute(*args, profile=p, plug_thickness=6.0)
+    assert co.n_births == m and co.n_deaths == m  # the plug's contacts are out of the layer
+    assert co.median == pytest.approx(math.log(2), rel=0.05)
+    for k, want in (("births", 130.0), ("short_deaths", 60.0), ("long_deaths", 80.0),
+                    ("long_births", 130.0)):  # fmt: skip
+        angle, aniso, count = co.axes[k]
+        assert angle.value == pytest.approx(want, abs=max(1.5, 4 * angle.err)), k
+        # Angles spread by s about the axis: an anisotropy exp(-2 s^2), 0.872 for 15 deg.
+        assert aniso.value == pytest.approx(math.exp(-2 * math.radians(15.0) ** 2), abs=0.02)
+        assert 0.0 < angle.err < 1.5 and 0.0 < aniso.err < 0.01
+    assert co.axes["short_deaths"][2] + co.axes["long_deaths"][2] == m
+    assert co.shear_rate == pytest.approx(0.2, rel=0.02)
+    # 130 -> 60/80 deg: a turning with the shear (negative), smaller than the affine turning
+    # of a strain 0.2 x duration from 130 deg (about -0.1 rad per unit strain there).
+    assert co.turning == pytest.approx(-58.0, abs=3.0)
+    assert co.turning_affine < 0 and co.turning_ratio.value > 1.0
+    assert co.density["births"].sum() * 10.0 == pytest.approx(1.0)
+    assert np.argmax(co.density["births"]) in (12, 13) and len(co.rows()) == 18  # 120-140
+    out = co.to_dict()
+    assert out["births.axis"] == co.axes["births"][0].value and "turning_ratio_err" in out
+
+    # Deaths that are exactly the affine turn of the births: a ratio of 1.
+    gamma = 0.2 * d
+    bx, bz = n0[:, 0] + gamma * n0[:, 2], n0[:, 2]
+    affine = np.stack([bx, n0[:, 1], bz], axis=1)
+    affine /= np.linalg.norm(affine, axis=1)[:, None]
+    co = ContactOrientation().compute(d, np.zeros(m, bool), zc, n0, affine, None, p, 6.0)
+    assert co.turning_ratio.value == pytest.approx(1.0, abs=1e-9)
+    assert co.turning == pytest.approx(co.turning_affine)
+    # Without a profile: the axes, no turning.
+    bare = ContactOrientation().compute(d, np.zeros(m, bool), zc, n0, n1)
+    assert bare.axes["births"][0].value == pytest.approx(130.0, abs=1.5)
+    assert math.isnan(bare.turning_ratio.value) and math.isnan(bare.shear_rate)
+    # Normals unknown (a run before they were kept) count nowhere; bad shapes are refused.
+    nan = np.full((m, 3), np.nan)
+    assert ContactOrientation().compute(d, np.zeros(m, bool), zc, nan, nan).n_births == 0
+    with pytest.raises(ValueError, match="normals"):
+        ContactOrientation().compute(d, np.zeros(m, bool), zc, n0[:10], n1)
+
+
 def test_errors_text_says_whether_the_wander_between_windows_is_in_the_errors():
     from chuteflow.analyze import errors_text
 

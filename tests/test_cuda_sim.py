@@ -133,6 +133,8 @@ SCRIPT = textwrap.dedent(
     assert lc.keys.size > 3 and np.array_equal(lc.keys, lg.keys)
     assert np.array_equal(lc.first, lg.first)
     assert np.allclose(lc.zfirst, lg.zfirst, rtol=0, atol=1e-9)  # the midpoints' heights
+    assert np.allclose(lc.nlast, lg.nlast, rtol=0, atol=1e-9)  # and the normals
+    assert np.allclose(lc.nfirst, lg.nfirst, rtol=0, atol=1e-9)
     assert np.all((lc.zfirst >= 0.0) & (lc.zfirst <= 6.0))
 
     # 4. The device prefix sum over several blocks (and a scan of the block sums).

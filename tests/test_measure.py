@@ -158,6 +158,51 @@ def test_contact_lifetimes_keep_the_height_of_each_contact():
     old = {k: a for k, a in bed.state().items() if k not in ("lt_heights", "lt_zfirst")}
     lt2.restore(old)
     assert np.isnan(lt2.closed_heights).all() and lt2.closed_heights.size == 1
+    # A head-on contact neither forms nor breaks off its line: both normals are u, pointing up
+    # from grain 1 (the lower) to grain 2 whichever the list names first.
+    assert bed.closed_births == pytest.approx(u[None, :], abs=1e-9)
+    assert bed.closed_deaths == pytest.approx(u[None, :], abs=1e-9)
+    lt2.restore(bed.state())
+    assert lt2.closed_deaths == pytest.approx(u[None, :], abs=1e-9)
+    old = {k: a for k, a in bed.state().items()
+           if k not in ("lt_births", "lt_deaths", "lt_nfirst", "lt_nlast")}  # fmt: skip
+    lt2.restore(old)
+    assert lt2.closed_births.shape == (1, 3) and np.isnan(lt2.closed_births).all()
+
+
+def test_a_glancing_collision_forms_upstream_and_turns_with_the_shear():
+    # The upper grain catches the lower one up 0.8 d above its centre, as in a shear with v_x
+    # rising with height: first seen behind it, the normal at 127 deg from +x. A binary
+    # collision bounces the grains apart before the upper one gets by: last seen still
+    # behind, the normal turned a little with the shear (towards 90 deg). One scan shared by
+    # two trackers gives what each finds itself.
+    b = 0.8
+    x = np.array([[5.0, 5.0, 5.0], [5.0 - 0.7, 5.0, 5.0 + b]])
+    v = np.array([[-0.25, 0.0, 0.0], [0.25, 0.0, 0.0]])
+    sim = Simulation.from_grains(x, v, box=(20.0, 20.0), gravity=(0, 0, 0))
+    lt, near, shared, near_shared = (ContactLifetimes(-math.inf, math.inf, 1e-3, r)
+                                     for r in (1.01, 1.0, 1.01, 1.0))  # fmt: skip
+    for _ in range(300):
+        sim.run(10)
+        lt.sample(sim)
+        near.sample(sim)
+        scan = sim.backend.slab_contacts(-math.inf, math.inf, 1.01**2)
+        shared.sample(sim, scan)
+        near_shared.sample(sim, scan)
+    assert lt.closed_durations.size == 1 and near.closed_durations.size == 1
+    n0, n1 = lt.closed_births[0], lt.closed_deaths[0]
+    assert n0[2] > 0 and n1[2] > 0 and n0[0] < 0 and n1[0] < 0
+    a0, a1 = (math.degrees(math.atan2(n[2], n[0])) for n in (n0, n1))
+    assert a1 < a0 < a1 + 5.0
+    # First seen within one sample of 1.01 d: its x-offset -sqrt(1.01^2 - 0.8^2) = -0.617 d.
+    assert n0[0] * 1.01 == pytest.approx(-math.sqrt(1.01**2 - b**2), abs=0.01)
+    assert abs(n0[1]) < 1e-12 and np.linalg.norm(n1) == pytest.approx(1.0)
+    for a, c in ((lt, shared), (near, near_shared)):
+        assert np.array_equal(a.closed_durations, c.closed_durations)
+        assert np.array_equal(a.closed_births, c.closed_births)
+        assert np.array_equal(a.closed_deaths, c.closed_deaths)
+        assert np.array_equal(a.keys, c.keys) and np.array_equal(a.nlast, c.nlast)
+    assert near.closed_durations[0] < lt.closed_durations[0]
 
 
 def _small_chute(theta, seed, H=18.0):

@@ -186,6 +186,14 @@ def test_a_small_bed_that_settles_stops_steady_with_its_window_in_the_flat_part(
     _, rows = read_csv(out / "analysis" / "contact_survival_by_height.csv")
     assert rows["n"].sum() == bed["duration"].size
     assert (out / "analysis" / "contact_survival_by_height.png").exists()
+    # Their normals, unit vectors pointing up, and how the flowing layer's form and break.
+    for w in "01":
+        n = np.stack([bed[f"n{c}{w}"] for c in "xyz"], axis=1)
+        assert np.allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5) and n[:, 2].min() >= 0
+    o = s["contact_orientation"]
+    assert o["n_births"] > 100 and 0 <= o["births.axis"] < 180 and o["births.axis_err"] > 0
+    assert 0 < o["deaths.anisotropy"] < 1 and o["n_deaths"] <= o["n_births"]
+    assert (out / "analysis" / "contact_orientation.png").exists()
 
 
 def test_the_approach_rule_stops_a_real_bed_no_sooner_than_the_trend_and_levelled(tmp_path):

@@ -1815,3 +1815,183 @@ class SurvivalByHeight(Analysis):
         ax.set_xlabel(rf"$S({self.probe:g}\tau)$ = share lasting longer")
         ax.set_ylabel("z above the base [d]")
         return ax
+
+
+def _fabric_axis(n: np.ndarray) -> tuple[float, float]:
+    """The major axis [deg from +x towards +z, in [0, 180)] and the anisotropy (1) of the
+    fabric <n n> of unit normals (M, 3) in the x-z plane: (l+ - l-) / (l+ + l-) of its 2 x 2
+    block's eigenvalues."""
+    if n.shape[0] == 0:
+        return math.nan, math.nan
+    fxx, fzz, fxz = (float(np.mean(a)) for a in (n[:, 0] ** 2, n[:, 2] ** 2, n[:, 0] * n[:, 2]))
+    angle = math.degrees(0.5 * math.atan2(2.0 * fxz, fxx - fzz)) % 180.0
+    trace = fxx + fzz
+    return angle, math.hypot(fxx - fzz, 2.0 * fxz) / trace if trace > 0 else math.nan
+
+
+def _wrapped(a: np.ndarray, about: float, period: float = 180.0) -> np.ndarray:
+    """Angles [deg] as differences from ``about`` within +-period / 2."""
+    return (a - about + 0.5 * period) % period - 0.5 * period
+
+
+@dataclass
+class ContactOrientation(Analysis):
+    """How contacts form and break in the shear (beyond the paper): the fabric of the contacts'
+    normals when first seen (births) and when last seen (deaths) in the flowing layer, and how
+    far a contact turns while it lasts against the mean flow's turning.
+
+    In a layer sheared with v_x rising with height, grains close along the compressive axis
+    (135 deg from the flow direction, the upper grain upstream) and part along the extensional
+    one (45 deg). The normal n points from the lower grain's centre to the upper's; angles are
+    in the x-z plane from +x towards +z. Per set of normals: the fabric <n n>'s major axis and
+    its anisotropy (:func:`_fabric_axis`), with jackknife errors over ``blocks`` spans of start
+    time. ``short`` and ``long`` split the closed contacts at the layer's median lifetime
+    (Kaplan-Meier, the open ones censored; the open ones count as long for births).
+
+    Turning: a pair carried by the mean flow, its branch (b_x, b_z) sheared to
+    (b_x + gamma b_z, b_z) over the strain gamma = dv_x/dz x duration, turns by the affine
+    angle; ``turning_ratio`` is the contacts' summed turning (in the x-z plane, weighted by
+    n_x^2 + n_z^2 at birth) over their summed affine turning: 1 when contacts turn with the
+    mean flow, below 1 when they are held against it. Needs a profile.
+
+    ``compute(durations, still_open, z, births, deaths, starts=None, profile=None,
+    plug_thickness=0)``: durations [tau], booleans, heights [d from the top of the base], unit
+    normals (M, 3) when first and last seen, first-seen times [tau], a :class:`Profile` and
+    w [d]."""
+
+    blocks: int = 6
+    bins: int = 18
+    layer = result("the flowing layer's heights (lo, hi) [d from the top of the base]")
+    n_births = result("contacts whose births count (closed and open, in the layer)")
+    n_deaths = result("closed contacts whose deaths count")
+    median = result("the layer's median lifetime that splits short from long [tau]")
+    axes = result("dict: births, deaths, short_births, short_deaths, long_births, long_deaths "
+                  "-> (axis [deg] Fitted, anisotropy Fitted, count)")
+    shear_rate = result("the layer's mean dv_x/dz [1/tau] (NaN without a profile)")
+    turning = result("mean turning of the closed contacts [deg] (negative: with the shear)")
+    turning_affine = result("their mean affine turning [deg]")
+    turning_ratio = result("summed turning / summed affine turning (Fitted)")
+    edges = result("angle bin edges [deg]")
+    density = result("dict: births, deaths, long_births, long_deaths -> probability density "
+                     "of the in-plane angle per bin [1/deg]")
+
+    def compute(self, durations: np.ndarray, still_open: np.ndarray, z: np.ndarray,
+                births: np.ndarray, deaths: np.ndarray, starts: np.ndarray | None = None,
+                profile: Profile | None = None,
+                plug_thickness: float = 0.0) -> ContactOrientation:  # fmt: skip
+        if not (self.blocks >= 2 and self.bins >= 2):
+            raise ValueError(f"ContactOrientation: blocks = {self.blocks} (>= 2), bins = "
+                             f"{self.bins} (>= 2)")
+        d, opened, z = (np.asarray(a) for a in (durations, still_open, z))
+        n0, n1 = np.asarray(births, float), np.asarray(deaths, float)
+        if not (d.shape == opened.shape == z.shape and n0.shape == n1.shape == (d.size, 3)):
+            raise ValueError("ContactOrientation: durations, still_open, z and the normals "
+                             "(M, 3) differ in length")
+        st = np.full(d.size, math.nan) if starts is None else np.asarray(starts, float)
+        hi = math.inf
+        rate = None
+        if profile is not None:
+            hi = free_surface(profile)[0] - plug_thickness
+            g = profile.shear_rate()
+            inside = profile.z <= hi
+            self.shear_rate = float(np.mean(g[inside])) if inside.any() else math.nan
+            rate = np.interp(z, profile.z, g)
+        else:
+            self.shear_rate = math.nan
+        self.layer = (0.0 if profile is not None else -math.inf, hi)
+        ok = np.isfinite(z) & np.isfinite(n0).all(axis=1) & (z <= hi)
+        if profile is not None:
+            ok &= z >= 0.0
+        closed = ok & ~opened
+        self.median = ContactSurvival().compute(d[ok], opened[ok]).median if ok.any() \
+            else math.nan  # fmt: skip
+        long = ok & (d >= self.median) if math.isfinite(self.median) else np.zeros(d.size, bool)
+        short = closed & ~long
+        dead = closed & np.isfinite(n1).all(axis=1)
+        block = self._blocks(st)
+        sets = {"births": (n0, ok), "deaths": (n1, dead), "short_births": (n0, short),
+                "short_deaths": (n1, short & dead), "long_births": (n0, long),
+                "long_deaths": (n1, long & dead)}  # fmt: skip
+        self.axes = {k: self._fabric(n, sel, block) for k, (n, sel) in sets.items()}
+        self.n_births, self.n_deaths = int(ok.sum()), int(dead.sum())
+        self.edges = np.linspace(0.0, 180.0, self.bins + 1)
+        self.density = {}
+        for k in ("births", "deaths", "long_births", "long_deaths"):
+            n, sel = sets[k]
+            a = np.degrees(np.arctan2(n[sel, 2], n[sel, 0]))
+            h, _ = np.histogram(a, bins=self.edges, density=a.size > 0)
+            self.density[k] = h.astype(float)
+        self.turning = self.turning_affine = math.nan
+        self.turning_ratio = NAN
+        if rate is not None and dead.any():
+            a0 = np.arctan2(n0[:, 2], n0[:, 0])
+            turned = np.arctan2(n1[:, 2], n1[:, 0]) - a0
+            gamma = rate * d
+            affine = np.arctan2(n0[:, 2], n0[:, 0] + gamma * n0[:, 2]) - a0
+            w = n0[:, 0] ** 2 + n0[:, 2] ** 2
+            self.turning = math.degrees(float(np.mean(turned[dead])))
+            self.turning_affine = math.degrees(float(np.mean(affine[dead])))
+
+            def ratio(sel: np.ndarray) -> float:
+                den = float(np.sum((w * affine)[sel]))
+                return float(np.sum((w * turned)[sel])) / den if den != 0 else math.nan
+
+            value = ratio(dead)
+            jk = np.array([ratio(dead & (block != b)) for b in range(self.blocks)])
+            self.turning_ratio = Fitted(value, jackknife_se(jk) if np.isfinite(jk).all()
+                                        else math.nan)  # fmt: skip
+        return self
+
+    def _blocks(self, starts: np.ndarray) -> np.ndarray:
+        # Spans of start time where known, else spans of the file's order (closed contacts
+        # come in the order they ended).
+        if np.isfinite(starts).any():
+            s = np.where(np.isfinite(starts), starts, np.nanmax(starts))
+            edges = np.linspace(s.min(), s.max(), self.blocks + 1)
+            return np.clip(np.searchsorted(edges, s, side="right") - 1, 0, self.blocks - 1)
+        return np.arange(starts.size) * self.blocks // max(starts.size, 1)
+
+    def _fabric(self, n: np.ndarray, sel: np.ndarray,
+              block: np.ndarray) -> tuple[Fitted, Fitted, int]:  # fmt: skip
+        angle, aniso = _fabric_axis(n[sel])
+        if not math.isfinite(angle):
+            return NAN, NAN, 0
+        jk = [_fabric_axis(n[sel & (block != b)]) for b in range(self.blocks)]
+        a, s = np.array([x[0] for x in jk]), np.array([x[1] for x in jk])
+        if not (np.isfinite(a).all() and np.isfinite(s).all()):
+            return Fitted(angle, math.nan), Fitted(aniso, math.nan), int(sel.sum())
+        return (Fitted(angle, jackknife_se(_wrapped(a, angle))),
+                Fitted(aniso, jackknife_se(s)), int(sel.sum()))  # fmt: skip
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One row per angle bin, for ``contact_orientation.csv``."""
+        lo, hi = self.edges[:-1], self.edges[1:]
+        return [{"angle_lo": lo[b], "angle_hi": hi[b],
+                 **{k: v[b] for k, v in self.density.items()}} for b in range(lo.size)]
+
+    def to_dict(self) -> dict[str, Any]:
+        axes = {}
+        for k, (angle, aniso, count) in self.axes.items():
+            axes.update({**angle.items(f"{k}.axis"), **aniso.items(f"{k}.anisotropy"),
+                         f"{k}.n": count})  # fmt: skip
+        return {"layer": list(self.layer), "n_births": self.n_births, "n_deaths": self.n_deaths,
+                "median": self.median, "shear_rate": self.shear_rate, **axes,
+                "turning": self.turning, "turning_affine": self.turning_affine,
+                **self.turning_ratio.items("turning_ratio")}  # fmt: skip
+
+    def plot(self, ax: Any = None) -> Any:
+        """The densities of the in-plane angle at birth and death, with the axes of the
+        shear."""
+        ax = self._axis(ax)
+        mid = 0.5 * (self.edges[:-1] + self.edges[1:])
+        for k, style in (("births", "C0-"), ("deaths", "C3-"), ("long_births", "C0--"),
+                         ("long_deaths", "C3--")):  # fmt: skip
+            ax.plot(mid, self.density[k], style, label=k.replace("_", " "))
+        for a, what in ((45.0, "extension"), (135.0, "compression")):
+            ax.axvline(a, color="0.6", lw=0.8, ls=":")
+            ax.text(a, 0.02, what, ha="center", va="bottom", fontsize=7,
+                    transform=ax.get_xaxis_transform())  # fmt: skip
+        ax.set_xlabel("angle of the normal in the x-z plane [deg from the flow direction]")
+        ax.set_ylabel("probability density [1/deg]")
+        ax.legend(fontsize=8)
+        return ax

@@ -16,6 +16,7 @@ from .analysis import (
     STEADY_TOL,
     ApproachFit,
     BagnoldFit,
+    ContactOrientation,
     ContactSurvival,
     JackknifeErrors,
     ModifiedBagnoldFit,
@@ -307,6 +308,10 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                                    objs["plug"].plug_thickness)
     if by_height is not None:
         summary["contact_survival_by_height"] = clean(by_height.to_dict())
+    orientation = contact_orientation(d / "contact_lifetimes_bed.csv", base_top, p,
+                                      objs["plug"].plug_thickness)  # fmt: skip
+    if orientation is not None:
+        summary["contact_orientation"] = clean(orientation.to_dict())
     cl_path = d / "contact_clusters.csv"
     clusters = None
     if cl_path.exists():
@@ -342,6 +347,14 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                   "lifetime [tau] and its error, the mean |dv_x/dz| [1/tau] and the median's "
                   "strain (median x |dv_x/dz|)")  # fmt: skip
         figures.survival_by_height(by_height, summary, out / "contact_survival_by_height.png")
+    if orientation is not None:
+        write_csv(out / "contact_orientation.csv", rows=orientation.rows(), fmt=".6g",
+                  comment="the flowing layer's contacts: the probability density [1/deg] of "
+                  "the normal's angle in the x-z plane (from the flow direction towards +z, the "
+                  "normal from the lower grain to the upper) when first seen (births) and when "
+                  "last seen (deaths), of all and of those outlasting the layer's median "
+                  f"lifetime {orientation.median:.4g} tau (long)")  # fmt: skip
+        figures.contact_orientation(orientation, summary, out / "contact_orientation.png")
     if lifetimes is not None and lifetimes.size:
         edges = np.arange(0.0, max(float(lifetimes.max()), 0.01) + 0.01, 0.01)
         counts, _ = np.histogram(lifetimes - 1e-12, bins=edges)
@@ -453,6 +466,21 @@ def survival_by_height(path: Path, base_top: float, p: Profile,
         return None
     return SurvivalByHeight().compute(lt["duration"], lt["still_open"] == 1,
                                       lt["z"] - base_top, lt["start"], p, plug_thickness)
+
+
+def contact_orientation(path: Path, base_top: float, p: Profile,
+                        plug_thickness: float) -> ContactOrientation | None:  # fmt: skip
+    """How the flowing layer's contacts form and break (``contact_lifetimes_bed.csv`` with
+    normals, written since 2026-12-19); None without them."""
+    if not path.exists():
+        return None
+    _, lt = read_csv(path)
+    if not lt or "nx0" not in lt or lt["duration"].size == 0:
+        return None
+    births, deaths = (np.stack([lt[f"n{c}{w}"] for c in "xyz"], axis=1) for w in "01")
+    return ContactOrientation().compute(lt["duration"], lt["still_open"] == 1,
+                                        lt["z"] - base_top, births, deaths, lt["start"], p,
+                                        plug_thickness)  # fmt: skip
 
 
 def contact_clusters(path: Path, base_top: float, p: Profile, area: float,

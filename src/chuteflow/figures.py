@@ -301,6 +301,28 @@ def contact_clusters(c: dict[str, Any], s: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def contact_orientation(co: Any, s: dict[str, Any], path: Path) -> None:
+    """How the flowing layer's contacts form and break (``analysis.ContactOrientation``): the
+    densities of the normal's angle at birth and death, with the fabric's axes."""
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    co.plot(ax)
+    lines = []
+    for k in ("births", "deaths", "long_deaths"):
+        angle, aniso, _ = co.axes[k]
+        if math.isfinite(angle.value):
+            lines.append(f"{k.replace('_', ' ')}: axis {angle.value:.0f} +- {angle.err:.1f} deg, "
+                         f"anisotropy {aniso.value:.2f}")
+    r = co.turning_ratio
+    if math.isfinite(r.value):
+        lines.append(f"turning / affine turning {r.value:.2f} +- {r.err:.2f}")
+    ax.set_title("\n".join(lines), fontsize=7, loc="left")
+    fig.suptitle(f"contacts of the flowing layer: A = {s.get('A')}, theta = {s.get('theta')}"
+                 f" deg, regime {s.get('regime')}", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def survival_by_height(sbh: Any, s: dict[str, Any], path: Path) -> None:
     """The bed's contacts by height (``analysis.SurvivalByHeight``): the share that
     outlast the probe, and the median lifetime beside 1/|dv_x/dz| scaled by the flowing layer's

@@ -182,11 +182,15 @@ class LifetimeSampling(Operation):
         if self.armed:
             if self.lifetimes.samples == 0:
                 self.since = run.flow_time
+            scan = None
             if self.lifetimes.samples % self.cluster_stride == 0:
-                for tracker in (self.clusters, self.bed):
-                    if tracker is not None:
-                        tracker.sample(run.sim)
-            self.lifetimes.sample(run.sim)
+                bed = [t for t in (self.clusters, self.bed) if t is not None]
+                if bed:  # one pass over the list for all, at the widest range
+                    r2 = max(t.r2 for t in (*bed, self.lifetimes))
+                    scan = run.sim.backend.slab_contacts(-math.inf, math.inf, r2)
+                    for tracker in bed:
+                        tracker.sample(run.sim, scan)
+            self.lifetimes.sample(run.sim, scan)
 
     def arm(self, on: bool) -> None:
         """Start (or stop) sampling afresh."""

@@ -195,6 +195,28 @@ SCHEMA: tuple[Key, ...] = (
         ("strain_flowing", "1", " (median lifetime x |dv_x/dz|, mean over the flowing "
          "layer's bins)"), ("strain_flowing_err", "1", ""),
         ("strain_spread", "1", " (the bins' relative standard deviation)"))],
+    *[Key(f"contact_orientation.{k}", u, "the flowing layer's contacts, their normals when "
+          f"first and last seen (analysis.ContactOrientation): {k}{why}", k in (
+              "births.axis", "deaths.axis", "turning_ratio", "turning_ratio_err"))
+      for k, u, why in (
+        ("layer", "d", " (its heights above the base)"), ("n_births", "1", ""),
+        ("n_deaths", "1", " (closed contacts)"),
+        ("median", "tau", " (the median lifetime that splits short from long)"),
+        ("shear_rate", "1/tau", " (the layer's mean dv_x/dz)"),
+        *[(f"{part}.{k}", u, f" ({what}){why}") for part, what in (
+            ("births", "all, when first seen"), ("deaths", "the closed, when last seen"),
+            ("short_births", "shorter than the median, first seen"),
+            ("short_deaths", "shorter than the median, last seen"),
+            ("long_births", "outlasting the median, first seen"),
+            ("long_deaths", "outlasting the median, closed, last seen"))
+          for k, u, why in (("axis", "deg", ": the fabric's major axis from the flow "
+                             "direction towards +z"), ("axis_err", "deg", ""),
+                            ("anisotropy", "1", ": (l+ - l-) / (l+ + l-) in the x-z plane"),
+                            ("anisotropy_err", "1", ""), ("n", "1", ""))],
+        ("turning", "deg", " (mean turn of the closed contacts' normals; negative: with the "
+         "shear)"), ("turning_affine", "deg", " (the mean flow's turn over each one's strain)"),
+        ("turning_ratio", "1", " (summed turning / summed affine turning)"),
+        ("turning_ratio_err", "1", " (jackknife over blocks of start time)"))],
     *[Key(f"contact_clusters.{k}", u, f"clusters of long-lived contacts: {k}") for k, u in (
         ("snapshots", "1"), ("grains", "1"), ("n_clusters", "1"), ("min_age", "tau"),
         ("range", "d"), ("sizes", "grains"), ("per_snapshot", "1"),

@@ -6,7 +6,8 @@ Output directory layout::
     setup.json         facts about the base, filling and settling
     thermo.csv         kinetic-energy series (units in thermo_units.json)
     profiles.csv       z-binned profiles and stress, one block per window (profile_units.json)
-    contact_lifetimes.csv  durations of contacts in the slab over the last lifetime_time tau
+    contact_lifetimes.csv  durations of contacts in the slab over the last lifetime_time tau,
+                       with heights and normals when first and last seen
     contact_lifetimes_bed.csv  the same anywhere in the bed (lifetimes by height)
     contact_clusters.csv   clusters of long-lived contacts over the same span
     settled.npz        state after settling, before tilting
@@ -316,10 +317,18 @@ def _write_lifetimes(path: Path, lt: ContactLifetimes) -> None:
     write_csv(path, {"duration": np.concatenate([closed, still]),
                      "still_open": np.repeat([0, 1], [closed.size, still.size]),
                      "start": np.concatenate([lt.closed_starts, lt.open_starts]),
-                     "z": np.concatenate([lt.closed_heights, lt.open_heights])},
+                     "z": np.concatenate([lt.closed_heights, lt.open_heights]),
+                     **_normals(np.concatenate([lt.closed_births, lt.open_births]), "0"),
+                     **_normals(np.concatenate([lt.closed_deaths, lt.open_deaths]), "1")},
                 comment=f"contacts (centres within {math.sqrt(lt.r2):.6g} d) {where}; sampled "
                 f"every {lt.interval:g} tau over {lt.samples} samples; z: the midpoint's height "
-                "when first seen [d from the bottom of the base]")  # fmt: skip
+                "when first seen [d from the bottom of the base]; nx0 ny0 nz0, nx1 ny1 nz1: the "
+                "unit normal from the lower grain's centre to the upper's when first and last "
+                "seen")  # fmt: skip
+
+
+def _normals(n: np.ndarray, when: str) -> dict[str, np.ndarray]:
+    return {f"n{c}{when}": n[:, k] for k, c in enumerate("xyz")}
 
 
 def _toml_load(path: Path) -> dict:

@@ -61,9 +61,10 @@ class Backend(Protocol):
         """The sums as a host array."""
 
     def slab_contacts(self, zlo: float, zhi: float, r2: float
-                      ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
         """Keys tag_lo * N + tag_hi of the listed pairs closer than sqrt(r2) whose midpoint is
-        in zlo <= z <= zhi, and the midpoints' heights [d] (host, unsorted, in one order)."""
+        in zlo <= z <= zhi, the midpoints' heights [d] and the pairs' separations (M, 3) [d]
+        (host, unsorted, in one order; a separation's sign follows the list's pair order)."""
 
 
 class CpuBackend:
@@ -141,7 +142,7 @@ class CpuBackend:
         return sums
 
     def slab_contacts(self, zlo: float, zhi: float, r2: float
-                      ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
         g, p, sp = self.sim.grains, self.sim.pairs, self.sim.space
         return cpu.slab_contacts(g.x, g.tag, p.row_start, p.nbr, sp.Lbox, sp.inv_L, zlo, zhi,
                                  r2)  # fmt: skip

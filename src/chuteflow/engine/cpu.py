@@ -479,7 +479,8 @@ def pair_sums(x, v, w, frozen, row_start, nbr, hist, Lbox, inv_L, params, dz, nb
 @njit(parallel=True, cache=True, error_model="numpy")
 def slab_contacts(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
     """Keys tag_lo * N + tag_hi of the listed pairs closer than sqrt(r2) whose midpoint lies in
-    zlo <= z <= zhi, and the midpoints' heights [d] (unsorted, in the same order)."""
+    zlo <= z <= zhi, the midpoints' heights [d] and the separations r_i - r_j (M, 3) [d]
+    (unsorted, in one order)."""
     n = x.shape[0]
     counts = np.zeros(n, np.int64)
     for i in prange(n):
@@ -494,6 +495,7 @@ def slab_contacts(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
         start[i + 1] = start[i] + counts[i]
     keys = np.empty(start[n], np.int64)
     zmid = np.empty(start[n])
+    rij = np.empty((start[n], 3))
     for i in prange(n):
         k = start[i]
         for q in range(row_start[i], row_start[i + 1]):
@@ -503,5 +505,6 @@ def slab_contacts(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
                 a, b = tag[i], tag[j]
                 keys[k] = min(a, b) * n + max(a, b)
                 zmid[k] = x[i, 2] - 0.5 * dz
+                rij[k, 0], rij[k, 1], rij[k, 2] = dx, dy, dz
                 k += 1
-    return keys, zmid
+    return keys, zmid, rij

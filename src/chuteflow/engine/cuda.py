@@ -678,8 +678,10 @@ def _add_rows(acc, one):
 
 
 @cuda.jit
-def _slab_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2, start, keys, zmid, write):
-    # Pass 1 (write = 0): each grain's count into start[i + 1]; pass 2: the keys and heights.
+def _slab_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2, start, keys, zmid, rij,
+               write):  # fmt: skip
+    # Pass 1 (write = 0): each grain's count into start[i + 1]; pass 2: the keys, heights and
+    # separations.
     i = cuda.grid(1)
     n = x.shape[0]
     if i >= n:
@@ -693,6 +695,7 @@ def _slab_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2, start, keys, z
                 a, b = tag[i], tag[j]
                 keys[k] = min(a, b) * n + max(a, b)
                 zmid[k] = x[i, 2] - 0.5 * dz
+                rij[k, 0], rij[k, 1], rij[k, 2] = dx, dy, dz
             k += 1
     if not write:
         start[i + 1] = k
@@ -824,7 +827,7 @@ class CudaBackend(CpuBackend):
         return sums.copy_to_host()
 
     def slab_contacts(self, zlo: float, zhi: float, r2: float
-                      ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
         self.ensure_uploaded()
         d, c, n = self.d, self.c, self.sim.n
         g = _grid_for(n)
@@ -833,14 +836,16 @@ class CudaBackend(CpuBackend):
         args = (d["x"], d["tag"], d["row_start"], d["nbr"], c["Lbox"], c["inv_L"], zlo, zhi, r2,
                 start)  # fmt: skip
         keys, zmid = cuda.device_array(1, np.int64), cuda.device_array(1)
-        _slab_keys[g, THREADS](*args, keys, zmid, 0)
+        rij = cuda.device_array((1, 3))
+        _slab_keys[g, THREADS](*args, keys, zmid, rij, 0)
         inclusive_scan(start, n + 1)
         total = int(start[n : n + 1].copy_to_host()[0])
         if total == 0:
-            return np.zeros(0, np.int64), np.zeros(0)
+            return np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3))
         keys, zmid = cuda.device_array(total, np.int64), cuda.device_array(total)
-        _slab_keys[g, THREADS](*args, keys, zmid, 1)
-        return keys.copy_to_host(), zmid.copy_to_host()
+        rij = cuda.device_array((total, 3))
+        _slab_keys[g, THREADS](*args, keys, zmid, rij, 1)
+        return keys.copy_to_host(), zmid.copy_to_host(), rij.copy_to_host()
 
     def _device_rebuild(self) -> None:
         self.list.rebuild(self.d, self.c)

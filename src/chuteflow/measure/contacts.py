@@ -17,6 +17,16 @@ if TYPE_CHECKING:
     from ..engine import Simulation
 
 
+def unit_normals(rij: np.ndarray) -> np.ndarray:
+    """The unit vectors along separations (M, 3), each pointing up: from the lower grain's
+    centre to the upper's (along +x where level), so that a contact's normal does not depend
+    on which grain the list names first."""
+    n = rij / np.linalg.norm(rij, axis=1)[:, None] if rij.size else np.zeros((0, 3))
+    down = (n[:, 2] < 0) | ((n[:, 2] == 0) & (n[:, 0] < 0))
+    n[down] *= -1.0
+    return n
+
+
 class ContactLifetimes:
     """Durations of contacts in a slab (SPEC §6, the paper's Fig. 8).
 
@@ -28,7 +38,10 @@ class ContactLifetimes:
     ``closed_starts`` and ``open_starts`` [tau] are when each was first seen, for errors from
     blocks in time (:class:`chuteflow.analysis.ContactSurvival`); ``closed_heights`` and
     ``open_heights`` [d from the bottom of the base] where its midpoint was then, for lifetimes
-    by height (:class:`chuteflow.analysis.SurvivalByHeight`).
+    by height (:class:`chuteflow.analysis.SurvivalByHeight`); ``closed_births`` and
+    ``closed_deaths`` (and ``open_births``, ``open_deaths``) the unit normal (pointing up) when
+    first and last seen, for how contacts form and break in the shear
+    (:class:`chuteflow.analysis.ContactOrientation`).
     """
 
     def __init__(self, zlo: float, zhi: float, interval: float,
@@ -44,18 +57,36 @@ class ContactLifetimes:
         self.keys = np.zeros(0, np.int64)
         self.first = np.zeros(0)  # first seen [tau]; -inf when open at the first sample
         self.zfirst = np.zeros(0)  # the midpoint's height when first seen [d]
+        self.nfirst = np.zeros((0, 3))  # the unit normal when first seen
+        self.nlast = np.zeros((0, 3))  # and when last seen
         self.durations: list[np.ndarray] = []
         self.starts: list[np.ndarray] = []
         self.heights: list[np.ndarray] = []
+        self.births: list[np.ndarray] = []
+        self.deaths: list[np.ndarray] = []
         self.t_last = -math.inf
         self.samples = 0
 
-    def sample(self, sim: Simulation) -> None:
-        """Add the contacts of the slab now (found in the simulation's backend)."""
-        now, znow = sim.backend.slab_contacts(self.zlo, self.zhi, self.r2)
+    def sample(self, sim: Simulation,
+               scan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:  # fmt: skip
+        """Add the contacts of the slab now, found in the simulation's backend; or picked from
+        ``scan``, the backend's ``slab_contacts`` over a slab and range that hold this one's
+        (one pass over the list for several trackers)."""
+        if scan is None:
+            keys, zmid, rij = sim.backend.slab_contacts(self.zlo, self.zhi, self.r2)
+        else:
+            keys, zmid, rij = scan
+            dx, dy, dz = rij[:, 0], rij[:, 1], rij[:, 2]
+            # The backend's own test (measure.deposits.slab_contact), term for term.
+            mine = (dx * dx + dy * dy + dz * dz < self.r2) & (self.zlo <= zmid) & (zmid <= self.zhi)
+            keys, zmid, rij = keys[mine], zmid[mine], rij[mine]
+        self.add(sim.time, keys, zmid, rij)
+
+    def add(self, t: float, now: np.ndarray, znow: np.ndarray, rij: np.ndarray) -> None:
+        """Add one sample at time ``t`` [tau]: the contacts' keys, their midpoints' heights [d]
+        and separations (M, 3) [d], in any order."""
         by_key = np.argsort(now, kind="stable")
-        now, znow = now[by_key], znow[by_key]
-        t = sim.time
+        now, znow, nnow = now[by_key], znow[by_key], unit_normals(rij[by_key])
         if self.samples:
             ended = ~np.isin(self.keys, now, assume_unique=True)
             d = self.t_last - self.first[ended] + self.interval
@@ -63,14 +94,19 @@ class ContactLifetimes:
             self.durations.append(d[seen])
             self.starts.append(self.first[ended][seen])
             self.heights.append(self.zfirst[ended][seen])
+            self.births.append(self.nfirst[ended][seen])
+            self.deaths.append(self.nlast[ended][seen])
         keep = np.isin(self.keys, now, assume_unique=True)
         new = ~np.isin(now, self.keys, assume_unique=True)
         keys = np.concatenate([self.keys[keep], now[new]])
         start = t if self.samples else -math.inf  # unknown start for those open at the first
         first = np.concatenate([self.first[keep], np.full(int(new.sum()), start)])
         zfirst = np.concatenate([self.zfirst[keep], znow[new]])
+        nfirst = np.concatenate([self.nfirst[keep], nnow[new]])
+        nlast = np.concatenate([nnow[np.searchsorted(now, self.keys[keep])], nnow[new]])
         order = np.argsort(keys, kind="stable")
         self.keys, self.first, self.zfirst = keys[order], first[order], zfirst[order]
+        self.nfirst, self.nlast = nfirst[order], nlast[order]
         self.t_last = t
         self.samples += 1
 
@@ -92,6 +128,17 @@ class ContactLifetimes:
         return np.concatenate(self.heights) if self.heights else np.zeros(0)
 
     @property
+    def closed_births(self) -> np.ndarray:
+        """Each closed contact's unit normal when first seen (M, 3), pointing up (NaN where a
+        checkpoint written before normals were kept held it)."""
+        return np.concatenate(self.births) if self.births else np.zeros((0, 3))
+
+    @property
+    def closed_deaths(self) -> np.ndarray:
+        """Each closed contact's unit normal when last seen (M, 3), pointing up."""
+        return np.concatenate(self.deaths) if self.deaths else np.zeros((0, 3))
+
+    @property
     def open_durations(self) -> np.ndarray:
         """Lower bounds for the contacts still open at the last sample [tau]."""
         d = self.t_last - self.first + self.interval
@@ -108,6 +155,17 @@ class ContactLifetimes:
         [d from the bottom of the base]."""
         return self.zfirst[np.isfinite(self.first)]
 
+    @property
+    def open_births(self) -> np.ndarray:
+        """The unit normal, pointing up, of each contact still open at the last sample when
+        first seen (M, 3)."""
+        return self.nfirst[np.isfinite(self.first)]
+
+    @property
+    def open_deaths(self) -> np.ndarray:
+        """And at the last sample (M, 3): not its death, which is still to come."""
+        return self.nlast[np.isfinite(self.first)]
+
     def histogram(self, bin_width: float = 0.01, t_max: float | None = None):
         """Counts of closed durations in bins (0, w], (w, 2w], ... [tau]; returns (edges, n)."""
         d = self.closed_durations
@@ -121,7 +179,8 @@ class ContactLifetimes:
         st = {
             "keys": self.keys, "first": self.first, "zfirst": self.zfirst,
             "durations": self.closed_durations, "starts": self.closed_starts,
-            "heights": self.closed_heights,
+            "heights": self.closed_heights, "nfirst": self.nfirst, "nlast": self.nlast,
+            "births": self.closed_births, "deaths": self.closed_deaths,
             "zlo": np.float64(self.zlo), "zhi": np.float64(self.zhi),
             "interval": np.float64(self.interval), "r2": np.float64(self.r2),
             "t_last": np.float64(self.t_last), "samples": np.int64(self.samples),
@@ -132,16 +191,20 @@ class ContactLifetimes:
         def get(k: str) -> np.ndarray:
             return st[prefix + k]
 
-        def kept(k: str, size: int) -> np.ndarray:
+        def kept(k: str, *shape: int) -> np.ndarray:
             # A checkpoint from before this was kept: unknown (NaN), one per contact.
-            return st[prefix + k].astype(float) if prefix + k in st else np.full(size, np.nan)
+            return st[prefix + k].astype(float) if prefix + k in st else np.full(shape, np.nan)
 
         self.keys, self.first = get("keys").astype(np.int64), get("first").astype(float)
-        self.zfirst = kept("zfirst", self.keys.size)
+        m = self.keys.size
+        self.zfirst = kept("zfirst", m)
+        self.nfirst, self.nlast = kept("nfirst", m, 3), kept("nlast", m, 3)
         d = get("durations")
         self.durations = [d] if d.size else []
         self.starts = [kept("starts", d.size)] if d.size else []
         self.heights = [kept("heights", d.size)] if d.size else []
+        self.births = [kept("births", d.size, 3)] if d.size else []
+        self.deaths = [kept("deaths", d.size, 3)] if d.size else []
         self.t_last, self.samples = float(get("t_last")), int(get("samples"))
 
 
@@ -171,10 +234,17 @@ class ContactClusters:
         self.grains = 0
         self.rows: list[tuple[float, int, float]] = []
 
-    def sample(self, sim: Simulation) -> None:
+    @property
+    def r2(self) -> float:
+        """The squared contact range [d^2]."""
+        return self.tracker.r2
+
+    def sample(self, sim: Simulation,
+               scan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:  # fmt: skip
+        """Add the bed's contacts now (``scan``: as :meth:`ContactLifetimes.sample`)."""
         if self.tracker.samples == 0:
             self.t_first = sim.time
-        self.tracker.sample(sim)
+        self.tracker.sample(sim, scan)
         if self.tracker.samples % self.snapshot_every == 0:
             self._snapshot(sim)
 
