@@ -904,6 +904,83 @@ def test_contact_orientation_finds_the_axes_contacts_form_and_break_along():
         ContactOrientation().compute(d, np.zeros(m, bool), zc, n0[:10], n1)
 
 
+def test_contact_orientation_counts_a_pair_that_touches_again_soon_as_a_recontact():
+    from chuteflow.analysis import ContactOrientation
+
+    # Pair 7 touches at 1.0 for 0.5 tau (gone at 1.5), again at 1.55 (a re-contact) for 0.2,
+    # and at 3.0 (not); pair 9 at 0.05 (too early to know its past) and at 2.0 (its first
+    # seen: not); pair 11 is unknown (-1).
+    st = np.array([1.0, 1.55, 3.0, 0.05, 2.0, 2.5])
+    d = np.array([0.5, 0.2, 1.0, 0.3, 0.9, 0.4])
+    opened = np.array([False, False, True, False, False, False])
+    pairs = np.array([7, 7, 7, 9, 9, -1])
+    n = _normals_at(np.random.default_rng(1), 90.0, 10.0, st.size)
+    co = ContactOrientation().compute(d, opened, np.ones(st.size), n, n, st, pairs=pairs)
+    r = co.recontact["births"]
+    assert r.value == pytest.approx(1 / 4) and r.err == pytest.approx(math.sqrt(3 / 16 / 4))
+    # The median lifetime is 0.4 tau: the short births are 0.2 and 0.3 (too early), the long
+    # ones 0.5, 0.9 and the open 1.0.
+    assert co.median == pytest.approx(0.4)
+    assert co.recontact["short_births"].value == 1.0 and co.recontact["long_births"].value == 0
+    assert co.to_dict()["births.recontact"] == pytest.approx(0.25)
+    assert math.isnan(ContactOrientation().compute(d, opened, np.ones(6), n, n, st)
+                      .recontact["births"].value)  # fmt: skip
+
+
+def test_fabric_profile_reads_the_fabric_and_the_contact_stress_by_height(tmp_path):
+    from chuteflow.analysis import FabricProfile, Profile
+    from chuteflow.files import read_csv
+    from chuteflow.measure import ContactFabric
+
+    # Contacts at 2-14 d above a base whose top is at 2 d: normals about 135 deg spread by
+    # 20 deg (an anisotropy exp(-2 s^2) = 0.784), 40 per sample, 30 samples in blocks of 10.
+    rng = np.random.default_rng(11)
+    fab = ContactFabric(dz=1.0, block_samples=10)
+    for _ in range(30):
+        fab.add(rng.uniform(2.0, 14.0, 400), _normals_at(rng, 135.0, 20.0, 400))
+    fab.write(tmp_path / "contact_fabric.csv")
+    _, table = read_csv(tmp_path / "contact_fabric.csv")
+    assert set(table["block"]) == {0, 1, 2} and np.all(table["samples"] == 10)
+    # A contact stress whose most compressive axis is at 130 deg with a ratio of 0.4 (the
+    # symmetric part: sxz_c and szx_c differ by an antisymmetric part that must not count).
+    z = np.arange(0.5, 14.0, 1.0)
+    p0, r, a = 10.0, 0.4, math.radians(130.0)
+    ones = np.ones(z.size)
+    extra = {"sxx_c": (p0 + p0 * r * math.cos(2 * a)) * ones,
+             "szz_c": (p0 - p0 * r * math.cos(2 * a)) * ones,
+             "sxz_c": (p0 * r * math.sin(2 * a) + 1.0) * ones,
+             "szx_c": (p0 * r * math.sin(2 * a) - 1.0) * ones}  # fmt: skip
+    p = Profile(z=z, phi=np.where(z < 12.0, 0.58, 0.0), vx=0.2 * z, extra=extra)
+    fp = FabricProfile().compute(table, 2.0, p, plug_thickness=2.0)
+    inside = (fp.z > 0) & (fp.z < 12)
+    assert fp.contacts[inside] == pytest.approx(400 / 12, rel=0.15)
+    want = math.exp(-2 * math.radians(20.0) ** 2)
+    assert fp.anisotropy[inside] == pytest.approx(want, abs=0.05)
+    assert fp.axis[inside] == pytest.approx(135.0, abs=3.0)
+    assert fp.stress_axis[inside] == pytest.approx(130.0, abs=1e-9)
+    assert fp.stress_ratio[inside] == pytest.approx(0.4, abs=1e-12)
+    assert fp.layer == pytest.approx((0.0, 10.0), abs=0.1)  # surface at 12 d, w = 2 d
+    assert fp.layer_anisotropy.value == pytest.approx(want, abs=0.01)
+    assert 0 < fp.layer_anisotropy.err < 0.01 and 0 < fp.layer_axis.err < 1.0
+    assert fp.misalignment.value == pytest.approx(5.0, abs=1.0)
+    assert fp.share.value == pytest.approx(want / 0.4, abs=0.03) and fp.share.err > 0
+    out = fp.to_dict()
+    assert out["share"] == fp.share.value and out["stress_axis"] == pytest.approx(130.0)
+    assert len(fp.rows()) == fp.z.size
+    # Without a profile: the fabric alone; a table without its columns is refused.
+    bare = FabricProfile().compute(table, 2.0)
+    assert np.isnan(bare.share.value) and np.all(np.isnan(bare.stress_ratio))
+    assert bare.layer_anisotropy.value == pytest.approx(want, abs=0.01)
+    with pytest.raises(ValueError, match="nn_xz"):
+        FabricProfile().compute({k: v for k, v in table.items() if k != "nn_xz"}, 2.0)
+    # The sampler's checkpoint gives it back whole.
+    again = ContactFabric(dz=1.0, block_samples=10)
+    again.restore(fab.state())
+    assert np.array_equal(again.sums, fab.sums) and again.samples == 30
+    with pytest.raises(ValueError, match="block_samples"):
+        ContactFabric(block_samples=0)
+
+
 def test_errors_text_says_whether_the_wander_between_windows_is_in_the_errors():
     from chuteflow.analyze import errors_text
 

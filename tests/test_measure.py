@@ -8,7 +8,7 @@ import pytest
 
 from chuteflow import Simulation, preset
 from chuteflow.analysis import average_windows, free_surface, momentum_balance
-from chuteflow.measure import ContactLifetimes, ProfileSampler
+from chuteflow.measure import ContactFabric, ContactLifetimes, ProfileSampler
 from chuteflow.setup import build_chute, tilt
 
 
@@ -164,10 +164,12 @@ def test_contact_lifetimes_keep_the_height_of_each_contact():
     assert bed.closed_deaths == pytest.approx(u[None, :], abs=1e-9)
     lt2.restore(bed.state())
     assert lt2.closed_deaths == pytest.approx(u[None, :], abs=1e-9)
+    assert np.array_equal(lt2.closed_pairs, [1])  # tags 0 and 1 of N = 2: 0 * 2 + 1
     old = {k: a for k, a in bed.state().items()
-           if k not in ("lt_births", "lt_deaths", "lt_nfirst", "lt_nlast")}  # fmt: skip
+           if k not in ("lt_births", "lt_deaths", "lt_nfirst", "lt_nlast", "lt_pairs")}
     lt2.restore(old)
     assert lt2.closed_births.shape == (1, 3) and np.isnan(lt2.closed_births).all()
+    assert np.array_equal(lt2.closed_pairs, [-1])
 
 
 def test_a_glancing_collision_forms_upstream_and_turns_with_the_shear():
@@ -182,13 +184,16 @@ def test_a_glancing_collision_forms_upstream_and_turns_with_the_shear():
     sim = Simulation.from_grains(x, v, box=(20.0, 20.0), gravity=(0, 0, 0))
     lt, near, shared, near_shared = (ContactLifetimes(-math.inf, math.inf, 1e-3, r)
                                      for r in (1.01, 1.0, 1.01, 1.0))  # fmt: skip
+    fab, fab_shared = ContactFabric(block_samples=100), ContactFabric(block_samples=100)
     for _ in range(300):
         sim.run(10)
         lt.sample(sim)
         near.sample(sim)
+        fab.sample(sim)
         scan = sim.backend.slab_contacts(-math.inf, math.inf, 1.01**2)
         shared.sample(sim, scan)
         near_shared.sample(sim, scan)
+        fab_shared.sample(sim, scan)
     assert lt.closed_durations.size == 1 and near.closed_durations.size == 1
     n0, n1 = lt.closed_births[0], lt.closed_deaths[0]
     assert n0[2] > 0 and n1[2] > 0 and n0[0] < 0 and n1[0] < 0
@@ -203,6 +208,12 @@ def test_a_glancing_collision_forms_upstream_and_turns_with_the_shear():
         assert np.array_equal(a.closed_deaths, c.closed_deaths)
         assert np.array_equal(a.keys, c.keys) and np.array_equal(a.nlast, c.nlast)
     assert near.closed_durations[0] < lt.closed_durations[0]
+    # The fabric counts the touching samples (1.0 d) in the midpoint's bin, 5.4 d up.
+    assert np.array_equal(fab.sums, fab_shared.sums) and fab.samples == 300
+    touching = fab.sums[:, :, 0].sum()
+    assert touching == pytest.approx(near.closed_durations[0] / 1e-3, abs=1)
+    assert fab.sums.shape[:2] == (3, 6) and fab.sums[:, 5, 0].sum() == touching
+    assert fab.sums[:, 5, 1:].sum(axis=0)[[0, 1, 2]].sum() == pytest.approx(touching)
 
 
 def _small_chute(theta, seed, H=18.0):

@@ -537,6 +537,10 @@ class Profile:
         return np.gradient(self.vx, self.z)
 
 
+#: The contact part of the stress (eq. 8) that ``average_windows`` keeps in ``extra``.
+CONTACT_STRESS = ("sxx_c", "szz_c", "sxz_c", "szx_c")
+
+
 def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
                     t_to: float = math.inf) -> Profile:  # fmt: skip
     """Mean of the windows of ``profiles.csv`` that end after ``t_from`` (and by ``t_to``); z from
@@ -549,7 +553,8 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
     if wins.size == 0:
         wins = np.unique(prof["window"])[-1:]
     stack = {}
-    for key in ("phi", "vx", "vz", "szz", "szx", "sxz", "T", "coordination", "rho"):
+    contact = [k for k in CONTACT_STRESS if k in prof]  # profiles.csv has them since 2026-12
+    for key in ("phi", "vx", "vz", "szz", "szx", "sxz", "T", "coordination", "rho", *contact):
         stack[key] = np.array([prof[key][prof["window"] == w] for w in wins])
     z = prof["z"][prof["window"] == wins[0]] - base_top
     n = len(wins)
@@ -584,7 +589,8 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
         extra={"T": mean["T"][keep], "coordination": mean["coordination"][keep],
                "vz": mean["vz"][keep],
                "dmom_dt": dmom[keep], "dmomz_dt": dmomz[keep], "n_windows": np.array(n),
-               "phi_windows": stack["phi"][:, keep], "t_span": np.array([t0, t1])},
+               "phi_windows": stack["phi"][:, keep], "t_span": np.array([t0, t1]),
+               **{k: mean[k][keep] for k in contact}},
     )  # fmt: skip
 
 
@@ -1823,7 +1829,13 @@ def _fabric_axis(n: np.ndarray) -> tuple[float, float]:
     block's eigenvalues."""
     if n.shape[0] == 0:
         return math.nan, math.nan
-    fxx, fzz, fxz = (float(np.mean(a)) for a in (n[:, 0] ** 2, n[:, 2] ** 2, n[:, 0] * n[:, 2]))
+    return _tensor_axis(*(float(np.mean(a)) for a in (n[:, 0] ** 2, n[:, 2] ** 2,
+                                                      n[:, 0] * n[:, 2])))  # fmt: skip
+
+
+def _tensor_axis(fxx: float, fzz: float, fxz: float) -> tuple[float, float]:
+    """A symmetric tensor's major axis in the x-z plane [deg from +x towards +z, in [0, 180)]
+    and its anisotropy (l+ - l-) / (l+ + l-)."""
     angle = math.degrees(0.5 * math.atan2(2.0 * fxz, fxx - fzz)) % 180.0
     trace = fxx + fzz
     return angle, math.hypot(fxx - fzz, 2.0 * fxz) / trace if trace > 0 else math.nan
@@ -1854,13 +1866,21 @@ class ContactOrientation(Analysis):
     n_x^2 + n_z^2 at birth) over their summed affine turning: 1 when contacts turn with the
     mean flow, below 1 when they are held against it. Needs a profile.
 
+    Re-contacts: with the pairs known, a birth is a re-contact when the same pair's contact
+    before it ended at most ``recontact_gap`` [tau] earlier (births in the first
+    ``recontact_gap`` of the sampling, whose past is unseen, left out); ``recontact`` gives
+    the share for all births and for the short and long ones, with binomial errors.
+
     ``compute(durations, still_open, z, births, deaths, starts=None, profile=None,
-    plug_thickness=0)``: durations [tau], booleans, heights [d from the top of the base], unit
-    normals (M, 3) when first and last seen, first-seen times [tau], a :class:`Profile` and
-    w [d]."""
+    plug_thickness=0, pairs=None)``: durations [tau], booleans, heights [d from the top of the
+    base], unit normals (M, 3) when first and last seen, first-seen times [tau], a
+    :class:`Profile`, w [d] and each contact's pair (-1: unknown)."""
 
     blocks: int = 6
     bins: int = 18
+    recontact_gap: float = 0.1
+    recontact = result("dict: births, short_births, long_births -> the share of re-contacts "
+                       "(Fitted; NaN without pairs)")
     layer = result("the flowing layer's heights (lo, hi) [d from the top of the base]")
     n_births = result("contacts whose births count (closed and open, in the layer)")
     n_deaths = result("closed contacts whose deaths count")
@@ -1877,11 +1897,12 @@ class ContactOrientation(Analysis):
 
     def compute(self, durations: np.ndarray, still_open: np.ndarray, z: np.ndarray,
                 births: np.ndarray, deaths: np.ndarray, starts: np.ndarray | None = None,
-                profile: Profile | None = None,
-                plug_thickness: float = 0.0) -> ContactOrientation:  # fmt: skip
-        if not (self.blocks >= 2 and self.bins >= 2):
+                profile: Profile | None = None, plug_thickness: float = 0.0,
+                pairs: np.ndarray | None = None) -> ContactOrientation:  # fmt: skip
+        if not (self.blocks >= 2 and self.bins >= 2 and self.recontact_gap > 0):
             raise ValueError(f"ContactOrientation: blocks = {self.blocks} (>= 2), bins = "
-                             f"{self.bins} (>= 2)")
+                             f"{self.bins} (>= 2), recontact_gap = {self.recontact_gap} tau "
+                             "(> 0)")
         d, opened, z = (np.asarray(a) for a in (durations, still_open, z))
         n0, n1 = np.asarray(births, float), np.asarray(deaths, float)
         if not (d.shape == opened.shape == z.shape and n0.shape == n1.shape == (d.size, 3)):
@@ -1921,6 +1942,13 @@ class ContactOrientation(Analysis):
             a = np.degrees(np.arctan2(n[sel, 2], n[sel, 0]))
             h, _ = np.histogram(a, bins=self.edges, density=a.size > 0)
             self.density[k] = h.astype(float)
+        again = self._recontacts(d, opened, st, pairs)
+        self.recontact = {}
+        for k in ("births", "short_births", "long_births"):
+            sel = sets[k][1] & np.isfinite(again)
+            m = int(sel.sum())
+            p = float(again[sel].mean()) if m else math.nan
+            self.recontact[k] = Fitted(p, math.sqrt(p * (1 - p) / m) if m else math.nan)
         self.turning = self.turning_affine = math.nan
         self.turning_ratio = NAN
         if rate is not None and dead.any():
@@ -1941,6 +1969,27 @@ class ContactOrientation(Analysis):
             self.turning_ratio = Fitted(value, jackknife_se(jk) if np.isfinite(jk).all()
                                         else math.nan)  # fmt: skip
         return self
+
+    def _recontacts(self, d: np.ndarray, opened: np.ndarray, st: np.ndarray,
+                    pairs: np.ndarray | None) -> np.ndarray:  # fmt: skip
+        # 1 where the pair's previous contact ended within recontact_gap, 0 where not, NaN
+        # where unknown (no pair, no start, or a start too early to know the past).
+        out = np.full(d.size, math.nan)
+        if pairs is None or not np.isfinite(st).any():
+            return out
+        pr = np.asarray(pairs).astype(np.int64)
+        known = (pr >= 0) & np.isfinite(st)
+        idx = np.flatnonzero(known)
+        order = idx[np.lexsort((st[idx], pr[idx]))]
+        same = pr[order][1:] == pr[order][:-1]
+        prev_end = (st + d)[order][:-1]  # the first sample the earlier contact was gone
+        prev_closed = ~opened[order][:-1]
+        gap = st[order][1:] - prev_end
+        hit = np.zeros(order.size, bool)
+        hit[1:] = same & prev_closed & (gap <= self.recontact_gap + 1e-9)
+        late = st[order] >= np.nanmin(st) + self.recontact_gap - 1e-9
+        out[order[late]] = hit[late]
+        return out
 
     def _blocks(self, starts: np.ndarray) -> np.ndarray:
         # Spans of start time where known, else spans of the file's order (closed contacts
@@ -1977,7 +2026,9 @@ class ContactOrientation(Analysis):
         return {"layer": list(self.layer), "n_births": self.n_births, "n_deaths": self.n_deaths,
                 "median": self.median, "shear_rate": self.shear_rate, **axes,
                 "turning": self.turning, "turning_affine": self.turning_affine,
-                **self.turning_ratio.items("turning_ratio")}  # fmt: skip
+                **self.turning_ratio.items("turning_ratio"),
+                **{k2: v for k, f in self.recontact.items()
+                   for k2, v in f.items(f"{k}.recontact").items()}}  # fmt: skip
 
     def plot(self, ax: Any = None) -> Any:
         """The densities of the in-plane angle at birth and death, with the axes of the
@@ -1993,5 +2044,137 @@ class ContactOrientation(Analysis):
                     transform=ax.get_xaxis_transform())  # fmt: skip
         ax.set_xlabel("angle of the normal in the x-z plane [deg from the flow direction]")
         ax.set_ylabel("probability density [1/deg]")
+        ax.legend(fontsize=8)
+        return ax
+
+
+@dataclass
+class FabricProfile(Analysis):
+    """The touching contacts' fabric by height against the contact stress (beyond the paper).
+
+    Per bin of ``contact_fabric.csv`` (:class:`chuteflow.measure.ContactFabric`): contacts per
+    sample, and the fabric <n n>'s major axis [deg from the flow direction towards +z] and
+    anisotropy f = (l+ - l-) / (l+ + l-) in the x-z plane (:func:`_fabric_axis`); beside them
+    the contact stress's (eq. 8's contact part, its symmetric part) most compressive axis and
+    ratio s = (s1 - s2) / (s1 + s2) in the same plane. Over the flowing layer (the base's top
+    to the plug's edge h - w): the fabric of all its contacts, the mean contact stress, their
+    axes' difference and ``share`` = f / s. Were every contact to carry the same normal force
+    and no tangential one, the contact stress would be the fabric times a constant and share
+    would be 1; the stress-force-fabric relation (Rothenburg and Bathurst 1989: s = (a_c + a_n
+    + a_t) / 2 to first order, f = a_c / 2) reads the rest as the forces' anisotropies.
+    Errors are jackknives over the file's blocks of time (the stress's own error is not in
+    them).
+
+    ``compute(table, base_top, profile=None, plug_thickness=0)``: the file's columns, the
+    base's top [d from the bottom of the base], the window's :class:`Profile` and w [d]."""
+
+    z = result("the bins' centres [d from the top of the base]")
+    contacts = result("contacts per sample per bin")
+    axis = result("the fabric's major axis per bin [deg]")
+    anisotropy = result("its anisotropy per bin (1)")
+    stress_axis = result("the contact stress's most compressive axis per bin [deg] (NaN: none)")
+    stress_ratio = result("its ratio (s1 - s2) / (s1 + s2) per bin (1)")
+    layer = result("the flowing layer (lo, hi) [d from the top of the base]")
+    layer_axis = result("the layer's fabric axis (Fitted) [deg]")
+    layer_anisotropy = result("the layer's fabric anisotropy (Fitted)")
+    layer_stress_axis = result("the layer's contact stress axis [deg]")
+    layer_stress_ratio = result("the layer's contact stress ratio (1)")
+    misalignment = result("fabric axis - stress axis (Fitted) [deg], within +-90")
+    share = result("f / s (Fitted): the fabric's part of the stress's anisotropy")
+
+    def compute(self, table: dict[str, np.ndarray], base_top: float,
+                profile: Profile | None = None,
+                plug_thickness: float = 0.0) -> FabricProfile:  # fmt: skip
+        cols = ("count", "nn_xx", "nn_zz", "nn_xz")
+        need = ("block", "samples", "z_lo", "z_hi", *cols)
+        missing = [k for k in need if k not in table]
+        if missing:
+            raise ValueError(f"FabricProfile: the table lacks {missing}")
+        block = np.asarray(table["block"]).astype(np.int64)
+        zc = 0.5 * (np.asarray(table["z_lo"]) + np.asarray(table["z_hi"])) - base_top
+        bins, k = np.unique(zc, return_inverse=True)
+        nb, nk = int(block.max()) + 1 if block.size else 0, bins.size
+        # (block, bin, [count, xx, zz, xz]) and each block's samples
+        sums = np.zeros((nb, nk, len(cols)))
+        for c, name in enumerate(cols):
+            np.add.at(sums[:, :, c], (block, k), np.asarray(table[name], float))
+        samples = np.zeros(nb)
+        np.maximum.at(samples, block, np.asarray(table["samples"], float))
+        self.z = bins
+        total = sums.sum(axis=0)
+
+        def fabric(t: np.ndarray) -> tuple[float, float]:
+            # The normals' mean tensor is the sums over the count.
+            return _tensor_axis(*(t[1:] / t[0])) if t[0] > 0 else (math.nan, math.nan)
+
+        per = [fabric(total[b]) for b in range(nk)]
+        self.axis = np.array([a for a, _ in per])
+        self.anisotropy = np.array([f for _, f in per])
+        self.contacts = total[:, 0] / max(samples.sum(), 1.0)
+        self.stress_axis = np.full(nk, math.nan)
+        self.stress_ratio = np.full(nk, math.nan)
+        hi = math.inf
+        stress = None
+        if profile is not None and all(c in profile.extra for c in CONTACT_STRESS):
+            e = profile.extra
+            sxz = 0.5 * (e["sxz_c"] + e["szx_c"])
+            stress = tuple(np.interp(bins, profile.z, a) for a in (e["sxx_c"], e["szz_c"], sxz))
+            inside = (bins >= profile.z.min() - 0.5) & (bins <= profile.z.max() + 0.5)
+            for b in np.flatnonzero(inside):
+                # Compression positive (eq. 8): the major axis is the most compressive.
+                self.stress_axis[b], self.stress_ratio[b] = _tensor_axis(
+                    stress[0][b], stress[1][b], stress[2][b])  # fmt: skip
+        if profile is not None:
+            hi = free_surface(profile)[0] - plug_thickness
+        self.layer = (0.0, hi)
+        lay = (bins >= 0.0) & (bins <= hi)
+        value = fabric(total[lay].sum(axis=0))
+        jk = np.array([fabric((total - sums[b])[lay].sum(axis=0)) for b in range(nb)]) \
+            if nb >= 2 else np.zeros((0, 2))  # fmt: skip
+
+        def err(x: np.ndarray, wrap: float | None = None) -> float:
+            if x.shape[0] < 2 or not np.isfinite(x).all():
+                return math.nan
+            return jackknife_se(_wrapped(x, wrap) if wrap is not None else x)
+
+        self.layer_axis = Fitted(value[0], err(jk[:, 0], value[0]) if jk.size else math.nan)
+        self.layer_anisotropy = Fitted(value[1], err(jk[:, 1]) if jk.size else math.nan)
+        self.layer_stress_axis = self.layer_stress_ratio = math.nan
+        self.misalignment = self.share = NAN
+        if stress is not None and lay.any() and math.isfinite(hi):
+            inside = (profile.z >= 0.0) & (profile.z <= hi)
+            e = profile.extra
+            sxz = 0.5 * (e["sxz_c"] + e["szx_c"])
+            self.layer_stress_axis, self.layer_stress_ratio = _tensor_axis(
+                float(e["sxx_c"][inside].mean()), float(e["szz_c"][inside].mean()),
+                float(sxz[inside].mean()))  # fmt: skip
+            sa, sr = self.layer_stress_axis, self.layer_stress_ratio
+            mis = float(_wrapped(np.array([value[0]]), sa)[0])
+            self.misalignment = Fitted(mis, self.layer_axis.err)
+            share_jk = jk[:, 1] / sr if jk.size else np.zeros(0)
+            self.share = Fitted(value[1] / sr, err(share_jk) if share_jk.size else math.nan)
+        return self
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One row per bin, for ``analysis/contact_fabric.csv``."""
+        keys = ("z", "contacts", "axis", "anisotropy", "stress_axis", "stress_ratio")
+        return [{k: getattr(self, k)[b] for k in keys} for b in range(self.z.size)]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"layer": list(self.layer), **self.layer_axis.items("axis"),
+                **self.layer_anisotropy.items("anisotropy"),
+                "stress_axis": self.layer_stress_axis, "stress_ratio": self.layer_stress_ratio,
+                **self.misalignment.items("misalignment"), **self.share.items("share")}  # fmt: skip
+
+    def plot(self, ax: Any = None) -> Any:
+        """The fabric's anisotropy and the contact stress's ratio against height."""
+        ax = self._axis(ax)
+        ok = self.contacts >= 0.05 * self.contacts.max()  # not the surface's few
+        ax.plot(self.anisotropy[ok], self.z[ok], "C0o-", ms=3, label="fabric f")
+        ax.plot(self.stress_ratio[ok], self.z[ok], "C3s--", ms=3, label="contact stress s")
+        if math.isfinite(self.layer[1]):
+            ax.axhline(self.layer[1], color="r", ls="--", lw=1, label="plug edge h - w")
+        ax.set_xlabel("anisotropy in the x-z plane (1)")
+        ax.set_ylabel("z above the base [d]")
         ax.legend(fontsize=8)
         return ax

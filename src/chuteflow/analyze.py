@@ -18,6 +18,7 @@ from .analysis import (
     BagnoldFit,
     ContactOrientation,
     ContactSurvival,
+    FabricProfile,
     JackknifeErrors,
     ModifiedBagnoldFit,
     OmegaRatio,
@@ -312,6 +313,12 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                                       objs["plug"].plug_thickness)  # fmt: skip
     if orientation is not None:
         summary["contact_orientation"] = clean(orientation.to_dict())
+    fabric = None
+    if (d / "contact_fabric.csv").exists():
+        _, table = read_csv(d / "contact_fabric.csv")
+        if table and table["block"].size:
+            fabric = FabricProfile().compute(table, base_top, p, objs["plug"].plug_thickness)
+            summary["contact_fabric"] = clean(fabric.to_dict())
     cl_path = d / "contact_clusters.csv"
     clusters = None
     if cl_path.exists():
@@ -355,6 +362,13 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                   "last seen (deaths), of all and of those outlasting the layer's median "
                   f"lifetime {orientation.median:.4g} tau (long)")  # fmt: skip
         figures.contact_orientation(orientation, summary, out / "contact_orientation.png")
+    if fabric is not None:
+        write_csv(out / "contact_fabric.csv", rows=fabric.rows(), fmt=".6g",
+                  comment="touching contacts by height: z [d above the base], contacts per "
+                  "sample, the fabric's major axis [deg from the flow direction towards +z] "
+                  "and anisotropy (l+ - l-)/(l+ + l-) in the x-z plane, and the contact "
+                  "stress's most compressive axis [deg] and ratio (s1 - s2)/(s1 + s2) there")
+        figures.contact_fabric(fabric, summary, out / "contact_fabric.png")
     if lifetimes is not None and lifetimes.size:
         edges = np.arange(0.0, max(float(lifetimes.max()), 0.01) + 0.01, 0.01)
         counts, _ = np.histogram(lifetimes - 1e-12, bins=edges)
@@ -480,7 +494,7 @@ def contact_orientation(path: Path, base_top: float, p: Profile,
     births, deaths = (np.stack([lt[f"n{c}{w}"] for c in "xyz"], axis=1) for w in "01")
     return ContactOrientation().compute(lt["duration"], lt["still_open"] == 1,
                                         lt["z"] - base_top, births, deaths, lt["start"], p,
-                                        plug_thickness)  # fmt: skip
+                                        plug_thickness, lt.get("pair"))  # fmt: skip
 
 
 def contact_clusters(path: Path, base_top: float, p: Profile, area: float,

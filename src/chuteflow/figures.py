@@ -323,6 +323,30 @@ def contact_orientation(co: Any, s: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def contact_fabric(fp: Any, s: dict[str, Any], path: Path) -> None:
+    """The touching contacts' fabric against the contact stress (``analysis.FabricProfile``):
+    their anisotropies and their axes against height."""
+    fig, ax = plt.subplots(1, 2, figsize=(9, 4), sharey=True)
+    fp.plot(ax[0])
+    ok = fp.contacts >= 0.05 * fp.contacts.max()  # not the surface's few
+    ax[1].plot(fp.axis[ok], fp.z[ok], "C0o-", ms=3, label="fabric's major axis")
+    ax[1].plot(fp.stress_axis[ok], fp.z[ok], "C3s--", ms=3, label="most compressive stress")
+    ax[1].axvline(135.0, color="0.6", lw=0.8, ls=":", label="compressive axis of simple shear")
+    if math.isfinite(fp.layer[1]):
+        ax[1].axhline(fp.layer[1], color="r", ls="--", lw=1)
+    ax[1].set_xlabel("axis in the x-z plane [deg from the flow direction]")
+    ax[1].legend(fontsize=7)
+    sh = fp.share
+    text = (f"flowing layer: f = {fp.layer_anisotropy.value:.3f}, s = "
+            f"{fp.layer_stress_ratio:.3f}, f / s = {sh.value:.3f} +- {sh.err:.3f}"
+            if math.isfinite(sh.value) else "")
+    fig.suptitle(f"touching contacts: A = {s.get('A')}, theta = {s.get('theta')} deg, regime "
+                 f"{s.get('regime')}\n{text}", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def survival_by_height(sbh: Any, s: dict[str, Any], path: Path) -> None:
     """The bed's contacts by height (``analysis.SurvivalByHeight``): the share that
     outlast the probe, and the median lifetime beside 1/|dv_x/dz| scaled by the flowing layer's

@@ -216,7 +216,25 @@ SCHEMA: tuple[Key, ...] = (
         ("turning", "deg", " (mean turn of the closed contacts' normals; negative: with the "
          "shear)"), ("turning_affine", "deg", " (the mean flow's turn over each one's strain)"),
         ("turning_ratio", "1", " (summed turning / summed affine turning)"),
-        ("turning_ratio_err", "1", " (jackknife over blocks of start time)"))],
+        ("turning_ratio_err", "1", " (jackknife over blocks of start time)"),
+        *[(f"{part}.{k}", "1", f" ({what}){why}") for part, what in (
+            ("births", "all"), ("short_births", "shorter than the median"),
+            ("long_births", "outlasting the median"))
+          for k, why in (("recontact", ": the share whose pair's contact before ended "
+                          "within 0.1 tau"), ("recontact_err", ""))])],
+    *[Key(f"contact_fabric.{k}", u, "the touching contacts' fabric in the flowing layer "
+          f"against the contact stress (analysis.FabricProfile): {k}{why}", k in (
+              "anisotropy", "share", "share_err")) for k, u, why in (
+        ("layer", "d", " (its heights above the base)"),
+        ("axis", "deg", " (the fabric's major axis from the flow direction towards +z)"),
+        ("axis_err", "deg", ""), ("anisotropy", "1", " ((l+ - l-) / (l+ + l-) in the x-z plane)"),
+        ("anisotropy_err", "1", ""),
+        ("stress_axis", "deg", " (the contact stress's most compressive axis)"),
+        ("stress_ratio", "1", " ((s1 - s2) / (s1 + s2) in the x-z plane)"),
+        ("misalignment", "deg", " (fabric axis - stress axis)"), ("misalignment_err", "deg", ""),
+        ("share", "1", " (anisotropy / stress_ratio: 1 where every contact carried the same "
+         "normal force)"),
+        ("share_err", "1", " (jackknife over blocks of time)"))],
     *[Key(f"contact_clusters.{k}", u, f"clusters of long-lived contacts: {k}") for k, u in (
         ("snapshots", "1"), ("grains", "1"), ("n_clusters", "1"), ("min_age", "tau"),
         ("range", "d"), ("sizes", "grains"), ("per_snapshot", "1"),

@@ -10,6 +10,7 @@ Output directory layout::
                        with heights and normals when first and last seen
     contact_lifetimes_bed.csv  the same anywhere in the bed (lifetimes by height)
     contact_clusters.csv   clusters of long-lived contacts over the same span
+    contact_fabric.csv     the touching contacts' fabric by height over the same span
     settled.npz        state after settling, before tilting
     checkpoint.npz     last good state (atomic; --resume continues from it)
     dumps/dump.<step>.lammpstrj   snapshots (LAMMPS text dump; OVITO, ParaView)
@@ -37,7 +38,13 @@ from .constants import LIFETIME_RANGE
 from .engine import BlowUpError, Simulation
 from .files import atomic_write_text, write_csv
 from .io import THERMO_UNITS, ThermoWriter, thermo_row, write_dump
-from .measure import PROFILE_UNITS, ContactClusters, ContactLifetimes, ProfileSampler
+from .measure import (
+    PROFILE_UNITS,
+    ContactClusters,
+    ContactFabric,
+    ContactLifetimes,
+    ProfileSampler,
+)
 from .operations import (
     Checkpoint,
     Dump,
@@ -100,6 +107,8 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         _write_lifetimes(out / "contact_lifetimes_bed.csv", lt.bed)
     if lt.clusters is not None:
         lt.clusters.write(out / "contact_clusters.csv")
+    if lt.fabric is not None:
+        lt.fabric.write(out / "contact_fabric.csv")
     sampler = next(op for op in run.operations if isinstance(op, ProfileSampling)).sampler
     if analyze and sampler.n_windows >= 1:
         try:  # the import too: a long run must not be lost to a module changed under it
@@ -127,7 +136,9 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
     clusters = ContactClusters(interval, o.cluster_age, max(int(round(1.0 / interval)), 1),
                                o.cluster_range)  # fmt: skip
     bed = ContactLifetimes(-math.inf, math.inf, interval, LIFETIME_RANGE)
-    kw = {"clusters": clusters, "cluster_stride": stride, "bed": bed}
+    # The fabric of touching contacts, in blocks of 1 tau for its errors.
+    fabric = ContactFabric(block_samples=max(int(round(1.0 / interval)), 1))
+    kw = {"clusters": clusters, "cluster_stride": stride, "bed": bed, "fabric": fabric}
     if r.until == "steady":  # armed by the judge once the flow is steady
         lt = LifetimeSampling(lifetimes, o.lifetime_every, armed=False, **kw)
     else:  # over the last lifetime_time of the flow
@@ -168,7 +179,7 @@ def _start(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
     # Nothing of an earlier run may survive (--overwrite): its files would mix with ours.
     stale = ("profiles.csv", "contact_lifetimes.csv", "final.npz", "final.lammpstrj",
              "blowup.txt", "analysis_error.txt", "checkpoint.npz", "settled.npz", "halt.json",
-             "contact_clusters.csv", "contact_lifetimes_bed.csv")
+             "contact_clusters.csv", "contact_lifetimes_bed.csv", "contact_fabric.csv")
     for name in stale:
         (out / name).unlink(missing_ok=True)
     for sub in ("dumps", "analysis"):
@@ -319,12 +330,13 @@ def _write_lifetimes(path: Path, lt: ContactLifetimes) -> None:
                      "start": np.concatenate([lt.closed_starts, lt.open_starts]),
                      "z": np.concatenate([lt.closed_heights, lt.open_heights]),
                      **_normals(np.concatenate([lt.closed_births, lt.open_births]), "0"),
-                     **_normals(np.concatenate([lt.closed_deaths, lt.open_deaths]), "1")},
+                     **_normals(np.concatenate([lt.closed_deaths, lt.open_deaths]), "1"),
+                     "pair": np.concatenate([lt.closed_pairs, lt.open_pairs])},
                 comment=f"contacts (centres within {math.sqrt(lt.r2):.6g} d) {where}; sampled "
                 f"every {lt.interval:g} tau over {lt.samples} samples; z: the midpoint's height "
                 "when first seen [d from the bottom of the base]; nx0 ny0 nz0, nx1 ny1 nz1: the "
                 "unit normal from the lower grain's centre to the upper's when first and last "
-                "seen")  # fmt: skip
+                "seen; pair: tag_lo * N + tag_hi (N grains; -1: unknown)")  # fmt: skip
 
 
 def _normals(n: np.ndarray, when: str) -> dict[str, np.ndarray]:

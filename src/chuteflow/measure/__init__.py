@@ -1,7 +1,8 @@
-"""Samplers that run inside a simulation (SPEC §6): profiles and stress, contact lifetimes and
-clusters. ``deposits`` holds what one grain or pair adds to the bins; the backends run the loops."""
+"""Samplers that run inside a simulation (SPEC §6): profiles and stress, contact lifetimes,
+clusters and fabric. ``deposits`` holds what one grain or pair adds to the bins; the backends
+run the loops."""
 
-from .contacts import ContactClusters, ContactLifetimes
+from .contacts import FABRIC_COMPONENTS, ContactClusters, ContactFabric, ContactLifetimes
 from .profiles import (
     PROFILE_COLUMNS,
     PROFILE_UNITS,
@@ -11,9 +12,11 @@ from .profiles import (
 )
 
 __all__ = [
+    "FABRIC_COMPONENTS",
     "PROFILE_COLUMNS",
     "PROFILE_UNITS",
     "ContactClusters",
+    "ContactFabric",
     "ContactLifetimes",
     "ProfileSampler",
     "profile_table",

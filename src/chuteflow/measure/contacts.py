@@ -40,8 +40,8 @@ class ContactLifetimes:
     ``open_heights`` [d from the bottom of the base] where its midpoint was then, for lifetimes
     by height (:class:`chuteflow.analysis.SurvivalByHeight`); ``closed_births`` and
     ``closed_deaths`` (and ``open_births``, ``open_deaths``) the unit normal (pointing up) when
-    first and last seen, for how contacts form and break in the shear
-    (:class:`chuteflow.analysis.ContactOrientation`).
+    first and last seen, and ``closed_pairs`` (``open_pairs``) which pair it was, for how
+    contacts form and break in the shear (:class:`chuteflow.analysis.ContactOrientation`).
     """
 
     def __init__(self, zlo: float, zhi: float, interval: float,
@@ -64,6 +64,7 @@ class ContactLifetimes:
         self.heights: list[np.ndarray] = []
         self.births: list[np.ndarray] = []
         self.deaths: list[np.ndarray] = []
+        self.pairs: list[np.ndarray] = []
         self.t_last = -math.inf
         self.samples = 0
 
@@ -96,6 +97,7 @@ class ContactLifetimes:
             self.heights.append(self.zfirst[ended][seen])
             self.births.append(self.nfirst[ended][seen])
             self.deaths.append(self.nlast[ended][seen])
+            self.pairs.append(self.keys[ended][seen])
         keep = np.isin(self.keys, now, assume_unique=True)
         new = ~np.isin(now, self.keys, assume_unique=True)
         keys = np.concatenate([self.keys[keep], now[new]])
@@ -137,6 +139,17 @@ class ContactLifetimes:
     def closed_deaths(self) -> np.ndarray:
         """Each closed contact's unit normal when last seen (M, 3), pointing up."""
         return np.concatenate(self.deaths) if self.deaths else np.zeros((0, 3))
+
+    @property
+    def closed_pairs(self) -> np.ndarray:
+        """Each closed contact's pair, tag_lo * N + tag_hi (-1 where a checkpoint written before
+        pairs were kept held it)."""
+        return np.concatenate(self.pairs) if self.pairs else np.zeros(0, np.int64)
+
+    @property
+    def open_pairs(self) -> np.ndarray:
+        """The pair of each contact still open at the last sample."""
+        return self.keys[np.isfinite(self.first)]
 
     @property
     def open_durations(self) -> np.ndarray:
@@ -181,6 +194,7 @@ class ContactLifetimes:
             "durations": self.closed_durations, "starts": self.closed_starts,
             "heights": self.closed_heights, "nfirst": self.nfirst, "nlast": self.nlast,
             "births": self.closed_births, "deaths": self.closed_deaths,
+            "pairs": self.closed_pairs,
             "zlo": np.float64(self.zlo), "zhi": np.float64(self.zhi),
             "interval": np.float64(self.interval), "r2": np.float64(self.r2),
             "t_last": np.float64(self.t_last), "samples": np.int64(self.samples),
@@ -205,6 +219,8 @@ class ContactLifetimes:
         self.heights = [kept("heights", d.size)] if d.size else []
         self.births = [kept("births", d.size, 3)] if d.size else []
         self.deaths = [kept("deaths", d.size, 3)] if d.size else []
+        pairs = st[prefix + "pairs"] if prefix + "pairs" in st else np.full(d.size, -1)
+        self.pairs = [np.asarray(pairs, np.int64)] if d.size else []
         self.t_last, self.samples = float(get("t_last")), int(get("samples"))
 
 
@@ -290,3 +306,85 @@ class ContactClusters:
             f"[d]) that lasted at least min_age [tau]; range={math.sqrt(self.tracker.r2):.6g} "
             f"min_age={self.min_age:g} snapshots={self.snapshots} grains={self.grains}",
         )
+
+
+#: The fabric's components, in the order ``ContactFabric`` keeps them.
+FABRIC_COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
+
+
+class ContactFabric:
+    """The fabric of the touching contacts by height (beyond the paper): per bin of ``dz`` [d]
+    of the midpoint's height (from the bottom of the base), the sums over samples of the
+    contacts (centres closer than ``contact_range`` [d]) and of n_i n_j over their unit
+    normals. Sums are kept per block of ``block_samples`` samples, for errors from blocks in
+    time (:class:`chuteflow.analysis.FabricProfile`). Takes the backend's ``slab_contacts``
+    over the whole bed, its own or one shared with the other trackers."""
+
+    def __init__(self, dz: float = 1.0, contact_range: float = 1.0,
+                 block_samples: int = 100) -> None:  # fmt: skip
+        if not (dz > 0 and contact_range > 0 and block_samples >= 1):
+            raise ValueError(f"ContactFabric: dz = {dz} d (> 0), contact_range = "
+                             f"{contact_range} d (> 0), block_samples = {block_samples} (>= 1)")
+        self.dz, self.r2, self.block_samples = float(dz), float(contact_range) ** 2, block_samples
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample (the settings stay)."""
+        self.sums = np.zeros((0, 0, 1 + len(FABRIC_COMPONENTS)))  # (block, bin, count + nn)
+        self.block_counts = np.zeros(0, np.int64)  # samples per block
+        self.samples = 0
+
+    def sample(self, sim: Simulation,
+               scan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:  # fmt: skip
+        """Add the bed's touching contacts now (``scan``: as :meth:`ContactLifetimes.sample`)."""
+        keys, zmid, rij = scan if scan is not None else sim.backend.slab_contacts(
+            -math.inf, math.inf, self.r2)  # fmt: skip
+        dx, dy, dz = rij[:, 0], rij[:, 1], rij[:, 2]
+        mine = dx * dx + dy * dy + dz * dz < self.r2
+        self.add(zmid[mine], unit_normals(rij[mine]))
+
+    def add(self, zmid: np.ndarray, n: np.ndarray) -> None:
+        """Add one sample: the contacts' midpoints' heights [d] and unit normals (M, 3)."""
+        k = np.maximum(np.floor(zmid / self.dz).astype(np.int64), 0)
+        nbins = max(int(k.max()) + 1 if k.size else 0, self.sums.shape[1])
+        if self.samples % self.block_samples == 0:  # a new block
+            self.sums = np.concatenate([self.sums, np.zeros((1, *self.sums.shape[1:]))])
+            self.block_counts = np.append(self.block_counts, 0)
+        if nbins > self.sums.shape[1]:
+            grow = np.zeros((self.sums.shape[0], nbins - self.sums.shape[1], self.sums.shape[2]))
+            self.sums = np.concatenate([self.sums, grow], axis=1)
+        i, j = zip(*[("xyz".index(c[0]), "xyz".index(c[1])) for c in FABRIC_COMPONENTS],
+                   strict=True)  # fmt: skip
+        nn = n[:, list(i)] * n[:, list(j)]
+        block = self.sums[-1]
+        block[:, 0] += np.bincount(k, minlength=nbins)
+        for c in range(nn.shape[1]):
+            block[:, 1 + c] += np.bincount(k, nn[:, c], minlength=nbins)
+        self.block_counts[-1] += 1
+        self.samples += 1
+
+    def state(self, prefix: str = "fab_") -> dict[str, np.ndarray]:
+        return {prefix + "sums": self.sums, prefix + "block_counts": self.block_counts,
+                prefix + "samples": np.int64(self.samples)}  # fmt: skip
+
+    def restore(self, st: dict[str, np.ndarray], prefix: str = "fab_") -> None:
+        self.sums = np.asarray(st[prefix + "sums"], float)
+        self.block_counts = np.asarray(st[prefix + "block_counts"], np.int64)
+        self.samples = int(st[prefix + "samples"])
+
+    def write(self, path: Path) -> None:
+        """``contact_fabric.csv``: per block and bin the samples, the summed count of contacts
+        and the summed n_i n_j."""
+        rows = []
+        for b in range(self.sums.shape[0]):
+            for k in range(self.sums.shape[1]):
+                s = self.sums[b, k]
+                rows.append({"block": b, "samples": int(self.block_counts[b]),
+                             "z_lo": k * self.dz, "z_hi": (k + 1) * self.dz, "count": int(s[0]),
+                             **{f"nn_{c}": s[1 + m] for m, c in enumerate(FABRIC_COMPONENTS)}})
+        write_csv(path, rows=rows, names=("block", "samples", "z_lo", "z_hi", "count",
+                                          *[f"nn_{c}" for c in FABRIC_COMPONENTS]),
+                  fmt=".10g",
+                  comment=f"touching contacts (centres within {math.sqrt(self.r2):.6g} d) by "
+                  "their midpoint's height [d from the bottom of the base], summed over the "
+                  "block's samples: count, and n_i n_j of the unit normals")  # fmt: skip
