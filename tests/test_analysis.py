@@ -967,6 +967,25 @@ def test_fabric_profile_reads_the_fabric_and_the_contact_stress_by_height(tmp_pa
     out = fp.to_dict()
     assert out["share"] == fp.share.value and out["stress_axis"] == pytest.approx(130.0)
     assert len(fp.rows()) == fp.z.size
+    assert fp.parts == {}  # the profile has no parts of the stress
+    # With them: the normal forces carry a deviator 0.3 p along 130 deg, of which the gap's
+    # pull 0.05 p along the same axis and -0.1 of the pressure; the tangential the rest.
+    def along(ratio, mean):
+        return {"xx": (mean + p0 * ratio * math.cos(2 * a)) * ones,
+                "zz": (mean - p0 * ratio * math.cos(2 * a)) * ones,
+                "xz": p0 * ratio * math.sin(2 * a) * ones}  # fmt: skip
+
+    normal, gap = along(0.3, 0.9 * p0), along(0.05, -0.1 * p0)
+    p.extra.update({f"s{c}_n": normal[c] for c in normal})
+    p.extra.update({f"s{c}_g": gap[c] for c in gap})
+    parts = FabricProfile().compute(table, 2.0, p, plug_thickness=2.0).parts
+    assert parts["stress_touching_normal"] == pytest.approx(0.25)
+    assert parts["stress_gap"] == pytest.approx(0.05)
+    assert parts["stress_tangential"] == pytest.approx(0.1)
+    assert sum(parts[k] for k in ("stress_touching_normal", "stress_gap",
+                                  "stress_tangential")) == pytest.approx(0.4)  # fmt: skip
+    assert parts["normal_forces"] == pytest.approx(0.25 - fp.layer_anisotropy.value)
+    assert parts["pressure_gap"] == pytest.approx(-0.1)
     # Without a profile: the fabric alone; a table without its columns is refused.
     bare = FabricProfile().compute(table, 2.0)
     assert np.isnan(bare.share.value) and np.all(np.isnan(bare.stress_ratio))

@@ -97,6 +97,68 @@ def test_contact_stress_is_the_net_contact_force_above_each_plane_at_an_instant(
     assert np.abs(f[:, 0]).max() > 1.0  # shear forces present: the x test is not vacuous
 
 
+def test_the_contact_stress_splits_into_normal_forces_tangential_ones_and_the_gap_pull():
+    # One pair at 40 deg above x, sliding past each other: its r^a (F.n) n^b summed over the
+    # bins is the normal force's part exactly, the rest the tangential force's. Moved apart
+    # into the cohesive well, it only pulls: all its stress is the gap's, and negative.
+    u = np.array([math.cos(math.radians(40.0)), 0.0, math.sin(math.radians(40.0))])
+    t = np.array([-u[2], 0.0, u[0]])
+    for r, touching in ((0.995, True), (1.0 + 0.4 * 0.01, False)):
+        x = np.array([[3.0, 3.0, 3.0], [3.0, 3.0, 3.0] + r * u])
+        v = np.array([0.3 * t, -0.3 * t])
+        sim = Simulation.from_grains(x, velocities=v, box=(8.0, 8.0), gravity=(0, 0, 0), A=0.5)
+        sim.run(5)  # the tangential spring stretched (the law has no tangential damping)
+        sim.backend.compute_forces()
+        x = sim.positions
+        sp = ProfileSampler(6.0, 0.25, 1)
+        sp.sample(sim)
+        w = sp.windows[0]
+        vol = 64.0 * 0.25
+        f, rij = sim.forces[0], x[0] - x[1]  # the force on grain 0 from grain 1, r_0 - r_1
+        fr = f @ rij / (rij @ rij)
+        want = {"xx": fr * rij[0] ** 2, "zz": fr * rij[2] ** 2, "xz": fr * rij[0] * rij[2]}
+        for c, val in want.items():
+            assert vol * w[f"s{c}_n"].sum() == pytest.approx(val, rel=1e-9)
+            gap = vol * w[f"s{c}_g"].sum()
+            assert gap == (0.0 if touching else pytest.approx(val, rel=1e-9))
+        full = vol * w["sxz_c"].sum()
+        if touching:  # the tangential force's part is what the normal one leaves
+            tang = f - (f @ rij) / (rij @ rij) * rij
+            assert full - want["xz"] == pytest.approx(rij[0] * tang[2], rel=1e-9)
+            assert abs(rij[0] * tang[2]) > 1e-3 * abs(want["xz"])
+        else:
+            assert fr < 0 and want["zz"] < 0  # a pull: tension, negative (eq. 8)
+            assert full == pytest.approx(want["xz"], rel=1e-9)
+
+
+def test_a_run_resumed_from_before_the_stress_parts_keeps_its_windows_under_the_new_header(
+        tmp_path):  # fmt: skip
+    from chuteflow.measure import PROFILE_COLUMNS, read_profiles
+    from chuteflow.measure.profiles import NEWER_COLUMNS
+
+    sim = _settled_bed()
+    sp = ProfileSampler(10.0, 1.0, 2, path=tmp_path / "profiles.csv")
+    for _ in range(3):
+        sim.run(10)
+        sp.sample(sim)
+    state = sp.state()
+    # The file and checkpoint of a run from before the parts: their columns gone.
+    old = [c for c in PROFILE_COLUMNS if c not in NEWER_COLUMNS]
+    prof = read_profiles(tmp_path / "profiles.csv")
+    rows = np.column_stack([prof[c] for c in old])
+    (tmp_path / "profiles.csv").write_text(",".join(old) + "\n" + "\n".join(
+        ",".join(f"{v:.10g}" for v in r) for r in rows) + "\n")  # fmt: skip
+    state["prof_acc"] = state["prof_acc"][:, :21]
+    back = ProfileSampler(10.0, 1.0, 2, path=tmp_path / "profiles.csv")
+    back.restore(state)
+    sim.run(10)
+    back.sample(sim)  # closes the open window: the new columns NaN for it
+    got = read_profiles(tmp_path / "profiles.csv")
+    assert list(got) == list(PROFILE_COLUMNS) and set(got["window"]) == {0, 1}
+    assert np.isnan(got["sxx_n"]).all() and np.allclose(got["szz_c"][:10], prof["szz_c"])
+    assert np.isfinite(got["szz_c"]).all()
+
+
 def test_contact_lifetime_of_a_binary_collision_matches_its_kinematics():
     # Centres within 1.01 d: approach 0.01 d at relative speed 1, the collision t_c, and the
     # separation at e_n: 0.01 + 4.9712e-3 + 0.01 / 0.88313 = 0.02629 tau.

@@ -1,7 +1,11 @@
 """chuteflow: DEM of cohesive granular chute flow (Brewster et al., PRE 72, 061301, 2005)."""
 
-from .config import Config, ConfigError, load, preset
-from .engine import BlowUpError, Simulation
+from ._numba_cache import use_source_keyed_cache
+
+use_source_keyed_cache()  # before any kernel is defined
+
+from .config import Config, ConfigError, load, preset  # noqa: E402 (after the cache's place)
+from .engine import BlowUpError, Simulation  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -539,6 +539,8 @@ class Profile:
 
 #: The contact part of the stress (eq. 8) that ``average_windows`` keeps in ``extra``.
 CONTACT_STRESS = ("sxx_c", "szz_c", "sxz_c", "szx_c")
+#: And its parts from the normal forces alone, of all pairs (_n) and of the gap's (_g).
+STRESS_PARTS = ("sxx_n", "szz_n", "sxz_n", "sxx_g", "szz_g", "sxz_g")
 
 
 def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
@@ -559,6 +561,14 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
     z = prof["z"][prof["window"] == wins[0]] - base_top
     n = len(wins)
     mean = {k: a.mean(axis=0) for k, a in stack.items()}
+    # The stress's parts, over the windows that have them (a run resumed from a checkpoint
+    # written before them has one window without).
+    parts = [k for k in STRESS_PARTS if k in prof]
+    for key in parts:
+        a = np.array([prof[key][prof["window"] == w] for w in wins])
+        with np.errstate(invalid="ignore"):
+            known = np.isfinite(a).all(axis=1)
+            mean[key] = a[known].mean(axis=0) if known.any() else np.full(a.shape[1], np.nan)
     # Rate of change of the momentum density per bin (the inertia in the momentum balance of a
     # flow that is not steady): from the instantaneous momentum of the first and last samples
     # of the span where the sampler kept it (exact up to sampling noise), else the trend of the
@@ -590,7 +600,7 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
                "vz": mean["vz"][keep],
                "dmom_dt": dmom[keep], "dmomz_dt": dmomz[keep], "n_windows": np.array(n),
                "phi_windows": stack["phi"][:, keep], "t_span": np.array([t0, t1]),
-               **{k: mean[k][keep] for k in contact}},
+               **{k: mean[k][keep] for k in (*contact, *parts)}},
     )  # fmt: skip
 
 
@@ -2065,6 +2075,14 @@ class FabricProfile(Analysis):
     Errors are jackknives over the file's blocks of time (the stress's own error is not in
     them).
 
+    Where the profile has the stress's parts (``sxx_n`` ...: the normal forces alone, and
+    those of the pairs in the cohesive gap), the layer's s splits along the stress's axis into
+    ``stress_touching_normal`` (the touching pairs' normal forces), ``stress_tangential`` and
+    ``stress_gap`` (the gap's pull), each a projection of its part's deviator over the contact
+    pressure: they sum to s. ``normal_forces`` = stress_touching_normal - f is what the
+    touching normal forces' own anisotropy adds to the fabric's; ``pressure_gap`` the gap's
+    share of the contact pressure (negative: a pull).
+
     ``compute(table, base_top, profile=None, plug_thickness=0)``: the file's columns, the
     base's top [d from the bottom of the base], the window's :class:`Profile` and w [d]."""
 
@@ -2081,6 +2099,8 @@ class FabricProfile(Analysis):
     layer_stress_ratio = result("the layer's contact stress ratio (1)")
     misalignment = result("fabric axis - stress axis (Fitted) [deg], within +-90")
     share = result("f / s (Fitted): the fabric's part of the stress's anisotropy")
+    parts = result("dict: stress_touching_normal, stress_tangential, stress_gap, "
+                   "normal_forces, pressure_gap (1; empty without the profile's parts)")
 
     def compute(self, table: dict[str, np.ndarray], base_top: float,
                 profile: Profile | None = None,
@@ -2141,6 +2161,7 @@ class FabricProfile(Analysis):
         self.layer_anisotropy = Fitted(value[1], err(jk[:, 1]) if jk.size else math.nan)
         self.layer_stress_axis = self.layer_stress_ratio = math.nan
         self.misalignment = self.share = NAN
+        self.parts = {}
         if stress is not None and lay.any() and math.isfinite(hi):
             inside = (profile.z >= 0.0) & (profile.z <= hi)
             e = profile.extra
@@ -2153,7 +2174,32 @@ class FabricProfile(Analysis):
             self.misalignment = Fitted(mis, self.layer_axis.err)
             share_jk = jk[:, 1] / sr if jk.size else np.zeros(0)
             self.share = Fitted(value[1] / sr, err(share_jk) if share_jk.size else math.nan)
+            if all(k in e for k in STRESS_PARTS):
+                self.parts = self._parts(e, inside, sxz, value[1])
         return self
+
+    def _parts(self, e: dict[str, np.ndarray], inside: np.ndarray, sxz: np.ndarray,
+               f: float) -> dict[str, float]:  # fmt: skip
+        # Each part's in-plane deviator projected on the contact stress's major axis, over the
+        # contact pressure: the projections add up to the contact stress's own ratio.
+        def mean(k: str) -> float:
+            return float(np.mean(e[k][inside]))
+
+        c = (mean("sxx_c"), mean("szz_c"), float(np.mean(sxz[inside])))
+        n = (mean("sxx_n"), mean("szz_n"), mean("sxz_n"))
+        g = (mean("sxx_g"), mean("szz_g"), mean("sxz_g"))
+        pressure = 0.5 * (c[0] + c[1])
+        if not (pressure > 0 and all(map(math.isfinite, (*n, *g)))):
+            return {}
+        two = math.radians(2.0 * self.layer_stress_axis)
+
+        def proj(t: tuple[float, float, float]) -> float:
+            return (0.5 * (t[0] - t[1]) * math.cos(two) + t[2] * math.sin(two)) / pressure
+
+        touching = proj(n) - proj(g)
+        return {"stress_touching_normal": touching, "stress_tangential": proj(c) - proj(n),
+                "stress_gap": proj(g), "normal_forces": touching - f,
+                "pressure_gap": 0.5 * (g[0] + g[1]) / pressure}
 
     def rows(self) -> list[dict[str, Any]]:
         """One row per bin, for ``analysis/contact_fabric.csv``."""
@@ -2164,7 +2210,8 @@ class FabricProfile(Analysis):
         return {"layer": list(self.layer), **self.layer_axis.items("axis"),
                 **self.layer_anisotropy.items("anisotropy"),
                 "stress_axis": self.layer_stress_axis, "stress_ratio": self.layer_stress_ratio,
-                **self.misalignment.items("misalignment"), **self.share.items("share")}  # fmt: skip
+                **self.misalignment.items("misalignment"), **self.share.items("share"),
+                **self.parts}  # fmt: skip
 
     def plot(self, ax: Any = None) -> Any:
         """The fabric's anisotropy and the contact stress's ratio against height."""

@@ -234,7 +234,13 @@ SCHEMA: tuple[Key, ...] = (
         ("misalignment", "deg", " (fabric axis - stress axis)"), ("misalignment_err", "deg", ""),
         ("share", "1", " (anisotropy / stress_ratio: 1 where every contact carried the same "
          "normal force)"),
-        ("share_err", "1", " (jackknife over blocks of time)"))],
+        ("share_err", "1", " (jackknife over blocks of time)"),
+        ("stress_touching_normal", "1", " (the touching pairs' normal forces' part of "
+         "stress_ratio)"), ("stress_tangential", "1", " (the tangential forces' part)"),
+        ("stress_gap", "1", " (the cohesive gap's pairs' part)"),
+        ("normal_forces", "1", " (stress_touching_normal - anisotropy: the normal forces' own "
+         "anisotropy's part)"),
+        ("pressure_gap", "1", " (the gap's share of the contact pressure; negative: a pull)"))],
     *[Key(f"contact_clusters.{k}", u, f"clusters of long-lived contacts: {k}") for k, u in (
         ("snapshots", "1"), ("grains", "1"), ("n_clusters", "1"), ("min_age", "tau"),
         ("range", "d"), ("sizes", "grains"), ("per_snapshot", "1"),

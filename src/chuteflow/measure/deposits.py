@@ -9,9 +9,11 @@ import math
 from ..constants import RADIUS, V_GRAIN
 
 # Accumulator columns per bin: mass, momentum (3), kinetic tensor (6: xx yy zz xy xz yz), the
-# contact stress r^a F^b (9, a-major), touching-pair ends, grain centres.
-MASS, MOM, KIN, CON, NCON, NCEN = 0, 1, 4, 10, 19, 20
-NACC = 21
+# contact stress r^a F^b (9, a-major), touching-pair ends, grain centres, and the contact
+# stress's part from the normal forces alone, r^a (F.n) n^b (3: xx zz xz), of all pairs and of
+# the pairs in the cohesive gap (not touching).
+MASS, MOM, KIN, CON, NCON, NCEN, NOR, GAP = 0, 1, 4, 10, 19, 20, 21, 24
+NACC = 27
 KIN_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz")
 KIN_IDX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 
@@ -74,8 +76,9 @@ def make_grain_deposit(slab_volume_compiled, add):
 
 def make_pair_deposit(contact_ij, min_image, branch_share_compiled, add):
     """Listed pair k = (i, nbr[k]): the contact law at the sampled state with the history held
-    (dt = 0), its r_ij^a F_ij^b shared between the bins its branch vector crosses (eq. 8), and
-    its two ends counted for the coordination where the grains touch."""
+    (dt = 0), its r_ij^a F_ij^b shared between the bins its branch vector crosses (eq. 8), the
+    same for its normal force alone (apart for a pair in the gap), and its two ends counted
+    for the coordination where the grains touch."""
 
     def pair_deposit(acc, i, k, x, v, w, frozen, nbr, hist, Lbox, inv_L, params, rcut2, dz,
                      nbins):  # fmt: skip
@@ -90,6 +93,8 @@ def make_pair_deposit(contact_ij, min_image, branch_share_compiled, add):
         zj = zi - dzz
         lo = min(zi, zj)
         hi = max(zi, zj)
+        fr = (fx * dx + fy * dy + fz * dzz) / rsq  # r^a F_n^b = fr r^a r^b
+        gap = rsq >= 1.0
         if rsq < 1.0:  # touching: coordination by centre
             bc = int(math.floor(zi / dz))
             if 0 <= bc < nbins:
@@ -112,5 +117,13 @@ def make_pair_deposit(contact_ij, min_image, branch_share_compiled, add):
             add(acc, b, CON + 6, frac * dzz * fx)
             add(acc, b, CON + 7, frac * dzz * fy)
             add(acc, b, CON + 8, frac * dzz * fz)
+            nxx, nzz, nxz = frac * fr * dx * dx, frac * fr * dzz * dzz, frac * fr * dx * dzz
+            add(acc, b, NOR, nxx)
+            add(acc, b, NOR + 1, nzz)
+            add(acc, b, NOR + 2, nxz)
+            if gap:
+                add(acc, b, GAP, nxx)
+                add(acc, b, GAP + 1, nzz)
+                add(acc, b, GAP + 2, nxz)
 
     return pair_deposit

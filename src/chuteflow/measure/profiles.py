@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..constants import RHO_S
-from .deposits import CON, KIN, KIN_IDX, KIN_NAMES, MASS, MOM, NACC, NCEN, NCON
+from .deposits import CON, GAP, KIN, KIN_IDX, KIN_NAMES, MASS, MOM, NACC, NCEN, NCON, NOR
 
 if TYPE_CHECKING:
     from ..engine import Simulation
@@ -45,13 +45,16 @@ PROFILE_COLUMNS = (
     "window", "t_start", "t_end", "samples", "z", "phi", "rho", "vx", "vy", "vz", "T",
     "coordination", "sxx", "syy", "szz", "sxy", "sxz", "syz", "szx",
     "sxx_k", "szz_k", "sxz_k", "sxx_c", "szz_c", "sxz_c", "szx_c",
+    "sxx_n", "szz_n", "sxz_n", "sxx_g", "szz_g", "sxz_g",
     "mx_t0", "mz_t0", "mx_t1", "mz_t1",
 )  # fmt: skip
+#: Columns a profiles.csv written before them lacks (NaN when such a run is resumed).
+NEWER_COLUMNS = ("sxx_n", "szz_n", "sxz_n", "sxx_g", "szz_g", "sxz_g")
 PROFILE_UNITS = {
     "window": "1", "t_start": "tau", "t_end": "tau", "samples": "1", "z": "d (bin centre)",
     "phi": "1", "rho": "m/d^3", "vx": "sqrt(g d)", "vy": "sqrt(g d)", "vz": "sqrt(g d)",
-    "T": "g d", "coordination": "1", **{c: "m g/d^2" for c in PROFILE_COLUMNS[12:26]},
-    **{c: "m sqrt(g d)/d^3" for c in PROFILE_COLUMNS[26:]},
+    "T": "g d", "coordination": "1", **{c: "m g/d^2" for c in PROFILE_COLUMNS[12:32]},
+    **{c: "m sqrt(g d)/d^3" for c in PROFILE_COLUMNS[32:]},
 }  # fmt: skip
 
 
@@ -71,6 +74,8 @@ def profile_table(acc: np.ndarray, samples: int, area: float, dz: float) -> dict
             for p, a in enumerate("xyz")
             for q, b in enumerate("xyz")
         }
+        normal = {c: acc[:, NOR + m] / s / vol for m, c in enumerate(("xx", "zz", "xz"))}
+        gap = {c: acc[:, GAP + m] / s / vol for m, c in enumerate(("xx", "zz", "xz"))}
         T = np.where(mass > 0, (kin["xx"] + kin["yy"] + kin["zz"]) * vol / (3 * mass), 0.0)
         ncen = acc[:, NCEN] / s
         coord = np.where(ncen > 0, acc[:, NCON] / s / np.maximum(ncen, 1e-300), 0.0)
@@ -83,6 +88,7 @@ def profile_table(acc: np.ndarray, samples: int, area: float, dz: float) -> dict
         "szx": kin["xz"] + con["zx"],
         "sxx_k": kin["xx"], "szz_k": kin["zz"], "sxz_k": kin["xz"],
         "sxx_c": con["xx"], "szz_c": con["zz"], "sxz_c": con["xz"], "szx_c": con["zx"],
+        **{f"s{c}_n": normal[c] for c in normal}, **{f"s{c}_g": gap[c] for c in gap},
     }  # fmt: skip
     return out
 
@@ -177,15 +183,21 @@ class ProfileSampler:
     def restore(self, state: dict[str, np.ndarray]) -> None:
         self.samples, self.t_start = int(state["prof_samples"]), float(state["prof_t_start"])
         self.n_windows = int(state["prof_n_windows"])
-        self.acc[:] = state["prof_acc"]
+        acc = np.asarray(state["prof_acc"])
+        self.acc[:] = math.nan  # a checkpoint from before the later columns: unknown there
+        self.acc[:, : acc.shape[1]] = acc
         self.m_first[:] = state["prof_m_first"]
         self._sums = None
         if self.path is not None and self.path.exists():
-            # Keep only the windows closed before the checkpoint.
+            # Keep only the windows closed before the checkpoint, under today's header (a file
+            # from before the later columns gets them as NaN).
             lines = self.path.read_text().splitlines()
-            keep = [lines[0]] + [ln for ln in lines[1:] if int(float(ln.split(",")[0]))
-                                 < self.n_windows]  # fmt: skip
-            self.path.write_text("\n".join(keep) + "\n")
+            names = lines[0].split(",")
+            keep = [ln.split(",") for ln in lines[1:]
+                    if int(float(ln.split(",")[0])) < self.n_windows]  # fmt: skip
+            cols = [names.index(c) if c in names else None for c in PROFILE_COLUMNS]
+            rows = [",".join(r[k] if k is not None else "nan" for k in cols) for r in keep]
+            self.path.write_text("\n".join([",".join(PROFILE_COLUMNS), *rows]) + "\n")
 
 
 def read_profiles(path: str | Path) -> dict[str, np.ndarray]:
