@@ -1552,6 +1552,13 @@ def _linear_fit(X: np.ndarray, y: np.ndarray, with_cov: bool = False) -> tuple[A
 # --- contact lifetimes -----------------------------------------------------------------------
 
 
+def time_blocks(t: np.ndarray, blocks: int) -> np.ndarray:
+    """Which of ``blocks`` equal spans of [min t, max t] each time falls in (0 .. blocks - 1),
+    for jackknives over blocks of start time."""
+    edges = np.linspace(t.min(), t.max(), blocks + 1)
+    return np.clip(np.searchsorted(edges, t, side="right") - 1, 0, blocks - 1)
+
+
 def _kaplan_meier(d: np.ndarray, ended: np.ndarray) -> tuple[np.ndarray, ...]:
     # The product-limit estimate over the distinct durations: (times, at risk, ended there,
     # S just after each time). A contact censored at t was still at risk at t.
@@ -1648,8 +1655,7 @@ class ContactSurvival(Analysis):
         if starts is not None:
             st = np.asarray(starts, float)
             if st.shape == d.shape and st.size and np.all(np.isfinite(st)):
-                edges = np.linspace(st.min(), st.max(), self.blocks + 1)
-                block = np.clip(np.searchsorted(edges, st, side="right") - 1, 0, self.blocks - 1)
+                block = time_blocks(st, self.blocks)
                 x, med = [], []
                 for b in range(self.blocks):
                     keep = block != b
@@ -2005,9 +2011,8 @@ class ContactOrientation(Analysis):
         # Spans of start time where known, else spans of the file's order (closed contacts
         # come in the order they ended).
         if np.isfinite(starts).any():
-            s = np.where(np.isfinite(starts), starts, np.nanmax(starts))
-            edges = np.linspace(s.min(), s.max(), self.blocks + 1)
-            return np.clip(np.searchsorted(edges, s, side="right") - 1, 0, self.blocks - 1)
+            return time_blocks(np.where(np.isfinite(starts), starts, np.nanmax(starts)),
+                               self.blocks)  # fmt: skip
         return np.arange(starts.size) * self.blocks // max(starts.size, 1)
 
     def _fabric(self, n: np.ndarray, sel: np.ndarray,
@@ -2164,28 +2169,26 @@ class FabricProfile(Analysis):
         self.parts = {}
         if stress is not None and lay.any() and math.isfinite(hi):
             inside = (profile.z >= 0.0) & (profile.z <= hi)
-            e = profile.extra
-            sxz = 0.5 * (e["sxz_c"] + e["szx_c"])
-            self.layer_stress_axis, self.layer_stress_ratio = _tensor_axis(
-                float(e["sxx_c"][inside].mean()), float(e["szz_c"][inside].mean()),
-                float(sxz[inside].mean()))  # fmt: skip
+            c = (float(e["sxx_c"][inside].mean()), float(e["szz_c"][inside].mean()),
+                 float(sxz[inside].mean()))  # fmt: skip
+            self.layer_stress_axis, self.layer_stress_ratio = _tensor_axis(*c)
             sa, sr = self.layer_stress_axis, self.layer_stress_ratio
             mis = float(_wrapped(np.array([value[0]]), sa)[0])
             self.misalignment = Fitted(mis, self.layer_axis.err)
             share_jk = jk[:, 1] / sr if jk.size else np.zeros(0)
             self.share = Fitted(value[1] / sr, err(share_jk) if share_jk.size else math.nan)
             if all(k in e for k in STRESS_PARTS):
-                self.parts = self._parts(e, inside, sxz, value[1])
+                self.parts = self._parts(e, inside, c, value[1])
         return self
 
-    def _parts(self, e: dict[str, np.ndarray], inside: np.ndarray, sxz: np.ndarray,
-               f: float) -> dict[str, float]:  # fmt: skip
-        # Each part's in-plane deviator projected on the contact stress's major axis, over the
-        # contact pressure: the projections add up to the contact stress's own ratio.
+    def _parts(self, e: dict[str, np.ndarray], inside: np.ndarray,
+               c: tuple[float, float, float], f: float) -> dict[str, float]:  # fmt: skip
+        # Each part's in-plane deviator projected on the contact stress's (c: the layer's
+        # mean xx, zz, symmetrised xz) major axis, over the contact pressure: the projections
+        # add up to the contact stress's own ratio.
         def mean(k: str) -> float:
             return float(np.mean(e[k][inside]))
 
-        c = (mean("sxx_c"), mean("szz_c"), float(np.mean(sxz[inside])))
         n = (mean("sxx_n"), mean("szz_n"), mean("sxz_n"))
         g = (mean("sxx_g"), mean("szz_g"), mean("sxz_g"))
         pressure = 0.5 * (c[0] + c[1])

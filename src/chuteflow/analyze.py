@@ -305,12 +305,11 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
             "fraction_longer_than_0.3tau": survival.closed_fraction if lifetimes.size else None,
             **(survival.to_dict() if survival.n_closed + survival.n_open else {}),
         })  # fmt: skip
-    by_height = survival_by_height(d / "contact_lifetimes_bed.csv", base_top, p,
-                                   objs["plug"].plug_thickness)
+    bed = bed_contacts(d / "contact_lifetimes_bed.csv")
+    by_height = survival_by_height(bed, base_top, p, objs["plug"].plug_thickness)
     if by_height is not None:
         summary["contact_survival_by_height"] = clean(by_height.to_dict())
-    orientation = contact_orientation(d / "contact_lifetimes_bed.csv", base_top, p,
-                                      objs["plug"].plug_thickness)  # fmt: skip
+    orientation = contact_orientation(bed, base_top, p, objs["plug"].plug_thickness)
     if orientation is not None:
         summary["contact_orientation"] = clean(orientation.to_dict())
     fabric = None
@@ -469,27 +468,30 @@ def write_profiles_netcdf(prof: dict[str, np.ndarray], base_top: float, path: Pa
     atomic_write(path, lambda fh: fh.write(bytes(raw)), binary=True)
 
 
-def survival_by_height(path: Path, base_top: float, p: Profile,
-                       plug_thickness: float) -> SurvivalByHeight | None:  # fmt: skip
-    """What ``contact_lifetimes_bed.csv`` (the bed's contacts, written since 2026-12-18) says
-    by height, beside the window's profile; None without the file or a contact in it."""
+def bed_contacts(path: Path) -> dict[str, np.ndarray] | None:
+    """``contact_lifetimes_bed.csv`` (the bed's contacts, written since 2026-12-18) as
+    columns; None without the file or a contact in it."""
     if not path.exists():
         return None
     _, lt = read_csv(path)
-    if not lt or lt["duration"].size == 0:
+    return lt if lt and lt["duration"].size else None
+
+
+def survival_by_height(lt: dict[str, np.ndarray] | None, base_top: float, p: Profile,
+                       plug_thickness: float) -> SurvivalByHeight | None:  # fmt: skip
+    """What the bed's contacts (:func:`bed_contacts`) say by height, beside the window's
+    profile; None without them."""
+    if lt is None:
         return None
     return SurvivalByHeight().compute(lt["duration"], lt["still_open"] == 1,
                                       lt["z"] - base_top, lt["start"], p, plug_thickness)
 
 
-def contact_orientation(path: Path, base_top: float, p: Profile,
+def contact_orientation(lt: dict[str, np.ndarray] | None, base_top: float, p: Profile,
                         plug_thickness: float) -> ContactOrientation | None:  # fmt: skip
-    """How the flowing layer's contacts form and break (``contact_lifetimes_bed.csv`` with
-    normals, written since 2026-12-19); None without them."""
-    if not path.exists():
-        return None
-    _, lt = read_csv(path)
-    if not lt or "nx0" not in lt or lt["duration"].size == 0:
+    """How the flowing layer's contacts form and break (the bed's contacts with normals,
+    written since 2026-12-18); None without them."""
+    if lt is None or "nx0" not in lt:
         return None
     births, deaths = (np.stack([lt[f"n{c}{w}"] for c in "xyz"], axis=1) for w in "01")
     return ContactOrientation().compute(lt["duration"], lt["still_open"] == 1,

@@ -27,6 +27,18 @@ def unit_normals(rij: np.ndarray) -> np.ndarray:
     return n
 
 
+Scan = tuple[np.ndarray, np.ndarray, np.ndarray]  # keys, midpoints' heights, separations
+
+
+def picked(scan: Scan, zlo: float, zhi: float, r2: float) -> Scan:
+    """The contacts of a wider ``slab_contacts`` scan that the backend would find for this slab
+    and range: its own test (``measure.deposits.slab_contact``), term for term."""
+    keys, zmid, rij = scan
+    dx, dy, dz = rij[:, 0], rij[:, 1], rij[:, 2]
+    mine = (dx * dx + dy * dy + dz * dz < r2) & (zlo <= zmid) & (zmid <= zhi)
+    return keys[mine], zmid[mine], rij[mine]
+
+
 class ContactLifetimes:
     """Durations of contacts in a slab (SPEC §6, the paper's Fig. 8).
 
@@ -68,20 +80,13 @@ class ContactLifetimes:
         self.t_last = -math.inf
         self.samples = 0
 
-    def sample(self, sim: Simulation,
-               scan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:  # fmt: skip
+    def sample(self, sim: Simulation, scan: Scan | None = None) -> None:
         """Add the contacts of the slab now, found in the simulation's backend; or picked from
         ``scan``, the backend's ``slab_contacts`` over a slab and range that hold this one's
         (one pass over the list for several trackers)."""
-        if scan is None:
-            keys, zmid, rij = sim.backend.slab_contacts(self.zlo, self.zhi, self.r2)
-        else:
-            keys, zmid, rij = scan
-            dx, dy, dz = rij[:, 0], rij[:, 1], rij[:, 2]
-            # The backend's own test (measure.deposits.slab_contact), term for term.
-            mine = (dx * dx + dy * dy + dz * dz < self.r2) & (self.zlo <= zmid) & (zmid <= self.zhi)
-            keys, zmid, rij = keys[mine], zmid[mine], rij[mine]
-        self.add(sim.time, keys, zmid, rij)
+        found = (sim.backend.slab_contacts(self.zlo, self.zhi, self.r2) if scan is None
+                 else picked(scan, self.zlo, self.zhi, self.r2))  # fmt: skip
+        self.add(sim.time, *found)
 
     def add(self, t: float, now: np.ndarray, znow: np.ndarray, rij: np.ndarray) -> None:
         """Add one sample at time ``t`` [tau]: the contacts' keys, their midpoints' heights [d]
@@ -255,8 +260,7 @@ class ContactClusters:
         """The squared contact range [d^2]."""
         return self.tracker.r2
 
-    def sample(self, sim: Simulation,
-               scan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:  # fmt: skip
+    def sample(self, sim: Simulation, scan: Scan | None = None) -> None:
         """Add the bed's contacts now (``scan``: as :meth:`ContactLifetimes.sample`)."""
         if self.tracker.samples == 0:
             self.t_first = sim.time
@@ -310,6 +314,8 @@ class ContactClusters:
 
 #: The fabric's components, in the order ``ContactFabric`` keeps them.
 FABRIC_COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
+_FABRIC_I = ["xyz".index(c[0]) for c in FABRIC_COMPONENTS]
+_FABRIC_J = ["xyz".index(c[1]) for c in FABRIC_COMPONENTS]
 
 
 class ContactFabric:
@@ -334,14 +340,12 @@ class ContactFabric:
         self.block_counts = np.zeros(0, np.int64)  # samples per block
         self.samples = 0
 
-    def sample(self, sim: Simulation,
-               scan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:  # fmt: skip
+    def sample(self, sim: Simulation, scan: Scan | None = None) -> None:
         """Add the bed's touching contacts now (``scan``: as :meth:`ContactLifetimes.sample`)."""
-        keys, zmid, rij = scan if scan is not None else sim.backend.slab_contacts(
-            -math.inf, math.inf, self.r2)  # fmt: skip
-        dx, dy, dz = rij[:, 0], rij[:, 1], rij[:, 2]
-        mine = dx * dx + dy * dy + dz * dz < self.r2
-        self.add(zmid[mine], unit_normals(rij[mine]))
+        bed = (-math.inf, math.inf, self.r2)
+        _, zmid, rij = (sim.backend.slab_contacts(*bed) if scan is None
+                        else picked(scan, *bed))  # fmt: skip
+        self.add(zmid, unit_normals(rij))
 
     def add(self, zmid: np.ndarray, n: np.ndarray) -> None:
         """Add one sample: the contacts' midpoints' heights [d] and unit normals (M, 3)."""
@@ -353,9 +357,7 @@ class ContactFabric:
         if nbins > self.sums.shape[1]:
             grow = np.zeros((self.sums.shape[0], nbins - self.sums.shape[1], self.sums.shape[2]))
             self.sums = np.concatenate([self.sums, grow], axis=1)
-        i, j = zip(*[("xyz".index(c[0]), "xyz".index(c[1])) for c in FABRIC_COMPONENTS],
-                   strict=True)  # fmt: skip
-        nn = n[:, list(i)] * n[:, list(j)]
+        nn = n[:, _FABRIC_I] * n[:, _FABRIC_J]
         block = self.sums[-1]
         block[:, 0] += np.bincount(k, minlength=nbins)
         for c in range(nn.shape[1]):

@@ -94,8 +94,8 @@ def make_pair_deposit(contact_ij, min_image, branch_share_compiled, add):
         lo = min(zi, zj)
         hi = max(zi, zj)
         fr = (fx * dx + fy * dy + fz * dzz) / rsq  # r^a F_n^b = fr r^a r^b
-        gap = rsq >= 1.0
-        if rsq < 1.0:  # touching: coordination by centre
+        touching = rsq < 1.0
+        if touching:  # coordination by centre
             bc = int(math.floor(zi / dz))
             if 0 <= bc < nbins:
                 add(acc, bc, NCON, 1.0)
@@ -121,7 +121,7 @@ def make_pair_deposit(contact_ij, min_image, branch_share_compiled, add):
             add(acc, b, NOR, nxx)
             add(acc, b, NOR + 1, nzz)
             add(acc, b, NOR + 2, nxz)
-            if gap:
+            if not touching:  # in the cohesive gap
                 add(acc, b, GAP, nxx)
                 add(acc, b, GAP + 1, nzz)
                 add(acc, b, GAP + 2, nxz)
