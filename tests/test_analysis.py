@@ -292,8 +292,9 @@ def test_mu_of_I_fit_recovers_a_friction_law_and_analyze_draws_the_rheology(tmp_
     s = json.loads((out / "summary.json").read_text())
     assert s["mu_I_fit"]["a"] == pytest.approx(0.5, rel=0.1)
     data = np.genfromtxt(out / "rheology.csv", delimiter=",", names=True)
-    assert set(data.dtype.names) == {"z", "shear_rate", "tau", "szz", "I", "mu", "phi"}
+    assert set(data.dtype.names) == {"z", "shear_rate", "tau", "szz", "I", "mu", "phi", "coh"}
     assert np.allclose(data["mu"], data["tau"] / data["szz"], rtol=1e-6)
+    assert np.allclose(data["coh"], 85.78 * 0.08 / data["szz"], rtol=1e-4)  # F_max / sigma_zz
     assert (out / "rheology.png").stat().st_size > 1000
 
 

@@ -68,7 +68,7 @@ def ke_trend(time: np.ndarray, ke: np.ndarray) -> tuple[float, float, float]:
     if tb.size < 3:
         slope, err = float(np.polyfit(tb, eb, 1)[0]), math.inf
     else:
-        (_, slope), (_, err), _ = _linear_fit(np.column_stack([np.ones_like(tb), tb]), eb)
+        (_, slope), (_, err), _ = linear_fit(np.column_stack([np.ones_like(tb), tb]), eb)
     if not mean > 0:
         return 0.0, 0.0, mean
     return float(slope * span / mean), float(err * span / mean), mean
@@ -468,7 +468,7 @@ def _approach_span(tb: np.ndarray, eb: np.ndarray, ke_w: float, ke_w_err: float,
     seen = True
     if T >= 0.999 * _APPROACH_T[-1] * length:
         X = np.column_stack([np.ones_like(tb), tb])
-        (a, slope), (_, err), _ = _linear_fit(X, eb)
+        (a, slope), (_, err), _ = linear_fit(X, eb)
         k = float(eb.mean())
         seen = abs(slope * length) <= tol * k
         T = T_lo = T_hi = math.nan
@@ -1014,7 +1014,7 @@ class PlugHistory(Analysis):
         if len(fit) >= 3:
             t = np.array([0.5 * (r["t_start"] + r["t_end"]) for r in fit])
             w = np.array([r["plug_thickness_velocity"] for r in fit])
-            coef, e, _ = _linear_fit(np.column_stack([t, np.ones_like(t)]), w)
+            coef, e, _ = linear_fit(np.column_stack([t, np.ones_like(t)]), w)
             self.growth_rate = float(coef[0])
             self.growth_rate_err = float(e[0])
             self.fit_window = (float(fit[0]["t_start"]), float(fit[-1]["t_end"]))
@@ -1407,7 +1407,7 @@ class StressFit(Analysis):
         self.rms_residual = math.nan
         self.omega = {name: NAN for name, _ in OMEGA_HEIGHTS}
         if self.fitted:
-            coef, e, rms, cov = _linear_fit(np.column_stack([g[sel] ** 2, g[sel]]),
+            coef, e, rms, cov = linear_fit(np.column_stack([g[sel] ** 2, g[sel]]),
                                             p.tau[sel] - self.tau_c, with_cov=True)  # fmt: skip
             self.kappa = Fitted(float(coef[0]), float(e[0]))
             self.beta = Fitted(float(coef[1]), float(e[1]))
@@ -1446,7 +1446,7 @@ class _IFit(Analysis):
         self.coef = (NAN, NAN)
         self.I_min = self.I_max = self.rms_residual = math.nan
         if self.fitted:
-            c, e, rms = _linear_fit(np.column_stack([np.ones(inertial.size),
+            c, e, rms = linear_fit(np.column_stack([np.ones(inertial.size),
                                                      self.sign * inertial]), y)  # fmt: skip
             self.coef = (Fitted(float(c[0]), float(e[0])), Fitted(float(c[1]), float(e[1])))
             self.I_min, self.I_max = float(inertial.min()), float(inertial.max())
@@ -1499,6 +1499,12 @@ class DilatancyLaw(_IFit):
         return out
 
 
+def cohesion_number(f_max: float, szz: Any) -> np.ndarray:
+    """Coh = F_max / (d^2 sigma_zz) (SPEC §7): the peak cohesive force [m g] against the
+    normal force on a grain's cross-section; ``szz`` in m g / d^2."""
+    return f_max / np.asarray(szz, float)
+
+
 @dataclass
 class StressRheology(Analysis):
     """Rheology from the measured stress (beyond the paper, SPEC §7), over the flowing layer's
@@ -1507,12 +1513,13 @@ class StressRheology(Analysis):
     (``friction``) and :class:`DilatancyLaw` (``dilatancy``); ``direct``, ``mu_I_fit`` and
     ``phi_I`` are their ``to_dict()``, as summary.json holds them."""
 
-    mu_I = result("per flowing bin: z, I, mu, phi, shear_rate, tau, szz (dict of lists)")
+    mu_I = result("per flowing bin: z, I, mu, phi, shear_rate, tau, szz, coh (dict of lists)")
     stress = result("StressFit")
     friction = result("FrictionLaw")
     dilatancy = result("DilatancyLaw")
 
-    def compute(self, p: Profile, h_flow: float) -> StressRheology:
+    def compute(self, p: Profile, h_flow: float, f_max: float = 0.0) -> StressRheology:
+        """``f_max``: the peak cohesive force [m g], for the bins' cohesion number."""
         assert p.tau is not None and p.szz is not None
         self.stress = StressFit().compute(p, h_flow)
         g = p.shear_rate()
@@ -1521,7 +1528,8 @@ class StressRheology(Analysis):
         inertial = g[ok] / np.sqrt(p.szz[ok] / RHO_S)
         self.mu_I = {"z": p.z[ok].tolist(), "I": inertial.tolist(), "mu": mu.tolist(),
                      "phi": p.phi[ok].tolist(), "shear_rate": g[ok].tolist(),
-                     "tau": p.tau[ok].tolist(), "szz": p.szz[ok].tolist()}  # fmt: skip
+                     "tau": p.tau[ok].tolist(), "szz": p.szz[ok].tolist(),
+                     "coh": cohesion_number(f_max, p.szz[ok]).tolist()}  # fmt: skip
         self.friction = FrictionLaw().compute(inertial, mu)
         self.dilatancy = DilatancyLaw().compute(inertial, p.phi[ok])
         return self
@@ -1539,7 +1547,7 @@ class StressRheology(Analysis):
         return self.dilatancy.to_dict()
 
 
-def _linear_fit(X: np.ndarray, y: np.ndarray, with_cov: bool = False) -> tuple[Any, ...]:
+def linear_fit(X: np.ndarray, y: np.ndarray, with_cov: bool = False) -> tuple[Any, ...]:
     """Least squares y ~ X c: the coefficients, their standard errors (from the residuals'
     variance) and the rms residual; with ``with_cov`` the covariance too."""
     coef, *_ = np.linalg.lstsq(X, y, rcond=None)

@@ -31,6 +31,7 @@ from .analysis import (
     SurvivalByHeight,
     WindowScatter,
     average_windows,
+    cohesion_number,
     flowing_thickness,
     momentum_balance,
     plug_eq11,
@@ -123,15 +124,16 @@ def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | Non
     }  # fmt: skip
     objs: dict[str, Any] = {"plug": plug, "bagnold": bag, "modified_bagnold": mod, "omega": om}
     if p.tau is not None and p.szz is not None:
-        rh = StressRheology().compute(p, mod.h)
+        rh = StressRheology().compute(p, mod.h, cc.peak_cohesive_force())
         out["stress_fit"] = rh.direct
         out["momentum_balance"] = momentum_balance(p, theta, plug.surface_height)
-        out["mu_I"] = {k: rh.mu_I.get(k, []) for k in ("z", "I", "mu", "phi")}
+        out["mu_I"] = {k: rh.mu_I.get(k, []) for k in ("z", "I", "mu", "phi", "coh")}
         out["mu_I_fit"] = rh.mu_I_fit
         out["phi_I"] = rh.phi_I
         objs["rheology"] = rh
         base_szz = float(np.interp(1.0, p.z, p.szz))
-        out["cohesion_number_at_base"] = cc.peak_cohesive_force() / base_szz if base_szz else None
+        out["cohesion_number_at_base"] = (
+            float(cohesion_number(cc.peak_cohesive_force(), base_szz)) if base_szz else None)
     return clean(out), objs
 
 
@@ -214,7 +216,7 @@ def _write(outdir: Path, summary: dict[str, Any], p: Profile, objs: dict[str, An
     figures.fits(p, summary, objs, outdir / "fits.png")
     if "rheology" in objs and objs["rheology"].mu_I.get("z"):
         m = objs["rheology"].mu_I
-        keys = ("z", "shear_rate", "tau", "szz", "I", "mu", "phi")
+        keys = ("z", "shear_rate", "tau", "szz", "I", "mu", "phi", "coh")
         write_csv(outdir / "rheology.csv", {k: m[k] for k in keys}, fmt=".8g")
         figures.rheology(objs["rheology"], summary, outdir / "rheology.png")
     if thermo is not None:

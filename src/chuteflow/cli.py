@@ -1,4 +1,5 @@
-"""Command line: ``chuteflow run | config | analyze | steadiness | lammps | sweep | paper``."""
+"""Command line: ``chuteflow run | config | analyze | steadiness | rheology | lammps | sweep |
+paper``."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import PRESETS, Config, ConfigError, apply_overrides, load, tomllib
+from .rheology import DEFAULT_TERMS, TERMS
 
 
 def _parse_value(text: str) -> Any:
@@ -124,6 +126,16 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--tol", type=float, default=None, help="gap counted as levelled "
                     "(default: run.steady_tol's default, 0.05)")
 
+    rh = sub.add_parser("rheology", help="the local law mu(I, Coh), phi(I, Coh) over several "
+                        "steady runs, and the plugs its yield line predicts")
+    rh.add_argument("run_dirs", nargs="+", help="analysed run directories (3 or more, at two or "
+                    "more angles)")
+    rh.add_argument("-o", "--output", required=True, help="output directory")
+    rh.add_argument("--terms", default=",".join(DEFAULT_TERMS), help="the law's terms beside "
+                    f"its constant, from {', '.join(TERMS)} (default: %(default)s)")
+    rh.add_argument("--include-unsteady", action="store_true", help="keep runs the regime "
+                    "rule did not call steady")
+
     def cluster(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("-o", "--output", required=True, help="output directory")
         sp.add_argument("--scheduler", help="address of a running Dask scheduler (default: a "
@@ -184,6 +196,27 @@ def main(argv: list[str] | None = None) -> int:
             if m.get("a") is not None and f.get("b") is not None:
                 print(f"rheology: mu = {m['mu_0']:.3f} + {m['a']:.3g} I, phi = {f['phi_0']:.3f} "
                       f"- {f['b']:.3g} I, I in {m['I_min']:.3g}-{m['I_max']:.3g}")  # fmt: skip
+            return 0
+        if args.command == "rheology":
+            from .rheology import fit_runs, write_local_rheology
+
+            terms = _terms(args.terms)
+            try:
+                lr, runs = fit_runs(args.run_dirs, terms, args.include_unsteady)
+            except (ValueError, FileNotFoundError) as err:
+                raise ConfigError(f"rheology: {err}") from None
+            write_local_rheology(lr, runs, args.output)
+            for t, v in lr.friction.items():
+                print(f"mu term {t}: {v.value:.4g} +- {v.err:.2g}")
+            for q in lr.per_run:
+                print(f"{q['run']}: theta {q['theta']:g}, A {q['A']:g} ({q['steadiness']}): I "
+                      f"{100 * q['I_offset']:+.1f} +- {100 * q['I_offset_err']:.1f} % off the "
+                      f"law; plug {q['plug_thickness']:.2f} measured, "
+                      f"{q['plug_thickness_rheology']:.2f} +- "
+                      f"{q['plug_thickness_rheology_err']:.2f} from the law, "
+                      f"{q['plug_thickness_left_out']:.2f} without the run, "
+                      f"{q['plug_thickness_eq11']:.2f} eq. 11")  # fmt: skip
+            print(f"chuteflow: results in {args.output}")
             return 0
         if args.command == "steadiness":
             from .analyze import approach_text, steadiness
@@ -257,6 +290,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"chuteflow: {err}", file=sys.stderr)
         return 4
     return 1
+
+
+def _terms(text: str) -> tuple[str, ...]:
+    terms = tuple(t.strip() for t in text.split(",") if t.strip())
+    bad = [t for t in terms if t not in TERMS]
+    if bad or not terms or len(set(terms)) < len(terms):
+        raise ConfigError(f"rheology --terms {text}: give distinct terms from "
+                          f"{', '.join(TERMS)}, comma-separated")
+    return terms
 
 
 def _output_dir(path: str) -> None:

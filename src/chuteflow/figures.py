@@ -380,3 +380,69 @@ def survival_by_height(sbh: Any, s: dict[str, Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
+    """The local law across runs (``rheology.LocalRheology``; the data: state_points.csv and
+    plugs.csv): each run's I against Coh with the law's line mu = tan theta, mu against I with
+    the law at fixed Coh, each point's I against the law's, and the plugs."""
+    fig, ax = plt.subplots(2, 2, figsize=(11, 8.5))
+    thetas = sorted({r.theta for r in runs})
+    cmap = plt.get_cmap("viridis")
+    colour = {t: cmap(k / max(len(thetas) - 1, 1)) for k, t in enumerate(thetas)}
+    marks = "osD^v<>ph*"
+    amark = {a: marks[k % len(marks)] for k, a in enumerate(sorted({r.A for r in runs}))}
+    for r in runs:
+        c, m = colour[r.theta], amark[r.A]
+        ax[0, 0].plot(r.coh, r.inertial, m, color=c, ms=4, mfc="none",
+                      label=f"{r.theta:g} deg, A {r.A:g}")
+        if r.A > 0:
+            cc = np.linspace(0, max(r.coh.max(), 1e-9) * 1.3, 80)
+            mu = np.full_like(cc, math.tan(math.radians(r.theta)))
+            ax[0, 0].plot(cc, np.clip(lr.inertial_at(mu, cc), 0, None), "-", color=c, lw=0.8)
+        ax[0, 1].plot(r.inertial, r.mu, m, color=c, ms=4, mfc="none")
+        i_law = lr.inertial_at(r.mu, r.coh)
+        ax[1, 0].plot(r.surface_height - r.plug_thickness - r.z, r.inertial / i_law - 1, m,
+                      color=c, ms=4, mfc="none")
+    ax[0, 0].set_xlabel(r"Coh = $F_{max} / (d^2 \sigma_{zz})$")
+    ax[0, 0].set_ylabel("I")
+    ax[0, 0].legend(fontsize=6, ncol=2)
+    ax[0, 0].set_title("each run: the line mu(I, Coh) = tan theta", fontsize=8)
+    ii = np.linspace(0, max(float(r.inertial.max()) for r in runs) * 1.1, 50)
+    cmax = max(float(r.coh.max()) for r in runs)
+    for cval in np.unique(np.round(np.linspace(0, cmax, 4), 2)):
+        shade = 0.3 + 0.7 * min(cval / max(cmax, 1e-9), 1.0)
+        ax[0, 1].plot(ii, lr.mu(ii, np.full_like(ii, cval)), "k-", lw=0.8, alpha=shade,
+                      label=f"law, Coh = {cval:g}")
+    ax[0, 1].set_xlabel("I")
+    ax[0, 1].set_ylabel(r"$\mu = \tau / \sigma_{zz}$")
+    ax[0, 1].legend(fontsize=6)
+    f = lr.friction
+    parts = [f"({v.value:.3g} +- {v.err:.2g})" + ("" if t == "1" else f" {t}")
+             for t, v in f.items()]
+    ax[0, 1].set_title("mu = " + " + ".join(parts[:2]) + "\n + " + " + ".join(parts[2:]),
+                       fontsize=7)
+    ax[1, 0].axhline(0, color="0.5", lw=0.8)
+    ax[1, 0].set_xlabel("depth below the plug's underside [d]")
+    ax[1, 0].set_ylabel("I / I of the law - 1")
+    ax[1, 0].set_title("what the local law misses", fontsize=8)
+    k = np.arange(len(lr.per_run))
+    p = lr.per_run
+    ax[1, 1].errorbar(k, [q["plug_thickness"] for q in p],
+                      yerr=[q["plug_thickness_err"] for q in p], fmt="ko", ms=4,
+                      label="measured")  # fmt: skip
+    ax[1, 1].errorbar(k + 0.1, [q["plug_thickness_rheology"] for q in p],
+                      yerr=[q["plug_thickness_rheology_err"] for q in p], fmt="rs", ms=4,
+                      label="law's yield line")  # fmt: skip
+    ax[1, 1].plot(k + 0.2, [q["plug_thickness_left_out"] for q in p], "b^", ms=4,
+                  label="law fitted without the run")
+    ax[1, 1].plot(k - 0.1, [q["plug_thickness_eq11"] for q in p], "gx", ms=5, label="eq. 11")
+    ax[1, 1].set_xticks(k, [f"{q['theta']:g}/{q['A']:g}" for q in p], fontsize=7, rotation=45)
+    ax[1, 1].set_xlabel("theta [deg] / A")
+    ax[1, 1].set_ylabel("plug thickness w [d]")
+    ax[1, 1].legend(fontsize=6)
+    fig.suptitle(f"local rheology over {len(runs)} steady runs (errors: jackknife over runs)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

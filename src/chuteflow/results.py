@@ -161,7 +161,7 @@ SCHEMA: tuple[Key, ...] = (
     *[Key(f"momentum_balance.{a}_{b}_rel_dev", "1", f"measured {a} against the balance: {b}")
       for a in ("tau", "tau_inertial", "szz", "szz_inertial") for b in ("max", "rms")],
     *[Key(f"mu_I.{k}", u, f"mu(I) per bin: {k}") for k, u in (
-        ("z", "d"), ("I", "1"), ("mu", "1"), ("phi", "1"))],
+        ("z", "d"), ("I", "1"), ("mu", "1"), ("phi", "1"), ("coh", "1"))],
     *_fit("mu_I_fit", {"mu_0": "1", "a": "1", "I_min": "1", "I_max": "1", "rms_residual": "1"},
           "mu = mu_0 + a I", ("mu_0", "a")),
     *_fit("phi_I", {"phi_0": "1", "b": "1", "I_min": "1", "I_max": "1", "contrast_max": "1",

@@ -1,0 +1,377 @@
+"""The local rheology across steady runs (beyond the paper, SPEC §7).
+
+One steady chute samples a single friction: the momentum balance makes mu = tau / sigma_zz =
+tan theta at every height, whatever the shear rate, so a run's own ``mu_I_fit`` can only confirm
+that balance. What varies with height is the inertial number I and, with cohesion, the cohesion
+number Coh = F_max / (d^2 sigma_zz) (SPEC §7): each run traces the line mu(I, Coh) = tan theta.
+Runs at several angles and cohesions together fix the local law. Its form follows what Rognon et
+al. found in plane shear (Europhys. Lett. 74, 644 (2006): mu and phi linear in I, with
+coefficients that depend on Coh), here to first order in Coh by default:
+
+    mu(I, Coh)  = mu_s + a I + b Coh + c I Coh,        phi(I, Coh) likewise.
+
+Its yield line (I -> 0), mu_s + b Coh = tan theta, says where a chute's shear stops: the plug's
+underside lies where sigma_zz = F_max / (d^2 Coh_stop). That plug is compared with the measured one
+and with eq. 11, both for the joint fit and for the fit made without the run (a prediction).
+
+A law that is local puts every run's points on it. How far each run lies off the joint fit, as
+the relative change of I that would bring it back, measures what the law misses: the base, the
+plug's edge, nonlocality. Errors are the delete-one jackknife over runs, as a run's points share
+its history and are not independent; each error is the larger of the fit's own and the
+jackknife's.
+
+Units: lengths in d, stresses in m g / d^2, forces in m g.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import brentq
+
+from .analysis import Analysis, cohesion_number, jackknife_se, linear_fit
+from .files import atomic_write_text, read_csv, write_csv
+from .results import Fitted, clean, result
+
+#: The terms a law may hold beside its constant, each a function of (I, Coh).
+TERMS: dict[str, Any] = {
+    "I": lambda i, c: i,
+    "coh": lambda i, c: c,
+    "I*coh": lambda i, c: i * c,
+    "coh^2": lambda i, c: c * c,
+}
+#: Rognon et al.'s form to first order in Coh.
+DEFAULT_TERMS = ("I", "coh", "I*coh")
+#: Coh up to which the yield line is searched for tan theta (beyond it: no plug).
+COH_SEARCH_MAX = 100.0
+
+
+@dataclass
+class RunPoints:
+    """One run's flowing-layer state points (the bins of ``StressRheology.mu_I``) and what the
+    plug prediction needs: its sigma_zz profile, surface and measured plug."""
+
+    name: str
+    theta: float  #: [deg]
+    A: float  #: [m g d]
+    bond_number: float  #: F_max / (m g)
+    regime: str
+    steadiness: str  #: how steady, in words (regime, approach fit's state and gap)
+    surface_height: float  #: [d] above the base
+    plug_thickness: float  #: [d], measured
+    plug_thickness_err: float
+    plug_thickness_eq11: float  #: [d]
+    z: np.ndarray  #: state points' heights [d]
+    inertial: np.ndarray  #: I
+    mu: np.ndarray  #: tau / sigma_zz
+    phi: np.ndarray
+    szz: np.ndarray  #: [m g / d^2]
+    profile_z: np.ndarray  #: the whole profile's heights [d]
+    profile_szz: np.ndarray  #: and sigma_zz there
+
+    @property
+    def coh(self) -> np.ndarray:
+        return cohesion_number(self.bond_number, self.szz)
+
+    @property
+    def steady(self) -> bool:
+        return self.regime == "steady"
+
+
+def _steadiness_text(s: dict[str, Any]) -> str:
+    out = f"regime {s.get('regime')}"
+    a = s.get("approach") or {}
+    if a.get("state"):
+        out += f", approach {a['state']}"
+        if a.get("gap") is not None:
+            out += f" (gap {100 * a['gap']:+.1f} +- {100 * a['gap_err']:.1f} %)"
+    return out
+
+
+def load_run(run_dir: str | Path) -> RunPoints:
+    """A run's state points from its analysis (``DIR/analysis`` or ``DIR`` itself): summary.json,
+    rheology.csv and profile_mean.csv, as ``chuteflow analyze`` writes them."""
+    d = Path(run_dir)
+    a = d / "analysis" if (d / "analysis" / "summary.json").exists() else d
+    if not (a / "summary.json").exists():
+        raise FileNotFoundError(f"{d}: no summary.json in it or in its analysis/ (run "
+                                f"'chuteflow analyze {d}' first)")
+    s = json.loads((a / "summary.json").read_text())
+    if not (a / "rheology.csv").exists():
+        raise FileNotFoundError(f"{a}: no rheology.csv (the run measured no stress, or its "
+                                "flowing layer had no sheared bins)")
+    _, rh = read_csv(a / "rheology.csv")
+    _, pr = read_csv(a / "profile_mean.csv")
+    name = d.name if a == d / "analysis" else d.name or str(d)
+    return RunPoints(
+        name=name, theta=float(s["theta"]), A=float(s["A"]),
+        bond_number=float(s.get("bond_number") or 0.0), regime=str(s.get("regime")),
+        steadiness=_steadiness_text(s), surface_height=float(s["surface_height"]),
+        plug_thickness=float(s["plug_thickness"]),
+        plug_thickness_err=float(s.get("plug_thickness_err") or math.nan),
+        plug_thickness_eq11=float(s.get("plug_thickness_eq11") or 0.0),
+        z=rh["z"], inertial=rh["I"], mu=rh["mu"], phi=rh["phi"], szz=rh["szz"],
+        profile_z=pr["z"], profile_szz=pr["szz"])  # fmt: skip
+
+
+def plug_from_stress(z: np.ndarray, szz: np.ndarray, surface_height: float,
+                     szz_stop: float) -> float:
+    """The depth [d] below ``surface_height`` where sigma_zz first reaches ``szz_stop`` coming
+    down from the surface (linear between bins): the plug's thickness where the shear stops
+    above that stress. 0 for no stress (no plug), the whole bed where the base's is below."""
+    if not szz_stop > 0:
+        return 0.0
+    if szz_stop == math.inf or not np.any(szz >= szz_stop):
+        return float(surface_height)
+    k = int(np.nonzero(szz >= szz_stop)[0].max())  # highest bin at or above the stress
+    if k + 1 >= z.size:
+        return 0.0
+    s0, s1 = szz[k], szz[k + 1]
+    zc = z[k] + (z[k + 1] - z[k]) * (s0 - szz_stop) / (s0 - s1) if s0 != s1 else z[k]
+    return float(max(surface_height - zc, 0.0))
+
+
+@dataclass
+class _Law:
+    """One least-squares fit y = c0 + sum_k c_k term_k(I, Coh) over state points."""
+
+    terms: tuple[str, ...]
+    coef: np.ndarray
+    err: np.ndarray
+    rms: float
+
+    @staticmethod
+    def design(terms: tuple[str, ...], inertial: np.ndarray, coh: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.ones(inertial.size)]
+                               + [TERMS[t](inertial, coh) for t in terms])  # fmt: skip
+
+    @classmethod
+    def fit(cls, terms: tuple[str, ...], inertial: np.ndarray, coh: np.ndarray,
+            y: np.ndarray) -> _Law:  # fmt: skip
+        X = cls.design(terms, inertial, coh)
+        if np.linalg.matrix_rank(X) < X.shape[1]:
+            raise ValueError("degenerate")
+        c, e, rms = linear_fit(X, y)
+        return cls(terms, c, e, rms)
+
+    def __call__(self, inertial: np.ndarray, coh: np.ndarray) -> np.ndarray:
+        return self.design(self.terms, np.asarray(inertial, float),
+                           np.asarray(coh, float)) @ self.coef  # fmt: skip
+
+    def at_rest(self, coh: np.ndarray | float) -> np.ndarray:
+        """The law at I = 0 (its yield line, for the friction)."""
+        c = np.atleast_1d(np.asarray(coh, float))
+        return self(np.zeros_like(c), c)
+
+    def inertial_for(self, y: np.ndarray, coh: np.ndarray) -> np.ndarray:
+        """The I at which the law gives ``y`` at ``coh`` (every term is at most linear in I)."""
+        y, coh = np.asarray(y, float), np.asarray(coh, float)
+        slope = self(np.ones_like(coh), coh) - self(np.zeros_like(coh), coh)
+        return (y - self(np.zeros_like(coh), coh)) / slope
+
+    def coh_stop(self, tan_theta: float) -> float:
+        """The smallest Coh at which the yield line reaches tan theta: 0 where it starts above
+        it (no flow at any depth), inf where it never gets there (no plug)."""
+        g = lambda c: float(self.at_rest(c)[0]) - tan_theta  # noqa: E731
+        if g(0.0) >= 0:
+            return 0.0
+        grid = np.linspace(0.0, COH_SEARCH_MAX, 2001)
+        vals = self.at_rest(grid) - tan_theta
+        up = np.nonzero(vals >= 0)[0]
+        if up.size == 0:
+            return math.inf
+        k = int(up[0])
+        return float(brentq(g, grid[k - 1], grid[k]))
+
+
+def _check_runs(runs: list[RunPoints], terms: tuple[str, ...]) -> None:
+    unknown = [t for t in terms if t not in TERMS]
+    if unknown:
+        raise ValueError(f"terms: {unknown} unknown; allowed: {', '.join(TERMS)}")
+    if len(runs) < 3:
+        raise ValueError(f"runs: {len(runs)} given, at least 3 needed (the jackknife leaves "
+                         "one out at a time)")
+    if len({round(r.theta, 6) for r in runs}) < 2:
+        raise ValueError("runs: all at theta = "
+                         f"{runs[0].theta:g} deg; a steady chute has mu = tan theta at every "
+                         "height, so the law needs runs at two or more angles")
+    if any("coh" in t for t in terms) and not any(r.A > 0 for r in runs):
+        raise ValueError("terms: a Coh term needs a cohesive run (A > 0); use --terms I")
+
+
+class LocalRheology(Analysis):
+    """mu(I, Coh) and phi(I, Coh) fitted jointly over the state points of several steady
+    runs, the yield line's plugs against the measured ones, and each run's offset from the law.
+    Errors: the larger of the fit's and the delete-one jackknife's over runs."""
+
+    friction = result("dict term -> Fitted: mu = c_1 + sum c_t t(I, Coh)")
+    dilatancy = result("dict term -> Fitted: phi = c_1 + sum c_t t(I, Coh)")
+    rms = result("(mu's, phi's) rms residuals over the points")
+    per_run = result("list of dicts per run: steadiness, offset of I from the law, plugs")
+    points = result("dict of per-point columns (run, theta, A, z, I, coh, mu, phi, fits)")
+
+    def __init__(self, terms: tuple[str, ...] = DEFAULT_TERMS) -> None:
+        self.terms = tuple(terms)
+
+    def _fit(self, runs: list[RunPoints]) -> tuple[_Law, _Law]:
+        inertial = np.concatenate([r.inertial for r in runs])
+        coh = np.concatenate([r.coh for r in runs])
+        mu = np.concatenate([r.mu for r in runs])
+        phi = np.concatenate([r.phi for r in runs])
+        return (_Law.fit(self.terms, inertial, coh, mu),
+                _Law.fit(self.terms, inertial, coh, phi))  # fmt: skip
+
+    @staticmethod
+    def _plug(law: _Law, r: RunPoints) -> tuple[float, float]:
+        """(Coh_stop, plug thickness) the law's yield line gives for run ``r``."""
+        if r.bond_number <= 0:
+            return math.inf, 0.0
+        cs = law.coh_stop(math.tan(math.radians(r.theta)))
+        stop = math.inf if cs == 0 else r.bond_number / cs
+        return cs, plug_from_stress(r.profile_z, r.profile_szz, r.surface_height, stop)
+
+    @staticmethod
+    def _offset(law: _Law, r: RunPoints) -> float:
+        """The run's mean relative offset of I from the law at its (mu, Coh): > 0, faster."""
+        i_law = law.inertial_for(r.mu, r.coh)
+        return float(np.mean(r.inertial / i_law - 1.0))
+
+    def compute(self, runs: list[RunPoints]) -> LocalRheology:
+        _check_runs(runs, self.terms)
+        try:
+            fr, di = self._fit(runs)
+        except ValueError:
+            raise ValueError(f"terms {self.terms}: the runs' points do not determine them "
+                             "(too few distinct theta, A or I); use fewer terms") from None
+        n = len(runs)
+        names = ("1",) + self.terms
+        # Delete-one jackknife over runs: coefficients, every run's plug and offset.
+        reps_f, reps_d, plugs, offs, loo = [], [], [], [], []
+        for k in range(n):
+            rest = runs[:k] + runs[k + 1:]
+            try:
+                f_k, d_k = self._fit(rest)
+            except ValueError:
+                f_k = d_k = None
+            if f_k is None:
+                reps_f.append(np.full(len(names), np.nan))
+                reps_d.append(np.full(len(names), np.nan))
+                plugs.append(np.full(n, np.nan))
+                offs.append(np.full(n, np.nan))
+                loo.append(math.nan)
+                continue
+            reps_f.append(f_k.coef)
+            reps_d.append(d_k.coef)
+            plugs.append(np.array([self._plug(f_k, r)[1] for r in runs]))
+            offs.append(np.array([self._offset(f_k, r) for r in runs]))
+            loo.append(self._plug(f_k, runs[k])[1])
+
+        def jk(reps: list[np.ndarray]) -> np.ndarray:
+            a = np.array(reps)
+            if not np.all(np.isfinite(a)):
+                return np.full(a.shape[1], np.nan)
+            return np.array([jackknife_se(a[:, j]) for j in range(a.shape[1])])
+
+        def widened(own: np.ndarray, reps: list[np.ndarray]) -> np.ndarray:
+            j = jk(reps)
+            return np.where(np.isfinite(j), np.maximum(own, j), np.nan)
+
+        ef, ed = widened(fr.err, reps_f), widened(di.err, reps_d)
+        self.friction = {t: Fitted(float(c), float(e)) for t, c, e in zip(names, fr.coef, ef,
+                                                                           strict=True)}
+        self.dilatancy = {t: Fitted(float(c), float(e)) for t, c, e in zip(names, di.coef, ed,
+                                                                            strict=True)}
+        self.rms = (fr.rms, di.rms)
+        plug_err, off_err = jk(plugs), jk(offs)
+        self.per_run = []
+        for k, r in enumerate(runs):
+            cs, w = self._plug(fr, r)
+            self.per_run.append({
+                "run": r.name, "theta": r.theta, "A": r.A, "steadiness": r.steadiness,
+                "n_points": int(r.z.size), "I_offset": self._offset(fr, r),
+                "I_offset_err": float(off_err[k]),
+                "coh_stop": cs, "plug_thickness": r.plug_thickness,
+                "plug_thickness_err": r.plug_thickness_err,
+                "plug_thickness_rheology": w, "plug_thickness_rheology_err": float(plug_err[k]),
+                "plug_thickness_left_out": float(loo[k]),
+                "plug_thickness_eq11": r.plug_thickness_eq11,
+            })  # fmt: skip
+        cols: dict[str, list[Any]] = {k: [] for k in (
+            "run", "theta", "A", "z", "depth_below_plug", "I", "coh", "mu", "phi", "mu_fit",
+            "phi_fit", "I_law")}  # fmt: skip
+        for r in runs:
+            m = r.z.size
+            cols["run"] += [r.name] * m
+            cols["theta"] += [r.theta] * m
+            cols["A"] += [r.A] * m
+            cols["z"] += r.z.tolist()
+            cols["depth_below_plug"] += (r.surface_height - r.plug_thickness - r.z).tolist()
+            cols["I"] += r.inertial.tolist()
+            cols["coh"] += r.coh.tolist()
+            cols["mu"] += r.mu.tolist()
+            cols["phi"] += r.phi.tolist()
+            cols["mu_fit"] += fr(r.inertial, r.coh).tolist()
+            cols["phi_fit"] += di(r.inertial, r.coh).tolist()
+            cols["I_law"] += fr.inertial_for(r.mu, r.coh).tolist()
+        self.points = cols
+        self._law = fr
+        self._dil = di
+        return self
+
+    def mu(self, inertial: Any, coh: Any) -> np.ndarray:
+        """The fitted friction law at (I, Coh)."""
+        return self._law(np.asarray(inertial, float), np.asarray(coh, float))
+
+    def inertial_at(self, mu: Any, coh: Any) -> np.ndarray:
+        """The I at which the fitted law gives ``mu`` at ``coh``."""
+        return self._law.inertial_for(mu, coh)
+
+    def coh_stop(self, theta: float) -> float:
+        """The Coh beyond which the fitted law has no flow at angle ``theta`` [deg]."""
+        return self._law.coh_stop(math.tan(math.radians(theta)))
+
+    def to_dict(self) -> dict[str, Any]:
+        def law(f: dict[str, Any], rms: float) -> dict[str, Any]:
+            out: dict[str, Any] = {"terms": list(f)}
+            for t, v in f.items():
+                out.update(v.items(t))
+            out["rms_residual"] = rms
+            return out
+
+        return clean({"friction": law(self.friction, self.rms[0]),
+                      "dilatancy": law(self.dilatancy, self.rms[1]),
+                      "errors": "larger of the fit's and the delete-one jackknife's over runs",
+                      "runs": self.per_run})  # fmt: skip
+
+
+def fit_runs(run_dirs: list[str | Path], terms: tuple[str, ...] = DEFAULT_TERMS,
+             include_unsteady: bool = False) -> tuple[LocalRheology, list[RunPoints]]:
+    """The local law over the steady runs among ``run_dirs`` and the runs it was fitted to.
+    Runs the regime rule did not call steady are left out (named on stderr) unless
+    ``include_unsteady``. Bad input raises ValueError or FileNotFoundError before any fit."""
+    import sys
+
+    runs = [load_run(d) for d in run_dirs]
+    kept = [r for r in runs if include_unsteady or r.steady]
+    for r in runs:
+        if r not in kept:
+            print(f"chuteflow rheology: {r.name} left out ({r.steadiness})", file=sys.stderr)
+    return LocalRheology(terms).compute(kept), kept
+
+
+def write_local_rheology(lr: LocalRheology, runs: list[RunPoints], outdir: str | Path) -> None:
+    """``local_rheology.json``, ``state_points.csv``, ``plugs.csv`` and the figure
+    ``local_rheology.png`` into ``outdir``."""
+    from . import figures
+
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "local_rheology.json", json.dumps(lr.to_dict(), indent=1))
+    write_csv(out / "state_points.csv", lr.points, fmt=".8g")
+    write_csv(out / "plugs.csv", rows=lr.per_run, fmt=".6g")
+    figures.local_rheology(lr, runs, out / "local_rheology.png")

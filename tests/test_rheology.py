@@ -1,0 +1,155 @@
+"""The local rheology across runs (chuteflow.rheology) on synthetic runs of a known law."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from chuteflow.cli import main
+from chuteflow.constants import RHO_S
+from chuteflow.files import write_csv
+from chuteflow.rheology import LocalRheology, RunPoints, load_run, plug_from_stress
+
+#: mu = 0.38 + 0.9 I + 0.035 Coh + 0.3 I Coh; phi = 0.6 - 0.2 I - 0.01 Coh.
+LAW = (0.38, 0.9, 0.035, 0.3)
+PHI = 0.59
+H = 24.0
+F_PER_A = 85.78  # the peak cohesive force per unit A [m g]
+
+
+def _law_I(theta: float, coh: np.ndarray) -> np.ndarray:
+    mu_s, a, b, c = LAW
+    return (math.tan(math.radians(theta)) - mu_s - b * coh) / (a + c * coh)
+
+
+def _exact_plug(theta: float, A: float) -> float:
+    if A == 0:
+        return 0.0
+    mu_s, _, b, _ = LAW
+    coh_stop = (math.tan(math.radians(theta)) - mu_s) / b
+    szz_stop = F_PER_A * A / coh_stop
+    return szz_stop / (RHO_S * PHI * math.cos(math.radians(theta)))
+
+
+def _run(theta: float, A: float, noise: float = 0.01, scale: float = 1.0, seed: int = 0,
+         regime: str = "steady") -> RunPoints:  # fmt: skip
+    rng = np.random.default_rng(seed)
+    zp = np.arange(0.0, H + 0.5, 0.5)
+    szz = RHO_S * PHI * math.cos(math.radians(theta)) * np.clip(H - zp, 0, None)
+    bond = F_PER_A * A
+    z = np.arange(2.0, H - 1.0, 1.0)
+    s = RHO_S * PHI * math.cos(math.radians(theta)) * (H - z)
+    coh = bond / s
+    inertial = _law_I(theta, coh) * scale
+    ok = inertial > 0.005
+    z, s, coh, inertial = z[ok], s[ok], coh[ok], inertial[ok]
+    inertial = inertial * (1 + noise * rng.standard_normal(inertial.size))
+    mu = np.full(z.size, math.tan(math.radians(theta)))
+    phi = 0.6 - 0.2 * inertial - 0.01 * coh
+    return RunPoints(name=f"th{theta:g}_A{A:g}", theta=theta, A=A, bond_number=bond,
+                     regime=regime, steadiness=f"regime {regime}", surface_height=H,
+                     plug_thickness=_exact_plug(theta, A), plug_thickness_err=0.5,
+                     plug_thickness_eq11=0.0, z=z, inertial=inertial, mu=mu, phi=phi, szz=s,
+                     profile_z=zp, profile_szz=szz)  # fmt: skip
+
+
+def _runs(**kw: float) -> list[RunPoints]:
+    return [_run(t, A, seed=k, **kw) for k, (t, A) in enumerate(
+        (t, A) for t in (23.0, 25.0, 27.0) for A in (0.0, 0.05, 0.1))]  # fmt: skip
+
+
+def test_the_stress_gives_the_plug_where_sigma_zz_reaches_the_stop():
+    z = np.arange(0.0, 20.5, 1.0)
+    szz = 2.0 * (20.0 - z)
+    assert plug_from_stress(z, szz, 20.0, 7.0) == pytest.approx(3.5)
+    assert plug_from_stress(z, szz, 20.0, 0.0) == 0.0
+    assert plug_from_stress(z, szz, 20.0, math.inf) == 20.0  # no flow anywhere
+    assert plug_from_stress(z, szz, 20.0, 100.0) == 20.0
+
+
+def test_the_law_is_recovered_from_runs_at_three_angles():
+    lr = LocalRheology().compute(_runs())
+    got = [lr.friction[t] for t in ("1", "I", "coh", "I*coh")]
+    for g, want in zip(got, LAW, strict=True):
+        assert abs(g.value - want) < max(4 * g.err, 0.02 * abs(want)), (g, want)
+        assert g.err < 0.5 * abs(want)
+    d = lr.dilatancy
+    assert d["1"].value == pytest.approx(0.6, abs=3e-3)
+    assert d["coh"].value == pytest.approx(-0.01, abs=3e-3)
+    for q in lr.per_run:
+        assert abs(q["I_offset"]) < 0.01, q
+        if q["A"] > 0:
+            w = _exact_plug(q["theta"], q["A"])
+            assert q["plug_thickness_rheology"] == pytest.approx(w, rel=0.05), q
+            assert q["plug_thickness_left_out"] == pytest.approx(w, rel=0.1), q
+            assert 0 < q["plug_thickness_rheology_err"] < 0.2 * w
+        else:
+            assert q["plug_thickness_rheology"] == 0.0
+    assert lr.coh_stop(25.0) == pytest.approx((math.tan(math.radians(25)) - 0.38) / 0.035,
+                                              rel=0.05)  # fmt: skip
+
+
+def test_a_run_off_the_local_law_shows_its_offset():
+    runs = _runs()
+    runs[4] = _run(25.0, 0.05, scale=1.25, seed=4)  # a run that flows faster than the law
+    lr = LocalRheology().compute(runs)
+    off = {q["run"]: q["I_offset"] for q in lr.per_run}
+    assert off["th25_A0.05"] > 0.1
+    others = [abs(v) for k, v in off.items() if k != "th25_A0.05"]
+    assert max(others) < off["th25_A0.05"] / 2
+
+
+def test_the_law_needs_angles_runs_and_cohesion_to_determine_it():
+    one_angle = [_run(25.0, A) for A in (0.0, 0.05, 0.1)]
+    with pytest.raises(ValueError, match="two or more angles"):
+        LocalRheology().compute(one_angle)
+    with pytest.raises(ValueError, match="at least 3"):
+        LocalRheology().compute(_runs()[:2])
+    dry = [_run(t, 0.0) for t in (23.0, 25.0, 27.0)]
+    with pytest.raises(ValueError, match="cohesive run"):
+        LocalRheology().compute(dry)
+    fit = LocalRheology(("I",)).compute(dry)  # mu(I) alone from dry runs
+    assert fit.friction["1"].value == pytest.approx(0.38, abs=0.01)
+    assert fit.friction["I"].value == pytest.approx(0.9, rel=0.05)
+    with pytest.raises(ValueError, match="unknown"):
+        LocalRheology(("I", "coh^3")).compute(_runs())
+
+
+def _write_run(d, r: RunPoints) -> None:
+    a = d / "analysis"
+    a.mkdir(parents=True)
+    s = {"theta": r.theta, "A": r.A, "bond_number": r.bond_number, "regime": r.regime,
+         "surface_height": r.surface_height, "plug_thickness": r.plug_thickness,
+         "plug_thickness_err": r.plug_thickness_err, "plug_thickness_eq11": 1.0,
+         "approach": {"state": "levelled", "gap": 0.01, "gap_err": 0.02}}  # fmt: skip
+    (a / "summary.json").write_text(json.dumps(s))
+    write_csv(a / "rheology.csv", {"z": r.z, "I": r.inertial, "mu": r.mu, "phi": r.phi,
+                                   "szz": r.szz})  # fmt: skip
+    write_csv(a / "profile_mean.csv", {"z": r.profile_z, "szz": r.profile_szz})
+
+
+def test_the_command_writes_the_law_and_leaves_out_unsteady_runs(tmp_path, capsys):
+    runs = _runs()
+    runs.append(_run(30.0, 0.1, regime="unstable"))
+    dirs = []
+    for r in runs:
+        _write_run(tmp_path / r.name, r)
+        dirs.append(str(tmp_path / r.name))
+    assert load_run(dirs[0]).steadiness == "regime steady, approach levelled (gap +1.0 +- 2.0 %)"
+    out = tmp_path / "out"
+    assert main(["rheology", *dirs, "-o", str(out)]) == 0
+    printed = capsys.readouterr()
+    assert "th30_A0.1 left out (regime unstable" in printed.err
+    js = json.loads((out / "local_rheology.json").read_text())
+    assert js["friction"]["terms"] == ["1", "I", "coh", "I*coh"]
+    assert js["friction"]["coh"] == pytest.approx(0.035, rel=0.1)
+    assert len(js["runs"]) == 9 and js["runs"][0]["steadiness"].startswith("regime steady")
+    for f in ("state_points.csv", "plugs.csv", "local_rheology.png"):
+        assert (out / f).stat().st_size > 0
+    assert main(["rheology", *dirs[:3], "-o", str(out)]) == 2  # one angle only
+    assert "two or more angles" in capsys.readouterr().err
+    assert main(["rheology", *dirs, "-o", str(out), "--terms", "I,I"]) == 2
+    assert "distinct terms" in capsys.readouterr().err
+    assert main(["rheology", str(tmp_path / "nowhere"), *dirs[:3], "-o", str(out)]) == 2
+    assert "no summary.json" in capsys.readouterr().err
