@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -153,3 +154,23 @@ def test_the_command_writes_the_law_and_leaves_out_unsteady_runs(tmp_path, capsy
     assert "distinct terms" in capsys.readouterr().err
     assert main(["rheology", str(tmp_path / "nowhere"), *dirs[:3], "-o", str(out)]) == 2
     assert "no summary.json" in capsys.readouterr().err
+
+
+def test_the_paper_report_fits_the_law_over_its_steady_members_of_one_material(tmp_path):
+    from types import SimpleNamespace
+
+    from chuteflow.paper.report import _local_rheology
+
+    res = []
+    for k, r in enumerate([*_runs(), _run(25.0, 0.1, scale=2.0, seed=9)]):
+        r.name = f"m{k}"
+        _write_run(tmp_path / r.name, r)
+        res.append(SimpleNamespace(status="done", steady=True, dir=tmp_path / r.name,
+                                   kn=2e5 if k < 9 else 5e4))  # the last: another material
+    res.append(SimpleNamespace(status="failed", steady=False, dir=tmp_path / "x", kn=2e5))
+    fig, text = _local_rheology(res, tmp_path / "figs")
+    assert fig == "local_rheology/local_rheology.png" and (tmp_path / "figs" / fig).exists()
+    assert "Over the 9 steady members with kn = 200000" in text
+    assert len(re.findall(r"\n\| m\d", text)) == 9 and "| m9 |" not in text
+    fig, text = _local_rheology(res[:3], tmp_path / "figs2")
+    assert fig is None and text.startswith("Not fitted: runs: all at theta = 23 deg")

@@ -411,6 +411,7 @@ def test_paper_smoke_scale_end_to_end(tmp_path, capsys):
     assert all(c["verdict"] in ("held", "not held", "partly held", "inconclusive") for c in cl)
     report = (out / "report.md").read_text()
     assert "scale `smoke`" in report and all(f"figures/{f}" in report for f in figs)
+    assert "## Beyond the paper: the local rheology" in report
     # Again: every member is skipped, the report is rebuilt.
     stamp = (out / "members" / rows[0]["member"] / "member.json").read_text()
     assert cli.main(["paper", "--scale", "smoke", "-o", str(out), "--quiet"]) == 0

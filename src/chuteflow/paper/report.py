@@ -73,6 +73,10 @@ column `windows` counts them, the averaging window included): the window-to-wind
 
 $figures
 
+## Beyond the paper: the local rheology
+
+$local_rheology
+
 ## Members
 
 | member | studies | theta | A | H or N | kn | seed | from | status | regime | flow [tau] | \
@@ -118,6 +122,44 @@ def _lasting_cell(r: Result) -> str:
     return _f3(v, ".3g") + (f" +- {_f3(e, '.2g')}" if e is not None else "")
 
 
+def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
+    """The local law mu(I, Coh) over the steady members of one material (the most common kn;
+    ``rheology.LocalRheology``, written to ``figures/local_rheology/``): the figure's path
+    under ``figures/`` and the report's section."""
+    from ..rheology import fit_runs, write_local_rheology
+
+    steady = [r for r in res if r.status == "done" and r.steady]
+    kns = [r.kn for r in steady]
+    kn = max(set(kns), key=kns.count) if kns else None
+    same = [r for r in steady if r.kn == kn]
+    try:
+        lr, runs = fit_runs([r.dir for r in same])
+    except (ValueError, FileNotFoundError) as err:
+        return None, f"Not fitted: {err}."
+    write_local_rheology(lr, runs, figdir / "local_rheology")
+    f = lr.friction
+    law = " + ".join(f"({v.value:.4g} +- {v.err:.2g})" + ("" if t == "1" else f" {t}")
+                     for t, v in f.items())  # fmt: skip
+    rows = "\n".join(
+        f"| {q['run']} | {q['theta']:g} | {q['A']:g} | {100 * q['I_offset']:+.1f} +- "
+        f"{100 * q['I_offset_err']:.1f} | {q['plug_thickness']:.2f} +- "
+        f"{q['plug_thickness_err']:.2f} | {q['plug_thickness_rheology']:.2f} +- "
+        f"{q['plug_thickness_rheology_err']:.2f} | {q['plug_thickness_left_out']:.2f} | "
+        f"{q['plug_thickness_eq11']:.2f} |" for q in lr.per_run)  # fmt: skip
+    text = (
+        "One steady chute has mu = tan theta at every height, so a member's own mu(I) fit "
+        "only confirms the momentum balance; the members together trace the local law. "
+        f"Over the {len(runs)} steady members with kn = {kn:g} "
+        f"(`chuteflow rheology`, `figures/local_rheology/`): mu = {law}, with Coh = F_max / "
+        f"(d^2 sigma_zz); rms residual {lr.rms[0]:.2g}. Errors: the larger of the fit's and the "
+        "jackknife's over members. Per member: how far its I lies off the law (in %; > 0 "
+        "faster), and the plug the law's yield line puts where Coh reaches its stop value, "
+        "from the law fitted to all members and to all but this one.\n\n"
+        "| member | theta | A | I off the law [%] | w measured [d] | w from the law [d] | "
+        "w, law without it [d] | eq. 11 [d] |\n|---|---|---|---|---|---|---|---|\n" + rows)
+    return "local_rheology/local_rheology.png", text
+
+
 def make_report(outdir: str | Path, scale: str | None = None, command: str | None = None,
                 reanalyze: bool = False) -> Path:  # fmt: skip
     """Figures, ``claims.json`` and ``report.md`` from what the sweep has finished (pending
@@ -153,6 +195,8 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
     ]
     ke = write_ke_panels(load_sweep(out / "sweep.toml"), out, figdir / "ke_panels")
     figs.append(ke.name if ke else None)
+    lr_fig, lr_text = _local_rheology(res, figdir)
+    figs.append(lr_fig)
     cl = claims(res, pl)
     atomic_write_text(out / "claims.json", json.dumps([c.to_dict() for c in cl], indent=1))
 
@@ -169,7 +213,7 @@ def make_report(outdir: str | Path, scale: str | None = None, command: str | Non
         steady_members="; ".join(f"{tag(c)} {c.steady_members or '?'}" for c in cl),
         why="\n".join(f"- {tag(c)} {c.context}" for c in cl),
         figures="\n".join(f"![{f}](figures/{f})" for f in figs if f),
-        members="\n".join(_member_row(r) for r in res),
+        members="\n".join(_member_row(r) for r in res), local_rheology=lr_text,
         paper_A=("\nA at this scale and the paper's A it stands for: "
                  + ", ".join(f"{a:g} ~ {b:g}" for a, b in pl.paper_A.items()) + "\n")
         if pl.paper_A else "",
