@@ -82,11 +82,16 @@ def test_the_law_is_recovered_from_runs_at_three_angles():
         assert abs(q["I_offset"]) < 0.01, q
         if q["A"] > 0:
             w = _exact_plug(q["theta"], q["A"])
-            assert q["plug_thickness_rheology"] == pytest.approx(w, rel=0.05), q
-            assert q["plug_thickness_left_out"] == pytest.approx(w, rel=0.1), q
-            assert 0 < q["plug_thickness_rheology_err"] < 0.2 * w
+            assert q["plug_thickness_yield"] == pytest.approx(w, rel=0.05), q
+            assert q["plug_thickness_yield_left_out"] == pytest.approx(w, rel=0.1), q
+            assert 0 < q["plug_thickness_yield_err"] < 0.2 * w
+            # The measurement's rule finds the shear stopped a little below the yield line.
+            assert w < q["plug_thickness_rheology"] < w + 3.0, q
+            assert 0 < q["plug_thickness_rheology_err"] < 0.2 * q["plug_thickness_rheology"]
         else:
-            assert q["plug_thickness_rheology"] == 0.0
+            assert q["plug_thickness_yield"] == 0.0
+            # gdot ~ sqrt(depth) is a tenth at 1 % depth: the rule sees no plug below its top bin
+            assert q["plug_thickness_rheology"] <= 1.0 + 1e-9
     assert lr.coh_stop(25.0) == pytest.approx((math.tan(math.radians(25)) - 0.38) / 0.035,
                                               rel=0.05)  # fmt: skip
 

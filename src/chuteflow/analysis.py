@@ -630,7 +630,7 @@ def _step(z, lo, jump, zp, width):
     return lo + 0.5 * jump * (1.0 + np.tanh((z - zp) / width))
 
 
-def _velocity_plug(z: np.ndarray, g: np.ndarray, h: float, inside: np.ndarray,
+def shear_plug_thickness(z: np.ndarray, g: np.ndarray, h: float, inside: np.ndarray,
                    thr: float) -> float:  # fmt: skip
     """h - z_v [d]: z_v where |gdot| last falls below ``thr`` going up, between bin centres
     (linear), so that w_v, and the flowing thickness with it, moves smoothly with the
@@ -708,8 +708,8 @@ class PlugFinder(Analysis):
                 }  # fmt: skip
             except (RuntimeError, ValueError):
                 pass
-        self.velocity_plug = _velocity_plug(p.z, g, h, inside, self.rate_frac * gmax)
-        self.velocity_plug_range = tuple(_velocity_plug(p.z, g, h, inside, f * gmax)
+        self.velocity_plug = shear_plug_thickness(p.z, g, h, inside, self.rate_frac * gmax)
+        self.velocity_plug_range = tuple(shear_plug_thickness(p.z, g, h, inside, f * gmax)
                                          for f in (0.5 * self.rate_frac, 2.0 * self.rate_frac))
         if self.phi_step.get("resolved"):
             s = self.phi_step

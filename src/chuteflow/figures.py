@@ -433,9 +433,12 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
                       label="measured")  # fmt: skip
     ax[1, 1].errorbar(k + 0.1, [q["plug_thickness_rheology"] for q in p],
                       yerr=[q["plug_thickness_rheology_err"] for q in p], fmt="rs", ms=4,
-                      label="law's yield line")  # fmt: skip
+                      label="the law's shear rate, the measurement's rule")  # fmt: skip
     ax[1, 1].plot(k + 0.2, [q["plug_thickness_left_out"] for q in p], "b^", ms=4,
-                  label="law fitted without the run")
+                  label="the same, law fitted without the run")
+    ax[1, 1].errorbar(k + 0.3, [q["plug_thickness_yield"] for q in p],
+                      yerr=[q["plug_thickness_yield_err"] for q in p], fmt="mD", ms=3,
+                      mfc="none", label="the law's yield line (I = 0)")  # fmt: skip
     ax[1, 1].plot(k - 0.1, [q["plug_thickness_eq11"] for q in p], "gx", ms=5, label="eq. 11")
     ax[1, 1].set_xticks(k, [f"{q['theta']:g}/{q['A']:g}" for q in p], fontsize=7, rotation=45)
     ax[1, 1].set_xlabel("theta [deg] / A")

@@ -11,8 +11,10 @@ coefficients that depend on Coh), here to first order in Coh by default:
     mu(I, Coh)  = mu_s + a I + b Coh + c I Coh,        phi(I, Coh) likewise.
 
 Its yield line (I -> 0), mu_s + b Coh = tan theta, says where a chute's shear stops: the plug's
-underside lies where sigma_zz = F_max / (d^2 Coh_stop). That plug is compared with the measured one
-and with eq. 11, both for the joint fit and for the fit made without the run (a prediction).
+underside lies where sigma_zz = F_max / (d^2 Coh_stop). The law also gives the whole shear-rate
+profile on a run's sigma_zz, and from it a plug found by the measurement's own rule (the shear
+rate under a tenth of its peak). Both are compared with the measured plug and with eq. 11, for
+the joint fit and for the fit made without the run (a prediction).
 
 A law that is local puts every run's points on it. How far each run lies off the joint fit, as
 the relative change of I that would bring it back, measures what the law misses: the base, the
@@ -34,7 +36,15 @@ from typing import Any
 import numpy as np
 from scipy.optimize import brentq
 
-from .analysis import Analysis, cohesion_number, jackknife_se, linear_fit
+from .analysis import (
+    Analysis,
+    PlugFinder,
+    cohesion_number,
+    jackknife_se,
+    linear_fit,
+    shear_plug_thickness,
+)
+from .constants import RHO_S
 from .files import atomic_write_text, read_csv, write_csv
 from .results import Fitted, clean, result
 
@@ -227,13 +237,26 @@ class LocalRheology(Analysis):
                 _Law.fit(self.terms, inertial, coh, phi))  # fmt: skip
 
     @staticmethod
-    def _plug(law: _Law, r: RunPoints) -> tuple[float, float]:
-        """(Coh_stop, plug thickness) the law's yield line gives for run ``r``."""
+    def _plug(law: _Law, r: RunPoints) -> tuple[float, float, float]:
+        """For run ``r``: (Coh_stop, the yield line's plug, the law's plug by the measurement's
+        rule). The second is where the law's I reaches 0; the third where the shear rate the
+        law gives on the run's sigma_zz profile falls below PlugFinder's fraction of its
+        peak, as the measured plug is found, so the two compare like for like."""
+        tan_theta = math.tan(math.radians(r.theta))
+        zp, szz = r.profile_z, np.maximum(r.profile_szz, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            coh = np.where(szz > 0, cohesion_number(r.bond_number, szz), np.inf)
+            i_law = np.nan_to_num(law.inertial_for(np.full(zp.size, tan_theta), coh), nan=0.0)
+        rate = np.clip(i_law, 0.0, None) * np.sqrt(szz / RHO_S)
+        inside = zp < r.surface_height - 0.5
+        top = float(rate[inside].max()) if inside.any() else 0.0
+        w_rate = shear_plug_thickness(zp, rate, r.surface_height, inside,
+                                      PlugFinder.rate_frac * top)  # fmt: skip
         if r.bond_number <= 0:
-            return math.inf, 0.0
-        cs = law.coh_stop(math.tan(math.radians(r.theta)))
+            return math.inf, 0.0, w_rate
+        cs = law.coh_stop(tan_theta)
         stop = math.inf if cs == 0 else r.bond_number / cs
-        return cs, plug_from_stress(r.profile_z, r.profile_szz, r.surface_height, stop)
+        return cs, plug_from_stress(zp, r.profile_szz, r.surface_height, stop), w_rate
 
     @staticmethod
     def _offset(law: _Law, r: RunPoints) -> float:
@@ -261,15 +284,15 @@ class LocalRheology(Analysis):
             if f_k is None:
                 reps_f.append(np.full(len(names), np.nan))
                 reps_d.append(np.full(len(names), np.nan))
-                plugs.append(np.full(n, np.nan))
+                plugs.append(np.full(2 * n, np.nan))
                 offs.append(np.full(n, np.nan))
-                loo.append(math.nan)
+                loo.append((math.nan, math.nan))
                 continue
             reps_f.append(f_k.coef)
             reps_d.append(d_k.coef)
-            plugs.append(np.array([self._plug(f_k, r)[1] for r in runs]))
+            plugs.append(np.array([self._plug(f_k, r)[1:] for r in runs]).ravel())
             offs.append(np.array([self._offset(f_k, r) for r in runs]))
-            loo.append(self._plug(f_k, runs[k])[1])
+            loo.append(self._plug(f_k, runs[k])[1:])
 
         def jk(reps: list[np.ndarray]) -> np.ndarray:
             a = np.array(reps)
@@ -287,18 +310,21 @@ class LocalRheology(Analysis):
         self.dilatancy = {t: Fitted(float(c), float(e)) for t, c, e in zip(names, di.coef, ed,
                                                                             strict=True)}
         self.rms = (fr.rms, di.rms)
-        plug_err, off_err = jk(plugs), jk(offs)
+        plug_err, off_err = jk(plugs).reshape(n, 2), jk(offs)
         self.per_run = []
         for k, r in enumerate(runs):
-            cs, w = self._plug(fr, r)
+            cs, w_yield, w_rate = self._plug(fr, r)
             self.per_run.append({
                 "run": r.name, "theta": r.theta, "A": r.A, "steadiness": r.steadiness,
                 "n_points": int(r.z.size), "I_offset": self._offset(fr, r),
                 "I_offset_err": float(off_err[k]),
                 "coh_stop": cs, "plug_thickness": r.plug_thickness,
                 "plug_thickness_err": r.plug_thickness_err,
-                "plug_thickness_rheology": w, "plug_thickness_rheology_err": float(plug_err[k]),
-                "plug_thickness_left_out": float(loo[k]),
+                "plug_thickness_rheology": w_rate,
+                "plug_thickness_rheology_err": float(plug_err[k, 1]),
+                "plug_thickness_left_out": float(loo[k][1]),
+                "plug_thickness_yield": w_yield, "plug_thickness_yield_err": float(plug_err[k, 0]),
+                "plug_thickness_yield_left_out": float(loo[k][0]),
                 "plug_thickness_eq11": r.plug_thickness_eq11,
             })  # fmt: skip
         cols: dict[str, list[Any]] = {k: [] for k in (

@@ -145,7 +145,8 @@ def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
         f"{100 * q['I_offset_err']:.1f} | {q['plug_thickness']:.2f} +- "
         f"{q['plug_thickness_err']:.2f} | {q['plug_thickness_rheology']:.2f} +- "
         f"{q['plug_thickness_rheology_err']:.2f} | {q['plug_thickness_left_out']:.2f} | "
-        f"{q['plug_thickness_eq11']:.2f} |" for q in lr.per_run)  # fmt: skip
+        f"{q['plug_thickness_yield']:.2f} | {q['plug_thickness_eq11']:.2f} |"
+        for q in lr.per_run)  # fmt: skip
     text = (
         "One steady chute has mu = tan theta at every height, so a member's own mu(I) fit "
         "only confirms the momentum balance; the members together trace the local law. "
@@ -153,10 +154,13 @@ def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
         f"(`chuteflow rheology`, `figures/local_rheology/`): mu = {law}, with Coh = F_max / "
         f"(d^2 sigma_zz); rms residual {lr.rms[0]:.2g}. Errors: the larger of the fit's and the "
         "jackknife's over members. Per member: how far its I lies off the law (in %; > 0 "
-        "faster), and the plug the law's yield line puts where Coh reaches its stop value, "
-        "from the law fitted to all members and to all but this one.\n\n"
+        "faster); the plug found by the measurement's rule (shear rate under a tenth of its "
+        "peak) on the shear rate the law gives on the member's sigma_zz, from the law fitted "
+        "to all members and to all but this one; and the yield line's plug, where Coh reaches "
+        "the law's stop value (I = 0).\n\n"
         "| member | theta | A | I off the law [%] | w measured [d] | w from the law [d] | "
-        "w, law without it [d] | eq. 11 [d] |\n|---|---|---|---|---|---|---|---|\n" + rows)
+        "w, law without it [d] | w, yield line [d] | eq. 11 [d] |\n"
+        "|---|---|---|---|---|---|---|---|---|\n" + rows)
     return "local_rheology/local_rheology.png", text
 
 
