@@ -71,6 +71,7 @@ def test_the_stress_gives_the_plug_where_sigma_zz_reaches_the_stop():
 
 def test_the_law_is_recovered_from_runs_at_three_angles():
     lr = LocalRheology().compute(_runs())
+    assert lr.undetermined_without == []
     got = [lr.friction[t] for t in ("1", "I", "coh", "I*coh")]
     for g, want in zip(got, LAW, strict=True):
         assert abs(g.value - want) < max(4 * g.err, 0.02 * abs(want)), (g, want)
@@ -179,3 +180,13 @@ def test_the_paper_report_fits_the_law_over_its_steady_members_of_one_material(t
     assert len(re.findall(r"\n\| m\d", text)) == 9 and "| m9 |" not in text
     fig, text = _local_rheology(res[:3], tmp_path / "figs2")
     assert fig is None and text.startswith("Not fitted: runs: all at theta = 23 deg")
+
+
+def test_a_jackknife_that_would_leave_one_angle_has_no_error():
+    runs = [_run(25.0, A, seed=k) for k, A in enumerate((0.0, 0.05, 0.1))] + [_run(27.0, 0.1)]
+    lr = LocalRheology().compute(runs)
+    assert lr.friction["coh"].value == pytest.approx(0.035, rel=0.1)
+    assert math.isnan(lr.friction["coh"].err)  # without the 27 deg run the law is undetermined
+    assert lr.undetermined_without == ["th27_A0.1"]
+    q = lr.per_run[-1]
+    assert math.isnan(q["plug_thickness_left_out"]) and math.isnan(q["I_offset_err"])

@@ -208,6 +208,10 @@ def main(argv: list[str] | None = None) -> int:
             write_local_rheology(lr, runs, args.output)
             for t, v in lr.friction.items():
                 print(f"mu term {t}: {v.value:.4g} +- {v.err:.2g}")
+            if lr.undetermined_without:
+                print("chuteflow rheology: no errors: without "
+                      f"{', '.join(lr.undetermined_without)} the other runs do not fix the law "
+                      "(add runs at more angles)")  # fmt: skip
             for q in lr.per_run:
                 print(f"{q['run']}: theta {q['theta']:g}, A {q['A']:g} ({q['steadiness']}): I "
                       f"{100 * q['I_offset']:+.1f} +- {100 * q['I_offset_err']:.1f} % off the "

@@ -224,11 +224,18 @@ class LocalRheology(Analysis):
     rms = result("(mu's, phi's) rms residuals over the points")
     per_run = result("list of dicts per run: steadiness, offset of I from the law, plugs")
     points = result("dict of per-point columns (run, theta, A, z, I, coh, mu, phi, fits)")
+    undetermined_without = result("runs without which the rest do not fix the law: while "
+                                  "any, the jackknife and so every error is NaN")
 
     def __init__(self, terms: tuple[str, ...] = DEFAULT_TERMS) -> None:
         self.terms = tuple(terms)
 
     def _fit(self, runs: list[RunPoints]) -> tuple[_Law, _Law]:
+        # A rank test alone passes runs at one angle: mu constant, fitted as mu = tan theta.
+        if len({round(r.theta, 6) for r in runs}) < 2:
+            raise ValueError("one angle")
+        if any("coh" in t for t in self.terms) and not any(r.A > 0 for r in runs):
+            raise ValueError("no cohesion")
         inertial = np.concatenate([r.inertial for r in runs])
         coh = np.concatenate([r.coh for r in runs])
         mu = np.concatenate([r.mu for r in runs])
@@ -275,6 +282,7 @@ class LocalRheology(Analysis):
         names = ("1",) + self.terms
         # Delete-one jackknife over runs: coefficients, every run's plug and offset.
         reps_f, reps_d, plugs, offs, loo = [], [], [], [], []
+        self.undetermined_without = []
         for k in range(n):
             rest = runs[:k] + runs[k + 1:]
             try:
@@ -282,6 +290,7 @@ class LocalRheology(Analysis):
             except ValueError:
                 f_k = d_k = None
             if f_k is None:
+                self.undetermined_without.append(runs[k].name)
                 reps_f.append(np.full(len(names), np.nan))
                 reps_d.append(np.full(len(names), np.nan))
                 plugs.append(np.full(2 * n, np.nan))
@@ -372,6 +381,7 @@ class LocalRheology(Analysis):
         return clean({"friction": law(self.friction, self.rms[0]),
                       "dilatancy": law(self.dilatancy, self.rms[1]),
                       "errors": "larger of the fit's and the delete-one jackknife's over runs",
+                      "undetermined_without": self.undetermined_without,
                       "runs": self.per_run})  # fmt: skip
 
 
