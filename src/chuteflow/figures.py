@@ -402,7 +402,7 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
             ax[0, 0].plot(cc, np.clip(lr.inertial_at(mu, cc), 0, None), "-", color=c, lw=0.8)
         ax[0, 1].plot(r.inertial, r.mu, m, color=c, ms=4, mfc="none")
         i_law = lr.inertial_at(r.mu, r.coh)
-        ax[1, 0].plot(r.surface_height - r.plug_thickness - r.z, r.inertial / i_law - 1, m,
+        ax[1, 0].plot(r.surface_height - r.plug_thickness - r.z, r.inertial - i_law, m,
                       color=c, ms=4, mfc="none")
     ax[0, 0].set_xlabel(r"Coh = $F_{max} / (d^2 \sigma_{zz})$")
     ax[0, 0].set_ylabel("I")
@@ -414,6 +414,8 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
         shade = 0.3 + 0.7 * min(cval / max(cmax, 1e-9), 1.0)
         ax[0, 1].plot(ii, lr.mu(ii, np.full_like(ii, cval)), "k-", lw=0.8, alpha=shade,
                       label=f"law, Coh = {cval:g}")
+    mus = np.concatenate([r.mu for r in runs])
+    ax[0, 1].set_ylim(mus.min() - 0.05, mus.max() + 0.05)
     ax[0, 1].set_xlabel("I")
     ax[0, 1].set_ylabel(r"$\mu = \tau / \sigma_{zz}$")
     ax[0, 1].legend(fontsize=6)
@@ -424,7 +426,7 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
                        fontsize=7)
     ax[1, 0].axhline(0, color="0.5", lw=0.8)
     ax[1, 0].set_xlabel("depth below the plug's underside [d]")
-    ax[1, 0].set_ylabel("I / I of the law - 1")
+    ax[1, 0].set_ylabel("I - I of the law")
     ax[1, 0].set_title("what the local law misses", fontsize=8)
     k = np.arange(len(lr.per_run))
     p = lr.per_run

@@ -267,9 +267,10 @@ class LocalRheology(Analysis):
 
     @staticmethod
     def _offset(law: _Law, r: RunPoints) -> float:
-        """The run's mean relative offset of I from the law at its (mu, Coh): > 0, faster."""
+        """The run's relative offset of I from the law at its (mu, Coh), sum I / sum I_law - 1
+        (> 0: faster): a mean of ratios would be ruled by the points near the yield line."""
         i_law = law.inertial_for(r.mu, r.coh)
-        return float(np.mean(r.inertial / i_law - 1.0))
+        return float(np.sum(r.inertial) / np.sum(i_law) - 1.0)
 
     def compute(self, runs: list[RunPoints]) -> LocalRheology:
         _check_runs(runs, self.terms)
