@@ -129,7 +129,8 @@ def _write_run(d, r: RunPoints) -> None:
     s = {"theta": r.theta, "A": r.A, "bond_number": r.bond_number, "regime": r.regime,
          "surface_height": r.surface_height, "plug_thickness": r.plug_thickness,
          "plug_thickness_err": r.plug_thickness_err, "plug_thickness_eq11": 1.0,
-         "approach": {"state": "levelled", "gap": 0.01, "gap_err": 0.02}}  # fmt: skip
+         "approach": {"state": "levelled", "gap": 0.01, "gap_err": 0.02},
+         "until": {"reason": "max_time reached"}}  # fmt: skip
     (a / "summary.json").write_text(json.dumps(s))
     write_csv(a / "rheology.csv", {"z": r.z, "I": r.inertial, "mu": r.mu, "phi": r.phi,
                                    "szz": r.szz})  # fmt: skip
@@ -147,7 +148,7 @@ def test_the_command_writes_the_law_and_leaves_out_unsteady_runs(tmp_path, capsy
     out = tmp_path / "out"
     assert main(["rheology", *dirs, "-o", str(out)]) == 0
     printed = capsys.readouterr()
-    assert "th30_A0.1 left out (regime unstable" in printed.err
+    assert "th30_A0.1 left out (regime unstable: max_time reached" in printed.err
     js = json.loads((out / "local_rheology.json").read_text())
     assert js["friction"]["terms"] == ["1", "I", "coh", "I*coh"]
     assert js["friction"]["coh"] == pytest.approx(0.035, rel=0.1)
@@ -190,3 +191,15 @@ def test_a_jackknife_that_would_leave_one_angle_has_no_error():
     assert lr.undetermined_without == ["th27_A0.1"]
     q = lr.per_run[-1]
     assert math.isnan(q["plug_thickness_left_out"]) and math.isnan(q["I_offset_err"])
+
+
+def test_the_reports_script_is_valid_and_fits_the_runs_it_makes():
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).parents[1] / "reports" / "rheology" / "make.sh"
+    subprocess.run(["bash", "-n", str(script)], check=True)
+    text = script.read_text()
+    made = set(re.findall(r"^go (\S+)", text, re.M))
+    fitted = re.search(r"members=\(([^)]*)\)", text).group(1).split()
+    assert fitted and set(fitted) <= made

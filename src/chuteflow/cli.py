@@ -206,8 +206,10 @@ def main(argv: list[str] | None = None) -> int:
             except (ValueError, FileNotFoundError) as err:
                 raise ConfigError(f"rheology: {err}") from None
             write_local_rheology(lr, runs, args.output)
-            for t, v in lr.friction.items():
-                print(f"mu term {t}: {v.value:.4g} +- {v.err:.2g}")
+            for name, law in (("mu", lr.friction), ("phi", lr.dilatancy)):
+                print(f"{name} = " + " + ".join(f"({v.value:.4g} +- {v.err:.2g})"
+                                                + ("" if t == "1" else f" {t}")
+                                                for t, v in law.items()))  # fmt: skip
             if lr.undetermined_without:
                 print("chuteflow rheology: no errors: without "
                       f"{', '.join(lr.undetermined_without)} the other runs do not fix the law "

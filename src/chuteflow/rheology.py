@@ -95,6 +95,9 @@ class RunPoints:
 
 def _steadiness_text(s: dict[str, Any]) -> str:
     out = f"regime {s.get('regime')}"
+    reason = (s.get("until") or {}).get("reason")
+    if reason and s.get("regime") != "steady":
+        out += f": {reason}"
     a = s.get("approach") or {}
     if a.get("state"):
         out += f", approach {a['state']}"

@@ -1,0 +1,46 @@
+#!/bin/bash
+# The local rheology mu(I, Coh) over steady flows of the quick job's bed (10 x 10 x 24 d) at
+# 25, 26 and 27 deg and A = 0 to 0.15 (and 23 deg, A = 0, which is not steady): every run,
+# then `chuteflow rheology` into this folder. Runs already finished are kept (their
+# analysis/summary.json marks them). About 2.5 h on 2 cores.
+# Usage: bash reports/rheology/make.sh [RUNS_DIR]   (default: runs)
+set -euo pipefail
+here=$(cd "$(dirname "$0")" && pwd)
+runs=${1:-runs}
+mkdir -p "$runs"
+go() { # name, then the arguments of chuteflow run
+  local name=$1
+  shift
+  [ -f "$runs/$name/analysis/summary.json" ] && return
+  if [ -f "$runs/$name/checkpoint.npz" ]; then  # interrupted: carry on where it stood
+    echo "== $name: chuteflow run -o $runs/$name --resume" >&2
+    chuteflow run -o "$runs/$name" --resume
+  else
+    echo "== $name: chuteflow run $*" >&2
+    chuteflow run -o "$runs/$name" --overwrite "$@"
+  fi
+}
+# Steady states at 25 deg from rest and continued in A (README, "Analysis").
+go quick
+go quick-A0 --set contact.A=0.0
+go ramp-A0.05 --start-from "$runs/quick" --set contact.A=0.05
+go ramp-A0.15 --start-from "$runs/quick" --set contact.A=0.15
+# 60 tau more of each at fixed length: the 25 deg points.
+steps=(--set run.until='"steps"' --set run.steps=600000)
+go orient-A0 --start-from "$runs/quick-A0" --set contact.A=0.0 "${steps[@]}"
+go orient-A0.05 --start-from "$runs/ramp-A0.05" --set contact.A=0.05 "${steps[@]}"
+go orient-A0.1 --start-from "$runs/quick" --set contact.A=0.1 "${steps[@]}"
+go orient-A0.15 --start-from "$runs/ramp-A0.15" --set contact.A=0.15 "${steps[@]}"
+# The other angles, continued from the 25 deg steady states until levelled.
+until=(--set run.steady_rule='"approach"' --set run.max_time=450)
+go th27-A0.05 --start-from "$runs/ramp-A0.05" --set run.theta=27 --set contact.A=0.05 "${until[@]}"
+go th27-A0.1 --start-from "$runs/quick" --set run.theta=27 --set contact.A=0.1 "${until[@]}"
+go th27-A0.15 --start-from "$runs/ramp-A0.15" --set run.theta=27 --set contact.A=0.15 "${until[@]}"
+go th26-A0.05 --start-from "$runs/ramp-A0.05" --set run.theta=26 --set contact.A=0.05 "${until[@]}"
+go th26-A0.1 --start-from "$runs/quick" --set run.theta=26 --set contact.A=0.1 "${until[@]}"
+go th26-A0.15 --start-from "$runs/ramp-A0.15" --set run.theta=26 --set contact.A=0.15 "${until[@]}"
+# Not steady in 450 tau (still slowing): chuteflow rheology names it and leaves it out.
+go th23-A0 --start-from "$runs/quick-A0" --set run.theta=23 --set contact.A=0.0 "${until[@]}"
+members=(orient-A0 orient-A0.05 orient-A0.1 orient-A0.15 th26-A0.05 th26-A0.1 th26-A0.15
+         th27-A0.05 th27-A0.1 th27-A0.15 th23-A0)
+chuteflow rheology "${members[@]/#/$runs/}" -o "$here" | tee "$here/rheology.txt"
