@@ -631,7 +631,7 @@ def _step(z, lo, jump, zp, width):
 
 
 def shear_plug_thickness(z: np.ndarray, g: np.ndarray, h: float, inside: np.ndarray,
-                   thr: float) -> float:  # fmt: skip
+                         thr: float) -> float:  # fmt: skip
     """h - z_v [d]: z_v where |gdot| last falls below ``thr`` going up, between bin centres
     (linear), so that w_v, and the flowing thickness with it, moves smoothly with the
     profile rather than by whole bins."""
@@ -1408,7 +1408,7 @@ class StressFit(Analysis):
         self.omega = {name: NAN for name, _ in OMEGA_HEIGHTS}
         if self.fitted:
             coef, e, rms, cov = linear_fit(np.column_stack([g[sel] ** 2, g[sel]]),
-                                            p.tau[sel] - self.tau_c, with_cov=True)  # fmt: skip
+                                           p.tau[sel] - self.tau_c, with_cov=True)  # fmt: skip
             self.kappa = Fitted(float(coef[0]), float(e[0]))
             self.beta = Fitted(float(coef[1]), float(e[1]))
             self.rms_residual = rms
@@ -1447,7 +1447,7 @@ class _IFit(Analysis):
         self.I_min = self.I_max = self.rms_residual = math.nan
         if self.fitted:
             c, e, rms = linear_fit(np.column_stack([np.ones(inertial.size),
-                                                     self.sign * inertial]), y)  # fmt: skip
+                                                    self.sign * inertial]), y)  # fmt: skip
             self.coef = (Fitted(float(c[0]), float(e[0])), Fitted(float(c[1]), float(e[1])))
             self.I_min, self.I_max = float(inertial.min()), float(inertial.max())
             self.rms_residual = rms

@@ -202,6 +202,17 @@ class _Law:
         return float(brentq(g, grid[k - 1], grid[k]))
 
 
+def _undetermined(runs: list[RunPoints], terms: tuple[str, ...]) -> str | None:
+    """Why ``runs`` cannot fix a law with ``terms`` (a rank test alone passes runs at one
+    angle: mu constant, fitted as mu = tan theta), or None."""
+    if len({round(r.theta, 6) for r in runs}) < 2:
+        return (f"runs: all at theta = {runs[0].theta:g} deg; a steady chute has mu = tan theta "
+                "at every height, so the law needs runs at two or more angles")
+    if any("coh" in t for t in terms) and not any(r.A > 0 for r in runs):
+        return "terms: a Coh term needs a cohesive run (A > 0); use --terms I"
+    return None
+
+
 def _check_runs(runs: list[RunPoints], terms: tuple[str, ...]) -> None:
     unknown = [t for t in terms if t not in TERMS]
     if unknown:
@@ -209,12 +220,9 @@ def _check_runs(runs: list[RunPoints], terms: tuple[str, ...]) -> None:
     if len(runs) < 3:
         raise ValueError(f"runs: {len(runs)} given, at least 3 needed (the jackknife leaves "
                          "one out at a time)")
-    if len({round(r.theta, 6) for r in runs}) < 2:
-        raise ValueError("runs: all at theta = "
-                         f"{runs[0].theta:g} deg; a steady chute has mu = tan theta at every "
-                         "height, so the law needs runs at two or more angles")
-    if any("coh" in t for t in terms) and not any(r.A > 0 for r in runs):
-        raise ValueError("terms: a Coh term needs a cohesive run (A > 0); use --terms I")
+    why = _undetermined(runs, terms)
+    if why:
+        raise ValueError(why)
 
 
 class LocalRheology(Analysis):
@@ -234,11 +242,9 @@ class LocalRheology(Analysis):
         self.terms = tuple(terms)
 
     def _fit(self, runs: list[RunPoints]) -> tuple[_Law, _Law]:
-        # A rank test alone passes runs at one angle: mu constant, fitted as mu = tan theta.
-        if len({round(r.theta, 6) for r in runs}) < 2:
-            raise ValueError("one angle")
-        if any("coh" in t for t in self.terms) and not any(r.A > 0 for r in runs):
-            raise ValueError("no cohesion")
+        why = _undetermined(runs, self.terms)
+        if why:
+            raise ValueError(why)
         inertial = np.concatenate([r.inertial for r in runs])
         coh = np.concatenate([r.coh for r in runs])
         mu = np.concatenate([r.mu for r in runs])
