@@ -43,4 +43,4 @@ go th26-A0.15 --start-from "$runs/ramp-A0.15" --set run.theta=26 --set contact.A
 go th23-A0 --start-from "$runs/quick-A0" --set run.theta=23 --set contact.A=0.0 "${until[@]}"
 members=(orient-A0 orient-A0.05 orient-A0.1 orient-A0.15 th26-A0.05 th26-A0.1 th26-A0.15
          th27-A0.05 th27-A0.1 th27-A0.15 th23-A0)
-chuteflow rheology "${members[@]/#/$runs/}" -o "$here" | tee "$here/rheology.txt"
+chuteflow rheology "${members[@]/#/$runs/}" -o "$here" 2>&1 | tee "$here/rheology.txt"

@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"- {f['b']:.3g} I, I in {m['I_min']:.3g}-{m['I_max']:.3g}")  # fmt: skip
             return 0
         if args.command == "rheology":
-            from .rheology import fit_runs, write_local_rheology
+            from .rheology import fit_runs, law_text, write_local_rheology
 
             terms = _terms(args.terms)
             try:
@@ -206,10 +206,7 @@ def main(argv: list[str] | None = None) -> int:
             except (ValueError, FileNotFoundError) as err:
                 raise ConfigError(f"rheology: {err}") from None
             write_local_rheology(lr, runs, args.output)
-            for name, law in (("mu", lr.friction), ("phi", lr.dilatancy)):
-                print(f"{name} = " + " + ".join(f"({v.value:.4g} +- {v.err:.2g})"
-                                                + ("" if t == "1" else f" {t}")
-                                                for t, v in law.items()))  # fmt: skip
+            print(f"mu = {law_text(lr.friction)}\nphi = {law_text(lr.dilatancy)}")
             if lr.undetermined_without:
                 print("chuteflow rheology: no errors: without "
                       f"{', '.join(lr.undetermined_without)} the other runs do not fix the law "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -397,7 +398,7 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
         ax[0, 0].plot(r.coh, r.inertial, m, color=c, ms=4, mfc="none",
                       label=f"{r.theta:g} deg, A {r.A:g}")
         if r.A > 0:
-            cc = np.linspace(0, max(r.coh.max(), 1e-9) * 1.3, 80)
+            cc = np.linspace(0.8 * r.coh.min(), 1.3 * r.coh.max(), 80)  # its own range
             mu = np.full_like(cc, math.tan(math.radians(r.theta)))
             ax[0, 0].plot(cc, np.clip(lr.inertial_at(mu, cc), 0, None), "-", color=c, lw=0.8)
         ax[0, 1].plot(r.inertial, r.mu, m, color=c, ms=4, mfc="none")
@@ -419,10 +420,9 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
     ax[0, 1].set_xlabel("I")
     ax[0, 1].set_ylabel(r"$\mu = \tau / \sigma_{zz}$")
     ax[0, 1].legend(fontsize=6)
-    f = lr.friction
-    parts = [f"({v.value:.3g} +- {v.err:.2g})" + ("" if t == "1" else f" {t}")
-             for t, v in f.items()]
-    ax[0, 1].set_title("mu = " + " + ".join(parts[:2]) + "\n + " + " + ".join(parts[2:]),
+    from .rheology import law_text
+
+    ax[0, 1].set_title("\n".join(textwrap.wrap("mu = " + law_text(lr.friction, ".3g"), 80)),
                        fontsize=7)
     ax[1, 0].axhline(0, color="0.5", lw=0.8)
     ax[1, 0].set_xlabel("depth below the plug's underside [d]")

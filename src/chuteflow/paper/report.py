@@ -126,7 +126,7 @@ def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
     """The local law mu(I, Coh) over the steady members of one material (the most common kn;
     ``rheology.LocalRheology``, written to ``figures/local_rheology/``): the figure's path
     under ``figures/`` and the report's section."""
-    from ..rheology import fit_runs, write_local_rheology
+    from ..rheology import fit_runs, law_text, write_local_rheology
 
     steady = [r for r in res if r.status == "done" and r.steady]
     kns = [r.kn for r in steady]
@@ -137,9 +137,6 @@ def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
     except (ValueError, FileNotFoundError) as err:
         return None, f"Not fitted: {err}."
     write_local_rheology(lr, runs, figdir / "local_rheology")
-    f = lr.friction
-    law = " + ".join(f"({v.value:.4g} +- {v.err:.2g})" + ("" if t == "1" else f" {t}")
-                     for t, v in f.items())  # fmt: skip
     rows = "\n".join(
         f"| {q['run']} | {q['theta']:g} | {q['A']:g} | {100 * q['I_offset']:+.1f} +- "
         f"{100 * q['I_offset_err']:.1f} | {q['plug_thickness']:.2f} +- "
@@ -150,9 +147,9 @@ def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
     text = (
         "One steady chute has mu = tan theta at every height, so a member's own mu(I) fit "
         "only confirms the momentum balance; the members together trace the local law. "
-        f"Over the {len(runs)} steady members with kn = {kn:g} "
-        f"(`chuteflow rheology`, `figures/local_rheology/`): mu = {law}, with Coh = F_max / "
-        f"(d^2 sigma_zz); rms residual {lr.rms[0]:.2g}. Errors: the larger of the fit's and the "
+        f"Over the {len(runs)} steady members with kn = {kn:g} (`chuteflow rheology`, "
+        f"`figures/local_rheology/`): mu = {law_text(lr.friction)}, with Coh = F_max / (d^2 "
+        f"sigma_zz); rms residual {lr.rms[0]:.2g}. Errors: the larger of the fit's and the "
         "jackknife's over members. Per member: how far its I lies off the law (in %; > 0 "
         "faster); the plug found by the measurement's rule (shear rate under a tenth of its "
         "peak) on the shear rate the law gives on the member's sigma_zz, from the law fitted "
