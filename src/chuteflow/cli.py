@@ -198,7 +198,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"- {f['b']:.3g} I, I in {m['I_min']:.3g}-{m['I_max']:.3g}")  # fmt: skip
             return 0
         if args.command == "rheology":
-            from .rheology import fit_runs, law_text, write_local_rheology
+            from .results import law_text
+            from .rheology import fit_runs, write_local_rheology
 
             terms = _terms(args.terms)
             try:

@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .analysis import Profile  # noqa: E402
+from .results import law_text  # noqa: E402
 
 
 def profiles(p: Profile, s: dict[str, Any], objs: dict[str, Any], theta: float,
@@ -420,8 +421,6 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
     ax[0, 1].set_xlabel("I")
     ax[0, 1].set_ylabel(r"$\mu = \tau / \sigma_{zz}$")
     ax[0, 1].legend(fontsize=6)
-    from .rheology import law_text
-
     ax[0, 1].set_title("\n".join(textwrap.wrap("mu = " + law_text(lr.friction, ".3g"), 80)),
                        fontsize=7)
     ax[1, 0].axhline(0, color="0.5", lw=0.8)

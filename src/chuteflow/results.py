@@ -36,6 +36,13 @@ class Fitted:
 NAN = Fitted(math.nan, math.nan)
 
 
+def law_text(law: dict[str, Fitted], fmt: str = ".4g") -> str:
+    """A fitted law, term name -> coefficient ("1" the constant), as "(c +- e) + (c +- e) I
+    + ...", its terms in order."""
+    return " + ".join(f"({v.value:{fmt}} +- {v.err:.2g})" + ("" if t == "1" else f" {t}")
+                      for t, v in law.items())  # fmt: skip
+
+
 class NotComputed(AttributeError):
     """A result of an analysis object was read before its ``compute``."""
 

@@ -202,12 +202,6 @@ class _Law:
         return float(brentq(g, grid[k - 1], grid[k]))
 
 
-def law_text(law: dict[str, Fitted], fmt: str = ".4g") -> str:
-    """A fitted law as "(c +- e) + (c +- e) I + ...", its terms in order."""
-    return " + ".join(f"({v.value:{fmt}} +- {v.err:.2g})" + ("" if t == "1" else f" {t}")
-                      for t, v in law.items())  # fmt: skip
-
-
 def _undetermined(runs: list[RunPoints], terms: tuple[str, ...]) -> str | None:
     """Why ``runs`` cannot fix a law with ``terms`` (a rank test alone passes runs at one
     angle: mu constant, fitted as mu = tan theta), or None."""

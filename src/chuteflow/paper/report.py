@@ -126,7 +126,8 @@ def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
     """The local law mu(I, Coh) over the steady members of one material (the most common kn;
     ``rheology.LocalRheology``, written to ``figures/local_rheology/``): the figure's path
     under ``figures/`` and the report's section."""
-    from ..rheology import fit_runs, law_text, write_local_rheology
+    from ..results import law_text
+    from ..rheology import fit_runs, write_local_rheology
 
     steady = [r for r in res if r.status == "done" and r.steady]
     kns = [r.kn for r in steady]
