@@ -203,3 +203,19 @@ def test_the_reports_script_is_valid_and_fits_the_runs_it_makes():
     made = set(re.findall(r"^go (\S+)", text, re.M))
     fitted = re.search(r"members=\(([^)]*)\)", text).group(1).split()
     assert fitted and set(fitted) <= made
+
+
+def test_the_offsets_trend_with_theta_is_a_weighted_line():
+    from chuteflow.rheology import _offset_trend
+
+    rows = [{"theta": t, "I_offset": 0.02 * (t - 25.0), "I_offset_err": 0.01}
+            for t in (23.0, 24.0, 25.0, 26.0, 27.0)]  # fmt: skip
+    tr = _offset_trend(rows)
+    assert tr["per_degree"].value == pytest.approx(0.02)
+    assert tr["per_degree"].err == pytest.approx(0.01 / math.sqrt(10))
+    assert tr["chi2_per_dof"] == pytest.approx(0.0, abs=1e-12)
+    assert tr["chi2_per_dof_no_offset"] == pytest.approx((4 + 1 + 0 + 1 + 4) * 4 / 5)
+    assert _offset_trend(rows[:2]) == {}  # too few runs
+    assert _offset_trend([{**r, "theta": 25.0} for r in rows]) == {}  # one angle
+    lr = LocalRheology().compute(_runs())
+    assert abs(lr.offset_trend["per_degree"].value) < 3 * lr.offset_trend["per_degree"].err

@@ -208,6 +208,13 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"rheology: {err}") from None
             write_local_rheology(lr, runs, args.output)
             print(f"mu = {law_text(lr.friction)}\nphi = {law_text(lr.dilatancy)}")
+            tr = lr.offset_trend
+            if tr:
+                slope = tr["per_degree"]
+                print(f"offsets against theta: {100 * slope.value:+.1f} +- "
+                      f"{100 * slope.err:.1f} % per deg (chi2/dof {tr['chi2_per_dof']:.2f} "
+                      f"about the line, {tr['chi2_per_dof_no_offset']:.2f} about none; "
+                      f"{tr['n']} runs)")  # fmt: skip
             if lr.undetermined_without:
                 print("chuteflow rheology: no errors: without "
                       f"{', '.join(lr.undetermined_without)} the other runs do not fix the law "

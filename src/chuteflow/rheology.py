@@ -225,6 +225,25 @@ def _check_runs(runs: list[RunPoints], terms: tuple[str, ...]) -> None:
         raise ValueError(why)
 
 
+def _offset_trend(per_run: list[dict[str, Any]]) -> dict[str, Any]:
+    """Does the law miss by the angle? A line through the runs' offsets against theta,
+    weighted by 1 / err^2: its slope, and the chi^2 per degree of freedom about it and about
+    zero (a law that misses nothing: both near 1, the slope within its error of 0)."""
+    q = [r for r in per_run if math.isfinite(r["I_offset_err"]) and r["I_offset_err"] > 0]
+    if len(q) < 3 or len({r["theta"] for r in q}) < 2:
+        return {}
+    th = np.array([r["theta"] for r in q])
+    y = np.array([r["I_offset"] for r in q])
+    w = 1.0 / np.array([r["I_offset_err"] for r in q])
+    X = np.column_stack([np.ones_like(th), th - th.mean()])
+    coef, *_ = np.linalg.lstsq(X * w[:, None], y * w, rcond=None)
+    cov = np.linalg.inv((X * w[:, None]).T @ (X * w[:, None]))
+    chi2 = float((((y - X @ coef) * w) ** 2).sum())
+    return {"per_degree": Fitted(float(coef[1]), float(math.sqrt(cov[1, 1]))),
+            "chi2_per_dof": chi2 / (len(q) - 2),
+            "chi2_per_dof_no_offset": float(((y * w) ** 2).sum()) / len(q), "n": len(q)}
+
+
 class LocalRheology(Analysis):
     """mu(I, Coh) and phi(I, Coh) fitted jointly over the state points of several steady
     runs, the yield line's plugs against the measured ones, and each run's offset from the law.
@@ -235,6 +254,9 @@ class LocalRheology(Analysis):
     rms = result("(mu's, phi's) rms residuals over the points")
     per_run = result("list of dicts per run: steadiness, offset of I from the law, plugs")
     points = result("dict of per-point columns (run, theta, A, z, I, coh, mu, phi, fits)")
+    offset_trend = result("the runs' I_offset against theta, weighted by their errors: "
+                          "per_degree (Fitted, 1/deg), chi2 per dof about it and about no "
+                          "offset, n; {} without 3 runs of known error at 2 angles")
     undetermined_without = result("runs without which the rest do not fix the law: while "
                                   "any, the jackknife and so every error is NaN")
 
@@ -364,6 +386,7 @@ class LocalRheology(Analysis):
             cols["phi_fit"] += di(r.inertial, r.coh).tolist()
             cols["I_law"] += fr.inertial_for(r.mu, r.coh).tolist()
         self.points = cols
+        self.offset_trend = _offset_trend(self.per_run)
         self._law = fr
         self._dil = di
         return self
@@ -392,6 +415,8 @@ class LocalRheology(Analysis):
                       "dilatancy": law(self.dilatancy, self.rms[1]),
                       "errors": "larger of the fit's and the delete-one jackknife's over runs",
                       "undetermined_without": self.undetermined_without,
+                      "offset_trend": {k: (v.items(k) if isinstance(v, Fitted) else v)
+                                       for k, v in self.offset_trend.items()},
                       "runs": self.per_run})  # fmt: skip
 
 

@@ -122,6 +122,15 @@ def _lasting_cell(r: Result) -> str:
     return _f3(v, ".3g") + (f" +- {_f3(e, '.2g')}" if e is not None else "")
 
 
+def _trend_text(tr: dict) -> str:
+    if not tr:
+        return ""
+    slope = tr["per_degree"]
+    return (f" The offsets against theta, weighted by their errors: {100 * slope.value:+.1f} +- "
+            f"{100 * slope.err:.1f} % per degree; chi^2 per degree of freedom "
+            f"{tr['chi2_per_dof_no_offset']:.2f} about no offset ({tr['n']} members).")
+
+
 def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
     """The local law mu(I, Coh) over the steady members of one material (the most common kn;
     ``rheology.LocalRheology``, written to ``figures/local_rheology/``): the figure's path
@@ -155,7 +164,7 @@ def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
         "faster); the plug found by the measurement's rule (shear rate under a tenth of its "
         "peak) on the shear rate the law gives on the member's sigma_zz, from the law fitted "
         "to all members and to all but this one; and the yield line's plug, where Coh reaches "
-        "the law's stop value (I = 0).\n\n"
+        "the law's stop value (I = 0)." + _trend_text(lr.offset_trend) + "\n\n"
         "| member | theta | A | I off the law [%] | w measured [d] | w from the law [d] | "
         "w, law without it [d] | w, yield line [d] | eq. 11 [d] |\n"
         "|---|---|---|---|---|---|---|---|---|\n" + rows)
