@@ -120,9 +120,8 @@ def load_run(run_dir: str | Path) -> RunPoints:
                                 "flowing layer had no sheared bins)")
     _, rh = read_csv(a / "rheology.csv")
     _, pr = read_csv(a / "profile_mean.csv")
-    name = d.name if a == d / "analysis" else d.name or str(d)
     return RunPoints(
-        name=name, theta=float(s["theta"]), A=float(s["A"]),
+        name=d.name or str(d), theta=float(s["theta"]), A=float(s["A"]),
         bond_number=float(s.get("bond_number") or 0.0), regime=str(s.get("regime")),
         steadiness=_steadiness_text(s), surface_height=float(s["surface_height"]),
         plug_thickness=float(s["plug_thickness"]),
@@ -313,7 +312,7 @@ class LocalRheology(Analysis):
         n = len(runs)
         names = ("1",) + self.terms
         # Delete-one jackknife over runs: coefficients, every run's plug and offset.
-        reps_f, reps_d, plugs, offs, loo = [], [], [], [], []
+        reps_f, reps_d, plugs, offs = [], [], [], []
         self.undetermined_without = []
         for k in range(n):
             rest = runs[:k] + runs[k + 1:]
@@ -325,15 +324,13 @@ class LocalRheology(Analysis):
                 self.undetermined_without.append(runs[k].name)
                 reps_f.append(np.full(len(names), np.nan))
                 reps_d.append(np.full(len(names), np.nan))
-                plugs.append(np.full(2 * n, np.nan))
+                plugs.append(np.full((n, 2), np.nan))
                 offs.append(np.full(n, np.nan))
-                loo.append((math.nan, math.nan))
                 continue
             reps_f.append(f_k.coef)
             reps_d.append(d_k.coef)
-            plugs.append(np.array([self._plug(f_k, r)[1:] for r in runs]).ravel())
+            plugs.append(np.array([self._plug(f_k, r)[1:] for r in runs]))
             offs.append(np.array([self._offset(f_k, r) for r in runs]))
-            loo.append(self._plug(f_k, runs[k])[1:])
 
         def jk(reps: list[np.ndarray]) -> np.ndarray:
             a = np.array(reps)
@@ -351,7 +348,9 @@ class LocalRheology(Analysis):
         self.dilatancy = {t: Fitted(float(c), float(e)) for t, c, e in zip(names, di.coef, ed,
                                                                             strict=True)}
         self.rms = (fr.rms, di.rms)
-        plug_err, off_err = jk(plugs).reshape(n, 2), jk(offs)
+        # Replicate k's plugs of run k are the law fitted without the run: the prediction.
+        loo = [plugs[k][k] for k in range(n)]
+        plug_err, off_err = jk([q.ravel() for q in plugs]).reshape(n, 2), jk(offs)
         self.per_run = []
         for k, r in enumerate(runs):
             cs, w_yield, w_rate = self._plug(fr, r)
@@ -388,7 +387,6 @@ class LocalRheology(Analysis):
         self.points = cols
         self.offset_trend = _offset_trend(self.per_run)
         self._law = fr
-        self._dil = di
         return self
 
     def mu(self, inertial: Any, coh: Any) -> np.ndarray:
