@@ -21,7 +21,8 @@ F_PER_A = 85.78  # the peak cohesive force per unit A [m g]
 
 def _law_I(theta: float, coh: np.ndarray) -> np.ndarray:
     mu_s, a, b, c = LAW
-    return (math.tan(math.radians(theta)) - mu_s - b * coh) / (a + c * coh)
+    with np.errstate(invalid="ignore"):  # Coh = inf above the surface: NaN, no flow
+        return (math.tan(math.radians(theta)) - mu_s - b * coh) / (a + c * coh)
 
 
 def _exact_plug(theta: float, A: float) -> float:
@@ -48,11 +49,18 @@ def _run(theta: float, A: float, noise: float = 0.01, scale: float = 1.0, seed: 
     inertial = inertial * (1 + noise * rng.standard_normal(inertial.size))
     mu = np.full(z.size, math.tan(math.radians(theta)))
     phi = 0.6 - 0.2 * inertial - 0.01 * coh
+    # The exact law's velocity: its shear rate integrated up from a slip of 0.3 at the base.
+    with np.errstate(divide="ignore"):
+        coh_p = np.where(szz > 0, bond / np.where(szz > 0, szz, 1.0), np.inf)
+    rate = np.clip(np.nan_to_num(_law_I(theta, coh_p), nan=0.0), 0, None) * np.sqrt(
+        szz / RHO_S) * scale
+    vx = 0.3 + np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(zp))])
     return RunPoints(name=f"th{theta:g}_A{A:g}", theta=theta, A=A, bond_number=bond,
                      regime=regime, steadiness=f"regime {regime}", surface_height=H,
                      plug_thickness=_exact_plug(theta, A), plug_thickness_err=0.5,
                      plug_thickness_eq11=0.0, z=z, inertial=inertial, mu=mu, phi=phi, szz=s,
-                     profile_z=zp, profile_szz=szz)  # fmt: skip
+                     profile_z=zp, profile_szz=szz, profile_vx=vx,
+                     profile_vx_err=np.full(zp.size, 0.01))  # fmt: skip
 
 
 def _runs(**kw: float) -> list[RunPoints]:
@@ -81,6 +89,9 @@ def test_the_law_is_recovered_from_runs_at_three_angles():
     assert d["coh"].value == pytest.approx(-0.01, abs=3e-3)
     for q in lr.per_run:
         assert abs(q["I_offset"]) < 0.01, q
+        # The law's velocity, from the measured one at the lowest state point, is the exact's.
+        assert abs(q["velocity_offset"]) < 0.01 and q["velocity_offset_err"] < 0.03, q
+        assert q["surface_velocity_law"] == pytest.approx(q["surface_velocity"], rel=0.01)
         if q["A"] > 0:
             w = _exact_plug(q["theta"], q["A"])
             assert q["plug_thickness_yield"] == pytest.approx(w, rel=0.05), q
@@ -105,6 +116,35 @@ def test_a_run_off_the_local_law_shows_its_offset():
     assert off["th25_A0.05"] > 0.1
     others = [abs(v) for k, v in off.items() if k != "th25_A0.05"]
     assert max(others) < off["th25_A0.05"] / 2
+
+
+def test_held_out_runs_are_predicted_not_fitted():
+    runs = _runs()
+    on_law = _run(26.0, 0.07, seed=20)  # another angle and cohesion on the same law
+    faster = _run(26.0, 0.03, scale=1.25, seed=21)  # and one that flows 25 % faster
+    lr = LocalRheology().compute(runs, held_out=[on_law, faster])
+    alone = LocalRheology().compute(runs)
+    for t in lr.friction:  # the held-out runs do not enter the fit or its errors
+        assert lr.friction[t] == alone.friction[t]
+    assert lr.per_run == alone.per_run
+    got = {q["run"]: q for q in lr.held_out}
+    q = got["th26_A0.07"]
+    assert not q["fitted"] and abs(q["I_offset"]) < 0.02 and abs(q["velocity_offset"]) < 0.02
+    assert q["plug_thickness_yield"] == pytest.approx(_exact_plug(26.0, 0.07), rel=0.05)
+    assert q["plug_thickness_left_out"] == q["plug_thickness_rheology"]
+    assert 0 < q["I_offset_err"] < 0.02 and 0 < q["surface_velocity_law_err"]
+    q = got["th26_A0.03"]
+    assert q["I_offset"] == pytest.approx(0.25, abs=0.03)
+    assert q["velocity_offset"] == pytest.approx(0.25, abs=0.03)
+    t = lr.held_out_test
+    assert t["I_offset"]["n"] == 2 and t["I_offset"]["chi2_per_dof"] > 10
+    assert t["I_offset"]["fitted_rms"] < 0.01
+    z, u = lr.velocity["th26_A0.07"]
+    inside = np.isfinite(u)
+    assert np.allclose(u[inside], on_law.profile_vx[inside], rtol=0.02, atol=0.02)
+    assert not np.isfinite(u[z < on_law.z.min() - 0.25]).any()  # not below the law's bins
+    assert LocalRheology().compute(runs, held_out=[on_law]).held_out_test[
+        "velocity_offset"]["chi2_per_dof"] < 4
 
 
 def test_the_law_needs_angles_runs_and_cohesion_to_determine_it():
@@ -134,7 +174,8 @@ def _write_run(d, r: RunPoints) -> None:
     (a / "summary.json").write_text(json.dumps(s))
     write_csv(a / "rheology.csv", {"z": r.z, "I": r.inertial, "mu": r.mu, "phi": r.phi,
                                    "szz": r.szz})  # fmt: skip
-    write_csv(a / "profile_mean.csv", {"z": r.profile_z, "szz": r.profile_szz})
+    write_csv(a / "profile_mean.csv", {"z": r.profile_z, "szz": r.profile_szz,
+                                       "vx": r.profile_vx, "vx_err": r.profile_vx_err})
 
 
 def test_the_command_writes_the_law_and_leaves_out_unsteady_runs(tmp_path, capsys):
@@ -153,8 +194,21 @@ def test_the_command_writes_the_law_and_leaves_out_unsteady_runs(tmp_path, capsy
     assert js["friction"]["terms"] == ["1", "I", "coh", "I*coh"]
     assert js["friction"]["coh"] == pytest.approx(0.035, rel=0.1)
     assert len(js["runs"]) == 9 and js["runs"][0]["steadiness"].startswith("regime steady")
-    for f in ("state_points.csv", "plugs.csv", "local_rheology.png"):
+    for f in ("state_points.csv", "plugs.csv", "local_rheology.png", "velocity_profiles.csv",
+              "velocity_from_law.png"):
         assert (out / f).stat().st_size > 0
+    held = tmp_path / "th26_A0.07"
+    _write_run(held, _run(26.0, 0.07, seed=20))
+    assert main(["rheology", *dirs, "--held-out", str(held), "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "th26_A0.07 (held out): theta 26" in printed
+    assert re.search(r"held out, velocity_offset: weighted mean [-+]\d", printed)
+    js = json.loads((out / "local_rheology.json").read_text())
+    assert len(js["runs"]) == 9 and js["held_out"][0]["run"] == "th26_A0.07"
+    assert "velocity_offset" in js["held_out_test"]
+    assert (out / "plugs.csv").read_text().count("\n") == 11  # header, 9 fitted, 1 held out
+    assert main(["rheology", *dirs, "--held-out", dirs[1], "-o", str(out)]) == 2
+    assert "given twice" in capsys.readouterr().err
     assert main(["rheology", *dirs[:3], "-o", str(out)]) == 2  # one angle only
     assert "two or more angles" in capsys.readouterr().err
     assert main(["rheology", *dirs, "-o", str(out), "--terms", "I,I"]) == 2

@@ -135,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
                     f"its constant, from {', '.join(TERMS)} (default: %(default)s)")
     rh.add_argument("--include-unsteady", action="store_true", help="keep runs the regime "
                     "rule did not call steady")
+    rh.add_argument("--held-out", nargs="+", default=[], metavar="RUN", help="analysed runs "
+                    "the law predicts but is not fitted to (another depth, angle or size)")
 
     def cluster(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("-o", "--output", required=True, help="output directory")
@@ -203,7 +205,8 @@ def main(argv: list[str] | None = None) -> int:
 
             terms = _terms(args.terms)
             try:
-                lr, runs = fit_runs(args.run_dirs, terms, args.include_unsteady)
+                lr, runs = fit_runs(args.run_dirs, terms, args.include_unsteady,
+                                    args.held_out)  # fmt: skip
             except (ValueError, FileNotFoundError) as err:
                 raise ConfigError(f"rheology: {err}") from None
             write_local_rheology(lr, runs, args.output)
@@ -219,14 +222,24 @@ def main(argv: list[str] | None = None) -> int:
                 print("chuteflow rheology: no errors: without "
                       f"{', '.join(lr.undetermined_without)} the other runs do not fix the law "
                       "(add runs at more angles)")  # fmt: skip
-            for q in lr.per_run:
-                print(f"{q['run']}: theta {q['theta']:g}, A {q['A']:g} ({q['steadiness']}): I "
+            for q in lr.per_run + lr.held_out:
+                print(f"{q['run']}{'' if q['fitted'] else ' (held out)'}: theta "
+                      f"{q['theta']:g}, A {q['A']:g} ({q['steadiness']}): I "
                       f"{100 * q['I_offset']:+.1f} +- {100 * q['I_offset_err']:.1f} % off the "
-                      f"law; plug {q['plug_thickness']:.2f} measured, "
+                      f"law; surface velocity {q['surface_velocity']:.2f} measured, "
+                      f"{q['surface_velocity_law']:.2f} +- {q['surface_velocity_law_err']:.2f} "
+                      f"from the law ({100 * q['velocity_offset']:+.1f} +- "
+                      f"{100 * q['velocity_offset_err']:.1f} %); plug "
+                      f"{q['plug_thickness']:.2f} measured, "
                       f"{q['plug_thickness_rheology']:.2f} +- "
-                      f"{q['plug_thickness_rheology_err']:.2f} from the law, "
-                      f"{q['plug_thickness_left_out']:.2f} without the run, "
-                      f"{q['plug_thickness_eq11']:.2f} eq. 11")  # fmt: skip
+                      f"{q['plug_thickness_rheology_err']:.2f} from the law"
+                      + (f", {q['plug_thickness_left_out']:.2f} without the run"
+                         if q["fitted"] else "")
+                      + f", {q['plug_thickness_eq11']:.2f} eq. 11")  # fmt: skip
+            for key, t in lr.held_out_test.items():
+                print(f"held out, {key}: weighted mean {100 * t['mean'].value:+.1f} +- "
+                      f"{100 * t['mean'].err:.1f} %, chi2/dof {t['chi2_per_dof']:.2f} about 0 "
+                      f"({t['n']} runs; the fitted runs' rms {100 * t['fitted_rms']:.1f} %)")
             print(f"chuteflow: results in {args.output}")
             return 0
         if args.command == "steadiness":

@@ -394,18 +394,21 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
     colour = {t: cmap(k / max(len(thetas) - 1, 1)) for k, t in enumerate(thetas)}
     marks = "osD^v<>ph*"
     amark = {a: marks[k % len(marks)] for k, a in enumerate(sorted({r.A for r in runs}))}
+    held = {q["run"] for q in lr.held_out}
     for r in runs:
         c, m = colour[r.theta], amark[r.A]
-        ax[0, 0].plot(r.coh, r.inertial, m, color=c, ms=4, mfc="none",
-                      label=f"{r.theta:g} deg, A {r.A:g}")
+        fill = c if r.name in held else "none"  # held-out runs filled: the law's prediction
+        ax[0, 0].plot(r.coh, r.inertial, m, color=c, ms=4, mfc=fill,
+                      label=f"{r.theta:g} deg, A {r.A:g}" + (", held out" if fill != "none"
+                                                             else ""))  # fmt: skip
         if r.A > 0:
             cc = np.linspace(0.8 * r.coh.min(), 1.3 * r.coh.max(), 80)  # its own range
             mu = np.full_like(cc, math.tan(math.radians(r.theta)))
             ax[0, 0].plot(cc, np.clip(lr.inertial_at(mu, cc), 0, None), "-", color=c, lw=0.8)
-        ax[0, 1].plot(r.inertial, r.mu, m, color=c, ms=4, mfc="none")
+        ax[0, 1].plot(r.inertial, r.mu, m, color=c, ms=4, mfc=fill)
         i_law = lr.inertial_at(r.mu, r.coh)
         ax[1, 0].plot(r.surface_height - r.plug_thickness - r.z, r.inertial - i_law, m,
-                      color=c, ms=4, mfc="none")
+                      color=c, ms=4, mfc=fill)
     ax[0, 0].set_xlabel(r"Coh = $F_{max} / (d^2 \sigma_{zz})$")
     ax[0, 0].set_ylabel("I")
     ax[0, 0].legend(fontsize=6, ncol=2)
@@ -427,8 +430,8 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
     ax[1, 0].set_xlabel("depth below the plug's underside [d]")
     ax[1, 0].set_ylabel("I - I of the law")
     ax[1, 0].set_title("what the local law misses", fontsize=8)
-    k = np.arange(len(lr.per_run))
-    p = lr.per_run
+    p = lr.per_run + lr.held_out
+    k = np.arange(len(p))
     ax[1, 1].errorbar(k, [q["plug_thickness"] for q in p],
                       yerr=[q["plug_thickness_err"] for q in p], fmt="ko", ms=4,
                       label="measured")  # fmt: skip
@@ -441,12 +444,50 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
                       yerr=[q["plug_thickness_yield_err"] for q in p], fmt="mD", ms=3,
                       mfc="none", label="the law's yield line (I = 0)")  # fmt: skip
     ax[1, 1].plot(k - 0.1, [q["plug_thickness_eq11"] for q in p], "gx", ms=5, label="eq. 11")
-    ax[1, 1].set_xticks(k, [f"{q['theta']:g}/{q['A']:g}" for q in p], fontsize=7, rotation=45)
-    ax[1, 1].set_xlabel("theta [deg] / A")
+    ax[1, 1].set_xticks(k, [f"{q['theta']:g}/{q['A']:g}" + ("" if q["fitted"] else "*")
+                            for q in p], fontsize=7, rotation=45)  # fmt: skip
+    ax[1, 1].set_xlabel("theta [deg] / A (*: held out, predicted)")
     ax[1, 1].set_ylabel("plug thickness w [d]")
     ax[1, 1].legend(fontsize=6)
-    fig.suptitle(f"local rheology over {len(runs)} steady runs (errors: jackknife over runs)",
-                 fontsize=9)
+    fig.suptitle(f"local rheology over {len(lr.per_run)} steady runs"
+                 + (f", {len(held)} held out (filled)" if held else "")
+                 + " (errors: jackknife over runs)", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def velocity_from_law(lr: Any, runs: list[Any], path: Path) -> None:
+    """Each run's measured velocity profile against the one the local law gives on its
+    stress, integrated up from the measured velocity at its lowest state point
+    (``rheology.LocalRheology.velocity``; the data: velocity_profiles.csv)."""
+    ncol = min(len(runs), 4)
+    nrow = -(-len(runs) // ncol)
+    fig, ax = plt.subplots(nrow, ncol, figsize=(3.0 * ncol, 2.8 * nrow), squeeze=False,
+                           sharey=True)  # fmt: skip
+    info = {q["run"]: q for q in lr.per_run + lr.held_out}
+    for a, r in zip(ax.flat, runs, strict=False):
+        q = info[r.name]
+        if r.profile_vx is not None:
+            bed = r.profile_z < r.surface_height - 0.5  # the law's bins: no dilute top bin
+            a.errorbar(r.profile_vx[bed], r.profile_z[bed], fmt="ko", ms=2.5, lw=0.6,
+                       xerr=None if r.profile_vx_err is None else r.profile_vx_err[bed],
+                       label="measured")  # fmt: skip
+        zp, u = lr.velocity[r.name]
+        a.plot(u, zp, "r-", lw=1.2, label="local law")
+        a.axhline(r.surface_height - r.plug_thickness, color="0.6", ls=":", lw=0.8)
+        what = "fitted" if q["fitted"] else "held out"
+        a.set_title(f"{r.theta:g} deg, A {r.A:g} ({what}): u_s off the law "
+                    f"{100 * q['velocity_offset']:+.0f} +- {100 * q['velocity_offset_err']:.0f} %",
+                    fontsize=7)  # fmt: skip
+        a.set_xlabel(r"$v_x$ [$\sqrt{g d}$]", fontsize=8)
+    for a in ax[:, 0]:
+        a.set_ylabel("z [d]")
+    for a in list(ax.flat)[len(runs):]:
+        a.set_visible(False)
+    ax.flat[0].legend(fontsize=6)
+    fig.suptitle("velocity profiles: measured and from the local law (dotted: the measured "
+                 "plug's underside)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

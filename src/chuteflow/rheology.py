@@ -83,6 +83,8 @@ class RunPoints:
     szz: np.ndarray  #: [m g / d^2]
     profile_z: np.ndarray  #: the whole profile's heights [d]
     profile_szz: np.ndarray  #: and sigma_zz there
+    profile_vx: np.ndarray | None = None  #: and the mean velocity [sqrt(g d)]
+    profile_vx_err: np.ndarray | None = None
 
     @property
     def coh(self) -> np.ndarray:
@@ -128,7 +130,8 @@ def load_run(run_dir: str | Path) -> RunPoints:
         plug_thickness_err=float(s.get("plug_thickness_err") or math.nan),
         plug_thickness_eq11=float(s.get("plug_thickness_eq11") or 0.0),
         z=rh["z"], inertial=rh["I"], mu=rh["mu"], phi=rh["phi"], szz=rh["szz"],
-        profile_z=pr["z"], profile_szz=pr["szz"])  # fmt: skip
+        profile_z=pr["z"], profile_szz=pr["szz"], profile_vx=pr.get("vx"),
+        profile_vx_err=pr.get("vx_err"))  # fmt: skip
 
 
 def plug_from_stress(z: np.ndarray, szz: np.ndarray, surface_height: float,
@@ -243,16 +246,55 @@ def _offset_trend(per_run: list[dict[str, Any]]) -> dict[str, Any]:
             "chi2_per_dof_no_offset": float(((y * w) ** 2).sum()) / len(q), "n": len(q)}
 
 
+
+def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> dict[str, Any]:
+    """Do the held-out runs lie on the law? For I_offset and velocity_offset: their mean
+    weighted by 1 / err^2 and chi^2 per degree of freedom about 0, beside the fitted runs' rms
+    of the same, the scatter a run shows about a law it is part of. The held-out errors are
+    the law's (the jackknife over the fitted runs) and, for the velocity, the measured
+    velocity's: a run's own wander beyond its window is in neither, but in the rms."""
+    out: dict[str, Any] = {}
+    for key in ("I_offset", "velocity_offset"):
+        q = [(h[key], h[key + "_err"]) for h in held
+             if math.isfinite(h[key]) and math.isfinite(h[key + "_err"]) and h[key + "_err"] > 0]
+        f = [r[key] for r in fitted if math.isfinite(r[key])]
+        if not q:
+            continue
+        y, e = np.array(q).T
+        w = 1.0 / e**2
+        out[key] = {"mean": Fitted(float((w * y).sum() / w.sum()), float(w.sum() ** -0.5)),
+                    "chi2_per_dof": float((w * y**2).sum() / y.size), "n": int(y.size),
+                    "fitted_rms": float(np.sqrt(np.mean(np.square(f)))) if f else math.nan}
+    return out
+
+#: What ``LocalRheology`` computes for one run from one law, in this order (each replicate of
+#: the jackknife computes them all, for every run).
+_PER_RUN = ("I_offset", "plug_thickness_yield", "plug_thickness_rheology",
+            "surface_velocity_law")  # fmt: skip
+
+
 class LocalRheology(Analysis):
     """mu(I, Coh) and phi(I, Coh) fitted jointly over the state points of several steady
-    runs, the yield line's plugs against the measured ones, and each run's offset from the law.
-    Errors: the larger of the fit's and the delete-one jackknife's over runs."""
+    runs, the yield line's plugs against the measured ones, each run's offset from the law,
+    and the velocity profile the law gives on each run's stress. Runs passed as ``held_out``
+    are not fitted: the law predicts them. Errors: the larger of the fit's and the delete-one
+    jackknife's over the fitted runs."""
 
     friction = result("dict term -> Fitted: mu = c_1 + sum c_t t(I, Coh)")
     dilatancy = result("dict term -> Fitted: phi = c_1 + sum c_t t(I, Coh)")
     rms = result("(mu's, phi's) rms residuals over the points")
-    per_run = result("list of dicts per run: steadiness, offset of I from the law, plugs")
-    points = result("dict of per-point columns (run, theta, A, z, I, coh, mu, phi, fits)")
+    per_run = result("list of dicts per fitted run: steadiness, offset of I from the law, "
+                     "plugs, surface velocity measured and from the law")
+    held_out = result("the same dicts for the held-out runs (not fitted: the law's "
+                      "prediction; their *_left_out equal the values)")
+    held_out_test = result("do the held-out runs lie on the law? for I_offset and "
+                           "velocity_offset: the weighted mean (Fitted), chi^2 per dof about "
+                           "0, n; and the fitted runs' rms of each, the scatter a run shows "
+                           "about the law it is part of; {} without held-out runs")
+    velocity = result("dict run -> (z, the law's velocity) on the run's profile grid, from the "
+                      "measured velocity at its lowest state point [d, sqrt(g d)]")
+    points = result("dict of per-point columns (run, fitted, theta, A, z, I, coh, mu, phi, "
+                    "fits)")
     offset_trend = result("the runs' I_offset against theta, weighted by their errors: "
                           "per_degree (Fitted, 1/deg), chi2 per dof about it and about no "
                           "offset, n; {} without 3 runs of known error at 2 angles")
@@ -274,68 +316,139 @@ class LocalRheology(Analysis):
                 _Law.fit(self.terms, inertial, coh, phi))  # fmt: skip
 
     @staticmethod
-    def _plug(law: _Law, r: RunPoints) -> tuple[float, float, float]:
-        """For run ``r``: (Coh_stop, the yield line's plug, the law's plug by the measurement's
-        rule). The second is where the law's I reaches 0; the third where the shear rate the
-        law gives on the run's sigma_zz profile falls below PlugFinder's fraction of its
-        peak, as the measured plug is found, so the two compare like for like."""
+    def _rate(law: _Law, r: RunPoints) -> tuple[np.ndarray, np.ndarray]:
+        """The shear rate [1/tau] the law gives on run ``r``'s sigma_zz profile at mu = tan
+        theta, gdot = I_law sqrt(sigma_zz / rho_s) / d (0 where the law has no flow), and the
+        profile bins inside the bed."""
         tan_theta = math.tan(math.radians(r.theta))
         zp, szz = r.profile_z, np.maximum(r.profile_szz, 0.0)
         with np.errstate(divide="ignore", invalid="ignore"):
             coh = np.where(szz > 0, cohesion_number(r.bond_number, szz), np.inf)
             i_law = np.nan_to_num(law.inertial_for(np.full(zp.size, tan_theta), coh), nan=0.0)
-        rate = np.clip(i_law, 0.0, None) * np.sqrt(szz / RHO_S)
-        inside = zp < r.surface_height - 0.5
+        return np.clip(i_law, 0.0, None) * np.sqrt(szz / RHO_S), zp < r.surface_height - 0.5
+
+    @classmethod
+    def _plug(cls, law: _Law, r: RunPoints) -> tuple[float, float, float]:
+        """For run ``r``: (Coh_stop, the yield line's plug, the law's plug by the measurement's
+        rule). The second is where the law's I reaches 0; the third where the shear rate the
+        law gives on the run's sigma_zz profile falls below PlugFinder's fraction of its
+        peak, as the measured plug is found, so the two compare like for like."""
+        rate, inside = cls._rate(law, r)
+        zp = r.profile_z
         top = float(rate[inside].max()) if inside.any() else 0.0
         w_rate = shear_plug_thickness(zp, rate, r.surface_height, inside,
                                       PlugFinder.rate_frac * top)  # fmt: skip
         if r.bond_number <= 0:
             return math.inf, 0.0, w_rate
-        cs = law.coh_stop(tan_theta)
+        cs = law.coh_stop(math.tan(math.radians(r.theta)))
         stop = math.inf if cs == 0 else r.bond_number / cs
         return cs, plug_from_stress(zp, r.profile_szz, r.surface_height, stop), w_rate
 
-    @staticmethod
-    def _offset(law: _Law, r: RunPoints) -> float:
-        """The run's relative offset of I from the law at its (mu, Coh), sum I / sum I_law - 1
-        (> 0: faster): a mean of ratios would be ruled by the points near the yield line."""
-        i_law = law.inertial_for(r.mu, r.coh)
-        return float(np.sum(r.inertial) / np.sum(i_law) - 1.0)
+    @classmethod
+    def _velocity(cls, law: _Law, r: RunPoints) -> tuple[np.ndarray, int, int]:
+        """The velocity the law gives on run ``r``'s profile grid: the law's shear rate
+        integrated up from the measured velocity at the run's lowest state point (the base's
+        slip and the layer beside it are boundary conditions, not the law's); NaN below it.
+        Also that bin's index and the top bin's inside the bed (-1, -1 without a measured
+        velocity)."""
+        zp = r.profile_z
+        u = np.full(zp.size, np.nan)
+        rate, inside = cls._rate(law, r)
+        if r.profile_vx is None or not inside.any() or r.z.size == 0:
+            return u, -1, -1
+        k0 = int(np.argmin(np.abs(zp - r.z.min())))
+        k1 = int(np.nonzero(inside)[0].max())
+        if k1 <= k0:
+            return u, -1, -1
+        dz = np.diff(zp[k0:k1 + 1])
+        gain = np.concatenate([[0.0], np.cumsum(0.5 * (rate[k0:k1] + rate[k0 + 1:k1 + 1]) * dz)])
+        u[k0:k1 + 1] = r.profile_vx[k0] + gain
+        return u, k0, k1
 
-    def compute(self, runs: list[RunPoints]) -> LocalRheology:
+    @classmethod
+    def _numbers(cls, law: _Law, r: RunPoints) -> np.ndarray:
+        """``_PER_RUN`` for run ``r`` from ``law``."""
+        i_law = law.inertial_for(r.mu, r.coh)
+        # sum I / sum I_law - 1 (> 0: faster): a mean of ratios would be ruled by the points
+        # near the yield line, where I_law is near 0.
+        offset = float(np.sum(r.inertial) / np.sum(i_law) - 1.0)
+        _, w_yield, w_rate = cls._plug(law, r)
+        u, _, k1 = cls._velocity(law, r)
+        return np.array([offset, w_yield, w_rate, u[k1] if k1 >= 0 else math.nan])
+
+    def _run_dict(self, r: RunPoints, own: np.ndarray, err: np.ndarray,
+                  left_out: np.ndarray, fitted: bool) -> dict[str, Any]:  # fmt: skip
+        q = dict(zip(_PER_RUN, own.tolist(), strict=True))
+        e = dict(zip(_PER_RUN, err.tolist(), strict=True))
+        lo = dict(zip(_PER_RUN, left_out.tolist(), strict=True))
+        _, k0, k1 = self._velocity(self._law, r)
+        u_s = u_s_err = u_0 = math.nan
+        if k1 >= 0:
+            u_s, u_0 = float(r.profile_vx[k1]), float(r.profile_vx[k0])
+            ve = r.profile_vx_err
+            u_s_err = float(math.hypot(ve[k0], ve[k1])) if ve is not None else math.nan
+        gain_law = q["surface_velocity_law"] - u_0
+        return {
+            "run": r.name, "fitted": fitted, "theta": r.theta, "A": r.A,
+            "steadiness": r.steadiness, "n_points": int(r.z.size),
+            "I_offset": q["I_offset"], "I_offset_err": e["I_offset"],
+            "coh_stop": self._law.coh_stop(math.tan(math.radians(r.theta))),
+            "plug_thickness": r.plug_thickness, "plug_thickness_err": r.plug_thickness_err,
+            "plug_thickness_rheology": q["plug_thickness_rheology"],
+            "plug_thickness_rheology_err": e["plug_thickness_rheology"],
+            "plug_thickness_left_out": lo["plug_thickness_rheology"],
+            "plug_thickness_yield": q["plug_thickness_yield"],
+            "plug_thickness_yield_err": e["plug_thickness_yield"],
+            "plug_thickness_yield_left_out": lo["plug_thickness_yield"],
+            "plug_thickness_eq11": r.plug_thickness_eq11,
+            # The velocity gained across the layer the law applies to, measured against the
+            # law's: the flow rate's test, where I_offset weighs every bin alike.
+            "surface_velocity": u_s, "surface_velocity_err": u_s_err,
+            "surface_velocity_law": q["surface_velocity_law"],
+            "surface_velocity_law_err": e["surface_velocity_law"],
+            "surface_velocity_left_out": lo["surface_velocity_law"],
+            "velocity_offset": (u_s - u_0) / gain_law - 1.0 if gain_law > 0 else math.nan,
+            "velocity_offset_err": (math.hypot(u_s_err, e["surface_velocity_law"]) / gain_law
+                                    * (u_s - u_0) / gain_law if gain_law > 0 else math.nan),
+        }  # fmt: skip
+
+    def compute(self, runs: list[RunPoints],
+                held_out: list[RunPoints] | None = None) -> LocalRheology:  # fmt: skip
+        held = list(held_out or [])
         _check_runs(runs, self.terms)
         try:
             fr, di = self._fit(runs)
         except ValueError:
             raise ValueError(f"terms {self.terms}: the runs' points do not determine them "
                              "(too few distinct theta, A or I); use fewer terms") from None
-        n = len(runs)
+        self._law = fr
+        n, every = len(runs), runs + held
         names = ("1",) + self.terms
-        # Delete-one jackknife over runs: coefficients, every run's plug and offset.
-        reps_f, reps_d, plugs, offs = [], [], [], []
+        # Delete-one jackknife over the fitted runs: coefficients and every run's numbers.
+        nq = len(_PER_RUN)
+        reps_f, reps_d, reps_q = [], [], []
         self.undetermined_without = []
         for k in range(n):
-            rest = runs[:k] + runs[k + 1:]
             try:
-                f_k, d_k = self._fit(rest)
+                f_k, d_k = self._fit(runs[:k] + runs[k + 1:])
             except ValueError:
-                f_k = d_k = None
-            if f_k is None:
                 self.undetermined_without.append(runs[k].name)
                 reps_f.append(np.full(len(names), np.nan))
                 reps_d.append(np.full(len(names), np.nan))
-                plugs.append(np.full((n, 2), np.nan))
-                offs.append(np.full(n, np.nan))
+                reps_q.append(np.full((len(every), nq), np.nan))
                 continue
             reps_f.append(f_k.coef)
             reps_d.append(d_k.coef)
-            plugs.append(np.array([self._plug(f_k, r)[1:] for r in runs]))
-            offs.append(np.array([self._offset(f_k, r) for r in runs]))
+            reps_q.append(np.array([self._numbers(f_k, r) for r in every]))
 
         def jk(reps: list[np.ndarray]) -> np.ndarray:
             a = np.array(reps)
-            if not np.all(np.isfinite(a)):
-                return np.full(a.shape[1], np.nan)
+            if not np.all(np.isfinite(a)):  # a NaN quantity (no velocity) stays NaN alone
+                bad = ~np.all(np.isfinite(a), axis=0)
+                if np.any(np.isnan(a[:, ~bad])) or self.undetermined_without:
+                    return np.full(a.shape[1], np.nan)
+                return np.array([math.nan if bad[j] else jackknife_se(a[:, j])
+                                 for j in range(a.shape[1])])  # fmt: skip
             return np.array([jackknife_se(a[:, j]) for j in range(a.shape[1])])
 
         def widened(own: np.ndarray, reps: list[np.ndarray]) -> np.ndarray:
@@ -348,31 +461,22 @@ class LocalRheology(Analysis):
         self.dilatancy = {t: Fitted(float(c), float(e)) for t, c, e in zip(names, di.coef, ed,
                                                                             strict=True)}
         self.rms = (fr.rms, di.rms)
-        # Replicate k's plugs of run k are the law fitted without the run: the prediction.
-        loo = [plugs[k][k] for k in range(n)]
-        plug_err, off_err = jk([q.ravel() for q in plugs]).reshape(n, 2), jk(offs)
-        self.per_run = []
-        for k, r in enumerate(runs):
-            cs, w_yield, w_rate = self._plug(fr, r)
-            self.per_run.append({
-                "run": r.name, "theta": r.theta, "A": r.A, "steadiness": r.steadiness,
-                "n_points": int(r.z.size), "I_offset": self._offset(fr, r),
-                "I_offset_err": float(off_err[k]),
-                "coh_stop": cs, "plug_thickness": r.plug_thickness,
-                "plug_thickness_err": r.plug_thickness_err,
-                "plug_thickness_rheology": w_rate,
-                "plug_thickness_rheology_err": float(plug_err[k, 1]),
-                "plug_thickness_left_out": float(loo[k][1]),
-                "plug_thickness_yield": w_yield, "plug_thickness_yield_err": float(plug_err[k, 0]),
-                "plug_thickness_yield_left_out": float(loo[k][0]),
-                "plug_thickness_eq11": r.plug_thickness_eq11,
-            })  # fmt: skip
+        err = jk([q.ravel() for q in reps_q]).reshape(len(every), nq)
+        own = [self._numbers(fr, r) for r in every]
+        # Replicate k's numbers for fitted run k are the law's without the run: a prediction.
+        self.per_run = [self._run_dict(r, own[k], err[k], reps_q[k][k], True)
+                        for k, r in enumerate(runs)]  # fmt: skip
+        self.held_out = [self._run_dict(r, own[n + k], err[n + k], own[n + k], False)
+                         for k, r in enumerate(held)]  # fmt: skip
+        self.held_out_test = _held_out_test(self.per_run, self.held_out)
+        self.velocity = {r.name: (r.profile_z, self._velocity(fr, r)[0]) for r in every}
         cols: dict[str, list[Any]] = {k: [] for k in (
-            "run", "theta", "A", "z", "depth_below_plug", "I", "coh", "mu", "phi", "mu_fit",
-            "phi_fit", "I_law")}  # fmt: skip
-        for r in runs:
+            "run", "fitted", "theta", "A", "z", "depth_below_plug", "I", "coh", "mu", "phi",
+            "mu_fit", "phi_fit", "I_law")}  # fmt: skip
+        for k, r in enumerate(every):
             m = r.z.size
             cols["run"] += [r.name] * m
+            cols["fitted"] += [int(k < n)] * m
             cols["theta"] += [r.theta] * m
             cols["A"] += [r.A] * m
             cols["z"] += r.z.tolist()
@@ -386,7 +490,6 @@ class LocalRheology(Analysis):
             cols["I_law"] += fr.inertial_for(r.mu, r.coh).tolist()
         self.points = cols
         self.offset_trend = _offset_trend(self.per_run)
-        self._law = fr
         return self
 
     def mu(self, inertial: Any, coh: Any) -> np.ndarray:
@@ -415,14 +518,13 @@ class LocalRheology(Analysis):
                       "undetermined_without": self.undetermined_without,
                       "offset_trend": {k: (v.items(k) if isinstance(v, Fitted) else v)
                                        for k, v in self.offset_trend.items()},
-                      "runs": self.per_run})  # fmt: skip
+                      "held_out_test": {key: {k: (v.items(k) if isinstance(v, Fitted) else v)
+                                              for k, v in t.items()}
+                                        for key, t in self.held_out_test.items()},
+                      "runs": self.per_run, "held_out": self.held_out})  # fmt: skip
 
 
-def fit_runs(run_dirs: list[str | Path], terms: tuple[str, ...] = DEFAULT_TERMS,
-             include_unsteady: bool = False) -> tuple[LocalRheology, list[RunPoints]]:
-    """The local law over the steady runs among ``run_dirs`` and the runs it was fitted to.
-    Runs the regime rule did not call steady are left out (named on stderr) unless
-    ``include_unsteady``. Bad input raises ValueError or FileNotFoundError before any fit."""
+def _load_steady(run_dirs: list[str | Path], include_unsteady: bool) -> list[RunPoints]:
     import sys
 
     runs = [load_run(d) for d in run_dirs]
@@ -430,17 +532,46 @@ def fit_runs(run_dirs: list[str | Path], terms: tuple[str, ...] = DEFAULT_TERMS,
     for r in runs:
         if r not in kept:
             print(f"chuteflow rheology: {r.name} left out ({r.steadiness})", file=sys.stderr)
-    return LocalRheology(terms).compute(kept), kept
+    return kept
+
+
+def fit_runs(run_dirs: list[str | Path], terms: tuple[str, ...] = DEFAULT_TERMS,
+             include_unsteady: bool = False, held_out: list[str | Path] | None = None,
+             ) -> tuple[LocalRheology, list[RunPoints]]:  # fmt: skip
+    """The local law over the steady runs among ``run_dirs``, predicting the steady runs among
+    ``held_out`` (not fitted), and the runs it was fitted to and then predicted. Runs the
+    regime rule did not call steady are left out (named on stderr) unless
+    ``include_unsteady``. Bad input raises ValueError or FileNotFoundError before any fit."""
+    kept = _load_steady(run_dirs, include_unsteady)
+    held = _load_steady(held_out or [], include_unsteady)
+    names = [r.name for r in kept + held]
+    twice = sorted({x for x in names if names.count(x) > 1})
+    if twice:
+        raise ValueError(f"runs: {', '.join(twice)} given twice (a held-out run must not be "
+                         "fitted, and run directories need distinct names)")
+    return LocalRheology(terms).compute(kept, held), kept + held
 
 
 def write_local_rheology(lr: LocalRheology, runs: list[RunPoints], outdir: str | Path) -> None:
-    """``local_rheology.json``, ``state_points.csv``, ``plugs.csv`` and the figure
-    ``local_rheology.png`` into ``outdir``."""
+    """``local_rheology.json``, ``state_points.csv``, ``plugs.csv`` (one row per run, fitted
+    and held out), ``velocity_profiles.csv`` and the figures ``local_rheology.png`` and
+    ``velocity_from_law.png`` into ``outdir``; ``runs``: the fitted runs, then the held out."""
     from . import figures
 
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "local_rheology.json", json.dumps(lr.to_dict(), indent=1))
     write_csv(out / "state_points.csv", lr.points, fmt=".8g")
-    write_csv(out / "plugs.csv", rows=lr.per_run, fmt=".6g")
+    write_csv(out / "plugs.csv", rows=lr.per_run + lr.held_out, fmt=".6g")
+    cols: dict[str, list[Any]] = {k: [] for k in ("run", "z", "vx", "vx_err", "vx_law")}
+    for r in runs:
+        zp, u = lr.velocity[r.name]
+        nan = np.full(zp.size, np.nan)
+        cols["run"] += [r.name] * zp.size
+        cols["z"] += zp.tolist()
+        cols["vx"] += (nan if r.profile_vx is None else r.profile_vx).tolist()
+        cols["vx_err"] += (nan if r.profile_vx_err is None else r.profile_vx_err).tolist()
+        cols["vx_law"] += u.tolist()
+    write_csv(out / "velocity_profiles.csv", cols, fmt=".6g")
     figures.local_rheology(lr, runs, out / "local_rheology.png")
+    figures.velocity_from_law(lr, runs, out / "velocity_from_law.png")

@@ -152,7 +152,8 @@ def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
         f"{100 * q['I_offset_err']:.1f} | {q['plug_thickness']:.2f} +- "
         f"{q['plug_thickness_err']:.2f} | {q['plug_thickness_rheology']:.2f} +- "
         f"{q['plug_thickness_rheology_err']:.2f} | {q['plug_thickness_left_out']:.2f} | "
-        f"{q['plug_thickness_yield']:.2f} | {q['plug_thickness_eq11']:.2f} |"
+        f"{q['plug_thickness_yield']:.2f} | {q['plug_thickness_eq11']:.2f} | "
+        f"{100 * q['velocity_offset']:+.1f} +- {100 * q['velocity_offset_err']:.1f} |"
         for q in lr.per_run)  # fmt: skip
     text = (
         "One steady chute has mu = tan theta at every height, so a member's own mu(I) fit "
@@ -164,10 +165,12 @@ def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
         "faster); the plug found by the measurement's rule (shear rate under a tenth of its "
         "peak) on the shear rate the law gives on the member's sigma_zz, from the law fitted "
         "to all members and to all but this one; and the yield line's plug, where Coh reaches "
-        "the law's stop value (I = 0)." + _trend_text(lr.offset_trend) + "\n\n"
+        "the law's stop value (I = 0); and how far the velocity gained from its lowest state "
+        "point to its surface lies off the law's shear rate integrated over the same "
+        "(`velocity_from_law.png`)." + _trend_text(lr.offset_trend) + "\n\n"
         "| member | theta | A | I off the law [%] | w measured [d] | w from the law [d] | "
-        "w, law without it [d] | w, yield line [d] | eq. 11 [d] |\n"
-        "|---|---|---|---|---|---|---|---|---|\n" + rows)
+        "w, law without it [d] | w, yield line [d] | eq. 11 [d] | u_s off the law [%] |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n" + rows)
     return "local_rheology/local_rheology.png", text
 
 
