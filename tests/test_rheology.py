@@ -256,7 +256,8 @@ def test_the_reports_script_is_valid_and_fits_the_runs_it_makes():
     text = script.read_text()
     made = set(re.findall(r"^go (\S+)", text, re.M))
     fitted = re.search(r"members=\(([^)]*)\)", text).group(1).split()
-    assert fitted and set(fitted) <= made
+    held = re.search(r"held=\(([^)]*)\)", text).group(1).split()
+    assert fitted and held and set(fitted + held) <= made and not set(fitted) & set(held)
 
 
 def test_the_offsets_trend_with_theta_is_a_weighted_line():

@@ -392,7 +392,7 @@ class LocalRheology(Analysis):
             "run": r.name, "fitted": fitted, "theta": r.theta, "A": r.A,
             "steadiness": r.steadiness, "n_points": int(r.z.size),
             "I_offset": q["I_offset"], "I_offset_err": e["I_offset"],
-            "coh_stop": self._law.coh_stop(math.tan(math.radians(r.theta))),
+            "coh_stop": self._plug(self._law, r)[0],
             "plug_thickness": r.plug_thickness, "plug_thickness_err": r.plug_thickness_err,
             "plug_thickness_rheology": q["plug_thickness_rheology"],
             "plug_thickness_rheology_err": e["plug_thickness_rheology"],
@@ -442,14 +442,10 @@ class LocalRheology(Analysis):
             reps_q.append(np.array([self._numbers(f_k, r) for r in every]))
 
         def jk(reps: list[np.ndarray]) -> np.ndarray:
+            # NaN where a replicate is (an undetermined law, a run without a velocity)
             a = np.array(reps)
-            if not np.all(np.isfinite(a)):  # a NaN quantity (no velocity) stays NaN alone
-                bad = ~np.all(np.isfinite(a), axis=0)
-                if np.any(np.isnan(a[:, ~bad])) or self.undetermined_without:
-                    return np.full(a.shape[1], np.nan)
-                return np.array([math.nan if bad[j] else jackknife_se(a[:, j])
-                                 for j in range(a.shape[1])])  # fmt: skip
-            return np.array([jackknife_se(a[:, j]) for j in range(a.shape[1])])
+            return np.array([jackknife_se(a[:, j]) if np.all(np.isfinite(a[:, j]))
+                             else math.nan for j in range(a.shape[1])])  # fmt: skip
 
         def widened(own: np.ndarray, reps: list[np.ndarray]) -> np.ndarray:
             j = jk(reps)
