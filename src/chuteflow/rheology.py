@@ -246,7 +246,6 @@ def _offset_trend(per_run: list[dict[str, Any]]) -> dict[str, Any]:
             "chi2_per_dof_no_offset": float(((y * w) ** 2).sum()) / len(q), "n": len(q)}
 
 
-
 def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> dict[str, Any]:
     """Do the held-out runs lie on the law? For I_offset and velocity_offset: their mean
     weighted by 1 / err^2 and chi^2 per degree of freedom about 0, beside the fitted runs' rms
@@ -266,6 +265,7 @@ def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> 
                     "chi2_per_dof": float((w * y**2).sum() / y.size), "n": int(y.size),
                     "fitted_rms": float(np.sqrt(np.mean(np.square(f)))) if f else math.nan}
     return out
+
 
 #: What ``LocalRheology`` computes for one run from one law, in this order (each replicate of
 #: the jackknife computes them all, for every run).
@@ -382,12 +382,16 @@ class LocalRheology(Analysis):
         e = dict(zip(_PER_RUN, err.tolist(), strict=True))
         lo = dict(zip(_PER_RUN, left_out.tolist(), strict=True))
         _, k0, k1 = self._velocity(self._law, r)
-        u_s = u_s_err = u_0 = math.nan
+        u_s = u_s_err = u_0 = gain_err = math.nan
         if k1 >= 0:
             u_s, u_0 = float(r.profile_vx[k1]), float(r.profile_vx[k0])
             ve = r.profile_vx_err
-            u_s_err = float(math.hypot(ve[k0], ve[k1])) if ve is not None else math.nan
-        gain_law = q["surface_velocity_law"] - u_0
+            if ve is not None:
+                u_s_err, gain_err = float(ve[k1]), float(math.hypot(ve[k0], ve[k1]))
+        # The velocity gained across the layer the law applies to, measured against the law's:
+        # the flow rate's test, where I_offset weighs every bin alike.
+        gain, gain_law = u_s - u_0, q["surface_velocity_law"] - u_0
+        ratio = gain / gain_law if gain_law > 0 else math.nan
         return {
             "run": r.name, "fitted": fitted, "theta": r.theta, "A": r.A,
             "steadiness": r.steadiness, "n_points": int(r.z.size),
@@ -401,15 +405,14 @@ class LocalRheology(Analysis):
             "plug_thickness_yield_err": e["plug_thickness_yield"],
             "plug_thickness_yield_left_out": lo["plug_thickness_yield"],
             "plug_thickness_eq11": r.plug_thickness_eq11,
-            # The velocity gained across the layer the law applies to, measured against the
-            # law's: the flow rate's test, where I_offset weighs every bin alike.
             "surface_velocity": u_s, "surface_velocity_err": u_s_err,
             "surface_velocity_law": q["surface_velocity_law"],
             "surface_velocity_law_err": e["surface_velocity_law"],
             "surface_velocity_left_out": lo["surface_velocity_law"],
-            "velocity_offset": (u_s - u_0) / gain_law - 1.0 if gain_law > 0 else math.nan,
-            "velocity_offset_err": (math.hypot(u_s_err, e["surface_velocity_law"]) / gain_law
-                                    * (u_s - u_0) / gain_law if gain_law > 0 else math.nan),
+            "velocity_offset": ratio - 1.0,
+            "velocity_offset_err": abs(ratio) * math.hypot(gain_err / gain,
+                                                           e["surface_velocity_law"] / gain_law)
+            if gain != 0 else math.nan,
         }  # fmt: skip
 
     def compute(self, runs: list[RunPoints],
