@@ -122,7 +122,8 @@ def test_held_out_runs_are_predicted_not_fitted():
     runs = _runs()
     on_law = _run(26.0, 0.07, seed=20)  # another angle and cohesion on the same law
     faster = _run(26.0, 0.03, scale=1.25, seed=21)  # and one that flows 25 % faster
-    lr = LocalRheology().compute(runs, held_out=[on_law, faster])
+    creeping = _run(26.0, 0.02, scale=0.3, seed=22, regime="no_flow")  # predicted, not tested
+    lr = LocalRheology().compute(runs, held_out=[on_law, faster, creeping])
     alone = LocalRheology().compute(runs)
     for t in lr.friction:  # the held-out runs do not enter the fit or its errors
         assert lr.friction[t] == alone.friction[t]
@@ -136,6 +137,8 @@ def test_held_out_runs_are_predicted_not_fitted():
     q = got["th26_A0.03"]
     assert q["I_offset"] == pytest.approx(0.25, abs=0.03)
     assert q["velocity_offset"] == pytest.approx(0.25, abs=0.03)
+    q = got["th26_A0.02"]
+    assert not q["steady"] and q["velocity_offset"] == pytest.approx(-0.7, abs=0.05)
     t = lr.held_out_test
     assert t["I_offset"]["n"] == 2 and t["I_offset"]["chi2_per_dof"] > 10
     assert t["I_offset"]["fitted_rms"] < 0.01

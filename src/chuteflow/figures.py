@@ -477,9 +477,9 @@ def velocity_from_law(lr: Any, runs: list[Any], path: Path) -> None:
         a.plot(u, zp, "r-", lw=1.2, label="local law")
         a.axhline(r.surface_height - r.plug_thickness, color="0.6", ls=":", lw=0.8)
         what = "fitted" if q["fitted"] else "held out"
-        a.set_title(f"{r.theta:g} deg, A {r.A:g} ({what}): u_s off the law "
-                    f"{100 * q['velocity_offset']:+.0f} +- {100 * q['velocity_offset_err']:.0f} %",
-                    fontsize=7)  # fmt: skip
+        a.set_title(f"{r.theta:g} deg, A {r.A:g}, {r.surface_height:.0f} d deep ({what})\n"
+                    f"u_s off the law {100 * q['velocity_offset']:+.0f} +- "
+                    f"{100 * q['velocity_offset_err']:.0f} %", fontsize=7)  # fmt: skip
         a.set_xlabel(r"$v_x$ [$\sqrt{g d}$]", fontsize=8)
     for a in ax[:, 0]:
         a.set_ylabel("z [d]")

@@ -247,15 +247,15 @@ def _offset_trend(per_run: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> dict[str, Any]:
-    """Do the held-out runs lie on the law? For I_offset and velocity_offset: their mean
+    """Do the steady held-out runs lie on the law? For I_offset and velocity_offset: their mean
     weighted by 1 / err^2 and chi^2 per degree of freedom about 0, beside the fitted runs' rms
     of the same, the scatter a run shows about a law it is part of. The held-out errors are
     the law's (the jackknife over the fitted runs) and, for the velocity, the measured
     velocity's: a run's own wander beyond its window is in neither, but in the rms."""
     out: dict[str, Any] = {}
     for key in ("I_offset", "velocity_offset"):
-        q = [(h[key], h[key + "_err"]) for h in held
-             if math.isfinite(h[key]) and math.isfinite(h[key + "_err"]) and h[key + "_err"] > 0]
+        q = [(h[key], h[key + "_err"]) for h in held if h["steady"] and math.isfinite(h[key])
+             and math.isfinite(h[key + "_err"]) and h[key + "_err"] > 0]  # fmt: skip
         f = [r[key] for r in fitted if math.isfinite(r[key])]
         if not q:
             continue
@@ -287,7 +287,7 @@ class LocalRheology(Analysis):
                      "plugs, surface velocity measured and from the law")
     held_out = result("the same dicts for the held-out runs (not fitted: the law's "
                       "prediction; their *_left_out equal the values)")
-    held_out_test = result("do the held-out runs lie on the law? for I_offset and "
+    held_out_test = result("do the steady held-out runs lie on the law? for I_offset and "
                            "velocity_offset: the weighted mean (Fitted), chi^2 per dof about "
                            "0, n; and the fitted runs' rms of each, the scatter a run shows "
                            "about the law it is part of; {} without held-out runs")
@@ -394,7 +394,7 @@ class LocalRheology(Analysis):
         ratio = gain / gain_law if gain_law > 0 else math.nan
         return {
             "run": r.name, "fitted": fitted, "theta": r.theta, "A": r.A,
-            "steadiness": r.steadiness, "n_points": int(r.z.size),
+            "steady": r.steady, "steadiness": r.steadiness, "n_points": int(r.z.size),
             "I_offset": q["I_offset"], "I_offset_err": e["I_offset"],
             "coh_stop": self._plug(self._law, r)[0],
             "plug_thickness": r.plug_thickness, "plug_thickness_err": r.plug_thickness_err,
@@ -537,12 +537,13 @@ def _load_steady(run_dirs: list[str | Path], include_unsteady: bool) -> list[Run
 def fit_runs(run_dirs: list[str | Path], terms: tuple[str, ...] = DEFAULT_TERMS,
              include_unsteady: bool = False, held_out: list[str | Path] | None = None,
              ) -> tuple[LocalRheology, list[RunPoints]]:  # fmt: skip
-    """The local law over the steady runs among ``run_dirs``, predicting the steady runs among
-    ``held_out`` (not fitted), and the runs it was fitted to and then predicted. Runs the
+    """The local law over the steady runs among ``run_dirs``, predicting the runs
+    ``held_out`` (not fitted; the unsteady among them are predicted but not counted in
+    ``held_out_test``), and the runs it was fitted to and then predicted. Fitted runs the
     regime rule did not call steady are left out (named on stderr) unless
     ``include_unsteady``. Bad input raises ValueError or FileNotFoundError before any fit."""
     kept = _load_steady(run_dirs, include_unsteady)
-    held = _load_steady(held_out or [], include_unsteady)
+    held = [load_run(d) for d in held_out or []]
     names = [r.name for r in kept + held]
     twice = sorted({x for x in names if names.count(x) > 1})
     if twice:
