@@ -3,7 +3,7 @@
 # 25, 26 and 27 deg and A = 0 to 0.15 (and 23 deg, A = 0, which is not steady), and five
 # 16 d and 36 d beds the fitted law predicts: every run, then `chuteflow rheology` into this
 # folder. Runs already finished are kept (their analysis/summary.json marks them). About
-# 4.5 h on 2 cores.
+# 4 h on 2 cores.
 # Usage: bash reports/rheology/make.sh [RUNS_DIR]   (default: runs)
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)

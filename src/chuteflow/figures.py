@@ -399,8 +399,9 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
         c, m = colour[r.theta], amark[r.A]
         fill = c if r.name in held else "none"  # held-out runs filled: the law's prediction
         ax[0, 0].plot(r.coh, r.inertial, m, color=c, ms=4, mfc=fill,
-                      label=f"{r.theta:g} deg, A {r.A:g}" + (", held out" if fill != "none"
-                                                             else ""))  # fmt: skip
+                      label=f"{r.theta:g} deg, A {r.A:g}" + (
+                          f", {r.surface_height:.0f} d, held out" if r.name in held
+                          else ""))  # fmt: skip
         if r.A > 0:
             cc = np.linspace(0.8 * r.coh.min(), 1.3 * r.coh.max(), 80)  # its own range
             mu = np.full_like(cc, math.tan(math.radians(r.theta)))
@@ -444,8 +445,10 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
                       yerr=[q["plug_thickness_yield_err"] for q in p], fmt="mD", ms=3,
                       mfc="none", label="the law's yield line (I = 0)")  # fmt: skip
     ax[1, 1].plot(k - 0.1, [q["plug_thickness_eq11"] for q in p], "gx", ms=5, label="eq. 11")
-    ax[1, 1].set_xticks(k, [f"{q['theta']:g}/{q['A']:g}" + ("" if q["fitted"] else "*")
-                            for q in p], fontsize=7, rotation=45)  # fmt: skip
+    depth = {r.name: r.surface_height for r in runs}
+    ax[1, 1].set_xticks(k, [f"{q['theta']:g}/{q['A']:g}" + (
+        "" if q["fitted"] else f" {depth[q['run']]:.0f}d*") for q in p], fontsize=7,
+        rotation=45)  # fmt: skip
     ax[1, 1].set_xlabel("theta [deg] / A (*: held out, predicted)")
     ax[1, 1].set_ylabel("plug thickness w [d]")
     ax[1, 1].legend(fontsize=6)
