@@ -136,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     rh.add_argument("--include-unsteady", action="store_true", help="keep runs the regime "
                     "rule did not call steady")
     rh.add_argument("--held-out", nargs="+", default=[], metavar="RUN", help="analysed runs "
-                    "the law predicts but is not fitted to (another depth, angle or size)")
+                    "the law predicts but is not fitted to (another depth, angle or size); "
+                    "give them after the fitted runs")
 
     def cluster(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("-o", "--output", required=True, help="output directory")
