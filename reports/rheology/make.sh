@@ -1,6 +1,6 @@
 #!/bin/bash
 # The local rheology mu(I, Coh) over steady flows of the quick job's bed (10 x 10 x 24 d) at
-# 25, 26 and 27 deg and A = 0 to 0.15 (and 23 deg, A = 0, which is not steady), and five
+# 25, 26 and 27 deg and A = 0 to 0.15 (and 23 deg, A = 0, which is not steady), and seven
 # 16 d and 36 d beds the fitted law predicts: every run, then `chuteflow rheology` into this
 # folder. Runs already finished are kept (their analysis/summary.json marks them). About
 # 4 h on 2 cores.
@@ -49,9 +49,12 @@ go h36-th25-A0.1 --set geometry.H=36 --set run.theta=25 --set contact.A=0.1 "${d
 go h16-th25-A0.1 --set geometry.H=16 --set run.theta=25 --set contact.A=0.1 "${depth[@]}"
 go h16-th26-A0.05 --set geometry.H=16 --set run.theta=26 --set contact.A=0.05 "${depth[@]}"
 go h16-th27-A0.1 --set geometry.H=16 --set run.theta=27 --set contact.A=0.1 "${depth[@]}"
+go h16-th26-A0.1 --set geometry.H=16 --set run.theta=26 --set contact.A=0.1 "${depth[@]}"
+go h16-th27-A0.05 --set geometry.H=16 --set run.theta=27 --set contact.A=0.05 "${depth[@]}"
 go h36-th26-A0.05 --set geometry.H=36 --set run.theta=26 --set contact.A=0.05 "${depth[@]}"
 members=(orient-A0 orient-A0.05 orient-A0.1 orient-A0.15 th26-A0.05 th26-A0.1 th26-A0.15
          th27-A0.05 th27-A0.1 th27-A0.15 th23-A0)
-held=(h36-th25-A0.1 h16-th25-A0.1 h16-th26-A0.05 h16-th27-A0.1 h36-th26-A0.05)
+held=(h36-th25-A0.1 h16-th25-A0.1 h16-th26-A0.05 h16-th27-A0.1 h16-th26-A0.1 h16-th27-A0.05
+      h36-th26-A0.05)
 chuteflow rheology "${members[@]/#/$runs/}" --held-out "${held[@]/#/$runs/}" -o "$here" 2>&1 \
   | tee "$here/rheology.txt"
