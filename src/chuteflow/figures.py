@@ -472,7 +472,7 @@ def velocity_from_law(lr: Any, runs: list[Any], path: Path) -> None:
     for a, r in zip(ax.flat, runs, strict=False):
         q = info[r.name]
         if r.profile_vx is not None:
-            bed = r.profile_z < r.surface_height - 0.5  # the law's bins: no dilute top bin
+            bed = r.inside  # the law's bins: no dilute top bin
             a.errorbar(r.profile_vx[bed], r.profile_z[bed], fmt="ko", ms=2.5, lw=0.6,
                        xerr=None if r.profile_vx_err is None else r.profile_vx_err[bed],
                        label="measured")  # fmt: skip

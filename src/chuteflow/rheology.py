@@ -91,6 +91,11 @@ class RunPoints:
         return cohesion_number(self.bond_number, self.szz)
 
     @property
+    def inside(self) -> np.ndarray:
+        """The profile's bins inside the bed, below its dilute top bin."""
+        return self.profile_z < self.surface_height - 0.5
+
+    @property
     def steady(self) -> bool:
         return self.regime == "steady"
 
@@ -269,7 +274,7 @@ def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> 
 
 #: What ``LocalRheology`` computes for one run from one law, in this order (each replicate of
 #: the jackknife computes them all, for every run).
-_PER_RUN = ("I_offset", "plug_thickness_yield", "plug_thickness_rheology",
+_PER_RUN = ("I_offset", "coh_stop", "plug_thickness_yield", "plug_thickness_rheology",
             "surface_velocity_law")  # fmt: skip
 
 
@@ -325,7 +330,7 @@ class LocalRheology(Analysis):
         with np.errstate(divide="ignore", invalid="ignore"):
             coh = np.where(szz > 0, cohesion_number(r.bond_number, szz), np.inf)
             i_law = np.nan_to_num(law.inertial_for(np.full(zp.size, tan_theta), coh), nan=0.0)
-        return np.clip(i_law, 0.0, None) * np.sqrt(szz / RHO_S), zp < r.surface_height - 0.5
+        return np.clip(i_law, 0.0, None) * np.sqrt(szz / RHO_S), r.inside
 
     @classmethod
     def _plug(cls, law: _Law, r: RunPoints) -> tuple[float, float, float]:
@@ -344,26 +349,32 @@ class LocalRheology(Analysis):
         stop = math.inf if cs == 0 else r.bond_number / cs
         return cs, plug_from_stress(zp, r.profile_szz, r.surface_height, stop), w_rate
 
+    @staticmethod
+    def _velocity_bins(r: RunPoints) -> tuple[int, int]:
+        """The profile bins the law's velocity runs between: the run's lowest state point and
+        its top bin inside the bed ((-1, -1) without a measured velocity or such a span)."""
+        if r.profile_vx is None or not r.inside.any() or r.z.size == 0:
+            return -1, -1
+        k0 = int(np.argmin(np.abs(r.profile_z - r.z.min())))
+        k1 = int(np.nonzero(r.inside)[0].max())
+        return (k0, k1) if k1 > k0 else (-1, -1)
+
     @classmethod
-    def _velocity(cls, law: _Law, r: RunPoints) -> tuple[np.ndarray, int, int]:
+    def _velocity(cls, law: _Law, r: RunPoints) -> np.ndarray:
         """The velocity the law gives on run ``r``'s profile grid: the law's shear rate
         integrated up from the measured velocity at the run's lowest state point (the base's
-        slip and the layer beside it are boundary conditions, not the law's); NaN below it.
-        Also that bin's index and the top bin's inside the bed (-1, -1 without a measured
-        velocity)."""
+        slip and the layer beside it are boundary conditions, not the law's); NaN outside
+        ``_velocity_bins``."""
         zp = r.profile_z
         u = np.full(zp.size, np.nan)
-        rate, inside = cls._rate(law, r)
-        if r.profile_vx is None or not inside.any() or r.z.size == 0:
-            return u, -1, -1
-        k0 = int(np.argmin(np.abs(zp - r.z.min())))
-        k1 = int(np.nonzero(inside)[0].max())
-        if k1 <= k0:
-            return u, -1, -1
+        k0, k1 = cls._velocity_bins(r)
+        if k1 < 0:
+            return u
+        rate, _ = cls._rate(law, r)
         dz = np.diff(zp[k0:k1 + 1])
         gain = np.concatenate([[0.0], np.cumsum(0.5 * (rate[k0:k1] + rate[k0 + 1:k1 + 1]) * dz)])
         u[k0:k1 + 1] = r.profile_vx[k0] + gain
-        return u, k0, k1
+        return u
 
     @classmethod
     def _numbers(cls, law: _Law, r: RunPoints) -> np.ndarray:
@@ -372,16 +383,17 @@ class LocalRheology(Analysis):
         # sum I / sum I_law - 1 (> 0: faster): a mean of ratios would be ruled by the points
         # near the yield line, where I_law is near 0.
         offset = float(np.sum(r.inertial) / np.sum(i_law) - 1.0)
-        _, w_yield, w_rate = cls._plug(law, r)
-        u, _, k1 = cls._velocity(law, r)
-        return np.array([offset, w_yield, w_rate, u[k1] if k1 >= 0 else math.nan])
+        cs, w_yield, w_rate = cls._plug(law, r)
+        _, k1 = cls._velocity_bins(r)
+        u_s = cls._velocity(law, r)[k1] if k1 >= 0 else math.nan
+        return np.array([offset, cs, w_yield, w_rate, u_s])
 
     def _run_dict(self, r: RunPoints, own: np.ndarray, err: np.ndarray,
                   left_out: np.ndarray, fitted: bool) -> dict[str, Any]:  # fmt: skip
         q = dict(zip(_PER_RUN, own.tolist(), strict=True))
         e = dict(zip(_PER_RUN, err.tolist(), strict=True))
         lo = dict(zip(_PER_RUN, left_out.tolist(), strict=True))
-        _, k0, k1 = self._velocity(self._law, r)
+        k0, k1 = self._velocity_bins(r)
         u_s = u_s_err = u_0 = gain_err = math.nan
         if k1 >= 0:
             u_s, u_0 = float(r.profile_vx[k1]), float(r.profile_vx[k0])
@@ -396,7 +408,7 @@ class LocalRheology(Analysis):
             "run": r.name, "fitted": fitted, "theta": r.theta, "A": r.A,
             "steady": r.steady, "steadiness": r.steadiness, "n_points": int(r.z.size),
             "I_offset": q["I_offset"], "I_offset_err": e["I_offset"],
-            "coh_stop": self._plug(self._law, r)[0],
+            "coh_stop": q["coh_stop"],
             "plug_thickness": r.plug_thickness, "plug_thickness_err": r.plug_thickness_err,
             "plug_thickness_rheology": q["plug_thickness_rheology"],
             "plug_thickness_rheology_err": e["plug_thickness_rheology"],
@@ -468,7 +480,7 @@ class LocalRheology(Analysis):
         self.held_out = [self._run_dict(r, own[n + k], err[n + k], own[n + k], False)
                          for k, r in enumerate(held)]  # fmt: skip
         self.held_out_test = _held_out_test(self.per_run, self.held_out)
-        self.velocity = {r.name: (r.profile_z, self._velocity(fr, r)[0]) for r in every}
+        self.velocity = {r.name: (r.profile_z, self._velocity(fr, r)) for r in every}
         cols: dict[str, list[Any]] = {k: [] for k in (
             "run", "fitted", "theta", "A", "z", "depth_below_plug", "I", "coh", "mu", "phi",
             "mu_fit", "phi_fit", "I_law")}  # fmt: skip
