@@ -434,6 +434,47 @@ def test_regime_rule_classifies_stopping_steady_and_accelerating_runs():
     assert Regime.compute(t, slowing).regime == "no_flow"
 
 
+def test_end_of_run_rule_reads_a_window_that_wanders_against_the_whole_flow():
+    # A small bed's KE holds its level but wanders (8 %, correlated over 20 tau): the last
+    # 50 tau's line often falls or rises by more than tol. The window's rule then calls a
+    # steady flow no_flow or unstable; the end-of-run rule reads the whole flow.
+    win, wrong = (550.0, 600.0), 0
+    for seed in range(16):
+        t, e, _ = ke_series(lambda t: 1.5 * (1 - np.exp(-t / 40.0)), t_end=600.0, noise=0.08,
+                            corr=20.0, seed=seed)  # fmt: skip
+        sel = t >= win[0]
+        wrong += Regime.compute(t[sel], e[sel], window_frac=1.0).regime != "steady"
+        reg = Regime.at_end(t, e, win)
+        assert reg.regime == "steady", (seed, reg.reason())
+        if abs(reg.relative_change) > reg.tol:
+            assert reg.basis == "approach" and "over the whole flow" in reg.reason()
+        else:
+            assert reg.basis == "trend" and reg.approach is not None
+    assert wrong >= 6, wrong  # 9 of these 16
+    # It is no more lenient with flows that stop or run away, whatever their window says.
+    cases = {"no_flow": [lambda t: 3.0 * np.exp(-t / 150.0) + 0 * t,  # decays to rest
+                         lambda t: 6.0 - 0.006 * t],  # slows down at a steady rate
+             "unstable": [lambda t: 0.5 * t + 0.002 * t**2],
+             "steady": [lambda t: 5.0 + 5.0 * np.exp(-t / 150.0)]}  # slows down to its state
+    for want, kes in cases.items():
+        for ke in kes:
+            for seed in range(4):
+                t, e, _ = ke_series(ke, t_end=600.0, noise=0.03, corr=5.0, seed=seed)
+                reg = Regime.at_end(t, e, win)
+                assert reg.regime == want, (want, seed, reg.reason())
+    # The decay extrapolates to a KE that cannot be told from zero; the steady rate of
+    # slowing shows no levelling-off, and its straight line over the flow decides.
+    t, e, _ = ke_series(cases["no_flow"][0], t_end=600.0, noise=0.03, corr=5.0)
+    assert "extrapolates to arrest" in Regime.at_end(t, e, win).reason()
+    t, e, _ = ke_series(cases["no_flow"][1], t_end=600.0, noise=0.03, corr=5.0)
+    reg = Regime.at_end(t, e, win)
+    assert reg.horizon is not None and reg.horizon[1] < -0.2 and "beyond tol" in reg.reason()
+    # At rest: arrested, no fit needed.
+    rest = Regime.at_end(t, 1e-6 * np.exp(-t), win)
+    assert rest.regime == "no_flow" and rest.basis == "arrest" and rest.approach is None
+    assert Regime.at_end(t, e, (599.95, 600.0)).window[0] == pytest.approx(599.8)
+
+
 @pytest.mark.parametrize("T", [60.0, 120.0])
 def test_approach_fit_extrapolates_an_exponential_approach_to_its_steady_value(T):
     win = (200.0, 250.0)

@@ -10,6 +10,7 @@ from helpers import assert_same_final_state, ke_series, whole_and_resumed
 
 from chuteflow import ConfigError
 from chuteflow.analysis import judge_as_it_runs, judge_until, ke_trend, runaway
+from chuteflow.analyze import analyze_run
 from chuteflow.cli import main
 from chuteflow.engine import Simulation
 from chuteflow.files import read_csv
@@ -125,6 +126,14 @@ def test_an_accelerating_bed_stops_unstable_at_max_time(tmp_path):
     th = read_thermo(out / "thermo.csv")
     ke = th["ke_per_grain"][th["phase"] == "flow"]
     assert ke[-1] > 1.5 * ke[ke.size // 2]
+    s = json.loads((out / "analysis" / "summary.json").read_text())
+    assert s["regime"] == "unstable" and s["regime_rule"]["basis"] == h["basis"] == "trend"
+    # A verdict at max_time is the end-of-run rule's, which the analysis applies afresh to the
+    # same window: a run judged by an older rule gets today's; its own verdict stays in until.
+    (out / "halt.json").write_text(json.dumps({**h, "regime": "no_flow"}))
+    s = analyze_run(out)
+    assert s["regime"] == "unstable" and s["until"]["regime"] == "no_flow"
+    assert s["regime_rule"]["window"] == pytest.approx(h["window"])
 
 
 @pytest.mark.slow

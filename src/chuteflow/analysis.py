@@ -86,6 +86,11 @@ class Regime:
     - ``steady`` if it changes by less than ``tol``; ``settled`` adds that the change is known
       to be under ``tol`` at 2 sigma (what ``run.until = "steady"`` waits for);
     - ``unstable`` if it grows by more than that (the flow keeps accelerating).
+
+    A run whose time ran out is judged by :meth:`at_end`, which reads a change beyond ``tol``
+    against the whole flow. ``basis`` says what decided: ``"trend"`` (the window's straight
+    line), ``"arrest"`` (the window's KE below ``NO_FLOW_KE``) or ``"approach"`` (the
+    approach fit over the flow, :attr:`approach`).
     """
 
     regime: str
@@ -94,6 +99,11 @@ class Regime:
     window: tuple[float, float]
     relative_change_err: float = 0.0
     tol: float = STEADY_TOL
+    basis: str = "trend"
+    approach: ApproachFit | None = field(default=None, repr=False, compare=False)
+    #: (t_from [tau], relative KE change, its error) of the straight line over the flow's
+    #: longest span, where :meth:`at_end` read it (the approach saw no levelling-off).
+    horizon: tuple[float, float, float] | None = None
 
     @property
     def settled(self) -> bool:
@@ -121,13 +131,91 @@ class Regime:
             regime = "unstable"
         else:
             regime = "steady"
-        return cls(regime, rel, mean, (float(tw[0]), float(tw[-1])), err, tol)
+        return cls(regime, rel, mean, (float(tw[0]), float(tw[-1])), err, tol,
+                   "arrest" if mean < NO_FLOW_KE else "trend")  # fmt: skip
+
+    @classmethod
+    def at_end(cls, time: np.ndarray, ke_per_grain: np.ndarray, window: tuple[float, float],
+               tol: float = STEADY_TOL) -> Regime:  # fmt: skip
+        """The end-of-run rule (``END_RULE``): the regime of a flow whose time ran out, from
+        its KE series since the tilt (``time`` [tau], ``ke_per_grain`` [m g d]) and the
+        averaging ``window`` (t0, t1) [tau] at its end.
+
+        A window's straight line is not enough there: a small bed's KE wanders by 5-10 % over
+        50 tau (its window-length means, :attr:`ApproachFit.wander`), so the window of a
+        flow that holds its level can fall or rise by more than ``tol``. Where it does, the
+        approach fit over the whole flow decides: a flow whose KE levels off at a KE above
+        ``NO_FLOW_KE`` is steady (the fit's state and gap say how close the window came), one
+        that extrapolates to arrest has no flow, and one that shows no levelling-off keeps
+        going the way the window's line does (falling: no flow; rising: unstable)."""
+        t, e = np.asarray(time, float), np.asarray(ke_per_grain, float)
+        upto = t <= window[1] + 1e-9
+        sel = upto & (t >= window[0] - 1e-9)
+        if sel.sum() < 3:  # as compute: the last 3 points
+            sel = upto & (np.cumsum(upto[::-1])[::-1] <= 3)
+        reg = cls.compute(t[sel], e[sel], window_frac=1.0, tol=tol)
+        if reg.basis == "arrest":
+            return reg
+        a = reg.approach = ApproachFit(tol=tol).compute(t[upto], e[upto], window)
+        if abs(reg.relative_change) <= tol or a.state == "too_short":
+            return reg
+        reg.basis = "approach"
+        if a.state in ("levelled", "approaching"):
+            # Levelling off at a KE that may be zero is an arrest, not a steady flow.
+            above = a.ke_inf.value - 2.0 * a.ke_inf.err > NO_FLOW_KE
+            reg.regime = "steady" if above else "no_flow"
+        elif a.state == "no_flow":
+            reg.regime = "no_flow"
+        else:  # no_approach: the straight line over the longest span fitted decides
+            t0 = _longest(a.per_span)["t_from"]
+            far = upto & (t >= t0 - 1e-9)
+            rel, err, _ = ke_trend(t[far], e[far])
+            reg.horizon = (float(t0), rel, err)
+            if abs(rel) - 2.0 * err <= tol:
+                reg.regime = "steady"  # no trend beyond tol that its wander cannot make
+            else:
+                reg.regime = "unstable" if rel > 0 else "no_flow"
+        return reg
 
     def to_dict(self) -> dict[str, object]:
         return {"relative_ke_change_over_window": self.relative_change,
                 "relative_ke_change_err": self.relative_change_err,
                 "ke_per_grain": self.ke_per_grain, "window": list(self.window),
-                "settled": self.settled}  # fmt: skip
+                "settled": self.settled, "basis": self.basis,
+                "reason": self.reason()}  # fmt: skip
+
+    def reason(self) -> str:
+        """The verdict in words: the window's KE change, and what the whole flow said where
+        it decided."""
+        out = (f"{self.regime}: KE change {self.relative_change:+.3f} +- "
+               f"{self.relative_change_err:.3f} over the window")
+        if self.basis == "arrest":
+            return f"{out}; KE per grain {self.ke_per_grain:.3g} below {NO_FLOW_KE:g}"
+        if self.basis != "approach" or self.approach is None:
+            return out
+        a = self.approach
+        if self.horizon is not None:
+            t0, rel, err = self.horizon
+            beyond = "beyond" if abs(rel) - 2.0 * err > self.tol else "not beyond"
+            what = (f"shows no levelling-off, and its straight line from {t0:.0f} tau changes "
+                    f"it by {rel:+.3f} +- {err:.3f}, {beyond} tol at 2 sigma")
+        elif a.state == "no_flow" or self.regime == "no_flow":
+            what = (f"extrapolates to arrest (steady KE {a.ke_inf.value:.3g} +- "
+                    f"{a.ke_inf.err:.3g})")
+        else:
+            what = (f"levels off at {a.ke_inf.value:.3g} +- {a.ke_inf.err:.3g} (approach "
+                    f"{a.state}, the window's gap {a.gap.value:+.3f} +- {a.gap.err:.3f})")
+        return f"{out}, beyond tol; over the whole flow the KE {what}"
+
+
+#: :meth:`Regime.at_end` in words.
+END_RULE = (
+    "at max_time, the last average_time: no_flow if its KE per grain is below 1e-4; else "
+    "by its straight line if the KE changes by at most tol across it; else by the approach "
+    "fit over the whole flow (analysis.ApproachFit): steady if the KE levels off (levelled "
+    "or approaching), no_flow if it extrapolates to arrest, and with no levelling-off no_flow "
+    "if falling, unstable if rising"
+)
 
 
 #: The shortest span [tau] the runaway rule compares: a flow mobilising from rest can speed up
@@ -190,7 +278,7 @@ def judge_until(time: np.ndarray, ke: np.ndarray, vx: np.ndarray, average_time: 
       average_time on the flow clock (a fixed grid: a resumed run tries where an unbroken one
       does);
     - ``unstable`` where :func:`runaway` says so (``stop_runaway``); at max_time the caller
-      judges the last window with :meth:`Regime.compute`.
+      judges the last average_time with :meth:`Regime.at_end`.
     """
     if rule not in ("trend", "approach"):
         raise ValueError(f"judge_until: rule = {rule!r}; it must be 'trend' or 'approach'")

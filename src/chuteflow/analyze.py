@@ -45,10 +45,13 @@ from .results import JACKKNIFE_ERRORS, KEYS, assign, clean, leaves, lookup, unit
 
 
 def regime_rule_text(tol: float, span: str) -> str:
-    """The regime rule of :class:`Regime` in words, with its thresholds."""
+    """The regime rule of :meth:`Regime.at_end` in words, with its thresholds."""
     pc = f"{100 * tol:g} %"
-    return (f"over {span}: no_flow if KE/grain < {NO_FLOW_KE:g} or it falls > {pc}; steady if "
-            f"|change| <= {pc} (settled: |change| + 2 err <= {pc}); unstable if it grows > {pc}")
+    return (f"over {span}: no_flow if KE/grain < {NO_FLOW_KE:g}; steady if the KE changes by "
+            f"at most {pc} across it (settled: |change| + 2 err <= {pc}); beyond {pc}, the "
+            "approach fit over the flow up to its end decides: steady if the KE levels off, "
+            "no_flow if it extrapolates to arrest, and with no levelling-off no_flow if "
+            "falling, unstable if rising")
 
 
 def approach_text(a: dict[str, Any] | None) -> str:
@@ -250,9 +253,18 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     if halt is not None and halt["regime"] == "steady":
         window = tuple(halt["window"])  # run.until = "steady": its window, judged as it ran
     if window is None:
-        regime = Regime.compute(th["time"][flow], th["ke_per_grain"][flow], tol=tol)
-        p = average_windows(prof, regime.window[0], base_top)
+        tf, ef = th["time"][flow], th["ke_per_grain"][flow]
+        final = Regime.compute(tf, ef, tol=tol).window  # the final 30 % of the flow time
         regime_span = "the final 30 % of the flow time"
+        if halt is not None and halt.get("max_time_reached"):
+            # Judged again, by today's rule, on the window it was judged on as it ran.
+            regime = Regime.at_end(tf, ef, tuple(halt["window"]), tol)
+            regime_span = ("the last average_time of a run.until = 'steady' run that reached "
+                           "max_time")
+        else:
+            regime = Regime.at_end(tf, ef, final, tol)
+        avg_window = final
+        p = average_windows(prof, avg_window[0], base_top)
     else:
         t0, t1 = (float(v) for v in window)
         window = (t0, t1)
@@ -266,8 +278,9 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         span = flow & (th["time"] >= t0) & (th["time"] <= t1)
         if span.sum() < 3:
             raise ConfigError(f"{where}: under 3 rows of the flow's kinetic-energy series in it")
-        regime = Regime.compute(th["time"][span], th["ke_per_grain"][span], window_frac=1.0,
-                                tol=tol)
+        upto = flow & (th["time"] <= t1)
+        regime = Regime.at_end(th["time"][upto], th["ke_per_grain"][upto], window, tol)
+        avg_window = window
         regime_span = ("the window of a run.until = 'steady' run (the span judged steady and "
                        "the lifetimes' span after it)" if halt is not None
                        else "the span given by --window")
@@ -275,14 +288,16 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                               regime_span)  # fmt: skip
     if halt is not None:  # the verdict the run stopped on (its rule_window is the whole span)
         summary["until"] = halt
-        summary["regime"] = halt["regime"]
-    t_from, t_to = (regime.window[0], math.inf) if window is None else window
+        if not halt.get("max_time_reached") or halt["regime"] == "steady":
+            summary["regime"] = halt["regime"]
+    t_from, t_to = (avg_window[0], math.inf) if window is None else window
     summary["jackknife"] = jackknife_errors(summary, prof, t_from, t_to, base_top,
                                             cfg.run.theta, cfg.contact.A, cfg.contact.l)
     approach = None
-    if summary["regime"] in ("steady", "unstable"):
-        approach = ApproachFit(tol=tol).compute(th["time"][flow], th["ke_per_grain"][flow],
-                                                regime.window)  # fmt: skip
+    if summary["regime"] in ("steady", "unstable") or regime.basis == "approach":
+        upto = flow & (th["time"] <= avg_window[1] + 1e-9)
+        approach = ApproachFit(tol=tol).compute(th["time"][upto], th["ke_per_grain"][upto],
+                                                avg_window)  # fmt: skip
         summary["approach"] = clean(approach.to_dict())
         if approach.state in ("levelled", "approaching"):
             summary["window_scatter"] = window_scatter(summary, prof, approach, base_top,

@@ -253,7 +253,7 @@ class UntilRegime(Operation):
     sampled for lifetime_time more and the run stops: its averaging window is the last
     average_time (with one window, the span judged steady) and the lifetime_time after it; the
     windows before it are there for the errors (:class:`analysis.WindowScatter`). At max_time
-    the last average_time is judged with :meth:`Regime.compute`, the lifetimes having been
+    the last average_time is judged with :meth:`Regime.at_end`, the lifetimes having been
     sampled over the last lifetime_time."""
 
     def __init__(self, every: int, average_time: float, tol: float, stop_runaway: bool,
@@ -285,12 +285,11 @@ class UntilRegime(Operation):
                            verdict.regime_obj)  # fmt: skip
                 return
             elif at_end:
-                reg = self._trend_since(t, ke, now - self.average_time)
-                self._stop(run, reg.regime, f"max_time reached: {reg.regime} by the end-of-run "
-                           f"rule, KE change {reg.relative_change:+.3f} +- "
-                           f"{reg.relative_change_err:.3f} over the last {self.average_time:g} "
-                           "tau", now - self.average_time, reg, max_time=True,
-                           settled=reg.settled)  # fmt: skip
+                reg = Regime.at_end(t, ke, (now - self.average_time, now), self.tol)
+                self._stop(run, reg.regime, f"max_time reached: by the end-of-run rule "
+                           f"(analysis.END_RULE) {reg.reason()} (the last "
+                           f"{self.average_time:g} tau)", now - self.average_time, reg,
+                           max_time=True, settled=reg.settled)  # fmt: skip
                 return
             elif run.done >= run.end - self.lifetime_steps and not self.lifetimes.armed:
                 self.lifetimes.arm(True)  # the last lifetime_time before max_time
@@ -325,7 +324,7 @@ class UntilRegime(Operation):
             window=[t_tilt + max(t_from, 0.0), t_tilt + run.flow_time],
             relative_ke_change=None if reg is None else reg.relative_change,
             relative_ke_change_err=None if reg is None else reg.relative_change_err,
-            settled=settled,
+            settled=settled, basis=None if reg is None else reg.basis,
             lifetimes_from=(t_tilt + self.lifetimes.since
                             if self.lifetimes.lifetimes.samples else None),
         )  # fmt: skip

@@ -122,6 +122,10 @@ SCHEMA: tuple[Key, ...] = (
     Key("regime_rule.ke_per_grain", "m g d", f"{_REGIME}: mean KE per grain", True),
     Key("regime_rule.window", "tau", f"{_REGIME}: (t0, t1)"),
     Key("regime_rule.settled", "", f"{_REGIME}: |change| + 2 err within the tolerance"),
+    Key("regime_rule.basis", "", f"{_REGIME}: what decided: trend (the window's line), arrest "
+        "(KE below 1e-4) or approach (the approach fit over the flow: analysis.END_RULE)", True),
+    Key("regime_rule.reason", "", f"{_REGIME}: the verdict in words, with the numbers that "
+        "decided it"),
     Key("regime_rule.rule", "", "the regime rule in words, with its thresholds"),
     Key("theta", "deg", "inclination"),
     Key("A", "m g d", "cohesive well depth (eq. 6)"),
@@ -259,7 +263,7 @@ SCHEMA: tuple[Key, ...] = (
         ("until", ""), ("regime", ""), ("reason", ""), ("max_time_reached", ""),
         ("flow_time", "tau"), ("t_reached", "tau"), ("window", "tau"),
         ("relative_ke_change", "1"), ("relative_ke_change_err", "1"), ("settled", ""),
-        ("lifetimes_from", "tau"))],
+        ("basis", ""), ("lifetimes_from", "tau"))],
     Key("approach.state", "", "the KE's approach to steady flow (analysis.ApproachFit): "
         "levelled, approaching, no_approach, no_flow or too_short", True),
     *_fit("approach", {"gap": "1 (1 - window mean KE / extrapolated steady KE)",

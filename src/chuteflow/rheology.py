@@ -102,8 +102,11 @@ class RunPoints:
 
 def _steadiness_text(s: dict[str, Any]) -> str:
     out = f"regime {s.get('regime')}"
-    reason = (s.get("until") or {}).get("reason")
-    if reason and s.get("regime") != "steady":
+    until, rule = s.get("until") or {}, s.get("regime_rule") or {}
+    # A verdict at max_time is the analysis' end-of-run rule's (it judges such runs afresh).
+    reason = (f"at max_time, {rule.get('reason')}" if until.get("max_time_reached")
+              and rule.get("reason") else until.get("reason"))  # fmt: skip
+    if reason and (s.get("regime") != "steady" or rule.get("basis") == "approach"):
         out += f": {reason}"
     a = s.get("approach") or {}
     if a.get("state"):

@@ -362,7 +362,8 @@ def phase_boundaries(res: list[Result], every: list[Result], pl: Plan) -> Claim:
     context = f"phase study, from rest: {steadiness(ph)}; " + (
         "each member ran until its regime was known: no_flow once the KE per grain fell "
         "below 1e-4, steady once flat at 2 sigma over average_time, unstable when plainly "
-        "running away (`analysis.RUNAWAY_RULE`) or still accelerating at max_time."
+        "running away (`analysis.RUNAWAY_RULE`); at max_time the end-of-run rule "
+        "(`analysis.END_RULE`) read the last average_time against the whole flow."
         if ph and all(r.m.config.run.until == "steady" for r in ph) else
         "the regime rule reads the kinetic energy over the last 30 % of the run, so a short "
         "run calls a slowly accelerating flow unstable and a slowly decaying one no flow.")
