@@ -381,6 +381,26 @@ def test_report_counts_the_plugs_denser_than_the_flow():
     assert "-0.0020 to +0.0300" in line
 
 
+def test_phase_diagram_rings_the_regimes_the_whole_flow_decided(tmp_path):
+    from chuteflow.paper.figures import fig2_phase
+
+    def member(theta, regime, basis, until):
+        return ({"run.theta": theta}, ["phase"],
+                {"regime": regime, "regime_rule": {"basis": basis}, **until})  # fmt: skip
+
+    at_max = {"until": {"regime": "no_flow", "max_time_reached": True}}
+    res = _fake([member(24.0, "steady", "approach", at_max),  # the rule of today re-judged it
+                 member(25.0, "steady", "trend", at_max),
+                 member(26.0, "unstable", "approach", {}),  # fixed length, judged at its end
+                 # stopped by the judge (a runaway): the end-of-run rule did not decide it
+                 member(27.0, "unstable", "approach",
+                        {"until": {"regime": "unstable", "max_time_reached": False}})])
+    fig2_phase(res, tmp_path / "fig2", "test")
+    rows = read_table(tmp_path / "fig2.csv")
+    assert [r["by_whole_flow"] for r in rows] == ["True", "False", "True", "False"]
+    assert (tmp_path / "fig2.png").exists()
+
+
 def test_a_mean_over_seeds_is_no_surer_than_its_members():
     from chuteflow.paper.members import mean_over_seeds
 

@@ -61,8 +61,15 @@ def fig2_phase(res: list[Result], path: Path, note: str) -> str:
     for reg, (mk, col, lab) in REGIME_STYLE.items():
         sel = [r for r in study(res, "phase") if r.s.get("regime") == reg]
         ax.scatter([r.theta for r in sel], [r.A for r in sel], marker=mk, c=col, s=60, label=lab)
+    # Ringed: the window's own line was beyond tol and the whole flow decided (END_RULE).
+    late = [r for r in study(res, "phase") if _by_whole_flow(r)]
+    if late:
+        ax.scatter([r.theta for r in late], [r.A for r in late], marker="o", s=200,
+                   facecolors="none", edgecolors="0.5",
+                   label="decided by the whole flow")  # fmt: skip
     for r in study(res, "phase"):
         rows.append({"theta": r.theta, "A": r.A, "size": r.size, "regime": r.s.get("regime"),
+                     "by_whole_flow": _by_whole_flow(r),
                      "relative_ke_change": r.get("regime_rule", "relative_ke_change_over_window"),
                      "approach": (r.s.get("approach") or {}).get("state"),
                      "gap": r.get("approach", "gap"),
@@ -73,6 +80,15 @@ def fig2_phase(res: list[Result], path: Path, note: str) -> str:
     ax.margins(0.12)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return _save(fig, path, note, rows, study(res, "phase"))
+
+
+def _by_whole_flow(r: Result) -> bool:
+    """Whether the member's regime is the end-of-run rule's reading of the whole flow
+    (``regime_rule.basis`` "approach"): its window's line changed by more than tol, in a run
+    of fixed length or one run until steady that reached max_time without a verdict."""
+    until = r.s.get("until") or {}
+    at_end = not until or (until.get("max_time_reached") and until.get("regime") != "steady")
+    return bool(at_end) and (r.s.get("regime_rule") or {}).get("basis") == "approach"
 
 
 def fig3_profiles(res: list[Result], pl: Plan, path: Path, note: str) -> str:
