@@ -604,12 +604,18 @@ def test_steadiness_command_fits_every_member_of_a_ke_csv_and_refuses_bad_input(
     import csv
 
     with open(out, newline="") as fh:
-        fast, slow = ({k: (v if k in ("member", "state") else float(v)) for k, v in r.items()}
+        fast, slow = ({k: (v if k in ("member", "state") or k.startswith("regime")
+                           else float(v)) for k, v in r.items()}
                       for r in csv.DictReader(fh))  # fmt: skip
     # slow: 1 - mean over 250-300 tau of (1 - e^(-t/150)) = 0.172
     assert slow["member"] == "slow" and slow["gap"] == pytest.approx(0.172,
                                                                      abs=2 * slow["gap_err"])
     assert abs(fast["gap"]) < 0.02 and fast["window_t0"] == slow["window_t0"] == 250.0
+    # Both steady by the end-of-run rule: fast by its window's line, slow (up 8 % across the
+    # window, the 17 % gap still closing) by its approach levelling off.
+    assert (fast["regime"], fast["regime_basis"]) == ("steady", "trend")
+    assert (slow["regime"], slow["regime_basis"]) == ("steady", "approach"), slow
+    assert "steady: KE change" in text and "levels off at" in text
     for bad, msg in (("time,ke\n1,2\n", "needs the columns time and ke_per_grain"),
                      ("time,ke_per_grain\n1,x\n", "line 2: not a number")):
         (tmp_path / "bad.csv").write_text(bad)

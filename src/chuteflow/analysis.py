@@ -144,10 +144,12 @@ class Regime:
         A window's straight line is not enough there: a small bed's KE wanders by 5-10 % over
         50 tau (its window-length means, :attr:`ApproachFit.wander`), so the window of a
         flow that holds its level can fall or rise by more than ``tol``. Where it does, the
-        approach fit over the whole flow decides: a flow whose KE levels off at a KE above
-        ``NO_FLOW_KE`` is steady (the fit's state and gap say how close the window came), one
-        that extrapolates to arrest has no flow, and one that shows no levelling-off keeps
-        going the way the window's line does (falling: no flow; rising: unstable)."""
+        approach fit over the whole flow decides: a flow whose KE levels off above
+        ``NO_FLOW_KE`` at 2 sigma is steady (the fit's state and gap say how close the window
+        came), one that extrapolates to arrest has no flow, and for one that shows no
+        levelling-off the straight line over the fit's longest span decides: a change beyond
+        ``tol`` at 2 sigma is no flow (falling) or unstable (rising), a smaller one steady
+        (the wander could make it)."""
         t, e = np.asarray(time, float), np.asarray(ke_per_grain, float)
         upto = t <= window[1] + 1e-9
         sel = upto & (t >= window[0] - 1e-9)
@@ -210,11 +212,12 @@ class Regime:
 
 #: :meth:`Regime.at_end` in words.
 END_RULE = (
-    "at max_time, the last average_time: no_flow if its KE per grain is below 1e-4; else "
-    "by its straight line if the KE changes by at most tol across it; else by the approach "
-    "fit over the whole flow (analysis.ApproachFit): steady if the KE levels off (levelled "
-    "or approaching), no_flow if it extrapolates to arrest, and with no levelling-off no_flow "
-    "if falling, unstable if rising"
+    "at max_time, the last average_time: no_flow if its KE per grain is below 1e-4; steady "
+    "if its straight line changes the KE by at most tol; beyond that, the approach fit over "
+    "the whole flow (analysis.ApproachFit) decides: steady if the KE levels off above 1e-4 "
+    "at 2 sigma, no_flow if it extrapolates to arrest; with no levelling-off, the straight "
+    "line over the fit's longest span: no_flow if it falls, unstable if it rises, by more "
+    "than tol at 2 sigma, else steady"
 )
 
 

@@ -49,9 +49,10 @@ def regime_rule_text(tol: float, span: str) -> str:
     pc = f"{100 * tol:g} %"
     return (f"over {span}: no_flow if KE/grain < {NO_FLOW_KE:g}; steady if the KE changes by "
             f"at most {pc} across it (settled: |change| + 2 err <= {pc}); beyond {pc}, the "
-            "approach fit over the flow up to its end decides: steady if the KE levels off, "
-            "no_flow if it extrapolates to arrest, and with no levelling-off no_flow if "
-            "falling, unstable if rising")
+            "approach fit over the flow up to its end decides: steady if the KE levels off "
+            f"above {NO_FLOW_KE:g} at 2 sigma, no_flow if it extrapolates to arrest; with no "
+            "levelling-off, the straight line over the fit's longest span: no_flow if it "
+            f"falls, unstable if it rises, by more than {pc} at 2 sigma, else steady")
 
 
 def approach_text(a: dict[str, Any] | None) -> str:
@@ -405,7 +406,9 @@ def steadiness(source: str | Path, tol: float = STEADY_TOL,
     its analysis where it has one) or of a CSV with columns ``time`` [tau] and
     ``ke_per_grain`` [m g d], and optionally ``member`` (one series each, as a sweep's
     ``ke_panels.csv``) and ``in_window`` (1 in the averaging window; default the last tenth).
-    ``plot``: also draw every series with its window and extrapolated steady KE there (PNG)."""
+    ``plot``: also draw every series with its window and extrapolated steady KE there (PNG).
+    Each row also has the regime by the end-of-run rule on that window (:meth:`Regime.at_end`),
+    for a series from another engine as for chuteflow's own."""
     import csv
 
     src = Path(source)
@@ -443,6 +446,7 @@ def steadiness(source: str | Path, tol: float = STEADY_TOL,
         t, e, inw = (np.asarray(d[k], float) for k in ("time", "ke", "in"))
         win = (float(t[inw > 0].min()), float(t[inw > 0].max())) if (inw > 0).any() else None
         a = ApproachFit(tol=tol).compute(t, e, win)
+        reg = Regime.at_end(t, e, a.window, tol)
         panels.append((name, {"phase": np.full(t.size, "flow"), "time": t, "ke_per_grain": e},
                        {"regime": a.state, "steady_window": list(a.window),
                         "approach": clean(a.to_dict())}))  # fmt: skip
@@ -450,7 +454,9 @@ def steadiness(source: str | Path, tol: float = STEADY_TOL,
                     "gap_lo": a.gap_range[0], "gap_hi": a.gap_range[1],
                     **a.ke_inf.items("ke_inf"), **a.relaxation_time.items("relaxation_time"),
                     "wander": a.wander, "wander_stretches": a.wander_stretches,
-                    "window_t0": a.window[0], "window_t1": a.window[1]})  # fmt: skip
+                    "window_t0": a.window[0], "window_t1": a.window[1],
+                    "regime": reg.regime, "regime_basis": reg.basis,
+                    "regime_reason": reg.reason()})  # fmt: skip
     if plot is not None and panels:
         figures.ke_panels(panels, Path(plot))
     return out

@@ -255,7 +255,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"steadiness --tol {args.tol}: {err}") from None
             rows = steadiness(args.source, tol, args.plot)
             for r in rows:
-                print(f"{r['member']}: {approach_text(r)}")
+                print(f"{r['member']}: {approach_text(r)}; regime by the end-of-run rule "
+                      f"{r['regime_reason']}")
             if args.csv:
                 write_csv(Path(args.csv), rows=rows)
             return 0
