@@ -189,6 +189,10 @@ def main(argv: list[str] | None = None) -> int:
                     "plug_thickness_eq11", "omega")  # fmt: skip
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
+            until, rule = summary.get("until") or {}, summary.get("regime_rule") or {}
+            if rule.get("reason") and (not until or (until.get("max_time_reached")
+                                                     and until.get("regime") != "steady")):
+                print(f"regime by the end-of-run rule: {rule['reason']}")
             print(approach_text(summary.get("approach")))
             print(errors_text(summary))
             d = summary.get("plug_density") or {}
