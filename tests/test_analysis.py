@@ -469,6 +469,12 @@ def test_end_of_run_rule_reads_a_window_that_wanders_against_the_whole_flow():
     t, e, _ = ke_series(cases["no_flow"][1], t_end=600.0, noise=0.03, corr=5.0)
     reg = Regime.at_end(t, e, win)
     assert reg.horizon is not None and reg.horizon[1] < -0.2 and "beyond tol" in reg.reason()
+    # A KE that grows at a steady rate and wanders as much: never no_flow (its approach fit
+    # may extrapolate to a KE it cannot determine, which is not an arrest), mostly unstable.
+    got = [Regime.at_end(*ke_series(lambda t: 1 + 0.004 * t, t_end=600.0, noise=0.08,
+                                    corr=20.0, seed=seed)[:2], win).regime
+           for seed in range(12)]  # fmt: skip
+    assert "no_flow" not in got and got.count("unstable") >= 7, got
     # At rest: arrested, no fit needed.
     rest = Regime.at_end(t, 1e-6 * np.exp(-t), win)
     assert rest.regime == "no_flow" and rest.basis == "arrest" and rest.approach is None

@@ -162,13 +162,12 @@ class Regime:
         if abs(reg.relative_change) <= tol or a.state == "too_short":
             return reg
         reg.basis = "approach"
-        if a.state in ("levelled", "approaching"):
-            # Levelling off at a KE that may be zero is an arrest, not a steady flow.
-            above = a.ke_inf.value - 2.0 * a.ke_inf.err > NO_FLOW_KE
-            reg.regime = "steady" if above else "no_flow"
-        elif a.state == "no_flow":
-            reg.regime = "no_flow"
-        else:  # no_approach: the straight line over the longest span fitted decides
+        levels = a.state in ("levelled", "approaching")
+        if levels and a.ke_inf.value - 2.0 * a.ke_inf.err > NO_FLOW_KE:
+            reg.regime = "steady"
+        elif a.state == "no_flow" or (levels and a.ke_inf.value < reg.ke_per_grain):
+            reg.regime = "no_flow"  # falling to a KE that cannot be told from rest
+        else:  # no level determined: the straight line over the longest span fitted decides
             t0 = _longest(a.per_span)["t_from"]
             far = upto & (t >= t0 - 1e-9)
             rel, err, _ = ke_trend(t[far], e[far])
@@ -199,9 +198,9 @@ class Regime:
         if self.horizon is not None:
             t0, rel, err = self.horizon
             beyond = "beyond" if abs(rel) - 2.0 * err > self.tol else "not beyond"
-            what = (f"shows no levelling-off, and its straight line from {t0:.0f} tau changes "
-                    f"it by {rel:+.3f} +- {err:.3f}, {beyond} tol at 2 sigma")
-        elif a.state == "no_flow" or self.regime == "no_flow":
+            what = (f"shows no level it tends to, and its straight line from {t0:.0f} tau "
+                    f"changes it by {rel:+.3f} +- {err:.3f}, {beyond} tol at 2 sigma")
+        elif self.regime == "no_flow":
             what = (f"extrapolates to arrest (steady KE {a.ke_inf.value:.3g} +- "
                     f"{a.ke_inf.err:.3g})")
         else:
