@@ -48,7 +48,9 @@ run.average_time, judged as the run went; otherwise the final 30 % of the run); 
 means still accelerating when the run ended. A * after the KE change marks a member judged \
 settled at 2 sigma over the last average_time (|change| + 2 err <= tol, what run.until = \
 'steady' waits for; the change shown is over the whole window, lifetimes' span included); a \
-member stopped at max_time is judged by the end-of-run rule (steady if |change| <= tol). Claims \
+member stopped at max_time is judged by the end-of-run rule (`analysis.END_RULE`: steady if \
+|change| <= tol; beyond that the approach fit over the whole flow decides, since a small bed's \
+KE wanders by more than tol over a window while it holds its level). Claims \
 (i)-(v) read steady members only; the column `from` says which members continued another \
 member's final state (`rest`: poured and settled). The column `gap` is how far the window's \
 mean KE lies below the steady KE extrapolated by an exponential fit to the approach \
