@@ -475,6 +475,17 @@ def test_end_of_run_rule_reads_a_window_that_wanders_against_the_whole_flow():
                                     corr=20.0, seed=seed)[:2], win).regime
            for seed in range(12)]  # fmt: skip
     assert "no_flow" not in got and got.count("unstable") >= 7, got
+    # A creep under tol per window that adds 40 % over the flow: the window's line calls most
+    # of these steady; the line over the flow, beyond tol at 2 sigma, says unstable where the
+    # approach fit sees no level.
+    window_says, says = [], []
+    for seed in range(12):
+        t, e, _ = ke_series(lambda t: 2 + 0.003 * t, t_end=600.0, noise=0.03, corr=5.0,
+                            seed=seed)  # fmt: skip
+        window_says.append(Regime.compute(t[t >= win[0]], e[t >= win[0]], 1.0).regime)
+        says.append(Regime.at_end(t, e, win).regime)
+    assert window_says.count("unstable") <= 3 and says.count("unstable") >= 5, says
+    assert "no_flow" not in says
     # At rest: arrested, no fit needed.
     rest = Regime.at_end(t, 1e-6 * np.exp(-t), win)
     assert rest.regime == "no_flow" and rest.basis == "arrest" and rest.approach is None

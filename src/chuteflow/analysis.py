@@ -149,7 +149,9 @@ class Regime:
         came), one that extrapolates to arrest has no flow, and for one that shows no
         levelling-off the straight line over the fit's longest span decides: a change beyond
         ``tol`` at 2 sigma is no flow (falling) or unstable (rising), a smaller one steady
-        (the wander could make it)."""
+        (the wander could make it). A flat window is read against the whole flow too where
+        the fit sees no level: a creep under ``tol`` per window that the line over the flow
+        finds beyond ``tol`` at 2 sigma is no flow or unstable."""
         t, e = np.asarray(time, float), np.asarray(ke_per_grain, float)
         upto = t <= window[1] + 1e-9
         sel = upto & (t >= window[0] - 1e-9)
@@ -159,23 +161,28 @@ class Regime:
         if reg.basis == "arrest":
             return reg
         a = reg.approach = ApproachFit(tol=tol).compute(t[upto], e[upto], window)
-        if abs(reg.relative_change) <= tol or a.state == "too_short":
+        within = abs(reg.relative_change) <= tol
+        if a.state == "too_short" or (within and a.state != "no_approach"):
             return reg
-        reg.basis = "approach"
         levels = a.state in ("levelled", "approaching")
-        if levels and a.ke_inf.value - 2.0 * a.ke_inf.err > NO_FLOW_KE:
-            reg.regime = "steady"
-        elif a.state == "no_flow" or (levels and a.ke_inf.value < reg.ke_per_grain):
-            reg.regime = "no_flow"  # falling to a KE that cannot be told from rest
-        else:  # no level determined: the straight line over the longest span fitted decides
-            t0 = _longest(a.per_span)["t_from"]
-            far = upto & (t >= t0 - 1e-9)
-            rel, err, _ = ke_trend(t[far], e[far])
-            reg.horizon = (float(t0), rel, err)
-            if abs(rel) - 2.0 * err <= tol:
-                reg.regime = "steady"  # no trend beyond tol that its wander cannot make
-            else:
-                reg.regime = "unstable" if rel > 0 else "no_flow"
+        if not within:
+            if levels and a.ke_inf.value - 2.0 * a.ke_inf.err > NO_FLOW_KE:
+                reg.basis, reg.regime = "approach", "steady"
+                return reg
+            if a.state == "no_flow" or (levels and a.ke_inf.value < reg.ke_per_grain):
+                # falling to a KE that cannot be told from rest
+                reg.basis, reg.regime = "approach", "no_flow"
+                return reg
+        # No level determined (or, under a flat window, none seen): the straight line over the
+        # longest span fitted decides, where it changes the KE beyond tol at 2 sigma.
+        t0 = _longest(a.per_span)["t_from"]
+        far = upto & (t >= t0 - 1e-9)
+        rel, err, _ = ke_trend(t[far], e[far])
+        reg.horizon = (float(t0), rel, err)
+        if abs(rel) - 2.0 * err > tol:
+            reg.basis, reg.regime = "approach", "unstable" if rel > 0 else "no_flow"
+        elif not within:
+            reg.basis, reg.regime = "approach", "steady"  # a trend its wander could make
         return reg
 
     def to_dict(self) -> dict[str, object]:
@@ -212,11 +219,12 @@ class Regime:
 #: :meth:`Regime.at_end` in words.
 END_RULE = (
     "at max_time, the last average_time: no_flow if its KE per grain is below 1e-4; steady "
-    "if its straight line changes the KE by at most tol; beyond that, the approach fit over "
-    "the whole flow (analysis.ApproachFit) decides: steady if the KE levels off above 1e-4 "
-    "at 2 sigma, no_flow if it extrapolates to arrest; with no levelling-off, the straight "
-    "line over the fit's longest span: no_flow if it falls, unstable if it rises, by more "
-    "than tol at 2 sigma, else steady"
+    "if its straight line changes the KE by at most tol, unless the approach fit over the "
+    "whole flow (analysis.ApproachFit) sees no level and the straight line over the fit's "
+    "longest span changes the KE by more than tol at 2 sigma (then no_flow if falling, "
+    "unstable if rising); beyond tol, the approach fit decides: steady if the KE levels off "
+    "above 1e-4 at 2 sigma, no_flow if it extrapolates to arrest, and with no level "
+    "determined the same straight line: no_flow or unstable beyond tol at 2 sigma, else steady"
 )
 
 

@@ -48,11 +48,13 @@ def regime_rule_text(tol: float, span: str) -> str:
     """The regime rule of :meth:`Regime.at_end` in words, with its thresholds."""
     pc = f"{100 * tol:g} %"
     return (f"over {span}: no_flow if KE/grain < {NO_FLOW_KE:g}; steady if the KE changes by "
-            f"at most {pc} across it (settled: |change| + 2 err <= {pc}); beyond {pc}, the "
-            "approach fit over the flow up to its end decides: steady if the KE levels off "
-            f"above {NO_FLOW_KE:g} at 2 sigma, no_flow if it extrapolates to arrest; with no "
-            "levelling-off, the straight line over the fit's longest span: no_flow if it "
-            f"falls, unstable if it rises, by more than {pc} at 2 sigma, else steady")
+            f"at most {pc} across it (settled: |change| + 2 err <= {pc}), unless the approach "
+            "fit over the flow up to its end sees no level and the straight line over the "
+            f"fit's longest span changes the KE by more than {pc} at 2 sigma (no_flow if "
+            f"falling, unstable if rising); beyond {pc}, the approach fit decides: steady if "
+            f"the KE levels off above {NO_FLOW_KE:g} at 2 sigma, no_flow if it extrapolates "
+            "to arrest, and with no level determined the same straight line: no_flow or "
+            f"unstable beyond {pc} at 2 sigma, else steady")
 
 
 def approach_text(a: dict[str, Any] | None) -> str:
