@@ -3,6 +3,8 @@
 import json
 import math
 import re
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -251,9 +253,6 @@ def test_a_jackknife_that_would_leave_one_angle_has_no_error():
 
 
 def test_the_reports_script_is_valid_and_fits_the_runs_it_makes():
-    import subprocess
-    from pathlib import Path
-
     script = Path(__file__).parents[1] / "reports" / "rheology" / "make.sh"
     subprocess.run(["bash", "-n", str(script)], check=True)
     text = script.read_text()
@@ -261,6 +260,23 @@ def test_the_reports_script_is_valid_and_fits_the_runs_it_makes():
     fitted = re.search(r"members=\(([^)]*)\)", text).group(1).split()
     held = re.search(r"held=\(([^)]*)\)", text).group(1).split()
     assert fitted and held and set(fitted + held) <= made and not set(fitted) & set(held)
+
+
+def test_the_regime_study_makes_every_run_it_tables_as_the_rheology_study_does():
+    reports = Path(__file__).parents[1] / "reports"
+    script = reports / "regime" / "make.sh"
+    subprocess.run(["bash", "-n", str(script)], check=True)
+    text = script.read_text()
+    lines = dict(re.findall(r"^go (\S+)(.*)$", text, re.M))
+    names = re.search(r"names=\(([^)]*)\)", text).group(1).split()
+    assert names and set(names) <= set(lines)
+    # The runs both studies make are made by the same lines, so either script's runs serve.
+    rheology = dict(re.findall(r"^go (\S+)(.*)$", (reports / "rheology" / "make.sh").read_text(),
+                               re.M))  # fmt: skip
+    shared = set(lines) & set(rheology)
+    assert {"h16-th27-A0.1", "th26-A0.15", "th23-A0"} <= shared
+    assert all(lines[n] == rheology[n] for n in shared), [n for n in shared
+                                                          if lines[n] != rheology[n]]
 
 
 def test_the_offsets_trend_with_theta_is_a_weighted_line():
