@@ -169,8 +169,9 @@ class Regime:
             if levels and a.ke_inf.value - 2.0 * a.ke_inf.err > NO_FLOW_KE:
                 reg.basis, reg.regime = "approach", "steady"
                 return reg
-            if a.state == "no_flow" or (levels and a.ke_inf.value < reg.ke_per_grain):
-                # falling to a KE that cannot be told from rest
+            if a.state == "no_flow" or (
+                    levels and a.ke_inf.value + 2.0 * a.ke_inf.err < reg.ke_per_grain):
+                # falling, at 2 sigma, to a KE that cannot be told from rest
                 reg.basis, reg.regime = "approach", "no_flow"
                 return reg
         # No level determined (or, under a flat window, none seen): the straight line over the
