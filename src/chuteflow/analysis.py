@@ -141,7 +141,7 @@ class Regime:
         its KE series since the tilt (``time`` [tau], ``ke_per_grain`` [m g d]) and the
         averaging ``window`` (t0, t1) [tau] at its end.
 
-        A window's straight line is not enough there: a small bed's KE wanders by 5-10 % over
+        A window's straight line is not enough there: a small bed's KE wanders by 5-30 % over
         50 tau (its window-length means, :attr:`ApproachFit.wander`), so the window of a
         flow that holds its level can fall or rise by more than ``tol``. Where it does, the
         approach fit over the whole flow decides: a flow whose KE levels off above
@@ -214,7 +214,8 @@ class Regime:
         else:
             what = (f"levels off at {a.ke_inf.value:.3g} +- {a.ke_inf.err:.3g} (approach "
                     f"{a.state}, the window's gap {a.gap.value:+.3f} +- {a.gap.err:.3f})")
-        return f"{out}, beyond tol; over the whole flow the KE {what}"
+        side = "beyond" if abs(self.relative_change) > self.tol else "within"
+        return f"{out}, {side} tol; over the whole flow the KE {what}"
 
 
 #: :meth:`Regime.at_end` in words.
