@@ -298,8 +298,7 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                                             cfg.run.theta, cfg.contact.A, cfg.contact.l)
     approach = None
     if summary["regime"] in ("steady", "unstable") or regime.basis == "approach":
-        upto = flow & (th["time"] <= avg_window[1] + 1e-9)
-        approach = ApproachFit(tol=tol).compute(th["time"][upto], th["ke_per_grain"][upto],
+        approach = ApproachFit(tol=tol).compute(th["time"][flow], th["ke_per_grain"][flow],
                                                 avg_window)  # fmt: skip
         summary["approach"] = clean(approach.to_dict())
         if approach.state in ("levelled", "approaching"):
