@@ -10,18 +10,7 @@ set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 runs=${1:-runs}
 mkdir -p "$runs"
-go() { # name, then the arguments of chuteflow run
-  local name=$1
-  shift
-  [ -f "$runs/$name/analysis/summary.json" ] && return
-  if [ -f "$runs/$name/checkpoint.npz" ]; then
-    echo "== $name: chuteflow run -o $runs/$name --resume" >&2
-    chuteflow run -o "$runs/$name" --resume
-  else
-    echo "== $name: chuteflow run $*" >&2
-    chuteflow run -o "$runs/$name" --overwrite "$@"
-  fi
-}
+. "$here/../go.sh"  # go NAME ARGS...: make one run, or keep it
 depth=(--set run.steady_rule='"approach"' --set run.max_time=600)
 until=(--set run.steady_rule='"approach"' --set run.max_time=450)
 # The rheology study's runs that reached max_time (reports/rheology/make.sh, the same lines).

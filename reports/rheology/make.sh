@@ -9,18 +9,7 @@ set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 runs=${1:-runs}
 mkdir -p "$runs"
-go() { # name, then the arguments of chuteflow run
-  local name=$1
-  shift
-  [ -f "$runs/$name/analysis/summary.json" ] && return
-  if [ -f "$runs/$name/checkpoint.npz" ]; then  # interrupted: carry on where it stood
-    echo "== $name: chuteflow run -o $runs/$name --resume" >&2
-    chuteflow run -o "$runs/$name" --resume
-  else
-    echo "== $name: chuteflow run $*" >&2
-    chuteflow run -o "$runs/$name" --overwrite "$@"
-  fi
-}
+. "$here/../go.sh"  # go NAME ARGS...: make one run, or keep it
 # Steady states at 25 deg from rest and continued in A (README, "Analysis").
 go quick
 go quick-A0 --set contact.A=0.0
