@@ -41,7 +41,7 @@ from .constants import RHO_S
 from .files import atomic_write, atomic_write_text, read_csv, write_csv
 from .io import read_thermo
 from .measure import read_profiles
-from .results import JACKKNIFE_ERRORS, KEYS, assign, clean, leaves, lookup, units
+from .results import JACKKNIFE_ERRORS, KEYS, assign, clean, judged_at_end, leaves, lookup, units
 
 
 def regime_rule_text(tol: float, span: str) -> str:
@@ -255,6 +255,7 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     tol = cfg.run.steady_tol
     if halt is not None and halt["regime"] == "steady":
         window = tuple(halt["window"])  # run.until = "steady": its window, judged as it ran
+    fitted = None
     if window is None:
         tf, ef = th["time"][flow], th["ke_per_grain"][flow]
         final = Regime.compute(tf, ef, tol=tol).window  # the final 30 % of the flow time
@@ -266,6 +267,7 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                            "max_time")
         else:
             regime = Regime.at_end(tf, ef, final, tol)
+            fitted = regime.approach  # on the whole flow and this window: the one needed below
         avg_window = final
         p = average_windows(prof, avg_window[0], base_top)
     else:
@@ -291,15 +293,15 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                               regime_span)  # fmt: skip
     if halt is not None:  # the verdict the run stopped on (its rule_window is the whole span)
         summary["until"] = halt
-        if not halt.get("max_time_reached") or halt["regime"] == "steady":
+        if not judged_at_end(summary):
             summary["regime"] = halt["regime"]
     t_from, t_to = (avg_window[0], math.inf) if window is None else window
     summary["jackknife"] = jackknife_errors(summary, prof, t_from, t_to, base_top,
                                             cfg.run.theta, cfg.contact.A, cfg.contact.l)
     approach = None
     if summary["regime"] in ("steady", "unstable") or regime.basis == "approach":
-        approach = ApproachFit(tol=tol).compute(th["time"][flow], th["ke_per_grain"][flow],
-                                                avg_window)  # fmt: skip
+        approach = fitted or ApproachFit(tol=tol).compute(
+            th["time"][flow], th["ke_per_grain"][flow], avg_window)
         summary["approach"] = clean(approach.to_dict())
         if approach.state in ("levelled", "approaching"):
             summary["window_scatter"] = window_scatter(summary, prof, approach, base_top,

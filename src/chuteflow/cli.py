@@ -173,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
             return _sweep_or_paper(args)
         if args.command == "analyze":
             from .analyze import analyze_profile, analyze_run, approach_text, errors_text
+            from .results import judged_at_end
 
             if args.profile:
                 if args.window:
@@ -189,9 +190,8 @@ def main(argv: list[str] | None = None) -> int:
                     "plug_thickness_eq11", "omega")  # fmt: skip
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
-            until, rule = summary.get("until") or {}, summary.get("regime_rule") or {}
-            if rule.get("reason") and (not until or (until.get("max_time_reached")
-                                                     and until.get("regime") != "steady")):
+            rule = summary.get("regime_rule") or {}
+            if rule.get("reason") and judged_at_end(summary):
                 print(f"regime by the end-of-run rule: {rule['reason']}")
             print(approach_text(summary.get("approach")))
             print(errors_text(summary))

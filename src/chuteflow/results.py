@@ -306,6 +306,14 @@ KEYS = {k.name: k for k in SCHEMA}
 TABLE_KEYS = tuple(k.name for k in SCHEMA if k.table)
 
 
+def judged_at_end(summary: dict[str, Any]) -> bool:
+    """Whether a summary's regime is the end-of-run rule's (``analysis.Regime.at_end``): a run
+    of fixed length, or one run until steady that reached max_time without a verdict (the
+    analysis judges it afresh); otherwise the regime is the verdict its run stopped on."""
+    until = summary.get("until") or {}
+    return not until or bool(until.get("max_time_reached") and until.get("regime") != "steady")
+
+
 def units() -> dict[str, str]:
     """The unit of every key that has one (written into ``summary.json``)."""
     return {k.name: k.unit for k in SCHEMA if k.unit}

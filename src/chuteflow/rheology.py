@@ -46,7 +46,7 @@ from .analysis import (
 )
 from .constants import RHO_S
 from .files import atomic_write_text, read_csv, write_csv
-from .results import Fitted, clean, result
+from .results import Fitted, clean, judged_at_end, result
 
 #: The terms a law may hold beside its constant, each a function of (I, Coh).
 TERMS: dict[str, Any] = {
@@ -104,7 +104,7 @@ def _steadiness_text(s: dict[str, Any]) -> str:
     out = f"regime {s.get('regime')}"
     until, rule = s.get("until") or {}, s.get("regime_rule") or {}
     # A verdict at max_time is the analysis' end-of-run rule's (it judges such runs afresh).
-    reason = (f"at max_time, {rule.get('reason')}" if until.get("max_time_reached")
+    reason = (f"at max_time, {rule.get('reason')}" if until and judged_at_end(s)
               and rule.get("reason") else until.get("reason"))  # fmt: skip
     if reason and (s.get("regime") != "steady" or rule.get("basis") == "approach"):
         out += f": {reason}"

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..analysis import plug_eq11
 from ..files import read_csv, write_csv
+from ..results import judged_at_end
 from .members import (
     HEIGHTS,
     Result,
@@ -86,9 +87,7 @@ def _by_whole_flow(r: Result) -> bool:
     """Whether the member's regime is the end-of-run rule's reading of the whole flow
     (``regime_rule.basis`` "approach"): its window's line changed by more than tol, in a run
     of fixed length or one run until steady that reached max_time without a verdict."""
-    until = r.s.get("until") or {}
-    at_end = not until or (until.get("max_time_reached") and until.get("regime") != "steady")
-    return bool(at_end) and (r.s.get("regime_rule") or {}).get("basis") == "approach"
+    return judged_at_end(r.s) and (r.s.get("regime_rule") or {}).get("basis") == "approach"
 
 
 def fig3_profiles(res: list[Result], pl: Plan, path: Path, note: str) -> str:
