@@ -12,7 +12,6 @@ from scipy.optimize import brentq
 
 from chuteflow import cli
 from chuteflow.analysis import (
-    RHO_S,
     ApproachFit,
     BagnoldFit,
     JackknifeErrors,
@@ -31,6 +30,7 @@ from chuteflow.analysis import (
     plug_eq11,
 )
 from chuteflow.analyze import summarize
+from chuteflow.constants import RHO_S
 from chuteflow.results import assign, lookup
 
 THETA = 24.0

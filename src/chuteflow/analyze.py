@@ -13,7 +13,6 @@ import numpy as np
 from . import figures
 from .analysis import (
     NO_FLOW_KE,
-    STEADY_TOL,
     ApproachFit,
     BagnoldFit,
     ContactOrientation,
@@ -37,7 +36,7 @@ from .analysis import (
     plug_eq11,
 )
 from .config import ConfigError, ContactConfig, from_dict, tomllib
-from .constants import RHO_S
+from .constants import RHO_S, STEADY_TOL
 from .files import atomic_write, atomic_write_text, read_csv, write_csv
 from .io import read_thermo
 from .measure import read_profiles
