@@ -67,8 +67,15 @@ _gap_gpu = cuda.jit(device=True)(make_gap_force(_cohesive_gpu))
 pair_force_gpu = cuda.jit(device=True)(make_pair_force(_cohesive_gpu, _contact_gpu, _gap_gpu))
 contact_ij_gpu = cuda.jit(device=True)(make_contact_ij(pair_force_gpu))
 _range2 = cuda.jit(device=True)(interaction_range2)
-# The integrator's a * b + c rounded once: the device's fma (the simulator's is plain Python).
-_fma = getattr(cuda, "fma", None) or (lambda a, b, c: a * b + c)
+
+
+@cuda.jit(device=True)
+def _fma(a, b, c):
+    # The integrator's a * b + c rounded once (the simulator's is plain Python). A device
+    # function: the intrinsic itself cannot be handed to a factory as a value.
+    return cuda.fma(a, b, c)
+
+
 _half_kick = cuda.jit(device=True)(integrator.make_half_kick(_fma))
 _drift_one = cuda.jit(device=True)(integrator.make_drift(_fma))
 _cell_of = cuda.jit(device=True)(cell_of)

@@ -1,0 +1,202 @@
+"""Every CUDA kernel of chuteflow compiled for a real GPU, here, with no GPU: the check that
+numba's CUDA simulator cannot make (it runs the kernels as Python, so a construct that numba's
+CUDA compiler refuses passes there), with each kernel's registers and spills on the target.
+
+    pip install 'numba-cuda[cu12]' pytest -e .     # numba-cuda with NVVM and ptxas, no driver
+    python benchmarks/gpu_compile.py [--cc 9.0]   # H100 / H200: compute capability 9.0
+
+1. A child process runs ``gpu_check.py --tiny`` and the script of ``tests/test_cuda_sim.py``
+   under the simulator (``NUMBA_ENABLE_CUDASIM=1``) and records the numba types of the
+   arguments of every launch of a kernel of chuteflow or of the check.
+2. This process compiles each kernel once per signature seen, with numba-cuda's own compiler
+   (``cuda.compile_ptx``: type inference, lowering, NVVM; no device is needed), and, where
+   ``ptxas`` is there (the pip wheel nvidia-cuda-nvcc-cu12 has it), assembles the PTX for
+   ``sm_XX`` and reads its resources: registers per thread, spill stores and loads [bytes],
+   the stack frame [bytes].
+
+A kernel of ``chuteflow.engine.cuda`` that neither run launches is named as not covered. Exit
+1 if a kernel fails to compile or is not covered.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pickle
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+KERNELS = "chuteflow.engine.cuda"  # the module whose kernels must all be launched
+
+
+def record(out: Path) -> int:
+    """Run ``gpu_check.py --tiny`` and the simulator test's script under the simulator; pickle
+    {(module, name): {signature}} of the kernels launched."""
+    import numba
+    from numba.cuda.simulator.kernel import FakeCUDAKernel
+
+    seen: dict[tuple[str, str], set[tuple]] = {}
+
+    class Launch:
+        def __init__(self, kernel: FakeCUDAKernel) -> None:
+            self.kernel = kernel
+
+        def __call__(self, *args: object) -> object:
+            fn = self.kernel.py_func
+            sig = tuple(numba.typeof(a) for a in args)
+            seen.setdefault((fn.__module__, fn.__qualname__), set()).add(sig)
+            return self.kernel(*args)
+
+    configure = FakeCUDAKernel.__getitem__
+    FakeCUDAKernel.__getitem__ = lambda self, conf: Launch(configure(self, conf))
+    sys.path.insert(0, str(HERE))
+    import gpu_check
+
+    sys.argv = ["gpu_check.py", "--tiny"]
+    rc = gpu_check.main()
+    tests = ROOT / "tests" / "test_cuda_sim.py"
+    if rc == 0 and tests.exists():  # the samplers and the scan's upper levels, too
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location("test_cuda_sim", tests)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        exec(compile(mod.SCRIPT, str(tests), "exec"), {"__name__": "test_cuda_sim_script"})
+    seen = {k: v for k, v in seen.items() if k[0].split(".")[0] in ("chuteflow", "gpu_check")}
+    out.write_bytes(pickle.dumps({"seen": seen, "defined": kernels_of(KERNELS), "rc": rc}))
+    return 0
+
+
+def kernels_of(module: str) -> list[str]:
+    """The functions of ``module`` decorated ``@cuda.jit`` (kernels, not device functions)."""
+    import ast
+    import importlib.util
+
+    tree = ast.parse(Path(importlib.util.find_spec(module).origin).read_text())
+    return sorted(f.name for f in tree.body if isinstance(f, ast.FunctionDef)
+                  and any(ast.unparse(d) == "cuda.jit" for d in f.decorator_list))  # fmt: skip
+
+
+def _ptxas() -> str | None:
+    """ptxas on PATH, or the one of the nvidia-cuda-nvcc wheel."""
+    found = shutil.which("ptxas")
+    if found:
+        return found
+    try:
+        import nvidia.cuda_nvcc as nvcc
+    except ImportError:
+        return None
+    for base in nvcc.__path__:
+        p = Path(base) / "bin" / "ptxas"
+        if p.exists():
+            return str(p)
+    return None
+
+
+def resources(ptxas: str, ptx: str, cc: tuple[int, int]) -> dict[str, int]:
+    """Registers, spill stores and loads, and stack frame of the PTX's kernel on sm_XX."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "k.ptx"
+        src.write_text(ptx)
+        cmd = [ptxas, f"-arch=sm_{cc[0]}{cc[1]}", "-v", "-c", str(src), "-o",
+               str(Path(tmp) / "k.cubin")]  # fmt: skip
+        res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"ptxas: {res.stderr.strip()[-800:]}")
+    text = res.stderr + res.stdout
+    out = {}
+    for key, pat in (("registers", r"Used (\d+) registers"),
+                     ("spill_stores", r"(\d+) bytes spill stores"),
+                     ("spill_loads", r"(\d+) bytes spill loads"),
+                     ("stack", r"(\d+) bytes stack frame")):  # fmt: skip
+        vals = [int(v) for v in re.findall(pat, text)]
+        out[key] = max(vals) if vals else 0
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--cc", default="9.0", help="compute capability to compile for (9.0: H100)")
+    ap.add_argument("--record", type=Path, help=argparse.SUPPRESS)  # the child's job
+    a = ap.parse_args()
+    if a.record is not None:
+        return record(a.record)
+    if os.environ.get("NUMBA_ENABLE_CUDASIM") == "1":
+        print("gpu_compile: unset NUMBA_ENABLE_CUDASIM: the compiler is numba-cuda's own",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    cc = tuple(int(p) for p in a.cc.split("."))
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Path(tmp) / "launches.pkl"
+        env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1", PYTHONUNBUFFERED="1")
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT / "src"),
+                                                          env.get("PYTHONPATH")]))  # fmt: skip
+        print("gpu_compile: recording the kernel launches of gpu_check.py --tiny and of the "
+              "simulator test's script ...", flush=True)  # fmt: skip
+        run = subprocess.run([sys.executable, __file__, "--record", str(rec)], env=env,
+                             capture_output=True, text=True)  # fmt: skip
+        if run.returncode != 0 or not rec.exists():
+            print(run.stdout[-3000:], run.stderr[-3000:], sep="\n", file=sys.stderr)
+            print("gpu_compile: the simulator's run failed", file=sys.stderr)
+            return 1
+        got = pickle.loads(rec.read_bytes())
+    if got["rc"] != 0:
+        print(f"gpu_compile: gpu_check.py --tiny returned {got['rc']}", file=sys.stderr)
+        return 1
+    import importlib
+    from types import SimpleNamespace
+
+    sys.path.insert(0, str(ROOT / "src"))  # as the child: this checkout's chuteflow
+
+    from numba import cuda
+    from numba.cuda import dispatcher
+
+    # A device function called from a kernel is compiled for the current device's compute
+    # capability, which needs a driver; with none, say which device it is.
+    dispatcher.get_current_device = lambda: SimpleNamespace(compute_capability=cc)
+
+    ptxas = _ptxas()
+    print(f"gpu_compile: compiling for compute capability {cc[0]}.{cc[1]} "
+          f"({'ptxas ' + ptxas if ptxas else 'no ptxas: PTX only'})\n")  # fmt: skip
+    print(f"{'kernel':<32} {'sigs':>4} {'PTX kB':>7} {'regs':>5} {'spill st/ld B':>13} "
+          f"{'stack B':>7}")  # fmt: skip
+    failed, tools = [], ""
+    for (mod, name), sigs in sorted(got["seen"].items()):
+        py_func = getattr(importlib.import_module(mod), name).py_func
+        opts = getattr(getattr(importlib.import_module(mod), name), "targetoptions", {})
+        worst: dict[str, int] = {}
+        size = 0
+        try:
+            for sig in sorted(sigs, key=str):
+                ptx, _ = cuda.compile_ptx(py_func, sig, cc=cc,
+                                          fastmath=bool(opts.get("fastmath", False)))  # fmt: skip
+                size = max(size, len(ptx))
+                tools = tools or next((ln.strip("/ ") for ln in ptx.splitlines()
+                                       if "compilation tools" in ln), "")  # fmt: skip
+                if ptxas:
+                    for k, v in resources(ptxas, ptx, cc).items():
+                        worst[k] = max(worst.get(k, 0), v)
+        except Exception as err:  # a kernel the compiler refuses: the point of the check
+            failed.append(name)
+            print(f"{name:<32} FAILED: {type(err).__name__}: {str(err)[:1500]}")
+            continue
+        res = (f"{worst['registers']:>5} {worst['spill_stores']:>6}/{worst['spill_loads']:<6} "
+               f"{worst['stack']:>7}" if worst else "")  # fmt: skip
+        print(f"{name:<32} {len(sigs):>4} {size / 1e3:>7.1f} {res}", flush=True)
+    launched = {name for mod, name in got["seen"] if mod == KERNELS}
+    missing = [n for n in got["defined"] if n not in launched]
+    print(f"\ngpu_compile: {len(got['seen']) - len(failed)} of {len(got['seen'])} kernels "
+          f"compiled; {len(missing)} of {KERNELS}'s {len(got['defined'])} not launched by the "
+          f"simulator's runs{': ' + ', '.join(missing) if missing else ''}; NVVM: "
+          f"{tools or 'none ran'}")  # fmt: skip
+    return 1 if failed or missing else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
