@@ -4,7 +4,8 @@
 # than tol while they flowed, a pile, a fast bed, a ramp member and a fixed-length run. Each
 # is made (runs already finished are kept), analysed again with `chuteflow analyze` (a run
 # that reached max_time is judged afresh there), and tabled against what the window's line
-# alone says: regimes.csv and regimes.txt in this folder. About 1.5 h on 2 cores from nothing.
+# alone says: regimes.csv and regimes.txt in this folder; windows.txt: would a longer window
+# settle the 16 d beds (windows.py). About 1.5 h on 2 cores from nothing.
 # Usage: bash reports/regime/make.sh [RUNS_DIR]   (default: runs)
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
@@ -69,3 +70,6 @@ with open(here / "regimes.txt", "w") as fh:
         print(line)
         fh.write(line + "\n")
 PY
+# Would a longer averaging window have settled the wandering 16 d beds? (windows.txt)
+python "$here/windows.py" "$runs"/h16-th25-A0.1 "$runs"/h16-th26-A0.1 "$runs"/h16-th27-A0.1 \
+  "$runs"/quick | tee "$here/windows.txt"
