@@ -18,12 +18,14 @@ Timers are read after ``cuda.synchronize()``. Beside the rate: the host's reads 
 per 1 000 steps, step kernels launched per step done (1.00: none for nothing), and ``wait``,
 the share of the wall time the host spent waiting in those reads (near 1: the device is the
 bottleneck; near 0: the launches are). The last column adds the profile sampler every 100
-steps, on the device, as ``chuteflow run`` does. Then the rate at three skins (the skin trades
-rebuilds for list pairs; the best one depends on the device). Per size, the step kernel and
-the rebuild alone: microseconds on the device (timed by events while a spinning kernel keeps
-the device busy as the host queues them) and to launch or queue them on the host; where the
-second is the larger, launches bound the rate. ``--save-beds DIR`` writes the settled
-beds (``bed_H100.npz`` ...) so that a later check can start from them (``--beds DIR``).
+steps, on the device, as ``chuteflow run`` does. Per size, the step kernel and the rebuild
+alone: microseconds on the device (timed by events while a spinning kernel keeps the device
+busy as the host queues them) and to launch or queue them on the host; where the second is
+the larger, launches bound the rate. Then the rate at three skins (the skin trades rebuilds
+for list pairs; the best one depends on the device), and with the step kernel's registers
+capped at 96 and 64 a thread (more threads an SM, and spills). ``--save-beds DIR`` writes
+the settled beds (``bed_H100.npz`` ...) so that a later check can start from them
+(``--beds DIR``).
 """
 
 from __future__ import annotations
@@ -243,10 +245,11 @@ def phases(x, v, frozen, box, A: float, reps: int, n_spin: int) -> dict[str, flo
 
 
 def timed(x, v, frozen, box, A: float, steps: int, sample_every: int,
-          skin: float | None = None) -> dict[str, float]:  # fmt: skip
+          skin: float | None = None, max_registers: int = 0) -> dict[str, float]:  # fmt: skip
     from chuteflow.measure import ProfileSampler
 
     sim = tilted(x, v, frozen, box, A, **({} if skin is None else {"skin": skin}))
+    sim.backend.max_registers = max_registers  # compiled at the first step, before the timer
     sim.run(50)  # the first upload and a few steps outside the timing
     sampler = ProfileSampler(float(x[:, 2].max()) + 10.0, 1.0, 10**9) if sample_every else None
     eng = sim.backend
@@ -336,6 +339,12 @@ def main() -> int:
         r = timed(x, v, frozen, L, 0.8, steps, 0, skin=skin)
         say(f"skin {skin:.2f} d, {name} flowing, A = 0.8: {r['pairs_per_grain']:.2f} pairs/grain, "
             f"{r['rebuilds_per_1000']:.1f} rebuilds/1000, {r['rate']:.3e} grain-steps/s")
+    # Fewer registers a thread fill an SM with more threads, at the cost of spills
+    # (benchmarks/gpu_compile.py: 118 registers, a quarter of an SM; 96 and 64 spill).
+    for cap in (0, 96, 64):
+        r = timed(x, v, frozen, L, 0.8, steps, 0, max_registers=cap)
+        say(f"step kernel registers {'uncapped' if cap == 0 else f'capped at {cap}'}, {name} "
+            f"flowing, A = 0.8: {r['rate']:.3e} grain-steps/s")  # fmt: skip
     say(f"gpu_check: {time.perf_counter() - t_start:.0f} s")
     return 0 if ok else 1
 

@@ -99,13 +99,14 @@ def _ptxas() -> str | None:
     return None
 
 
-def resources(ptxas: str, ptx: str, cc: tuple[int, int]) -> dict[str, int]:
-    """Registers, spill stores and loads, and stack frame of the PTX's kernel on sm_XX."""
+def resources(ptxas: str, ptx: str, cc: tuple[int, int], cap: int = 0) -> dict[str, int]:
+    """Registers, spill stores and loads, and stack frame of the PTX's kernel on sm_XX (with
+    at most ``cap`` registers a thread where ``cap``)."""
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "k.ptx"
         src.write_text(ptx)
         cmd = [ptxas, f"-arch=sm_{cc[0]}{cc[1]}", "-v", "-c", str(src), "-o",
-               str(Path(tmp) / "k.cubin")]  # fmt: skip
+               str(Path(tmp) / "k.cubin")] + ([f"-maxrregcount={cap}"] if cap else [])  # fmt: skip
         res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"ptxas: {res.stderr.strip()[-800:]}")
@@ -120,9 +121,20 @@ def resources(ptxas: str, ptx: str, cc: tuple[int, int]) -> dict[str, int]:
     return out
 
 
+def occupancy(regs: int, threads: int) -> float:
+    """Share of an sm_90 SM's 2 048 thread slots that blocks of ``threads`` threads using
+    ``regs`` registers each can fill (65 536 registers, allocated per warp in 256s)."""
+    per_warp = -(-regs * 32 // 256) * 256
+    warps = -(-threads // 32)
+    blocks = min(65536 // (per_warp * warps), 2048 // threads, 32)
+    return blocks * threads / 2048
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--cc", default="9.0", help="compute capability to compile for (9.0: H100)")
+    ap.add_argument("--cap", default="64,80,96",
+                    help="register caps to assemble the heavier kernels at (ptxas -maxrregcount)")
     ap.add_argument("--record", type=Path, help=argparse.SUPPRESS)  # the child's job
     a = ap.parse_args()
     if a.record is not None:
@@ -166,7 +178,8 @@ def main() -> int:
           f"({'ptxas ' + ptxas if ptxas else 'no ptxas: PTX only'})\n")  # fmt: skip
     print(f"{'kernel':<32} {'sigs':>4} {'PTX kB':>7} {'regs':>5} {'spill st/ld B':>13} "
           f"{'stack B':>7}")  # fmt: skip
-    failed, tools = [], ""
+    caps = sorted(int(c) for c in a.cap.split(",") if c.strip())
+    failed, tools, heavy = [], "", {}
     for (mod, name), sigs in sorted(got["seen"].items()):
         py_func = getattr(importlib.import_module(mod), name).py_func
         opts = getattr(getattr(importlib.import_module(mod), name), "targetoptions", {})
@@ -182,6 +195,8 @@ def main() -> int:
                 if ptxas:
                     for k, v in resources(ptxas, ptx, cc).items():
                         worst[k] = max(worst.get(k, 0), v)
+                    if caps and worst["registers"] > caps[0]:
+                        heavy[name] = (worst["registers"], ptx)
         except Exception as err:  # a kernel the compiler refuses: the point of the check
             failed.append(name)
             print(f"{name:<32} FAILED: {type(err).__name__}: {str(err)[:1500]}")
@@ -189,6 +204,18 @@ def main() -> int:
         res = (f"{worst['registers']:>5} {worst['spill_stores']:>6}/{worst['spill_loads']:<6} "
                f"{worst['stack']:>7}" if worst else "")  # fmt: skip
         print(f"{name:<32} {len(sigs):>4} {size / 1e3:>7.1f} {res}", flush=True)
+    if heavy:
+        threads = importlib.import_module(KERNELS).THREADS  # the grain and pair kernels' blocks
+        print(f"\nregister caps (ptxas -maxrregcount; occupancy of an SM at {threads} threads a "
+              "block, 64 K registers and 2 048 threads an SM):")  # fmt: skip
+        for name, (regs, ptx) in heavy.items():
+            row = [f"{regs} regs: {occupancy(regs, threads):.0%}"]
+            for cap in (c for c in caps if c < regs):
+                r = resources(ptxas, ptx, cc, cap)
+                occ = occupancy(r["registers"], threads)
+                row.append(f"cap {cap}: {r['registers']} regs, spills {r['spill_stores']}/"
+                           f"{r['spill_loads']} B, {occ:.0%}")  # fmt: skip
+            print(f"  {name:<30} " + "; ".join(row))
     launched = {name for mod, name in got["seen"] if mod == KERNELS}
     missing = [n for n in got["defined"] if n not in launched]
     print(f"\ngpu_compile: {len(got['seen']) - len(failed)} of {len(got['seen'])} kernels "

@@ -55,6 +55,7 @@ def test_gpu_check_runs_every_path_under_the_simulator(tmp_path):
     assert all(1.0 <= float(r[-5]) < 2.0 and 0 < float(r[-6]) <= 1000 for r in rows)
     assert all(0.0 <= float(r[-4]) <= 1.0 for r in rows)
     assert "skin 0.10 d" in out and "skin 0.20 d" in out
+    assert "step kernel registers uncapped" in out and "registers capped at 64" in out
     assert "phases, tiny flowing, A = 0.8: a step" in out and "us to queue" in out
     assert (tmp_path / "beds" / "bed_tiny.npz").exists()
     # A second check starts from the saved bed.

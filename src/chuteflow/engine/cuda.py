@@ -775,6 +775,7 @@ class CudaBackend(CpuBackend):
         self._list_on_host = True
         self._uploaded = True
         self._step_kernel = None  # specialized for these arrays' types at the first step
+        self.max_registers = 0  # a cap on the step kernel's registers (step_kernel); 0: none
 
     def ensure_uploaded(self) -> None:
         """Upload the host state if it changed since the device copy was made (gravity, a host
@@ -909,11 +910,28 @@ class CudaBackend(CpuBackend):
                 args = (d["grain2"], d["frozen"], d["fstart"], d["fent"], d["hist2"], self.cst, s,
                         mode, k, d["st"])  # fmt: skip
                 if self._step_kernel is None:
-                    self._step_kernel = _specialized(_step, args)[grid, THREADS]
+                    self._step_kernel = _specialized(step_kernel(self.max_registers),
+                                                     args)[grid, THREADS]  # fmt: skip
                 self._step_kernel(*args)
                 s = 1 - s
             self.launched += queued
         self.host_stale = True
+
+
+_CAPPED: dict[int, Any] = {}
+
+
+def step_kernel(max_registers: int = 0):
+    """The step kernel, compiled with at most ``max_registers`` registers a thread where that
+    is above 0: ptxas spills the rest to local memory, and more threads fit an SM (118
+    registers leave an sm_90 SM a quarter full at 128 threads a block;
+    ``benchmarks/gpu_compile.py`` prints the spills, ``gpu_check.py`` times the caps). The
+    simulator has no registers: the kernel itself."""
+    if max_registers <= 0 or numba.config.ENABLE_CUDASIM:
+        return _step
+    if max_registers not in _CAPPED:
+        _CAPPED[max_registers] = cuda.jit(max_registers=max_registers)(_step.py_func)
+    return _CAPPED[max_registers]
 
 
 def _specialized(kernel, args):
