@@ -12,7 +12,7 @@ CUDA compiler refuses passes there), with each kernel's registers and spills on 
    (``cuda.compile_ptx``: type inference, lowering, NVVM; no device is needed), and, where
    ``ptxas`` is there (the pip wheel nvidia-cuda-nvcc-cu12 has it), assembles the PTX for
    ``sm_XX`` and reads its resources: registers per thread, spill stores and loads [bytes],
-   the stack frame [bytes].
+   the stack frame [bytes]; ``calls`` counts the device functions NVVM left as calls.
 
 A kernel of ``chuteflow.engine.cuda`` that neither run launches is named as not covered. Exit
 1 if a kernel fails to compile or is not covered.
@@ -135,6 +135,7 @@ def main() -> int:
     ap.add_argument("--cc", default="9.0", help="compute capability to compile for (9.0: H100)")
     ap.add_argument("--cap", default="64,80,96",
                     help="register caps to assemble the heavier kernels at (ptxas -maxrregcount)")
+    ap.add_argument("--ptx", type=Path, help="write each kernel's PTX here (KERNEL.ptx)")
     ap.add_argument("--record", type=Path, help=argparse.SUPPRESS)  # the child's job
     a = ap.parse_args()
     if a.record is not None:
@@ -176,20 +177,25 @@ def main() -> int:
     ptxas = _ptxas()
     print(f"gpu_compile: compiling for compute capability {cc[0]}.{cc[1]} "
           f"({'ptxas ' + ptxas if ptxas else 'no ptxas: PTX only'})\n")  # fmt: skip
-    print(f"{'kernel':<32} {'sigs':>4} {'PTX kB':>7} {'regs':>5} {'spill st/ld B':>13} "
-          f"{'stack B':>7}")  # fmt: skip
+    print(f"{'kernel':<32} {'sigs':>4} {'PTX kB':>7} {'calls':>5} {'regs':>5} "
+          f"{'spill st/ld B':>13} {'stack B':>7}")  # fmt: skip
     caps = sorted(int(c) for c in a.cap.split(",") if c.strip())
     failed, tools, heavy = [], "", {}
     for (mod, name), sigs in sorted(got["seen"].items()):
         py_func = getattr(importlib.import_module(mod), name).py_func
         opts = getattr(getattr(importlib.import_module(mod), name), "targetoptions", {})
         worst: dict[str, int] = {}
-        size = 0
+        size = calls = 0
         try:
             for sig in sorted(sigs, key=str):
                 ptx, _ = cuda.compile_ptx(py_func, sig, cc=cc,
                                           fastmath=bool(opts.get("fastmath", False)))  # fmt: skip
                 size = max(size, len(ptx))
+                # Device functions NVVM did not inline (a call each: the ABI's spills and moves).
+                calls = max(calls, len(re.findall(r"^\s*call(?:\.uni)?\b", ptx, re.M)))
+                if a.ptx is not None:
+                    a.ptx.mkdir(parents=True, exist_ok=True)
+                    (a.ptx / f"{name}.ptx").write_text(ptx)
                 tools = tools or next((ln.strip("/ ") for ln in ptx.splitlines()
                                        if "compilation tools" in ln), "")  # fmt: skip
                 if ptxas:
@@ -203,7 +209,7 @@ def main() -> int:
             continue
         res = (f"{worst['registers']:>5} {worst['spill_stores']:>6}/{worst['spill_loads']:<6} "
                f"{worst['stack']:>7}" if worst else "")  # fmt: skip
-        print(f"{name:<32} {len(sigs):>4} {size / 1e3:>7.1f} {res}", flush=True)
+        print(f"{name:<32} {len(sigs):>4} {size / 1e3:>7.1f} {calls:>5} {res}", flush=True)
     if heavy:
         threads = importlib.import_module(KERNELS).THREADS  # the grain and pair kernels' blocks
         print(f"\nregister caps (ptxas -maxrregcount; occupancy of an SM at {threads} threads a "
