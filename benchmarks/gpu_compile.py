@@ -84,19 +84,18 @@ def kernels_of(module: str) -> list[str]:
 
 
 def _ptxas() -> str | None:
-    """ptxas on PATH, or the one of the nvidia-cuda-nvcc wheel."""
-    found = shutil.which("ptxas")
-    if found:
-        return found
+    """The ptxas of the nvidia-cuda-nvcc wheel, whose NVVM made the PTX (an older ptxas may not
+    read its PTX version), else the one on PATH."""
     try:
         import nvidia.cuda_nvcc as nvcc
+
+        for base in nvcc.__path__:
+            p = Path(base) / "bin" / "ptxas"
+            if p.exists():
+                return str(p)
     except ImportError:
-        return None
-    for base in nvcc.__path__:
-        p = Path(base) / "bin" / "ptxas"
-        if p.exists():
-            return str(p)
-    return None
+        pass
+    return shutil.which("ptxas")
 
 
 def resources(ptxas: str, ptx: str, cc: tuple[int, int], cap: int = 0) -> dict[str, int]:
