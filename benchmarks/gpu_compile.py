@@ -181,8 +181,8 @@ def main() -> int:
     caps = sorted(int(c) for c in a.cap.split(",") if c.strip())
     failed, tools, heavy = [], "", {}
     for (mod, name), sigs in sorted(got["seen"].items()):
-        py_func = getattr(importlib.import_module(mod), name).py_func
-        opts = getattr(getattr(importlib.import_module(mod), name), "targetoptions", {})
+        kernel = getattr(importlib.import_module(mod), name)
+        py_func, opts = kernel.py_func, getattr(kernel, "targetoptions", {})
         worst: dict[str, int] = {}
         size = calls = 0
         try:

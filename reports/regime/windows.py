@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from chuteflow.analysis import Regime
+from chuteflow.analysis import ke_trend
 from chuteflow.config import tomllib
 from chuteflow.constants import STEADY_TOL
 from chuteflow.io import read_thermo
@@ -21,17 +21,23 @@ from chuteflow.io import read_thermo
 K = 8
 
 
+def last_spans(t: np.ndarray, e: np.ndarray, avg: float):
+    """(k, change, err) of the KE's straight line over the last k avg of (t, e), for each
+    k = 1 .. K the series is long enough for (:func:`ke_trend`, as the judge reads a window)."""
+    for k in range(1, K + 1):
+        if t[-1] - t[0] < k * avg - 1e-9:
+            return
+        sel = t >= t[-1] - k * avg - 1e-9
+        rel, err, _ = ke_trend(t[sel], e[sel])
+        yield k, rel, err
+
+
 def spans(t: np.ndarray, e: np.ndarray, avg: float, tol: float, rate: bool
           ) -> tuple[int, float, float] | None:  # fmt: skip
     """The shortest k whose last k avg of (t, e) is flat to tol at 2 sigma (as a rate per avg
     where ``rate``): (k, change, err), or None."""
-    for k in range(1, K + 1):
-        if t[-1] - t[0] < k * avg - 1e-9:
-            return None
-        sel = t >= t[-1] - k * avg - 1e-9
-        reg = Regime.compute(t[sel], e[sel], window_frac=1.0, tol=tol)
-        c, s = (reg.relative_change / k, reg.relative_change_err / k) if rate else \
-            (reg.relative_change, reg.relative_change_err)  # fmt: skip
+    for k, rel, err in last_spans(t, e, avg):
+        c, s = (rel / k, err / k) if rate else (rel, err)
         if abs(c) + 2.0 * s <= tol:
             return k, c, s
     return None
@@ -56,13 +62,7 @@ def main(runs: list[str]) -> int:
         flow = th["phase"] == "flow"
         t, e = th["time"][flow], th["ke_per_grain"][flow]
         t = t - t[0]
-        row = []
-        for k in range(1, K + 1):
-            if t[-1] < k * avg:
-                break
-            sel = t >= t[-1] - k * avg - 1e-9
-            reg = Regime.compute(t[sel], e[sel], window_frac=1.0, tol=tol)
-            row.append(f"{reg.relative_change:+.2f}+-{reg.relative_change_err:.2f}")
+        row = [f"{rel:+.2f}+-{err:.2f}" for _, rel, err in last_spans(t, e, avg)]
         print(f"{run.name}: {t[-1]:.0f} tau of flow; KE change over the last k x {avg:g} tau, "
               f"k = 1..{len(row)}: {'  '.join(row)}")  # fmt: skip
         print(f"  first flat to {tol:g} at 2 sigma over the span: "
