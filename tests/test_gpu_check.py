@@ -1,6 +1,8 @@
 """The device check runs as it is: its wheel installation, preamble, warm-up, parity and every
-table row, under numba's CUDA simulator with the wheels of this machine's Python."""
+table row, under numba's CUDA simulator with the wheels of this machine's Python and, beside
+them, only the packages the GPU machine's image has (benchmarks/gpu-image.txt)."""
 
+import importlib.metadata as md
 import os
 import subprocess
 import sys
@@ -11,16 +13,46 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _image_python(tmp_path: Path) -> tuple[Path, Path]:
+    """A Python that sees the standard library and, of this environment's packages, only those
+    of the GPU image: this interpreter run with -S (no site-packages), and a folder of links to
+    those packages' files for PYTHONPATH. Returns (the interpreter's wrapper, the folder)."""
+    farm = tmp_path / "image-site"
+    farm.mkdir()
+    lines = (ROOT / "benchmarks" / "gpu-image.txt").read_text().splitlines()
+    for name in (n.strip() for n in lines if n.strip() and not n.startswith("#")):
+        try:
+            files = md.distribution(name).files or []
+        except md.PackageNotFoundError:
+            continue
+        for top in {f.parts[0] for f in files if f.parts[0] != ".."}:
+            src = Path(md.distribution(name).locate_file(top))
+            if src.exists() and not (farm / top).exists():
+                (farm / top).symlink_to(src)
+    wrapper = tmp_path / "python3"
+    wrapper.write_text(f'#!/bin/sh\nexec "{sys.executable}" -S "$@"\n')
+    wrapper.chmod(0o755)
+    return wrapper, farm
+
+
 def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    env.update(PYTHON=sys.executable, CHUTEFLOW_SITE=str(tmp_path / "site"),
+    python, farm = _image_python(tmp_path)
+    env.update(PYTHON=str(python), PYTHONPATH=str(farm), CHUTEFLOW_SITE=str(tmp_path / "site"),
                NUMBA_ENABLE_CUDASIM="1", **extra)  # fmt: skip
     return env
 
 
+def test_the_image_python_lacks_what_the_wheels_bring(tmp_path):
+    env = _env(tmp_path)
+    code = "import numpy, numba, scipy, tqdm\nimport pydantic"
+    res = subprocess.run([env["PYTHON"], "-c", code], env=env, capture_output=True, text=True)
+    assert res.returncode == 1 and "No module named 'pydantic'" in res.stderr, res.stderr
+
+
 def test_gpu_check_refuses_to_start_without_its_wheels(tmp_path):
     (tmp_path / "empty").mkdir()
-    env = _env(tmp_path, CHUTEFLOW_WHEELS=str(tmp_path / "empty"), CHUTEFLOW_FORCE_WHEELS="1")
+    env = _env(tmp_path, CHUTEFLOW_WHEELS=str(tmp_path / "empty"))
     res = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_check.sh"), "--tiny"], env=env,
                          capture_output=True, text=True, timeout=60)  # fmt: skip
     assert res.returncode == 3
@@ -30,8 +62,10 @@ def test_gpu_check_refuses_to_start_without_its_wheels(tmp_path):
 @pytest.mark.slow
 def test_gpu_check_runs_every_path_under_the_simulator(tmp_path):
     wheels = tmp_path / "whl"
-    env = _env(tmp_path, CHUTEFLOW_WHEELS=str(wheels), CHUTEFLOW_FORCE_WHEELS="1")
-    got = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_wheels.sh"), "--here"], env=env,
+    env = _env(tmp_path, CHUTEFLOW_WHEELS=str(wheels))
+    # pip fetches with this environment's Python; the check runs on the image's alone
+    got = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_wheels.sh"), "--here"],
+                         env=dict(env, PYTHON=sys.executable),
                          capture_output=True, text=True, timeout=300)  # fmt: skip
     if got.returncode != 0:
         pytest.skip(f"the wheels could not be fetched (no index reachable?): {got.stderr[-500:]}")
@@ -59,8 +93,9 @@ def test_gpu_check_runs_every_path_under_the_simulator(tmp_path):
     assert "phases, tiny flowing, A = 0.8: a step" in out and "us to queue" in out
     assert (tmp_path / "beds" / "bed_tiny.npz").exists()
     # A second check starts from the saved bed.
-    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "gpu_check.py"), "--tiny",
-                          "--beds", str(tmp_path / "beds")], env=dict(env, PYTHONPATH=str(
-                              ROOT / "src")), capture_output=True, text=True, timeout=900)
+    path = os.pathsep.join([str(ROOT / "src"), str(tmp_path / "site"), env["PYTHONPATH"]])
+    res = subprocess.run([env["PYTHON"], str(ROOT / "benchmarks" / "gpu_check.py"), "--tiny",
+                          "--beds", str(tmp_path / "beds")], env=dict(env, PYTHONPATH=path),
+                         capture_output=True, text=True, timeout=900)  # fmt: skip
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert "from " + str(tmp_path / "beds" / "bed_tiny.npz") in res.stdout
