@@ -37,7 +37,7 @@ def _exact_plug(theta: float, A: float) -> float:
 
 
 def _run(theta: float, A: float, noise: float = 0.01, scale: float = 1.0, seed: int = 0,
-         regime: str = "steady") -> RunPoints:  # fmt: skip
+         regime: str = "steady", denser: float = 0.0) -> RunPoints:  # fmt: skip
     rng = np.random.default_rng(seed)
     zp = np.arange(0.0, H + 0.5, 0.5)
     szz = RHO_S * PHI * math.cos(math.radians(theta)) * np.clip(H - zp, 0, None)
@@ -50,7 +50,7 @@ def _run(theta: float, A: float, noise: float = 0.01, scale: float = 1.0, seed: 
     z, s, coh, inertial = z[ok], s[ok], coh[ok], inertial[ok]
     inertial = inertial * (1 + noise * rng.standard_normal(inertial.size))
     mu = np.full(z.size, math.tan(math.radians(theta)))
-    phi = 0.6 - 0.2 * inertial - 0.01 * coh
+    phi = 0.6 - 0.2 * inertial - 0.01 * coh + denser
     # The exact law's velocity: its shear rate integrated up from a slip of 0.3 at the base.
     with np.errstate(divide="ignore"):
         coh_p = np.where(szz > 0, bond / np.where(szz > 0, szz, 1.0), np.inf)
@@ -91,6 +91,7 @@ def test_the_law_is_recovered_from_runs_at_three_angles():
     assert d["coh"].value == pytest.approx(-0.01, abs=3e-3)
     for q in lr.per_run:
         assert abs(q["I_offset"]) < 0.01, q
+        assert abs(q["phi_offset"]) < 1e-4 and abs(q["phi_offset_left_out"]) < 1e-4, q
         # The law's velocity, from the measured one at the lowest state point, is the exact's.
         assert abs(q["velocity_offset"]) < 0.01 and q["velocity_offset_err"] < 0.03, q
         assert q["surface_velocity_law"] == pytest.approx(q["surface_velocity"], rel=0.01)
@@ -293,3 +294,17 @@ def test_the_offsets_trend_with_theta_is_a_weighted_line():
     assert _offset_trend([{**r, "theta": 25.0} for r in rows]) == {}  # one angle
     lr = LocalRheology().compute(_runs())
     assert abs(lr.offset_trend["per_degree"].value) < 3 * lr.offset_trend["per_degree"].err
+
+
+def test_a_held_out_run_packed_denser_than_the_law_shows_its_phi_offset():
+    runs = _runs()
+    on_law = _run(26.0, 0.07, seed=20)
+    denser = _run(26.0, 0.03, seed=21, denser=0.01)  # the same flow, packed 0.01 denser
+    lr = LocalRheology().compute(runs, held_out=[on_law, denser])
+    got = {q["run"]: q for q in lr.held_out}
+    assert abs(got["th26_A0.07"]["phi_offset"]) < 1e-4
+    assert got["th26_A0.03"]["phi_offset"] == pytest.approx(0.01, abs=5e-4)
+    assert abs(got["th26_A0.03"]["I_offset"]) < 0.02  # its flow is on the friction law
+    assert 0 < got["th26_A0.03"]["phi_offset_err"] < 1e-3
+    t = lr.held_out_test["phi_offset"]
+    assert t["n"] == 2 and t["mean"].value > 0.002 and t["fitted_rms"] < 1e-4

@@ -234,7 +234,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"law; surface velocity {q['surface_velocity']:.2f} measured, "
                       f"{q['surface_velocity_law']:.2f} +- {q['surface_velocity_law_err']:.2f} "
                       f"from the law ({100 * q['velocity_offset']:+.1f} +- "
-                      f"{100 * q['velocity_offset_err']:.1f} %); plug "
+                      f"{100 * q['velocity_offset_err']:.1f} %); phi {q['phi_offset']:+.4f} "
+                      f"+- {q['phi_offset_err']:.4f} off the dilatancy law; plug "
                       f"{q['plug_thickness']:.2f} measured, "
                       f"{q['plug_thickness_rheology']:.2f} +- "
                       f"{q['plug_thickness_rheology_err']:.2f} from the law"
@@ -242,9 +243,11 @@ def main(argv: list[str] | None = None) -> int:
                          if q["fitted"] else "")
                       + f", {q['plug_thickness_eq11']:.2f} eq. 11")  # fmt: skip
             for key, t in lr.held_out_test.items():
-                print(f"held out, {key}: weighted mean {100 * t['mean'].value:+.1f} +- "
-                      f"{100 * t['mean'].err:.1f} %, chi2/dof {t['chi2_per_dof']:.2f} about 0 "
-                      f"({t['n']} runs; the fitted runs' rms {100 * t['fitted_rms']:.1f} %)")
+                # phi's offset is in phi itself; the others are relative
+                k, f, u = (1, ".4f", "") if key == "phi_offset" else (100, ".1f", " %")
+                print(f"held out, {key}: weighted mean {k * t['mean'].value:+{f}} +- "
+                      f"{k * t['mean'].err:{f}}{u}, chi2/dof {t['chi2_per_dof']:.2f} about 0 "
+                      f"({t['n']} runs; the fitted runs' rms {k * t['fitted_rms']:{f}}{u})")
             print(f"chuteflow: results in {args.output}")
             return 0
         if args.command == "steadiness":

@@ -255,13 +255,14 @@ def _offset_trend(per_run: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> dict[str, Any]:
-    """Do the steady held-out runs lie on the law? For I_offset and velocity_offset: their mean
-    weighted by 1 / err^2 and chi^2 per degree of freedom about 0, beside the fitted runs' rms
+    """Do the steady held-out runs lie on the law? For I_offset, velocity_offset and phi_offset
+    (the dilatancy law's, in phi, not relative): their mean weighted by 1 / err^2 and chi^2
+    per degree of freedom about 0, beside the fitted runs' rms
     of the same, the scatter a run shows about a law it is part of. The held-out errors are
     the law's (the jackknife over the fitted runs) and, for the velocity, the measured
     velocity's: a run's own wander beyond its window is in neither, but in the rms."""
     out: dict[str, Any] = {}
-    for key in ("I_offset", "velocity_offset"):
+    for key in ("I_offset", "velocity_offset", "phi_offset"):
         q = [(h[key], h[key + "_err"]) for h in held if h["steady"] and math.isfinite(h[key])
              and math.isfinite(h[key + "_err"]) and h[key + "_err"] > 0]  # fmt: skip
         f = [r[key] for r in fitted if math.isfinite(r[key])]
@@ -278,7 +279,7 @@ def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> 
 #: What ``LocalRheology`` computes for one run from one law, in this order (each replicate of
 #: the jackknife computes them all, for every run).
 _PER_RUN = ("I_offset", "coh_stop", "plug_thickness_yield", "plug_thickness_rheology",
-            "surface_velocity_law")  # fmt: skip
+            "surface_velocity_law", "phi_offset")  # fmt: skip
 
 
 class LocalRheology(Analysis):
@@ -292,13 +293,14 @@ class LocalRheology(Analysis):
     dilatancy = result("dict term -> Fitted: phi = c_1 + sum c_t t(I, Coh)")
     rms = result("(mu's, phi's) rms residuals over the points")
     per_run = result("list of dicts per fitted run: steadiness, offset of I from the law, "
-                     "plugs, surface velocity measured and from the law")
+                     "plugs, surface velocity measured and from the law, offset of phi "
+                     "from the dilatancy law (mean over the bins)")
     held_out = result("the same dicts for the held-out runs (not fitted: the law's "
                       "prediction; their *_left_out equal the values)")
-    held_out_test = result("do the steady held-out runs lie on the law? for I_offset and "
-                           "velocity_offset: the weighted mean (Fitted), chi^2 per dof about "
-                           "0, n; and the fitted runs' rms of each, the scatter a run shows "
-                           "about the law it is part of; {} without held-out runs")
+    held_out_test = result("do the steady held-out runs lie on the law? for I_offset, "
+                           "velocity_offset and phi_offset: the weighted mean (Fitted), chi^2 "
+                           "per dof about 0, n; and the fitted runs' rms of each, the scatter "
+                           "a run shows about the law it is part of; {} without held-out runs")
     velocity = result("dict run -> (z, the law's velocity) on the run's profile grid, from the "
                       "measured velocity at its lowest state point [d, sqrt(g d)]")
     points = result("dict of per-point columns (run, fitted, theta, A, z, I, coh, mu, phi, "
@@ -380,8 +382,8 @@ class LocalRheology(Analysis):
         return u
 
     @classmethod
-    def _numbers(cls, law: _Law, r: RunPoints) -> np.ndarray:
-        """``_PER_RUN`` for run ``r`` from ``law``."""
+    def _numbers(cls, law: _Law, dilatancy: _Law, r: RunPoints) -> np.ndarray:
+        """``_PER_RUN`` for run ``r`` from the friction ``law`` and the ``dilatancy`` law."""
         i_law = law.inertial_for(r.mu, r.coh)
         # sum I / sum I_law - 1 (> 0: faster): a mean of ratios would be ruled by the points
         # near the yield line, where I_law is near 0.
@@ -389,7 +391,9 @@ class LocalRheology(Analysis):
         cs, w_yield, w_rate = cls._plug(law, r)
         _, k1 = cls._velocity_bins(r)
         u_s = cls._velocity(law, r)[k1] if k1 >= 0 else math.nan
-        return np.array([offset, cs, w_yield, w_rate, u_s])
+        # Is the packing local too? phi measured minus the law's at the bins' own (I, Coh).
+        phi_offset = float(np.mean(r.phi - dilatancy(r.inertial, r.coh)))
+        return np.array([offset, cs, w_yield, w_rate, u_s, phi_offset])
 
     def _run_dict(self, r: RunPoints, own: np.ndarray, err: np.ndarray,
                   left_out: np.ndarray, fitted: bool) -> dict[str, Any]:  # fmt: skip
@@ -428,6 +432,8 @@ class LocalRheology(Analysis):
             "velocity_offset_err": abs(ratio) * math.hypot(gain_err / gain,
                                                            e["surface_velocity_law"] / gain_law)
             if gain != 0 else math.nan,
+            "phi_offset": q["phi_offset"], "phi_offset_err": e["phi_offset"],
+            "phi_offset_left_out": lo["phi_offset"],
         }  # fmt: skip
 
     def compute(self, runs: list[RunPoints],
@@ -457,7 +463,7 @@ class LocalRheology(Analysis):
                 continue
             reps_f.append(f_k.coef)
             reps_d.append(d_k.coef)
-            reps_q.append(np.array([self._numbers(f_k, r) for r in every]))
+            reps_q.append(np.array([self._numbers(f_k, d_k, r) for r in every]))
 
         def jk(reps: list[np.ndarray]) -> np.ndarray:
             # NaN where a replicate is (an undetermined law, a run without a velocity)
@@ -476,7 +482,7 @@ class LocalRheology(Analysis):
                                                                             strict=True)}
         self.rms = (fr.rms, di.rms)
         err = jk([q.ravel() for q in reps_q]).reshape(len(every), nq)
-        own = [self._numbers(fr, r) for r in every]
+        own = [self._numbers(fr, di, r) for r in every]
         # Replicate k's numbers for fitted run k are the law's without the run: a prediction.
         self.per_run = [self._run_dict(r, own[k], err[k], reps_q[k][k], True)
                         for k, r in enumerate(runs)]  # fmt: skip
