@@ -257,10 +257,10 @@ def _offset_trend(per_run: list[dict[str, Any]]) -> dict[str, Any]:
 def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> dict[str, Any]:
     """Do the steady held-out runs lie on the law? For I_offset, velocity_offset and phi_offset
     (the dilatancy law's, in phi, not relative): their mean weighted by 1 / err^2 and chi^2
-    per degree of freedom about 0, beside the fitted runs' rms
-    of the same, the scatter a run shows about a law it is part of. The held-out errors are
-    the law's (the jackknife over the fitted runs) and, for the velocity, the measured
-    velocity's: a run's own wander beyond its window is in neither, but in the rms."""
+    per degree of freedom about 0, beside the fitted runs' rms of the same, the scatter a run
+    shows about a law it is part of. The held-out errors are the law's (the jackknife over
+    the fitted runs) and, for the velocity, the measured velocity's: a run's own wander
+    beyond its window is in neither, but in the rms."""
     out: dict[str, Any] = {}
     for key in ("I_offset", "velocity_offset", "phi_offset"):
         q = [(h[key], h[key + "_err"]) for h in held if h["steady"] and math.isfinite(h[key])
