@@ -22,11 +22,11 @@ def _image_python(tmp_path: Path) -> tuple[Path, Path]:
     lines = (ROOT / "benchmarks" / "gpu-image.txt").read_text().splitlines()
     for name in (n.strip() for n in lines if n.strip() and not n.startswith("#")):
         try:
-            files = md.distribution(name).files or []
+            dist = md.distribution(name)
         except md.PackageNotFoundError:
             continue
-        for top in {f.parts[0] for f in files if f.parts[0] != ".."}:
-            src = Path(md.distribution(name).locate_file(top))
+        for top in {f.parts[0] for f in dist.files or [] if f.parts[0] != ".."}:
+            src = Path(dist.locate_file(top))
             if src.exists() and not (farm / top).exists():
                 (farm / top).symlink_to(src)
     wrapper = tmp_path / "python3"

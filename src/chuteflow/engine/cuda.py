@@ -21,6 +21,7 @@ Runs under numba's CUDA simulator (``NUMBA_ENABLE_CUDASIM=1``) for tests without
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import warnings
@@ -918,9 +919,7 @@ class CudaBackend(CpuBackend):
         self.host_stale = True
 
 
-_CAPPED: dict[int, Any] = {}
-
-
+@functools.cache
 def step_kernel(max_registers: int = 0):
     """The step kernel, compiled with at most ``max_registers`` registers a thread where that
     is above 0: ptxas spills the rest to local memory, and more threads fit an SM (118
@@ -929,9 +928,7 @@ def step_kernel(max_registers: int = 0):
     simulator has no registers: the kernel itself."""
     if max_registers <= 0 or numba.config.ENABLE_CUDASIM:
         return _step
-    if max_registers not in _CAPPED:
-        _CAPPED[max_registers] = cuda.jit(max_registers=max_registers)(_step.py_func)
-    return _CAPPED[max_registers]
+    return cuda.jit(max_registers=max_registers)(_step.py_func)
 
 
 def _specialized(kernel, args):
