@@ -51,7 +51,10 @@ def test_quick_preset_plug_fits_inside_the_layer():
     [
         ("[contact]\nkn = -5\n", r"contact\.kn.*greater than 0"),
         ("[contact]\nmu = 200\n", r"contact\.mu.*le 100"),
-        ("[contact]\nfoo = 1\n", r"contact\.foo: unknown key"),
+        ("[contact]\nfoo = 1\n", r"contact\.foo: unknown key \(allowed in \[contact\]: kn, "),
+        ("[contact]\nkN = 1\n", r"contact\.kN: unknown key; did you mean contact\.kn\?"),
+        ("[geometry]\ntheta = 20\n",
+         r"geometry\.theta: unknown key in \[geometry\]; it is run\.theta$"),
         ("[run]\ndt = 0.001\n", r"run\.dt = 0\.001 is above t_c/20"),
         ("[geometry]\nLy = 2.0\n", r"geometry\.Ly = 2 is too small"),
         ("[geometry]\nN = 10\nH = 5\n", r"give N .* or H .*not both"),

@@ -11,6 +11,7 @@ then overrides. Unknown keys, out-of-range values and a time step above t_c/20 a
 
 from __future__ import annotations
 
+import difflib
 import math
 import sys
 from pathlib import Path
@@ -399,13 +400,30 @@ def format_error(err: ValidationError) -> str:
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, ") :]
         if e["type"] == "extra_forbidden":
-            msg = "unknown key"
+            msg = "unknown key" + _unknown_key_hint(e["loc"])
         ctx = e.get("ctx") or {}
         bounds = ", ".join(f"{k} {v}" for k, v in ctx.items() if k in ("gt", "ge", "lt", "le"))
         if bounds:
             msg += f" (allowed: {bounds})"
         msgs.append(f"{loc}: {msg}" if loc else msg)
     return "invalid configuration:\n  " + "\n  ".join(msgs)
+
+
+def _unknown_key_hint(loc: tuple) -> str:
+    """Where an unknown ``section.key`` lives instead, or the keys its section allows."""
+    if len(loc) != 2 or loc[0] not in Config.model_fields:
+        return ""
+    section, key = loc
+    homes = [f"{name}.{key}" for name, field in Config.model_fields.items()
+             if isinstance(field.annotation, type) and issubclass(field.annotation, _Section)
+             and key in field.annotation.model_fields]  # fmt: skip
+    if homes:
+        return f" in [{section}]; it is {' or '.join(homes)}"
+    allowed = list(Config.model_fields[section].annotation.model_fields)
+    lower = {name.lower(): name for name in allowed}
+    close = difflib.get_close_matches(str(key).lower(), list(lower), n=1)
+    hint = f"; did you mean {section}.{lower[close[0]]}?" if close else ""
+    return f"{hint} (allowed in [{section}]: {', '.join(allowed)})"
 
 
 def from_dict(data: dict[str, Any]) -> Config:
