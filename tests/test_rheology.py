@@ -37,7 +37,8 @@ def _exact_plug(theta: float, A: float) -> float:
 
 
 def _run(theta: float, A: float, noise: float = 0.01, scale: float = 1.0, seed: int = 0,
-         regime: str = "steady", denser: float = 0.0) -> RunPoints:  # fmt: skip
+         regime: str = "steady", denser: float = 0.0,
+         base_looser: float = 0.0) -> RunPoints:  # fmt: skip
     rng = np.random.default_rng(seed)
     zp = np.arange(0.0, H + 0.5, 0.5)
     szz = RHO_S * PHI * math.cos(math.radians(theta)) * np.clip(H - zp, 0, None)
@@ -50,7 +51,7 @@ def _run(theta: float, A: float, noise: float = 0.01, scale: float = 1.0, seed: 
     z, s, coh, inertial = z[ok], s[ok], coh[ok], inertial[ok]
     inertial = inertial * (1 + noise * rng.standard_normal(inertial.size))
     mu = np.full(z.size, math.tan(math.radians(theta)))
-    phi = 0.6 - 0.2 * inertial - 0.01 * coh + denser
+    phi = 0.6 - 0.2 * inertial - 0.01 * coh + denser - base_looser * (z < 3.5)
     # The exact law's velocity: its shear rate integrated up from a slip of 0.3 at the base.
     with np.errstate(divide="ignore"):
         coh_p = np.where(szz > 0, bond / np.where(szz > 0, szz, 1.0), np.inf)
@@ -221,6 +222,13 @@ def test_the_command_writes_the_law_and_leaves_out_unsteady_runs(tmp_path, capsy
     assert "distinct terms" in capsys.readouterr().err
     assert main(["rheology", str(tmp_path / "nowhere"), *dirs[:3], "-o", str(out)]) == 2
     assert "no summary.json" in capsys.readouterr().err
+    assert main(["rheology", *dirs, "-o", str(out), "--base-layer", "-1"]) == 2
+    assert "--base-layer -1.0: allowed: a height >= 0" in capsys.readouterr().err
+    assert main(["rheology", *dirs, "-o", str(out), "--base-layer", "3.5"]) == 0
+    printed = capsys.readouterr().out
+    assert "(state points under 3.5 d above the base left out)" in printed
+    assert re.search(r"^2 d above the base \(9 runs\): phi [-+]0\.\d{4} \+- ", printed, re.M)
+    assert json.loads((out / "local_rheology.json").read_text())["base_layer"] == 3.5
 
 
 def test_the_paper_report_fits_the_law_over_its_steady_members_of_one_material(tmp_path):
@@ -308,3 +316,31 @@ def test_a_held_out_run_packed_denser_than_the_law_shows_its_phi_offset():
     assert 0 < got["th26_A0.03"]["phi_offset_err"] < 1e-3
     t = lr.held_out_test["phi_offset"]
     assert t["n"] == 2 and t["mean"].value > 0.002 and t["fitted_rms"] < 1e-4
+
+
+def test_a_base_layer_packed_looser_shows_by_height_and_can_be_left_out():
+    runs = [_run(t, A, seed=k, base_looser=0.01) for k, (t, A) in enumerate(
+        (t, A) for t in (23.0, 25.0, 27.0) for A in (0.0, 0.05, 0.1))]  # fmt: skip
+    whole = LocalRheology().compute(runs)
+    bh = whole.by_height
+    assert bh["z"][:3] == [2.0, 3.0, 4.0] and bh["runs"][0] == len(runs)
+    # the fit spreads the layer's deficit over every point; the layer stands out by 0.01
+    step = bh["phi_offset"][2] - bh["phi_offset"][0]
+    assert step == pytest.approx(0.01, abs=5e-4) and bh["phi_offset_err"][0] < 5e-4
+    assert bh["phi_offset"][1] == pytest.approx(bh["phi_offset"][0], abs=5e-4)
+    assert whole.dilatancy["1"].value < 0.6 - 5e-4  # biased by the layer
+    cut = LocalRheology(base_layer=3.5).compute(runs)
+    assert cut.dilatancy["1"].value == pytest.approx(0.6, abs=1e-4)
+    assert all(abs(q["phi_offset"]) < 1e-4 for q in cut.per_run)
+    # by_height still shows the layer left out, now against the unbiased law
+    assert cut.by_height["phi_offset"][0] == pytest.approx(-0.01, abs=2e-4)
+    z, in_law = np.array(cut.points["z"]), np.array(cut.points["in_law"])
+    assert z.size == sum(r.z.size for r in runs) and np.array_equal(in_law, z >= 3.5)
+    zp, u = cut.velocity[runs[0].name]
+    assert zp[np.isfinite(u)].min() >= 3.5  # the law's velocity starts above the layer
+
+
+@pytest.mark.parametrize("bad", [-1.0, math.nan, 30.0])
+def test_a_base_layer_out_of_range_is_refused(bad):
+    with pytest.raises(ValueError, match="base_layer"):
+        LocalRheology(base_layer=bad).compute(_runs())

@@ -47,3 +47,8 @@ held=(h36-th25-A0.1 h16-th25-A0.1 h16-th26-A0.05 h16-th27-A0.1 h16-th26-A0.1 h16
       h36-th26-A0.05)
 chuteflow rheology "${members[@]/#/$runs/}" --held-out "${held[@]/#/$runs/}" -o "$here" 2>&1 \
   | tee "$here/rheology.txt"
+# The same fit without the bottom two bins (1.5-3.5 d above the base), where the rough base
+# packs the grains looser than the law (by_height, README "The packing is local ...").
+mkdir -p "$here/base-layer"
+chuteflow rheology "${members[@]/#/$runs/}" --held-out "${held[@]/#/$runs/}" --base-layer 3.5 \
+  -o "$here/base-layer" 2>&1 | tee "$here/base-layer/rheology.txt"

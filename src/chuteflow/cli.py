@@ -4,6 +4,7 @@ paper``."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -138,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     rh.add_argument("--held-out", nargs="+", default=[], metavar="RUN", help="analysed runs "
                     "the law predicts but is not fitted to (another depth, angle or size); "
                     "give them after the fitted runs")
+    rh.add_argument("--base-layer", type=float, default=0.0, metavar="D", help="leave out "
+                    "the state points less than D [d] above the base, the rough base's "
+                    "boundary layer (default: %(default)s; by_height shows it either way)")
 
     def cluster(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("-o", "--output", required=True, help="output directory")
@@ -209,13 +213,24 @@ def main(argv: list[str] | None = None) -> int:
             from .rheology import fit_runs, write_local_rheology
 
             terms = _terms(args.terms)
+            if not (math.isfinite(args.base_layer) and args.base_layer >= 0):
+                raise ConfigError(f"rheology --base-layer {args.base_layer}: allowed: a "
+                                  "height >= 0 [d]")
             try:
                 lr, runs = fit_runs(args.run_dirs, terms, args.include_unsteady,
-                                    args.held_out)  # fmt: skip
+                                    args.held_out, args.base_layer)  # fmt: skip
             except (ValueError, FileNotFoundError) as err:
                 raise ConfigError(f"rheology: {err}") from None
             write_local_rheology(lr, runs, args.output)
-            print(f"mu = {law_text(lr.friction)}\nphi = {law_text(lr.dilatancy)}")
+            print(f"mu = {law_text(lr.friction)}\nphi = {law_text(lr.dilatancy)}"
+                  + (f"\n(state points under {lr.base_layer:g} d above the base left out)"
+                     if lr.base_layer else ""))  # fmt: skip
+            bh = lr.by_height
+            for k in range(min(len(bh["z"]), 4)):  # the base's layer, if it has one
+                print(f"{bh['z'][k]:g} d above the base ({bh['runs'][k]} runs): phi "
+                      f"{bh['phi_offset'][k]:+.4f} +- {bh['phi_offset_err'][k]:.4f}, mu "
+                      f"{bh['mu_offset'][k]:+.4f} +- {bh['mu_offset_err'][k]:.4f} off the "
+                      "laws")  # fmt: skip
             tr = lr.offset_trend
             if tr:
                 slope = tr["per_degree"]

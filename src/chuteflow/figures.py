@@ -387,14 +387,16 @@ def survival_by_height(sbh: Any, s: dict[str, Any], path: Path) -> None:
 def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
     """The local law across runs (``rheology.LocalRheology``; the data: state_points.csv and
     plugs.csv): each run's I against Coh with the law's line mu = tan theta, mu against I with
-    the law at fixed Coh, each point's I against the law's, and the plugs."""
-    fig, ax = plt.subplots(2, 2, figsize=(11, 8.5))
+    the law at fixed Coh, each point's I against the law's, the plugs, and phi's and mu's
+    residuals about the laws against the height above the base (the base's layer)."""
+    fig, ax = plt.subplots(3, 2, figsize=(11, 12.5))
     thetas = sorted({r.theta for r in runs})
     cmap = plt.get_cmap("viridis")
     colour = {t: cmap(k / max(len(thetas) - 1, 1)) for k, t in enumerate(thetas)}
     marks = "osD^v<>ph*"
     amark = {a: marks[k % len(marks)] for k, a in enumerate(sorted({r.A for r in runs}))}
     held = {q["run"] for q in lr.held_out}
+    whole, runs = runs, [lr.in_law(r) for r in runs]
     for r in runs:
         c, m = colour[r.theta], amark[r.A]
         fill = c if r.name in held else "none"  # held-out runs filled: the law's prediction
@@ -452,6 +454,26 @@ def local_rheology(lr: Any, runs: list[Any], path: Path) -> None:
     ax[1, 1].set_xlabel("theta [deg] / A (*: held out, predicted)")
     ax[1, 1].set_ylabel("plug thickness w [d]")
     ax[1, 1].legend(fontsize=6)
+    pts, bh = lr.points, lr.by_height
+    for r in whole:
+        at = np.array(pts["run"], object) == r.name
+        z = np.array(pts["z"], float)[at]
+        c, m = colour[r.theta], amark[r.A]
+        fill = c if r.name in held else "none"
+        for a, key in zip(ax[2], ("phi", "mu"), strict=True):
+            res = np.array(pts[key], float)[at] - np.array(pts[key + "_fit"], float)[at]
+            a.plot(z, res, m, color=c, ms=3, mfc=fill, alpha=0.6)
+    for a, key, name in zip(ax[2], ("phi", "mu"), (r"$\phi$", r"$\mu$"), strict=True):
+        a.errorbar(bh["z"], bh[f"{key}_offset"], yerr=bh[f"{key}_offset_err"], fmt="k-",
+                   lw=1.2, capsize=2, label="fitted runs' mean")  # fmt: skip
+        a.axhline(0, color="0.5", lw=0.8)
+        if lr.base_layer > 0:
+            a.axvspan(0, lr.base_layer, color="0.85", zorder=0, label="left out (base layer)")
+        a.set_xlabel("height above the base [d]")
+        a.set_ylabel(f"{name} - {name} of the law")
+        a.legend(fontsize=6)
+    ax[2, 0].set_title("is the packing local down to the base?", fontsize=8)
+    ax[2, 1].set_title("and the friction?", fontsize=8)
     fig.suptitle(f"local rheology over {len(lr.per_run)} steady runs"
                  + (f", {len(held)} held out (filled)" if held else "")
                  + " (errors: jackknife over runs)", fontsize=9)  # fmt: skip

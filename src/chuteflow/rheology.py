@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +98,19 @@ class RunPoints:
     @property
     def steady(self) -> bool:
         return self.regime == "steady"
+
+    def above(self, base_layer: float) -> RunPoints:
+        """The run with its state points less than ``base_layer`` [d] above the base left
+        out (the rough base's boundary layer); itself for 0."""
+        if base_layer <= 0:
+            return self
+        keep = self.z >= base_layer
+        if not keep.any():
+            raise ValueError(f"base_layer = {base_layer:g} d: run {self.name} has no state "
+                             f"point above it (its highest is at {self.z.max():.3g} d); "
+                             "allowed: below every run's highest point")  # fmt: skip
+        return replace(self, z=self.z[keep], inertial=self.inertial[keep], mu=self.mu[keep],
+                       phi=self.phi[keep], szz=self.szz[keep])  # fmt: skip
 
 
 def _steadiness_text(s: dict[str, Any]) -> str:
@@ -276,6 +289,33 @@ def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> 
     return out
 
 
+def _by_height(points: dict[str, list[Any]]) -> dict[str, list[Any]]:
+    """The fitted runs' residuals about the laws per 1 d of height above the base (a bin of
+    the profiles; one value per run and height): their mean and its error from the runs'
+    scatter, where two or more runs have the height."""
+    fitted = np.array(points["fitted"], bool)
+    run = np.array(points["run"], object)[fitted]
+    z = np.round(np.array(points["z"], float)[fitted])
+    res = {key: (np.array(points[a], float) - np.array(points[b], float))[fitted]
+           for key, a, b in (("phi", "phi", "phi_fit"), ("mu", "mu", "mu_fit"),
+                             ("I", "I", "I_law"))}  # fmt: skip
+    out: dict[str, list[Any]] = {k: [] for k in (
+        "z", "runs", "phi_offset", "phi_offset_err", "mu_offset", "mu_offset_err",
+        "I_offset", "I_offset_err")}  # fmt: skip
+    for h in np.unique(z):
+        at = z == h
+        names = run[at]
+        if len(set(names)) < 2:
+            continue
+        out["z"].append(float(h))
+        out["runs"].append(int(len(set(names))))
+        for key, r in res.items():
+            per_run = np.array([r[at][names == nm].mean() for nm in dict.fromkeys(names)])
+            out[f"{key}_offset"].append(float(per_run.mean()))
+            out[f"{key}_offset_err"].append(float(per_run.std(ddof=1) / math.sqrt(per_run.size)))
+    return out
+
+
 #: What ``LocalRheology`` computes for one run from one law, in this order (each replicate of
 #: the jackknife computes them all, for every run).
 _PER_RUN = ("I_offset", "coh_stop", "plug_thickness_yield", "plug_thickness_rheology",
@@ -310,9 +350,23 @@ class LocalRheology(Analysis):
                           "offset, n; {} without 3 runs of known error at 2 angles")
     undetermined_without = result("runs without which the rest do not fix the law: while "
                                   "any, the jackknife and so every error is NaN")
+    by_height = result("per 1 d of height above the base, over the fitted runs' points, those "
+                       "in the base layer included: z [d], runs, and the mean of phi - "
+                       "phi_law, mu - mu_law and I - I_law with their errors from the runs' "
+                       "scatter (dict of lists): is the law local down to the base?")
 
-    def __init__(self, terms: tuple[str, ...] = DEFAULT_TERMS) -> None:
+    def __init__(self, terms: tuple[str, ...] = DEFAULT_TERMS, base_layer: float = 0.0) -> None:
+        """``base_layer`` [d]: state points less than this above the base are left out of the
+        laws and of every run's numbers (the rough base packs the grains beside it looser
+        than the law; ``by_height`` shows that layer either way)."""
+        if not (math.isfinite(base_layer) and base_layer >= 0):
+            raise ValueError(f"base_layer = {base_layer}: allowed: a height >= 0 [d]")
         self.terms = tuple(terms)
+        self.base_layer = float(base_layer)
+
+    def in_law(self, r: RunPoints) -> RunPoints:
+        """Run ``r`` with only the state points the law is fitted to and judges."""
+        return r.above(self.base_layer)
 
     def _fit(self, runs: list[RunPoints]) -> tuple[_Law, _Law]:
         why = _undetermined(runs, self.terms)
@@ -438,7 +492,9 @@ class LocalRheology(Analysis):
 
     def compute(self, runs: list[RunPoints],
                 held_out: list[RunPoints] | None = None) -> LocalRheology:  # fmt: skip
-        held = list(held_out or [])
+        whole = list(runs) + list(held_out or [])
+        runs = [self.in_law(r) for r in runs]
+        held = [self.in_law(r) for r in held_out or []]
         _check_runs(runs, self.terms)
         try:
             fr, di = self._fit(runs)
@@ -491,12 +547,13 @@ class LocalRheology(Analysis):
         self.held_out_test = _held_out_test(self.per_run, self.held_out)
         self.velocity = {r.name: (r.profile_z, self._velocity(fr, r)) for r in every}
         cols: dict[str, list[Any]] = {k: [] for k in (
-            "run", "fitted", "theta", "A", "z", "depth_below_plug", "I", "coh", "mu", "phi",
-            "mu_fit", "phi_fit", "I_law")}  # fmt: skip
-        for k, r in enumerate(every):
+            "run", "fitted", "in_law", "theta", "A", "z", "depth_below_plug", "I", "coh", "mu",
+            "phi", "mu_fit", "phi_fit", "I_law")}  # fmt: skip
+        for k, r in enumerate(whole):
             m = r.z.size
             cols["run"] += [r.name] * m
             cols["fitted"] += [int(k < n)] * m
+            cols["in_law"] += (r.z >= self.base_layer).astype(int).tolist()
             cols["theta"] += [r.theta] * m
             cols["A"] += [r.A] * m
             cols["z"] += r.z.tolist()
@@ -509,6 +566,7 @@ class LocalRheology(Analysis):
             cols["phi_fit"] += di(r.inertial, r.coh).tolist()
             cols["I_law"] += fr.inertial_for(r.mu, r.coh).tolist()
         self.points = cols
+        self.by_height = _by_height(cols)
         self.offset_trend = _offset_trend(self.per_run)
         return self
 
@@ -541,6 +599,8 @@ class LocalRheology(Analysis):
                       "held_out_test": {key: {k: (v.items(k) if isinstance(v, Fitted) else v)
                                               for k, v in t.items()}
                                         for key, t in self.held_out_test.items()},
+                      "base_layer": self.base_layer,
+                      "by_height": self.by_height,
                       "runs": self.per_run, "held_out": self.held_out})  # fmt: skip
 
 
@@ -557,12 +617,13 @@ def _load_steady(run_dirs: list[str | Path], include_unsteady: bool) -> list[Run
 
 def fit_runs(run_dirs: list[str | Path], terms: tuple[str, ...] = DEFAULT_TERMS,
              include_unsteady: bool = False, held_out: list[str | Path] | None = None,
-             ) -> tuple[LocalRheology, list[RunPoints]]:  # fmt: skip
+             base_layer: float = 0.0) -> tuple[LocalRheology, list[RunPoints]]:
     """The local law over the steady runs among ``run_dirs``, predicting the runs
     ``held_out`` (not fitted; the unsteady among them are predicted but not counted in
     ``held_out_test``), and the runs it was fitted to and then predicted. Fitted runs the
     regime rule did not call steady are left out (named on stderr) unless
-    ``include_unsteady``. Bad input raises ValueError or FileNotFoundError before any fit."""
+    ``include_unsteady``; ``base_layer``: as :class:`LocalRheology`'s. Bad input raises
+    ValueError or FileNotFoundError before any fit."""
     kept = _load_steady(run_dirs, include_unsteady)
     held = [load_run(d) for d in held_out or []]
     names = [r.name for r in kept + held]
@@ -570,7 +631,7 @@ def fit_runs(run_dirs: list[str | Path], terms: tuple[str, ...] = DEFAULT_TERMS,
     if twice:
         raise ValueError(f"runs: {', '.join(twice)} given twice (a held-out run must not be "
                          "fitted, and run directories need distinct names)")
-    return LocalRheology(terms).compute(kept, held), kept + held
+    return LocalRheology(terms, base_layer).compute(kept, held), kept + held
 
 
 def write_local_rheology(lr: LocalRheology, runs: list[RunPoints], outdir: str | Path) -> None:
