@@ -247,6 +247,9 @@ def test_the_paper_report_fits_the_law_over_its_steady_members_of_one_material(t
     assert fig == "local_rheology/local_rheology.png" and (tmp_path / "figs" / fig).exists()
     assert "Over the 9 steady members with kn = 200000" in text
     assert len(re.findall(r"\n\| m\d", text)) == 9 and "| m9 |" not in text
+    assert "phi = (0.6" in text and re.search(r"by the base \(2 d, [-+]0\.0000 \+- ", text)
+    assert all(re.search(r"\| [-+]0\.000\d \+- 0\.\d{4} \|$", row)
+               for row in text.splitlines() if re.match(r"\| m\d", row))
     fig, text = _local_rheology(res[:3], tmp_path / "figs2")
     assert fig is None and text.startswith("Not fitted: runs: all at theta = 23 deg")
 

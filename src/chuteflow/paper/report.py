@@ -155,24 +155,32 @@ def _local_rheology(res: list[Result], figdir: Path) -> tuple[str | None, str]:
         f"{q['plug_thickness_err']:.2f} | {q['plug_thickness_rheology']:.2f} +- "
         f"{q['plug_thickness_rheology_err']:.2f} | {q['plug_thickness_left_out']:.2f} | "
         f"{q['plug_thickness_yield']:.2f} | {q['plug_thickness_eq11']:.2f} | "
-        f"{100 * q['velocity_offset']:+.1f} +- {100 * q['velocity_offset_err']:.1f} |"
+        f"{100 * q['velocity_offset']:+.1f} +- {100 * q['velocity_offset_err']:.1f} | "
+        f"{q['phi_offset']:+.4f} +- {q['phi_offset_err']:.4f} |"
         for q in lr.per_run)  # fmt: skip
+    bh = lr.by_height
+    base = "; ".join(f"{z:g} d, {p:+.4f} +- {e:.4f}" for z, p, e in zip(
+        bh["z"][:2], bh["phi_offset"][:2], bh["phi_offset_err"][:2], strict=True))
     text = (
         "One steady chute has mu = tan theta at every height, so a member's own mu(I) fit "
         "only confirms the momentum balance; the members together trace the local law. "
         f"Over the {len(runs)} steady members with kn = {kn:g} (`chuteflow rheology`, "
         f"`figures/local_rheology/`): mu = {law_text(lr.friction)}, with Coh = F_max / (d^2 "
-        f"sigma_zz); rms residual {lr.rms[0]:.2g}. Errors: the larger of the fit's and the "
+        f"sigma_zz); rms residual {lr.rms[0]:.2g}; phi = {law_text(lr.dilatancy)}, rms "
+        f"residual {lr.rms[1]:.2g}, phi - phi_law by the base ({base}; the bottom panels of "
+        "`local_rheology.png`). Errors: the larger of the fit's and the "
         "jackknife's over members. Per member: how far its I lies off the law (in %; > 0 "
         "faster); the plug found by the measurement's rule (shear rate under a tenth of its "
         "peak) on the shear rate the law gives on the member's sigma_zz, from the law fitted "
         "to all members and to all but this one; and the yield line's plug, where Coh reaches "
         "the law's stop value (I = 0); and how far the velocity gained from its lowest state "
         "point to its surface lies off the law's shear rate integrated over the same "
-        "(`velocity_from_law.png`)." + _trend_text(lr.offset_trend) + "\n\n"
+        "(`velocity_from_law.png`); and the mean of its phi - phi_law." + _trend_text(
+            lr.offset_trend) + "\n\n"
         "| member | theta | A | I off the law [%] | w measured [d] | w from the law [d] | "
-        "w, law without it [d] | w, yield line [d] | eq. 11 [d] | u_s off the law [%] |\n"
-        "|---|---|---|---|---|---|---|---|---|---|\n" + rows)
+        "w, law without it [d] | w, yield line [d] | eq. 11 [d] | u_s off the law [%] | "
+        "phi off the law |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n" + rows)
     return "local_rheology/local_rheology.png", text
 
 
