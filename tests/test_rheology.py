@@ -223,7 +223,7 @@ def test_the_command_writes_the_law_and_leaves_out_unsteady_runs(tmp_path, capsy
     assert main(["rheology", str(tmp_path / "nowhere"), *dirs[:3], "-o", str(out)]) == 2
     assert "no summary.json" in capsys.readouterr().err
     assert main(["rheology", *dirs, "-o", str(out), "--base-layer", "-1"]) == 2
-    assert "--base-layer -1.0: allowed: a height >= 0" in capsys.readouterr().err
+    assert "rheology: base_layer = -1.0: allowed: a height >= 0" in capsys.readouterr().err
     assert main(["rheology", *dirs, "-o", str(out), "--base-layer", "3.5"]) == 0
     printed = capsys.readouterr().out
     assert "(state points under 3.5 d above the base left out)" in printed

@@ -4,7 +4,6 @@ paper``."""
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -213,9 +212,6 @@ def main(argv: list[str] | None = None) -> int:
             from .rheology import fit_runs, write_local_rheology
 
             terms = _terms(args.terms)
-            if not (math.isfinite(args.base_layer) and args.base_layer >= 0):
-                raise ConfigError(f"rheology --base-layer {args.base_layer}: allowed: a "
-                                  "height >= 0 [d]")
             try:
                 lr, runs = fit_runs(args.run_dirs, terms, args.include_unsteady,
                                     args.held_out, args.base_layer)  # fmt: skip

@@ -624,6 +624,7 @@ def fit_runs(run_dirs: list[str | Path], terms: tuple[str, ...] = DEFAULT_TERMS,
     regime rule did not call steady are left out (named on stderr) unless
     ``include_unsteady``; ``base_layer``: as :class:`LocalRheology`'s. Bad input raises
     ValueError or FileNotFoundError before any fit."""
+    lr = LocalRheology(terms, base_layer)  # its settings refused before any run is read
     kept = _load_steady(run_dirs, include_unsteady)
     held = [load_run(d) for d in held_out or []]
     names = [r.name for r in kept + held]
@@ -631,7 +632,7 @@ def fit_runs(run_dirs: list[str | Path], terms: tuple[str, ...] = DEFAULT_TERMS,
     if twice:
         raise ValueError(f"runs: {', '.join(twice)} given twice (a held-out run must not be "
                          "fitted, and run directories need distinct names)")
-    return LocalRheology(terms, base_layer).compute(kept, held), kept + held
+    return lr.compute(kept, held), kept + held
 
 
 def write_local_rheology(lr: LocalRheology, runs: list[RunPoints], outdir: str | Path) -> None:
