@@ -8,7 +8,9 @@ The states are bench_engine.py's dense flowing 40 x 10 chutes at theta = 24 deg 
 times chuteflow (1 and 2 threads) and LAMMPS gran/hooke/history (1 and 2 MPI ranks; for A > 0 with
 the Gaussian well as a table overlay) on that state for the same number of steps, alternating, so
 that the machine's noise hits both; the table keeps each engine's best round. Grain-steps/s count
-flowing grains. LAMMPS's own "Loop time" is used for it (no start-up or file reading).
+flowing grains. LAMMPS's own "Loop time" is used for it (no start-up or file reading); its
+timing breakdown of that best round (Pair, Neigh, Comm, Modify) is printed beside each row, in
+ns per flowing grain-step.
 """
 
 from __future__ import annotations
@@ -29,12 +31,14 @@ from bench_engine import flowing_state  # noqa: E402
 from chuteflow.lammps import input_deck, run_lammps, write_cohesion_table, write_data  # noqa: E402
 
 
-def time_lammps(workdir: Path, ranks: int) -> float:
+def time_lammps(workdir: Path, ranks: int) -> tuple[float, dict[str, float]]:
+    """LAMMPS's loop time [s] and its timing breakdown (section -> average seconds)."""
     log = run_lammps(workdir, "in.bench", ranks)
     m = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs", log)
     if not m:
         raise RuntimeError(f"no loop time in LAMMPS output:\n{log[-2000:]}")
-    return float(m.group(1))
+    sections = dict(re.findall(r"^(Pair|Neigh|Comm|Modify)\s*\|\s*\S+\s*\|\s*(\S+)", log, re.M))
+    return float(m.group(1)), {k: float(v) for k, v in sections.items()}
 
 
 def time_chuteflow(base, A: float, skin: float, steps: int, threads: int) -> float:
@@ -71,14 +75,19 @@ def compare(n: int, args: argparse.Namespace) -> list[tuple[int, float, int, flo
             (wd / "in.bench").write_text(deck)
             for cores in args.cores:
                 best_c = best_l = float("inf")
+                parts: dict[str, float] = {}
                 for _ in range(args.rounds):
                     best_c = min(best_c, time_chuteflow(base, A, skin, args.steps, cores))
-                    best_l = min(best_l, time_lammps(wd, cores))
+                    t, sections = time_lammps(wd, cores)
+                    if t < best_l:
+                        best_l, parts = t, sections
                 rows.append((n_flow, A, cores, n_flow * args.steps / best_c,
                              n_flow * args.steps / best_l))  # fmt: skip
                 r = rows[-1]
                 print(f"  A = {A:4.2f}, {cores} core(s): chuteflow {r[3] / 1e6:6.2f} M, "
-                      f"LAMMPS {r[4] / 1e6:6.2f} M grain-steps/s, ratio {r[3] / r[4]:.2f}",
+                      f"LAMMPS {r[4] / 1e6:6.2f} M grain-steps/s, ratio {r[3] / r[4]:.2f}; "
+                      "LAMMPS's breakdown [ns per grain-step]: " + ", ".join(
+                          f"{k} {1e9 * v / (n_flow * args.steps):.1f}" for k, v in parts.items()),
                       flush=True)  # fmt: skip
     return rows
 
