@@ -347,3 +347,40 @@ def test_a_base_layer_packed_looser_shows_by_height_and_can_be_left_out():
 def test_a_base_layer_out_of_range_is_refused(bad):
     with pytest.raises(ValueError, match="base_layer"):
         LocalRheology(base_layer=bad).compute(_runs())
+
+
+def test_residuals_by_height_groups_named_runs_also_from_a_stored_state_points_csv(tmp_path):
+    import runpy
+
+    import pandas as pd
+
+    from chuteflow.rheology import residuals_by_height, write_local_rheology
+
+    runs = _runs()
+    loose = [_run(t, 0.07, seed=30 + k, base_looser=0.01) for k, t in enumerate((24.0, 26.0))]
+    lr = LocalRheology().compute(runs, held_out=loose)
+    names = [r.name for r in loose]
+    assert lr.by_height == residuals_by_height(lr.points)  # default: the fitted runs
+    assert max(abs(v) for v in lr.by_height["phi_offset"]) < 1e-3  # they have no layer
+    held = residuals_by_height(lr.points, names)
+    assert held["z"][0] == 2.0 and held["runs"][0] == 2
+    assert held["phi_offset"][0] == pytest.approx(-0.01, abs=5e-4)
+    assert held["phi_offset"][2] == pytest.approx(0.0, abs=5e-4)
+    assert residuals_by_height(lr.points, names[:1])["z"] == []  # one run: no scatter
+    # read back from the stored study, as reports/rheology/by_height.py does
+    write_local_rheology(lr, runs + loose, tmp_path)
+    stored = pd.read_csv(tmp_path / "state_points.csv").to_dict("list")
+    again = residuals_by_height(stored, names)
+    assert again["z"] == held["z"]
+    assert np.allclose(again["phi_offset"], held["phi_offset"], atol=1e-7)
+    script = Path(__file__).parents[1] / "reports" / "rheology" / "by_height.py"
+    main_ = runpy.run_path(str(script))["main"]
+    main_([str(tmp_path / "state_points.csv"), str(tmp_path / "bh"),
+           "--group", f"loose, A = 0.07={','.join(names)}"])  # fmt: skip
+    text = (tmp_path / "bh" / "by_height.txt").read_text()
+    band = re.search(r"loose, A = 0.07 \(2 runs.*\n  1.5-3.5 d above the base \(2 runs, 4 bins\):"
+                     r" phi ([-+.0-9]+)", text)
+    assert band and float(band.group(1)) == pytest.approx(-0.01, abs=5e-4)
+    assert (tmp_path / "bh" / "by_height.png").stat().st_size > 0
+    with pytest.raises(SystemExit):
+        main_([str(tmp_path / "state_points.csv"), str(tmp_path / "bh"), "--group", "x=nope"])

@@ -52,3 +52,9 @@ chuteflow rheology "${members[@]/#/$runs/}" --held-out "${held[@]/#/$runs/}" -o 
 mkdir -p "$here/base-layer"
 chuteflow rheology "${members[@]/#/$runs/}" --held-out "${held[@]/#/$runs/}" --base-layer 3.5 \
   -o "$here/base-layer" 2>&1 | tee "$here/base-layer/rheology.txt"
+# Where the held-out beds leave the laws fitted without that layer: by height and by Coh, per
+# group of beds (reads the stored state_points.csv; README "The packing is local ...").
+python "$here/by_height.py" "$here/base-layer/state_points.csv" "$here/base-layer" \
+  --group "16 d, A = 0.1=h16-th25-A0.1,h16-th26-A0.1,h16-th27-A0.1" \
+  --group "16 d, A = 0.05=h16-th26-A0.05,h16-th27-A0.05" \
+  --group "36 d=h36-th25-A0.1,h36-th26-A0.05"

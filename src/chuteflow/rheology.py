@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -289,14 +290,21 @@ def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> 
     return out
 
 
-def _by_height(points: dict[str, list[Any]]) -> dict[str, list[Any]]:
-    """The fitted runs' residuals about the laws per 1 d of height above the base (a bin of
-    the profiles; one value per run and height): their mean and its error from the runs'
-    scatter, where two or more runs have the height."""
-    fitted = np.array(points["fitted"], bool)
-    run = np.array(points["run"], object)[fitted]
-    z = np.round(np.array(points["z"], float)[fitted])
-    res = {key: (np.array(points[a], float) - np.array(points[b], float))[fitted]
+def residuals_by_height(points: dict[str, list[Any]],
+                        runs: Iterable[str] | None = None) -> dict[str, list[Any]]:
+    """Residuals about the laws per 1 d of height above the base (a bin of the profiles; one
+    value per run and height): the mean over ``runs`` (names; default: the fitted runs) and
+    its error from the runs' scatter, where two or more of them have the height.
+
+    ``points``: ``LocalRheology.points``, or a ``state_points.csv`` it wrote read back as
+    columns (``pandas.read_csv(path).to_dict("list")``), so that stored studies can be grouped
+    again without their runs (``reports/rheology/by_height.py``)."""
+    names_all = np.array(points["run"], object)
+    keep = (np.array(points["fitted"], int) == 1 if runs is None
+            else np.isin(names_all, list(runs)))  # fmt: skip
+    run = names_all[keep]
+    z = np.round(np.array(points["z"], float)[keep])
+    res = {key: (np.array(points[a], float) - np.array(points[b], float))[keep]
            for key, a, b in (("phi", "phi", "phi_fit"), ("mu", "mu", "mu_fit"),
                              ("I", "I", "I_law"))}  # fmt: skip
     out: dict[str, list[Any]] = {k: [] for k in (
@@ -566,7 +574,7 @@ class LocalRheology(Analysis):
             cols["phi_fit"] += di(r.inertial, r.coh).tolist()
             cols["I_law"] += fr.inertial_for(r.mu, r.coh).tolist()
         self.points = cols
-        self.by_height = _by_height(cols)
+        self.by_height = residuals_by_height(cols)
         self.offset_trend = _offset_trend(self.per_run)
         return self
 
