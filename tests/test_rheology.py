@@ -231,6 +231,43 @@ def test_the_command_writes_the_law_and_leaves_out_unsteady_runs(tmp_path, capsy
     assert json.loads((out / "local_rheology.json").read_text())["base_layer"] == 3.5
 
 
+
+def test_a_study_stores_its_inputs_and_is_fitted_again_from_them_alone(tmp_path, capsys):
+    import shutil
+
+    runs = [*_runs(), _run(30.0, 0.1, regime="unstable")]
+    dirs = []
+    for r in runs:
+        _write_run(tmp_path / "runs" / r.name, r)
+        dirs.append(str(tmp_path / "runs" / r.name))
+    (tmp_path / "runs" / runs[0].name / "analysis" / "dumps.bin").write_bytes(b"0" * 10_000)
+    held = tmp_path / "runs" / "th26_A0.07"
+    _write_run(held, _run(26.0, 0.07, seed=20))
+    out, again = tmp_path / "out", tmp_path / "again"
+    assert main(["rheology", *dirs, "--held-out", str(held), "-o", str(out),
+                 "--base-layer", "2.5"]) == 0  # fmt: skip
+    first = capsys.readouterr()
+    inputs = out / "inputs"
+    names = json.loads((inputs / "runs.json").read_text())
+    assert names == {"fitted": [r.name for r in runs], "held_out": ["th26_A0.07"]}
+    assert sorted(p.name for p in (inputs / runs[0].name).iterdir()) == [
+        "profile_mean.csv", "rheology.csv", "summary.json"]  # not the rest of the analysis
+    shutil.rmtree(tmp_path / "runs")  # the study alone
+    for src in (out, inputs):
+        assert main(["rheology", "--inputs", str(src), "-o", str(again),
+                     "--base-layer", "2.5"]) == 0  # fmt: skip
+        second = capsys.readouterr()
+        assert second.out == first.out.replace(str(out), str(again))
+        assert "th30_A0.1 left out (regime unstable" in second.err  # judged as then
+        for f in ("local_rheology.json", "state_points.csv", "plugs.csv"):
+            assert (again / f).read_bytes() == (out / f).read_bytes()
+    assert (again / "inputs" / "runs.json").read_text() == (inputs / "runs.json").read_text()
+    assert main(["rheology", "--inputs", str(out), *dirs[:1], "-o", str(again)]) == 2
+    assert "not both" in capsys.readouterr().err
+    assert main(["rheology", "-o", str(again)]) == 2
+    assert main(["rheology", "--inputs", str(tmp_path), "-o", str(again)]) == 2
+    assert "no runs.json" in capsys.readouterr().err
+
 def test_the_paper_report_fits_the_law_over_its_steady_members_of_one_material(tmp_path):
     from types import SimpleNamespace
 

@@ -49,9 +49,10 @@ chuteflow rheology "${members[@]/#/$runs/}" --held-out "${held[@]/#/$runs/}" -o 
   | tee "$here/rheology.txt"
 # The same fit without the bottom two bins (1.5-3.5 d above the base), where the rough base
 # packs the grains looser than the law (by_height, README "The packing is local ...").
+# It reads the inputs the first fit stored, the same runs fitted and held out.
 mkdir -p "$here/base-layer"
-chuteflow rheology "${members[@]/#/$runs/}" --held-out "${held[@]/#/$runs/}" --base-layer 3.5 \
-  -o "$here/base-layer" 2>&1 | tee "$here/base-layer/rheology.txt"
+chuteflow rheology --inputs "$here" --base-layer 3.5 -o "$here/base-layer" 2>&1 \
+  | tee "$here/base-layer/rheology.txt"
 # Where the held-out beds leave the laws fitted without that layer: by height and by Coh, per
 # group of beds (reads the stored state_points.csv; README "The packing is local ...").
 python "$here/by_height.py" "$here/base-layer/state_points.csv" "$here/base-layer" \

@@ -128,8 +128,11 @@ def main(argv: list[str] | None = None) -> int:
 
     rh = sub.add_parser("rheology", help="the local law mu(I, Coh), phi(I, Coh) over several "
                         "steady runs, and the plugs its yield line predicts")
-    rh.add_argument("run_dirs", nargs="+", help="analysed run directories (3 or more, at two or "
+    rh.add_argument("run_dirs", nargs="*", help="analysed run directories (3 or more, at two or "
                     "more angles)")
+    rh.add_argument("--inputs", metavar="DIR", help="instead of run directories: the inputs/ "
+                    "an earlier chuteflow rheology stored (or its output directory), its runs "
+                    "fitted and held out as then")
     rh.add_argument("-o", "--output", required=True, help="output directory")
     rh.add_argument("--terms", default=",".join(DEFAULT_TERMS), help="the law's terms beside "
                     f"its constant, from {', '.join(TERMS)} (default: %(default)s)")
@@ -209,15 +212,21 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "rheology":
             from .results import law_text
-            from .rheology import fit_runs, write_local_rheology
+            from .rheology import fit_runs, store_inputs, stored_inputs, write_local_rheology
 
             terms = _terms(args.terms)
+            if bool(args.run_dirs or args.held_out) == bool(args.inputs):
+                raise ConfigError("rheology: give run directories (and --held-out) or "
+                                  "--inputs DIR, not both")
             try:
-                lr, runs = fit_runs(args.run_dirs, terms, args.include_unsteady,
-                                    args.held_out, args.base_layer)  # fmt: skip
+                fitted, held = ((args.run_dirs, args.held_out) if not args.inputs
+                                else stored_inputs(args.inputs))  # fmt: skip
+                lr, runs = fit_runs(fitted, terms, args.include_unsteady, held,
+                                    args.base_layer)  # fmt: skip
             except (ValueError, FileNotFoundError) as err:
                 raise ConfigError(f"rheology: {err}") from None
             write_local_rheology(lr, runs, args.output)
+            store_inputs(fitted, held, args.output)
             print(f"mu = {law_text(lr.friction)}\nphi = {law_text(lr.dilatancy)}"
                   + (f"\n(state points under {lr.base_layer:g} d above the base left out)"
                      if lr.base_layer else ""))  # fmt: skip

@@ -130,14 +130,63 @@ def _steadiness_text(s: dict[str, Any]) -> str:
     return out
 
 
-def load_run(run_dir: str | Path) -> RunPoints:
-    """A run's state points from its analysis (``DIR/analysis`` or ``DIR`` itself): summary.json,
-    rheology.csv and profile_mean.csv, as ``chuteflow analyze`` writes them."""
+#: What ``load_run`` reads of a run's analysis: these keys of summary.json, and two CSV files.
+_SUMMARY_KEYS = ("theta", "A", "bond_number", "regime", "until", "regime_rule", "approach",
+                 "surface_height", "plug_thickness", "plug_thickness_err", "plug_thickness_eq11")
+_RUN_FILES = ("rheology.csv", "profile_mean.csv")
+
+
+def _analysis_dir(run_dir: str | Path) -> Path:
     d = Path(run_dir)
     a = d / "analysis" if (d / "analysis" / "summary.json").exists() else d
     if not (a / "summary.json").exists():
         raise FileNotFoundError(f"{d}: no summary.json in it or in its analysis/ (run "
                                 f"'chuteflow analyze {d}' first)")
+    return a
+
+
+def store_inputs(run_dirs: list[str | Path], held_out: list[str | Path],
+                 outdir: str | Path) -> Path:
+    """What ``load_run`` reads of each run, into ``outdir/inputs/NAME/`` (summary.json cut to
+    the keys it reads, rheology.csv, profile_mean.csv: some kB a run), and ``inputs/runs.json``
+    naming the runs given to fit and those held out, so that a study can be fitted again
+    (``stored_inputs``, ``chuteflow rheology --inputs``) once its run directories are gone."""
+    inputs = Path(outdir) / "inputs"
+    names: dict[str, list[str]] = {"fitted": [], "held_out": []}
+    for group, dirs in (("fitted", run_dirs), ("held_out", held_out)):
+        for d in dirs:
+            a = _analysis_dir(d)
+            name = Path(d).name or str(d)
+            s = json.loads((a / "summary.json").read_text())
+            dest = inputs / name
+            dest.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(dest / "summary.json", json.dumps(
+                {k: s[k] for k in _SUMMARY_KEYS if k in s}, indent=1))  # fmt: skip
+            for f in _RUN_FILES:
+                if (a / f).exists():
+                    atomic_write_text(dest / f, (a / f).read_text())
+            names[group].append(name)
+    atomic_write_text(inputs / "runs.json", json.dumps(names, indent=1))
+    return inputs
+
+
+def stored_inputs(inputs: str | Path) -> tuple[list[Path], list[Path]]:
+    """The run folders of a study's ``inputs/`` (``store_inputs``): (to fit, held out)."""
+    d = Path(inputs)
+    if not (d / "runs.json").exists() and (d / "inputs" / "runs.json").exists():
+        d = d / "inputs"
+    if not (d / "runs.json").exists():
+        raise FileNotFoundError(f"{inputs}: no runs.json in it or in its inputs/ (a folder "
+                                "chuteflow rheology wrote)")
+    names = json.loads((d / "runs.json").read_text())
+    return [d / n for n in names["fitted"]], [d / n for n in names["held_out"]]
+
+
+def load_run(run_dir: str | Path) -> RunPoints:
+    """A run's state points from its analysis (``DIR/analysis`` or ``DIR`` itself): summary.json,
+    rheology.csv and profile_mean.csv, as ``chuteflow analyze`` writes them."""
+    d = Path(run_dir)
+    a = _analysis_dir(d)
     s = json.loads((a / "summary.json").read_text())
     if not (a / "rheology.csv").exists():
         raise FileNotFoundError(f"{a}: no rheology.csv (the run measured no stress, or its "
