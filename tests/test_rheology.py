@@ -262,9 +262,19 @@ def test_a_study_stores_its_inputs_and_is_fitted_again_from_them_alone(tmp_path,
         for f in ("local_rheology.json", "state_points.csv", "plugs.csv"):
             assert (again / f).read_bytes() == (out / f).read_bytes()
     assert (again / "inputs" / "runs.json").read_text() == (inputs / "runs.json").read_text()
-    assert main(["rheology", "--inputs", str(out), *dirs[:1], "-o", str(again)]) == 2
-    assert "not both" in capsys.readouterr().err
+    # a new bed tested against the stored study: held out beside its own
+    new = tmp_path / "new" / "th24_A0.03"
+    _write_run(new, _run(24.0, 0.03, seed=40, denser=0.01))
+    assert main(["rheology", "--inputs", str(out), "--held-out", str(new), "-o",
+                 str(again)]) == 0  # fmt: skip
+    assert "th24_A0.03 (held out)" in capsys.readouterr().out
+    js = json.loads((again / "local_rheology.json").read_text())
+    assert [q["run"] for q in js["held_out"]] == ["th26_A0.07", "th24_A0.03"]
+    assert js["held_out"][1]["phi_offset"] == pytest.approx(0.01, abs=1e-3)
+    assert json.loads((again / "inputs" / "runs.json").read_text())["held_out"] == [
+        "th26_A0.07", "th24_A0.03"]
     assert main(["rheology", "-o", str(again)]) == 2
+    assert "give run directories or --inputs" in capsys.readouterr().err
     assert main(["rheology", "--inputs", str(tmp_path), "-o", str(again)]) == 2
     assert "no runs.json" in capsys.readouterr().err
 
@@ -419,5 +429,11 @@ def test_residuals_by_height_groups_named_runs_also_from_a_stored_state_points_c
                      r" phi ([-+.0-9]+)", text)
     assert band and float(band.group(1)) == pytest.approx(-0.01, abs=5e-4)
     assert (tmp_path / "bh" / "by_height.png").stat().st_size > 0
+    assert re.search(r"^  th24_A0.07 \(held out\): [-+]0\.\d{4}, I 0\.\d+, Coh ", text, re.M)
+    assert "correlation" not in text  # an exact law: nothing to follow
+    main_([str(tmp_path / "state_points.csv"), str(tmp_path / "bh"), "--run-band", "1.5,3.5"])
+    text = (tmp_path / "bh" / "by_height.txt").read_text()
+    assert re.search(r"^  th24_A0.07 \(held out\): -0\.0100, I", text, re.M)
+    assert re.search(r"correlation of phi - phi_law with Coh [-+]0\.\d\d, with I", text)
     with pytest.raises(SystemExit):
         main_([str(tmp_path / "state_points.csv"), str(tmp_path / "bh"), "--group", "x=nope"])

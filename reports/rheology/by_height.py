@@ -5,10 +5,13 @@ no run is needed). Each band's value is the mean over the group's runs of each r
 its bins in the band, with the error from the runs' scatter (as ``by_height``). Then the same
 groups' points in the law (above its base layer) by bands of Coh, with their mean I and height:
 do two groups differ where they sample the same (I, Coh)? (errors: the bins' scatter, which
-takes a run's bins as independent.)
+takes a run's bins as independent.) Last, every run's mean residual over one band of height
+(``--run-band``) beside its mean I and Coh there, and how the residual follows each across
+the runs (correlation coefficients).
 
     python reports/rheology/by_height.py STATE_POINTS_CSV OUTDIR \
-        [--group "NAME=run,run,..."] ... [--bands 1.5,3.5,6.5,40] [--coh-bands 0,0.3,...]
+        [--group "NAME=run,run,..."] ... [--bands 1.5,3.5,6.5,40] [--coh-bands 0,0.3,...] \
+        [--run-band 3.5,6.5]
 
 writes OUTDIR/by_height.txt (printed too), by_height.csv and by_height.png
 (``bash reports/rheology/make.sh`` runs it on the base-layer fit).
@@ -61,6 +64,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="band edges [d above the base] (default: %(default)s)")
     ap.add_argument("--coh-bands", default="0,0.3,0.6,0.8,1,1.5,5",
                     help="band edges in Coh (default: %(default)s)")
+    ap.add_argument("--run-band", default="3.5,6.5",
+                    help="the band of height [d] of the per-run table (default: %(default)s)")
     a = ap.parse_args(argv)
     points = pd.read_csv(a.points)
     edges = [float(e) for e in a.bands.split(",")]
@@ -97,6 +102,17 @@ def main(argv: list[str] | None = None) -> None:
                 r = p.phi - p.phi_fit
                 lines.append(f"  Coh {lo:g}-{hi:g} ({len(p)} bins in the law, I {p.I.mean():.3f}, "
                              f"z {p.z.mean():.1f} d): phi {r.mean():+.4f} +- {r.sem():.4f}")
+    lo, hi = (float(e) for e in a.run_band.split(","))
+    band = points[(points.z >= lo) & (points.z < hi)]
+    per = band.assign(dphi=band.phi - band.phi_fit).groupby("run").agg(
+        dphi=("dphi", "mean"), I=("I", "mean"), coh=("coh", "mean"),
+        fitted=("fitted", "first")).sort_values("coh")  # fmt: skip
+    lines.append(f"each run {lo:g}-{hi:g} d above the base, by Coh there (phi - phi_law, I, Coh):")
+    lines += [f"  {run}{'' if q.fitted else ' (held out)'}: {q.dphi:+.4f}, I {q.I:.3f}, "
+              f"Coh {q.coh:.3f}" for run, q in per.iterrows()]
+    if len(per) > 2 and per.dphi.std() > 0:
+        lines.append(f"  correlation of phi - phi_law with Coh {per.dphi.corr(per.coh):+.2f}, "
+                     f"with I {per.dphi.corr(per.I):+.2f} ({len(per)} runs)")
     left_out = points.z[points.in_law == 0]
     for i, key in enumerate(("phi - phi_law", "mu - mu_law")):
         ax[i].axvline(0, color="0.6", lw=0.8)

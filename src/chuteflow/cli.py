@@ -130,9 +130,9 @@ def main(argv: list[str] | None = None) -> int:
                         "steady runs, and the plugs its yield line predicts")
     rh.add_argument("run_dirs", nargs="*", help="analysed run directories (3 or more, at two or "
                     "more angles)")
-    rh.add_argument("--inputs", metavar="DIR", help="instead of run directories: the inputs/ "
-                    "an earlier chuteflow rheology stored (or its output directory), its runs "
-                    "fitted and held out as then")
+    rh.add_argument("--inputs", metavar="DIR", help="the inputs/ an earlier chuteflow "
+                    "rheology stored (or its output directory): its runs fitted and held out "
+                    "as then, beside any run directories and --held-out runs given")
     rh.add_argument("-o", "--output", required=True, help="output directory")
     rh.add_argument("--terms", default=",".join(DEFAULT_TERMS), help="the law's terms beside "
                     f"its constant, from {', '.join(TERMS)} (default: %(default)s)")
@@ -215,12 +215,11 @@ def main(argv: list[str] | None = None) -> int:
             from .rheology import fit_runs, store_inputs, stored_inputs, write_local_rheology
 
             terms = _terms(args.terms)
-            if bool(args.run_dirs or args.held_out) == bool(args.inputs):
-                raise ConfigError("rheology: give run directories (and --held-out) or "
-                                  "--inputs DIR, not both")
+            if not (args.run_dirs or args.inputs):
+                raise ConfigError("rheology: give run directories or --inputs DIR")
             try:
-                fitted, held = ((args.run_dirs, args.held_out) if not args.inputs
-                                else stored_inputs(args.inputs))  # fmt: skip
+                fitted, held = stored_inputs(args.inputs) if args.inputs else ([], [])
+                fitted, held = fitted + args.run_dirs, held + args.held_out
                 lr, runs = fit_runs(fitted, terms, args.include_unsteady, held,
                                     args.base_layer)  # fmt: skip
             except (ValueError, FileNotFoundError) as err:
