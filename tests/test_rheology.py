@@ -435,5 +435,21 @@ def test_residuals_by_height_groups_named_runs_also_from_a_stored_state_points_c
     text = (tmp_path / "bh" / "by_height.txt").read_text()
     assert re.search(r"^  th24_A0.07 \(held out\): -0\.0100, I", text, re.M)
     assert re.search(r"correlation of phi - phi_law with Coh [-+]0\.\d\d, with I", text)
+    # a new run against the stored laws, as if held out of the fit
+    from chuteflow.rheology import points_against
+
+    study = json.loads((tmp_path / "local_rheology.json").read_text())
+    against = points_against([loose[1]], study)
+    rows = np.array(lr.points["run"]) == loose[1].name
+    for key in ("z", "I", "coh", "phi", "phi_fit", "mu_fit", "I_law", "in_law", "fitted"):
+        assert np.allclose(against[key], np.array(lr.points[key])[rows], rtol=1e-12), key
+    _write_run(tmp_path / "new" / "th25_A0.09", _run(25.0, 0.09, seed=50, base_looser=0.02))
+    main_([str(tmp_path / "state_points.csv"), str(tmp_path / "bh"), "--run-band", "1.5,3.5",
+           "--run", str(tmp_path / "new" / "th25_A0.09"), "--group",
+           "new=th25_A0.09,th24_A0.07"])  # fmt: skip
+    text = (tmp_path / "bh" / "by_height.txt").read_text()
+    assert re.search(r"^  th25_A0.09 \(held out\): -0\.0200, I", text, re.M)
+    assert re.search(r"^new \(2 runs.*\n  1.5-3.5 d above the base \(2 runs, 4 bins\): "
+                     r"phi -0\.0150 ", text, re.M)
     with pytest.raises(SystemExit):
         main_([str(tmp_path / "state_points.csv"), str(tmp_path / "bh"), "--group", "x=nope"])

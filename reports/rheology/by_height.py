@@ -7,11 +7,12 @@ groups' points in the law (above its base layer) by bands of Coh, with their mea
 do two groups differ where they sample the same (I, Coh)? (errors: the bins' scatter, which
 takes a run's bins as independent.) Last, every run's mean residual over one band of height
 (``--run-band``) beside its mean I and Coh there, and how the residual follows each across
-the runs (correlation coefficients).
+the runs (correlation coefficients). ``--run DIR`` adds an analysed run, held out, against the
+study's laws (its ``local_rheology.json``, beside the CSV), with no fit made again.
 
     python reports/rheology/by_height.py STATE_POINTS_CSV OUTDIR \
         [--group "NAME=run,run,..."] ... [--bands 1.5,3.5,6.5,40] [--coh-bands 0,0.3,...] \
-        [--run-band 3.5,6.5]
+        [--run-band 3.5,6.5] [--run RUN_DIR] ...
 
 writes OUTDIR/by_height.txt (printed too), by_height.csv and by_height.png
 (``bash reports/rheology/make.sh`` runs it on the base-layer fit).
@@ -20,6 +21,7 @@ writes OUTDIR/by_height.txt (printed too), by_height.csv and by_height.png
 from __future__ import annotations
 
 import argparse
+import json
 import math
 from pathlib import Path
 
@@ -30,7 +32,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from chuteflow.files import atomic_write_text, write_csv  # noqa: E402
-from chuteflow.rheology import residuals_by_height  # noqa: E402
+from chuteflow.rheology import load_run, points_against, residuals_by_height  # noqa: E402
 
 BH_COLUMNS = ("z", "runs", "phi_offset", "phi_offset_err", "mu_offset", "mu_offset_err",
               "I_offset", "I_offset_err")
@@ -66,8 +68,14 @@ def main(argv: list[str] | None = None) -> None:
                     help="band edges in Coh (default: %(default)s)")
     ap.add_argument("--run-band", default="3.5,6.5",
                     help="the band of height [d] of the per-run table (default: %(default)s)")
+    ap.add_argument("--run", action="append", default=[], metavar="DIR",
+                    help="an analysed run to add, held out, against the study's laws")
     a = ap.parse_args(argv)
     points = pd.read_csv(a.points)
+    if a.run:
+        study = json.loads((a.points.parent / "local_rheology.json").read_text())
+        added = pd.DataFrame(points_against([load_run(d) for d in a.run], study))
+        points = pd.concat([points, added], ignore_index=True)
     edges = [float(e) for e in a.bands.split(",")]
     coh_edges = [float(e) for e in a.coh_bands.split(",")]
     groups = {"fitted runs": sorted(set(points.run[points.fitted == 1]))}

@@ -245,6 +245,14 @@ class _Law:
         c, e, rms = linear_fit(X, y)
         return cls(terms, c, e, rms)
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> _Law:
+        """The law as ``LocalRheology.to_dict`` writes it (its "friction" or "dilatancy")."""
+        names = tuple(d["terms"])
+        return cls(names[1:], np.array([d[t] for t in names], float),
+                   np.array([d.get(f"{t}_err", math.nan) for t in names], float),
+                   float(d.get("rms_residual", math.nan)))  # fmt: skip
+
     def __call__(self, inertial: np.ndarray, coh: np.ndarray) -> np.ndarray:
         return self.design(self.terms, np.asarray(inertial, float),
                            np.asarray(coh, float)) @ self.coef  # fmt: skip
@@ -371,6 +379,38 @@ def residuals_by_height(points: dict[str, list[Any]],
             out[f"{key}_offset"].append(float(per_run.mean()))
             out[f"{key}_offset_err"].append(float(per_run.std(ddof=1) / math.sqrt(per_run.size)))
     return out
+
+
+#: The columns of ``LocalRheology.points`` (and of ``state_points.csv``).
+POINT_COLUMNS = ("run", "fitted", "in_law", "theta", "A", "z", "depth_below_plug", "I", "coh",
+                 "mu", "phi", "mu_fit", "phi_fit", "I_law")
+
+
+def _point_columns(r: RunPoints, fitted: bool, base_layer: float, friction: _Law,
+                   dilatancy: _Law) -> dict[str, list[Any]]:  # fmt: skip
+    m = r.z.size
+    return {"run": [r.name] * m, "fitted": [int(fitted)] * m,
+            "in_law": (r.z >= base_layer).astype(int).tolist(), "theta": [r.theta] * m,
+            "A": [r.A] * m, "z": r.z.tolist(),
+            "depth_below_plug": (r.surface_height - r.plug_thickness - r.z).tolist(),
+            "I": r.inertial.tolist(), "coh": r.coh.tolist(), "mu": r.mu.tolist(),
+            "phi": r.phi.tolist(), "mu_fit": friction(r.inertial, r.coh).tolist(),
+            "phi_fit": dilatancy(r.inertial, r.coh).tolist(),
+            "I_law": friction.inertial_for(r.mu, r.coh).tolist()}  # fmt: skip
+
+
+def points_against(runs: list[RunPoints], study: dict[str, Any]) -> dict[str, list[Any]]:
+    """The runs' state points against a stored study's laws (``study``: its
+    ``local_rheology.json`` read back), as held-out runs' rows of ``LocalRheology.points``
+    (``in_law`` by the study's base layer): to place new runs beside a study whose own runs
+    are gone, without fitting again."""
+    fr, di = _Law.from_dict(study["friction"]), _Law.from_dict(study["dilatancy"])
+    cols: dict[str, list[Any]] = {k: [] for k in POINT_COLUMNS}
+    for r in runs:
+        for key, v in _point_columns(r, False, float(study.get("base_layer", 0.0)), fr,
+                                     di).items():  # fmt: skip
+            cols[key] += v
+    return cols
 
 
 #: What ``LocalRheology`` computes for one run from one law, in this order (each replicate of
@@ -603,25 +643,10 @@ class LocalRheology(Analysis):
                          for k, r in enumerate(held)]  # fmt: skip
         self.held_out_test = _held_out_test(self.per_run, self.held_out)
         self.velocity = {r.name: (r.profile_z, self._velocity(fr, r)) for r in every}
-        cols: dict[str, list[Any]] = {k: [] for k in (
-            "run", "fitted", "in_law", "theta", "A", "z", "depth_below_plug", "I", "coh", "mu",
-            "phi", "mu_fit", "phi_fit", "I_law")}  # fmt: skip
+        cols: dict[str, list[Any]] = {k: [] for k in POINT_COLUMNS}
         for k, r in enumerate(whole):
-            m = r.z.size
-            cols["run"] += [r.name] * m
-            cols["fitted"] += [int(k < n)] * m
-            cols["in_law"] += (r.z >= self.base_layer).astype(int).tolist()
-            cols["theta"] += [r.theta] * m
-            cols["A"] += [r.A] * m
-            cols["z"] += r.z.tolist()
-            cols["depth_below_plug"] += (r.surface_height - r.plug_thickness - r.z).tolist()
-            cols["I"] += r.inertial.tolist()
-            cols["coh"] += r.coh.tolist()
-            cols["mu"] += r.mu.tolist()
-            cols["phi"] += r.phi.tolist()
-            cols["mu_fit"] += fr(r.inertial, r.coh).tolist()
-            cols["phi_fit"] += di(r.inertial, r.coh).tolist()
-            cols["I_law"] += fr.inertial_for(r.mu, r.coh).tolist()
+            for key, v in _point_columns(r, k < n, self.base_layer, fr, di).items():
+                cols[key] += v
         self.points = cols
         self.by_height = residuals_by_height(cols)
         self.offset_trend = _offset_trend(self.per_run)
