@@ -2,8 +2,9 @@
 # The local rheology mu(I, Coh) over steady flows of the quick job's bed (10 x 10 x 24 d) at
 # 25, 26 and 27 deg and A = 0 to 0.15 (and 23 deg, A = 0, which is not steady), and seven
 # 16 d and 36 d beds the fitted law predicts: every run, then `chuteflow rheology` into this
-# folder. Runs already finished are kept (their analysis/summary.json marks them). About
-# 4 h on 2 cores.
+# folder; last, the base layer's reach by height and Coh (by_height.py), with one more bed.
+# Runs already finished are kept (their analysis/summary.json marks them). About 4 h on 2
+# cores.
 # Usage: bash reports/rheology/make.sh [RUNS_DIR]   (default: runs)
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
@@ -54,8 +55,12 @@ mkdir -p "$here/base-layer"
 chuteflow rheology --inputs "$here" --base-layer 3.5 -o "$here/base-layer" 2>&1 \
   | tee "$here/base-layer/rheology.txt"
 # Where the held-out beds leave the laws fitted without that layer: by height and by Coh, per
-# group of beds (reads the stored state_points.csv; README "The packing is local ...").
+# group of beds (reads the stored state_points.csv; README "The packing is local ..."), and a
+# 24 d bed with the Coh by the base of the 16 d beds at A = 0.1 (0.88), against the same laws:
+# is it their Coh or their thinness that lets the base's loose layer reach higher?
+go h24-th26-A0.18 --set run.theta=26 --set contact.A=0.18 "${depth[@]}"
 python "$here/by_height.py" "$here/base-layer/state_points.csv" "$here/base-layer" \
+  --run "$runs/h24-th26-A0.18" \
   --group "16 d, A = 0.1=h16-th25-A0.1,h16-th26-A0.1,h16-th27-A0.1" \
   --group "16 d, A = 0.05=h16-th26-A0.05,h16-th27-A0.05" \
   --group "36 d=h36-th25-A0.1,h36-th26-A0.05"
