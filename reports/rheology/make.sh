@@ -55,12 +55,18 @@ mkdir -p "$here/base-layer"
 chuteflow rheology --inputs "$here" --base-layer 3.5 -o "$here/base-layer" 2>&1 \
   | tee "$here/base-layer/rheology.txt"
 # Where the held-out beds leave the laws fitted without that layer: by height and by Coh, per
-# group of beds (reads the stored state_points.csv; README "The packing is local ..."), and a
-# 24 d bed with the Coh by the base of the 16 d beds at A = 0.1 (0.88), against the same laws:
-# is it their Coh or their thinness that lets the base's loose layer reach higher?
+# group of beds (reads the stored state_points.csv; README "The packing is local ..."), with a
+# few more beds against the same laws: two 24 d beds with the Coh by the base of the 16 d beds
+# at A = 0.1 (0.88; is it their Coh that lets the base's loose layer reach higher?) and a
+# replicate of one of those 16 d beds (another seed: is one bed's tail reproducible?).
 go h24-th26-A0.18 --set run.theta=26 --set contact.A=0.18 "${depth[@]}"
+go h24-th25-A0.18 --set run.theta=25 --set contact.A=0.18 "${depth[@]}"
+go h16-th26-A0.1-seed1 --set geometry.H=16 --set run.theta=26 --set contact.A=0.1 \
+  --set run.seed=1 "${depth[@]}"
+thin=h16-th25-A0.1,h16-th26-A0.1,h16-th27-A0.1 thin1=h16-th26-A0.1-seed1
 python "$here/by_height.py" "$here/base-layer/state_points.csv" "$here/base-layer" \
-  --run "$runs/h24-th26-A0.18" \
-  --group "16 d, A = 0.1=h16-th25-A0.1,h16-th26-A0.1,h16-th27-A0.1" \
+  --run "$runs/h24-th26-A0.18" --run "$runs/h24-th25-A0.18" --run "$runs/h16-th26-A0.1-seed1" \
+  --group "16 d, A = 0.1=$thin" --group "16 d, A = 0.1, the replicate too=$thin,$thin1" \
   --group "16 d, A = 0.05=h16-th26-A0.05,h16-th27-A0.05" \
-  --group "36 d=h36-th25-A0.1,h36-th26-A0.05"
+  --group "36 d=h36-th25-A0.1,h36-th26-A0.05" \
+  --group "24 d, A = 0.18=h24-th26-A0.18,h24-th25-A0.18"
