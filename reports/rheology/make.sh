@@ -2,8 +2,8 @@
 # The local rheology mu(I, Coh) over steady flows of the quick job's bed (10 x 10 x 24 d) at
 # 25, 26 and 27 deg and A = 0 to 0.15 (and 23 deg, A = 0, which is not steady), and seven
 # 16 d and 36 d beds the fitted law predicts: every run, then `chuteflow rheology` into this
-# folder; last, the base layer's reach by height and Coh (by_height.py), with one more bed.
-# Runs already finished are kept (their analysis/summary.json marks them). About 4 h on 2
+# folder; last, the base layer's reach by height and Coh (by_height.py), with three more beds.
+# Runs already finished are kept (their analysis/summary.json marks them). About 5 h on 2
 # cores.
 # Usage: bash reports/rheology/make.sh [RUNS_DIR]   (default: runs)
 set -euo pipefail
