@@ -2,7 +2,7 @@
 # The local rheology mu(I, Coh) over steady flows of the quick job's bed (10 x 10 x 24 d) at
 # 25, 26 and 27 deg and A = 0 to 0.15 (and 23 deg, A = 0, which is not steady), and seven
 # 16 d and 36 d beds the fitted law predicts: every run, then `chuteflow rheology` into this
-# folder; last, the base layer's reach by height and Coh (by_height.py), with four more beds.
+# folder; last, the base layer's reach by height and Coh (by_height.py), with five more beds.
 # Runs already finished are kept (their analysis/summary.json marks them). About 5 h on 2
 # cores.
 # Usage: bash reports/rheology/make.sh [RUNS_DIR]   (default: runs)
@@ -56,21 +56,22 @@ chuteflow rheology --inputs "$here" --base-layer 3.5 -o "$here/base-layer" 2>&1 
   | tee "$here/base-layer/rheology.txt"
 # Where the held-out beds leave the laws fitted without that layer: by height and by Coh, per
 # group of beds (reads the stored state_points.csv; README "The packing is local ..."), with a
-# few more beds against the same laws: two 24 d beds with the Coh by the base of the 16 d beds
+# few more beds against the same laws: three 24 d beds with the Coh by the base of the 16 d beds
 # at A = 0.1 (0.88; is it their Coh that lets the base's loose layer reach higher?) and two
 # replicates of one of those 16 d beds (other seeds: is one bed's tail reproducible?).
 go h24-th26-A0.18 --set run.theta=26 --set contact.A=0.18 "${depth[@]}"
 go h24-th25-A0.18 --set run.theta=25 --set contact.A=0.18 "${depth[@]}"
+go h24-th25-A0.18-seed1 --set run.theta=25 --set contact.A=0.18 --set run.seed=1 "${depth[@]}"
 for seed in 1 2; do
   go h16-th26-A0.1-seed$seed --set geometry.H=16 --set run.theta=26 --set contact.A=0.1 \
     --set run.seed=$seed "${depth[@]}"
 done
 thin=h16-th25-A0.1,h16-th26-A0.1,h16-th27-A0.1 reps=h16-th26-A0.1-seed1,h16-th26-A0.1-seed2
 python "$here/by_height.py" "$here/base-layer/state_points.csv" "$here/base-layer" \
-  --run "$runs/h24-th26-A0.18" --run "$runs/h24-th25-A0.18" \
+  --run "$runs/h24-th26-A0.18" --run "$runs/h24-th25-A0.18" --run "$runs/h24-th25-A0.18-seed1" \
   --run "$runs/h16-th26-A0.1-seed1" --run "$runs/h16-th26-A0.1-seed2" \
   --group "16 d, A = 0.1=$thin" --group "16 d, A = 0.1, the replicates too=$thin,$reps" \
   --group "16 d, 26 deg, A = 0.1, three seeds=h16-th26-A0.1,$reps" \
   --group "16 d, A = 0.05=h16-th26-A0.05,h16-th27-A0.05" \
   --group "36 d=h36-th25-A0.1,h36-th26-A0.05" \
-  --group "24 d, A = 0.18=h24-th26-A0.18,h24-th25-A0.18"
+  --group "24 d, A = 0.18=h24-th26-A0.18,h24-th25-A0.18,h24-th25-A0.18-seed1"
