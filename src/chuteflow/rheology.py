@@ -386,17 +386,23 @@ POINT_COLUMNS = ("run", "fitted", "in_law", "theta", "A", "z", "depth_below_plug
                  "mu", "phi", "mu_fit", "phi_fit", "I_law")
 
 
-def _point_columns(r: RunPoints, fitted: bool, base_layer: float, friction: _Law,
-                   dilatancy: _Law) -> dict[str, list[Any]]:  # fmt: skip
-    m = r.z.size
-    return {"run": [r.name] * m, "fitted": [int(fitted)] * m,
-            "in_law": (r.z >= base_layer).astype(int).tolist(), "theta": [r.theta] * m,
-            "A": [r.A] * m, "z": r.z.tolist(),
-            "depth_below_plug": (r.surface_height - r.plug_thickness - r.z).tolist(),
-            "I": r.inertial.tolist(), "coh": r.coh.tolist(), "mu": r.mu.tolist(),
-            "phi": r.phi.tolist(), "mu_fit": friction(r.inertial, r.coh).tolist(),
-            "phi_fit": dilatancy(r.inertial, r.coh).tolist(),
-            "I_law": friction.inertial_for(r.mu, r.coh).tolist()}  # fmt: skip
+def _points_table(runs: list[RunPoints], n_fitted: int, base_layer: float, friction: _Law,
+                  dilatancy: _Law) -> dict[str, list[Any]]:  # fmt: skip
+    # The rows of LocalRheology.points for ``runs``, the first ``n_fitted`` of them fitted.
+    cols: dict[str, list[Any]] = {k: [] for k in POINT_COLUMNS}
+    for k, r in enumerate(runs):
+        m = r.z.size
+        row = {"run": [r.name] * m, "fitted": [int(k < n_fitted)] * m,
+               "in_law": (r.z >= base_layer).astype(int).tolist(), "theta": [r.theta] * m,
+               "A": [r.A] * m, "z": r.z.tolist(),
+               "depth_below_plug": (r.surface_height - r.plug_thickness - r.z).tolist(),
+               "I": r.inertial.tolist(), "coh": r.coh.tolist(), "mu": r.mu.tolist(),
+               "phi": r.phi.tolist(), "mu_fit": friction(r.inertial, r.coh).tolist(),
+               "phi_fit": dilatancy(r.inertial, r.coh).tolist(),
+               "I_law": friction.inertial_for(r.mu, r.coh).tolist()}  # fmt: skip
+        for key, v in row.items():
+            cols[key] += v
+    return cols
 
 
 def points_against(runs: list[RunPoints], study: dict[str, Any]) -> dict[str, list[Any]]:
@@ -405,12 +411,7 @@ def points_against(runs: list[RunPoints], study: dict[str, Any]) -> dict[str, li
     (``in_law`` by the study's base layer): to place new runs beside a study whose own runs
     are gone, without fitting again."""
     fr, di = _Law.from_dict(study["friction"]), _Law.from_dict(study["dilatancy"])
-    cols: dict[str, list[Any]] = {k: [] for k in POINT_COLUMNS}
-    for r in runs:
-        for key, v in _point_columns(r, False, float(study.get("base_layer", 0.0)), fr,
-                                     di).items():  # fmt: skip
-            cols[key] += v
-    return cols
+    return _points_table(runs, 0, float(study.get("base_layer", 0.0)), fr, di)
 
 
 #: What ``LocalRheology`` computes for one run from one law, in this order (each replicate of
@@ -643,12 +644,8 @@ class LocalRheology(Analysis):
                          for k, r in enumerate(held)]  # fmt: skip
         self.held_out_test = _held_out_test(self.per_run, self.held_out)
         self.velocity = {r.name: (r.profile_z, self._velocity(fr, r)) for r in every}
-        cols: dict[str, list[Any]] = {k: [] for k in POINT_COLUMNS}
-        for k, r in enumerate(whole):
-            for key, v in _point_columns(r, k < n, self.base_layer, fr, di).items():
-                cols[key] += v
-        self.points = cols
-        self.by_height = residuals_by_height(cols)
+        self.points = _points_table(whole, n, self.base_layer, fr, di)
+        self.by_height = residuals_by_height(self.points)
         self.offset_trend = _offset_trend(self.per_run)
         return self
 
