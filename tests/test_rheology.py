@@ -453,3 +453,84 @@ def test_residuals_by_height_groups_named_runs_also_from_a_stored_state_points_c
                      r"phi -0\.0150 ", text, re.M)
     with pytest.raises(SystemExit):
         main_([str(tmp_path / "state_points.csv"), str(tmp_path / "bh"), "--group", "x=nope"])
+
+
+def _realisations(theta, A, n, state, spread, offset=0.0, rng=None):
+    # n realisations of one bed: each packs denser by a frozen draw of the bed's scatter.
+    from dataclasses import replace
+
+    out = []
+    for k in range(n):
+        r = _run(theta, A, seed=100 + k, denser=offset + spread * rng.standard_normal())
+        out.append(replace(r, name=f"{r.name}_s{k}", state=state))
+    return out
+
+
+def test_replicates_give_a_held_out_beds_own_error_to_the_test():
+    rng = np.random.default_rng(5)
+    runs = _runs()
+    held = [*_realisations(26.0, 0.07, 4, "a", 0.003, rng=rng),
+            *_realisations(24.0, 0.03, 4, "b", 0.003, rng=rng),
+            *_realisations(26.0, 0.03, 4, "c", 0.003, rng=rng)]
+    lr = LocalRheology().compute(runs, held_out=held)
+    sc = lr.bed_scatter["phi_offset"]
+    assert (sc["dof"], sc["groups"]) == (9, 3) and 0.0018 < sc["sd"] < 0.0045
+    assert [q["state_group"] for q in lr.held_out[:5]] == ["th26_A0.07_s0"] * 4 + [
+        "th24_A0.03_s0"]
+    assert lr.per_run[0]["state_group"] == lr.per_run[0]["run"]  # no state point: its own
+    t = lr.held_out_test["phi_offset"]
+    assert t["chi2_per_dof"] > 100  # the law's error alone: a bed's scatter looks like a miss
+    b = t["with_bed_scatter"]
+    assert b["n_state_points"] == 3 and b["chi2_per_dof"] < 3 and b["p"] > 0.01
+    # the law's errors are tiny here: the mean's is the scatter over 12 realisations
+    assert b["bed_scatter"] == sc["sd"]
+    assert b["mean"].err == pytest.approx(sc["sd"] / math.sqrt(12), rel=0.05)
+    # a bed that packs 0.01 denser than the law in every realisation is still a miss
+    off = _realisations(24.0, 0.05, 3, "d", 0.003, offset=0.01, rng=rng)
+    b = LocalRheology().compute(runs, held_out=held + off).held_out_test["phi_offset"][
+        "with_bed_scatter"]
+    assert b["n_state_points"] == 4 and b["chi2_per_dof"] > 5 and b["p"] < 1e-3
+    # without replicates the test is the law's alone
+    alone = LocalRheology().compute(runs, held_out=[held[0], held[4], held[8]])
+    assert alone.bed_scatter == {}
+    assert "with_bed_scatter" not in alone.held_out_test["phi_offset"]
+
+
+def test_a_runs_state_point_comes_from_its_config_and_is_stored_with_its_inputs(tmp_path,
+                                                                              capsys):
+    from chuteflow.config import preset
+    from chuteflow.rheology import store_inputs
+
+    dirs = []
+    for name, theta, seed, denser in (("a", 25.0, 0, 0.002), ("b", 25.0, 1, -0.002),
+                                      ("c", 26.0, 0, 0.0)):
+        d = tmp_path / name
+        _write_run(d, _run(theta, 0.05, denser=denser))
+        cfg = preset("quick")
+        cfg = cfg.model_copy(update={"run": cfg.run.model_copy(update={"theta": theta,
+                                                                       "seed": seed})})
+        (d / "config.toml").write_text(cfg.to_toml())
+        dirs.append(d)
+    a, b, c = (load_run(d).state for d in dirs)
+    assert a == b != c and json.loads(a)["run"]["theta"] == 25.0
+    assert load_run(dirs[0] / "analysis").state == a  # the analysis directory given itself
+    inputs = store_inputs(dirs, [], tmp_path / "out")
+    assert [load_run(inputs / n).state for n in "abc"] == [a, b, c]
+    _write_run(tmp_path / "bare", _run(25.0, 0.05))
+    assert load_run(tmp_path / "bare").state is None
+    fitted = []
+    for r in _runs():
+        _write_run(tmp_path / "fit" / r.name, r)
+        fitted.append(str(tmp_path / "fit" / r.name))
+    assert main(["rheology", *fitted, "--held-out", *map(str, dirs), "-o",
+                 str(tmp_path / "law")]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert re.search(r"^  with the scatter between realisations of a bed, 0\.0028 \(1 dof\): "
+                     r"mean [-+]0\.\d{4} \+- 0\.\d{4}, chi2/dof \d\.\d\d over 2 state points",
+                     printed, re.M)  # fmt: skip
+    import csv
+
+    with open(tmp_path / "law" / "plugs.csv") as fh:
+        groups = {row["run"]: row["state_group"] for row in csv.DictReader(fh)}
+    assert (groups["a"], groups["b"], groups["c"], groups["th25_A0"]) == ("a", "a", "c",
+                                                                          "th25_A0")

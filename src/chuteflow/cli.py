@@ -1,5 +1,5 @@
-"""Command line: ``chuteflow run | config | analyze | steadiness | rheology | lammps | sweep |
-paper``."""
+"""Command line: ``chuteflow run | config | analyze | steadiness | rheology | replicates |
+lammps | sweep | paper``."""
 
 from __future__ import annotations
 
@@ -145,6 +145,14 @@ def main(argv: list[str] | None = None) -> int:
                     "the state points less than D [d] above the base, the rough base's "
                     "boundary layer (default: %(default)s; by_height shows it either way)")
 
+    rp = sub.add_parser("replicates", help="runs that differ only in run.seed: every "
+                        "number's scatter between them against its quoted error")
+    rp.add_argument("run_dirs", nargs="+", help="analysed run directories (2 or more of one "
+                    "state point; several state points are grouped)")
+    rp.add_argument("-o", "--output", required=True, help="output directory")
+    rp.add_argument("--include-unsteady", action="store_true", help="keep runs the regime "
+                    "rule did not call steady")
+
     def cluster(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("-o", "--output", required=True, help="output directory")
         sp.add_argument("--scheduler", help="address of a running Dask scheduler (default: a "
@@ -267,6 +275,29 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"held out, {key}: weighted mean {k * t['mean'].value:+{f}} +- "
                       f"{k * t['mean'].err:{f}}{u}, chi2/dof {t['chi2_per_dof']:.2f} about 0 "
                       f"({t['n']} runs; the fitted runs' rms {k * t['fitted_rms']:{f}}{u})")
+                b = t.get("with_bed_scatter")
+                if b:
+                    print(f"  with the scatter between realisations of a bed, "
+                          f"{k * b['bed_scatter']:{f}}{u} ({b['bed_scatter_dof']} dof): mean "
+                          f"{k * b['mean'].value:+{f}} +- {k * b['mean'].err:{f}}{u}, chi2/dof "
+                          f"{b['chi2_per_dof']:.2f} over {b['n_state_points']} state points "
+                          f"(p = {b['p']:.2g})")  # fmt: skip
+            print(f"chuteflow: results in {args.output}")
+            return 0
+        if args.command == "replicates":
+            from .replicates import compare_runs, write_replicates
+
+            try:
+                rep = compare_runs(args.run_dirs, args.include_unsteady)
+            except (ValueError, FileNotFoundError) as err:
+                raise ConfigError(f"replicates: {err}") from None
+            write_replicates(rep, args.output)
+            for g, names in rep.groups.items():
+                print(f"{g}: {', '.join(names)}")
+            for key, q in rep.pooled.items():
+                print(f"{key}: scatter / quoted error {q['ratio']:.2f} (68 %: "
+                      f"{q['ratio_lo']:.2f}-{q['ratio_hi']:.2f}; chi2 {q['chi2']:.1f} for "
+                      f"{q['dof']} dof, p = {q['p']:.2g})")  # fmt: skip
             print(f"chuteflow: results in {args.output}")
             return 0
         if args.command == "steadiness":

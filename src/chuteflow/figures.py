@@ -516,3 +516,15 @@ def velocity_from_law(lr: Any, runs: list[Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def replicates(rep: Any, path: Path) -> None:
+    """The pooled factor by which each number's quoted error understates its scatter between
+    realisations (``replicates.Replicates.plot``)."""
+    fig, ax = plt.subplots(figsize=(7, 0.16 * len(rep.pooled) + 1.4))
+    rep.plot(ax)
+    groups = [f"{g}: {len(m)} runs" for g, m in rep.groups.items() if len(m) > 1]
+    ax.set_title(textwrap.fill("; ".join(groups), 110), fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -86,6 +86,9 @@ class RunPoints:
     profile_szz: np.ndarray  #: and sigma_zz there
     profile_vx: np.ndarray | None = None  #: and the mean velocity [sqrt(g d)]
     profile_vx_err: np.ndarray | None = None
+    #: its state point (``replicates.state_point`` as sorted JSON): runs sharing one are
+    #: realisations of one bed, whose scatter is a bed's own error; None: not known
+    state: str | None = None
 
     @property
     def coh(self) -> np.ndarray:
@@ -145,10 +148,23 @@ def _analysis_dir(run_dir: str | Path) -> Path:
     return a
 
 
+def _state(run_dir: Path, summary: dict[str, Any]) -> str | None:
+    # A run's state point from its config.toml (beside analysis/, or above it where the
+    # analysis directory itself is given), else as store_inputs kept it.
+    from .replicates import state_point
+
+    d = run_dir.parent if (run_dir / "summary.json").exists() else run_dir
+    if (d / "config.toml").exists():
+        return json.dumps(state_point(d), sort_keys=True)
+    stored = summary.get("state_point")
+    return None if stored is None else json.dumps(stored, sort_keys=True)
+
+
 def store_inputs(run_dirs: list[str | Path], held_out: list[str | Path],
                  outdir: str | Path) -> Path:
     """What ``load_run`` reads of each run, into ``outdir/inputs/NAME/`` (summary.json cut to
-    the keys it reads, rheology.csv, profile_mean.csv: some kB a run), and ``inputs/runs.json``
+    the keys it reads, with the run's state point; rheology.csv, profile_mean.csv: some kB a
+    run), and ``inputs/runs.json``
     naming the runs given to fit and those held out, so that a study can be fitted again
     (``stored_inputs``, ``chuteflow rheology --inputs``) once its run directories are gone."""
     inputs = Path(outdir) / "inputs"
@@ -160,8 +176,11 @@ def store_inputs(run_dirs: list[str | Path], held_out: list[str | Path],
             s = json.loads((a / "summary.json").read_text())
             dest = inputs / name
             dest.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(dest / "summary.json", json.dumps(
-                {k: s[k] for k in _SUMMARY_KEYS if k in s}, indent=1))  # fmt: skip
+            cut = {k: s[k] for k in _SUMMARY_KEYS if k in s}
+            state = _state(Path(d), s)
+            if state is not None:
+                cut["state_point"] = json.loads(state)
+            atomic_write_text(dest / "summary.json", json.dumps(cut, indent=1))
             for f in _RUN_FILES:
                 if (a / f).exists():
                     atomic_write_text(dest / f, (a / f).read_text())
@@ -184,7 +203,8 @@ def stored_inputs(inputs: str | Path) -> tuple[list[Path], list[Path]]:
 
 def load_run(run_dir: str | Path) -> RunPoints:
     """A run's state points from its analysis (``DIR/analysis`` or ``DIR`` itself): summary.json,
-    rheology.csv and profile_mean.csv, as ``chuteflow analyze`` writes them."""
+    rheology.csv and profile_mean.csv, as ``chuteflow analyze`` writes them, and its state
+    point from its config.toml (or as ``store_inputs`` kept it)."""
     d = Path(run_dir)
     a = _analysis_dir(d)
     s = json.loads((a / "summary.json").read_text())
@@ -202,7 +222,7 @@ def load_run(run_dir: str | Path) -> RunPoints:
         plug_thickness_eq11=float(s.get("plug_thickness_eq11") or 0.0),
         z=rh["z"], inertial=rh["I"], mu=rh["mu"], phi=rh["phi"], szz=rh["szz"],
         profile_z=pr["z"], profile_szz=pr["szz"], profile_vx=pr.get("vx"),
-        profile_vx_err=pr.get("vx_err"))  # fmt: skip
+        profile_vx_err=pr.get("vx_err"), state=_state(d, s))  # fmt: skip
 
 
 def plug_from_stress(z: np.ndarray, szz: np.ndarray, surface_height: float,
@@ -325,17 +345,53 @@ def _offset_trend(per_run: list[dict[str, Any]]) -> dict[str, Any]:
             "chi2_per_dof_no_offset": float(((y * w) ** 2).sum()) / len(q), "n": len(q)}
 
 
-def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> dict[str, Any]:
+#: The offsets the held-out test reads, each with the key of its error.
+_OFFSETS = ("I_offset", "velocity_offset", "phi_offset")
+
+
+def _usable(q: dict[str, Any], key: str) -> bool:
+    return bool(q["steady"] and math.isfinite(q[key]) and math.isfinite(q[key + "_err"])
+                and q[key + "_err"] > 0)  # fmt: skip
+
+
+def bed_scatter(per_run: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The scatter of a bed's offsets between its realisations: per offset of
+    ``_OFFSETS``, the standard deviation within the groups of steady runs that share a state
+    point (``state_group``), pooled over the groups with two or more, and its degrees of
+    freedom. A run's window does not sample what is frozen into its realisation; this does.
+    {} for an offset without such a group."""
+    out: dict[str, dict[str, Any]] = {}
+    for key in _OFFSETS:
+        groups: dict[str, list[float]] = {}
+        for q in per_run:
+            if _usable(q, key):
+                groups.setdefault(q["state_group"], []).append(q[key])
+        many = [np.array(v) for v in groups.values() if len(v) > 1]
+        dof = sum(v.size - 1 for v in many)
+        if dof:
+            ss = sum(float(((v - v.mean()) ** 2).sum()) for v in many)
+            out[key] = {"sd": math.sqrt(ss / dof), "dof": dof, "groups": len(many)}
+    return out
+
+
+def held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]],
+                  scatter: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
     """Do the steady held-out runs lie on the law? For I_offset, velocity_offset and phi_offset
     (the dilatancy law's, in phi, not relative): their mean weighted by 1 / err^2 and chi^2
     per degree of freedom about 0, beside the fitted runs' rms of the same, the scatter a run
     shows about a law it is part of. The held-out errors are the law's (the jackknife over
     the fitted runs) and, for the velocity, the measured velocity's: a run's own wander
-    beyond its window is in neither, but in the rms."""
+    beyond its window is in neither, but in the rms.
+
+    With ``scatter`` (:func:`bed_scatter`) for an offset, ``with_bed_scatter`` gives the same
+    over the held-out state points (``state_group``): each one's mean offset, with the law's
+    error and the bed scatter over the square root of its realisations added in quadrature,
+    and the chi^2's p-value: does the law predict a bed within what a bed can tell?"""
+    from scipy.stats import chi2 as chi2_dist
+
     out: dict[str, Any] = {}
-    for key in ("I_offset", "velocity_offset", "phi_offset"):
-        q = [(h[key], h[key + "_err"]) for h in held if h["steady"] and math.isfinite(h[key])
-             and math.isfinite(h[key + "_err"]) and h[key + "_err"] > 0]  # fmt: skip
+    for key in _OFFSETS:
+        q = [(h[key], h[key + "_err"]) for h in held if _usable(h, key)]
         f = [r[key] for r in fitted if math.isfinite(r[key])]
         if not q:
             continue
@@ -344,6 +400,23 @@ def _held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]]) -> 
         out[key] = {"mean": Fitted(float((w * y).sum() / w.sum()), float(w.sum() ** -0.5)),
                     "chi2_per_dof": float((w * y**2).sum() / y.size), "n": int(y.size),
                     "fitted_rms": float(np.sqrt(np.mean(np.square(f)))) if f else math.nan}
+        sc = (scatter or {}).get(key)
+        if not sc:
+            continue
+        groups: dict[str, list[tuple[float, float]]] = {}
+        for h in held:
+            if _usable(h, key):
+                groups.setdefault(h["state_group"], []).append((h[key], h[key + "_err"]))
+        gy = np.array([np.mean([v for v, _ in g]) for g in groups.values()])
+        ge2 = np.array([np.mean([e * e for _, e in g]) + sc["sd"] ** 2 / len(g)
+                        for g in groups.values()])  # fmt: skip
+        chi2 = float((gy**2 / ge2).sum())
+        out[key]["with_bed_scatter"] = {
+            "bed_scatter": sc["sd"], "bed_scatter_dof": sc["dof"],
+            "mean": Fitted(float((gy / ge2).sum() / (1 / ge2).sum()),
+                           float((1 / ge2).sum() ** -0.5)),
+            "chi2_per_dof": chi2 / gy.size, "p": float(chi2_dist.sf(chi2, gy.size)),
+            "n_state_points": int(gy.size)}  # fmt: skip
     return out
 
 
@@ -438,7 +511,12 @@ class LocalRheology(Analysis):
     held_out_test = result("do the steady held-out runs lie on the law? for I_offset, "
                            "velocity_offset and phi_offset: the weighted mean (Fitted), chi^2 "
                            "per dof about 0, n; and the fitted runs' rms of each, the scatter "
-                           "a run shows about the law it is part of; {} without held-out runs")
+                           "a run shows about the law it is part of, and with_bed_scatter "
+                           "where replicates give it (held_out_test()); {} without held-out "
+                           "runs")
+    bed_scatter = result("per offset (I, velocity, phi): the standard deviation between "
+                         "realisations of one state point (runs sharing ``state_group``), "
+                         "pooled, with its dof (bed_scatter()); {} without replicates")
     velocity = result("dict run -> (z, the law's velocity) on the run's profile grid, from the "
                       "measured velocity at its lowest state point [d, sqrt(g d)]")
     points = result("dict of per-point columns (run, fitted, theta, A, z, I, coh, mu, phi, "
@@ -642,7 +720,12 @@ class LocalRheology(Analysis):
                         for k, r in enumerate(runs)]  # fmt: skip
         self.held_out = [self._run_dict(r, own[n + k], err[n + k], own[n + k], False)
                          for k, r in enumerate(held)]  # fmt: skip
-        self.held_out_test = _held_out_test(self.per_run, self.held_out)
+        first: dict[str | None, str] = {}
+        for r, q in zip(every, self.per_run + self.held_out, strict=True):
+            # runs of no known state point are beds of their own
+            q["state_group"] = first.setdefault(r.state, r.name) if r.state else r.name
+        self.bed_scatter = bed_scatter(self.per_run + self.held_out)
+        self.held_out_test = held_out_test(self.per_run, self.held_out, self.bed_scatter)
         self.velocity = {r.name: (r.profile_z, self._velocity(fr, r)) for r in every}
         self.points = _points_table(whole, n, self.base_layer, fr, di)
         self.by_height = residuals_by_height(self.points)
@@ -673,14 +756,23 @@ class LocalRheology(Analysis):
                       "dilatancy": law(self.dilatancy, self.rms[1]),
                       "errors": "larger of the fit's and the delete-one jackknife's over runs",
                       "undetermined_without": self.undetermined_without,
-                      "offset_trend": {k: (v.items(k) if isinstance(v, Fitted) else v)
-                                       for k, v in self.offset_trend.items()},
-                      "held_out_test": {key: {k: (v.items(k) if isinstance(v, Fitted) else v)
-                                              for k, v in t.items()}
-                                        for key, t in self.held_out_test.items()},
+                      "offset_trend": _fitted_items(self.offset_trend),
+                      "held_out_test": _fitted_items(self.held_out_test),
+                      "bed_scatter": self.bed_scatter,
                       "base_layer": self.base_layer,
                       "by_height": self.by_height,
                       "runs": self.per_run, "held_out": self.held_out})  # fmt: skip
+
+
+def _fitted_items(d: dict[str, Any]) -> dict[str, Any]:
+    # Fitted values as name and name_err side by side, in nested dicts too.
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, Fitted):
+            out.update(v.items(k))
+        else:
+            out[k] = _fitted_items(v) if isinstance(v, dict) else v
+    return out
 
 
 def _load_steady(run_dirs: list[str | Path], include_unsteady: bool) -> list[RunPoints]:

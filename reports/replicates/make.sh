@@ -1,0 +1,32 @@
+#!/bin/bash
+# Replicates: beds that differ only in run.seed, so that each number's quoted error can be set
+# against its scatter between realisations (`chuteflow replicates`). Four seeds of the quick
+# job (10 x 10 x 24 d, 25 deg, A = 0.1), three of the 16 d bed at 26 deg, A = 0.1 of the
+# rheology study, and the two 24 d beds at 25 deg, A = 0.18 that study made. Two lanes of one
+# thread each; runs already finished are kept. About 1 h on 2 cores.
+# Usage: bash reports/replicates/make.sh [RUNS_DIR]   (default: runs)
+set -euo pipefail
+here=$(cd "$(dirname "$0")" && pwd)
+runs=${1:-runs}
+mkdir -p "$runs"
+. "$here/../go.sh"  # go NAME ARGS...: make one run, or keep it
+one=(--threads 1)
+depth=(--set run.steady_rule='"approach"' --set run.max_time=600)
+thin=(--set geometry.H=16 --set run.theta=26 --set contact.A=0.1 "${depth[@]}")
+a18=(--set run.theta=25 --set contact.A=0.18 "${depth[@]}")
+lane1() {
+  go quick "${one[@]}"
+  go quick-seed1 "${one[@]}" --set run.seed=1
+  go quick-seed2 "${one[@]}" --set run.seed=2
+  go h24-th25-A0.18 "${one[@]}" "${a18[@]}"
+}
+lane2() {
+  go h16-th26-A0.1 "${one[@]}" "${thin[@]}"
+  go h16-th26-A0.1-seed1 "${one[@]}" "${thin[@]}" --set run.seed=1
+  go h16-th26-A0.1-seed2 "${one[@]}" "${thin[@]}" --set run.seed=2
+  go quick-seed3 "${one[@]}" --set run.seed=3
+  go h24-th25-A0.18-seed1 "${one[@]}" "${a18[@]}" --set run.seed=1
+}
+lane1 > "$runs/replicates-lane1.log" 2>&1 &
+lane2 > "$runs/replicates-lane2.log" 2>&1 &
+wait

@@ -1,0 +1,127 @@
+"""Realisations of one state point (chuteflow.replicates) on synthetic run directories."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from chuteflow.cli import main
+from chuteflow.config import preset
+from chuteflow.replicates import ERROR_KEYS, Replicates, error_ratio, load_realisation
+
+
+def _run_dir(root, name, plug, plug_err, regime="steady", n_flowing=2521, **sets):
+    """A run directory as `chuteflow run` leaves it, its analysis cut to a few numbers."""
+    cfg = preset("quick")
+    for key, v in sets.items():
+        section, k = key.split("__")
+        cfg = cfg.model_copy(update={section: getattr(cfg, section).model_copy(update={k: v})})
+    d = root / name
+    (d / "analysis").mkdir(parents=True)
+    (d / "config.toml").write_text(cfg.to_toml())
+    (d / "setup.json").write_text(json.dumps({"n_flowing": n_flowing}))
+    summary = {"regime": regime, "plug_thickness": plug, "plug_thickness_err": plug_err,
+               "omega": {"h/2": 2.0 * plug}, "omega_err": {"h/2": 0.5},
+               "regime_rule": {"ke_per_grain": 3.0 + plug}, "surface_height": 22.0}
+    (d / "analysis" / "summary.json").write_text(json.dumps(summary))
+    return d
+
+
+def test_the_schema_gives_every_number_with_an_error_its_error_key():
+    assert ERROR_KEYS["plug_thickness"] == "plug_thickness_err"
+    assert ERROR_KEYS["omega.h/2"] == "omega_err.h/2"
+    assert ERROR_KEYS["stress_fit.omega.h/2"] == "stress_fit.omega_err.h/2"
+    assert ERROR_KEYS["approach.gap"] == "approach.gap_err"
+    assert not any(k.endswith("_err") for k in ERROR_KEYS)
+
+
+def test_runs_differing_only_in_seed_stopping_and_engine_are_one_state_point(tmp_path):
+    runs = [_run_dir(tmp_path, "a", 4.0, 0.1),
+            _run_dir(tmp_path, "b", 4.2, 0.1, run__seed=1, run__max_time=500.0),
+            _run_dir(tmp_path, "c", 3.8, 0.1, run__seed=2, engine__threads=1,
+                     output__thermo_every=500),
+            _run_dir(tmp_path, "d", 4.0, 0.1, run__seed=3),
+            _run_dir(tmp_path, "steeper", 4.0, 0.1, run__theta=26.0, run__seed=1),
+            _run_dir(tmp_path, "deeper", 4.0, 0.1, n_flowing=3000, run__seed=2),
+            _run_dir(tmp_path, "wider_bins", 4.0, 0.1, output__profile_dz=2.0)]
+    rep = Replicates().compute([load_realisation(d) for d in runs])
+    groups = sorted(rep.groups.values(), key=len)
+    assert groups[-1] == ["a", "b", "c", "d"]  # by seed
+    assert sorted(g[0] for g in groups[:-1]) == ["deeper", "steeper", "wider_bins"]
+    assert all(len(g) == 1 for g in groups[:-1])
+    # plug 4.0, 4.2, 3.8, 4.0 quoted +- 0.1: sd 0.163, chi2 = 0 + 4 + 4 + 0 for 3 dof
+    (row,) = [r for r in rep.rows if r["key"] == "plug_thickness"]
+    assert row["n"] == 4 and row["mean"] == pytest.approx(4.0)
+    assert row["sd"] == pytest.approx(math.sqrt(0.08 / 3))
+    assert row["quoted"] == pytest.approx(0.1)
+    assert row["ratio"] == pytest.approx(math.sqrt(0.08 / 3) / 0.1)
+    assert (row["chi2"], row["dof"]) == (pytest.approx(8.0), 3)
+    q = rep.pooled["plug_thickness"]
+    assert q["ratio"] == pytest.approx(math.sqrt(8 / 3))
+    assert q["ratio_lo"] < q["ratio"] < q["ratio_hi"]
+    # omega 2 x plug quoted +- 0.5: chi2 = (0.4^2 * 2) / 0.25 = 1.28
+    assert rep.pooled["omega.h/2"]["chi2"] == pytest.approx(1.28)
+    # a number with no error: its scatter, no ratio
+    (ke,) = [r for r in rep.rows if r["key"] == "regime_rule.ke_per_grain"]
+    assert ke["sd"] == pytest.approx(row["sd"]) and math.isnan(ke["ratio"])
+    assert "regime_rule.ke_per_grain" not in rep.pooled
+
+
+def test_groups_pool_their_chi2_and_unsteady_runs_are_left_out(tmp_path):
+    one = [_run_dir(tmp_path, f"a{s}", p, 0.1, run__seed=s) for s, p in enumerate((4.0, 4.3))]
+    two = [_run_dir(tmp_path, f"b{s}", p, 0.2, run__seed=s, contact__A=0.05)
+           for s, p in enumerate((2.0, 2.0, 2.6))]
+    away = _run_dir(tmp_path, "b9", 9.0, 0.2, regime="unstable", run__seed=9, contact__A=0.05)
+    rep = Replicates().compute([load_realisation(d) for d in one + two + [away]])
+    assert rep.left_out == {"b9": "regime unstable"}
+    # chi2: a: (0.15^2 * 2) / 0.01 = 4.5 (1 dof); b: (0.2^2 * 2 + 0.4^2) / 0.04 = 6 (2 dof)
+    q = rep.pooled["plug_thickness"]
+    assert (q["chi2"], q["dof"]) == (pytest.approx(10.5), 3)
+    assert q["p"] == pytest.approx(0.01476, rel=1e-3)
+    kept = Replicates(include_unsteady=True).compute([load_realisation(d) for d in two + [away]])
+    assert kept.pooled["plug_thickness"]["dof"] == 3
+
+
+def test_the_ratio_interval_covers_the_true_factor_68_percent_of_the_time():
+    q = error_ratio(3.0, 3)
+    assert q["ratio"] == 1.0 and q["p"] == pytest.approx(0.3916, rel=1e-3)
+    assert 0.7 < q["ratio_lo"] < 1 < q["ratio_hi"] < 2
+    # errors understated by 2: chi2 = 4 x a chi2 draw of 3 dof; the interval holds 2 in 68 %
+    rng = np.random.default_rng(2)
+    hits = [(lambda q: q["ratio_lo"] <= 2.0 <= q["ratio_hi"])(error_ratio(4 * x, 3))
+            for x in rng.chisquare(3, 4000)]
+    assert np.mean(hits) == pytest.approx(0.68, abs=0.025)
+    wide = error_ratio(300.0, 300)
+    assert 0.93 < wide["ratio_lo"] < 1 < wide["ratio_hi"] < 1.07
+
+
+def test_the_command_writes_the_comparison_and_refuses_what_it_cannot_compare(tmp_path,
+                                                                              capsys):
+    runs = [_run_dir(tmp_path, f"r{s}", 4.0 + 0.1 * s, 0.05, run__seed=s) for s in range(3)]
+    out = tmp_path / "out"
+    assert main(["replicates", *map(str, runs), "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "theta 25, A 0.1, H 24, 10 x 10 d: r0, r1, r2" in text
+    assert "plug_thickness: scatter / quoted error 2.00" in text
+    for f in ("replicates.json", "replicates.csv", "pooled.csv", "replicates.png"):
+        assert (out / f).stat().st_size > 0
+    stored = json.loads((out / "replicates.json").read_text())
+    assert stored["pooled"]["plug_thickness"]["dof"] == 2
+    other = _run_dir(tmp_path, "other", 4.0, 0.1, run__theta=27.0)
+    for bad, why in (([runs[0], other], "no two share a state point"),
+                     ([runs[0]], "at least 2 needed"), ([runs[0], tmp_path], "no config.toml"),
+                     ([runs[0], runs[0]], "r0 given twice")):
+        assert main(["replicates", *map(str, bad), "-o", str(out)]) == 2
+        assert why in capsys.readouterr().err
+    with pytest.raises(ValueError, match="not in the results schema"):
+        Replicates(keys=("plug_thicknes",))
+
+
+def test_one_state_points_numbers_scatter_as_their_draws(tmp_path):
+    # Realisations drawn with a scatter 3 times the quoted error give a ratio near 3.
+    rng = np.random.default_rng(1)
+    runs = [_run_dir(tmp_path, f"s{s}", 4.0 + 0.3 * rng.standard_normal(), 0.1, run__seed=s)
+            for s in range(40)]
+    q = Replicates().compute([load_realisation(d) for d in runs]).pooled["plug_thickness"]
+    assert q["ratio_lo"] < 3.0 < q["ratio_hi"] and 2.3 < q["ratio"] < 3.7
