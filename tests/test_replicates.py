@@ -125,3 +125,43 @@ def test_one_state_points_numbers_scatter_as_their_draws(tmp_path):
             for s in range(40)]
     q = Replicates().compute([load_realisation(d) for d in runs]).pooled["plug_thickness"]
     assert q["ratio_lo"] < 3.0 < q["ratio_hi"] and 2.3 < q["ratio"] < 3.7
+
+
+def _go_lines(script, tmp_path):
+    """NAME -> the `chuteflow run` arguments a report script's `go` lines resolve to, with
+    `go`, `chuteflow` and `python` stubbed (nothing runs)."""
+    import subprocess
+
+    text = script.read_text().replace('. "$here/../go.sh"', 'go() { echo "GO $*"; }')
+    stub = tmp_path / script.parent.name / script.name
+    stub.parent.mkdir(parents=True, exist_ok=True)
+    stub.write_text("chuteflow() { :; }\npython() { :; }\n" + text)
+    runs = tmp_path / f"runs-{script.parent.name}"
+    out = subprocess.run(["bash", str(stub), str(runs)], check=True, capture_output=True,
+                         text=True).stdout  # fmt: skip
+    logs = "".join(p.read_text() for p in sorted(runs.glob("*.log")))
+    got = {}
+    for line in (out + logs).splitlines():
+        if line.startswith("GO "):
+            name, *args = line[3:].split()
+            args = " ".join(args).replace("--threads 1", "").split()
+            got[name] = sorted(zip(args[::2], args[1::2], strict=True))  # the options, in any order
+    return got
+
+
+def test_the_replicates_script_makes_the_rheology_studys_beds_as_that_study_does(tmp_path):
+    from pathlib import Path
+
+    reports = Path(__file__).parents[1] / "reports"
+    reps = _go_lines(reports / "replicates" / "make.sh", tmp_path)
+    rheology = _go_lines(reports / "rheology" / "make.sh", tmp_path)
+    assert {"quick", "quick-seed1", "quick-seed2", "quick-seed3"} <= set(reps)
+    shared = set(reps) & set(rheology)
+    assert {"quick", "h16-th26-A0.1", "h16-th26-A0.1-seed2", "h24-th25-A0.18-seed1"} <= shared
+    assert all(reps[n] == rheology[n] for n in shared), [n for n in shared
+                                                         if reps[n] != rheology[n]]
+    # the seeds differ from their first realisation in run.seed alone
+    for name, args in reps.items():
+        if "-seed" in name:
+            base, seed = name.rsplit("-seed", 1)
+            assert args == sorted([*reps[base], ("--set", f"run.seed={seed}")]), name

@@ -534,3 +534,49 @@ def test_a_runs_state_point_comes_from_its_config_and_is_stored_with_its_inputs(
         groups = {row["run"]: row["state_group"] for row in csv.DictReader(fh)}
     assert (groups["a"], groups["b"], groups["c"], groups["th25_A0"]) == ("a", "a", "c",
                                                                           "th25_A0")
+
+
+def test_a_stored_studys_held_out_test_is_made_again_with_replicates_of_its_beds(tmp_path,
+                                                                               capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("held_out_scatter", Path(__file__).parents[
+        1] / "reports" / "rheology" / "held_out_scatter.py")  # fmt: skip
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    fitted = []
+    for r in _runs():
+        _write_run(tmp_path / "fit" / r.name, r)
+        fitted.append(str(tmp_path / "fit" / r.name))
+    rng = np.random.default_rng(7)
+    beds = {"a": (26.0, 0.07), "b": (24.0, 0.03)}
+    for name, (theta, A) in beds.items():  # held out, their replicates and two more
+        for k, r in enumerate(_realisations(theta, A, 3, name, 0.003, rng=rng)):
+            _write_run(tmp_path / f"{name}{k}", r)
+    study = tmp_path / "study"
+    assert main(["rheology", *fitted, "--held-out", str(tmp_path / "a0"), str(tmp_path / "b0"),
+                 "-o", str(study)]) == 0  # fmt: skip
+    law_only = json.loads((study / "local_rheology.json").read_text())["held_out_test"]
+    capsys.readouterr()
+    script.main([str(study), str(tmp_path / "out"),
+                 "--replicate", f"{tmp_path / 'a1'}=a0", "--replicate", f"{tmp_path / 'a2'}=a0",
+                 "--replicate", f"{tmp_path / 'b1'}=b0", "--run", str(tmp_path / "b2")])
+    printed = capsys.readouterr().out
+    assert "a1, a realisation of a0: I " in printed
+    got = json.loads((tmp_path / "out" / "held_out_scatter.json").read_text())
+    sc = got["bed_scatter"]["phi_offset"]
+    assert sc["dof"] == 3 and sc["groups"] == 2  # b2, of no known state point: its own bed
+    phi = {q["run"]: q["phi_offset"] for q in json.loads((study / "local_rheology.json")
+                                                         .read_text())["held_out"] + got["added"]}
+    a, b = np.array([phi["a0"], phi["a1"], phi["a2"]]), np.array([phi["b0"], phi["b1"]])
+    ss = ((a - a.mean()) ** 2).sum() + ((b - b.mean()) ** 2).sum()
+    assert sc["sd"] == pytest.approx(math.sqrt(ss / 3))
+    t = got["held_out_test"]["phi_offset"]
+    # the law's errors alone, over the 2 beds and their 3 replicates: a bed's scatter
+    # looks like a miss, as it did over the 2 beds
+    assert t["n"] == 5 and t["chi2_per_dof"] > 30 and law_only["phi_offset"]["n"] == 2
+    b = t["with_bed_scatter"]
+    assert b["n_state_points"] == 2 and b["chi2_per_dof"] < t["chi2_per_dof"] / 10
+    assert "with the scatter between realisations: mean" in printed
+    with pytest.raises(SystemExit, match="'zz' is not a run of"):
+        script.main([str(study), str(tmp_path / "out"), "--replicate", f"{tmp_path / 'a1'}=zz"])

@@ -2,9 +2,10 @@
 # The local rheology mu(I, Coh) over steady flows of the quick job's bed (10 x 10 x 24 d) at
 # 25, 26 and 27 deg and A = 0 to 0.15 (and 23 deg, A = 0, which is not steady), and seven
 # 16 d and 36 d beds the fitted law predicts: every run, then `chuteflow rheology` into this
-# folder; last, the base layer's reach by height and Coh (by_height.py), with five more beds.
-# Runs already finished are kept (their analysis/summary.json marks them). About 5 h on 2
-# cores.
+# folder; then the base layer's reach by height and Coh (by_height.py), with five more beds;
+# last, the held-out test with the scatter between realisations (held_out_scatter.py, three
+# more seeds of the quick job). Runs already finished are kept (their analysis/summary.json
+# marks them). About 6 h on 2 cores.
 # Usage: bash reports/rheology/make.sh [RUNS_DIR]   (default: runs)
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
@@ -75,3 +76,15 @@ python "$here/by_height.py" "$here/base-layer/state_points.csv" "$here/base-laye
   --group "16 d, A = 0.05=h16-th26-A0.05,h16-th27-A0.05" \
   --group "36 d=h36-th25-A0.1,h36-th26-A0.05" \
   --group "24 d, A = 0.18=h24-th26-A0.18,h24-th25-A0.18,h24-th25-A0.18-seed1"
+# The held-out test again, with the scatter between realisations of a bed added to the law's
+# error (rheology.held_out_test's with_bed_scatter): the two seeds above as realisations of the
+# held-out 16 d bed, and three more seeds of the quick job and the second 25 deg, A = 0.18 bed
+# for the scatter only (reports/replicates/make.sh makes the same runs).
+for seed in 1 2 3; do
+  go quick-seed$seed --set run.seed=$seed
+done
+python "$here/held_out_scatter.py" "$here/base-layer" "$here/base-layer" \
+  --replicate "$runs/h16-th26-A0.1-seed1=h16-th26-A0.1" \
+  --replicate "$runs/h16-th26-A0.1-seed2=h16-th26-A0.1" \
+  --run "$runs/quick" --run "$runs/quick-seed1" --run "$runs/quick-seed2" \
+  --run "$runs/quick-seed3" --run "$runs/h24-th25-A0.18" --run "$runs/h24-th25-A0.18-seed1"

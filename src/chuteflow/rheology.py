@@ -363,8 +363,8 @@ def bed_scatter(per_run: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for key in _OFFSETS:
         groups: dict[str, list[float]] = {}
-        for q in per_run:
-            if _usable(q, key):
+        for q in per_run:  # the values alone: a quoted error is not needed
+            if q["steady"] and math.isfinite(q[key]):
                 groups.setdefault(q["state_group"], []).append(q[key])
         many = [np.array(v) for v in groups.values() if len(v) > 1]
         dof = sum(v.size - 1 for v in many)
