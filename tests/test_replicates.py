@@ -104,6 +104,8 @@ def test_the_command_writes_the_comparison_and_refuses_what_it_cannot_compare(tm
     text = capsys.readouterr().out
     assert "theta 25, A 0.1, H 24, 10 x 10 d: r0, r1, r2" in text
     assert "plug_thickness: scatter / quoted error 2.00" in text
+    assert "quoted errors too small (the 68 % interval above 1): plug_thickness\n" in text
+    assert "quoted errors too large (below 1): omega.h/2\n" in text
     for f in ("replicates.json", "replicates.csv", "pooled.csv", "replicates.png"):
         assert (out / f).stat().st_size > 0
     stored = json.loads((out / "replicates.json").read_text())

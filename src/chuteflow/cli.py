@@ -298,6 +298,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{key}: scatter / quoted error {q['ratio']:.2f} (68 %: "
                       f"{q['ratio_lo']:.2f}-{q['ratio_hi']:.2f}; chi2 {q['chi2']:.1f} for "
                       f"{q['dof']} dof, p = {q['p']:.2g})")  # fmt: skip
+            under = [k for k, q in rep.pooled.items() if q["ratio_lo"] > 1]
+            over = [k for k, q in rep.pooled.items() if q["ratio_hi"] < 1]
+            print(f"quoted errors too small (the 68 % interval above 1): {', '.join(under) or '-'}"
+                  f"\nquoted errors too large (below 1): {', '.join(over) or '-'}")
             print(f"chuteflow: results in {args.output}")
             return 0
         if args.command == "steadiness":
