@@ -102,7 +102,9 @@ def test_the_command_writes_the_comparison_and_refuses_what_it_cannot_compare(tm
     out = tmp_path / "out"
     assert main(["replicates", *map(str, runs), "-o", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "theta 25, A 0.1, H 24, 10 x 10 d: r0, r1, r2" in text
+    assert "theta 25, A 0.1, H 24, 10 x 10 d: r0, r1, r2\n  regime_rule.ke_per_grain: 7.1, " \
+        "between realisations +- 0.1 (none quoted)\n  plug_thickness: 4.1, between " \
+        "realisations +- 0.1 (quoted +- 0.05)\n  omega.h/2: 8.2," in text
     assert "plug_thickness: scatter / quoted error 2.00" in text
     assert "quoted errors too small (the 68 % interval above 1): plug_thickness\n" in text
     assert "quoted errors too large (below 1): omega.h/2\n" in text

@@ -3,6 +3,9 @@
 held-out beds as its ``local_rheology.json`` gives them, other realisations of them placed
 against its laws (``points_against``, no fit made again; each takes the law's error of the bed
 it replicates), and more runs that only add to the scatter (grouped by their state points).
+A realisation given with ``--replicate`` should be analysed as the study's runs were (the
+same averaging window); the runs of ``--run`` only need to be analysed alike among
+themselves.
 
     python reports/rheology/held_out_scatter.py STUDY_DIR OUTDIR \
         [--replicate RUN_DIR=STUDY_RUN] ... [--run RUN_DIR] ...
@@ -80,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
         names.setdefault(q["state_group"], []).append(q["run"])
     for q in extra:
         group = names[q["state_group"]]
-        q["state_group"] = group[0]
+        q["state_group"] = f"{group[0]} (added)"  # apart from a stored run of that name
         lines.append(f"{q['run']} (scatter only, with {', '.join(group)}): I "
                      f"{100 * q['I_offset']:+.1f} %, phi {q['phi_offset']:+.4f}; "
                      f"{q['steadiness']}")  # fmt: skip

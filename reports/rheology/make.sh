@@ -77,14 +77,14 @@ python "$here/by_height.py" "$here/base-layer/state_points.csv" "$here/base-laye
   --group "36 d=h36-th25-A0.1,h36-th26-A0.05" \
   --group "24 d, A = 0.18=h24-th26-A0.18,h24-th25-A0.18,h24-th25-A0.18-seed1"
 # The held-out test again, with the scatter between realisations of a bed added to the law's
-# error (rheology.held_out_test's with_bed_scatter): the two seeds above as realisations of the
-# held-out 16 d bed, and three more seeds of the quick job and the second 25 deg, A = 0.18 bed
-# for the scatter only (reports/replicates/make.sh makes the same runs).
+# error (rheology.held_out_test's with_bed_scatter), the scatter from realisations all made
+# and analysed alike: four seeds of the quick job, three of the held-out 16 d bed at 26 deg,
+# A = 0.1 (the first as it is made now; the study's own entry for it stays the stored one)
+# and the two 25 deg, A = 0.18 beds (reports/replicates/make.sh makes the same runs).
 for seed in 1 2 3; do
   go quick-seed$seed --set run.seed=$seed
 done
+scatter=(quick quick-seed1 quick-seed2 quick-seed3 h16-th26-A0.1 h16-th26-A0.1-seed1
+         h16-th26-A0.1-seed2 h24-th25-A0.18 h24-th25-A0.18-seed1)
 python "$here/held_out_scatter.py" "$here/base-layer" "$here/base-layer" \
-  --replicate "$runs/h16-th26-A0.1-seed1=h16-th26-A0.1" \
-  --replicate "$runs/h16-th26-A0.1-seed2=h16-th26-A0.1" \
-  --run "$runs/quick" --run "$runs/quick-seed1" --run "$runs/quick-seed2" \
-  --run "$runs/quick-seed3" --run "$runs/h24-th25-A0.18" --run "$runs/h24-th25-A0.18-seed1"
+  "${scatter[@]/#/--run=$runs/}"

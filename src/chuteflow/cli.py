@@ -4,6 +4,7 @@ lammps | sweep | paper``."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -285,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"chuteflow: results in {args.output}")
             return 0
         if args.command == "replicates":
-            from .replicates import compare_runs, write_replicates
+            from .replicates import HEADLINE, compare_runs, write_replicates
 
             try:
                 rep = compare_runs(args.run_dirs, args.include_unsteady)
@@ -294,6 +295,12 @@ def main(argv: list[str] | None = None) -> int:
             write_replicates(rep, args.output)
             for g, names in rep.groups.items():
                 print(f"{g}: {', '.join(names)}")
+                for row in (r for k in HEADLINE for r in rep.rows
+                            if r["group"] == g and r["key"] == k):  # fmt: skip
+                    quoted = (f"quoted +- {row['quoted']:.2g}" if math.isfinite(row["quoted"])
+                              else "none quoted")  # fmt: skip
+                    print(f"  {row['key']}: {row['mean']:.4g}, between realisations +- "
+                          f"{row['sd']:.2g} ({quoted})")
             for key, q in rep.pooled.items():
                 print(f"{key}: scatter / quoted error {q['ratio']:.2f} (68 %: "
                       f"{q['ratio_lo']:.2f}-{q['ratio_hi']:.2f}; chi2 {q['chi2']:.1f} for "

@@ -44,6 +44,12 @@ STATE_SETTINGS: dict[str, tuple[str, ...] | None] = {
 }  # fmt: skip
 
 
+#: The numbers ``chuteflow replicates`` prints per state point (all are in its files).
+HEADLINE = ("until.flow_time", "regime_rule.ke_per_grain", "plug_thickness",
+            "modified_bagnold.beta", "omega.h/2", "stress_fit.omega.h/2",
+            "contact_lifetimes.survival_0.3tau")
+
+
 def _error_keys() -> dict[str, str]:
     # Every number of the results schema that has an error key: name -> its error's name.
     out = {k: k + "_err" for k in KEYS if k + "_err" in KEYS}
@@ -53,6 +59,9 @@ def _error_keys() -> dict[str, str]:
 
 #: Every number of ``summary.json`` that carries an error, with its error's key.
 ERROR_KEYS: dict[str, str] = _error_keys()
+#: Numbers with no error whose scatter between realisations is worth knowing too.
+NO_ERROR_KEYS = ("regime_rule.ke_per_grain", "surface_height", "until.flow_time",
+                 "plug_thickness_velocity", "contact_lifetimes.fraction_longer_than_0.3tau")
 
 
 def state_point(run_dir: str | Path) -> dict[str, Any]:
@@ -145,7 +154,7 @@ class Replicates(Analysis):
 
     ``include_unsteady``: keep runs the regime rule did not call steady (by default they are
     left out and named in ``left_out``); ``keys``: the numbers to compare (default: every key
-    of :data:`ERROR_KEYS`, then the KE per grain and the surface height, which carry none)."""
+    of :data:`ERROR_KEYS`, then :data:`NO_ERROR_KEYS`, which carry none)."""
 
     groups = result("state point label -> the names of its runs")
     rows = result("per group and number: n, mean, sd (between realisations), quoted (rms of "
@@ -162,7 +171,7 @@ class Replicates(Analysis):
             raise ValueError(f"keys: {', '.join(unknown)} not in the results schema "
                              "(chuteflow.results.KEYS)")
         self.include_unsteady = include_unsteady
-        self.keys = keys or (*ERROR_KEYS, "regime_rule.ke_per_grain", "surface_height")
+        self.keys = keys or (*ERROR_KEYS, *NO_ERROR_KEYS)
 
     def compute(self, runs: list[Realisation]) -> Replicates:
         names = [r.name for r in runs]
