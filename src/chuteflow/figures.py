@@ -524,7 +524,7 @@ def replicates(rep: Any, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 0.16 * len(rep.pooled) + 1.4))
     rep.plot(ax)
     groups = [f"{g}: {len(m)} runs" for g, m in rep.groups.items() if len(m) > 1]
-    ax.set_title(textwrap.fill("; ".join(groups), 110), fontsize=7)
+    ax.set_title(textwrap.fill("; ".join(groups), 80), fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

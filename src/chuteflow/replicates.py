@@ -127,7 +127,7 @@ def _scatter(y: np.ndarray, e: np.ndarray) -> dict[str, Any]:
     """One group's values of one number with their quoted errors (NaN: none quoted)."""
     ok = np.isfinite(e) & (e > 0)
     out = {"n": int(y.size), "mean": float(y.mean()), "sd": float(y.std(ddof=1)),
-           "quoted": float(np.sqrt(np.mean(e[ok] ** 2))) if ok.any() else math.nan}
+           "quoted": float(np.median(e[ok])) if ok.any() else math.nan}
     out["ratio"] = out["sd"] / out["quoted"] if ok.any() else math.nan
     if ok.all():
         w = 1.0 / e**2
@@ -157,9 +157,9 @@ class Replicates(Analysis):
     of :data:`ERROR_KEYS`, then :data:`NO_ERROR_KEYS`, which carry none)."""
 
     groups = result("state point label -> the names of its runs")
-    rows = result("per group and number: n, mean, sd (between realisations), quoted (rms of "
-                  "the quoted errors), ratio = sd / quoted, chi2 and dof about the weighted "
-                  "mean")
+    rows = result("per group and number: n, mean, sd (between realisations), quoted (the "
+                  "median quoted error: one run's huge error does not rule it), ratio = sd / "
+                  "quoted, chi2 and dof about the weighted mean")
     pooled = result("per number over the groups with two or more realisations: chi2, dof, "
                     "ratio = sqrt(chi2 / dof) with its 68 % interval, p")
     left_out = result("names of runs left out, with why")
