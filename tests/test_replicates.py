@@ -169,3 +169,23 @@ def test_the_replicates_script_makes_the_rheology_studys_beds_as_that_study_does
         if "-seed" in name:
             base, seed = name.rsplit("-seed", 1)
             assert args == sorted([*reps[base], ("--set", f"run.seed={seed}")]), name
+
+
+def test_a_continuation_of_a_run_is_the_same_realisation_not_a_replicate(tmp_path, capsys):
+    a = _run_dir(tmp_path, "a", 4.0, 0.1)
+    b = _run_dir(tmp_path, "b", 4.4, 0.1, run__seed=1)
+    longer = _run_dir(tmp_path, "a-long", 4.1, 0.1, run__start_from=str(a))
+    again = _run_dir(tmp_path, "a-again", 4.2, 0.1, run__start_from=str(longer))
+    twin = _run_dir(tmp_path, "a-twin", 4.0, 0.1)  # from rest with a's seed: a's copy
+    gone = _run_dir(tmp_path, "c", 3.9, 0.1, run__start_from=str(tmp_path / "nowhere"))
+    tiled = _run_dir(tmp_path, "a-tiled", 4.3, 0.1, run__start_from=str(a), run__seed=5,
+                     run__replicate=(2, 1))
+    got = {d.name: load_realisation(d).realisation for d in (a, b, longer, again, gone, tiled)}
+    assert got == {"a": "seed 0", "b": "seed 1", "a-long": "seed 0", "a-again": "seed 0",
+                   "c": "from nowhere", "a-tiled": "seed 0, tiled 2 x 1, seed 5"}
+    rep = Replicates().compute([load_realisation(d) for d in (a, b, longer, again, twin, gone)])
+    assert rep.groups == {"theta 25, A 0.1, H 24, 10 x 10 d": ["a", "c", "b"]}  # by seed
+    assert rep.left_out == {n: "the same realisation as a (seed 0)"
+                            for n in ("a-long", "a-again", "a-twin")}  # fmt: skip
+    assert main(["replicates", str(a), str(longer), str(b), "-o", str(tmp_path / "o")]) == 0
+    assert "a-long left out (the same realisation as a (seed 0))\n" in capsys.readouterr().err

@@ -516,6 +516,7 @@ def test_a_runs_state_point_comes_from_its_config_and_is_stored_with_its_inputs(
     assert load_run(dirs[0] / "analysis").state == a  # the analysis directory given itself
     inputs = store_inputs(dirs, [], tmp_path / "out")
     assert [load_run(inputs / n).state for n in "abc"] == [a, b, c]
+    assert [load_run(inputs / n).realisation for n in "abc"] == ["seed 0", "seed 1", "seed 0"]
     _write_run(tmp_path / "bare", _run(25.0, 0.05))
     assert load_run(tmp_path / "bare").state is None
     fitted = []
@@ -580,3 +581,19 @@ def test_a_stored_studys_held_out_test_is_made_again_with_replicates_of_its_beds
     assert "with the scatter between realisations: mean" in printed
     with pytest.raises(SystemExit, match="'zz' is not a run of"):
         script.main([str(study), str(tmp_path / "out"), "--replicate", f"{tmp_path / 'a1'}=zz"])
+
+
+def test_a_continuation_of_a_bed_adds_nothing_to_its_scatter():
+    from dataclasses import replace
+
+    rng = np.random.default_rng(9)
+    runs = _runs()
+    a, b = _realisations(26.0, 0.07, 2, "a", 0.003, rng=rng)
+    a, b = replace(a, realisation="seed 0"), replace(b, realisation="seed 1")
+    longer = replace(b, name="b-long", phi=b.phi + 0.004)  # b continued: b's realisation
+    lr = LocalRheology().compute(runs, held_out=[a, b, longer])
+    assert lr.bed_scatter["phi_offset"]["dof"] == 1
+    assert lr.bed_scatter["phi_offset"]["sd"] == pytest.approx(
+        abs(lr.held_out[0]["phi_offset"] - lr.held_out[1]["phi_offset"]) / math.sqrt(2))
+    assert lr.held_out[2]["realisation"] == "seed 1"
+    assert lr.held_out_test["phi_offset"]["with_bed_scatter"]["n_state_points"] == 1

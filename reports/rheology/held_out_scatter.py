@@ -42,6 +42,7 @@ def against_study(run_dir: str, study: dict, twin: dict | None) -> dict:
     dphi = (np.array(p["phi"]) - np.array(p["phi_fit"]))[keep]
     q = {"run": r.name, "steady": r.steady, "steadiness": r.steadiness,
          "state_group": twin["run"] if twin else (r.state or r.name),
+         "realisation": r.realisation,
          "I_offset": float(i.sum() / i_law.sum() - 1.0), "phi_offset": float(dphi.mean()),
          "velocity_offset": math.nan, "velocity_offset_err": math.nan}  # fmt: skip
     for key in ("I_offset", "phi_offset"):

@@ -84,14 +84,48 @@ def state_point(run_dir: str | Path) -> dict[str, Any]:
     return out
 
 
+def _parent(run_dir: Path, start_from: str) -> Path | None:
+    # The run that run.start_from names, as given, as its run recorded it resolved, or beside
+    # this one by name; None where none of them holds a run.
+    s = run_dir / "analysis" / "summary.json"
+    recorded = (json.loads(s.read_text()).get("start_from") or {}).get("start_from") \
+        if s.exists() else None  # fmt: skip
+    for cand in (Path(start_from), Path(recorded or start_from),
+                 run_dir.parent / Path(start_from).name):  # fmt: skip
+        if (cand / "config.toml").exists():
+            return cand
+    return None
+
+
+def realisation(run_dir: str | Path) -> str:
+    """Which realisation a run is, in words: the seed of the run from rest it descends from by
+    ``run.start_from`` (its base and packing), with the seed of every tiling on the way (the
+    copies' kicks); where an ancestor is not at hand, its directory's name. Runs of one state
+    point and one realisation are one bed, not replicates."""
+    d, tilings = Path(run_dir), []
+    for _ in range(1000):
+        run = from_dict(tomllib.loads((d / "config.toml").read_text())).run
+        if run.start_from is None:
+            return ", ".join([f"seed {run.seed}", *reversed(tilings)])
+        if tuple(run.replicate) != (1, 1):
+            tilings.append(f"tiled {run.replicate[0]} x {run.replicate[1]}, seed {run.seed}")
+        parent = _parent(d, str(run.start_from))
+        if parent is None:
+            return ", ".join([f"from {Path(str(run.start_from)).name}", *reversed(tilings)])
+        d = parent
+    raise ValueError(f"{run_dir}: run.start_from runs in a circle")
+
+
 @dataclass
 class Realisation:
-    """One run: its name, seed, state point (:func:`state_point`) and analysis summary."""
+    """One run: its name, seed, state point (:func:`state_point`), which realisation it is
+    (:func:`realisation`) and its analysis summary."""
 
     name: str
     seed: int
     state: dict[str, Any]
     summary: dict[str, Any]
+    realisation: str = ""
 
     @property
     def regime(self) -> str:
@@ -115,7 +149,8 @@ def load_realisation(run_dir: str | Path) -> Realisation:
         raise FileNotFoundError(f"{d}: no analysis/summary.json (run 'chuteflow analyze {d}' "
                                 "first)")
     seed = from_dict(tomllib.loads((d / "config.toml").read_text())).run.seed
-    return Realisation(d.name or str(d), int(seed), state, json.loads(s.read_text()))
+    return Realisation(d.name or str(d), int(seed), state, json.loads(s.read_text()),
+                       realisation(d))
 
 
 def _number(summary: dict[str, Any], key: str) -> float:
@@ -162,7 +197,8 @@ class Replicates(Analysis):
                   "quoted, chi2 and dof about the weighted mean")
     pooled = result("per number over the groups with two or more realisations: chi2, dof, "
                     "ratio = sqrt(chi2 / dof) with its 68 % interval, p")
-    left_out = result("names of runs left out, with why")
+    left_out = result("names of runs left out, with why: not steady, or the same realisation "
+                      "of a state point as a run given before")
 
     def __init__(self, include_unsteady: bool = False,
                  keys: tuple[str, ...] | None = None) -> None:  # fmt: skip
@@ -182,8 +218,14 @@ class Replicates(Analysis):
                          if not (self.include_unsteady or r.regime == "steady")}  # fmt: skip
         kept = [r for r in runs if r.name not in self.left_out]
         by_state: dict[str, list[Realisation]] = {}
+        seen: dict[tuple[str, str], str] = {}
         for r in kept:
-            by_state.setdefault(json.dumps(r.state, sort_keys=True), []).append(r)
+            key = json.dumps(r.state, sort_keys=True)
+            first = seen.setdefault((key, r.realisation), r.name)
+            if first != r.name:  # a continuation or a copy: the same bed again
+                self.left_out[r.name] = f"the same realisation as {first} ({r.realisation})"
+                continue
+            by_state.setdefault(key, []).append(r)
         groups: dict[str, list[Realisation]] = {}
         for members in by_state.values():
             label = members[0].label
@@ -246,8 +288,8 @@ def compare_runs(run_dirs: list[str | Path], include_unsteady: bool = False) -> 
                          "one state point)")
     rep = Replicates(include_unsteady).compute([load_realisation(d) for d in run_dirs])
     for name, why in rep.left_out.items():
-        print(f"chuteflow replicates: {name} left out ({why}; --include-unsteady keeps it)",
-              file=sys.stderr)
+        hint = "; --include-unsteady keeps it" if why.startswith("regime") else ""
+        print(f"chuteflow replicates: {name} left out ({why}{hint})", file=sys.stderr)
     return rep
 
 

@@ -89,6 +89,8 @@ class RunPoints:
     #: its state point (``replicates.state_point`` as sorted JSON): runs sharing one are
     #: realisations of one bed, whose scatter is a bed's own error; None: not known
     state: str | None = None
+    #: which realisation it is (``replicates.realisation``): a continuation is its parent's
+    realisation: str | None = None
 
     @property
     def coh(self) -> np.ndarray:
@@ -148,25 +150,27 @@ def _analysis_dir(run_dir: str | Path) -> Path:
     return a
 
 
-def _state(run_dir: Path, summary: dict[str, Any]) -> str | None:
-    # A run's state point from its config.toml (beside analysis/, or above it where the
-    # analysis directory itself is given), else as store_inputs kept it.
-    from .replicates import state_point
+def _state(run_dir: Path, summary: dict[str, Any]) -> tuple[str | None, str | None]:
+    # A run's state point (as sorted JSON) and realisation from its config.toml (beside
+    # analysis/, or above it where the analysis directory itself is given), else as
+    # store_inputs kept them.
+    from .replicates import realisation, state_point
 
     d = run_dir.parent if (run_dir / "summary.json").exists() else run_dir
     if (d / "config.toml").exists():
-        return json.dumps(state_point(d), sort_keys=True)
+        return json.dumps(state_point(d), sort_keys=True), realisation(d)
     stored = summary.get("state_point")
-    return None if stored is None else json.dumps(stored, sort_keys=True)
+    return (None if stored is None else json.dumps(stored, sort_keys=True),
+            summary.get("realisation"))  # fmt: skip
 
 
 def store_inputs(run_dirs: list[str | Path], held_out: list[str | Path],
                  outdir: str | Path) -> Path:
     """What ``load_run`` reads of each run, into ``outdir/inputs/NAME/`` (summary.json cut to
-    the keys it reads, with the run's state point; rheology.csv, profile_mean.csv: some kB a
-    run), and ``inputs/runs.json``
-    naming the runs given to fit and those held out, so that a study can be fitted again
-    (``stored_inputs``, ``chuteflow rheology --inputs``) once its run directories are gone."""
+    the keys it reads, with the run's state point and realisation; rheology.csv,
+    profile_mean.csv: some kB a run), and ``inputs/runs.json`` naming the runs given to fit
+    and those held out, so that a study can be fitted again (``stored_inputs``, ``chuteflow
+    rheology --inputs``) once its run directories are gone."""
     inputs = Path(outdir) / "inputs"
     names: dict[str, list[str]] = {"fitted": [], "held_out": []}
     for group, dirs in (("fitted", run_dirs), ("held_out", held_out)):
@@ -177,9 +181,9 @@ def store_inputs(run_dirs: list[str | Path], held_out: list[str | Path],
             dest = inputs / name
             dest.mkdir(parents=True, exist_ok=True)
             cut = {k: s[k] for k in _SUMMARY_KEYS if k in s}
-            state = _state(Path(d), s)
+            state, which = _state(Path(d), s)
             if state is not None:
-                cut["state_point"] = json.loads(state)
+                cut["state_point"], cut["realisation"] = json.loads(state), which
             atomic_write_text(dest / "summary.json", json.dumps(cut, indent=1))
             for f in _RUN_FILES:
                 if (a / f).exists():
@@ -213,6 +217,7 @@ def load_run(run_dir: str | Path) -> RunPoints:
                                 "flowing layer had no sheared bins)")
     _, rh = read_csv(a / "rheology.csv")
     _, pr = read_csv(a / "profile_mean.csv")
+    state, which = _state(d, s)
     return RunPoints(
         name=d.name or str(d), theta=float(s["theta"]), A=float(s["A"]),
         bond_number=float(s.get("bond_number") or 0.0), regime=str(s.get("regime")),
@@ -222,7 +227,7 @@ def load_run(run_dir: str | Path) -> RunPoints:
         plug_thickness_eq11=float(s.get("plug_thickness_eq11") or 0.0),
         z=rh["z"], inertial=rh["I"], mu=rh["mu"], phi=rh["phi"], szz=rh["szz"],
         profile_z=pr["z"], profile_szz=pr["szz"], profile_vx=pr.get("vx"),
-        profile_vx_err=pr.get("vx_err"), state=_state(d, s))  # fmt: skip
+        profile_vx_err=pr.get("vx_err"), state=state, realisation=which)  # fmt: skip
 
 
 def plug_from_stress(z: np.ndarray, szz: np.ndarray, surface_height: float,
@@ -345,13 +350,27 @@ def _offset_trend(per_run: list[dict[str, Any]]) -> dict[str, Any]:
             "chi2_per_dof_no_offset": float(((y * w) ** 2).sum()) / len(q), "n": len(q)}
 
 
-#: The offsets the held-out test reads, each with the key of its error.
+#: The offsets the held-out test reads (each with its error under KEY_err).
 _OFFSETS = ("I_offset", "velocity_offset", "phi_offset")
 
 
 def _usable(q: dict[str, Any], key: str) -> bool:
     return bool(q["steady"] and math.isfinite(q[key]) and math.isfinite(q[key + "_err"])
                 and q[key + "_err"] > 0)  # fmt: skip
+
+
+def _by_state(rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+    # The rows per state_group, one per realisation (a continuation of a run given beside it
+    # is the same bed again).
+    out: dict[str, list[dict[str, Any]]] = {}
+    seen: set[tuple[str, str]] = set()
+    for q in rows:
+        which = q.get("realisation")
+        if which and (q["state_group"], which) in seen:
+            continue
+        seen.add((q["state_group"], which or q["run"]))
+        out.setdefault(q["state_group"], []).append(q)
+    return out
 
 
 def bed_scatter(per_run: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -362,11 +381,8 @@ def bed_scatter(per_run: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     {} for an offset without such a group."""
     out: dict[str, dict[str, Any]] = {}
     for key in _OFFSETS:
-        groups: dict[str, list[float]] = {}
-        for q in per_run:  # the values alone: a quoted error is not needed
-            if q["steady"] and math.isfinite(q[key]):
-                groups.setdefault(q["state_group"], []).append(q[key])
-        many = [np.array(v) for v in groups.values() if len(v) > 1]
+        groups = _by_state([q for q in per_run if q["steady"] and math.isfinite(q[key])])
+        many = [np.array([q[key] for q in g]) for g in groups.values() if len(g) > 1]
         dof = sum(v.size - 1 for v in many)
         if dof:
             ss = sum(float(((v - v.mean()) ** 2).sum()) for v in many)
@@ -403,13 +419,10 @@ def held_out_test(fitted: list[dict[str, Any]], held: list[dict[str, Any]],
         sc = (scatter or {}).get(key)
         if not sc:
             continue
-        groups: dict[str, list[tuple[float, float]]] = {}
-        for h in held:
-            if _usable(h, key):
-                groups.setdefault(h["state_group"], []).append((h[key], h[key + "_err"]))
-        gy = np.array([np.mean([v for v, _ in g]) for g in groups.values()])
-        ge2 = np.array([np.mean([e * e for _, e in g]) + sc["sd"] ** 2 / len(g)
-                        for g in groups.values()])  # fmt: skip
+        groups = _by_state([h for h in held if _usable(h, key)]).values()
+        gy = np.array([np.mean([h[key] for h in g]) for g in groups])
+        ge2 = np.array([np.mean([h[key + "_err"] ** 2 for h in g]) + sc["sd"] ** 2 / len(g)
+                        for g in groups])  # fmt: skip
         chi2 = float((gy**2 / ge2).sum())
         out[key]["with_bed_scatter"] = {
             "bed_scatter": sc["sd"], "bed_scatter_dof": sc["dof"],
@@ -724,6 +737,7 @@ class LocalRheology(Analysis):
         for r, q in zip(every, self.per_run + self.held_out, strict=True):
             # runs of no known state point are beds of their own
             q["state_group"] = first.setdefault(r.state, r.name) if r.state else r.name
+            q["realisation"] = r.realisation
         self.bed_scatter = bed_scatter(self.per_run + self.held_out)
         self.held_out_test = held_out_test(self.per_run, self.held_out, self.bed_scatter)
         self.velocity = {r.name: (r.profile_z, self._velocity(fr, r)) for r in every}
