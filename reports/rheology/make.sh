@@ -3,9 +3,9 @@
 # 25, 26 and 27 deg and A = 0 to 0.15 (and 23 deg, A = 0, which is not steady), and seven
 # 16 d and 36 d beds the fitted law predicts: every run, then `chuteflow rheology` into this
 # folder; then the base layer's reach by height and Coh (by_height.py), with five more beds;
-# last, the held-out test with the scatter between realisations (held_out_scatter.py, four
-# more seeds of the quick job). Runs already finished are kept (their analysis/summary.json
-# marks them). About 6 h on 2 cores.
+# last, the held-out test with the scatter between realisations (held_out_scatter.py, seven
+# more runs: seeds of the quick job and of two beds). Runs already finished are kept (their
+# analysis/summary.json marks them). About 7 h on 2 cores.
 # Usage: bash reports/rheology/make.sh [RUNS_DIR]   (default: runs)
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
@@ -78,14 +78,20 @@ python "$here/by_height.py" "$here/base-layer/state_points.csv" "$here/base-laye
   --group "24 d, A = 0.18=h24-th26-A0.18,h24-th25-A0.18,h24-th25-A0.18-seed1"
 # The held-out test again, with the scatter between realisations of a bed added to the law's
 # error (rheology.held_out_test's with_bed_scatter), the scatter from realisations all made
-# and analysed alike: five seeds of the quick job, three of the held-out 16 d bed at 26 deg,
+# and analysed alike: five seeds of the quick job, five of the held-out 16 d bed at 26 deg,
 # A = 0.1 (the first as it is made now; the study's own entry for it stays the stored one)
-# and the two 25 deg, A = 0.18 beds (reports/replicates/make.sh makes the same runs).
+# and three of the 25 deg, A = 0.18 bed (reports/replicates/make.sh makes the same runs).
 for seed in 1 2 3 4; do
   go quick-seed$seed --set run.seed=$seed
 done
+for seed in 3 4; do
+  go h16-th26-A0.1-seed$seed --set geometry.H=16 --set run.theta=26 --set contact.A=0.1 \
+    --set run.seed=$seed "${depth[@]}"
+done
+go h24-th25-A0.18-seed2 --set run.theta=25 --set contact.A=0.18 --set run.seed=2 "${depth[@]}"
 scatter=(quick quick-seed1 quick-seed2 quick-seed3 quick-seed4 h16-th26-A0.1
-         h16-th26-A0.1-seed1 h16-th26-A0.1-seed2 h24-th25-A0.18 h24-th25-A0.18-seed1)
+         h16-th26-A0.1-seed1 h16-th26-A0.1-seed2 h16-th26-A0.1-seed3 h16-th26-A0.1-seed4
+         h24-th25-A0.18 h24-th25-A0.18-seed1 h24-th25-A0.18-seed2)
 for fit in "$here" "$here/base-layer"; do  # the laws with the base's layer and without it
   python "$here/held_out_scatter.py" "$fit" "$fit" "${scatter[@]/#/--run=$runs/}"
 done
