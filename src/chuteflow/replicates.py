@@ -134,10 +134,9 @@ class Realisation:
     @property
     def label(self) -> str:
         """The state point in a few words: theta, A, H and the box."""
-        g, c = self.state["geometry"], self.state["contact"]
-        nx, ny = self.state["run"].get("replicate") or (1, 1)
+        g, c = self.state["geometry"], self.state["contact"]  # a tiled run's is tiled
         return (f"theta {self.state['run']['theta']:g}, A {c['A']:g}, H {g['H']:g}, "
-                f"{g['Lx'] * nx:g} x {g['Ly'] * ny:g} d")  # fmt: skip
+                f"{g['Lx']:g} x {g['Ly']:g} d")  # fmt: skip
 
 
 def load_realisation(run_dir: str | Path) -> Realisation:
