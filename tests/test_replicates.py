@@ -171,6 +171,13 @@ def test_the_replicates_script_makes_the_rheology_studys_beds_as_that_study_does
             assert args == sorted([*reps[base], ("--set", f"run.seed={seed}")]), name
 
 
+def test_a_bed_given_by_its_grains_is_labelled_by_them(tmp_path):
+    runs = [_run_dir(tmp_path, f"n{s}", 4.0 + 0.1 * s, 0.1, run__seed=s, geometry__H=None,
+                     geometry__N=4000) for s in range(2)]  # fmt: skip
+    rep = Replicates().compute([load_realisation(d) for d in runs])
+    assert list(rep.groups) == ["theta 25, A 0.1, N 4000, 10 x 10 d"]
+
+
 def test_a_continuation_of_a_run_is_the_same_realisation_not_a_replicate(tmp_path, capsys):
     a = _run_dir(tmp_path, "a", 4.0, 0.1)
     b = _run_dir(tmp_path, "b", 4.4, 0.1, run__seed=1)

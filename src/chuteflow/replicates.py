@@ -135,7 +135,8 @@ class Realisation:
     def label(self) -> str:
         """The state point in a few words: theta, A, H and the box."""
         g, c = self.state["geometry"], self.state["contact"]  # a tiled run's is tiled
-        return (f"theta {self.state['run']['theta']:g}, A {c['A']:g}, H {g['H']:g}, "
+        size = f"H {g['H']:g}" if g["H"] is not None else f"N {g['N'] or '-'}"
+        return (f"theta {self.state['run']['theta']:g}, A {c['A']:g}, {size}, "
                 f"{g['Lx']:g} x {g['Ly']:g} d")  # fmt: skip
 
 
