@@ -26,7 +26,13 @@ import numpy as np
 
 from chuteflow.files import atomic_write_text
 from chuteflow.results import clean
-from chuteflow.rheology import bed_scatter, held_out_test, load_run, points_against
+from chuteflow.rheology import (
+    bed_scatter,
+    held_out_test,
+    inertial_offset,
+    load_run,
+    points_against,
+)
 
 OFFSETS = (("I_offset", 100, ".1f", " %"), ("velocity_offset", 100, ".1f", " %"),
            ("phi_offset", 1, ".4f", ""))  # fmt: skip
@@ -43,7 +49,7 @@ def against_study(run_dir: str, study: dict, twin: dict | None) -> dict:
     q = {"run": r.name, "steady": r.steady, "steadiness": r.steadiness,
          "state_group": twin["run"] if twin else (r.state or r.name),
          "realisation": r.realisation,
-         "I_offset": float(i.sum() / i_law.sum() - 1.0), "phi_offset": float(dphi.mean()),
+         "I_offset": inertial_offset(i, i_law), "phi_offset": float(dphi.mean()),
          "velocity_offset": math.nan, "velocity_offset_err": math.nan}  # fmt: skip
     for key in ("I_offset", "phi_offset"):
         q[key + "_err"] = twin[key + "_err"] if twin else math.nan

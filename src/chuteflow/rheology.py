@@ -500,6 +500,13 @@ def points_against(runs: list[RunPoints], study: dict[str, Any]) -> dict[str, li
     return _points_table(runs, 0, float(study.get("base_layer", 0.0)), fr, di)
 
 
+def inertial_offset(inertial: np.ndarray, i_law: np.ndarray) -> float:
+    """How far a run's bins lie off the friction law, as the relative change of I:
+    sum I / sum I_law - 1 (> 0: faster). A mean of ratios would be ruled by the bins near the
+    yield line, where I_law is near 0."""
+    return float(np.sum(inertial) / np.sum(i_law) - 1.0)
+
+
 #: What ``LocalRheology`` computes for one run from one law, in this order (each replicate of
 #: the jackknife computes them all, for every run).
 _PER_RUN = ("I_offset", "coh_stop", "plug_thickness_yield", "plug_thickness_rheology",
@@ -627,10 +634,7 @@ class LocalRheology(Analysis):
     @classmethod
     def _numbers(cls, law: _Law, dilatancy: _Law, r: RunPoints) -> np.ndarray:
         """``_PER_RUN`` for run ``r`` from the friction ``law`` and the ``dilatancy`` law."""
-        i_law = law.inertial_for(r.mu, r.coh)
-        # sum I / sum I_law - 1 (> 0: faster): a mean of ratios would be ruled by the points
-        # near the yield line, where I_law is near 0.
-        offset = float(np.sum(r.inertial) / np.sum(i_law) - 1.0)
+        offset = inertial_offset(r.inertial, law.inertial_for(r.mu, r.coh))
         cs, w_yield, w_rate = cls._plug(law, r)
         _, k1 = cls._velocity_bins(r)
         u_s = cls._velocity(law, r)[k1] if k1 >= 0 else math.nan
