@@ -992,30 +992,42 @@ def test_contact_orientation_counts_a_pair_that_touches_again_soon_as_a_recontac
                       .recontact["births"].value)  # fmt: skip
 
 
+def _fabric_sums(rng, blocks, per_block, contacts, nbins=14):
+    # Contacts at 2-14 d above the bottom of the base, normals about 135 deg spread by 20 deg:
+    # per block, bin (1 d, by the midpoint) and [count, nn_xx, nn_zz, nn_xz] summed over samples.
+    sums = np.zeros((blocks, nbins, 4))
+    for b in range(blocks):
+        for _ in range(per_block):
+            zm, n = rng.uniform(2.0, 14.0, contacts), _normals_at(rng, 135.0, 20.0, contacts)
+            k = np.floor(zm).astype(int)
+            for c, w in enumerate((np.ones(contacts), n[:, 0] ** 2, n[:, 2] ** 2,
+                                   n[:, 0] * n[:, 2])):  # fmt: skip
+                sums[b, :, c] += np.bincount(k, w, minlength=nbins)
+    return sums
+
+
 def test_fabric_profile_reads_the_fabric_and_the_contact_stress_by_height(tmp_path):
     from chuteflow.analysis import FabricProfile, Profile
-    from chuteflow.files import read_csv
-    from chuteflow.measure import ContactFabric
 
-    # Contacts at 2-14 d above a base whose top is at 2 d: normals about 135 deg spread by
-    # 20 deg (an anisotropy exp(-2 s^2) = 0.784), 40 per sample, 30 samples in blocks of 10.
+    # 400 contacts per sample (an anisotropy exp(-2 s^2) = 0.784 for a 20 deg spread), 30
+    # samples in blocks of 10, as a contact_fabric.csv of a run before 2026-12-23 has them.
     rng = np.random.default_rng(11)
-    fab = ContactFabric(dz=1.0, block_samples=10)
-    for _ in range(30):
-        fab.add(rng.uniform(2.0, 14.0, 400), _normals_at(rng, 135.0, 20.0, 400))
-    fab.write(tmp_path / "contact_fabric.csv")
-    _, table = read_csv(tmp_path / "contact_fabric.csv")
-    assert set(table["block"]) == {0, 1, 2} and np.all(table["samples"] == 10)
+    sums = _fabric_sums(rng, 3, 10, 400)
+    b, k = np.meshgrid(np.arange(3), np.arange(14), indexing="ij")
+    table = {"block": b.ravel(), "samples": np.full(b.size, 10), "z_lo": k.ravel() * 1.0,
+             "z_hi": k.ravel() + 1.0,
+             **{c: sums[:, :, m].ravel() for m, c in enumerate(("count", "nn_xx", "nn_zz",
+                                                                 "nn_xz"))}}  # fmt: skip
     # A contact stress whose most compressive axis is at 130 deg with a ratio of 0.4 (the
     # symmetric part: sxz_c and szx_c differ by an antisymmetric part that must not count).
-    z = np.arange(0.5, 14.0, 1.0)
+    z = np.arange(0.5, 12.0, 1.0)  # above the base's top at 2 d
     p0, r, a = 10.0, 0.4, math.radians(130.0)
     ones = np.ones(z.size)
     extra = {"sxx_c": (p0 + p0 * r * math.cos(2 * a)) * ones,
              "szz_c": (p0 - p0 * r * math.cos(2 * a)) * ones,
              "sxz_c": (p0 * r * math.sin(2 * a) + 1.0) * ones,
              "szx_c": (p0 * r * math.sin(2 * a) - 1.0) * ones}  # fmt: skip
-    p = Profile(z=z, phi=np.where(z < 12.0, 0.58, 0.0), vx=0.2 * z, extra=extra)
+    p = Profile(z=z, phi=np.where(z < 10.0, 0.58, 0.0), vx=0.2 * z, extra=extra)
     fp = FabricProfile().compute(table, 2.0, p, plug_thickness=2.0)
     inside = (fp.z > 0) & (fp.z < 12)
     assert fp.contacts[inside] == pytest.approx(400 / 12, rel=0.15)
@@ -1024,7 +1036,7 @@ def test_fabric_profile_reads_the_fabric_and_the_contact_stress_by_height(tmp_pa
     assert fp.axis[inside] == pytest.approx(135.0, abs=3.0)
     assert fp.stress_axis[inside] == pytest.approx(130.0, abs=1e-9)
     assert fp.stress_ratio[inside] == pytest.approx(0.4, abs=1e-12)
-    assert fp.layer == pytest.approx((0.0, 10.0), abs=0.1)  # surface at 12 d, w = 2 d
+    assert fp.layer == pytest.approx((0.0, 8.0), abs=0.1)  # surface at 10 d, w = 2 d
     assert fp.layer_anisotropy.value == pytest.approx(want, abs=0.01)
     assert 0 < fp.layer_anisotropy.err < 0.01 and 0 < fp.layer_axis.err < 1.0
     assert fp.misalignment.value == pytest.approx(5.0, abs=1.0)
@@ -1033,6 +1045,16 @@ def test_fabric_profile_reads_the_fabric_and_the_contact_stress_by_height(tmp_pa
     assert out["share"] == fp.share.value and out["stress_axis"] == pytest.approx(130.0)
     assert len(fp.rows()) == fp.z.size
     assert fp.parts == {}  # the profile has no parts of the stress
+    # The same contacts as a profile's windows (per d^3 of a 10 x 10 d footprint, the bins
+    # above the base's top): the same fabric, contacts per d^3, errors over the windows.
+    p.extra["fabric_windows"] = sums[:, 2:] / 10 / 100.0
+    pf = FabricProfile().from_profile(p, plug_thickness=2.0)
+    assert pf.z == pytest.approx(z) and pf.contacts == pytest.approx(fp.contacts[2:] / 100)
+    for key in ("axis", "anisotropy", "misalignment", "share"):
+        assert pf.to_dict()[key] == pytest.approx(out[key], rel=1e-12)
+        assert pf.to_dict()[f"{key}_err"] == pytest.approx(out[f"{key}_err"], rel=1e-9)
+    with pytest.raises(ValueError, match="no fabric"):
+        FabricProfile().from_profile(Profile(z=z, phi=p.phi, vx=p.vx))
     # With them: the normal forces carry a deviator 0.3 p along 130 deg, of which the gap's
     # pull 0.05 p along the same axis and -0.1 of the pressure; the tangential the rest.
     def along(ratio, mean):
@@ -1057,12 +1079,6 @@ def test_fabric_profile_reads_the_fabric_and_the_contact_stress_by_height(tmp_pa
     assert bare.layer_anisotropy.value == pytest.approx(want, abs=0.01)
     with pytest.raises(ValueError, match="nn_xz"):
         FabricProfile().compute({k: v for k, v in table.items() if k != "nn_xz"}, 2.0)
-    # The sampler's checkpoint gives it back whole.
-    again = ContactFabric(dz=1.0, block_samples=10)
-    again.restore(fab.state())
-    assert np.array_equal(again.sums, fab.sums) and again.samples == 30
-    with pytest.raises(ValueError, match="block_samples"):
-        ContactFabric(block_samples=0)
 
 
 def test_errors_text_says_whether_the_wander_between_windows_is_in_the_errors():

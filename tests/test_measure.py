@@ -8,7 +8,7 @@ import pytest
 
 from chuteflow import Simulation, preset
 from chuteflow.analysis import average_windows, free_surface, momentum_balance
-from chuteflow.measure import ContactFabric, ContactLifetimes, ProfileSampler
+from chuteflow.measure import ContactLifetimes, ProfileSampler
 from chuteflow.setup import build_chute, tilt
 
 
@@ -156,6 +156,7 @@ def test_a_run_resumed_from_before_the_stress_parts_keeps_its_windows_under_the_
     got = read_profiles(tmp_path / "profiles.csv")
     assert list(got) == list(PROFILE_COLUMNS) and set(got["window"]) == {0, 1}
     assert np.isnan(got["sxx_n"]).all() and np.allclose(got["szz_c"][:10], prof["szz_c"])
+    assert np.isnan(got["fabric_n"]).all()
     assert np.isfinite(got["szz_c"]).all()
 
 
@@ -246,16 +247,15 @@ def test_a_glancing_collision_forms_upstream_and_turns_with_the_shear():
     sim = Simulation.from_grains(x, v, box=(20.0, 20.0), gravity=(0, 0, 0))
     lt, near, shared, near_shared = (ContactLifetimes(-math.inf, math.inf, 1e-3, r)
                                      for r in (1.01, 1.0, 1.01, 1.0))  # fmt: skip
-    fab, fab_shared = ContactFabric(block_samples=100), ContactFabric(block_samples=100)
+    prof = ProfileSampler(12.0, 1.0, 300)  # the fabric, in one window of every sample
     for _ in range(300):
         sim.run(10)
         lt.sample(sim)
         near.sample(sim)
-        fab.sample(sim)
+        prof.sample(sim)
         scan = sim.backend.slab_contacts(-math.inf, math.inf, 1.01**2)
         shared.sample(sim, scan)
         near_shared.sample(sim, scan)
-        fab_shared.sample(sim, scan)
     assert lt.closed_durations.size == 1 and near.closed_durations.size == 1
     n0, n1 = lt.closed_births[0], lt.closed_deaths[0]
     assert n0[2] > 0 and n1[2] > 0 and n0[0] < 0 and n1[0] < 0
@@ -270,12 +270,15 @@ def test_a_glancing_collision_forms_upstream_and_turns_with_the_shear():
         assert np.array_equal(a.closed_deaths, c.closed_deaths)
         assert np.array_equal(a.keys, c.keys) and np.array_equal(a.nlast, c.nlast)
     assert near.closed_durations[0] < lt.closed_durations[0]
-    # The fabric counts the touching samples (1.0 d) in the midpoint's bin, 5.4 d up.
-    assert np.array_equal(fab.sums, fab_shared.sums) and fab.samples == 300
-    touching = fab.sums[:, :, 0].sum()
+    # The fabric counts the touching samples (1.0 d) in the midpoint's bin, 5.4 d up, per
+    # sample and d^3 (a 20 x 20 d box); the normals lie in the x-z plane: xx + zz = 1 each.
+    (win,) = prof.windows
+    per = 300 * 20.0 * 20.0
+    touching = win["fabric_n"].sum() * per
     assert touching == pytest.approx(near.closed_durations[0] / 1e-3, abs=1)
-    assert fab.sums.shape[:2] == (3, 6) and fab.sums[:, 5, 0].sum() == touching
-    assert fab.sums[:, 5, 1:].sum(axis=0)[[0, 1, 2]].sum() == pytest.approx(touching)
+    assert win["fabric_n"][5] * per == pytest.approx(touching, rel=1e-12)
+    assert (win["fabric_xx"][5] + win["fabric_zz"][5]) * per == pytest.approx(touching)
+    assert win["fabric_xz"][5] < 0  # the normals lean back: x < 0 where z > 0
 
 
 def _small_chute(theta, seed, H=18.0):

@@ -131,17 +131,17 @@ def test_one_state_points_numbers_scatter_as_their_draws(tmp_path):
     assert q["ratio_lo"] < 3.0 < q["ratio_hi"] and 2.3 < q["ratio"] < 3.7
 
 
-def _go_lines(script, tmp_path):
+def _go_lines(script, tmp_path, *args):
     """NAME -> the `chuteflow run` arguments a report script's `go` lines resolve to, with
-    `go`, `chuteflow` and `python` stubbed (nothing runs)."""
+    `go`, `chuteflow` and `python` stubbed (nothing runs); ``args`` after the runs' folder."""
     import subprocess
 
     text = script.read_text().replace('. "$here/../go.sh"', 'go() { echo "GO $*"; }')
     stub = tmp_path / script.parent.name / script.name
     stub.parent.mkdir(parents=True, exist_ok=True)
     stub.write_text("chuteflow() { :; }\npython() { :; }\n" + text)
-    runs = tmp_path / f"runs-{script.parent.name}"
-    out = subprocess.run(["bash", str(stub), str(runs)], check=True, capture_output=True,
+    runs = tmp_path / f"runs-{script.parent.name}{'-'.join(('', *args))}"
+    out = subprocess.run(["bash", str(stub), str(runs), *args], check=True, capture_output=True,
                          text=True).stdout  # fmt: skip
     logs = "".join(p.read_text() for p in sorted(runs.glob("*.log")))
     got = {}
@@ -169,6 +169,10 @@ def test_the_replicates_script_makes_the_rheology_studys_beds_as_that_study_does
         if "-seed" in name:
             base, seed = name.rsplit("-seed", 1)
             assert args == sorted([*reps[base], ("--set", f"run.seed={seed}")]), name
+    # `quick`: the quick job's five seeds alone, each as in the whole script
+    quick = _go_lines(reports / "replicates" / "make.sh", tmp_path, "quick")
+    assert set(quick) == {"quick", *(f"quick-seed{s}" for s in range(1, 5))}
+    assert all(quick[n] == reps[n] for n in quick)
 
 
 def test_a_bed_given_by_its_grains_is_labelled_by_them(tmp_path):

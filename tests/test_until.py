@@ -203,8 +203,9 @@ def test_a_small_bed_that_settles_stops_steady_with_its_window_in_the_flat_part(
     assert o["n_births"] > 100 and 0 <= o["births.axis"] < 180 and o["births.axis_err"] > 0
     assert 0 < o["deaths.anisotropy"] < 1 and o["n_deaths"] <= o["n_births"]
     assert (out / "analysis" / "contact_orientation.png").exists()
-    # The touching contacts' fabric over the same span: in a sheared layer with v_x rising
-    # with height, contacts and the contact stress both lie along the compressive quadrant.
+    # The touching contacts' fabric over the averaging window (the profiles'): in a sheared
+    # layer with v_x rising with height, contacts and the contact stress both lie along the
+    # compressive quadrant.
     f = s["contact_fabric"]
     assert 0 < f["anisotropy"] < 1 and f["anisotropy_err"] > 0
     assert 90 < f["axis"] < 180 and 90 < f["stress_axis"] < 180

@@ -139,6 +139,9 @@ def summarize(p: Profile, theta: float, A: float, l: float, regime: Regime | Non
         base_szz = float(np.interp(1.0, p.z, p.szz))
         out["cohesion_number_at_base"] = (
             float(cohesion_number(cc.peak_cohesive_force(), base_szz)) if base_szz else None)
+    if "fabric_windows" in p.extra:
+        objs["fabric"] = FabricProfile().from_profile(p, w)
+        out["contact_fabric"] = objs["fabric"].to_dict()
     return clean(out), objs
 
 
@@ -332,8 +335,8 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     orientation = contact_orientation(bed, base_top, p, objs["plug"].plug_thickness)
     if orientation is not None:
         summary["contact_orientation"] = clean(orientation.to_dict())
-    fabric = None
-    if (d / "contact_fabric.csv").exists():
+    fabric = objs.get("fabric")
+    if fabric is None and (d / "contact_fabric.csv").exists():  # a run before 2026-12-23
         _, table = read_csv(d / "contact_fabric.csv")
         if table and table["block"].size:
             fabric = FabricProfile().compute(table, base_top, p, objs["plug"].plug_thickness)
@@ -382,9 +385,10 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                   f"lifetime {orientation.median:.4g} tau (long)")  # fmt: skip
         figures.contact_orientation(orientation, summary, out / "contact_orientation.png")
     if fabric is not None:
+        per = "d^3" if objs.get("fabric") is fabric else "sample"
         write_csv(out / "contact_fabric.csv", rows=fabric.rows(), fmt=".6g",
                   comment="touching contacts by height: z [d above the base], contacts per "
-                  "sample, the fabric's major axis [deg from the flow direction towards +z] "
+                  f"{per}, the fabric's major axis [deg from the flow direction towards +z] "
                   "and anisotropy (l+ - l-)/(l+ + l-) in the x-z plane, and the contact "
                   "stress's most compressive axis [deg] and ratio (s1 - s2)/(s1 + s2) there")
         figures.contact_fabric(fabric, summary, out / "contact_fabric.png")

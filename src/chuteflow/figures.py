@@ -339,8 +339,9 @@ def contact_fabric(fp: Any, s: dict[str, Any], path: Path) -> None:
     ax[1].set_xlabel("axis in the x-z plane [deg from the flow direction]")
     ax[1].legend(fontsize=7)
     sh = fp.share
+    err = (s.get("contact_fabric") or {}).get("share_err", sh.err)  # the summary's, widened
     text = (f"flowing layer: f = {fp.layer_anisotropy.value:.3f}, s = "
-            f"{fp.layer_stress_ratio:.3f}, f / s = {sh.value:.3f} +- {sh.err:.3f}"
+            f"{fp.layer_stress_ratio:.3f}, f / s = {sh.value:.3f} +- {err:.3f}"
             if math.isfinite(sh.value) else "")
     fig.suptitle(f"touching contacts: A = {s.get('A')}, theta = {s.get('theta')} deg, regime "
                  f"{s.get('regime')}\n{text}", fontsize=9)  # fmt: skip

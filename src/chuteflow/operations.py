@@ -26,7 +26,7 @@ import numpy as np
 from .analysis import Regime, judge_until
 from .engine import Simulation
 from .io import ThermoWriter, thermo_row, write_dump
-from .measure import ContactClusters, ContactFabric, ContactLifetimes, ProfileSampler
+from .measure import ContactClusters, ContactLifetimes, ProfileSampler
 
 
 @dataclass(frozen=True)
@@ -162,17 +162,16 @@ class LifetimeSampling(Operation):
     from ``after`` on (the last lifetime_time of a run of fixed length), or from when the
     until-steady judge arms it; and, every ``cluster_stride``-th time, the bed's contacts for
     the clusters of long-lived contacts (:class:`ContactClusters`) and for the lifetimes by
-    height (``bed``: a :class:`ContactLifetimes` over the whole bed) and the fabric by height
-    (``fabric``, :class:`ContactFabric`); a checkpoint written before the bed's trackers were
-    kept starts them afresh."""
+    height (``bed``: a :class:`ContactLifetimes` over the whole bed); a checkpoint written
+    before the bed's trackers were kept starts them afresh (one's fabric, now in the profiles,
+    is dropped)."""
 
     def __init__(self, lifetimes: ContactLifetimes, every: int, after: int = 0,
                  armed: bool = True, clusters: ContactClusters | None = None,
-                 cluster_stride: int = 5, bed: ContactLifetimes | None = None,
-                 fabric: ContactFabric | None = None) -> None:  # fmt: skip
+                 cluster_stride: int = 5,
+                 bed: ContactLifetimes | None = None) -> None:  # fmt: skip
         self.lifetimes, self.trigger = lifetimes, Trigger(every, after=after)
         self.clusters, self.cluster_stride, self.bed = clusters, cluster_stride, bed
-        self.fabric = fabric
         self.armed = armed
         self.since = math.nan  # flow time [tau] of the first sample since armed
 
@@ -186,7 +185,7 @@ class LifetimeSampling(Operation):
                 self.since = run.flow_time
             scan = None
             if self.lifetimes.samples % self.cluster_stride == 0:
-                bed = [t for t in (self.clusters, self.bed, self.fabric) if t is not None]
+                bed = [t for t in (self.clusters, self.bed) if t is not None]
                 if bed:  # one pass over the list for all, at the widest range
                     r2 = max(t.r2 for t in (*bed, self.lifetimes))
                     scan = run.sim.backend.slab_contacts(-math.inf, math.inf, r2)
@@ -198,7 +197,7 @@ class LifetimeSampling(Operation):
         """Start (or stop) sampling afresh."""
         self.armed = on
         self.since = math.nan
-        for tracker in (self.lifetimes, self.clusters, self.bed, self.fabric):
+        for tracker in (self.lifetimes, self.clusters, self.bed):
             if tracker is not None:
                 tracker.reset()
 
@@ -209,8 +208,7 @@ class LifetimeSampling(Operation):
         return {**self.lifetimes.state(), "lt_armed": np.array(self.armed),
                 "lt_since": np.array(self.since),
                 **(self.clusters.state() if self.clusters is not None else {}),
-                **(self.bed.state("bed_") if self.bed is not None else {}),
-                **(self.fabric.state() if self.fabric is not None else {})}  # fmt: skip
+                **(self.bed.state("bed_") if self.bed is not None else {})}  # fmt: skip
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
         self.lifetimes.restore(state)
@@ -223,11 +221,6 @@ class LifetimeSampling(Operation):
                 self.bed.restore(state, "bed_")
             else:
                 self.bed.reset()
-        if self.fabric is not None:
-            if "fab_sums" in state:
-                self.fabric.restore(state)
-            else:
-                self.fabric.reset()
 
 
 class Thermo(Operation):

@@ -112,6 +112,8 @@ JACKKNIFE_ERRORS = {
     "mu_I_fit.a": "mu_I_fit.a_err",
     "phi_I.phi_0": "phi_I.phi_0_err",
     "phi_I.b": "phi_I.b_err",
+    **{f"contact_fabric.{k}": f"contact_fabric.{k}_err"
+       for k in ("axis", "anisotropy", "misalignment", "share")},
 }
 
 
@@ -245,7 +247,7 @@ SCHEMA: tuple[Key, ...] = (
         ("misalignment", "deg", " (fabric axis - stress axis)"), ("misalignment_err", "deg", ""),
         ("share", "1", " (anisotropy / stress_ratio: 1 where every contact carried the same "
          "normal force)"),
-        ("share_err", "1", " (jackknife over blocks of time)"),
+        ("share_err", "1", ""),
         ("stress_touching_normal", "1", " (the touching pairs' normal forces' part of "
          "stress_ratio)"), ("stress_tangential", "1", " (the tangential forces' part)"),
         ("stress_gap", "1", " (the cohesive gap's pairs' part)"),

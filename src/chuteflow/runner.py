@@ -5,12 +5,12 @@ Output directory layout::
     config.toml        the resolved configuration (every key)
     setup.json         facts about the base, filling and settling
     thermo.csv         kinetic-energy series (units in thermo_units.json)
-    profiles.csv       z-binned profiles and stress, one block per window (profile_units.json)
+    profiles.csv       z-binned profiles, stress and the contacts' fabric, one block per window
+                       (profile_units.json)
     contact_lifetimes.csv  durations of contacts in the slab over the last lifetime_time tau,
                        with heights and normals when first and last seen
     contact_lifetimes_bed.csv  the same anywhere in the bed (lifetimes by height)
     contact_clusters.csv   clusters of long-lived contacts over the same span
-    contact_fabric.csv     the touching contacts' fabric by height over the same span
     settled.npz        state after settling, before tilting
     checkpoint.npz     last good state (atomic; --resume continues from it)
     dumps/dump.<step>.lammpstrj   snapshots (LAMMPS text dump; OVITO, ParaView)
@@ -41,7 +41,6 @@ from .io import THERMO_UNITS, ThermoWriter, thermo_row, write_dump
 from .measure import (
     PROFILE_UNITS,
     ContactClusters,
-    ContactFabric,
     ContactLifetimes,
     ProfileSampler,
 )
@@ -107,8 +106,6 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
         _write_lifetimes(out / "contact_lifetimes_bed.csv", lt.bed)
     if lt.clusters is not None:
         lt.clusters.write(out / "contact_clusters.csv")
-    if lt.fabric is not None:
-        lt.fabric.write(out / "contact_fabric.csv")
     sampler = next(op for op in run.operations if isinstance(op, ProfileSampling)).sampler
     if analyze and sampler.n_windows >= 1:
         try:  # the import too: a long run must not be lost to a module changed under it
@@ -136,9 +133,7 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
     clusters = ContactClusters(interval, o.cluster_age, max(int(round(1.0 / interval)), 1),
                                o.cluster_range)  # fmt: skip
     bed = ContactLifetimes(-math.inf, math.inf, interval, LIFETIME_RANGE)
-    # The fabric of touching contacts, in blocks of 1 tau for its errors.
-    fabric = ContactFabric(block_samples=max(int(round(1.0 / interval)), 1))
-    kw = {"clusters": clusters, "cluster_stride": stride, "bed": bed, "fabric": fabric}
+    kw = {"clusters": clusters, "cluster_stride": stride, "bed": bed}
     if r.until == "steady":  # armed by the judge once the flow is steady
         lt = LifetimeSampling(lifetimes, o.lifetime_every, armed=False, **kw)
     else:  # over the last lifetime_time of the flow

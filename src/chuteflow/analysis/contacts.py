@@ -529,8 +529,9 @@ class ContactOrientation(Analysis):
 class FabricProfile(Analysis):
     """The touching contacts' fabric by height against the contact stress (beyond the paper).
 
-    Per bin of ``contact_fabric.csv`` (:class:`chuteflow.measure.ContactFabric`): contacts per
-    sample, and the fabric <n n>'s major axis [deg from the flow direction towards +z] and
+    Per bin of the profile (its windows' fabric columns, ``profiles.csv`` since 2026-12-23: the
+    touching contacts by their midpoint's bin): contacts per d^3, and the fabric <n n>'s major
+    axis [deg from the flow direction towards +z] and
     anisotropy f = (l+ - l-) / (l+ + l-) in the x-z plane (:func:`_fabric_axis`); beside them
     the contact stress's (eq. 8's contact part, its symmetric part) most compressive axis and
     ratio s = (s1 - s2) / (s1 + s2) in the same plane. Over the flowing layer (the base's top
@@ -539,8 +540,10 @@ class FabricProfile(Analysis):
     and no tangential one, the contact stress would be the fabric times a constant and share
     would be 1; the stress-force-fabric relation (Rothenburg and Bathurst 1989: s = (a_c + a_n
     + a_t) / 2 to first order, f = a_c / 2) reads the rest as the forces' anisotropies.
-    Errors are jackknives over the file's blocks of time (the stress's own error is not in
-    them).
+    Errors are jackknives over the profile's windows (the stress's own error is not in them);
+    the analysis widens them with the jackknife over sixths of the averaging window and the
+    scatter over earlier stretches of the same flow (``results.JACKKNIFE_ERRORS``), as for the
+    flow's fits.
 
     Where the profile has the stress's parts (``sxx_n`` ...: the normal forces alone, and
     those of the pairs in the cohesive gap), the layer's s splits along the stress's axis into
@@ -550,11 +553,14 @@ class FabricProfile(Analysis):
     touching normal forces' own anisotropy adds to the fabric's; ``pressure_gap`` the gap's
     share of the contact pressure (negative: a pull).
 
-    ``compute(table, base_top, profile=None, plug_thickness=0)``: the file's columns, the
-    base's top [d from the bottom of the base], the window's :class:`Profile` and w [d]."""
+    ``from_profile(profile, plug_thickness=0)``: the averaged :class:`Profile` and w [d].
+    ``compute(table, base_top, profile=None, plug_thickness=0)``: a run's own
+    ``contact_fabric.csv`` from before 2026-12-23 (the fabric over the lifetimes' span, in
+    blocks of time; contacts per sample per bin), the base's top [d from the bottom of the
+    base], the window's :class:`Profile` and w [d]."""
 
     z = result("the bins' centres [d from the top of the base]")
-    contacts = result("contacts per sample per bin")
+    contacts = result("contacts per d^3 per bin (per sample per bin from a contact_fabric.csv)")
     axis = result("the fabric's major axis per bin [deg]")
     anisotropy = result("its anisotropy per bin (1)")
     stress_axis = result("the contact stress's most compressive axis per bin [deg] (NaN: none)")
@@ -587,6 +593,20 @@ class FabricProfile(Analysis):
             np.add.at(sums[:, :, c], (block, k), np.asarray(table[name], float))
         samples = np.zeros(nb)
         np.maximum.at(samples, block, np.asarray(table["samples"], float))
+        return self._compute(sums, samples, bins, profile, plug_thickness)
+
+    def from_profile(self, profile: Profile, plug_thickness: float = 0.0) -> FabricProfile:
+        fabric = profile.extra.get("fabric_windows")
+        if fabric is None:
+            raise ValueError("FabricProfile: the profile has no fabric (profiles.csv before "
+                             "2026-12-23, or a window without it)")
+        f = np.asarray(fabric, float)
+        return self._compute(f, np.ones(f.shape[0]), profile.z, profile, plug_thickness)
+
+    def _compute(self, sums: np.ndarray, samples: np.ndarray, bins: np.ndarray,
+                 profile: Profile | None, plug_thickness: float) -> FabricProfile:  # fmt: skip
+        # sums: (block, bin, [count, xx, zz, xz]); samples: each block's; bins: z [d]
+        nb, nk = sums.shape[:2]
         self.z = bins
         total = sums.sum(axis=0)
 

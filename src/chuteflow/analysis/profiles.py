@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..constants import RHO_S
+from ..measure.profiles import FABRIC_COLUMNS
 
 
 @dataclass
@@ -48,7 +49,9 @@ STRESS_PARTS = ("sxx_n", "szz_n", "sxz_n", "sxx_g", "szz_g", "sxz_g")
 def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
                     t_to: float = math.inf) -> Profile:  # fmt: skip
     """Mean of the windows of ``profiles.csv`` that end after ``t_from`` (and by ``t_to``); z from
-    the base top. ``extra["phi_windows"]`` keeps each window's phi (for errors that know time)."""
+    the base top. ``extra["phi_windows"]`` keeps each window's phi (for errors that know time),
+    ``extra["fabric_windows"]`` each window's fabric (window, bin, FABRIC_COLUMNS) where every
+    window has it (``analysis.FabricProfile``)."""
     sel = (prof["t_end"] > t_from + 1e-9) & (prof["t_end"] <= t_to + 1e-9)
     wins = np.unique(prof["window"][sel])
     if wins.size == 0 and math.isfinite(t_to):
@@ -71,6 +74,11 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
         with np.errstate(invalid="ignore"):
             known = np.isfinite(a).all(axis=1)
             mean[key] = a[known].mean(axis=0) if known.any() else np.full(a.shape[1], np.nan)
+    fabric = None
+    if all(k in prof for k in FABRIC_COLUMNS):  # profiles.csv has them since 2026-12-23
+        a = np.stack([[prof[k][prof["window"] == w] for k in FABRIC_COLUMNS] for w in wins])
+        if np.isfinite(a).all():
+            fabric = np.moveaxis(a, 1, 2)  # (window, bin, column)
     # Rate of change of the momentum density per bin (the inertia in the momentum balance of a
     # flow that is not steady): from the instantaneous momentum of the first and last samples
     # of the span where the sampler kept it (exact up to sampling noise), else the trend of the
@@ -102,7 +110,8 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
                "vz": mean["vz"][keep],
                "dmom_dt": dmom[keep], "dmomz_dt": dmomz[keep], "n_windows": np.array(n),
                "phi_windows": stack["phi"][:, keep], "t_span": np.array([t0, t1]),
-               **{k: mean[k][keep] for k in (*contact, *parts)}},
+               **{k: mean[k][keep] for k in (*contact, *parts)},
+               **({} if fabric is None else {"fabric_windows": fabric[:, keep]})},
     )  # fmt: skip
 
 

@@ -1,9 +1,10 @@
-"""Samplers that run inside a simulation (SPEC §6): profiles and stress, contact lifetimes,
-clusters and fabric. ``deposits`` holds what one grain or pair adds to the bins; the backends
-run the loops."""
+"""Samplers that run inside a simulation (SPEC §6): profiles, stress and the contacts' fabric,
+contact lifetimes and clusters. ``deposits`` holds what one grain or pair adds to the bins;
+the backends run the loops."""
 
-from .contacts import FABRIC_COMPONENTS, ContactClusters, ContactFabric, ContactLifetimes
+from .contacts import ContactClusters, ContactLifetimes
 from .profiles import (
+    FABRIC_COLUMNS,
     PROFILE_COLUMNS,
     PROFILE_UNITS,
     ProfileSampler,
@@ -12,11 +13,10 @@ from .profiles import (
 )
 
 __all__ = [
-    "FABRIC_COMPONENTS",
+    "FABRIC_COLUMNS",
     "PROFILE_COLUMNS",
     "PROFILE_UNITS",
     "ContactClusters",
-    "ContactFabric",
     "ContactLifetimes",
     "ProfileSampler",
     "profile_table",

@@ -11,9 +11,10 @@ from ..constants import RADIUS, V_GRAIN
 # Accumulator columns per bin: mass, momentum (3), kinetic tensor (6: xx yy zz xy xz yz), the
 # contact stress r^a F^b (9, a-major), touching-pair ends, grain centres, and the contact
 # stress's part from the normal forces alone, r^a (F.n) n^b (3: xx zz xz), of all pairs and of
-# the pairs in the cohesive gap (not touching).
-MASS, MOM, KIN, CON, NCON, NCEN, NOR, GAP = 0, 1, 4, 10, 19, 20, 21, 24
-NACC = 27
+# the pairs in the cohesive gap (not touching), and the touching contacts' fabric by their
+# midpoint's bin: their count and the sums of n^a n^b of their unit normals (3: xx zz xz).
+MASS, MOM, KIN, CON, NCON, NCEN, NOR, GAP, FAB = 0, 1, 4, 10, 19, 20, 21, 24, 27
+NACC = 31
 KIN_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz")
 KIN_IDX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 
@@ -77,8 +78,9 @@ def make_grain_deposit(slab_volume_compiled, add):
 def make_pair_deposit(contact_ij, min_image, branch_share_compiled, add):
     """Listed pair k = (i, nbr[k]): the contact law at the sampled state with the history held
     (dt = 0), its r_ij^a F_ij^b shared between the bins its branch vector crosses (eq. 8), the
-    same for its normal force alone (apart for a pair in the gap), and its two ends counted
-    for the coordination where the grains touch."""
+    same for its normal force alone (apart for a pair in the gap), and, where the grains touch,
+    its two ends counted for the coordination and its normal's n n in its midpoint's bin (the
+    fabric)."""
 
     def pair_deposit(acc, i, k, x, v, w, frozen, nbr, hist, Lbox, inv_L, params, rcut2, dz,
                      nbins):  # fmt: skip
@@ -102,6 +104,12 @@ def make_pair_deposit(contact_ij, min_image, branch_share_compiled, add):
             bc = int(math.floor(zj / dz))
             if 0 <= bc < nbins:
                 add(acc, bc, NCON, 1.0)
+            bc = int(math.floor(0.5 * (zi + zj) / dz))
+            if 0 <= bc < nbins:
+                add(acc, bc, FAB, 1.0)
+                add(acc, bc, FAB + 1, dx * dx / rsq)
+                add(acc, bc, FAB + 2, dzz * dzz / rsq)
+                add(acc, bc, FAB + 3, dx * dzz / rsq)
         b0 = max(int(math.floor(lo / dz)), 0)
         b1 = min(int(math.floor(hi / dz)), nbins - 1)
         for b in range(b0, b1 + 1):

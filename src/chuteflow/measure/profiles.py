@@ -10,6 +10,10 @@ Binning (z from the bottom of the base, bins of width ``dz`` [d]):
   counting); mass and momentum are shared between bins in the same proportion;
 - v (mass-weighted), granular temperature T = <m |v - vbar|^2> / (3 <m>) about the window's mean
   velocity of the bin, coordination number (touching partners per grain, by centre);
+- the touching contacts' fabric, by the bin of a contact's midpoint: their number per volume
+  ``fabric_n`` and the sums of n^a n^b of their unit normals per volume (``fabric_xx``,
+  ``fabric_zz``, ``fabric_xz``), so that <n^a n^b> = fabric_ab / fabric_n over any span of
+  windows (``analysis.FabricProfile``);
 - stress, eq. 8, in its own sign convention (compression positive):
   sigma_ab = (1/V) [sum_pairs r_ij^a F_ij^b + sum_i m (v_i^a - vbar^a)(v_i^b - vbar^b)],
   F_ij = F_n + F_t + F^c the force on i from j, r_ij = r_i - r_j. Each pair's term is shared
@@ -35,7 +39,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..constants import RHO_S
-from .deposits import CON, GAP, KIN, KIN_IDX, KIN_NAMES, MASS, MOM, NACC, NCEN, NCON, NOR
+from .deposits import CON, FAB, GAP, KIN, KIN_IDX, KIN_NAMES, MASS, MOM, NACC, NCEN, NCON, NOR
 
 if TYPE_CHECKING:
     from ..engine import Simulation
@@ -46,15 +50,18 @@ PROFILE_COLUMNS = (
     "coordination", "sxx", "syy", "szz", "sxy", "sxz", "syz", "szx",
     "sxx_k", "szz_k", "sxz_k", "sxx_c", "szz_c", "sxz_c", "szx_c",
     "sxx_n", "szz_n", "sxz_n", "sxx_g", "szz_g", "sxz_g",
-    "mx_t0", "mz_t0", "mx_t1", "mz_t1",
+    "mx_t0", "mz_t0", "mx_t1", "mz_t1", "fabric_n", "fabric_xx", "fabric_zz", "fabric_xz",
 )  # fmt: skip
+#: The touching contacts' fabric (per d^3, by midpoint), in the order of the deposits' FAB.
+FABRIC_COLUMNS = PROFILE_COLUMNS[-4:]
 #: Columns a profiles.csv written before them lacks (NaN when such a run is resumed).
-NEWER_COLUMNS = ("sxx_n", "szz_n", "sxz_n", "sxx_g", "szz_g", "sxz_g")
+NEWER_COLUMNS = ("sxx_n", "szz_n", "sxz_n", "sxx_g", "szz_g", "sxz_g", *FABRIC_COLUMNS)
 PROFILE_UNITS = {
     "window": "1", "t_start": "tau", "t_end": "tau", "samples": "1", "z": "d (bin centre)",
     "phi": "1", "rho": "m/d^3", "vx": "sqrt(g d)", "vy": "sqrt(g d)", "vz": "sqrt(g d)",
     "T": "g d", "coordination": "1", **{c: "m g/d^2" for c in PROFILE_COLUMNS[12:32]},
-    **{c: "m sqrt(g d)/d^3" for c in PROFILE_COLUMNS[32:]},
+    **{c: "m sqrt(g d)/d^3" for c in PROFILE_COLUMNS[32:36]},
+    **{c: "1/d^3" for c in FABRIC_COLUMNS},
 }  # fmt: skip
 
 
@@ -89,6 +96,7 @@ def profile_table(acc: np.ndarray, samples: int, area: float, dz: float) -> dict
         "sxx_k": kin["xx"], "szz_k": kin["zz"], "sxz_k": kin["xz"],
         "sxx_c": con["xx"], "szz_c": con["zz"], "sxz_c": con["xz"], "szx_c": con["zx"],
         **{f"s{c}_n": normal[c] for c in normal}, **{f"s{c}_g": gap[c] for c in gap},
+        **{c: acc[:, FAB + m] / s / vol for m, c in enumerate(FABRIC_COLUMNS)},
     }  # fmt: skip
     return out
 
