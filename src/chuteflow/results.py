@@ -101,7 +101,9 @@ _REGIME = "KE series over the regime's span"
 JACKKNIFE_ERRORS = {
     "plug_thickness": "plug_thickness_err",
     "bagnold.kappa": "bagnold.kappa_err",
+    "bagnold.v_slip": "bagnold.v_slip_err",
     "modified_bagnold.kappa": "modified_bagnold.kappa_err",
+    "modified_bagnold.v_slip": "modified_bagnold.v_slip_err",
     "modified_bagnold.beta": "modified_bagnold.beta_err",
     "modified_bagnold.h": "modified_bagnold.h_err",
     **{f"omega.{h}": f"omega_err.{h}" for h in ("h/4", "h/2", "3h/4")},
