@@ -60,6 +60,9 @@ def test_quick_preset_plug_fits_inside_the_layer():
         ("[geometry]\nN = 10\nH = 5\n", r"give N .* or H .*not both"),
         ('preset = "nope"\n', r"unknown preset 'nope'"),
         ('[run]\nuntil = "steady"\naverage_time = 5\n', r"lifetime_time = 10 must be below"),
+        ("[output]\nlifetime_probe_every = 5\n",
+         r"output\.lifetime_probe_every = 5 tau: allowed 0 \(no probes\) or above output\."
+         r"lifetime_time = 10"),
         ("[run\n", r"not valid TOML"),
     ],
 )

@@ -250,7 +250,8 @@ def test_more_windows_after_steady_run_on_and_extend_a_finished_run_bit_for_bit(
                          "average_time": 10.0, "steady_tol": 0.1, "seed": 3,
                          "settle_max_time": 5.0, "steady_windows": windows},
                     output={"lifetime_time": 2.0, "thermo_every": 1000, "profile_window": 100,
-                            "checkpoint_every": 100000}, engine={"threads": 1})  # fmt: skip
+                            "checkpoint_every": 100000, "lifetime_probe_every": 5.0},
+                    engine={"threads": 1})  # fmt: skip
 
     three = run_job(cfg(3), tmp_path / "three", progress=False)
     one = run_job(cfg(1), tmp_path / "ext", progress=False, analyze=False)
@@ -261,11 +262,47 @@ def test_more_windows_after_steady_run_on_and_extend_a_finished_run_bit_for_bit(
     assert t0 == pytest.approx(h3["t_reached"] + 10.0, abs=1e-6)  # the third window's start
     assert t1 - t0 == pytest.approx(12.0, abs=0.15)
     assert t0 <= h3["lifetimes_from"] <= t1 - 2.0 + 1e-6
-    ws = json.loads((three / "analysis" / "summary.json").read_text())["window_scatter"]
+    s = json.loads((three / "analysis" / "summary.json").read_text())
+    ws = s["window_scatter"]
     assert ws["n"] >= 3 and ws["stretches"][1] == pytest.approx([2 * t0 - t1, t0], abs=1e-6)
+    # The lifetime probes: 2 tau of contacts from every 5 tau of the flow, those of the
+    # levelled flow before the window's own contacts measured again; every contact error is
+    # at least their scatter, and the scatter is that of the numbers the probes give.
+    from chuteflow.analysis import average_windows
+    from chuteflow.analyze import bed_contacts, contact_numbers
+    from chuteflow.measure import read_profiles
+    from chuteflow.results import PROBE_ERRORS, lookup
+
+    t_tilt = h3["window"][1] - h3["flow_time"]  # the thermo clock at the tilt
+    probes = sorted(int(f.name.split(".")[1]) for f in (three / "probes").glob("*bed*.csv"))
+    assert probes == list(range(1, len(probes) + 1)) and len(probes) >= 10
+    for k in (1, probes[-1]):
+        _, c = read_csv(three / "probes" / f"contact_lifetimes.{k}.csv")
+        assert t_tilt + 5.0 * k < c["start"].min() < c["start"].max() <= t_tilt + 5.0 * k + 2.0
+    lp = s["lifetime_probes"]
+    assert lp["n"] == len(lp["probes"]) + 1 >= 3 and lp["probes"][-1][2] < h3["lifetimes_from"]
+    setup = json.loads((three / "setup.json").read_text())
+    p = average_windows(read_profiles(three / "profiles.csv"), t0, setup["base_top"], t1)
+    values = {key: [lookup(s, key)] for key in PROBE_ERRORS}
+    for k, *_ in lp["probes"]:
+        part, _ = contact_numbers(read_csv(three / "probes" / f"contact_lifetimes.{k}.csv")[1],
+                                  bed_contacts(three / "probes" / f"contact_lifetimes_bed.{k}.csv"),
+                                  setup["base_top"], p, s["plug_thickness"])  # fmt: skip
+        for key in PROBE_ERRORS:
+            values[key].append(lookup(part, key))
+    widened = 0
+    for key, err in PROBE_ERRORS.items():
+        x = np.array([np.nan if v is None else v for v in values[key]], float)
+        x = x[np.isfinite(x)]
+        if x.size >= 3 and lp["sd"].get(key) is not None:
+            assert lp["sd"][key] == pytest.approx(np.std(x, ddof=1), rel=1e-9), key
+            assert lookup(s, err) >= lp["sd"][key] * (1 - 1e-12), key
+            widened += lookup(s, err) == lp["sd"][key]
+    assert widened >= 1
     ext = run_job(cfg(3), one, resume=True, progress=False, analyze=False)
     assert_same_final_state(three, ext)
-    for f in ("thermo.csv", "profiles.csv", "halt.json", "contact_lifetimes.csv"):
+    for f in ("thermo.csv", "profiles.csv", "halt.json", "contact_lifetimes.csv",
+              *(f"probes/contact_lifetimes{b}.{k}.csv" for k in probes for b in ("", "_bed"))):
         assert (three / f).read_text() == (ext / f).read_text(), f
     # Fewer windows than the run already has: refused, before any work.
     with pytest.raises(ConfigError, match="run.steady_windows may change"):
@@ -276,11 +313,14 @@ def test_resume_of_an_until_steady_run_is_bit_identical(tmp_path):
     # steady_tol tiny: never judged steady before max_time, whatever the trajectory's details.
     cfg = tiny(run={"theta": 40.0, "until": "steady", "max_time": 0.6, "average_time": 0.2,
                     "stop_runaway": False, "steady_tol": 1e-9},
-               output={"lifetime_time": 0.05, "thermo_every": 100, "checkpoint_every": 700})
+               output={"lifetime_time": 0.05, "thermo_every": 100, "checkpoint_every": 700,
+                       "lifetime_probe_every": 0.1})
     whole, cut = whole_and_resumed(cfg, tmp_path, stop_after=2500)
     assert_same_final_state(whole, cut)
+    # The cut falls inside the second probe (the checkpoint at 2100 steps, 0.21 tau of flow).
+    probes = [f"probes/contact_lifetimes{b}.{k}.csv" for k in range(1, 6) for b in ("", "_bed")]
     for f in ("thermo.csv", "profiles.csv", "halt.json", "contact_lifetimes.csv",
-              "contact_clusters.csv", "contact_lifetimes_bed.csv"):
+              "contact_clusters.csv", "contact_lifetimes_bed.csv", *probes):
         assert (whole / f).read_text() == (cut / f).read_text(), f
     # A longer max_time carries on from where max_time stopped it, judging as it goes.
     assert _halt(whole)["max_time_reached"]

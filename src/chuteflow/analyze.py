@@ -40,7 +40,17 @@ from .constants import RHO_S, STEADY_TOL
 from .files import atomic_write, atomic_write_text, read_csv, write_csv
 from .io import read_thermo
 from .measure import read_profiles
-from .results import JACKKNIFE_ERRORS, KEYS, assign, clean, judged_at_end, leaves, lookup, units
+from .results import (
+    JACKKNIFE_ERRORS,
+    KEYS,
+    PROBE_ERRORS,
+    assign,
+    clean,
+    judged_at_end,
+    leaves,
+    lookup,
+    units,
+)
 
 
 def regime_rule_text(tol: float, span: str) -> str:
@@ -175,11 +185,13 @@ def jackknife_errors(summary: dict[str, Any], prof: dict[str, np.ndarray], t_fro
     return clean(out)
 
 
-def _widen_errors(summary: dict[str, Any], errors: dict[str, float]) -> dict[str, tuple]:
-    """Each :data:`JACKKNIFE_ERRORS` error of ``summary`` becomes the larger of what it was and
-    ``errors[number]`` where that is finite (in place); returns {error key: (was, given)}."""
+def _widen_errors(summary: dict[str, Any], errors: dict[str, float],
+                  keys: dict[str, str] = JACKKNIFE_ERRORS) -> dict[str, tuple]:  # fmt: skip
+    """Each error of ``summary`` in ``keys`` (number -> its error's key) becomes the larger of
+    what it was and ``errors[number]`` where that is finite (in place); returns {error key:
+    (was, given)}."""
     out = {}
-    for key, err_key in JACKKNIFE_ERRORS.items():
+    for key, err_key in keys.items():
         was, err = lookup(summary, err_key), errors.get(key, math.nan)
         if isinstance(was, (int, float)) and math.isfinite(err):
             assign(summary, err_key, max(was, err))
@@ -314,27 +326,17 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         objs["modified_bagnold"], tuple(mb.get(k, math.nan) for k in
                                         ("kappa_err", "beta_err", "h_err"))))  # fmt: skip
     lt_path = d / "contact_lifetimes.csv"
-    lifetimes = survival = None
-    if lt_path.exists():
-        _, lt = read_csv(lt_path)
-        still_open = lt["still_open"] == 1
-        lifetimes = lt["duration"][~still_open]
-        # Runs before 2026-12-18 wrote no start times: Greenwood's errors only.
-        survival = ContactSurvival().compute(lt["duration"], still_open, lt.get("start"))
-        summary["contact_lifetimes"] = clean({
-            "n_closed": int(lifetimes.size), "n_open": int(still_open.sum()),
-            "mean": float(lifetimes.mean()) if lifetimes.size else None,
-            "n_longer_than_0.3tau": survival.closed_longer,
-            "fraction_longer_than_0.3tau": survival.closed_fraction if lifetimes.size else None,
-            **(survival.to_dict() if survival.n_closed + survival.n_open else {}),
-        })  # fmt: skip
-    bed = bed_contacts(d / "contact_lifetimes_bed.csv")
-    by_height = survival_by_height(bed, base_top, p, objs["plug"].plug_thickness)
-    if by_height is not None:
-        summary["contact_survival_by_height"] = clean(by_height.to_dict())
-    orientation = contact_orientation(bed, base_top, p, objs["plug"].plug_thickness)
-    if orientation is not None:
-        summary["contact_orientation"] = clean(orientation.to_dict())
+    lt = read_csv(lt_path)[1] if lt_path.exists() else None
+    w = objs["plug"].plug_thickness
+    sections, found = contact_numbers(lt, bed_contacts(d / "contact_lifetimes_bed.csv"),
+                                      base_top, p, w)  # fmt: skip
+    summary.update(sections)
+    lifetimes, survival = found.get("lifetimes"), found.get("survival")
+    by_height, orientation = found.get("by_height"), found.get("orientation")
+    if approach is not None and approach.state in ("levelled", "approaching") and lt is not None:
+        probes = probe_scatter(d / "probes", summary, approach, lt, base_top, p, w, tol)
+        if probes is not None:
+            summary["lifetime_probes"] = probes
     fabric = objs.get("fabric")
     if fabric is None and (d / "contact_fabric.csv").exists():  # a run before 2026-12-23
         _, table = read_csv(d / "contact_fabric.csv")
@@ -495,6 +497,83 @@ def write_profiles_netcdf(prof: dict[str, np.ndarray], base_top: float, path: Pa
         "conventions": "stress: eq. 8, compression positive; s?? = kinetic + contact"})
     raw = ds.to_netcdf(engine="scipy")
     atomic_write(path, lambda fh: fh.write(bytes(raw)), binary=True)
+
+
+def contact_numbers(lt: dict[str, np.ndarray] | None, bed: dict[str, np.ndarray] | None,
+                    base_top: float, p: Profile,
+                    plug_thickness: float) -> tuple[dict[str, Any], dict[str, Any]]:  # fmt: skip
+    """The contact numbers of one span's contacts, ``lt`` the slab's (``contact_lifetimes.csv``
+    as columns) and ``bed`` the bed's (:func:`bed_contacts`), either None where missing: the
+    summary's sections ``contact_lifetimes``, ``contact_survival_by_height`` and
+    ``contact_orientation``, and the analyses (``survival``, ``lifetimes``: the closed
+    durations, ``by_height``, ``orientation``)."""
+    out: dict[str, Any] = {}
+    found: dict[str, Any] = {}
+    if lt is not None:
+        still_open = lt["still_open"] == 1
+        closed = found["lifetimes"] = lt["duration"][~still_open]
+        # Runs before 2026-12-18 wrote no start times: Greenwood's errors only.
+        survival = found["survival"] = ContactSurvival().compute(lt["duration"], still_open,
+                                                                 lt.get("start"))  # fmt: skip
+        out["contact_lifetimes"] = clean({
+            "n_closed": int(closed.size), "n_open": int(still_open.sum()),
+            "mean": float(closed.mean()) if closed.size else None,
+            "n_longer_than_0.3tau": survival.closed_longer,
+            "fraction_longer_than_0.3tau": survival.closed_fraction if closed.size else None,
+            **(survival.to_dict() if survival.n_closed + survival.n_open else {}),
+        })  # fmt: skip
+    by_height = survival_by_height(bed, base_top, p, plug_thickness)
+    if by_height is not None:
+        found["by_height"] = by_height
+        out["contact_survival_by_height"] = clean(by_height.to_dict())
+    orientation = contact_orientation(bed, base_top, p, plug_thickness)
+    if orientation is not None:
+        found["orientation"] = orientation
+        out["contact_orientation"] = clean(orientation.to_dict())
+    return out, found
+
+
+def probe_scatter(probes: Path, summary: dict[str, Any], approach: ApproachFit,
+                  lt: dict[str, np.ndarray], base_top: float, p: Profile,
+                  plug_thickness: float, tol: float = STEADY_TOL,
+                  min_spans: int = 3) -> dict[str, Any] | None:  # fmt: skip
+    """The contact numbers (:data:`chuteflow.results.PROBE_ERRORS`) of the run's lifetime
+    probes (``probes/``: :class:`chuteflow.operations.LifetimeProbes`) that lie in the same
+    levelled flow, the analogue of :func:`window_scatter` for the contacts: a probe counts
+    where the approach fit's curve over its span lies within ``tol`` of its value over the
+    averaging window, and where it ends before the window's own contacts (``lt``) begin. Each
+    error of ``summary`` becomes the larger of what it was and the numbers' standard deviation
+    over the window's contacts and the probes', where there are at least ``min_spans`` of
+    them (in place); returns the summary's ``lifetime_probes`` (None without probes)."""
+    files = sorted(probes.glob("contact_lifetimes.*.csv") if probes.is_dir() else [],
+                   key=lambda f: int(f.name.split(".")[1]))  # fmt: skip
+    if not files:
+        return None
+    w0, w1 = approach.window
+    ref = float(np.mean(approach.longest_curve(np.linspace(w0, w1, 21))))
+    begin = float(np.nanmin(lt["start"])) if lt["start"].size else math.inf
+    rows = [{k: lookup(summary, k) for k in PROBE_ERRORS}]
+    kept = []
+    for f in files:
+        k = int(f.name.split(".")[1])
+        _, plt_ = read_csv(f)
+        if not plt_["start"].size:
+            continue
+        a, b = float(np.nanmin(plt_["start"])), float(np.nanmax(plt_["start"]))
+        c = float(np.mean(approach.longest_curve(np.linspace(a, b, 21))))
+        if b >= begin - 1e-9 or not (math.isfinite(c) and abs(c / ref - 1.0) <= tol):
+            continue
+        bed = bed_contacts(probes / f"contact_lifetimes_bed.{k}.csv")
+        sections, _ = contact_numbers(plt_, bed, base_top, p, plug_thickness)
+        rows.append({key: lookup(sections, key) for key in PROBE_ERRORS})
+        kept.append([k, a, b])
+    sd = {}
+    for key in PROBE_ERRORS:
+        x = np.array([math.nan if r.get(key) is None else r[key] for r in rows], float)
+        ok = x[np.isfinite(x)]
+        sd[key] = float(np.std(ok, ddof=1)) if ok.size >= min_spans else math.nan
+    _widen_errors(summary, sd, PROBE_ERRORS)
+    return clean({"n": len(kept) + 1, "probes": kept, "sd": sd})
 
 
 def bed_contacts(path: Path) -> dict[str, np.ndarray] | None:

@@ -244,6 +244,12 @@ class OutputConfig(_Section):
     lifetime_every: int = Field(
         20, ge=1, le=10**6, description="contact-lifetime sampling interval (steps)"
     )
+    lifetime_probe_every: float = Field(
+        50.0, ge=0, le=1e6,
+        description="every ... of the flow [tau] the contact lifetimes are also sampled for "
+        "lifetime_time (probes/): the same contact numbers on earlier stretches of the flow, "
+        "for errors that see its wander; 0 = none",
+    )
     cluster_age: float = Field(
         0.3, gt=0, le=1e3,
         description="clusters of contacts lasting at least this long [tau], sampled with the "
@@ -280,6 +286,12 @@ class Config(_Section):
         if problem:
             raise ValueError(problem)
         r, o = self.run, self.output
+        if 0 < o.lifetime_probe_every <= o.lifetime_time:
+            raise ValueError(
+                f"output.lifetime_probe_every = {o.lifetime_probe_every:g} tau: allowed 0 (no "
+                f"probes) or above output.lifetime_time = {o.lifetime_time:g} tau (probes do "
+                "not overlap)"
+            )
         if r.until == "steady":
             if r.average_time >= r.max_time:
                 raise ValueError(

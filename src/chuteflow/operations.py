@@ -168,9 +168,10 @@ class LifetimeSampling(Operation):
 
     def __init__(self, lifetimes: ContactLifetimes, every: int, after: int = 0,
                  armed: bool = True, clusters: ContactClusters | None = None,
-                 cluster_stride: int = 5,
-                 bed: ContactLifetimes | None = None) -> None:  # fmt: skip
+                 cluster_stride: int = 5, bed: ContactLifetimes | None = None,
+                 prefix: str = "") -> None:  # fmt: skip
         self.lifetimes, self.trigger = lifetimes, Trigger(every, after=after)
+        self.prefix = prefix  # before its checkpoint keys (a second one's apart)
         self.clusters, self.cluster_stride, self.bed = clusters, cluster_stride, bed
         self.armed = armed
         self.since = math.nan  # flow time [tau] of the first sample since armed
@@ -205,22 +206,83 @@ class LifetimeSampling(Operation):
         return run.flow_time - self.since if self.lifetimes.samples else 0.0
 
     def state(self) -> dict[str, np.ndarray]:
-        return {**self.lifetimes.state(), "lt_armed": np.array(self.armed),
-                "lt_since": np.array(self.since),
+        p = self.prefix
+        return {**self.lifetimes.state(p + "lt_"), p + "lt_armed": np.array(self.armed),
+                p + "lt_since": np.array(self.since),
                 **(self.clusters.state() if self.clusters is not None else {}),
-                **(self.bed.state("bed_") if self.bed is not None else {})}  # fmt: skip
+                **(self.bed.state(p + "bed_") if self.bed is not None else {})}  # fmt: skip
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
-        self.lifetimes.restore(state)
-        self.armed = bool(state["lt_armed"])
-        self.since = float(state["lt_since"])
+        p = self.prefix
+        self.lifetimes.restore(state, p + "lt_")
+        self.armed = bool(state[p + "lt_armed"])
+        self.since = float(state[p + "lt_since"])
         if self.clusters is not None:
             self.clusters.restore(state)
         if self.bed is not None:
-            if "bed_keys" in state:
-                self.bed.restore(state, "bed_")
+            if p + "bed_keys" in state:
+                self.bed.restore(state, p + "bed_")
             else:
                 self.bed.reset()
+
+
+class LifetimeProbes(Operation):
+    """The contact lifetimes sampled on earlier stretches of the flow too: over
+    ``length`` flow steps from every ``period``-th (from the first period on), a
+    :class:`LifetimeSampling` of its own (``sampling``: the slab's and the bed's trackers, as
+    the run's) follows the contacts; at a probe's end ``write(k, sampling)`` keeps its
+    contacts (probe k = 1, 2, ...) and the trackers start afresh. A probe the run ends in is
+    not kept; one a resumed run rewrites is the same (a resumed run is the run). The
+    analysis measures the contact numbers on each probe of the levelled flow
+    (``analyze.probe_scatter``), as the window's scatter does the profile's."""
+
+    def __init__(self, sampling: LifetimeSampling, period: int, length: int,
+                 write: Any) -> None:  # fmt: skip
+        if not 0 < length < period:
+            raise ValueError(f"LifetimeProbes: need 0 < length < period, got {length}, {period}")
+        self.sampling, self.period, self.length, self.write = sampling, period, length, write
+        self.trigger = Trigger(sampling.trigger.period)  # acts at the sampling's steps
+        self.probe = 0  # the probe being sampled (0: none)
+
+    def _span(self, done: int) -> tuple[int, int]:
+        # The probe whose steps (k P, k P + L] hold ``done`` or come next after it.
+        k = max(done // self.period, 1)
+        if done >= k * self.period + self.length:
+            k += 1
+        return k, k * self.period
+
+    def next_step(self, done: int) -> int | None:
+        k, start = self._span(done)
+        every = self.trigger.period
+        first = max(done, start) + 1
+        return -(-first // every) * every
+
+    def act(self, run: Run) -> None:
+        done = run.done
+        k, start = self._span(done - 1)  # the probe a step in (k P, k P + L] belongs to
+        if not start < done <= start + self.length:
+            return
+        if self.probe != k:
+            if done > start + self.trigger.period:  # begun before a checkpoint without it
+                return
+            self.sampling.arm(True)
+            self.probe = k
+        self.sampling.act(run)
+        if done + self.trigger.period > start + self.length:  # its last sample
+            self.write(k, self.sampling)
+            self.sampling.arm(False)
+            self.probe = 0
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {**self.sampling.state(), "probe_at": np.int64(self.probe)}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        if "probe_at" not in state:  # a checkpoint from before probes: start afresh
+            self.sampling.arm(False)
+            self.probe = 0
+            return
+        self.sampling.restore(state)
+        self.probe = int(state["probe_at"])
 
 
 class Thermo(Operation):

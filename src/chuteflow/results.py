@@ -306,6 +306,19 @@ SCHEMA: tuple[Key, ...] = (
       for k in JACKKNIFE_ERRORS],
     Key("units", "", "the unit of every key (this schema)"),
 )  # fmt: skip
+_NAMES = {k.name for k in SCHEMA}
+#: The contact numbers with errors measured again on the lifetime probes (earlier stretches of
+#: the flow, ``analyze.probe_scatter``), each with the key of its error.
+PROBE_ERRORS = {n: n + "_err" for n in sorted(_NAMES) if n + "_err" in _NAMES and n.split(".")[0]
+                in ("contact_lifetimes", "contact_survival_by_height", "contact_orientation")}
+SCHEMA += (
+    Key("lifetime_probes.n", "1", "the window's contacts and the probes of the same levelled "
+        "flow measured (analyze.probe_scatter)"),
+    Key("lifetime_probes.probes", "tau", "[k, first start, last start] of each probe measured"),
+    *[Key(f"lifetime_probes.sd.{k}", "that of the number", f"standard deviation of {k} over "
+          "the window's contacts and the probes': one span's error with the flow's wander",
+          k == "contact_orientation.births.recontact") for k in PROBE_ERRORS],
+)  # fmt: skip
 KEYS = {k.name: k for k in SCHEMA}
 TABLE_KEYS = tuple(k.name for k in SCHEMA if k.table)
 

@@ -11,6 +11,8 @@ Output directory layout::
                        with heights and normals when first and last seen
     contact_lifetimes_bed.csv  the same anywhere in the bed (lifetimes by height)
     contact_clusters.csv   clusters of long-lived contacts over the same span
+    probes/contact_lifetimes[_bed].<k>.csv  the same two over lifetime_time from every
+                       lifetime_probe_every of the flow (probe k), for the errors
     settled.npz        state after settling, before tilting
     checkpoint.npz     last good state (atomic; --resume continues from it)
     dumps/dump.<step>.lammpstrj   snapshots (LAMMPS text dump; OVITO, ParaView)
@@ -23,6 +25,7 @@ The loop is a list of operations with triggers (:mod:`.operations`).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import shutil
@@ -47,6 +50,7 @@ from .measure import (
 from .operations import (
     Checkpoint,
     Dump,
+    LifetimeProbes,
     LifetimeSampling,
     Operation,
     ProfileSampling,
@@ -140,8 +144,17 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
         lt_steps = int(round(o.lifetime_time / r.dt))
         after = max(total - lt_steps, 0) if lt_steps else total
         lt = LifetimeSampling(lifetimes, o.lifetime_every, after=after, **kw)
-    ops: list[Operation] = [ProfileSampling(sampler, o.sample_every), lt,
-                            Thermo(thermo, o.thermo_every)]  # fmt: skip
+    ops: list[Operation] = [ProfileSampling(sampler, o.sample_every), lt]
+    if o.lifetime_probe_every > 0 and o.lifetime_time > 0:  # the same on earlier stretches
+        sampling = LifetimeSampling(
+            ContactLifetimes(lifetimes.zlo, lifetimes.zhi, lifetimes.interval),
+            o.lifetime_every, armed=False, cluster_stride=stride,
+            bed=ContactLifetimes(-math.inf, math.inf, interval, LIFETIME_RANGE),
+            prefix="probe_")  # fmt: skip
+        ops.append(LifetimeProbes(sampling, int(round(o.lifetime_probe_every / r.dt)),
+                                  int(round(o.lifetime_time / r.dt)),
+                                  functools.partial(_write_probe, out)))  # fmt: skip
+    ops.append(Thermo(thermo, o.thermo_every))
     if r.until == "steady":
         ops.append(UntilRegime(o.thermo_every, r.average_time, r.steady_tol, r.stop_runaway,
                                lt, o.lifetime_time, r.dt, r.steady_rule,
@@ -177,7 +190,7 @@ def _start(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
              "contact_clusters.csv", "contact_lifetimes_bed.csv", "contact_fabric.csv")
     for name in stale:
         (out / name).unlink(missing_ok=True)
-    for sub in ("dumps", "analysis"):
+    for sub in ("dumps", "analysis", "probes"):
         if (out / sub).is_dir():
             shutil.rmtree(out / sub)
     thermo = ThermoWriter(out / "thermo.csv")
@@ -332,6 +345,13 @@ def _write_lifetimes(path: Path, lt: ContactLifetimes) -> None:
                 "when first seen [d from the bottom of the base]; nx0 ny0 nz0, nx1 ny1 nz1: the "
                 "unit normal from the lower grain's centre to the upper's when first and last "
                 "seen; pair: tag_lo * N + tag_hi (N grains; -1: unknown)")  # fmt: skip
+
+
+def _write_probe(out: Path, k: int, sampling: LifetimeSampling) -> None:
+    """Probe k's contacts (:class:`LifetimeProbes`): the slab's and the bed's, as the run's."""
+    _write_lifetimes(out / "probes" / f"contact_lifetimes.{k}.csv", sampling.lifetimes)
+    assert sampling.bed is not None
+    _write_lifetimes(out / "probes" / f"contact_lifetimes_bed.{k}.csv", sampling.bed)
 
 
 def _normals(n: np.ndarray, when: str) -> dict[str, np.ndarray]:
