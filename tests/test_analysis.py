@@ -1006,6 +1006,28 @@ def _fabric_sums(rng, blocks, per_block, contacts, nbins=14):
     return sums
 
 
+def test_the_averaged_profile_keeps_the_fabric_of_the_windows_that_have_it():
+    from chuteflow.analysis import FabricProfile, average_windows
+    from chuteflow.measure import FABRIC_COLUMNS
+
+    # 6 windows, 2 of them resumed from a checkpoint written before the fabric (NaN there):
+    # normals at 135 deg, 1 contact per d^3 in every bin, <n_x n_x> = <n_z n_z> = 1/2 and
+    # <n_x n_z> = -0.2 (an anisotropy 0.4 along 135 deg).
+    prof = windows(lambda z, t, k: np.full(z.size, 0.58), lambda z, t: 0.1 * z, t_end=6.0)
+    per = {"fabric_n": 1.0, "fabric_xx": 0.5, "fabric_zz": 0.5, "fabric_xz": -0.2}
+    for c in FABRIC_COLUMNS:
+        prof[c] = np.where(prof["window"] < 2, np.nan, per[c])
+    p = average_windows(prof, -1.0, 0.0)
+    assert p.extra["fabric_windows"].shape == (4, p.z.size, 4)
+    fp = FabricProfile().from_profile(p)
+    assert fp.contacts == pytest.approx(1.0) and fp.layer_anisotropy.value == pytest.approx(0.4)
+    assert fp.layer_axis.value == pytest.approx(135.0) and fp.layer_axis.err == 0.0
+    # none of them: no fabric
+    for c in FABRIC_COLUMNS:
+        prof[c][:] = np.nan
+    assert "fabric_windows" not in average_windows(prof, -1.0, 0.0).extra
+
+
 def test_fabric_profile_reads_the_fabric_and_the_contact_stress_by_height(tmp_path):
     from chuteflow.analysis import FabricProfile, Profile
 

@@ -317,7 +317,7 @@ SCHEMA += (
     Key("lifetime_probes.probes", "tau", "[k, first start, last start] of each probe measured"),
     *[Key(f"lifetime_probes.sd.{k}", "that of the number", f"standard deviation of {k} over "
           "the window's contacts and the probes': one span's error with the flow's wander",
-          k == "contact_orientation.births.recontact") for k in PROBE_ERRORS],
+          k == "contact_lifetimes.survival_0.3tau") for k in PROBE_ERRORS],
 )  # fmt: skip
 KEYS = {k.name: k for k in SCHEMA}
 TABLE_KEYS = tuple(k.name for k in SCHEMA if k.table)

@@ -50,8 +50,8 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
                     t_to: float = math.inf) -> Profile:  # fmt: skip
     """Mean of the windows of ``profiles.csv`` that end after ``t_from`` (and by ``t_to``); z from
     the base top. ``extra["phi_windows"]`` keeps each window's phi (for errors that know time),
-    ``extra["fabric_windows"]`` each window's fabric (window, bin, FABRIC_COLUMNS) where every
-    window has it (``analysis.FabricProfile``)."""
+    ``extra["fabric_windows"]`` the fabric (window, bin, FABRIC_COLUMNS) of the windows that
+    have it (``analysis.FabricProfile``)."""
     sel = (prof["t_end"] > t_from + 1e-9) & (prof["t_end"] <= t_to + 1e-9)
     wins = np.unique(prof["window"][sel])
     if wins.size == 0 and math.isfinite(t_to):
@@ -77,8 +77,9 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
     fabric = None
     if all(k in prof for k in FABRIC_COLUMNS):  # profiles.csv has them since 2026-12-23
         a = np.stack([[prof[k][prof["window"] == w] for k in FABRIC_COLUMNS] for w in wins])
-        if np.isfinite(a).all():
-            fabric = np.moveaxis(a, 1, 2)  # (window, bin, column)
+        known = np.isfinite(a).all(axis=(1, 2))  # not a window resumed from before them
+        if known.any():
+            fabric = np.moveaxis(a[known], 1, 2)  # (window, bin, column)
     # Rate of change of the momentum density per bin (the inertia in the momentum balance of a
     # flow that is not steady): from the instantaneous momentum of the first and last samples
     # of the span where the sampler kept it (exact up to sampling noise), else the trend of the
