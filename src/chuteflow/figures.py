@@ -339,7 +339,8 @@ def contact_fabric(fp: Any, s: dict[str, Any], path: Path) -> None:
     ax[1].set_xlabel("axis in the x-z plane [deg from the flow direction]")
     ax[1].legend(fontsize=7)
     sh = fp.share
-    err = (s.get("contact_fabric") or {}).get("share_err", sh.err)  # the summary's, widened
+    err = (s.get("contact_fabric") or {}).get("share_err")  # the summary's, widened
+    err = err if isinstance(err, (int, float)) else sh.err
     text = (f"flowing layer: f = {fp.layer_anisotropy.value:.3f}, s = "
             f"{fp.layer_stress_ratio:.3f}, f / s = {sh.value:.3f} +- {err:.3f}"
             if math.isfinite(sh.value) else "")
