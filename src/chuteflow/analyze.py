@@ -34,6 +34,7 @@ from .analysis import (
     flowing_thickness,
     momentum_balance,
     plug_eq11,
+    scatter_over,
 )
 from .config import ConfigError, ContactConfig, from_dict, tomllib
 from .constants import RHO_S, STEADY_TOL
@@ -341,7 +342,7 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
     if fabric is None and (d / "contact_fabric.csv").exists():  # a run before 2026-12-23
         _, table = read_csv(d / "contact_fabric.csv")
         if table and table["block"].size:
-            fabric = FabricProfile().compute(table, base_top, p, objs["plug"].plug_thickness)
+            fabric = FabricProfile().compute(table, base_top, p, w)
             summary["contact_fabric"] = clean(fabric.to_dict())
     cl_path = d / "contact_clusters.csv"
     clusters = None
@@ -549,8 +550,6 @@ def probe_scatter(probes: Path, summary: dict[str, Any], approach: ApproachFit,
                    key=lambda f: int(f.name.split(".")[1]))  # fmt: skip
     if not files:
         return None
-    w0, w1 = approach.window
-    ref = float(np.mean(approach.longest_curve(np.linspace(w0, w1, 21))))
     begin = float(np.nanmin(lt["start"])) if lt["start"].size else math.inf
     rows = [{k: lookup(summary, k) for k in PROBE_ERRORS}]
     kept = []
@@ -560,18 +559,13 @@ def probe_scatter(probes: Path, summary: dict[str, Any], approach: ApproachFit,
         if not plt_["start"].size:
             continue
         a, b = float(np.nanmin(plt_["start"])), float(np.nanmax(plt_["start"]))
-        c = float(np.mean(approach.longest_curve(np.linspace(a, b, 21))))
-        if b >= begin - 1e-9 or not (math.isfinite(c) and abs(c / ref - 1.0) <= tol):
+        if b >= begin - 1e-9 or not approach.holds_level(a, b, tol):
             continue
         bed = bed_contacts(probes / f"contact_lifetimes_bed.{k}.csv")
         sections, _ = contact_numbers(plt_, bed, base_top, p, plug_thickness)
         rows.append({key: lookup(sections, key) for key in PROBE_ERRORS})
         kept.append([k, a, b])
-    sd = {}
-    for key in PROBE_ERRORS:
-        x = np.array([math.nan if r.get(key) is None else r[key] for r in rows], float)
-        ok = x[np.isfinite(x)]
-        sd[key] = float(np.std(ok, ddof=1)) if ok.size >= min_spans else math.nan
+    _, sd = scatter_over(rows, PROBE_ERRORS, min_spans)
     _widen_errors(summary, sd, PROBE_ERRORS)
     return clean({"n": len(kept) + 1, "probes": kept, "sd": sd})
 

@@ -252,7 +252,7 @@ class LifetimeProbes(Operation):
         return k, k * self.period
 
     def next_step(self, done: int) -> int | None:
-        k, start = self._span(done)
+        _, start = self._span(done)
         every = self.trigger.period
         first = max(done, start) + 1
         return -(-first // every) * every

@@ -136,8 +136,10 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
     interval = o.lifetime_every * stride * r.dt
     clusters = ContactClusters(interval, o.cluster_age, max(int(round(1.0 / interval)), 1),
                                o.cluster_range)  # fmt: skip
-    bed = ContactLifetimes(-math.inf, math.inf, interval, LIFETIME_RANGE)
-    kw = {"clusters": clusters, "cluster_stride": stride, "bed": bed}
+    def bed() -> ContactLifetimes:  # the bed's contacts, for the window and for each probe
+        return ContactLifetimes(-math.inf, math.inf, interval, LIFETIME_RANGE)
+
+    kw = {"clusters": clusters, "cluster_stride": stride, "bed": bed()}
     if r.until == "steady":  # armed by the judge once the flow is steady
         lt = LifetimeSampling(lifetimes, o.lifetime_every, armed=False, **kw)
     else:  # over the last lifetime_time of the flow
@@ -149,8 +151,7 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
         sampling = LifetimeSampling(
             ContactLifetimes(lifetimes.zlo, lifetimes.zhi, lifetimes.interval),
             o.lifetime_every, armed=False, cluster_stride=stride,
-            bed=ContactLifetimes(-math.inf, math.inf, interval, LIFETIME_RANGE),
-            prefix="probe_")  # fmt: skip
+            bed=bed(), prefix="probe_")  # fmt: skip
         ops.append(LifetimeProbes(sampling, int(round(o.lifetime_probe_every / r.dt)),
                                   int(round(o.lifetime_time / r.dt)),
                                   functools.partial(_write_probe, out)))  # fmt: skip

@@ -18,6 +18,7 @@ from .base import (
     Analysis,
     jackknife_se,
     linear_fit,
+    scatter_over,
 )
 from .contacts import (
     ContactOrientation,
@@ -123,6 +124,7 @@ __all__ = [
     "flowing_thickness",
     "free_surface",
     "jackknife_se",
+    "scatter_over",
     "judge_as_it_runs",
     "judge_until",
     "ke_trend",

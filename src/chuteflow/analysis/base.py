@@ -35,6 +35,20 @@ class Analysis:
 MAXFEV = 2000
 
 
+def scatter_over(rows: list[dict[str, Any]], keys: Any,
+                 minimum: int) -> tuple[dict[str, list[float]], dict[str, float]]:  # fmt: skip
+    """Each key's values over ``rows`` (dicts of numbers; NaN where missing or None) and their
+    standard deviation over the finite ones (n - 1 degrees of freedom; NaN under
+    ``minimum``): the scatter of one number measured on several spans of a flow."""
+    values, sd = {}, {}
+    for key in keys:
+        x = np.array([np.nan if r.get(key) is None else r[key] for r in rows], float)
+        values[key] = x.tolist()
+        ok = x[np.isfinite(x)]
+        sd[key] = float(np.std(ok, ddof=1)) if ok.size >= minimum else float("nan")
+    return values, sd
+
+
 def jackknife_se(x: np.ndarray) -> float:
     """The delete-one jackknife's standard error from the n values without one block each:
     sqrt((n - 1) / n * sum (x_i - mean x)^2)."""

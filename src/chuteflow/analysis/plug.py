@@ -14,7 +14,7 @@ from scipy.stats import f as f_dist
 
 from ..constants import STEADY_TOL
 from ..results import result
-from .base import MAXFEV, Analysis, jackknife_se, linear_fit
+from .base import MAXFEV, Analysis, jackknife_se, linear_fit, scatter_over
 from .profiles import Profile, average_windows, free_surface
 from .regime import ApproachFit
 
@@ -317,15 +317,11 @@ class WindowScatter(Analysis):
         self.stretches, self.values, self.sd = [(w0, w1)], {}, {}
         if not length > 0:
             return self
-        ref = float(np.mean(approach.longest_curve(np.linspace(w0, w1, 21))))
         first = float(prof["t_start"].min())
         while len(self.stretches) < self.max_stretches:
             b = self.stretches[-1][0]
             a = b - length
-            if a < first - 1e-9:
-                break
-            c = float(np.mean(approach.longest_curve(np.linspace(a, b, 21))))
-            if not (math.isfinite(c) and abs(c / ref - 1.0) <= self.tol):
+            if a < first - 1e-9 or not approach.holds_level(a, b, self.tol):
                 break
             self.stretches.append((a, b))
         rows = [dict(window_values)]
@@ -334,12 +330,7 @@ class WindowScatter(Analysis):
                 rows.append(measure(average_windows(prof, a, base_top, t_to=b)))
             except (ValueError, RuntimeError, AssertionError):  # a fit that failed
                 rows.append({})
-        for key in window_values:
-            x = np.array([math.nan if r.get(key) is None else r[key] for r in rows], float)
-            self.values[key] = x.tolist()
-            ok = x[np.isfinite(x)]
-            self.sd[key] = (float(np.std(ok, ddof=1)) if ok.size >= self.min_stretches
-                            else math.nan)  # fmt: skip
+        self.values, self.sd = scatter_over(rows, window_values, self.min_stretches)
         return self
 
     def to_dict(self) -> dict[str, Any]:

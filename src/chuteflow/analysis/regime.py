@@ -469,6 +469,15 @@ class ApproachFit(Analysis):
             return np.full_like(t, math.nan)
         return _span_curve(_longest(seen), t)
 
+    def holds_level(self, a: float, b: float, tol: float) -> bool:
+        """Whether (a, b) [tau] belongs to the same levelled flow as the window: the mean of
+        :meth:`longest_curve` over it within ``tol`` of its mean over the window (a stretch of
+        a flow still approaching is a different flow)."""
+        w0, w1 = self.window
+        ref = float(np.mean(self.longest_curve(np.linspace(w0, w1, 21))))
+        c = float(np.mean(self.longest_curve(np.linspace(a, b, 21))))
+        return math.isfinite(c) and abs(c / ref - 1.0) <= tol
+
     def to_dict(self) -> dict[str, Any]:
         return {"state": self.state, **self.gap.items("gap"), "gap_range": list(self.gap_range),
                 **self.ke_inf.items("ke_inf"), **self.relaxation_time.items("relaxation_time"),
