@@ -3,7 +3,7 @@
 # against its scatter between realisations (`chuteflow replicates`). Five seeds of the quick
 # job (10 x 10 x 24 d, 25 deg, A = 0.1), five of the 16 d bed at 26 deg, A = 0.1 of the
 # rheology study, and three of its 24 d bed at 25 deg, A = 0.18. Two lanes of one
-# thread each; runs already finished are kept. About 2.5 h on 2 cores; the quick job's five
+# thread each, the longest runs first; runs already finished are kept. About 2.5 h on 2 cores; the quick job's five
 # seeds alone (`quick`: only reports/replicates/quick/), about 1 h.
 # Usage: bash reports/replicates/make.sh [RUNS_DIR [quick]]   (default: runs)
 set -euo pipefail
@@ -16,33 +16,30 @@ one=(--threads 1)
 depth=(--set run.steady_rule='"approach"' --set run.max_time=600)
 thin=(--set geometry.H=16 --set run.theta=26 --set contact.A=0.1 "${depth[@]}")
 a18=(--set run.theta=25 --set contact.A=0.18 "${depth[@]}")
-full() {  # go, unless only the quick job's seeds are asked for
-  [ "$only" = quick ] || go "$@"
+run_one() {  # NAME: make one of the runs named below
+  local name=$1 seed=() base=${1%-seed*}
+  [ "$base" = "$name" ] || seed=(--set "run.seed=${name##*-seed}")
+  case $base in
+    quick) go "$name" "${one[@]}" "${seed[@]}" ;;
+    h16-th26-A0.1) go "$name" "${one[@]}" "${thin[@]}" "${seed[@]}" ;;
+    h24-th25-A0.18) go "$name" "${one[@]}" "${a18[@]}" "${seed[@]}" ;;
+  esac
 }
-lane1() {
-  go quick "${one[@]}"
-  go quick-seed1 "${one[@]}" --set run.seed=1
-  go quick-seed4 "${one[@]}" --set run.seed=4
-  full quick-seed2 "${one[@]}" --set run.seed=2
-  full h24-th25-A0.18 "${one[@]}" "${a18[@]}"
-  full h24-th25-A0.18-seed2 "${one[@]}" "${a18[@]}" --set run.seed=2
-}
-lane2() {
-  [ "$only" != quick ] || go quick-seed2 "${one[@]}" --set run.seed=2
-  full h16-th26-A0.1 "${one[@]}" "${thin[@]}"
-  full h16-th26-A0.1-seed1 "${one[@]}" "${thin[@]}" --set run.seed=1
-  full h16-th26-A0.1-seed2 "${one[@]}" "${thin[@]}" --set run.seed=2
-  go quick-seed3 "${one[@]}" --set run.seed=3
-  full h24-th25-A0.18-seed1 "${one[@]}" "${a18[@]}" --set run.seed=1
-  full h16-th26-A0.1-seed3 "${one[@]}" "${thin[@]}" --set run.seed=3
-  full h16-th26-A0.1-seed4 "${one[@]}" "${thin[@]}" --set run.seed=4
-}
-lane1 > "$runs/replicates-lane1.log" 2>&1 &
-lane2 > "$runs/replicates-lane2.log" 2>&1 &
-wait
 names=(quick quick-seed1 quick-seed2 quick-seed3 quick-seed4 h16-th26-A0.1 h16-th26-A0.1-seed1
        h16-th26-A0.1-seed2 h16-th26-A0.1-seed3 h16-th26-A0.1-seed4 h24-th25-A0.18
        h24-th25-A0.18-seed1 h24-th25-A0.18-seed2)
+queue=("${names[@]:10}" "${names[@]:5:5}" "${names[@]:0:5}")  # the longest first
+[ "$only" != quick ] || queue=("${names[@]:0:5}")
+claims=$(mktemp -d)  # a lane takes the next run that no lane has claimed: the lanes stay even
+lane() {
+  for name in "${queue[@]}"; do
+    mkdir "$claims/$name" 2>/dev/null && run_one "$name"
+  done
+}
+lane > "$runs/replicates-lane1.log" 2>&1 &
+lane > "$runs/replicates-lane2.log" 2>&1 &
+wait
+rm -rf "$claims"
 if [ "$only" != quick ]; then
   chuteflow replicates "${names[@]/#/$runs/}" -o "$here" 2>&1 | tee "$here/replicates.txt"
 fi
