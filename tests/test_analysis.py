@@ -99,7 +99,8 @@ def test_plug_finder_recovers_a_known_volume_fraction_step():
     assert plug.method == "volume_fraction_step"
     assert plug.surface_height == pytest.approx(H, abs=0.3)
     assert plug.plug_thickness == pytest.approx(w, abs=1.0)
-    assert 0.3 < plug.plug_thickness_err < 3.0
+    assert 0.02 < plug.plug_thickness_err < 0.5  # the place of a step 1 d wide
+    assert plug.plug_edge == pytest.approx(1.0, abs=0.3)
     assert plug.phi_step["jump"] == pytest.approx(0.025, rel=0.2)
     # The shear-rate criterion sees the same plug.
     assert plug.velocity_plug == pytest.approx(w, abs=2.5)
@@ -124,9 +125,47 @@ def test_velocity_plug_moves_with_the_plug_between_bin_centres():
         plug = PlugFinder().compute(Profile(z=z, phi=bed(z, H), vx=np.interp(z, zl, vl)))
         lo, hi = plug.velocity_plug_range
         assert lo < plug.velocity_plug < hi
-        assert plug.plug_thickness_err == pytest.approx(0.5 * (hi - lo))
+        assert plug.plug_edge == pytest.approx(0.5 * (hi - lo))
         wv.append(plug.velocity_plug)
     assert np.diff(wv) == pytest.approx([0.25] * 3, abs=0.08)
+
+
+def test_plug_thickness_err_is_the_scatter_of_the_interfaces_place_not_its_width():
+    # Realisations of one noisy bed: the quoted error of w is that of its place (the spread
+    # of w between them), where the edge's width, quoted before, was several times that.
+    H, w = 40.0, 12.0
+    z = np.arange(0.5, 46, 1.0)
+    step = {"w": [], "err": []}
+    for seed in range(24):
+        phi = bed(z, H, w=w, jump=0.025) + np.random.default_rng(seed).normal(0, 0.002, z.size)
+        plug = PlugFinder().compute(Profile(z=z, phi=phi, vx=np.zeros_like(z)))
+        assert plug.method == "volume_fraction_step"
+        step["w"].append(plug.plug_thickness)
+        step["err"].append(plug.plug_thickness_err)
+    assert 0.5 < np.median(step["err"]) / np.std(step["w"], ddof=1) < 2.0
+    assert plug.plug_edge > 3 * np.std(step["w"], ddof=1)
+
+    from chuteflow.analyze import jackknife_errors, summarize
+
+    zl, vl = integrate_law(2.0, 3.0, H, 10.0, dz=0.05)
+    ws, errs, edges = [], [], []
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        noise = rng.normal(0, 0.003, (60, z.size))
+
+        def vx(zz, t, noise=noise):
+            return np.interp(zz, zl, vl) * (1 + noise[int(t)]) * (zz < H)
+
+        prof = windows(lambda zz, t, k: bed(zz, H), vx)
+        s, _ = summarize(average_windows(prof, -math.inf, 0.0), THETA, 0.0, 0.01)
+        s["jackknife"] = jackknife_errors(s, prof, -math.inf, math.inf, 0.0, THETA, 0.0, 0.01)
+        assert s["plug_method"] == "shear_rate"
+        ws.append(s["plug_thickness"])
+        errs.append(s["plug_thickness_err"])
+        edges.append(s["plug_edge"])
+    scatter = np.std(ws, ddof=1)
+    assert 0.5 < np.median(errs) / scatter < 2.5
+    assert np.median(edges) > 2 * np.median(errs)
 
 
 @pytest.mark.parametrize("kappa,beta,w", [(1.5, 4.0, 12.0), (1.0, 6.0, 6.3)])
@@ -375,6 +414,27 @@ def test_plug_history_recovers_a_growing_plug_and_a_settled_one():
     flat = PlugHistory(block=10.0).compute(windows(phi, vx(0.0), t_end=100.0), 0.0, t_from=20.0)
     assert abs(flat.growth_rate) <= 3 * flat.growth_rate_err + 1e-9
     assert flat.fit_window == (20.0, 100.0)
+
+
+def test_plug_growth_rate_err_holds_95_percent_of_flat_plugs_within_two_errors():
+    # A plug that does not grow, its place wandering between blocks: over the 6 blocks of a
+    # window the slope's bare standard error (4 dof) holds only ~88 % within 2 errors.
+    H = 40.0
+    laws = {round(w, 2): integrate_law(2.0, 3.0, H, w, dz=0.25) for w in np.arange(3, 9.01, 0.1)}
+    rng = np.random.default_rng(7)
+    inside = bare = 0
+    runs = 100
+    for _ in range(runs):
+        w_block = np.round(np.clip(6.0 + rng.normal(0, 0.6, 6), 3, 9), 1)
+
+        def vx(zz, t, w_block=w_block):
+            return np.interp(zz, *laws[w_block[min(int(t // 10), 5)]])
+
+        h = PlugHistory(block=10.0).compute(windows(lambda zz, t, k: bed(zz, H), vx, t_end=60.0),
+                                            0.0)  # fmt: skip
+        inside += abs(h.growth_rate) < 2 * h.growth_rate_err
+        bare += abs(h.growth_rate) < 2 * h.growth_rate_err / 1.4347
+    assert inside >= 0.93 * runs and bare < inside  # 98 and 91 here
 
 
 def test_an_analysis_refuses_its_results_before_compute_and_fits_carry_errors():

@@ -137,7 +137,9 @@ SCHEMA: tuple[Key, ...] = (
     Key("surface_height", "d", "free surface above the base", True),
     Key("flowing_thickness", "d", "h of the modified Bagnold fit (surface - plug)", True),
     Key("plug_thickness", "d", "plug thickness w (analysis.PlugFinder)", True),
-    Key("plug_thickness_err", "d", "its uncertainty", True),
+    Key("plug_thickness_err", "d", "the error of the interface's place", True),
+    Key("plug_edge", "d", "how wide the interface is: the phi step's width, or half the "
+        "velocity plug's range (not an error of w)", True),
     Key("plug_method", "", "volume_fraction_step or shear_rate", True),
     Key("plug_thickness_velocity", "d", "plug from the shear rate alone", True),
     Key("plug_thickness_velocity_range", "d", "it at half and twice the shear-rate criterion"),

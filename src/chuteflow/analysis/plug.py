@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import curve_fit
 from scipy.stats import f as f_dist
+from scipy.stats import t as t_dist
 
 from ..constants import STEADY_TOL
 from ..results import result
@@ -46,6 +47,22 @@ def shear_plug_thickness(z: np.ndarray, g: np.ndarray, h: float, inside: np.ndar
     return max(h - float(z[0]), 0.0)
 
 
+def _crossing_error(z: np.ndarray, g: np.ndarray, vx_err: np.ndarray | None, h: float,
+                    inside: np.ndarray, thr: float, w: float) -> float:  # fmt: skip
+    """The error of the threshold's crossing z_v = h - w [d] from the profile's own noise:
+    the shear rate's error there (central differences of v_x's errors) over its slope. Without
+    ``vx_err``, a bin over sqrt(12) (a place known to within a bin)."""
+    dz = float(np.median(np.diff(z)))
+    if vx_err is None or not inside.any() or not thr > 0 or w <= 0:
+        return dz / math.sqrt(12.0)
+    k = int(np.clip(np.searchsorted(z, h - w) - 1, 1, len(z) - 3))
+    g_err = math.hypot(vx_err[k - 1], vx_err[k + 1]) / (z[k + 1] - z[k - 1])
+    slope = abs(float(g[k + 1] - g[k])) / float(z[k + 1] - z[k])
+    if not (math.isfinite(g_err) and slope > 0):
+        return dz / math.sqrt(12.0)
+    return min(g_err / slope, float(z[-1] - z[0]))
+
+
 @dataclass
 class PlugFinder(Analysis):
     """The plug interface (SPEC §7).
@@ -62,11 +79,19 @@ class PlugFinder(Analysis):
     twice ``rate_frac`` (at least half a bin): a rigid plug's edge is sharp, a creeping one's
     is not. ``plug_thickness`` is the phi-based value where the step is resolved, else the
     velocity-based one (``method`` says which).
+
+    ``plug_thickness_err`` is the error of the interface's place: the step fit's error of z_p,
+    or the crossing's from the shear rate's noise (:func:`_crossing_error`); the jackknife
+    over the windows and the scatter between stretches widen it (``JACKKNIFE_ERRORS``). How
+    sharp the edge is, a property of the plug and not an error, is ``plug_edge`` (the step's
+    width, or the velocity plug's half range): the replicates showed it 4 to 11 times the
+    scatter of w between realisations.
     """
 
     rate_frac: float = 0.1
     plug_thickness = result("w [d]")
-    plug_thickness_err = result("its uncertainty [d]")
+    plug_thickness_err = result("the error of its interface's place [d]")
+    plug_edge = result("how wide the interface is [d]")
     method = result("'volume_fraction_step' or 'shear_rate'")
     phi_step = result("the step fit's parameters (dict; 'resolved' 0 or 1)")
     velocity_plug = result("w_v [d], from the shear rate")
@@ -113,20 +138,24 @@ class PlugFinder(Analysis):
         if self.phi_step.get("resolved"):
             s = self.phi_step
             self.plug_thickness = h - s["z_p"]
-            self.plug_thickness_err = math.hypot(s["width"], s["z_p_err"])
+            self.plug_thickness_err = s["z_p_err"]
+            self.plug_edge = s["width"]
             self.method = "volume_fraction_step"
         else:
             self.plug_thickness = self.velocity_plug
             lo, hi = self.velocity_plug_range
-            # How sharp the plug's edge is: a rigid plug's shear rate falls to zero within a
-            # bin, a creeping one's over several d.
-            self.plug_thickness_err = max(0.5 * (hi - lo), 0.5 * float(np.median(np.diff(p.z))))
+            self.plug_thickness_err = _crossing_error(p.z, g, p.vx_err, h, inside,
+                                                      self.rate_frac * gmax, self.velocity_plug)
+            # A rigid plug's shear rate falls to zero within a bin, a creeping one's over
+            # several d.
+            self.plug_edge = max(0.5 * (hi - lo), 0.5 * float(np.median(np.diff(p.z))))
             self.method = "shear_rate"
         return self
 
     def to_dict(self) -> dict[str, Any]:
         return {"surface_height": self.surface_height, "plug_thickness": self.plug_thickness,
-                "plug_thickness_err": self.plug_thickness_err, "plug_method": self.method,
+                "plug_thickness_err": self.plug_thickness_err, "plug_edge": self.plug_edge,
+                "plug_method": self.method,
                 "plug_thickness_velocity": self.velocity_plug,
                 "plug_thickness_velocity_range": list(self.velocity_plug_range),
                 "plug_phi_step": self.phi_step}
@@ -356,8 +385,11 @@ class PlugHistory(Analysis):
     Per block of ``block`` tau of profile windows: the free surface, the velocity plug (as
     :class:`PlugFinder`), the top layer's density contrast (:class:`PlugDensity`) and the mean
     v_x of the bed. ``growth_rate`` is the least-squares slope dw/dt of the velocity plug over
-    the blocks that end in (``t_from``, ``t_to``] (the regime's window), with its standard
-    error: a plug whose thickness has settled has a rate within error of zero.
+    the blocks that end in (``t_from``, ``t_to``] (the regime's window), with its error: a plug
+    whose thickness has settled has a rate within error of zero. A window holds few blocks (6
+    of 10 tau in 60 tau: 4 degrees of freedom), so the slope's standard error is widened to
+    where +-2 errors hold 95.45 % of Student's t (x 1.43 at 4 dof): the five seeds of the quick
+    job scattered by 2.2 times the bare standard error.
     """
 
     block: float = 10.0
@@ -399,7 +431,7 @@ class PlugHistory(Analysis):
             w = np.array([r["plug_thickness_velocity"] for r in fit])
             coef, e, _ = linear_fit(np.column_stack([t, np.ones_like(t)]), w)
             self.growth_rate = float(coef[0])
-            self.growth_rate_err = float(e[0])
+            self.growth_rate_err = float(e[0]) * t_dist.ppf(0.97725, len(fit) - 2) / 2.0
             self.fit_window = (float(fit[0]["t_start"]), float(fit[-1]["t_end"]))
         return self
 
