@@ -47,16 +47,26 @@ def shear_plug_thickness(z: np.ndarray, g: np.ndarray, h: float, inside: np.ndar
     return max(h - float(z[0]), 0.0)
 
 
-def _crossing_error(z: np.ndarray, g: np.ndarray, vx_err: np.ndarray | None, h: float,
-                    inside: np.ndarray, thr: float, w: float) -> float:  # fmt: skip
-    """The error of the threshold's crossing z_v = h - w [d] from the profile's own noise:
-    the shear rate's error there (central differences of v_x's errors) over its slope. Without
-    ``vx_err``, a bin over sqrt(12) (a place known to within a bin)."""
+def _crossing_error(p: Profile, g: np.ndarray, h: float, inside: np.ndarray, thr: float,
+                    w: float) -> float:  # fmt: skip
+    """The error of the threshold's crossing z_v = h - w [d] from the profile's own noise: the
+    shear rate's error there over its slope. The shear rate's error is its scatter between the
+    windows (a plug's bins move together, so their v_x errors do not add), else from the bins'
+    v_x errors; without either, a bin over sqrt(12) (a place known to within a bin)."""
+    z = p.z
     dz = float(np.median(np.diff(z)))
-    if vx_err is None or not inside.any() or not thr > 0 or w <= 0:
+    if not inside.any() or not thr > 0 or w <= 0 or z.size < 4:
         return dz / math.sqrt(12.0)
     k = int(np.clip(np.searchsorted(z, h - w) - 1, 1, len(z) - 3))
-    g_err = math.hypot(vx_err[k - 1], vx_err[k + 1]) / (z[k + 1] - z[k - 1])
+    span = float(z[k + 1] - z[k - 1])
+    wins = p.extra.get("vx_windows")
+    if wins is not None and len(wins) > 1:
+        gk = (wins[:, k + 1] - wins[:, k - 1]) / span
+        g_err = float(np.std(gk, ddof=1)) / math.sqrt(len(gk))
+    elif p.vx_err is not None:
+        g_err = math.hypot(p.vx_err[k - 1], p.vx_err[k + 1]) / span
+    else:
+        return dz / math.sqrt(12.0)
     slope = abs(float(g[k + 1] - g[k])) / float(z[k + 1] - z[k])
     if not (math.isfinite(g_err) and slope > 0):
         return dz / math.sqrt(12.0)
@@ -144,8 +154,8 @@ class PlugFinder(Analysis):
         else:
             self.plug_thickness = self.velocity_plug
             lo, hi = self.velocity_plug_range
-            self.plug_thickness_err = _crossing_error(p.z, g, p.vx_err, h, inside,
-                                                      self.rate_frac * gmax, self.velocity_plug)
+            self.plug_thickness_err = _crossing_error(p, g, h, inside, self.rate_frac * gmax,
+                                                      self.velocity_plug)
             # A rigid plug's shear rate falls to zero within a bin, a creeping one's over
             # several d.
             self.plug_edge = max(0.5 * (hi - lo), 0.5 * float(np.median(np.diff(p.z))))

@@ -49,7 +49,8 @@ STRESS_PARTS = ("sxx_n", "szz_n", "sxz_n", "sxx_g", "szz_g", "sxz_g")
 def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
                     t_to: float = math.inf) -> Profile:  # fmt: skip
     """Mean of the windows of ``profiles.csv`` that end after ``t_from`` (and by ``t_to``); z from
-    the base top. ``extra["phi_windows"]`` keeps each window's phi (for errors that know time),
+    the base top. ``extra["phi_windows"]`` and ``extra["vx_windows"]`` keep each window's phi
+    and v_x (for errors that know time or the bins' correlation),
     ``extra["fabric_windows"]`` the fabric (window, bin, FABRIC_COLUMNS) of the windows that
     have it (``analysis.FabricProfile``)."""
     sel = (prof["t_end"] > t_from + 1e-9) & (prof["t_end"] <= t_to + 1e-9)
@@ -110,7 +111,8 @@ def average_windows(prof: dict[str, np.ndarray], t_from: float, base_top: float,
         extra={"T": mean["T"][keep], "coordination": mean["coordination"][keep],
                "vz": mean["vz"][keep],
                "dmom_dt": dmom[keep], "dmomz_dt": dmomz[keep], "n_windows": np.array(n),
-               "phi_windows": stack["phi"][:, keep], "t_span": np.array([t0, t1]),
+               "phi_windows": stack["phi"][:, keep], "vx_windows": stack["vx"][:, keep],
+               "t_span": np.array([t0, t1]),
                **{k: mean[k][keep] for k in (*contact, *parts)},
                **({} if fabric is None else {"fabric_windows": fabric[:, keep]})},
     )  # fmt: skip

@@ -21,10 +21,10 @@ def unit_normals(rij: np.ndarray) -> np.ndarray:
     """The unit vectors along separations (M, 3), each pointing up: from the lower grain's
     centre to the upper's (along +x where level), so that a contact's normal does not depend
     on which grain the list names first."""
-    n = rij / np.linalg.norm(rij, axis=1)[:, None] if rij.size else np.zeros((0, 3))
-    down = (n[:, 2] < 0) | ((n[:, 2] == 0) & (n[:, 0] < 0))
-    n[down] *= -1.0
-    return n
+    if not rij.size:
+        return np.zeros((0, 3))
+    up = np.where((rij[:, 2] < 0) | ((rij[:, 2] == 0) & (rij[:, 0] < 0)), -1.0, 1.0)
+    return rij * (up / np.sqrt(np.einsum("ij,ij->i", rij, rij)))[:, None]
 
 
 Scan = tuple[np.ndarray, np.ndarray, np.ndarray]  # keys, midpoints' heights, separations
@@ -91,10 +91,15 @@ class ContactLifetimes:
     def add(self, t: float, now: np.ndarray, znow: np.ndarray, rij: np.ndarray) -> None:
         """Add one sample at time ``t`` [tau]: the contacts' keys, their midpoints' heights [d]
         and separations (M, 3) [d], in any order."""
-        by_key = np.argsort(now, kind="stable")
+        by_key = np.argsort(now)  # the keys are unique: no order among equals to keep
         now, znow, nnow = now[by_key], znow[by_key], unit_normals(rij[by_key])
+        # Both key lists are sorted and unique: one search places the tracked contacts among
+        # today's, and today's list, in its order, is the new tracked list.
+        at = np.searchsorted(now, self.keys)
+        held = at < now.size
+        held[held] = now[at[held]] == self.keys[held]
         if self.samples:
-            ended = ~np.isin(self.keys, now, assume_unique=True)
+            ended = ~held
             d = self.t_last - self.first[ended] + self.interval
             seen = np.isfinite(d)
             self.durations.append(d[seen])
@@ -103,17 +108,15 @@ class ContactLifetimes:
             self.births.append(self.nfirst[ended][seen])
             self.deaths.append(self.nlast[ended][seen])
             self.pairs.append(self.keys[ended][seen])
-        keep = np.isin(self.keys, now, assume_unique=True)
-        new = ~np.isin(now, self.keys, assume_unique=True)
-        keys = np.concatenate([self.keys[keep], now[new]])
-        start = t if self.samples else -math.inf  # unknown start for those open at the first
-        first = np.concatenate([self.first[keep], np.full(int(new.sum()), start)])
-        zfirst = np.concatenate([self.zfirst[keep], znow[new]])
-        nfirst = np.concatenate([self.nfirst[keep], nnow[new]])
-        nlast = np.concatenate([nnow[np.searchsorted(now, self.keys[keep])], nnow[new]])
-        order = np.argsort(keys, kind="stable")
-        self.keys, self.first, self.zfirst = keys[order], first[order], zfirst[order]
-        self.nfirst, self.nlast = nfirst[order], nlast[order]
+        into = at[held]
+        # unknown start for those open at the first sample
+        first = np.full(now.size, t if self.samples else -math.inf)
+        first[into] = self.first[held]
+        zfirst, nfirst = znow.copy(), nnow.copy()
+        zfirst[into] = self.zfirst[held]
+        nfirst[into] = self.nfirst[held]
+        self.keys, self.first, self.zfirst = now, first, zfirst
+        self.nfirst, self.nlast = nfirst, nnow
         self.t_last = t
         self.samples += 1
 
