@@ -104,7 +104,9 @@ def test_the_command_writes_the_comparison_and_refuses_what_it_cannot_compare(tm
     text = capsys.readouterr().out
     assert "theta 25, A 0.1, H 24, 10 x 10 d: r0, r1, r2\n  regime_rule.ke_per_grain: 7.1, " \
         "between realisations +- 0.1 (none quoted)\n  plug_thickness: 4.1, between " \
-        "realisations +- 0.1 (quoted +- 0.05)\n  omega.h/2: 8.2," in text
+        "realisations +- 0.1 (quoted +- 0.05; beyond the errors +- 0.087, 68 %: 0.054-0.23)" \
+        "\n  omega.h/2: 8.2, between realisations +- 0.2 (quoted +- 0.5; none beyond the " \
+        "errors)" in text
     assert "plug_thickness: scatter / quoted error 2.00" in text
     assert "quoted errors too small (the 68 % interval above 1): plug_thickness\n" in text
     assert "quoted errors too large (below 1): omega.h/2\n" in text
@@ -200,3 +202,33 @@ def test_a_continuation_of_a_run_is_the_same_realisation_not_a_replicate(tmp_pat
                             for n in ("a-long", "a-again", "a-twin")}  # fmt: skip
     assert main(["replicates", str(a), str(longer), str(b), "-o", str(tmp_path / "o")]) == 0
     assert "a-long left out (the same realisation as a (seed 0))\n" in capsys.readouterr().err
+
+
+def test_realisation_sd_recovers_the_scatter_the_quoted_errors_do_not_hold():
+    from chuteflow.replicates import realisation_sd
+
+    rng = np.random.default_rng(5)
+    est, covered = [], 0
+    trials = 300
+    for _ in range(trials):
+        e = rng.uniform(0.05, 0.15, 5)  # each run's own error, right as quoted
+        y = 4.0 + rng.normal(0, 0.3, 5) + e * rng.standard_normal(5)
+        s, lo, hi = realisation_sd(y, e)
+        assert 0.0 <= lo <= s <= hi
+        est.append(s)
+        covered += lo <= 0.3 <= hi
+    assert 0.25 < np.median(est) < 0.35
+    assert 0.6 < covered / trials < 0.76  # the Q-profile's 68 % interval
+    # Realisations that scatter only as their errors say: most read no scatter beyond them.
+    none = [realisation_sd(1.0 + 0.1 * rng.standard_normal(5), np.full(5, 0.1))[0]
+            for _ in range(200)]  # fmt: skip
+    assert np.mean(np.array(none) == 0.0) > 0.5
+
+
+def test_replicates_rows_say_how_far_realisations_scatter_beyond_their_errors(tmp_path):
+    rng = np.random.default_rng(2)
+    runs = [_run_dir(tmp_path, f"s{s}", 4.0 + 0.5 * rng.standard_normal(), 0.1, run__seed=s)
+            for s in range(12)]
+    rep = Replicates().compute([load_realisation(d) for d in runs])
+    row = next(r for r in rep.rows if r["key"] == "plug_thickness")
+    assert row["beyond_lo"] < 0.5 < row["beyond_hi"] and row["beyond"] > 0.3

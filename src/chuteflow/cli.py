@@ -299,6 +299,11 @@ def main(argv: list[str] | None = None) -> int:
                             if r["group"] == g and r["key"] == k):  # fmt: skip
                     quoted = (f"quoted +- {row['quoted']:.2g}" if math.isfinite(row["quoted"])
                               else "none quoted")  # fmt: skip
+                    if row.get("beyond_hi") == 0.0:
+                        quoted += "; none beyond the errors"
+                    elif "beyond" in row:
+                        quoted += (f"; beyond the errors +- {row['beyond']:.2g}, 68 %: "
+                                   f"{row['beyond_lo']:.2g}-{row['beyond_hi']:.2g}")
                     print(f"  {row['key']}: {row['mean']:.4g}, between realisations +- "
                           f"{row['sd']:.2g} ({quoted})")
             for key, q in rep.pooled.items():

@@ -158,6 +158,35 @@ def _number(summary: dict[str, Any], key: str) -> float:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
 
 
+def _q(y: np.ndarray, e: np.ndarray, s: float) -> float:
+    """Generalised Cochran Q: chi^2 about the weighted mean with weights 1 / (e^2 + s^2)."""
+    w = 1.0 / (e**2 + s * s)
+    return float((w * (y - (w * y).sum() / w.sum()) ** 2).sum())
+
+
+def realisation_sd(y: np.ndarray, e: np.ndarray, level: float = 0.68) -> tuple[float, ...]:
+    """The scatter between realisations beyond the quoted errors ``e``: the s at which the
+    chi^2 about the weighted mean, each value's variance e^2 + s^2, equals its degrees of
+    freedom (Paule and Mandel), and the central ``level`` interval of s where that chi^2 spans
+    the chi^2 distribution's (the Q-profile of Viechtbauer 2007); 0 where the quoted errors
+    alone account for the scatter. Returns (s, lo, hi) in the number's unit."""
+    from scipy.optimize import brentq
+    from scipy.stats import chi2 as chi2_dist
+
+    dof = y.size - 1
+    big = 10.0 * (float(np.ptp(y)) + float(e.max()))
+
+    def solve(target: float) -> float:
+        if _q(y, e, 0.0) <= target:
+            return 0.0
+        if _q(y, e, big) > target:
+            return math.inf
+        return float(brentq(lambda s: _q(y, e, s) - target, 0.0, big, xtol=1e-12 * big))
+
+    lo_q, hi_q = chi2_dist.ppf([(1 + level) / 2, (1 - level) / 2], dof)
+    return solve(float(dof)), solve(float(lo_q)), solve(float(hi_q))
+
+
 def _scatter(y: np.ndarray, e: np.ndarray) -> dict[str, Any]:
     """One group's values of one number with their quoted errors (NaN: none quoted)."""
     ok = np.isfinite(e) & (e > 0)
@@ -165,9 +194,9 @@ def _scatter(y: np.ndarray, e: np.ndarray) -> dict[str, Any]:
            "quoted": float(np.median(e[ok])) if ok.any() else math.nan}
     out["ratio"] = out["sd"] / out["quoted"] if ok.any() else math.nan
     if ok.all():
-        w = 1.0 / e**2
-        out["chi2"] = float((w * (y - (w * y).sum() / w.sum()) ** 2).sum())
+        out["chi2"] = _q(y, e, 0.0)
         out["dof"] = int(y.size - 1)
+        out["beyond"], out["beyond_lo"], out["beyond_hi"] = realisation_sd(y, e)
     return out
 
 
@@ -194,7 +223,10 @@ class Replicates(Analysis):
     groups = result("state point label -> the names of its runs")
     rows = result("per group and number: n, mean, sd (between realisations), quoted (the "
                   "median quoted error: one run's huge error does not rule it), ratio = sd / "
-                  "quoted, chi2 and dof about the weighted mean")
+                  "quoted, chi2 and dof about the weighted mean, and beyond (with its 68 % "
+                  "interval beyond_lo, beyond_hi): the scatter between realisations that the "
+                  "quoted errors do not hold (realisation_sd), to add in quadrature to one "
+                  "run's error when it stands for its state point")
     pooled = result("per number over the groups with two or more realisations: chi2, dof, "
                     "ratio = sqrt(chi2 / dof) with its 68 % interval, p")
     left_out = result("names of runs left out, with why: not steady, or the same realisation "
