@@ -44,6 +44,11 @@ def profiles(p: Profile, s: dict[str, Any], objs: dict[str, Any], theta: float,
         a.axhline(h, color="k", lw=0.8, ls=":", label="free surface")
         if w is not None and w > 0:
             a.axhline(h - w, color="r", lw=1, ls="--", label=f"plug ({s['plug_method']})")
+            e, edge = s.get("plug_thickness_err"), s.get("plug_edge")
+            if edge:  # how wide the interface is, and (darker) where it is known to be
+                a.axhspan(h - w - edge, h - w + edge, color="r", alpha=0.06, lw=0)
+            if e:
+                a.axhspan(h - w - e, h - w + e, color="r", alpha=0.18, lw=0)
         if s.get("plug_thickness_eq11"):
             a.axhline(h - s["plug_thickness_eq11"], color="g", lw=1, ls="-.", label="eq. 11")
         mb = s.get("modified_bagnold") or {}
