@@ -164,6 +164,14 @@ def _q(y: np.ndarray, e: np.ndarray, s: float) -> float:
     return float((w * (y - (w * y).sum() / w.sum()) ** 2).sum())
 
 
+def _chi2_interval(dof: int, level: float) -> tuple[float, float]:
+    """The chi^2 values above and below which (1 - level) / 2 of its distribution lies."""
+    from scipy.stats import chi2 as chi2_dist
+
+    lo, hi = chi2_dist.ppf([(1 + level) / 2, (1 - level) / 2], dof)
+    return float(lo), float(hi)
+
+
 def realisation_sd(y: np.ndarray, e: np.ndarray, level: float = 0.68) -> tuple[float, ...]:
     """The scatter between realisations beyond the quoted errors ``e``: the s at which the
     chi^2 about the weighted mean, each value's variance e^2 + s^2, equals its degrees of
@@ -171,7 +179,6 @@ def realisation_sd(y: np.ndarray, e: np.ndarray, level: float = 0.68) -> tuple[f
     the chi^2 distribution's (the Q-profile of Viechtbauer 2007); 0 where the quoted errors
     alone account for the scatter. Returns (s, lo, hi) in the number's unit."""
     from scipy.optimize import brentq
-    from scipy.stats import chi2 as chi2_dist
 
     dof = y.size - 1
     big = 10.0 * (float(np.ptp(y)) + float(e.max()))
@@ -183,7 +190,7 @@ def realisation_sd(y: np.ndarray, e: np.ndarray, level: float = 0.68) -> tuple[f
             return math.inf
         return float(brentq(lambda s: _q(y, e, s) - target, 0.0, big, xtol=1e-12 * big))
 
-    lo_q, hi_q = chi2_dist.ppf([(1 + level) / 2, (1 - level) / 2], dof)
+    lo_q, hi_q = _chi2_interval(dof, level)
     return solve(float(dof)), solve(float(lo_q)), solve(float(hi_q))
 
 
@@ -206,7 +213,7 @@ def error_ratio(chi2: float, dof: int, level: float = 0.68) -> dict[str, float]:
     and the probability of a chi^2 this large or larger were the errors right."""
     from scipy.stats import chi2 as chi2_dist
 
-    lo, hi = chi2_dist.ppf([(1 + level) / 2, (1 - level) / 2], dof)
+    lo, hi = _chi2_interval(dof, level)
     return {"ratio": math.sqrt(chi2 / dof), "ratio_lo": math.sqrt(chi2 / lo),
             "ratio_hi": math.sqrt(chi2 / hi) if hi > 0 else math.inf,
             "p": float(chi2_dist.sf(chi2, dof)), "chi2": chi2, "dof": dof}  # fmt: skip

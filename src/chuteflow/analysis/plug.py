@@ -54,22 +54,21 @@ def _crossing_error(p: Profile, g: np.ndarray, h: float, inside: np.ndarray, thr
     windows (a plug's bins move together, so their v_x errors do not add), else from the bins'
     v_x errors; without either, a bin over sqrt(12) (a place known to within a bin)."""
     z = p.z
-    dz = float(np.median(np.diff(z)))
-    if not inside.any() or not thr > 0 or w <= 0 or z.size < 4:
-        return dz / math.sqrt(12.0)
+    within_a_bin = float(np.median(np.diff(z))) / math.sqrt(12.0)
+    wins = p.extra.get("vx_windows")
+    has_noise = (wins is not None and len(wins) > 1) or p.vx_err is not None
+    if not (has_noise and inside.any() and thr > 0 and w > 0 and z.size >= 4):
+        return within_a_bin
     k = int(np.clip(np.searchsorted(z, h - w) - 1, 1, len(z) - 3))
     span = float(z[k + 1] - z[k - 1])
-    wins = p.extra.get("vx_windows")
     if wins is not None and len(wins) > 1:
         gk = (wins[:, k + 1] - wins[:, k - 1]) / span
         g_err = float(np.std(gk, ddof=1)) / math.sqrt(len(gk))
-    elif p.vx_err is not None:
-        g_err = math.hypot(p.vx_err[k - 1], p.vx_err[k + 1]) / span
     else:
-        return dz / math.sqrt(12.0)
+        g_err = math.hypot(p.vx_err[k - 1], p.vx_err[k + 1]) / span
     slope = abs(float(g[k + 1] - g[k])) / float(z[k + 1] - z[k])
     if not (math.isfinite(g_err) and slope > 0):
-        return dz / math.sqrt(12.0)
+        return within_a_bin
     return min(g_err / slope, float(z[-1] - z[0]))
 
 

@@ -112,7 +112,7 @@ class ContactLifetimes:
         # unknown start for those open at the first sample
         first = np.full(now.size, t if self.samples else -math.inf)
         first[into] = self.first[held]
-        zfirst, nfirst = znow.copy(), nnow.copy()
+        zfirst, nfirst = znow, nnow.copy()  # znow is the sample's own copy; nnow is nlast too
         zfirst[into] = self.zfirst[held]
         nfirst[into] = self.nfirst[held]
         self.keys, self.first, self.zfirst = now, first, zfirst
