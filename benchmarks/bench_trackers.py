@@ -28,12 +28,14 @@ sys.path.insert(0, str(Path(__file__).parent))
 from ab_versions import export  # noqa: E402
 from bench_engine import flowing_state  # noqa: E402
 
+from chuteflow.constants import LIFETIME_RANGE  # noqa: E402
+
 
 def record(n: int, cache: Path, samples: int, every: int) -> tuple[list, float]:
     """The whole bed's contacts (keys, midpoint heights, separations) every ``every`` steps,
     and that interval [tau]."""
     sim = flowing_state(n, cache)
-    r2 = 1.0
+    r2 = LIFETIME_RANGE**2  # as a run's trackers find their contacts
     out = []
     for _ in range(samples):
         sim.run(every)
