@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from helpers import ke_series
-from scipy.integrate import solve_ivp
+from scipy.integrate import quad, solve_ivp
 from scipy.optimize import brentq
 
 from chuteflow import cli
@@ -26,6 +26,10 @@ from chuteflow.analysis import (
     StressRheology,
     WindowScatter,
     average_windows,
+    bagnold_velocity,
+    linear_share,
+    modified_bagnold_rate,
+    modified_bagnold_velocity,
     momentum_balance,
     plug_eq11,
 )
@@ -230,6 +234,66 @@ def test_omega_lower_bound_covers_the_truth_and_bounds_a_bingham_layer():
     assert 0 < wider < 0.7 * lo
 
 
+@pytest.mark.parametrize("kappa,beta", [(1.5, 4.0), (1e-3, 6.0), (1e-7, 6.0), (0.0, 6.0),
+                                        (2.0, 0.0), (-0.1, 6.0)])
+def test_modified_bagnold_velocity_keeps_its_digits_towards_the_bingham_limit(kappa, beta):
+    # Against the shear rate integrated numerically (the rate's own form checked against the
+    # quadratic's root): eq. A5's closed form as written subtracted numbers 1e6 times v at
+    # kappa = 1e-7 and lost 0.4 % of v, and the fit's error of kappa with it.
+    h, z = 25.0, np.linspace(0.0, 30.0, 13)
+    g = modified_bagnold_rate(z, kappa, beta, C, h)
+    assert np.allclose(kappa * g * g + beta * g, C * np.maximum(h - z, 0), rtol=1e-12)
+    want = [quad(lambda x: modified_bagnold_rate(x, kappa, beta, C, h), 0, zi, epsabs=1e-13,
+                 epsrel=1e-13)[0] for zi in z]  # fmt: skip
+    v = modified_bagnold_velocity(z, kappa, beta, C, h, v_slip=0.3)
+    assert v - 0.3 == pytest.approx(want, rel=1e-11, abs=1e-12)
+    if kappa == 0:
+        zz = np.minimum(z, h)
+        assert v - 0.3 == pytest.approx(C * zz * (2 * h - zz) / (2 * beta), rel=1e-14)
+    if beta == 0:
+        assert v == pytest.approx(bagnold_velocity(z, kappa, C, h, 0.3), rel=1e-13)
+
+
+def test_linear_share_is_omega_over_one_plus_omega_and_has_an_error_where_omega_has_none():
+    # The exact law with noise of 0.01 sqrt(g d) per bin, as above: Omega / (1 + Omega) from
+    # the fit, against the law's own beta gdot / (kappa gdot^2 + beta gdot) at h/2.
+    H, z, kappa, beta, w = 40.0, np.arange(0.5, 46, 1.0), 1.5, 4.0, 12.0
+    zl, vl = integrate_law(kappa, beta, H, w, dz=0.05)
+    v0 = np.interp(z, zl, vl)
+    g = brentq(lambda g: kappa * g * g + beta * g - C * (H - w) / 2, 0, 1e4)
+    truth = beta * g / (kappa * g * g + beta * g)
+    assert linear_share(kappa, beta, C, (H - w) / 2) == pytest.approx(truth, rel=1e-12)
+    held, pulls = 0, []
+    for seed in range(60):
+        vx = v0 + np.random.default_rng(seed).normal(0.0, 0.01, z.size)
+        p = Profile(z=z, phi=bed(z, H), vx=vx, vx_err=np.full(z.size, 0.01))
+        mod = ModifiedBagnoldFit(free_h=True).compute(p, THETA, w, H)
+        om = OmegaRatio(draws=1000).compute(mod)
+        share, o = om.linear_share["h/2"], om.omega["h/2"].value
+        assert share.value == pytest.approx(o / (1 + o), rel=1e-9)
+        held += abs(share.value - truth) < share.err
+        pulls.append((share.value - truth) / share.err)
+    assert 0.55 <= held / 60 <= 0.85, held  # 68 % within one error
+    assert abs(np.median(pulls)) < 0.5
+    # A flowing layer with almost no Bagnold term, fitted with kappa at its bound 0 (with an
+    # error from the law's curvature, not 0: modified_bagnold_velocity keeps its digits
+    # there): Omega is a huge number, the share is 1 with an error from the draws of kappa on
+    # both sides of 0, and both sides of 1.
+    zl, vl = integrate_law(1e-4, 6.0, H, w, dz=0.05)
+    vx = np.interp(z, zl, vl) + np.random.default_rng(1).normal(0.0, 0.01, z.size)
+    p = Profile(z=z, phi=bed(z, H), vx=vx, vx_err=np.full(z.size, 0.01))
+    mod = ModifiedBagnoldFit(free_h=True).compute(p, THETA, w, H)
+    om = OmegaRatio(draws=1000).compute(mod)
+    share = om.linear_share["h/2"]
+    assert mod.kappa.value < 0.1 * mod.kappa.err and 1e-3 < mod.kappa.err < 0.1
+    assert om.omega["h/2"].value > 1e6
+    assert share.value == pytest.approx(1.0, abs=0.01) and 0.001 < share.err < 0.2
+    k, b = OmegaRatio(draws=1000)._draws(mod, mod.covariance)[:, :2].T
+    assert (k < 0).mean() > 0.3
+    assert linear_share(-1.0, 6.0, C, 10.0) > 1 and np.isnan(linear_share(-1.0, 1.0, C, 10.0))
+    assert linear_share(2.0, 0.0, C, 10.0) == 0.0
+
+
 def test_free_h_fit_holds_h_at_the_surface_where_there_is_no_plug():
     # Bagnold sheared to its surface (no cohesion, no yield point in the bed): the fitted h
     # runs into the surface, so it is held there and the law's other numbers fitted again.
@@ -300,6 +364,10 @@ def test_stress_rheology_recovers_the_law_and_the_dilatancy_from_a_measured_prof
     assert r.stress.omega["h/2"].value == pytest.approx(beta / (kappa * g), rel=0.03)
     assert 0 < r.stress.omega["h/2"].err < 0.05 * r.stress.omega["h/2"].value
     assert r.direct["omega"]["3h/4"] > r.direct["omega"]["h/2"] > r.direct["omega"]["h/4"]
+    o, share = r.stress.omega["h/2"], r.stress.linear_share["h/2"]
+    assert share.value == pytest.approx(o.value / (1 + o.value), rel=1e-9)
+    # d share / d Omega = 1 / (1 + Omega)^2: the same linear propagation.
+    assert share.err == pytest.approx(o.err / (1 + o.value) ** 2, rel=1e-6)
 
 
 def test_mu_of_I_fit_recovers_a_friction_law_and_analyze_draws_the_rheology(tmp_path):

@@ -23,6 +23,7 @@ def _run_dir(root, name, plug, plug_err, regime="steady", n_flowing=2521, **sets
     (d / "setup.json").write_text(json.dumps({"n_flowing": n_flowing}))
     summary = {"regime": regime, "plug_thickness": plug, "plug_thickness_err": plug_err,
                "omega": {"h/2": 2.0 * plug}, "omega_err": {"h/2": 0.5},
+               "linear_share": {"h/2": 0.1 * plug}, "linear_share_err": {"h/2": 0.05},
                "regime_rule": {"ke_per_grain": 3.0 + plug}, "surface_height": 22.0}
     (d / "analysis" / "summary.json").write_text(json.dumps(summary))
     return d
@@ -105,11 +106,12 @@ def test_the_command_writes_the_comparison_and_refuses_what_it_cannot_compare(tm
     assert "theta 25, A 0.1, H 24, 10 x 10 d: r0, r1, r2\n  regime_rule.ke_per_grain: 7.1, " \
         "between realisations +- 0.1 (none quoted)\n  plug_thickness: 4.1, between " \
         "realisations +- 0.1 (quoted +- 0.05; beyond the errors +- 0.087, 68 %: 0.054-0.23)" \
-        "\n  omega.h/2: 8.2, between realisations +- 0.2 (quoted +- 0.5; none beyond the " \
-        "errors)" in text
+        "\n  linear_share.h/2: 0.41, between realisations +- 0.01 (quoted +- 0.05; none " \
+        "beyond the errors)" in text
+    assert "  omega.h/2:" not in text  # one realisation's Omega at its bound would rule it
     assert "plug_thickness: scatter / quoted error 2.00" in text
     assert "quoted errors too small (the 68 % interval above 1): plug_thickness\n" in text
-    assert "quoted errors too large (below 1): omega.h/2\n" in text
+    assert "quoted errors too large (below 1): linear_share.h/2, omega.h/2\n" in text
     for f in ("replicates.json", "replicates.csv", "pooled.csv", "replicates.png"):
         assert (out / f).stat().st_size > 0
     stored = json.loads((out / "replicates.json").read_text())

@@ -314,6 +314,7 @@ def test_claim_iii_reads_omega_against_theta_with_its_errors():
         over, studies, s = member(25.0, A, (1.0, 1.0, 1.0), ["A"])
         s["modified_bagnold"] = {"kappa": 1.0, "kappa_err": 3.0}
         s["omega_lower"] = dict.fromkeys(HEIGHTS, lo)
+        s["linear_share"], s["linear_share_err"] = {"h/2": 0.98}, {"h/2": 0.04}
         return over, studies, s
 
     base = [member(25.0, a, (o, o + 1, o + 2), ["A"]) for a, o in ((0.025, 1.0), (0.05, 2.0))]
@@ -323,6 +324,15 @@ def test_claim_iii_reads_omega_against_theta_with_its_errors():
         assert ("3 of their points are lower bounds" in c.numbers) == counted, c.numbers
         assert "Omega rises with A in 100 % of the 3" in c.numbers
         assert f"at 95 %: A=0.1 {lo:g}" in c.context
+        # The share has a value there too; members without one (older summaries) are left out.
+        assert ("share of the stress (1: a Bingham layer), against A: theta 25: A=0.1 0.98"
+                not in c.context)  # one point: no series
+    c = next(c for c in claims(_fake([
+        (o, st, {**s, "linear_share": {"h/2": v}, "linear_share_err": {"h/2": 0.05}})
+        for (o, st, s), v in zip(base, (0.5, 0.67), strict=True)] + [bingham(0.1, 9.0)]), pl)
+        if c.claim.startswith("(iii)"))  # fmt: skip
+    assert ("against A: theta 25: A=0.025 0.5+-0.05, A=0.05 0.67+-0.05, A=0.1 0.98+-0.04."
+            in c.context), c.context
     # Two bounds have no known order: only the first above the values counts.
     c = next(c for c in claims(_fake(base + [bingham(0.075, 3.0), bingham(0.1, 9.0)]), pl)
              if c.claim.startswith("(iii)"))  # fmt: skip

@@ -202,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 raise ConfigError("analyze: give a run directory or --profile FILE.csv")
             keys = ("regime", "surface_height", "plug_thickness", "plug_thickness_err",
-                    "plug_edge", "plug_thickness_eq11", "omega")  # fmt: skip
+                    "plug_edge", "plug_thickness_eq11", "omega", "linear_share")  # fmt: skip
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
             rule = summary.get("regime_rule") or {}

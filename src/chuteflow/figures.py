@@ -105,14 +105,15 @@ def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path,
     ax[1].set_ylabel("residual [$\\sqrt{gd}$]")
     ax[1].legend(fontsize=8)
     # The summary's errors: the jackknife's where it saw more than the fit (analyze).
-    om, err = s.get("omega") or {}, s.get("omega_err") or {}
-
     def num(x: Any) -> float:
         return math.nan if x is None else float(x)
 
-    fig.suptitle((title + "\n" if title else "") + "Omega: "
-                 + ", ".join(f"{k} {num(v):.3g} +- {num(err.get(k)):.2g}" for k, v in om.items()),
-                 fontsize=9 if title else None)  # fmt: skip
+    def line(name: str) -> str:
+        val, err = s.get(name) or {}, s.get(name + "_err") or {}
+        return ", ".join(f"{k} {num(v):.3g} +- {num(err.get(k)):.2g}" for k, v in val.items())
+
+    fig.suptitle((title + "\n" if title else "") + f"Omega: {line('omega')}; Omega / (1 + "
+                 f"Omega): {line('linear_share')}", fontsize=9 if title else None)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -44,9 +44,11 @@ STATE_SETTINGS: dict[str, tuple[str, ...] | None] = {
 }  # fmt: skip
 
 
-#: The numbers ``chuteflow replicates`` prints per state point (all are in its files).
+#: The numbers ``chuteflow replicates`` prints per state point (all are in its files). Omega
+#: itself is not among them: where one realisation's kappa is 0 within its errors, its Omega
+#: (huge, with a huger error) rules the mean and the scatter; the linear share does not.
 HEADLINE = ("until.flow_time", "regime_rule.ke_per_grain", "plug_thickness",
-            "modified_bagnold.beta", "omega.h/2", "stress_fit.omega.h/2",
+            "modified_bagnold.beta", "linear_share.h/2", "stress_fit.linear_share.h/2",
             "contact_lifetimes.survival_0.3tau")
 
 

@@ -106,10 +106,12 @@ JACKKNIFE_ERRORS = {
     "modified_bagnold.v_slip": "modified_bagnold.v_slip_err",
     "modified_bagnold.beta": "modified_bagnold.beta_err",
     "modified_bagnold.h": "modified_bagnold.h_err",
-    **{f"omega.{h}": f"omega_err.{h}" for h in ("h/4", "h/2", "3h/4")},
+    **{f"{n}.{h}": f"{n}_err.{h}" for n in ("omega", "linear_share")
+       for h in ("h/4", "h/2", "3h/4")},
     "stress_fit.kappa": "stress_fit.kappa_err",
     "stress_fit.beta": "stress_fit.beta_err",
-    **{f"stress_fit.omega.{h}": f"stress_fit.omega_err.{h}" for h in ("h/4", "h/2", "3h/4")},
+    **{f"stress_fit.{n}.{h}": f"stress_fit.{n}_err.{h}" for n in ("omega", "linear_share")
+       for h in ("h/4", "h/2", "3h/4")},
     "mu_I_fit.mu_0": "mu_I_fit.mu_0_err",
     "mu_I_fit.a": "mu_I_fit.a_err",
     "phi_I.phi_0": "phi_I.phi_0_err",
@@ -166,6 +168,11 @@ SCHEMA: tuple[Key, ...] = (
     *[Key(f"omega_lower.{h}", "1", f"Omega > this at {h}, one-sided 95 % (kappa <= 0: inf; "
           "the larger of the fit's and the jackknife's errors)", True)
       for h in ("h/4", "h/2", "3h/4")],
+    *[Key(f"linear_share.{h}", "1", f"Omega / (1 + Omega) at {h}: the linear term's share of "
+          "the rate-dependent stress (1: Bingham, 0: Bagnold; defined where kappa is 0)",
+          h == "h/2") for h in ("h/4", "h/2", "3h/4")],
+    *[Key(f"linear_share_err.{h}", "1", f"error of the linear share at {h}", h == "h/2")
+      for h in ("h/4", "h/2", "3h/4")],
     Key("bond_number", "1 (peak cohesive force / m g)", "cohesion against gravity", True),
     *_fit("stress_fit", {"kappa": KAPPA, "beta": BETA, "tau_c": "m g/d^2",
                          "rms_residual": "m g/d^2"},
@@ -175,6 +182,11 @@ SCHEMA: tuple[Key, ...] = (
       for h in ("h/4", "h/2", "3h/4")],
     *[Key(f"stress_fit.omega_err.{h}", "1", f"error of the stress fit's Omega at {h}",
           h == "h/2") for h in ("h/4", "h/2", "3h/4")],
+    *[Key(f"stress_fit.linear_share.{h}", "1", f"beta / (beta + kappa gdot) at {h} from the "
+          "stress fit (any sign of kappa: above 1 where it is negative)", h == "h/2")
+      for h in ("h/4", "h/2", "3h/4")],
+    *[Key(f"stress_fit.linear_share_err.{h}", "1", f"error of the stress fit's linear share "
+          f"at {h}", h == "h/2") for h in ("h/4", "h/2", "3h/4")],
     *[Key(f"momentum_balance.{a}_{b}_rel_dev", "1", f"measured {a} against the balance: {b}")
       for a in ("tau", "tau_inertial", "szz", "szz_inertial") for b in ("max", "rms")],
     *[Key(f"mu_I.{k}", u, f"mu(I) per bin: {k}") for k, u in (

@@ -26,19 +26,40 @@ def bagnold_velocity(z, kappa, c, h, v_slip=0.0):
 def modified_bagnold_velocity(z, kappa, beta, c, h, v_slip=0.0):
     """Solution of kappa gdot^2 + beta gdot = c (h - z) with v(0) = v_slip (SPEC §7, eq. A5
     corrected): v = 2/(3 c sqrt(kappa)) [(kappa G^2 + c h)^1.5 - (kappa G^2 + c (h-z))^1.5] - G z,
-    G = beta / (2 kappa); above h (the plug) v stays at v(h)."""
+    G = beta / (2 kappa); above h (the plug) v stays at v(h). Written without that difference
+    of large numbers, which loses every digit as kappa -> 0 (a Bingham layer, the cohesive
+    flows' own): with a(s) = 4 c s / (beta + sqrt(beta^2 + 4 kappa c s)) at s = h and h - z,
+    v = v_slip + z [3 beta (a_h + a_z) + 2 kappa (a_h^2 + a_h a_z + a_z^2)]
+    / [6 (2 beta + kappa (a_h + a_z))], which is eq. 12 at beta = 0, c z (2h - z) / (2 beta) at
+    kappa = 0, and defined for kappa < 0 while the root is real."""
     zz = np.minimum(z, h)
-    G = beta / (2.0 * kappa)
-    kg = kappa * G * G
-    return v_slip + (2.0 / (3.0 * c * np.sqrt(kappa))) * (
-        (kg + c * h) ** 1.5 - (kg + c * (h - zz)) ** 1.5
-    ) - G * zz
+    a_h, a_z = (2.0 * modified_bagnold_rate(h - s, kappa, beta, c, h) for s in (h, h - zz))
+    num = 3.0 * beta * (a_h + a_z) + 2.0 * kappa * (a_h * a_h + a_h * a_z + a_z * a_z)
+    return v_slip + zz * num / (6.0 * (2.0 * beta + kappa * (a_h + a_z)))
 
 
 def modified_bagnold_rate(z, kappa, beta, c, h):
-    """gdot(z) = -G + sqrt(G^2 + c (h - z) / kappa) [1/tau]."""
-    G = beta / (2.0 * kappa)
-    return -G + np.sqrt(G * G + c * np.maximum(h - z, 0.0) / kappa)
+    """gdot(z) [1/tau], the root of kappa gdot^2 + beta gdot = c s, s = h - z >= 0, as
+    2 c s / (beta + sqrt(beta^2 + 4 kappa c s)): -G + sqrt(G^2 + c s / kappa) without its
+    cancellation as kappa -> 0 (c s / beta there; sqrt(c s / kappa) at beta = 0)."""
+    cs = c * np.maximum(h - z, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cs > 0, 2.0 * cs / (beta + np.sqrt(beta * beta + 4.0 * kappa * cs)),
+                        0.0)
+
+
+def linear_share(kappa, beta, c, depth):
+    """The linear term's share of the rate-dependent stress on the modified Bagnold law,
+    beta gdot / (kappa gdot^2 + beta gdot) = Omega / (1 + Omega) (eq. 14), at ``depth`` [d]
+    below the law's yield point, where that stress is c depth [m g/d^2]:
+    2 beta / (beta + sqrt(beta^2 + 4 kappa c depth)) [1]. It is 1 for a Bingham layer
+    (kappa = 0, where Omega diverges), 0 for Bagnold's (beta = 0) and 1/2 at the depth
+    ``linear_layer``; smooth through kappa = 0 (above 1 where kappa < 0), so its errors
+    propagate where Omega's cannot. NaN where the root is imaginary."""
+    root = np.asarray(beta, float) ** 2 + 4.0 * np.asarray(kappa, float) * c * depth
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(root >= 0, 2.0 * beta / (beta + np.sqrt(np.maximum(root, 0.0))),
+                        math.nan)
 
 
 def _layer_density(p: Profile, surface_height: float) -> float:
@@ -253,14 +274,18 @@ OMEGA_BOUND_CAP = 1e9  # a lower bound of Omega where kappa <= 0 in most draws (
 
 @dataclass
 class OmegaRatio(Analysis):
-    """Omega = beta / (kappa gdot) (eq. 14), the linear term's share against Bagnold's, at
+    """Omega = beta / (kappa gdot) (eq. 14), the linear term's stress against Bagnold's, at
     h/4, h/2, 3h/4 with the fit's own gdot; its error from the covariance of (kappa, beta),
     and h where the fit found it (``draws`` Monte-Carlo draws; half the 16-84 % range, robust
-    to draws with kappa near 0)."""
+    to draws with kappa near 0). ``linear_share`` = Omega / (1 + Omega) at the same heights
+    (:func:`linear_share`), from the same draws, those with kappa <= 0 included: where kappa
+    is 0 within its errors Omega has no value (only ``lower_bound``), the share has one, near
+    1, with an error, and it averages across runs."""
 
     draws: int = 2000
     seed: int = 0
     omega = result("{'h/4': Fitted, 'h/2': ..., '3h/4': ...} (dimensionless)")
+    linear_share = result("{'h/4': Fitted, ...}: Omega / (1 + Omega) [1]")
 
     def _draws(self, fit: ModifiedBagnoldFit, cov: np.ndarray) -> np.ndarray:
         """(``draws``, 3) draws of (kappa, beta, h) about the fit's values with covariance
@@ -277,16 +302,20 @@ class OmegaRatio(Analysis):
         draws = np.empty((0, 3))
         if np.all(np.isfinite(fit.covariance)):  # not where the fit could not estimate it
             draws = self._draws(fit, fit.covariance)
-        draws = draws[(draws[:, 0] > 0) & (draws[:, 1] >= 0) & (draws[:, 2] > 0)]
-        self.omega = {}
+        everyone = draws[draws[:, 2] > 0]
+        draws = everyone[(everyone[:, 0] > 0) & (everyone[:, 1] >= 0)]
+        self.omega, self.linear_share = {}, {}
         for name, frac in OMEGA_HEIGHTS:
             value = float(b / (k * fit.shear_rate(frac * fit.h)))
             err = math.nan
             if draws.shape[0] > 10:
                 gd = fit.shear_rate(frac * draws[:, 2], *draws.T)
-                q16, q84 = np.percentile(draws[:, 1] / (draws[:, 0] * gd), [16, 84])
-                err = float(0.5 * (q84 - q16))
+                err = _half_range(draws[:, 1] / (draws[:, 0] * gd))
+            share = linear_share(k, b, fit.c, (1.0 - frac) * fit.h)
+            kk, bb, hh = everyone.T
+            drawn = linear_share(kk, bb, fit.c, (1.0 - frac) * hh)
             self.omega[name] = Fitted(value, err)
+            self.linear_share[name] = Fitted(float(share), _half_range(drawn))
         return self
 
     def lower_bound(self, fit: ModifiedBagnoldFit, errors: tuple[float, ...] | None = None,
@@ -319,13 +348,23 @@ class OmegaRatio(Analysis):
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return _omega_items(self.omega)
+        return {**_by_height("omega", self.omega), **_by_height("linear_share",
+                                                                self.linear_share)}
 
 
-def _omega_items(omega: dict[str, Fitted]) -> dict[str, Any]:
+def _half_range(x: np.ndarray) -> float:
+    # Half the 16-84 % range of the finite draws (NaN with 10 or fewer).
+    x = x[np.isfinite(x)]
+    if x.size <= 10:
+        return math.nan
+    q16, q84 = np.percentile(x, [16, 84])
+    return float(0.5 * (q84 - q16))
+
+
+def _by_height(name: str, numbers: dict[str, Fitted]) -> dict[str, Any]:
     # {'h/4': Fitted, ...} as the summary holds it: values and errors apart.
-    return {"omega": {h: o.value for h, o in omega.items()},
-            "omega_err": {h: o.err for h, o in omega.items()}}
+    return {name: {h: o.value for h, o in numbers.items()},
+            f"{name}_err": {h: o.err for h, o in numbers.items()}}
 
 
 def _above(f: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -378,7 +417,8 @@ class StressFit(Analysis):
     the velocity. ``fitted`` is False where under 3 bins take part. ``omega``: eq. 14's
     Omega = beta / (kappa gdot) from these kappa and beta and the measured gdot at h_flow/4,
     h_flow/2, 3 h_flow/4, an estimate independent of the velocity fit (error by linear
-    propagation, the fit's kappa-beta covariance kept)."""
+    propagation, the fit's kappa-beta covariance kept); ``linear_share`` = beta / (beta +
+    kappa gdot) = Omega / (1 + Omega) there, for any sign of kappa."""
 
     fitted = result("whether enough bins took part")
     kappa = result("Fitted kappa [m/d]")
@@ -386,6 +426,7 @@ class StressFit(Analysis):
     tau_c = result("yield traction at the plug interface [m g/d^2]")
     rms_residual = result("rms of the fit's residual [m g/d^2]")
     omega = result("{'h/4': Fitted, 'h/2': ..., '3h/4': ...} (dimensionless)")
+    linear_share = result("{'h/4': Fitted, ...}: Omega / (1 + Omega) [1]")
 
     def compute(self, p: Profile, h_flow: float) -> StressFit:
         assert p.tau is not None
@@ -396,6 +437,7 @@ class StressFit(Analysis):
         self.kappa = self.beta = NAN
         self.rms_residual = math.nan
         self.omega = {name: NAN for name, _ in OMEGA_HEIGHTS}
+        self.linear_share = dict(self.omega)
         if self.fitted:
             coef, e, rms, cov = linear_fit(np.column_stack([g[sel] ** 2, g[sel]]),
                                            p.tau[sel] - self.tau_c, with_cov=True)  # fmt: skip
@@ -410,13 +452,19 @@ class StressFit(Analysis):
                     grad = np.array([-om / k, 1.0 / (k * gd)])  # dOmega / d(kappa, beta)
                     self.omega[name] = Fitted(float(om), float(np.sqrt(max(grad @ cov @ grad,
                                                                            0.0))))  # fmt: skip
+                rate = b + k * gd
+                if gd > 0 and rate != 0:
+                    grad = np.array([-b * gd, k * gd]) / rate**2  # dS / d(kappa, beta)
+                    self.linear_share[name] = Fitted(float(b / rate), float(np.sqrt(max(
+                        grad @ cov @ grad, 0.0))))  # fmt: skip
         return self
 
     def to_dict(self) -> dict[str, Any]:
         if not self.fitted:
             return {}
         return {**self.kappa.items("kappa"), **self.beta.items("beta"), "tau_c": self.tau_c,
-                "rms_residual": self.rms_residual, **_omega_items(self.omega)}
+                "rms_residual": self.rms_residual, **_by_height("omega", self.omega),
+                **_by_height("linear_share", self.linear_share)}
 
 
 @dataclass

@@ -214,6 +214,22 @@ def _theta_terms(rs: list[Result]) -> str:
             + " | ".join(out) + "." if out else "")
 
 
+def _share_terms(rs: list[Result]) -> str:
+    """Omega / (1 + Omega) at h/2 against A at each theta: in Omega's order, and with a value
+    and an error also where kappa is 0 within its errors and Omega has a lower bound only."""
+    out = []
+    for th in sorted({r.theta for r in rs}):
+        pts = [p for p in group([r for r in rs if r.theta == th], lambda r: r.A,
+                                lambda r: r.get("linear_share", "h/2"),
+                                lambda r: r.get("linear_share_err", "h/2")) if finite(p[1])]
+        if len(pts) >= 2:
+            out.append(f"theta {th:g}: " + ", ".join(
+                f"A={p[0]:g} {p[1]:.3g}" + (f"+-{p[2]:.2g}" if finite(p[2]) else "")
+                for p in pts))  # fmt: skip
+    return (" Omega / (1 + Omega) at h/2, the linear term's share of the stress (1: a Bingham "
+            "layer), against A: " + " | ".join(out) + "." if out else "")
+
+
 def omega_trends(res: list[Result], every: list[Result], pl: Plan) -> Claim:
     """(iii) Omega grows with A and with height, and falls with theta: each in at least MOST of
     the series that can show it."""
@@ -226,7 +242,7 @@ def omega_trends(res: list[Result], every: list[Result], pl: Plan) -> Claim:
                                                                          for r in om_all)
                   else "."))  # fmt: skip
     rs = omega_members(res)
-    context += _theta_terms(rs)
+    context += _theta_terms(rs) + _share_terms(rs)
     with_a, with_h, with_th = [], [], []
     bounded = []  # (theta, height, A) whose lower bound lies above every value at smaller A
     for th in sorted({r.theta for r in rs}):
