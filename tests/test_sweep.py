@@ -339,6 +339,36 @@ def test_claim_iii_reads_omega_against_theta_with_its_errors():
     assert "3 of their points are lower bounds" in c.numbers, c.numbers
 
 
+def test_fig6_draws_the_linear_share_where_omega_has_only_a_bound(tmp_path):
+    from chuteflow.paper.figures import fig6_omega
+
+    def member(A, om, share, lower=None):
+        s = {"regime": "steady", "omega": dict.fromkeys(HEIGHTS, om),
+             "omega_err": dict.fromkeys(HEIGHTS, 0.1 * om),
+             "linear_share": dict.fromkeys(HEIGHTS, share),
+             "linear_share_err": dict.fromkeys(HEIGHTS, 0.05),
+             "modified_bagnold": {"kappa": 10.0, "kappa_err": 2.0},
+             "bagnold": {"kappa": 30.0}}  # fmt: skip
+        if lower is not None:  # kappa zero within its errors: Omega bounded below only
+            s["modified_bagnold"] = {"kappa": 1.0, "kappa_err": 3.0}
+            s["omega_lower"] = dict.fromkeys(HEIGHTS, lower)
+        return {"run.theta": 25.0, "contact.A": A}, ["A"], s
+
+    res = _fake([member(0.025, 1.0, 0.5), member(0.1, 1e9, 0.98, lower=9.0)])
+    fig6_omega(res, PLANS["laptop"], tmp_path / "fig6", "test")
+    rows = [r for r in read_table(tmp_path / "fig6.csv") if r["height"] == "h/2"]
+    def given(r, k):  # a blank cell: not this row's number
+        return r[k] is not None and math.isfinite(r[k])
+
+    omega = {r["A"]: r["omega"] for r in rows if given(r, "omega")}
+    share = {r["A"]: (r["linear_share"], r["linear_share_err"]) for r in rows
+             if given(r, "linear_share")}  # fmt: skip
+    assert omega == {0.025: 1.0}
+    assert [r["omega_lower"] for r in rows if given(r, "omega_lower")] == [9.0]
+    assert share == {0.025: (0.5, 0.05), 0.1: (0.98, 0.05)}
+    assert (tmp_path / "fig6.png").exists()
+
+
 def test_omega_at_its_bound_zero_does_not_make_claim_iv():
     # At A = 0 the modified-Bagnold fit puts Omega at its bound 0 (1e-16, 6e-20): a "fall"
     # between two zeros is no fall. A fall larger than its errors is.

@@ -57,7 +57,8 @@ def write_csv(path: str | Path, columns: Mapping[str, Sequence[Any]] | None = No
                 fmt: str | Mapping[str, str] = ".6g", comment: str | None = None,
                 names: Sequence[str] | None = None) -> None:  # fmt: skip
     """A CSV file through the csv module, atomically: from ``columns`` (name -> values) or
-    ``rows`` (dicts with the keys ``names``, by default the first row's), a header line first
+    ``rows`` (dicts with the keys ``names``, by default every key of the rows in the order
+    they first appear: a key some rows lack is an empty cell in theirs), a header line first
     (after ``# comment`` if given).
     Floats are written with ``fmt`` (one format, or one per column; others ``.6g``), None
     as an empty cell, anything else as ``str``."""
@@ -66,7 +67,7 @@ def write_csv(path: str | Path, columns: Mapping[str, Sequence[Any]] | None = No
         rows = [dict(zip(names, r, strict=True)) for r in zip(*columns.values(), strict=True)]
     else:
         rows = list(rows or [])
-        names = list(names if names is not None else rows[0] if rows else [])
+        names = list(names if names is not None else dict.fromkeys(k for r in rows for k in r))
 
     def cell(name: str, v: Any) -> str:
         if v is None:

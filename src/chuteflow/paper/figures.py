@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import textwrap
 from pathlib import Path
 from typing import Any
@@ -192,7 +193,7 @@ _THETA_FILLS = ("full", "none", "left", "bottom")  # Fig. 6: one marker fill per
 
 def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig, (ax, ax_s) = plt.subplots(1, 2, figsize=(11, 4.5))
     rows = []
     rs = omega_members(res)
     thetas = sorted({r.theta for r in rs})
@@ -217,6 +218,21 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
                             yerr=[p[1] for p in lo], lolims=True, **style)  # fmt: skip
                 rows += [{"theta": th, "height": hk, "A": a, "omega_lower": m, "n": n}
                          for a, m, _, n in lo]  # fmt: skip
+            # Omega / (1 + Omega): a value with an error also where Omega has only a bound.
+            sh = [p for p in group(sel, lambda r: r.A,
+                                   lambda r, hk=hk: r.get("linear_share", hk),
+                                   lambda r, hk=hk: r.get("linear_share_err", hk))
+                  if p[1] is not None and math.isfinite(p[1])]  # fmt: skip
+            ax_s.errorbar([p[0] + dx for p in sh], [p[1] for p in sh],
+                          yerr=[p[2] if p[2] is not None else math.nan for p in sh],
+                          **style)  # fmt: skip
+            rows += [{"theta": th, "height": hk, "A": a, "linear_share": m,
+                      "linear_share_err": e, "n": n} for a, m, e, n in sh]  # fmt: skip
+    ax_s.axhline(1.0, color="k", lw=0.6)
+    ax_s.set_xlabel(r"A [$m g d$]")
+    ax_s.set_ylabel(r"$\Omega / (1 + \Omega) = \beta / (\beta + \kappa \dot\gamma)$")
+    ax_s.set_title("the linear term's share of the stress (1: Bingham, 0: Bagnold)",
+                   fontsize=9)  # fmt: skip
     ax.set_xlabel(r"A [$m g d$]")
     ax.set_ylabel(r"$\Omega = \beta / (\kappa \dot\gamma)$")
     ax.set_yscale("symlog", linthresh=0.1)
