@@ -6,6 +6,8 @@
 # thread each, the longest runs first; runs already finished are kept. About 2.5 h on 2
 # cores; the quick job's five seeds alone (`quick`: only reports/replicates/quick/), about 1 h.
 # Usage: bash reports/replicates/make.sh [RUNS_DIR [quick]]   (default: runs)
+# After a change to the analysis: REANALYZE=1 bash reports/replicates/make.sh RUNS_DIR
+# analyses the finished runs again (minutes) before the comparison.
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 runs=${1:-runs}
