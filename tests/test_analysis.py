@@ -653,6 +653,38 @@ def test_approach_fit_errors_hold_for_a_ke_that_wanders_slowly():
     assert held >= 38, held  # 36 of 40 without the factor
 
 
+def test_the_window_mean_ke_error_holds_for_a_ke_correlated_over_a_quarter_window():
+    # AR(1) noise of 5 % with a 15 tau correlation time, a 60 tau window of 12 blocks: the
+    # blocks' scatter and lag-1 correlation from the window alone are biased low, so the
+    # mean's error from them holds the true mean too rarely; with both from the approach's
+    # longest span, 68 % (measured: 59 % and 67 % of the 61 that levelled).
+    own = fit = n = 0
+    for seed in range(80):
+        t, e, true = ke_series(lambda t: 5.0 * (1 - np.exp(-t / 20.0)), t_end=300.0,
+                               noise=0.05, corr=15.0, seed=seed)  # fmt: skip
+        win = t >= 240.0
+        reg = Regime.compute(t[win], e[win], window_frac=1.0)
+        appr = ApproachFit().compute(t, e, (240.0, 300.0))
+        if appr.state not in ("levelled", "approaching"):  # no fitted level to measure about
+            assert math.isnan(appr.window_ke_err)
+            continue
+        miss = abs(reg.ke_per_grain - true[win].mean())
+        n += 1
+        own += miss < reg.ke_per_grain_err
+        fit += miss < appr.window_ke_err
+    assert n >= 50 and own <= 0.62 * n and 0.6 * n <= fit <= 0.8 * n, (n, own, fit)
+    assert reg.to_dict()["ke_per_grain_err"] == reg.ke_per_grain_err
+    # The analysis quotes the largest of the window's own, the fit's and the wander's.
+    from chuteflow.analyze import _widen_ke_error
+
+    rule = reg.to_dict()
+    _widen_ke_error(rule, appr)
+    assert rule["ke_per_grain_err"] == max(reg.ke_per_grain_err, appr.window_ke_err)
+    appr.wander = 1.0  # a flow whose window-length means wander by 100 %
+    _widen_ke_error(rule, appr)
+    assert rule["ke_per_grain_err"] == pytest.approx(reg.ke_per_grain)
+
+
 def test_approach_fit_measures_how_far_window_means_wander_about_the_approach():
     # AR(1) noise of 5 % and correlation time tc: a 50 tau window's mean scatters by
     # 5 % sqrt((2 tc / W)(1 - (tc / W)(1 - exp(-W / tc)))), 1.4 % at tc = 2, 3.9 % at 30.

@@ -231,8 +231,14 @@ def test_the_approach_rule_stops_a_real_bed_no_sooner_than_the_trend_and_levelle
     # The trend rule alone would have stopped on the same trajectory no later.
     v, t_trend = judge_as_it_runs(t - t_tilt, ke, vx, 10.0, 0.1)
     assert v.regime == "steady" and t_trend + t_tilt <= h["t_reached"] + 1e-6
-    a = json.loads((out / "analysis" / "summary.json").read_text())["approach"]
+    summary = json.loads((out / "analysis" / "summary.json").read_text())
+    a = summary["approach"]
     assert a["state"] in ("levelled", "approaching") and abs(a["gap"]) < 0.1
+    # The window's KE with its error: at least the approach fit's and the wander's.
+    rule = summary["regime_rule"]
+    assert rule["ke_per_grain_err"] >= a["window_ke_err"] > 0
+    if a["wander"] is not None:
+        assert rule["ke_per_grain_err"] >= a["wander"] * rule["ke_per_grain"] - 1e-12
     # chuteflow steadiness on the run directory: the same fit on the same window.
     from chuteflow.analyze import steadiness
 

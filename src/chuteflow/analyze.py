@@ -214,6 +214,22 @@ def window_scatter(summary: dict[str, Any], prof: dict[str, np.ndarray], approac
     return clean(ws.to_dict())
 
 
+def _widen_ke_error(rule: dict[str, Any], approach: ApproachFit) -> None:
+    """The regime window's mean KE error becomes the larger of its own (its blocks'
+    correlation from the window alone), the approach fit's ``window_ke_err`` (that
+    correlation from the longest span) and ``wander`` x the mean (window-length means
+    scatter so about the approach: 4 or more stretches) where measured; in place. The
+    approach's window is the regime's in a run analysed whole."""
+    ke, err = rule.get("ke_per_grain"), rule.get("ke_per_grain_err")
+    if not isinstance(ke, (int, float)):
+        return
+    given = [err if isinstance(err, (int, float)) else math.nan, approach.window_ke_err,
+             approach.wander * abs(ke)]
+    given = [g for g in given if math.isfinite(g)]
+    if given:
+        rule["ke_per_grain_err"] = max(given)
+
+
 def check_schema(summary: dict[str, Any]) -> None:
     """Refuse a summary with a key outside :data:`chuteflow.results.SCHEMA`."""
     unknown = [k for k in leaves(summary) if k not in KEYS]
@@ -318,6 +334,7 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
         approach = fitted or ApproachFit(tol=tol).compute(
             th["time"][flow], th["ke_per_grain"][flow], avg_window)
         summary["approach"] = clean(approach.to_dict())
+        _widen_ke_error(summary["regime_rule"], approach)
         if approach.state in ("levelled", "approaching"):
             summary["window_scatter"] = window_scatter(summary, prof, approach, base_top,
                                                        cfg.run.theta, cfg.contact.A, cfg.contact.l,

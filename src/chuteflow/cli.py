@@ -206,6 +206,10 @@ def main(argv: list[str] | None = None) -> int:
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
             rule = summary.get("regime_rule") or {}
+            if rule.get("ke_per_grain") is not None:
+                err = rule.get("ke_per_grain_err")
+                print(f"KE per grain over the window: {rule['ke_per_grain']:.4g}"
+                      + (f" +- {err:.2g}" if err is not None else ""))  # fmt: skip
             if rule.get("reason") and judged_at_end(summary):
                 print(f"regime by the end-of-run rule: {rule['reason']}")
             print(approach_text(summary.get("approach")))

@@ -62,7 +62,7 @@ def _error_keys() -> dict[str, str]:
 #: Every number of ``summary.json`` that carries an error, with its error's key.
 ERROR_KEYS: dict[str, str] = _error_keys()
 #: Numbers with no error whose scatter between realisations is worth knowing too.
-NO_ERROR_KEYS = ("regime_rule.ke_per_grain", "surface_height", "until.flow_time",
+NO_ERROR_KEYS = ("surface_height", "until.flow_time",
                  "plug_thickness_velocity", "contact_lifetimes.fraction_longer_than_0.3tau")
 
 

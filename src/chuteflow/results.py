@@ -126,6 +126,11 @@ SCHEMA: tuple[Key, ...] = (
     Key("regime_rule.relative_ke_change_over_window", "1", f"{_REGIME}: trend", True),
     Key("regime_rule.relative_ke_change_err", "1", f"{_REGIME}: its error"),
     Key("regime_rule.ke_per_grain", "m g d", f"{_REGIME}: mean KE per grain", True),
+    Key("regime_rule.ke_per_grain_err", "m g d", f"{_REGIME}: its standard error, the "
+        "largest of: from the window's 5 tau block means (AR(1)-scaled), the same with their "
+        "correlation from the approach's longest span (approach.window_ke_err), and the "
+        "scatter of window-length means about the approach (approach.wander x the mean): how "
+        "well the flow's level is known from this run", True),
     Key("regime_rule.window", "tau", f"{_REGIME}: (t0, t1)"),
     Key("regime_rule.settled", "", f"{_REGIME}: |change| + 2 err within the tolerance"),
     Key("regime_rule.basis", "", f"{_REGIME}: what decided: trend (the window's line), arrest "
@@ -293,6 +298,8 @@ SCHEMA: tuple[Key, ...] = (
     Key("approach.wander", "1", "the standard deviation of window-length means of the KE about "
         "its fitted approach, relative to the steady KE: its wander slower than the window", True),
     Key("approach.wander_stretches", "1", "the window-length stretches approach.wander is from"),
+    Key("approach.window_ke_err", "m g d", "standard error of the window's mean KE with its "
+        "blocks' correlation measured on the longest span (analysis.ApproachFit)"),
     Key("start_from.start_from", "", "the run this one continues"),
     Key("start_from.start_time", "tau", "its clock at the start"),
     Key("averaged_windows", "1", "profile windows averaged"),

@@ -70,6 +70,10 @@ class Regime:
     relative_change_err: float = 0.0
     tol: float = STEADY_TOL
     basis: str = "trend"
+    #: standard error of ``ke_per_grain`` from the window's block means (AR(1)-scaled,
+    #: :func:`mean_with_error`); NaN with under 3 blocks. The analysis widens it with the
+    #: window-length means' wander about the approach (:attr:`ApproachFit.wander`).
+    ke_per_grain_err: float = math.nan
     approach: ApproachFit | None = field(default=None, repr=False, compare=False)
     #: (t_from [tau], relative KE change, its error) of the straight line over the flow's
     #: longest span, where :meth:`at_end` read it (the approach saw no levelling-off).
@@ -95,6 +99,7 @@ class Regime:
             sel[-3:] = True
         tw, ew = t[sel], e[sel]
         rel, err, mean = ke_trend(tw, ew)
+        mean_err = mean_with_error(tw, ew, APPROACH_BLOCK)[1]
         if mean < NO_FLOW_KE or rel < -tol:
             regime = "no_flow"
         elif rel > tol:
@@ -102,7 +107,8 @@ class Regime:
         else:
             regime = "steady"
         return cls(regime, rel, mean, (float(tw[0]), float(tw[-1])), err, tol,
-                   "arrest" if mean < NO_FLOW_KE else "trend")  # fmt: skip
+                   "arrest" if mean < NO_FLOW_KE else "trend",
+                   ke_per_grain_err=mean_err)  # fmt: skip
 
     @classmethod
     def at_end(cls, time: np.ndarray, ke_per_grain: np.ndarray, window: tuple[float, float],
@@ -159,7 +165,8 @@ class Regime:
     def to_dict(self) -> dict[str, object]:
         return {"relative_ke_change_over_window": self.relative_change,
                 "relative_ke_change_err": self.relative_change_err,
-                "ke_per_grain": self.ke_per_grain, "window": list(self.window),
+                "ke_per_grain": self.ke_per_grain, "ke_per_grain_err": self.ke_per_grain_err,
+                "window": list(self.window),
                 "settled": self.settled, "basis": self.basis,
                 "reason": self.reason()}  # fmt: skip
 
@@ -368,6 +375,11 @@ class ApproachFit(Analysis):
                     "how far the KE of a window like this one wanders on scales that its own "
                     "errors cannot see (NaN with fewer than 4 such stretches)")
     wander_stretches = result("how many window-length stretches ``wander`` is the scatter of")
+    window_ke_err = result("standard error of the window's mean KE [m g d] from its number "
+                           "of blocks and the block means' scatter and correlation (the AR(1) "
+                           "factor) measured on the residuals about the longest span's fit: a "
+                           "window alone has too few blocks to see either (NaN without a "
+                           "levelling-off)")
 
     def compute(self, time: np.ndarray, ke_per_grain: np.ndarray,
                 window: tuple[float, float] | None = None) -> ApproachFit:  # fmt: skip
@@ -383,7 +395,7 @@ class ApproachFit(Analysis):
         self.ke_inf = self.relaxation_time = self.gap = NAN
         self.gap_range = (math.nan, math.nan)
         self.per_span = []
-        self.wander, self.wander_stretches = math.nan, 0
+        self.wander, self.wander_stretches, self.window_ke_err = math.nan, 0, math.nan
         if inw.sum() == 0 or t.size < 3:
             self.state = "too_short"
             return self
@@ -432,6 +444,8 @@ class ApproachFit(Analysis):
             self.state = "approaching"
         if self.state != "no_flow":
             self._measure_wander(tb, eb, seen)
+            n_window = block_means(t[inw], e[inw], self.block)[1].size
+            self._measure_window_error(tb, eb, seen, n_window)
         return self
 
     def _measure_wander(self, tb: np.ndarray, eb: np.ndarray, seen: list[dict[str, Any]]
@@ -449,6 +463,20 @@ class ApproachFit(Analysis):
         if n >= 4 and s["ke_inf"] > 0:
             means = r[r.size - n * m:].reshape(n, m).mean(axis=1)
             self.wander = float(np.std(means, ddof=3)) / s["ke_inf"]
+
+    def _measure_window_error(self, tb: np.ndarray, eb: np.ndarray, seen: list[dict[str, Any]],
+                              window_blocks: int) -> None:  # fmt: skip
+        # A 60 tau window has 12 blocks of 5 tau: correlated over a few blocks, their scatter
+        # and their lag-1 correlation are both biased low from so few (the mean's error from
+        # them held the true mean in 56 % of AR(1) series with a 15 tau correlation time).
+        # Both are taken from the residuals about the longest span's fit instead (3 fitted
+        # parameters): 59-80 % for correlation times of 1-30 tau (tests).
+        s = _longest(seen)
+        sel = tb >= s["t_from"] - 1e-9
+        r = eb[sel] - _span_curve(s, tb[sel])
+        if window_blocks >= 1 and r.size > 3:
+            self.window_ke_err = float(np.std(r, ddof=3)) * math.sqrt(
+                _ar1_factor(r) / window_blocks)
 
     def curve(self, t: np.ndarray) -> np.ndarray:
         """The fitted KE(t) [m g d] of the span whose gap is the median (of an even count of
@@ -483,7 +511,8 @@ class ApproachFit(Analysis):
                 **self.ke_inf.items("ke_inf"), **self.relaxation_time.items("relaxation_time"),
                 "window": list(self.window), "spans": [s["span"] for s in self.per_span],
                 "gap_by_span": [s["gap"] for s in self.per_span], "wander": self.wander,
-                "wander_stretches": self.wander_stretches}  # fmt: skip
+                "wander_stretches": self.wander_stretches,
+                "window_ke_err": self.window_ke_err}  # fmt: skip
 
 
 def _longest(spans: list[dict[str, Any]]) -> dict[str, Any]:
