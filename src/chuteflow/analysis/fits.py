@@ -33,7 +33,7 @@ def modified_bagnold_velocity(z, kappa, beta, c, h, v_slip=0.0):
     / [6 (2 beta + kappa (a_h + a_z))], which is eq. 12 at beta = 0, c z (2h - z) / (2 beta) at
     kappa = 0, and defined for kappa < 0 while the root is real."""
     zz = np.minimum(z, h)
-    a_h, a_z = (2.0 * modified_bagnold_rate(h - s, kappa, beta, c, h) for s in (h, h - zz))
+    a_h, a_z = (2.0 * modified_bagnold_rate(x, kappa, beta, c, h) for x in (0.0, zz))
     num = 3.0 * beta * (a_h + a_z) + 2.0 * kappa * (a_h * a_h + a_h * a_z + a_z * a_z)
     return v_slip + zz * num / (6.0 * (2.0 * beta + kappa * (a_h + a_z)))
 
@@ -305,6 +305,7 @@ class OmegaRatio(Analysis):
         everyone = draws[draws[:, 2] > 0]
         draws = everyone[(everyone[:, 0] > 0) & (everyone[:, 1] >= 0)]
         self.omega, self.linear_share = {}, {}
+        kk, bb, hh = everyone.T
         for name, frac in OMEGA_HEIGHTS:
             value = float(b / (k * fit.shear_rate(frac * fit.h)))
             err = math.nan
@@ -312,7 +313,6 @@ class OmegaRatio(Analysis):
                 gd = fit.shear_rate(frac * draws[:, 2], *draws.T)
                 err = _half_range(draws[:, 1] / (draws[:, 0] * gd))
             share = linear_share(k, b, fit.c, (1.0 - frac) * fit.h)
-            kk, bb, hh = everyone.T
             drawn = linear_share(kk, bb, fit.c, (1.0 - frac) * hh)
             self.omega[name] = Fitted(value, err)
             self.linear_share[name] = Fitted(float(share), _half_range(drawn))

@@ -72,7 +72,7 @@ class Regime:
     basis: str = "trend"
     #: standard error of ``ke_per_grain`` from the window's block means (AR(1)-scaled,
     #: :func:`mean_with_error`); NaN with under 3 blocks. The analysis widens it with the
-    #: window-length means' wander about the approach (:attr:`ApproachFit.wander`).
+    #: approach fit's (:attr:`ApproachFit.window_ke_err`, :attr:`ApproachFit.wander`).
     ke_per_grain_err: float = math.nan
     approach: ApproachFit | None = field(default=None, repr=False, compare=False)
     #: (t_from [tau], relative KE change, its error) of the straight line over the flow's
@@ -468,9 +468,9 @@ class ApproachFit(Analysis):
                               window_blocks: int) -> None:  # fmt: skip
         # A 60 tau window has 12 blocks of 5 tau: correlated over a few blocks, their scatter
         # and their lag-1 correlation are both biased low from so few (the mean's error from
-        # them held the true mean in 56 % of AR(1) series with a 15 tau correlation time).
+        # them held the true mean in 59 % of AR(1) series with a 15 tau correlation time).
         # Both are taken from the residuals about the longest span's fit instead (3 fitted
-        # parameters): 59-80 % for correlation times of 1-30 tau (tests).
+        # parameters): 67 % there, 59-80 % for correlation times of 1-30 tau (tests).
         s = _longest(seen)
         sel = tb >= s["t_from"] - 1e-9
         r = eb[sel] - _span_curve(s, tb[sel])
