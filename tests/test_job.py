@@ -306,6 +306,11 @@ def test_analyze_a_run_still_going_and_a_chosen_window(tmp_path, capsys):
     s = json.loads((tmp_path / "b" / "summary.json").read_text())
     assert s["averaged_windows"] == 2
     assert "--window" in s["regime_rule"]["rule"]
+    # The window's KE with its error where it has one (2 windows here: too few blocks).
+    rule, out_text = s["regime_rule"], capsys.readouterr().out
+    err = rule["ke_per_grain_err"]
+    assert (f"KE per grain over the window {rule['ke_per_grain']:.4g}"
+            + (f" +- {err:.2g}" if err is not None else "") + " m g d\n") in out_text
     assert t0 <= s["steady_window"][0] < s["steady_window"][1] <= t1 + 1e-9
     capsys.readouterr()
     assert cli.main(["analyze", str(out), "--window", "900", "901", "-o", str(tmp_path)]) == 2

@@ -88,6 +88,16 @@ def approach_text(a: dict[str, Any] | None) -> str:
             f"extrapolated steady {a['ke_inf']:.3g} m g d per grain; {T}{wander}")
 
 
+def ke_text(summary: dict[str, Any]) -> str:
+    """The window's mean KE per grain with its error, in one line."""
+    rule = summary.get("regime_rule") or {}
+    ke, err = rule.get("ke_per_grain"), rule.get("ke_per_grain_err")
+    if ke is None:
+        return "no KE over the window"
+    return (f"KE per grain over the window {ke:.4g}" + (f" +- {err:.2g}" if err is not None
+                                                        else "") + " m g d")  # fmt: skip
+
+
 def errors_text(summary: dict[str, Any]) -> str:
     """One line for people: what the fitted numbers' errors of a run's summary include."""
     jk = summary.get("jackknife") or {}

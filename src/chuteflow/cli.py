@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("sweep", "paper"):
             return _sweep_or_paper(args)
         if args.command == "analyze":
-            from .analyze import analyze_profile, analyze_run, approach_text, errors_text
+            from .analyze import analyze_profile, analyze_run, approach_text, errors_text, ke_text
             from .results import judged_at_end
 
             if args.profile:
@@ -205,11 +205,8 @@ def main(argv: list[str] | None = None) -> int:
                     "plug_edge", "plug_thickness_eq11", "omega", "linear_share")  # fmt: skip
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
+            print(ke_text(summary))
             rule = summary.get("regime_rule") or {}
-            if rule.get("ke_per_grain") is not None:
-                err = rule.get("ke_per_grain_err")
-                print(f"KE per grain over the window: {rule['ke_per_grain']:.4g}"
-                      + (f" +- {err:.2g}" if err is not None else ""))  # fmt: skip
             if rule.get("reason") and judged_at_end(summary):
                 print(f"regime by the end-of-run rule: {rule['reason']}")
             print(approach_text(summary.get("approach")))
@@ -372,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 130
             import json
 
-            from .analyze import approach_text, errors_text
+            from .analyze import approach_text, errors_text, ke_text
 
             halt = out / "halt.json"
             if halt.exists():
@@ -382,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
             summary = out / "analysis" / "summary.json"
             if summary.exists():
                 s = json.loads(summary.read_text())
-                print(f"chuteflow: {approach_text(s.get('approach'))}")
+                print(f"chuteflow: {ke_text(s)}; {approach_text(s.get('approach'))}")
                 print(f"chuteflow: {errors_text(s)}")
             print(f"chuteflow: results in {out}")
             return 0

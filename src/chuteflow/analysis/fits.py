@@ -5,11 +5,12 @@ mu(I), phi(I) and the cohesion number."""
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import curve_fit
+from scipy.optimize import OptimizeWarning, curve_fit
 
 from ..constants import RHO_S
 from ..results import NAN, Fitted, result
@@ -133,7 +134,10 @@ def _best_fit(model: Any, z: np.ndarray, v: np.ndarray, sigma: np.ndarray | None
     for p0 in starts:
         p0 = tuple(np.clip(p0, bounds[0], bounds[1]))
         try:
-            po, pc = curve_fit(model, z, v, p0=p0, sigma=sigma, bounds=bounds, maxfev=MAXFEV)
+            with warnings.catch_warnings():  # an infinite covariance is the fit's answer there
+                warnings.simplefilter("ignore", OptimizeWarning)
+                po, pc = curve_fit(model, z, v, p0=p0, sigma=sigma, bounds=bounds,
+                                   maxfev=MAXFEV)  # fmt: skip
         except (RuntimeError, np.linalg.LinAlgError):  # e.g. a bed at rest: no shape to fit
             continue
         r = float(np.sqrt(np.mean((v - model(z, *po)) ** 2)))
