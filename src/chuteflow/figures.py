@@ -112,8 +112,8 @@ def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path,
         val, err = s.get(name) or {}, s.get(name + "_err") or {}
         return ", ".join(f"{k} {num(v):.3g} +- {num(err.get(k)):.2g}" for k, v in val.items())
 
-    fig.suptitle((title + "\n" if title else "") + f"Omega: {line('omega')}; Omega / (1 + "
-                 f"Omega): {line('linear_share')}", fontsize=9 if title else None)  # fmt: skip
+    fig.suptitle((title + "\n" if title else "") + f"Omega: {line('omega')}\nOmega / (1 + "
+                 f"Omega): {line('linear_share')}", fontsize=9)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
