@@ -45,8 +45,15 @@ def modified_bagnold_rate(z, kappa, beta, c, h):
     cancellation as kappa -> 0 (c s / beta there; sqrt(c s / kappa) at beta = 0)."""
     cs = c * np.maximum(h - z, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(cs > 0, 2.0 * cs / (beta + np.sqrt(beta * beta + 4.0 * kappa * cs)),
-                        0.0)
+        return np.where(cs > 0, 2.0 * cs / _beta_plus_root(kappa, beta, cs), 0.0)
+
+
+def _beta_plus_root(kappa, beta, cs):
+    # beta + sqrt(beta^2 + 4 kappa cs), the sum that replaces the law's difference of large
+    # numbers (NaN where the root is imaginary, kappa < 0 deep enough).
+    root = np.asarray(beta, float) ** 2 + 4.0 * np.asarray(kappa, float) * cs
+    with np.errstate(invalid="ignore"):
+        return np.where(root >= 0, beta + np.sqrt(np.maximum(root, 0.0)), math.nan)
 
 
 def linear_share(kappa, beta, c, depth):
@@ -57,10 +64,8 @@ def linear_share(kappa, beta, c, depth):
     (kappa = 0, where Omega diverges), 0 for Bagnold's (beta = 0) and 1/2 at the depth
     ``linear_layer``; smooth through kappa = 0 (above 1 where kappa < 0), so its errors
     propagate where Omega's cannot. NaN where the root is imaginary."""
-    root = np.asarray(beta, float) ** 2 + 4.0 * np.asarray(kappa, float) * c * depth
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(root >= 0, 2.0 * beta / (beta + np.sqrt(np.maximum(root, 0.0))),
-                        math.nan)
+        return 2.0 * np.asarray(beta, float) / _beta_plus_root(kappa, beta, c * depth)
 
 
 def _layer_density(p: Profile, surface_height: float) -> float:

@@ -443,17 +443,21 @@ class ApproachFit(Analysis):
         else:
             self.state = "approaching"
         if self.state != "no_flow":
-            self._measure_wander(tb, eb, seen)
-            n_window = block_means(t[inw], e[inw], self.block)[1].size
-            self._measure_window_error(tb, eb, seen, n_window)
+            self._measure_scatter(tb, eb, seen, block_means(t[inw], e[inw], self.block)[1].size)
         return self
 
-    def _measure_wander(self, tb: np.ndarray, eb: np.ndarray, seen: list[dict[str, Any]]
-                        ) -> None:  # fmt: skip
-        # The longest span has the most window-length stretches. Its fit's three parameters
-        # vary on the scale of the span and take out some of the wander too: the scatter of
-        # the stretches' means has n - 3 degrees of freedom (calibrated on AR(1) series,
-        # tests).
+    def _measure_scatter(self, tb: np.ndarray, eb: np.ndarray, seen: list[dict[str, Any]],
+                         window_blocks: int) -> None:  # fmt: skip
+        # Both from the residuals about the longest span's fit, which has the most blocks.
+        # ``wander``: the longest span has the most window-length stretches. Its fit's three
+        # parameters vary on the scale of the span and take out some of the wander too: the
+        # scatter of the stretches' means has n - 3 degrees of freedom (calibrated on AR(1)
+        # series, tests).
+        # ``window_ke_err``: a 60 tau window has 12 blocks of 5 tau; correlated over a few
+        # blocks, their scatter and lag-1 correlation are both biased low from so few (the
+        # mean's error from them held the true mean in 59 % of AR(1) series with a 15 tau
+        # correlation time). Both come from these residuals instead: 67 % there, 59-80 % for
+        # correlation times of 1-30 tau (tests).
         s = _longest(seen)
         sel = tb >= s["t_from"] - 1e-9
         r = eb[sel] - _span_curve(s, tb[sel])
@@ -463,17 +467,6 @@ class ApproachFit(Analysis):
         if n >= 4 and s["ke_inf"] > 0:
             means = r[r.size - n * m:].reshape(n, m).mean(axis=1)
             self.wander = float(np.std(means, ddof=3)) / s["ke_inf"]
-
-    def _measure_window_error(self, tb: np.ndarray, eb: np.ndarray, seen: list[dict[str, Any]],
-                              window_blocks: int) -> None:  # fmt: skip
-        # A 60 tau window has 12 blocks of 5 tau: correlated over a few blocks, their scatter
-        # and their lag-1 correlation are both biased low from so few (the mean's error from
-        # them held the true mean in 59 % of AR(1) series with a 15 tau correlation time).
-        # Both are taken from the residuals about the longest span's fit instead (3 fitted
-        # parameters): 67 % there, 59-80 % for correlation times of 1-30 tau (tests).
-        s = _longest(seen)
-        sel = tb >= s["t_from"] - 1e-9
-        r = eb[sel] - _span_curve(s, tb[sel])
         if window_blocks >= 1 and r.size > 3:
             self.window_ke_err = float(np.std(r, ddof=3)) * math.sqrt(
                 _ar1_factor(r) / window_blocks)

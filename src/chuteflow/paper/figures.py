@@ -15,6 +15,7 @@ from ..results import judged_at_end
 from .members import (
     HEIGHTS,
     Result,
+    finite,
     group,
     omega_bounds,
     omega_members,
@@ -222,9 +223,9 @@ def fig6_omega(res: list[Result], pl: Plan, path: Path, note: str) -> str:
             sh = [p for p in group(sel, lambda r: r.A,
                                    lambda r, hk=hk: r.get("linear_share", hk),
                                    lambda r, hk=hk: r.get("linear_share_err", hk))
-                  if p[1] is not None and math.isfinite(p[1])]  # fmt: skip
+                  if finite(p[1])]  # fmt: skip
             ax_s.errorbar([p[0] + dx for p in sh], [p[1] for p in sh],
-                          yerr=[p[2] if p[2] is not None else math.nan for p in sh],
+                          yerr=[p[2] if finite(p[2]) else math.nan for p in sh],
                           **style)  # fmt: skip
             rows += [{"theta": th, "height": hk, "A": a, "linear_share": m,
                       "linear_share_err": e, "n": n} for a, m, e, n in sh]  # fmt: skip
