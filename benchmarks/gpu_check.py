@@ -150,10 +150,9 @@ def flowing_velocities(x, frozen) -> np.ndarray:
     return v
 
 
-def parity(n_side: int, steps: int) -> float:
-    """Max |dx| between a CPU and a GPU run of a small cohesive bed, rebuilds included."""
-    from chuteflow import Simulation
-
+def small_bed(n_side: int):
+    """Three jittered layers of n_side x n_side grains over a frozen base layer, moving at
+    random: positions, velocities, frozen flags and the box's side."""
     rng = np.random.default_rng(0)
     g = np.stack(np.meshgrid(*(np.arange(k) for k in (n_side, n_side, 3)), indexing="ij"), -1)
     xs = 0.5 + 1.02 * g.reshape(-1, 3) + rng.uniform(-0.01, 0.01, (g.size // 3, 3)) + [0, 0, 1]
@@ -163,7 +162,14 @@ def parity(n_side: int, steps: int) -> float:
     fr = np.arange(len(X)) < len(xb)
     V = np.zeros_like(X)
     V[~fr] = rng.normal(0, 0.3, (int((~fr).sum()), 3))
-    L = 1.02 * n_side
+    return X, V, fr, 1.02 * n_side
+
+
+def parity(n_side: int, steps: int) -> float:
+    """Max |dx| between a CPU and a GPU run of a small cohesive bed, rebuilds included."""
+    from chuteflow import Simulation
+
+    X, V, fr, L = small_bed(n_side)
     kw = dict(frozen=fr, box=(L, L), gravity=(0.4, 0.0, -0.9), A=0.8, skin=0.02)
     a = Simulation.from_grains(X, V, **kw).run(steps)
     b = Simulation.from_grains(X, V, device="cuda", **kw).run(steps)
@@ -245,12 +251,13 @@ def phases(x, v, frozen, box, A: float, reps: int, n_spin: int) -> dict[str, flo
 
 
 def timed(x, v, frozen, box, A: float, steps: int, sample_every: int,
-          skin: float | None = None, max_registers: int = 0) -> dict[str, float]:  # fmt: skip
+          skin: float | None = None, max_registers: int = 0,
+          warm_steps: int = 50) -> dict[str, float]:  # fmt: skip
     from chuteflow.measure import ProfileSampler
 
     sim = tilted(x, v, frozen, box, A, **({} if skin is None else {"skin": skin}))
     sim.backend.max_registers = max_registers  # compiled at the first step, before the timer
-    sim.run(50)  # the first upload and a few steps outside the timing
+    sim.run(warm_steps)  # the first upload and a few steps outside the timing
     sampler = ProfileSampler(float(x[:, 2].max()) + 10.0, 1.0, 10**9) if sample_every else None
     eng = sim.backend
     r0, reads0, launched0, wait0 = sim.n_rebuilds, eng.reads, eng.launched, eng.wait_s
@@ -296,6 +303,8 @@ def main() -> int:
     L = (40.0, 10.0) if not a.tiny else (4.0, 4.0)
     steps = a.steps if not a.tiny else 20
     every = 100 if not a.tiny else 10
+    # Under the simulator a step costs seconds: 5 steps compile and upload as well as 50.
+    warm = {"warm_steps": 5} if a.tiny else {}
     say(f"{'system':>6} {'grains':>7} {'case':>8} {'A':>4} {'pairs/gr':>8} {'contacts/gr':>11} "
         f"{'reb/1000':>8} {'reads/1000':>10} {'launch/step':>11} {'wait':>5} {'KE/grain':>9} "
         f"{'grain-steps/s':>14} {'+ profiles/100':>15}")  # fmt: skip
@@ -317,8 +326,8 @@ def main() -> int:
         for case in ("settled", "flowing"):
             v = np.zeros_like(x) if case == "settled" else flowing_velocities(x, frozen)
             for A in (0.0, 0.8):
-                r = timed(x, v, frozen, L, A, steps, 0)
-                rs = timed(x, v, frozen, L, A, steps, every)
+                r = timed(x, v, frozen, L, A, steps, 0, **warm)
+                rs = timed(x, v, frozen, L, A, steps, every, **warm)
                 say(f"{name:>6} {len(x):7d} {case:>8} {A:4.1f} {r['pairs_per_grain']:8.2f} "
                     f"{r['contacts_per_grain']:11.2f} {r['rebuilds_per_1000']:8.1f} "
                     f"{r['reads_per_1000']:10.1f} {r['launches_per_step']:11.2f} "
@@ -336,13 +345,13 @@ def main() -> int:
     x, frozen = beds[name]
     v = flowing_velocities(x, frozen)
     for skin in SKINS[:2] if a.tiny else SKINS:  # the tiny box is too narrow for 0.3
-        r = timed(x, v, frozen, L, 0.8, steps, 0, skin=skin)
+        r = timed(x, v, frozen, L, 0.8, steps, 0, skin=skin, **warm)
         say(f"skin {skin:.2f} d, {name} flowing, A = 0.8: {r['pairs_per_grain']:.2f} pairs/grain, "
             f"{r['rebuilds_per_1000']:.1f} rebuilds/1000, {r['rate']:.3e} grain-steps/s")
     # Fewer registers a thread fill an SM with more threads, at the cost of spills
     # (benchmarks/gpu_compile.py: 118 registers, a quarter of an SM; 96 and 64 spill).
     for cap in (0, 96, 64):
-        r = timed(x, v, frozen, L, 0.8, steps, 0, max_registers=cap)
+        r = timed(x, v, frozen, L, 0.8, steps, 0, max_registers=cap, **warm)
         say(f"step kernel registers {'uncapped' if cap == 0 else f'capped at {cap}'}, {name} "
             f"flowing, A = 0.8: {r['rate']:.3e} grain-steps/s")  # fmt: skip
     say(f"gpu_check: {time.perf_counter() - t_start:.0f} s")

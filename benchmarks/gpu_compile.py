@@ -5,9 +5,10 @@ CUDA compiler refuses passes there), with each kernel's registers and spills on 
     pip install 'numba-cuda[cu12]' pytest -e .     # numba-cuda with NVVM and ptxas, no driver
     python benchmarks/gpu_compile.py [--cc 9.0]   # H100 / H200: compute capability 9.0
 
-1. A child process runs ``gpu_check.py --tiny`` and the script of ``tests/test_cuda_sim.py``
-   under the simulator (``NUMBA_ENABLE_CUDASIM=1``) and records the numba types of the
-   arguments of every launch of a kernel of chuteflow or of the check.
+1. A child process runs ``gpu_check.py --tiny`` and a few steps that launch what it does not
+   (the contact-lifetime sampler, the prefix sum's upper levels) under the simulator
+   (``NUMBA_ENABLE_CUDASIM=1``) and records the numba types of the arguments of every launch
+   of a kernel of chuteflow or of the check.
 2. This process compiles each kernel once per signature seen, with numba-cuda's own compiler
    (``cuda.compile_ptx``: type inference, lowering, NVVM; no device is needed), and, where
    ``ptxas`` is there (the pip wheel nvidia-cuda-nvcc-cu12 has it), assembles the PTX for
@@ -36,7 +37,7 @@ KERNELS = "chuteflow.engine.cuda"  # the module whose kernels must all be launch
 
 
 def record(out: Path) -> int:
-    """Run ``gpu_check.py --tiny`` and the simulator test's script under the simulator; pickle
+    """Run ``gpu_check.py --tiny`` and ``cover()`` under the simulator; pickle
     {(module, name): {signature}} of the kernels launched."""
     import numba
     from numba.cuda.simulator.kernel import FakeCUDAKernel
@@ -60,17 +61,37 @@ def record(out: Path) -> int:
 
     sys.argv = ["gpu_check.py", "--tiny"]
     rc = gpu_check.main()
-    tests = ROOT / "tests" / "test_cuda_sim.py"
-    if rc == 0 and tests.exists():  # the samplers and the scan's upper levels, too
-        import importlib.util
-
-        spec = importlib.util.spec_from_file_location("test_cuda_sim", tests)
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        exec(compile(mod.SCRIPT, str(tests), "exec"), {"__name__": "test_cuda_sim_script"})
+    if rc == 0:
+        cover()
     seen = {k: v for k, v in seen.items() if k[0].split(".")[0] in ("chuteflow", "gpu_check")}
     out.write_bytes(pickle.dumps({"seen": seen, "defined": kernels_of(KERNELS), "rc": rc}))
     return 0
+
+
+def cover() -> None:
+    """Launch what ``gpu_check.py --tiny`` does not: the contact-lifetime sampler's kernels and
+    the prefix sum's upper levels. A launch's types, not its sizes, make its signature, so a few
+    steps of a small bed do."""
+    import gpu_check
+    import numpy as np
+    from numba import cuda
+
+    from chuteflow import Simulation
+    from chuteflow.engine import cuda as gpu
+    from chuteflow.measure import ContactLifetimes
+
+    x, v, frozen, side = gpu_check.small_bed(4)
+    sim = Simulation.from_grains(x, v, frozen=frozen, box=(side, side), gravity=(0.4, 0.0, -0.9),
+                                 A=0.3, device="cuda")  # fmt: skip
+    lifetimes = ContactLifetimes(0.0, 6.0, 1e-3)
+    for _ in range(2):
+        sim.run(2)
+        lifetimes.sample(sim)
+    a = np.arange(3 * gpu.SCAN_BLOCK + 17, dtype=np.int64) % 5
+    da = cuda.to_device(a)
+    gpu.inclusive_scan(da, a.shape[0])
+    if not np.array_equal(da.copy_to_host(), np.cumsum(a)):
+        raise SystemExit("gpu_compile: the device prefix sum is wrong")
 
 
 def kernels_of(module: str) -> list[str]:
@@ -150,7 +171,7 @@ def main() -> int:
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT / "src"),
                                                           env.get("PYTHONPATH")]))  # fmt: skip
         print("gpu_compile: recording the kernel launches of gpu_check.py --tiny and of the "
-              "simulator test's script ...", flush=True)  # fmt: skip
+              "kernels it leaves out ...", flush=True)  # fmt: skip
         run = subprocess.run([sys.executable, __file__, "--record", str(rec)], env=env,
                              capture_output=True, text=True)  # fmt: skip
         if run.returncode != 0 or not rec.exists():
