@@ -80,6 +80,20 @@ def test_cli_refuses_bad_config_before_any_work(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_gpu_run_without_a_gpu_is_refused_before_its_directory_is_written(
+        tmp_path, capsys, monkeypatch):  # fmt: skip
+    # Refused after the directory's first files, the run could not be made again on the CPU
+    # without --overwrite.
+    import chuteflow.engine.cuda as gpu
+
+    monkeypatch.setattr(gpu, "available", lambda: False)
+    rc = cli.main(["run", "--device", "cuda", "-o", str(tmp_path / "o")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "engine.device = 'cuda': no CUDA GPU or driver found" in err, err
+    assert not (tmp_path / "o").exists()
+
+
 def test_cli_bad_inputs_give_one_line_errors(tmp_path, capsys):
     # A missing config file, an output that cannot be made, a NaN, text in a profile CSV:
     # exit code 2 and one line that names the thing, no traceback.

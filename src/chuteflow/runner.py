@@ -81,6 +81,11 @@ def run_job(cfg: Config, outdir: str | Path, resume: bool = False, progress: boo
                           "state: it needs run.start_from")  # fmt: skip
     if cfg.run.start_from is not None and not resume:
         _parent(cfg)  # refused before any work
+    if cfg.engine.device == "cuda":
+        from .engine.cuda import NO_GPU, available
+
+        if not available():  # refused before the run directory is written
+            raise ConfigError(f"engine.device = 'cuda': {NO_GPU}")
     try:
         return _run_job(cfg, out, resume, progress, stop_after, analyze)
     except BlowUpError as err:

@@ -93,6 +93,10 @@ THREADS = 128
 SCAN_BLOCK = 256 if numba.config.ENABLE_CUDASIM else 1024
 
 
+NO_GPU = ("no CUDA GPU or driver found (pip install 'chuteflow[cuda]' on a machine with an "
+          "NVIDIA GPU; NUMBA_ENABLE_CUDASIM=1 runs the simulator)")
+
+
 def available() -> bool:
     """True if a CUDA GPU (or the simulator) can be used."""
     try:
@@ -724,10 +728,7 @@ class CudaBackend(CpuBackend):
 
     def __init__(self, sim) -> None:
         if not available():
-            raise RuntimeError(
-                "device 'cuda': no CUDA GPU or driver found (pip install 'chuteflow[cuda]' on a "
-                "machine with an NVIDIA GPU; NUMBA_ENABLE_CUDASIM=1 runs the simulator)"
-            )
+            raise RuntimeError(f"device 'cuda': {NO_GPU}")
         super().__init__(sim)
         self.list = DeviceList(sim)
         self._uploaded = False  # the device copy is the current state
