@@ -13,15 +13,21 @@ CUDA compiler refuses passes there), with each kernel's registers and spills on 
    (``cuda.compile_ptx``: type inference, lowering, NVVM; no device is needed), and, where
    ``ptxas`` is there (the pip wheel nvidia-cuda-nvcc-cu12 has it), assembles the PTX for
    ``sm_XX`` and reads its resources: registers per thread, spill stores and loads [bytes],
-   the stack frame [bytes]; ``calls`` counts the device functions NVVM left as calls.
+   the stack frame and static shared memory [bytes]; ``calls`` counts the device functions
+   NVVM left as calls.
+3. A kernel whose block, as the runs launched it (the prefix sum's at the GPU's
+   ``SCAN_BLOCK``), would not launch on the GPU fails: over 1 024 threads, more registers than
+   an SM's 65 536, or over 48 KiB of static shared memory. The simulator launches any block.
 
 A kernel of ``chuteflow.engine.cuda`` that neither run launches is named as not covered. Exit
-1 if a kernel fails to compile or is not covered.
+1 if a kernel fails to compile, would not launch or is not covered.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import math
 import os
 import pickle
 import re
@@ -34,6 +40,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 KERNELS = "chuteflow.engine.cuda"  # the module whose kernels must all be launched
+SMEM_STATIC = 48 * 1024  # static shared memory a block may have [bytes]
 
 
 def record(out: Path) -> int:
@@ -43,19 +50,25 @@ def record(out: Path) -> int:
     from numba.cuda.simulator.kernel import FakeCUDAKernel
 
     seen: dict[tuple[str, str], set[tuple]] = {}
+    blocks: dict[tuple[str, str], int] = {}  # the most threads a block of each kernel had
 
     class Launch:
-        def __init__(self, kernel: FakeCUDAKernel) -> None:
-            self.kernel = kernel
+        def __init__(self, kernel: FakeCUDAKernel, threads: int) -> None:
+            self.kernel, self.threads = kernel, threads
 
         def __call__(self, *args: object) -> object:
             fn = self.kernel.py_func
-            sig = tuple(numba.typeof(a) for a in args)
-            seen.setdefault((fn.__module__, fn.__qualname__), set()).add(sig)
+            key = (fn.__module__, fn.__qualname__)
+            seen.setdefault(key, set()).add(tuple(numba.typeof(a) for a in args))
+            blocks[key] = max(blocks.get(key, 0), self.threads)
             return self.kernel(*args)
 
+    def launch(kernel: FakeCUDAKernel, conf: tuple) -> Launch:
+        block = conf[1] if isinstance(conf[1], tuple) else (conf[1],)
+        return Launch(configure(kernel, conf), math.prod(int(b) for b in block))
+
     configure = FakeCUDAKernel.__getitem__
-    FakeCUDAKernel.__getitem__ = lambda self, conf: Launch(configure(self, conf))
+    FakeCUDAKernel.__getitem__ = launch
     sys.path.insert(0, str(HERE))
     import gpu_check
 
@@ -64,7 +77,10 @@ def record(out: Path) -> int:
     if rc == 0:
         cover()
     seen = {k: v for k, v in seen.items() if k[0].split(".")[0] in ("chuteflow", "gpu_check")}
-    out.write_bytes(pickle.dumps({"seen": seen, "defined": kernels_of(KERNELS), "rc": rc}))
+    # The prefix sum's blocks are smaller under the simulator (engine.cuda.SCAN_BLOCK).
+    scan_block = importlib.import_module(KERNELS).SCAN_BLOCK
+    out.write_bytes(pickle.dumps({"seen": seen, "blocks": blocks, "scan_block": scan_block,
+                                  "defined": kernels_of(KERNELS), "rc": rc}))  # fmt: skip
     return 0
 
 
@@ -120,8 +136,8 @@ def _ptxas() -> str | None:
 
 
 def resources(ptxas: str, ptx: str, cc: tuple[int, int], cap: int = 0) -> dict[str, int]:
-    """Registers, spill stores and loads, and stack frame of the PTX's kernel on sm_XX (with
-    at most ``cap`` registers a thread where ``cap``)."""
+    """Registers, spill stores and loads, stack frame and static shared memory [bytes] of the
+    PTX's kernel on sm_XX (with at most ``cap`` registers a thread where ``cap``)."""
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "k.ptx"
         src.write_text(ptx)
@@ -138,7 +154,16 @@ def resources(ptxas: str, ptx: str, cc: tuple[int, int], cap: int = 0) -> dict[s
                      ("stack", r"(\d+) bytes stack frame")):  # fmt: skip
         vals = [int(v) for v in re.findall(pat, text)]
         out[key] = max(vals) if vals else 0
+    out["smem"] = static_shared(ptx)
     return out
+
+
+def static_shared(ptx: str) -> int:
+    """Bytes of the PTX's ``.shared`` arrays: numba declares them at module scope, which
+    ``ptxas -c`` leaves out of a kernel's smem."""
+    decl = re.findall(r"^\s*(?:\.visible\s+|\.extern\s+)?\.shared\s+(?:\.align\s+\d+\s+)?"
+                      r"\.[bsuf](\d+)\s+[\w$]+\[(\d+)\]", ptx, re.M)  # fmt: skip
+    return sum(int(bits) // 8 * int(n) for bits, n in decl)
 
 
 def occupancy(regs: int, threads: int) -> float:
@@ -182,7 +207,6 @@ def main() -> int:
     if got["rc"] != 0:
         print(f"gpu_compile: gpu_check.py --tiny returned {got['rc']}", file=sys.stderr)
         return 1
-    import importlib
     from types import SimpleNamespace
 
     sys.path.insert(0, str(ROOT / "src"))  # as the child: this checkout's chuteflow
@@ -198,12 +222,15 @@ def main() -> int:
     print(f"gpu_compile: compiling for compute capability {cc[0]}.{cc[1]} "
           f"({'ptxas ' + ptxas if ptxas else 'no ptxas: PTX only'})\n")  # fmt: skip
     print(f"{'kernel':<32} {'sigs':>4} {'PTX kB':>7} {'calls':>5} {'regs':>5} "
-          f"{'spill st/ld B':>13} {'stack B':>7}")  # fmt: skip
+          f"{'spill st/ld B':>13} {'stack B':>7} {'smem B':>6} {'block':>5}")  # fmt: skip
     caps = sorted(int(c) for c in a.cap.split(",") if c.strip())
     failed, tools, heavy = [], "", {}
     for (mod, name), sigs in sorted(got["seen"].items()):
         kernel = getattr(importlib.import_module(mod), name)
         py_func, opts = kernel.py_func, getattr(kernel, "targetoptions", {})
+        threads = got["blocks"].get((mod, name), 0)
+        if threads == got["scan_block"]:
+            threads = importlib.import_module(KERNELS).SCAN_BLOCK  # the GPU's prefix-sum block
         worst: dict[str, int] = {}
         size = calls = 0
         try:
@@ -228,8 +255,17 @@ def main() -> int:
             print(f"{name:<32} FAILED: {type(err).__name__}: {str(err)[:1500]}")
             continue
         res = (f"{worst['registers']:>5} {worst['spill_stores']:>6}/{worst['spill_loads']:<6} "
-               f"{worst['stack']:>7}" if worst else "")  # fmt: skip
+               f"{worst['stack']:>7} {worst['smem']:>6} {threads:>5}" if worst else "")  # fmt: skip
         print(f"{name:<32} {len(sigs):>4} {size / 1e3:>7.1f} {calls:>5} {res}", flush=True)
+        # What the simulator cannot refuse: a block that does not fit an SM fails at launch.
+        if threads > 1024 or (worst and occupancy(worst["registers"], threads) == 0):
+            failed.append(name)
+            print(f"{name:<32} FAILED: {worst.get('registers', '?')} registers x {threads} "
+                  "threads a block: more than 1 024 threads or an SM's 65 536 registers")
+        if worst and worst["smem"] > SMEM_STATIC:
+            failed.append(name)
+            print(f"{name:<32} FAILED: {worst['smem']} B of static shared memory a block: "
+                  f"more than {SMEM_STATIC}")  # fmt: skip
     if heavy:
         threads = importlib.import_module(KERNELS).THREADS  # the grain and pair kernels' blocks
         print(f"\nregister caps (ptxas -maxrregcount; occupancy of an SM at {threads} threads a "

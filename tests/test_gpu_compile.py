@@ -35,3 +35,22 @@ def test_every_kernel_compiles_for_a_real_gpu(tmp_path):
     out = res.stdout + res.stderr
     assert res.returncode == 0, out[-4000:]
     assert "_step " in out and "FAILED" not in out, out[-4000:]
+    # Each kernel's block as the GPU launches it: the prefix sum's is 1 024 there, 256 under
+    # the simulator that recorded it.
+    # The static shared memory of the two kernels that have it: SCAN_BLOCK int64 and (6,
+    # THREADS) float64.
+    rows = {ln.split()[0]: ln.split() for ln in out.splitlines() if ln.startswith("_")}
+    assert rows["_block_scan"][-2:] == ["8192", "1024"], out[-4000:]
+    assert rows["_bounds"][-2:] == ["6144", "128"] and rows["_step"][-2:] == ["0", "128"]
+
+
+def test_a_block_fits_an_sm_only_within_its_registers():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import gpu_compile
+
+    # 65 536 registers an SM, allocated per warp in 256s; 2 048 threads an SM
+    assert gpu_compile.occupancy(64, 1024) == 0.5
+    assert gpu_compile.occupancy(65, 1024) == 0.0  # this block would not launch
+    assert gpu_compile.occupancy(118, 128) == 0.25  # the step kernel: 4 blocks an SM
+    ptx = ".visible .shared .align 8 .b8 _cudapy_smem_1[8192];\n.shared .align 4 .f32 s2[10];\n"
+    assert gpu_compile.static_shared(ptx) == 8192 + 40
