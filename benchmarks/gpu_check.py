@@ -309,6 +309,7 @@ def main() -> int:
         f"{'reb/1000':>8} {'reads/1000':>10} {'launch/step':>11} {'wait':>5} {'KE/grain':>9} "
         f"{'grain-steps/s':>14} {'+ profiles/100':>15}")  # fmt: skip
     beds = {}
+    goal = {}  # grain-steps/s of the largest bed flowing at A = 0.8, by its setting
     for name, n in sizes.items():
         bed_file = a.beds / f"bed_{name}.npz" if a.beds else None
         if bed_file is not None and bed_file.exists():
@@ -328,6 +329,8 @@ def main() -> int:
             for A in (0.0, 0.8):
                 r = timed(x, v, frozen, L, A, steps, 0, **warm)
                 rs = timed(x, v, frozen, L, A, steps, every, **warm)
+                if case == "flowing" and A == 0.8:
+                    goal = {"the table's row": r["rate"]}  # the last size's stays
                 say(f"{name:>6} {len(x):7d} {case:>8} {A:4.1f} {r['pairs_per_grain']:8.2f} "
                     f"{r['contacts_per_grain']:11.2f} {r['rebuilds_per_1000']:8.1f} "
                     f"{r['reads_per_1000']:10.1f} {r['launches_per_step']:11.2f} "
@@ -346,14 +349,21 @@ def main() -> int:
     v = flowing_velocities(x, frozen)
     for skin in SKINS[:2] if a.tiny else SKINS:  # the tiny box is too narrow for 0.3
         r = timed(x, v, frozen, L, 0.8, steps, 0, skin=skin, **warm)
+        goal[f"skin {skin:.2f} d"] = r["rate"]
         say(f"skin {skin:.2f} d, {name} flowing, A = 0.8: {r['pairs_per_grain']:.2f} pairs/grain, "
             f"{r['rebuilds_per_1000']:.1f} rebuilds/1000, {r['rate']:.3e} grain-steps/s")
     # Fewer registers a thread fill an SM with more threads, at the cost of spills
     # (benchmarks/gpu_compile.py: 118 registers, a quarter of an SM; 96 and 64 spill).
     for cap in (0, 96, 64):
         r = timed(x, v, frozen, L, 0.8, steps, 0, max_registers=cap, **warm)
+        goal["registers " + ("uncapped" if cap == 0 else f"capped at {cap}")] = r["rate"]
         say(f"step kernel registers {'uncapped' if cap == 0 else f'capped at {cap}'}, {name} "
             f"flowing, A = 0.8: {r['rate']:.3e} grain-steps/s")  # fmt: skip
+    # The issue's goal: 1e9 grain-steps/s on the paper's H = 300 bed, flowing, A = 0.8.
+    best, row = max(goal, key=goal.get), goal["the table's row"]
+    say(f"goal, {name} flowing, A = 0.8, against 1e9 grain-steps/s: {goal[best]:.3e} at best "
+        f"({best}), {goal[best] / 1e9:.2f} of it: {'met' if goal[best] >= 1e9 else 'not met'}; "
+        f"the table's row {row / 1e9:.2f}")  # fmt: skip
     say(f"gpu_check: {time.perf_counter() - t_start:.0f} s")
     return 0 if ok else 1
 

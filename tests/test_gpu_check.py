@@ -91,6 +91,10 @@ def test_gpu_check_runs_every_path_under_the_simulator(tmp_path):
     assert "skin 0.10 d" in out and "skin 0.20 d" in out
     assert "step kernel registers uncapped" in out and "registers capped at 64" in out
     assert "phases, tiny flowing, A = 0.8: a step" in out and "us to queue" in out
+    # the goal, read against the best setting (the simulator's rate is far below it)
+    goal = [ln for ln in out.splitlines() if ln.startswith("goal, tiny flowing, A = 0.8")]
+    assert len(goal) == 1 and "against 1e9 grain-steps/s" in goal[0], out[-2000:]
+    assert ": not met; the table's row 0.00" in goal[0], goal
     assert (tmp_path / "beds" / "bed_tiny.npz").exists()
     # A second check starts from the saved bed.
     path = os.pathsep.join([str(ROOT / "src"), str(tmp_path / "site"), env["PYTHONPATH"]])
