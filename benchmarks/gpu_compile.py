@@ -13,8 +13,8 @@ CUDA compiler refuses passes there), with each kernel's registers and spills on 
    (``cuda.compile_ptx``: type inference, lowering, NVVM; no device is needed), and, where
    ``ptxas`` is there (the pip wheel nvidia-cuda-nvcc-cu12 has it), assembles the PTX for
    ``sm_XX`` and reads its resources: registers per thread, spill stores and loads [bytes],
-   the stack frame and static shared memory [bytes]; ``calls`` counts the device functions
-   NVVM left as calls.
+   the stack frame [bytes]; from the PTX itself, its static shared memory [bytes] and
+   ``calls``, the device functions NVVM left as calls.
 3. A kernel whose block, as the runs launched it (the prefix sum's at the GPU's
    ``SCAN_BLOCK``), would not launch on the GPU fails: over 1 024 threads, more registers than
    an SM's 65 536, or over 48 KiB of static shared memory. The simulator launches any block.
@@ -136,8 +136,8 @@ def _ptxas() -> str | None:
 
 
 def resources(ptxas: str, ptx: str, cc: tuple[int, int], cap: int = 0) -> dict[str, int]:
-    """Registers, spill stores and loads, stack frame and static shared memory [bytes] of the
-    PTX's kernel on sm_XX (with at most ``cap`` registers a thread where ``cap``)."""
+    """Registers, spill stores and loads, and stack frame of the PTX's kernel on sm_XX (with
+    at most ``cap`` registers a thread where ``cap``)."""
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "k.ptx"
         src.write_text(ptx)
@@ -154,7 +154,6 @@ def resources(ptxas: str, ptx: str, cc: tuple[int, int], cap: int = 0) -> dict[s
                      ("stack", r"(\d+) bytes stack frame")):  # fmt: skip
         vals = [int(v) for v in re.findall(pat, text)]
         out[key] = max(vals) if vals else 0
-    out["smem"] = static_shared(ptx)
     return out
 
 
@@ -218,26 +217,28 @@ def main() -> int:
     # capability, which needs a driver; with none, say which device it is.
     dispatcher.get_current_device = lambda: SimpleNamespace(compute_capability=cc)
 
+    gpu = importlib.import_module(KERNELS)  # with no simulator: the GPU's block sizes
     ptxas = _ptxas()
     print(f"gpu_compile: compiling for compute capability {cc[0]}.{cc[1]} "
           f"({'ptxas ' + ptxas if ptxas else 'no ptxas: PTX only'})\n")  # fmt: skip
     print(f"{'kernel':<32} {'sigs':>4} {'PTX kB':>7} {'calls':>5} {'regs':>5} "
           f"{'spill st/ld B':>13} {'stack B':>7} {'smem B':>6} {'block':>5}")  # fmt: skip
     caps = sorted(int(c) for c in a.cap.split(",") if c.strip())
-    failed, tools, heavy = [], "", {}
+    failed, unfit, tools, heavy = [], [], "", {}
     for (mod, name), sigs in sorted(got["seen"].items()):
         kernel = getattr(importlib.import_module(mod), name)
         py_func, opts = kernel.py_func, getattr(kernel, "targetoptions", {})
         threads = got["blocks"].get((mod, name), 0)
         if threads == got["scan_block"]:
-            threads = importlib.import_module(KERNELS).SCAN_BLOCK  # the GPU's prefix-sum block
+            threads = gpu.SCAN_BLOCK  # the GPU's prefix-sum block
         worst: dict[str, int] = {}
-        size = calls = 0
+        size = calls = smem = 0
         try:
             for sig in sorted(sigs, key=str):
                 ptx, _ = cuda.compile_ptx(py_func, sig, cc=cc,
                                           fastmath=bool(opts.get("fastmath", False)))  # fmt: skip
                 size = max(size, len(ptx))
+                smem = max(smem, static_shared(ptx))
                 # Device functions NVVM did not inline (a call each: the ABI's spills and moves).
                 calls = max(calls, len(re.findall(r"^\s*call(?:\.uni)?\b", ptx, re.M)))
                 if a.ptx is not None:
@@ -255,19 +256,21 @@ def main() -> int:
             print(f"{name:<32} FAILED: {type(err).__name__}: {str(err)[:1500]}")
             continue
         res = (f"{worst['registers']:>5} {worst['spill_stores']:>6}/{worst['spill_loads']:<6} "
-               f"{worst['stack']:>7} {worst['smem']:>6} {threads:>5}" if worst else "")  # fmt: skip
-        print(f"{name:<32} {len(sigs):>4} {size / 1e3:>7.1f} {calls:>5} {res}", flush=True)
+               f"{worst['stack']:>7}" if worst else f"{'':>29}")  # fmt: skip
+        print(f"{name:<32} {len(sigs):>4} {size / 1e3:>7.1f} {calls:>5} {res} {smem:>6} "
+              f"{threads:>5}", flush=True)  # fmt: skip
         # What the simulator cannot refuse: a block that does not fit an SM fails at launch.
+        why = []
         if threads > 1024 or (worst and occupancy(worst["registers"], threads) == 0):
-            failed.append(name)
-            print(f"{name:<32} FAILED: {worst.get('registers', '?')} registers x {threads} "
-                  "threads a block: more than 1 024 threads or an SM's 65 536 registers")
-        if worst and worst["smem"] > SMEM_STATIC:
-            failed.append(name)
-            print(f"{name:<32} FAILED: {worst['smem']} B of static shared memory a block: "
-                  f"more than {SMEM_STATIC}")  # fmt: skip
+            why.append(f"{worst.get('registers', '?')} registers x {threads} threads: more "
+                       "than 1 024 threads or an SM's 65 536 registers")  # fmt: skip
+        if smem > SMEM_STATIC:
+            why.append(f"{smem} B of static shared memory: more than {SMEM_STATIC}")
+        if why:
+            unfit.append(name)
+            print(f"{name:<32} FAILED to fit a block: {'; '.join(why)}")
     if heavy:
-        threads = importlib.import_module(KERNELS).THREADS  # the grain and pair kernels' blocks
+        threads = gpu.THREADS  # the grain and pair kernels' blocks
         print(f"\nregister caps (ptxas -maxrregcount; occupancy of an SM at {threads} threads a "
               "block, 64 K registers and 2 048 threads an SM):")  # fmt: skip
         for name, (regs, ptx) in heavy.items():
@@ -281,10 +284,12 @@ def main() -> int:
     launched = {name for mod, name in got["seen"] if mod == KERNELS}
     missing = [n for n in got["defined"] if n not in launched]
     print(f"\ngpu_compile: {len(got['seen']) - len(failed)} of {len(got['seen'])} kernels "
-          f"compiled; {len(missing)} of {KERNELS}'s {len(got['defined'])} not launched by the "
+          f"compiled, {len(unfit)} of them too large a block"
+          f"{': ' + ', '.join(unfit) if unfit else ''}; {len(missing)} of {KERNELS}'s "
+          f"{len(got['defined'])} not launched by the "
           f"simulator's runs{': ' + ', '.join(missing) if missing else ''}; NVVM: "
           f"{tools or 'none ran'}")  # fmt: skip
-    return 1 if failed or missing else 0
+    return 1 if failed or unfit or missing else 0
 
 
 if __name__ == "__main__":

@@ -35,10 +35,9 @@ def test_every_kernel_compiles_for_a_real_gpu(tmp_path):
     out = res.stdout + res.stderr
     assert res.returncode == 0, out[-4000:]
     assert "_step " in out and "FAILED" not in out, out[-4000:]
-    # Each kernel's block as the GPU launches it: the prefix sum's is 1 024 there, 256 under
-    # the simulator that recorded it.
-    # The static shared memory of the two kernels that have it: SCAN_BLOCK int64 and (6,
-    # THREADS) float64.
+    # The last two columns: static shared memory [B] (SCAN_BLOCK int64, (6, THREADS) float64
+    # in the two kernels that have any) and the block as the GPU launches it (the prefix sum's
+    # is 1 024 there, 256 under the simulator that recorded it).
     rows = {ln.split()[0]: ln.split() for ln in out.splitlines() if ln.startswith("_")}
     assert rows["_block_scan"][-2:] == ["8192", "1024"], out[-4000:]
     assert rows["_bounds"][-2:] == ["6144", "128"] and rows["_step"][-2:] == ["0", "128"]
