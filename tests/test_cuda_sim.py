@@ -229,3 +229,86 @@ def test_batches_end_where_the_next_rebuild_is_due():
         sizes.append(next_batch(64, 10, since))
         since += sizes[-1]
     assert sizes[0] == 10 and sizes[-1] == 64 and len(sizes) < 1000 / 64 + 8
+
+
+JOB = textwrap.dedent(
+    """
+    import sys
+    from pathlib import Path
+    import numpy as np
+    sys.path.insert(0, sys.argv[2])
+    from helpers import tiny
+    from chuteflow import Simulation
+    from chuteflow.engine import cuda as gpu
+    from chuteflow.runner import run_job
+
+    out = Path(sys.argv[1])
+    on_device = []  # the steps each CudaBackend.advance was asked for
+    plain = gpu.CudaBackend.advance
+    def counted(self, steps):
+        on_device.append(steps)
+        return plain(self, steps)
+    gpu.CudaBackend.advance = counted
+    every = {"thermo_every": 5, "sample_every": 5, "profile_window": 2, "checkpoint_every": 10,
+             "dump_every": 10, "lifetime_every": 2, "lifetime_time": 0.001}
+    run_job(tiny(run={"steps": 100, "settle_max_time": 0.3}, output=every), out / "parent",
+            progress=False, analyze=False)
+    assert not on_device  # the parent ran on the CPU
+    def child(device, steps=20):
+        return tiny(run={"steps": steps, "start_from": str(out / "parent")}, output=every,
+                    engine={"device": device})
+    def same(a, b, what):
+        for key in ("positions", "velocities", "angular_velocities"):
+            x, y = getattr(a, key), getattr(b, key)
+            assert np.allclose(x, y, rtol=1e-9, atol=1e-11), (what, key, np.abs(x - y).max())
+    cpu = run_job(child("cpu"), out / "cpu", progress=False, analyze=False)
+    ref, _ = Simulation.load(cpu / "final.npz")
+    # 1. A CPU run's final state continued on the device (run.start_from): every step there,
+    # every sampler and writer on the device's state.
+    dev = run_job(child("cuda"), out / "cuda", progress=False)
+    assert sum(on_device) == 20, on_device
+    sim, _ = Simulation.load(dev / "final.npz", device="cpu")
+    assert sim.step == ref.step and type(sim.backend).__name__ == "CpuBackend"
+    same(ref, sim, "cuda")
+    t_cpu = np.loadtxt(cpu / "thermo.csv", delimiter=",", skiprows=1, usecols=(3, 4))
+    t_dev = np.loadtxt(dev / "thermo.csv", delimiter=",", skiprows=1, usecols=(3, 4))
+    assert t_cpu.shape == t_dev.shape and np.allclose(t_cpu, t_dev, rtol=1e-9)
+    for f in ("profiles.csv", "contact_lifetimes.csv", "contact_clusters.csv"):
+        a = np.genfromtxt(cpu / f, delimiter=",", skip_header=1)
+        b = np.genfromtxt(dev / f, delimiter=",", skip_header=1)
+        assert a.shape == b.shape and a.size and np.allclose(a, b, rtol=1e-7, atol=1e-9,
+                                                             equal_nan=True), f
+    assert (dev / "analysis" / "summary.json").exists()
+    # 2. Interrupted on the CPU, resumed on the device.
+    on_device.clear()
+    try:
+        run_job(child("cpu"), out / "to_cuda", progress=False, stop_after=10, analyze=False)
+    except KeyboardInterrupt:
+        pass
+    assert not on_device
+    run_job(child("cuda"), out / "to_cuda", resume=True, progress=False, analyze=False)
+    assert sum(on_device) == 10, on_device
+    sim, _ = Simulation.load(out / "to_cuda" / "final.npz", device="cpu")
+    same(ref, sim, "to_cuda")
+    # 3. The device's run extended on the CPU (resume with a larger run.steps).
+    on_device.clear()
+    run_job(child("cpu", 30), dev, resume=True, progress=False, analyze=False)
+    assert not on_device
+    ref30, _ = Simulation.load(run_job(child("cpu", 30), out / "cpu30", progress=False,
+                                       analyze=False) / "final.npz")
+    sim, _ = Simulation.load(dev / "final.npz")
+    assert sim.engine.device == "cpu" and sim.step == ref30.step
+    same(ref30, sim, "extended on the CPU")
+    print("OK", len(t_dev))
+    """
+)
+
+
+@pytest.mark.slow
+def test_a_run_moves_between_the_cpu_and_the_device_under_the_simulator(tmp_path):
+    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1")
+    tests = os.path.dirname(os.path.abspath(__file__))
+    res = subprocess.run([sys.executable, "-c", JOB, str(tmp_path), tests], env=env,
+                         capture_output=True, text=True, timeout=900)  # fmt: skip
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "OK" in res.stdout

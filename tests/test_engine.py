@@ -256,3 +256,28 @@ def test_from_grains_refuses_bad_shapes():
         Simulation.from_grains(np.zeros((3, 2)), box=(8.0, 8.0))
     with pytest.raises(ConfigError, match="velocities"):
         Simulation.from_grains(np.zeros((3, 3)), velocities=np.zeros((2, 3)), box=(8.0, 8.0))
+
+
+def test_a_saved_state_continues_with_the_engine_it_is_loaded_with(tmp_path):
+    x, v, w = gas(6, seed=5)
+    sim = Simulation.from_grains(x, v, w, box=(7.0, 7.0), gravity=(0.3, 0, -1), A=0.3, skin=0.05)
+    sim.run(200)
+    sim.save(tmp_path / "s.npz")
+    with pytest.raises(AttributeError):  # the backend is made for the engine: no swapping it
+        sim.engine = sim.engine.model_copy(update={"skin": 0.3})
+    same, _ = Simulation.load(tmp_path / "s.npz")
+    wide, _ = Simulation.load(tmp_path / "s.npz", skin=0.3)
+    assert same.engine == sim.engine and wide.engine.skin == 0.3
+    assert wide.list_range == pytest.approx(same.list_range + 0.25)
+    # The saved list reached 0.05 d beyond contact: the wider skin's list is rebuilt, longer.
+    assert wide.n_rebuilds == same.n_rebuilds + 1 and wide.pairs.nbr.size > same.pairs.nbr.size
+    same.run(300)
+    wide.run(300)
+    assert wide.n_rebuilds - 1 < same.n_rebuilds  # fewer rebuilds with the wider skin
+    for key in ("positions", "velocities", "angular_velocities"):
+        a, b = getattr(same, key), getattr(wide, key)
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-11), (key, np.abs(a - b).max())
+    for bad, match in (({"device": "gpu"}, "device.*cpu"), ({"skin": -1.0}, "skin.*0"),
+                       ({"colour": 1}, "colour")):  # fmt: skip
+        with pytest.raises(ConfigError, match=match):
+            Simulation.load(tmp_path / "s.npz", **bad)

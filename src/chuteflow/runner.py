@@ -247,8 +247,7 @@ def _continue_from(cfg: Config) -> tuple[Simulation, dict, float, tuple[float, f
     """The parent's final state with this run's contact law, time step and engine
     (``run.start_from``): the grains, their velocities and contact histories as they were."""
     d, parent = _parent(cfg)
-    sim, extra = Simulation.load(d / "final.npz")
-    sim.engine = cfg.engine
+    sim, extra = Simulation.load(d / "final.npz", cfg.engine)
     nx, ny = cfg.run.replicate
     if (nx, ny) != (1, 1):
         sim = sim.replicate(nx, ny, cfg.run.replicate_kick, cfg.run.seed)
@@ -278,12 +277,9 @@ def _resume(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
             )
         extending = True  # a longer run: carry on to the new end
         atomic_write_text(out / "config.toml", cfg.to_toml())
-    sim, extra = Simulation.load(ck)
     # Bit-identical continuation holds on the same device; another device continues the
     # same physics with its own rounding.
-    sim.engine = sim.engine.model_copy(
-        update={"threads": cfg.engine.threads, "device": cfg.engine.device}
-    )
+    sim, extra = Simulation.load(ck, threads=cfg.engine.threads, device=cfg.engine.device)
     o = cfg.output
     thermo = ThermoWriter(out / "thermo.csv", resume_step=sim.step)
     sampler = ProfileSampler(float(extra["prof_nbins"] * extra["prof_dz"]), o.profile_dz,

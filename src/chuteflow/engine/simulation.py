@@ -71,7 +71,7 @@ class Simulation:
         time step dt [tau]. ``restore = (grains, pairs, step, n_rebuilds)`` continues a saved
         state (:meth:`load`) instead: x, v, w and frozen are then ignored."""
         self.contact = contact
-        self.engine = engine or EngineConfig()
+        self._engine = engine or EngineConfig()
         self.dt = float(dt)
         self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3).copy()
         self.space = Space.make(box, periodic)
@@ -298,7 +298,7 @@ class Simulation:
         engine = engine or self.engine
         check_box(self.space.box, self.space.periodic, contact, engine)
         self.backend.to_host()
-        self.contact, self.dt, self.engine = contact, dt, engine
+        self.contact, self.dt, self._engine = contact, dt, engine
         self._law_changed()
         self.backend.rebuild()
         self.backend.compute_forces()
@@ -318,6 +318,12 @@ class Simulation:
                                       self.space.inv_L))  # fmt: skip
 
     # --- engine ------------------------------------------------------------------------------
+
+    @property
+    def engine(self) -> EngineConfig:
+        """The engine settings. The backend was made for their device: another device or skin
+        comes with :meth:`load` (a saved state) or :meth:`set_contact` (the skin)."""
+        return self._engine
 
     def _law_changed(self) -> None:
         self.params = law_params(self.contact, self.dt)  # the kernels' array (model.P_*)
@@ -382,12 +388,19 @@ class Simulation:
         atomic_savez(Path(path), **self.state_dict(), **extra)
 
     @classmethod
-    def load(cls, path: str | Path) -> tuple[Simulation, dict[str, np.ndarray]]:
-        """Restore a saved state; returns the simulation and the file's extra arrays."""
+    def load(cls, path: str | Path, engine: EngineConfig | None = None,
+             **changes: Any) -> tuple[Simulation, dict[str, np.ndarray]]:  # fmt: skip
+        """Restore a saved state; returns the simulation and the file's extra arrays.
+
+        ``engine`` replaces the saved engine settings, ``changes`` (``device="cuda"``,
+        ``threads=2``) change some of them: the backend is made for the device they name, so
+        a state saved on one device continues on another, and the list's range follows the
+        skin."""
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
         contact = ContactConfig.model_validate_json(str(data.pop("contact_json")))
-        engine = EngineConfig.model_validate_json(str(data.pop("engine_json")))
+        saved = EngineConfig.model_validate_json(str(data.pop("engine_json")))
+        engine = validated(EngineConfig, {**(engine or saved).model_dump(), **changes})
         grains = Grains(**{k: np.ascontiguousarray(data.pop(k)) for k in Grains.names()})
         space = Space.make(data.pop("box"), data.pop("periodic").astype(bool))
         pairs = pair_list(grains.x, data.pop("row_start"), data.pop("nbr"), data.pop("hist"),
@@ -396,4 +409,6 @@ class Simulation:
         sim = cls(grains.x, grains.v, grains.w, grains.frozen, space.box, space.periodic,
                   data.pop("gravity"), contact, float(data.pop("dt")), engine,
                   restore=(grains, pairs, step, n_rebuilds))  # fmt: skip
+        if engine.skin != saved.skin:  # the saved list reaches only the saved skin's range
+            sim.backend.rebuild()  # the saved forces stay: they are the saved step's
         return sim, data
