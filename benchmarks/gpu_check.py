@@ -25,7 +25,9 @@ the larger, launches bound the rate. Then the rate at three skins (the skin trad
 for list pairs; the best one depends on the device), and with the step kernel's registers
 capped at 96 and 64 a thread (more threads an SM, and spills). ``--save-beds DIR`` writes
 the settled beds (``bed_H100.npz`` ...) so that a later check can start from them
-(``--beds DIR``).
+(``--beds DIR``). Last, ``chuteflow run --device cuda`` as a user runs it (``job``): the quick
+bed poured, settled and run 5 tau on the device, its analysis, its time and its steps on the
+device counted (``--no-job`` leaves it out, ``--job-dir`` keeps its files).
 """
 
 from __future__ import annotations
@@ -250,6 +252,69 @@ def phases(x, v, frozen, box, A: float, reps: int, n_spin: int) -> dict[str, flo
             "trusted": ok_s and ok_r}
 
 
+def job(tiny: bool, out: Path) -> bool:
+    """``chuteflow run --device cuda`` to its analysis, as a user runs it: the quick preset's
+    bed poured, settled, tilted and run briefly, every sampler and writer of the runner on the
+    device. Under ``--tiny`` a 4 x 4 x 3 d bed is poured on the CPU (the base's packing takes
+    50 000 steps) and continued on the device (``run.start_from``). Says how long it took and
+    whether the analysis read its files; False where any of it failed."""
+    import traceback
+
+    from chuteflow import preset
+    from chuteflow.analyze import analyze_run
+    from chuteflow.engine import cuda as gpu
+    from chuteflow.runner import run_job
+
+    on_device = [0]  # steps the device was asked for: the job must not fall back on the CPU
+    plain = gpu.CudaBackend.advance
+
+    def counted(self, steps: int) -> None:
+        on_device[0] += steps
+        plain(self, steps)
+
+    every = ({"thermo_every": 5, "sample_every": 5, "profile_window": 2, "checkpoint_every": 10,
+              "lifetime_every": 2, "lifetime_time": 0.001} if tiny else
+             {"thermo_every": 1000, "sample_every": 100, "profile_window": 100,
+              "checkpoint_every": 25_000, "lifetime_every": 20, "lifetime_time": 1.0})
+    over = {"run": {"until": "steps", "steps": 20 if tiny else 50_000,
+                    "settle_max_time": 0.002 if tiny else 2.0},
+            "output": {**every, "dump_every": 0}, "engine": {"device": "cuda"}}
+    t0 = time.perf_counter()
+    try:
+        if tiny:
+            over["geometry"] = {"Lx": 4.0, "Ly": 4.0, "H": 3.0}
+            cpu = {**over, "engine": {"device": "cpu"},
+                   "run": {**over["run"], "settle_max_time": 0.3}}
+            parent = run_job(preset("quick", **cpu), out.parent / "parent", progress=False,
+                             analyze=False)  # fmt: skip
+            over["run"]["start_from"] = str(parent)
+        gpu.CudaBackend.advance = counted
+        try:
+            run_job(preset("quick", **over), out, progress=False, analyze=False)
+        finally:
+            gpu.CudaBackend.advance = plain
+        t_run = time.perf_counter() - t0
+        if on_device[0] < over["run"]["steps"]:
+            raise RuntimeError(f"{on_device[0]} of the flow's {over['run']['steps']} steps ran "
+                               "on the device")  # fmt: skip
+        analyze_run(out)
+        t_all = time.perf_counter() - t0
+        th = np.genfromtxt(out / "thermo.csv", delimiter=",", names=True, dtype=None,
+                           encoding="utf-8")  # fmt: skip
+        flow = th["phase"] == "flow"
+        n = int(np.load(out / "final.npz")["x"].shape[0])
+    except Exception as err:  # the table above stands; say what broke
+        say(f"job: FAILED: {type(err).__name__}: {err}")
+        traceback.print_exc(file=sys.stdout)
+        return False
+    how = "continued on the device from a CPU run" if tiny else "poured and settled on the device"
+    say(f"job: chuteflow run --device cuda, {n} grains {how}, then {over['run']['steps']} steps "
+        f"of flow ({on_device[0]} steps on the device; KE/grain "
+        f"{th['ke_per_grain'][flow][-1]:.3g}) in {t_run:.1f} s, set-up and compiling included; "
+        f"the analysis {t_all - t_run:.1f} s: ok ({out})")  # fmt: skip
+    return True
+
+
 def timed(x, v, frozen, box, A: float, steps: int, sample_every: int,
           skin: float | None = None, max_registers: int = 0,
           warm_steps: int = 50) -> dict[str, float]:  # fmt: skip
@@ -290,6 +355,9 @@ def main() -> int:
                     help="wall seconds of device settling per size")  # fmt: skip
     ap.add_argument("--beds", type=Path, help="start from the beds a --save-beds run wrote")
     ap.add_argument("--save-beds", type=Path, help="write the settled beds here")
+    ap.add_argument("--job-dir", type=Path, help="where the chuteflow run job writes (a temporary "
+                    "folder by default)")  # fmt: skip
+    ap.add_argument("--no-job", action="store_true", help="leave out the chuteflow run job")
     a = ap.parse_args()
     t_start = time.perf_counter()
     preamble()
@@ -364,6 +432,11 @@ def main() -> int:
     say(f"goal, {name} flowing, A = 0.8, against 1e9 grain-steps/s: {goal[best]:.3e} at best "
         f"({best}), {goal[best] / 1e9:.2f} of it: {'met' if goal[best] >= 1e9 else 'not met'}; "
         f"the table's row {row / 1e9:.2f}")  # fmt: skip
+    if not a.no_job:
+        import tempfile
+
+        out = a.job_dir or Path(tempfile.mkdtemp(prefix="chuteflow-job-")) / "run"
+        ok = job(a.tiny, out) and ok
     say(f"gpu_check: {time.perf_counter() - t_start:.0f} s")
     return 0 if ok else 1
 

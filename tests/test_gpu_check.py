@@ -95,11 +95,17 @@ def test_gpu_check_runs_every_path_under_the_simulator(tmp_path):
     goal = [ln for ln in out.splitlines() if ln.startswith("goal, tiny flowing, A = 0.8")]
     assert len(goal) == 1 and "against 1e9 grain-steps/s" in goal[0], out[-2000:]
     assert ": not met; the table's row 0.00" in goal[0], goal
+    # chuteflow run --device cuda to its analysis, every flow step on the device
+    job = [ln for ln in out.splitlines() if ln.startswith("job: chuteflow run --device cuda")]
+    assert len(job) == 1 and "then 20 steps of flow (20 steps on the device" in job[0], out[-2000:]
+    assert ": ok (" in job[0] and "FAILED" not in out
     assert (tmp_path / "beds" / "bed_tiny.npz").exists()
-    # A second check starts from the saved bed.
+    # A second check starts from the saved bed (the job left out: it ran above).
     path = os.pathsep.join([str(ROOT / "src"), str(tmp_path / "site"), env["PYTHONPATH"]])
     res = subprocess.run([env["PYTHON"], str(ROOT / "benchmarks" / "gpu_check.py"), "--tiny",
-                          "--beds", str(tmp_path / "beds")], env=dict(env, PYTHONPATH=path),
-                         capture_output=True, text=True, timeout=900)  # fmt: skip
+                          "--beds", str(tmp_path / "beds"), "--no-job"],
+                         env=dict(env, PYTHONPATH=path), capture_output=True, text=True,
+                         timeout=900)  # fmt: skip
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert "from " + str(tmp_path / "beds" / "bed_tiny.npz") in res.stdout
+    assert "job:" not in res.stdout
