@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The device check, one command on a GPU machine (no network there):
 #   bash benchmarks/gpu_check.sh            # after benchmarks/gpu_wheels.sh here, carry .whl
+#   bash benchmarks/gpu_check.sh --chuteflow run --device cuda -o DIR   # the CLI, same set-up
 # Installs the wheels of .whl/ into a folder on PYTHONPATH where pydantic is missing (or where
 # CHUTEFLOW_FORCE_WHEELS=1), puts src/ first on PYTHONPATH, and runs benchmarks/gpu_check.py with
 # unbuffered output under a time limit. Every failure stops it with its message.
@@ -24,4 +25,9 @@ export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}"
 if command -v nvidia-smi >/dev/null; then
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 fi
-exec timeout "${CHUTEFLOW_GPU_CHECK_LIMIT:-470}" "$py" benchmarks/gpu_check.py "$@"
+limit=${CHUTEFLOW_GPU_CHECK_LIMIT:-470}
+if [ "${1:-}" = "--chuteflow" ]; then
+  shift
+  exec timeout "$limit" "$py" -m chuteflow.cli "$@"
+fi
+exec timeout "$limit" "$py" benchmarks/gpu_check.py "$@"

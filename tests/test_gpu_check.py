@@ -100,6 +100,11 @@ def test_gpu_check_runs_every_path_under_the_simulator(tmp_path):
     assert len(job) == 1 and "then 20 steps of flow (20 steps on the device" in job[0], out[-2000:]
     assert ": ok (" in job[0] and "FAILED" not in out
     assert (tmp_path / "beds" / "bed_tiny.npz").exists()
+    # The command line in the same set-up (the wheels installed above).
+    res = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_check.sh"), "--chuteflow",
+                          "config", "--set", "contact.A=0.5"], env=env, capture_output=True,
+                         text=True, timeout=120)  # fmt: skip
+    assert res.returncode == 0 and "A = 0.5" in res.stdout, res.stdout[-2000:] + res.stderr
     # A second check starts from the saved bed (the job left out: it ran above).
     path = os.pathsep.join([str(ROOT / "src"), str(tmp_path / "site"), env["PYTHONPATH"]])
     res = subprocess.run([env["PYTHON"], str(ROOT / "benchmarks" / "gpu_check.py"), "--tiny",
