@@ -263,8 +263,12 @@ def test_a_saved_state_continues_with_the_engine_it_is_loaded_with(tmp_path):
     sim = Simulation.from_grains(x, v, w, box=(7.0, 7.0), gravity=(0.3, 0, -1), A=0.3, skin=0.05)
     sim.run(200)
     sim.save(tmp_path / "s.npz")
-    with pytest.raises(AttributeError):  # the backend is made for the engine: no swapping it
-        sim.engine = sim.engine.model_copy(update={"skin": 0.3})
+    # The backend, the list's range and the kernels' parameters are made from these: an
+    # assignment would leave them behind.
+    for name, value in (("engine", sim.engine.model_copy(update={"skin": 0.3})),
+                        ("contact", sim.contact), ("dt", 2e-4)):  # fmt: skip
+        with pytest.raises(AttributeError):
+            setattr(sim, name, value)
     same, _ = Simulation.load(tmp_path / "s.npz")
     wide, _ = Simulation.load(tmp_path / "s.npz", skin=0.3)
     assert same.engine == sim.engine and wide.engine.skin == 0.3

@@ -70,9 +70,9 @@ class Simulation:
         """The grains (x, v, w: (N, 3), frozen: (N,)) in a box with the law ``contact`` and
         time step dt [tau]. ``restore = (grains, pairs, step, n_rebuilds)`` continues a saved
         state (:meth:`load`) instead: x, v, w and frozen are then ignored."""
-        self.contact = contact
+        self._contact = contact
         self._engine = engine or EngineConfig()
-        self.dt = float(dt)
+        self._dt = float(dt)
         self.gravity = np.asarray(gravity, dtype=np.float64).reshape(3).copy()
         self.space = Space.make(box, periodic)
         check_box(self.space.box, self.space.periodic, contact, self.engine)
@@ -298,7 +298,7 @@ class Simulation:
         engine = engine or self.engine
         check_box(self.space.box, self.space.periodic, contact, engine)
         self.backend.to_host()
-        self.contact, self.dt, self._engine = contact, dt, engine
+        self._contact, self._dt, self._engine = contact, dt, engine
         self._law_changed()
         self.backend.rebuild()
         self.backend.compute_forces()
@@ -319,10 +319,22 @@ class Simulation:
 
     # --- engine ------------------------------------------------------------------------------
 
+    # Read-only: the kernels' parameters, the list's range and the backend are made from them,
+    # so another law, time step, skin or device comes through set_contact or load.
+    @property
+    def contact(self) -> ContactConfig:
+        """The contact law (another one: :meth:`set_contact`)."""
+        return self._contact
+
+    @property
+    def dt(self) -> float:
+        """The time step [tau] (another one: :meth:`set_contact`)."""
+        return self._dt
+
     @property
     def engine(self) -> EngineConfig:
         """The engine settings. The backend was made for their device: another device or skin
-        comes with :meth:`load` (a saved state) or :meth:`set_contact` (the skin)."""
+        comes with :meth:`load` (a saved state), another skin also with :meth:`set_contact`."""
         return self._engine
 
     def _law_changed(self) -> None:
