@@ -279,7 +279,6 @@ def job(tiny: bool, out: Path) -> bool:
     over = {"run": {"until": "steps", "steps": 20 if tiny else 50_000,
                     "settle_max_time": 0.002 if tiny else 2.0},
             "output": {**every, "dump_every": 0}, "engine": {"device": "cuda"}}
-    t0 = time.perf_counter()
     try:
         if tiny:
             over["geometry"] = {"Lx": 4.0, "Ly": 4.0, "H": 3.0}
@@ -288,6 +287,7 @@ def job(tiny: bool, out: Path) -> bool:
             parent = run_job(preset("quick", **cpu), out.parent / "parent", progress=False,
                              analyze=False)  # fmt: skip
             over["run"]["start_from"] = str(parent)
+        t0 = time.perf_counter()
         gpu.CudaBackend.advance = counted
         try:
             run_job(preset("quick", **over), out, progress=False, analyze=False)
