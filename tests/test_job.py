@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from helpers import assert_same_final_state, tiny, whole_and_resumed
 
-from chuteflow import ConfigError, cli
+from chuteflow import ConfigError, __version__, cli
 from chuteflow.config import PRESETS, load
 from chuteflow.engine import BlowUpError, Simulation
 from chuteflow.io import read_dump, read_thermo
@@ -209,6 +209,25 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):
     assert (whole / "thermo.csv").read_text() == (cut / "thermo.csv").read_text()
     prof = (whole / "profiles.csv").read_text()
     assert prof.count("\n") > 10 and prof == (cut / "profiles.csv").read_text()
+    # segments.csv says what each process ran: the cut one ends at the checkpoint (flow step
+    # 1000, not 1500) where the resume begins, and both together cover the whole run's steps.
+    one, two = _segments(whole), _segments(cut)
+    start = int(one[0]["step_from"])
+    assert [r["how"] for r in one] == ["start"] and [r["how"] for r in two] == ["start", "resume"]
+    assert [int(r["step_to"]) - start for r in two] == [1000, 3000]
+    assert two[1]["step_from"] == two[0]["step_to"] and two[0]["step_from"] == str(start)
+    assert float(two[1]["flow_time_from"]) == pytest.approx(1000 * cfg.run.dt)
+    for r in (*one, *two):
+        assert r["device"] == "cpu" and int(r["threads"]) >= 1 and r["processor"]
+        assert r["chuteflow"].startswith(__version__) and r["numba"] and r["python"]
+        assert float(r["grain_steps_per_s"]) > 0 and float(r["wall_s"]) >= 0
+
+
+def _segments(run_dir):
+    import csv
+
+    with open(run_dir / "segments.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
 
 
 def test_a_finished_run_extended_by_resume_equals_the_longer_run(tmp_path):
@@ -223,6 +242,8 @@ def test_a_finished_run_extended_by_resume_equals_the_longer_run(tmp_path):
     assert np.array_equal(a.positions, b.positions) and np.array_equal(a.velocities, b.velocities)
     for f in ("thermo.csv", "profiles.csv", "contact_lifetimes.csv", "config.toml"):
         assert (whole / f).read_text() == (ext / f).read_text(), f
+    assert [(r["how"], r["step_to"]) for r in _segments(ext)] == [
+        ("start", _segments(ext)[1]["step_from"]), ("extend", str(b.step))]
     assert (ext / "analysis" / "summary.json").exists()
     with pytest.raises(ConfigError, match="differs"):  # shorter is not an extension
         run_job(short, tmp_path / "ext", resume=True, progress=False)

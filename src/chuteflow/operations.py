@@ -9,13 +9,19 @@ does, like LAMMPS's ``fix halt``.
 
 The operations of a ``chuteflow run``, in the order they act at a step: profile sampling,
 contact-lifetime sampling, the thermo row (with the blow-up check), the until-steady judge,
-the checkpoint, the snapshot, the progress bar.
+the checkpoint, the segment log, the snapshot, the progress bar.
 """
 
 from __future__ import annotations
 
+import csv
+import datetime
 import json
 import math
+import os
+import platform
+import subprocess
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +31,7 @@ import numpy as np
 
 from .analysis import Regime, judge_until
 from .engine import Simulation
+from .files import write_csv
 from .io import ThermoWriter, thermo_row, write_dump
 from .measure import ContactClusters, ContactLifetimes, ProfileSampler
 
@@ -67,6 +74,10 @@ class Operation:
         return {}
 
     def restore(self, state: dict[str, np.ndarray]) -> None:
+        return None
+
+    def open(self, run: Run) -> None:
+        """At the start of the loop, before its first step."""
         return None
 
     def close(self, run: Run) -> None:
@@ -122,6 +133,8 @@ class Run:
 
     def advance(self, stop_after: int | None = None) -> None:
         """Run until the end or a stop; ``stop_after`` flow steps interrupts on purpose (tests)."""
+        for op in self.operations:
+            op.open(self)
         try:
             while not self.finished:
                 if stop_after is not None and self.done >= stop_after:
@@ -403,6 +416,106 @@ class Checkpoint(Operation):
 
     def act(self, run: Run) -> None:
         run.save(self.path)
+
+
+class SegmentLog(Operation):
+    """``segments.csv``: a row for each stretch of the flow loop one process ran (a run from its
+    tilt, a ``--resume``, an extension), saying how it began, where it ran (device, threads, the
+    CPU's or GPU's name, host, software) and what it did (flow steps and time, wall time,
+    grain-steps/s over all grains). The row is rewritten after every checkpoint and at the end,
+    so the row of a segment that was killed ends at the checkpoint its resume starts from.
+    ``config.toml`` names the engine a run was started with; this says what each part ran on."""
+
+    NAMES = ("segment", "how", "started_utc", "step_from", "step_to", "flow_time_from",
+             "flow_time_to", "wall_s", "grain_steps_per_s", "n_grains", "device", "threads",
+             "processor", "host", "chuteflow", "numba", "numpy", "python")  # fmt: skip
+
+    def __init__(self, path: Path, every: int, how: str) -> None:
+        self.path, self.how, self.trigger = path, how, Trigger(every, at_end=True)
+        self.rows: list[dict[str, Any]] = []
+        self.row: dict[str, Any] | None = None
+        self.t0 = 0.0
+
+    def open(self, run: Run) -> None:
+        # Rows past this segment's first step belong to a stretch the checkpoint left out.
+        self.rows = [r for r in _read_rows(self.path)
+                     if int(r.get("step_to") or 0) <= run.sim.step]  # fmt: skip
+        device = run.sim.engine.device
+        self.row = {"segment": len(self.rows), "how": self.how,
+                    "started_utc": datetime.datetime.now(datetime.timezone.utc)
+                    .isoformat(timespec="seconds"),
+                    "step_from": run.sim.step, "flow_time_from": run.flow_time,
+                    "n_grains": run.sim.n, "device": device,
+                    "threads": 0 if device == "cuda" else _numba_threads(),
+                    "processor": _processor(device), "host": platform.node(),
+                    **_software()}  # fmt: skip
+        self.t0 = time.perf_counter()
+        self.act(run)
+
+    def act(self, run: Run) -> None:
+        if self.row is None:
+            return
+        wall = time.perf_counter() - self.t0
+        steps = run.sim.step - int(self.row["step_from"])
+        self.row.update(step_to=run.sim.step, flow_time_to=run.flow_time, wall_s=wall,
+                        grain_steps_per_s=steps * run.sim.n / wall if steps and wall else None)
+        write_csv(self.path, rows=[*self.rows, self.row], names=self.NAMES,
+                  fmt={"flow_time_from": ".10g", "flow_time_to": ".10g", "wall_s": ".1f",
+                       "grain_steps_per_s": ".4g"})  # fmt: skip
+
+
+def _read_rows(path: Path) -> list[dict[str, str]]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _numba_threads() -> int:
+    import numba
+
+    return int(numba.get_num_threads())
+
+
+def _processor(device: str) -> str:
+    """The GPU's name on ``cuda``; else the CPU's model name (Linux) or what platform says."""
+    if device == "cuda":
+        from numba import cuda
+
+        name = getattr(cuda.current_context().device, "name", "numba's CUDA simulator")
+        return name.decode() if isinstance(name, bytes) else str(name)
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} cores)"
+    except OSError:
+        pass
+    return f"{platform.processor() or platform.machine()} ({os.cpu_count()} cores)"
+
+
+def _software() -> dict[str, str]:
+    from . import __version__
+
+    version = __version__
+    here = Path(__file__).resolve().parent
+    if here.parent.name != "src" or not (here.parent.parent / "pyproject.toml").exists():
+        return _versions(version)  # an installed copy: no checkout to name
+    try:  # the commit, where chuteflow runs from a checkout
+        rev = subprocess.run(["git", "-C", str(here), "describe", "--always", "--dirty"],
+                             capture_output=True, text=True, timeout=10)  # fmt: skip
+        if rev.returncode == 0 and rev.stdout.strip():
+            version = f"{version}+{rev.stdout.strip()}"
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return _versions(version)
+
+
+def _versions(chuteflow: str) -> dict[str, str]:
+    import numba
+
+    return {"chuteflow": chuteflow, "numba": numba.__version__, "numpy": np.__version__,
+            "python": platform.python_version()}
 
 
 class Dump(Operation):

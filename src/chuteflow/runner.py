@@ -15,6 +15,8 @@ Output directory layout::
                        lifetime_probe_every of the flow (probe k), for the errors
     settled.npz        state after settling, before tilting
     checkpoint.npz     last good state (atomic; --resume continues from it)
+    segments.csv       each stretch of the flow one process ran: how it began, the device,
+                       threads, processor and software, its steps, wall time, grain-steps/s
     dumps/dump.<step>.lammpstrj   snapshots (LAMMPS text dump; OVITO, ParaView)
     final.npz, final.lammpstrj    the state at the end
     halt.json          run.until = "steady": the regime, why and when it stopped, the window
@@ -56,6 +58,7 @@ from .operations import (
     ProfileSampling,
     Progress,
     Run,
+    SegmentLog,
     Thermo,
     UntilRegime,
 )
@@ -129,8 +132,9 @@ def _run_job(cfg: Config, out: Path, resume: bool, progress: bool,
 
 def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
                 lifetimes: ContactLifetimes, thermo: ThermoWriter, n: int,
-                progress: bool) -> list[Operation]:  # fmt: skip
-    """The operations of a run, in the order they act at a step (:mod:`.operations`)."""
+                progress: bool, how: str) -> list[Operation]:  # fmt: skip
+    """The operations of a run, in the order they act at a step (:mod:`.operations`); ``how``
+    the segment began (start, start_from, resume, extend)."""
     o, r = cfg.output, cfg.run
     total = r.flow_steps
     # The bed's contacts every 5th lifetime sample: touching ones clustered once per tau, and
@@ -166,6 +170,7 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
                                lt, o.lifetime_time, r.dt, r.steady_rule,
                                r.steady_windows))  # fmt: skip
     ops.append(Checkpoint(ck, o.checkpoint_every))
+    ops.append(SegmentLog(out / "segments.csv", o.checkpoint_every, how))
     if o.dump_every:
         ops.append(Dump(out / "dumps", o.dump_every))
     ops.append(Progress(o.thermo_every, total, n, progress))
@@ -193,7 +198,8 @@ def _start(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
     # Nothing of an earlier run may survive (--overwrite): its files would mix with ours.
     stale = ("profiles.csv", "contact_lifetimes.csv", "final.npz", "final.lammpstrj",
              "blowup.txt", "analysis_error.txt", "checkpoint.npz", "settled.npz", "halt.json",
-             "contact_clusters.csv", "contact_lifetimes_bed.csv", "contact_fabric.csv")
+             "contact_clusters.csv", "contact_lifetimes_bed.csv", "contact_fabric.csv",
+             "segments.csv")
     for name in stale:
         (out / name).unlink(missing_ok=True)
     for sub in ("dumps", "analysis", "probes"):
@@ -218,7 +224,8 @@ def _start(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
     sampler = ProfileSampler(zmax, o.profile_dz, o.profile_window, out / "profiles.csv")
     lifetimes = ContactLifetimes(zlo, zhi, o.lifetime_every * cfg.run.dt)
     run = Run(sim, sim.step, cfg.run.flow_steps,
-              _operations(cfg, out, ck, sampler, lifetimes, thermo, sim.n, progress))
+              _operations(cfg, out, ck, sampler, lifetimes, thermo, sim.n, progress,
+                          "start" if cfg.run.start_from is None else "start_from"))
     run.save(ck)
     if o.dump_every:
         write_dump(sim, out / "dumps" / f"dump.{sim.step}.lammpstrj")
@@ -287,7 +294,8 @@ def _resume(cfg: Config, out: Path, ck: Path, progress: bool) -> Run:
     lifetimes = ContactLifetimes(float(extra["lt_zlo"]), float(extra["lt_zhi"]),
                                  float(extra["lt_interval"]))  # fmt: skip
     run = Run(sim, int(extra["flow_start"]), cfg.run.flow_steps,
-              _operations(cfg, out, ck, sampler, lifetimes, thermo, sim.n, progress))
+              _operations(cfg, out, ck, sampler, lifetimes, thermo, sim.n, progress,
+                          "extend" if extending else "resume"))
     run.restore(extra)
     if extending:
         lt = next(op for op in run.operations if isinstance(op, LifetimeSampling))
