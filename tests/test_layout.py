@@ -116,3 +116,10 @@ def test_no_module_reads_another_modules_private_names():
                     and not node.attr.startswith("__"):  # fmt: skip
                 bad.append(f"{name}:{node.lineno}: {ast.unparse(node)}")
     assert not bad, "\n".join(bad)
+
+
+def test_the_package_version_is_the_one_pyproject_gives():
+    import tomllib
+
+    meta = tomllib.loads((ROOT.parent.parent / "pyproject.toml").read_text())
+    assert chuteflow.__version__ == meta["project"]["version"]

@@ -2,6 +2,8 @@
 
 import math
 
+VERSION = "0.1.0"  # the package's (pyproject.toml's); chuteflow.__version__
+
 RADIUS = 0.5  # grain radius [d]
 V_GRAIN = math.pi / 6.0  # grain volume [d^3]
 RHO_S = 6.0 / math.pi  # solid density [m / d^3]

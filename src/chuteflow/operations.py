@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .analysis import Regime, judge_until
+from .constants import VERSION
 from .engine import Simulation
 from .files import write_csv
 from .io import ThermoWriter, thermo_row, write_dump
@@ -495,9 +496,7 @@ def _processor(device: str) -> str:
 
 
 def _software() -> dict[str, str]:
-    from . import __version__
-
-    version = __version__
+    version = VERSION
     here = Path(__file__).resolve().parent
     if here.parent.name != "src" or not (here.parent.parent / "pyproject.toml").exists():
         return _versions(version)  # an installed copy: no checkout to name
