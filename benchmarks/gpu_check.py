@@ -33,6 +33,7 @@ device counted (``--no-job`` leaves it out, ``--job-dir`` keeps its files).
 from __future__ import annotations
 
 import argparse
+import csv
 import importlib.metadata as md
 import math
 import os
@@ -297,6 +298,10 @@ def job(tiny: bool, out: Path) -> bool:
         if on_device[0] < over["run"]["steps"]:
             raise RuntimeError(f"{on_device[0]} of the flow's {over['run']['steps']} steps ran "
                                "on the device")  # fmt: skip
+        with open(out / "segments.csv", newline="") as fh:  # what the run says it ran on
+            seg = list(csv.DictReader(fh))[-1]
+        if seg["device"] != "cuda":
+            raise RuntimeError(f"segments.csv says the flow ran on {seg['device']}")
         analyze_run(out)
         t_all = time.perf_counter() - t0
         th = np.genfromtxt(out / "thermo.csv", delimiter=",", names=True, dtype=None,
@@ -310,8 +315,9 @@ def job(tiny: bool, out: Path) -> bool:
     how = "continued on the device from a CPU run" if tiny else "poured and settled on the device"
     say(f"job: chuteflow run --device cuda, {n} grains {how}, then {over['run']['steps']} steps "
         f"of flow ({on_device[0]} steps on the device; KE/grain "
-        f"{th['ke_per_grain'][flow][-1]:.3g}) in {t_run:.1f} s, set-up and compiling included; "
-        f"the analysis {t_all - t_run:.1f} s: ok ({out})")  # fmt: skip
+        f"{th['ke_per_grain'][flow][-1]:.3g}) in {t_run:.1f} s, set-up and compiling included "
+        f"(segments.csv: {seg['processor']}, {float(seg['grain_steps_per_s']):.3g} grain-steps/s "
+        f"over the flow); the analysis {t_all - t_run:.1f} s: ok ({out})")  # fmt: skip
     return True
 
 

@@ -99,6 +99,7 @@ def test_gpu_check_runs_every_path_under_the_simulator(tmp_path):
     job = [ln for ln in out.splitlines() if ln.startswith("job: chuteflow run --device cuda")]
     assert len(job) == 1 and "then 20 steps of flow (20 steps on the device" in job[0], out[-2000:]
     assert ": ok (" in job[0] and "FAILED" not in out
+    assert "(segments.csv: numba's CUDA simulator, " in job[0], job[0]
     assert (tmp_path / "beds" / "bed_tiny.npz").exists()
     # The command line in the same set-up (the wheels installed above).
     res = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_check.sh"), "--chuteflow",
