@@ -29,6 +29,7 @@ import math
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 import numpy as np
 import tomllib
 from scipy.spatial import cKDTree
@@ -160,13 +161,15 @@ def figure(rows: list[dict], path: Path) -> None:
                             fmt=mark, color=colour, mfc="none" if elastic else colour,
                             capsize=2, label=label + (", e_n = 0.88" if elastic else ""))
         ax.set_xscale("log")
+        ax.xaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.axhline(0, color="0.6", lw=0.8)
         ax.set_ylabel("Omega(h/2)")
     axes[0].set_xlabel("median overlap in the flowing layer's middle half [d]")
     axes[0].legend(fontsize=7)
     axes[0].set_title("A = 0, 25 deg, 24 d bed; filled: gamma_n = 50", fontsize=8)
     axes[1].axvline(2e5, color="0.6", ls=":", lw=1)
-    axes[1].set_xlabel("kn of the paper's 100 d bed with the same static overlaps [m g / d]")
+    axes[1].set_xlabel("the paper's kn with these static overlaps (100 d bed) [m g/d]")
     axes[1].set_title("dotted: the paper's kn = 2e5", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
