@@ -200,6 +200,19 @@ def test_committed_sweep_files_are_the_plans():
             (m.name, m.config, m.studies, m.start_from) for m in plan_sw.members]  # fmt: skip
 
 
+def test_every_committed_sweep_file_loads_and_validates():
+    # A sweep file the README names must still run: load_sweep validates every member.
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "sweeps"
+    files = sorted(root.glob("*.toml"))
+    assert len(files) >= 7 and root / "kn-soft.toml" in files
+    for f in files:
+        sw = load_sweep(f)
+        assert sw.members, f.name
+        assert len({m.name for m in sw.members}) == len(sw.members), f.name
+
+
 def test_committed_plug_step_sweep_loads_and_holds_the_earlier_quick_presets():
     from pathlib import Path
 
