@@ -33,7 +33,6 @@ device counted (``--no-job`` leaves it out, ``--job-dir`` keeps its files).
 from __future__ import annotations
 
 import argparse
-import csv
 import importlib.metadata as md
 import math
 import os
@@ -264,6 +263,7 @@ def job(tiny: bool, out: Path) -> bool:
     from chuteflow import preset
     from chuteflow.analyze import analyze_run
     from chuteflow.engine import cuda as gpu
+    from chuteflow.io import read_segments
     from chuteflow.runner import run_job
 
     on_device = [0]  # steps the device was asked for: the job must not fall back on the CPU
@@ -298,8 +298,7 @@ def job(tiny: bool, out: Path) -> bool:
         if on_device[0] < over["run"]["steps"]:
             raise RuntimeError(f"{on_device[0]} of the flow's {over['run']['steps']} steps ran "
                                "on the device")  # fmt: skip
-        with open(out / "segments.csv", newline="") as fh:  # what the run says it ran on
-            seg = list(csv.DictReader(fh))[-1]
+        seg = read_segments(out)[-1]  # what the run says it ran on
         if seg["device"] != "cuda":
             raise RuntimeError(f"segments.csv says the flow ran on {seg['device']}")
         analyze_run(out)

@@ -300,10 +300,9 @@ JOB = textwrap.dedent(
     assert sim.engine.device == "cpu" and sim.step == ref30.step
     same(ref30, sim, "extended on the CPU")
     # What ran where, segment by segment (config.toml keeps the first segment's engine).
-    import csv
+    from chuteflow.io import read_segments
     def where(run):
-        with open(run / "segments.csv", newline="") as fh:
-            return [(r["how"], r["device"], r["processor"]) for r in csv.DictReader(fh)]
+        return [(r["how"], r["device"], r["processor"]) for r in read_segments(run)]
     sim_name = "numba's CUDA simulator"
     assert [w[:2] for w in where(out / "to_cuda")] == [("start_from", "cpu"), ("resume", "cuda")]
     assert where(dev)[0] == ("start_from", "cuda", sim_name) and where(dev)[1][:2] == (

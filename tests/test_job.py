@@ -11,7 +11,7 @@ from helpers import assert_same_final_state, tiny, whole_and_resumed
 from chuteflow import ConfigError, __version__, cli
 from chuteflow.config import PRESETS, load
 from chuteflow.engine import BlowUpError, Simulation
-from chuteflow.io import read_dump, read_thermo
+from chuteflow.io import read_dump, read_segments, read_thermo
 from chuteflow.measure import read_profiles
 from chuteflow.runner import run_job
 from chuteflow.setup import build_chute, tilt
@@ -224,10 +224,9 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):
 
 
 def _segments(run_dir):
-    import csv
-
-    with open(run_dir / "segments.csv", newline="") as fh:
-        return list(csv.DictReader(fh))
+    rows = read_segments(run_dir)
+    assert rows, run_dir
+    return rows
 
 
 def test_a_finished_run_extended_by_resume_equals_the_longer_run(tmp_path):

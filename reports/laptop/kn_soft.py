@@ -23,7 +23,6 @@ overlaps (those the weight above sets) at the same fraction of its depth: kn x (
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 from pathlib import Path
@@ -39,7 +38,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from chuteflow.config import from_dict  # noqa: E402
 from chuteflow.engine import Simulation  # noqa: E402
-from chuteflow.files import write_csv  # noqa: E402
+from chuteflow.files import read_csv, write_csv  # noqa: E402
 from chuteflow.paper.claims import SIGNIFICANT  # noqa: E402
 from chuteflow.paper.members import spearman  # noqa: E402
 
@@ -52,10 +51,11 @@ def overlaps(run: Path, base_top: float, z_lo: float, z_hi: float) -> np.ndarray
     state whose midpoint lies z_lo..z_hi above the base top, a flowing grain in each."""
     sim, _ = Simulation.load(run / "final.npz")
     x = np.array(sim.positions, float)
+    z = x[:, 2] - base_top
     box = np.array(sim.box, float)
     x[:, 0] %= box[0]
     x[:, 1] %= box[1]
-    x[:, 2] -= x[:, 2].min()
+    x[:, 2] -= x[:, 2].min()  # the tree's box starts at 0
     tree = cKDTree(x, boxsize=[box[0], box[1], 1e6])
     pairs = tree.query_pairs(1.0, output_type="ndarray")
     i, j = pairs.T
@@ -63,7 +63,7 @@ def overlaps(run: Path, base_top: float, z_lo: float, z_hi: float) -> np.ndarray
     d[:, :2] -= box[:2] * np.round(d[:, :2] / box[:2])
     r = np.linalg.norm(d, axis=1)
     frozen = np.asarray(sim.frozen, bool)
-    zmid = 0.5 * (np.asarray(sim.positions)[i, 2] + np.asarray(sim.positions)[j, 2]) - base_top
+    zmid = 0.5 * (z[i] + z[j])
     keep = ~(frozen[i] & frozen[j]) & (zmid >= z_lo) & (zmid <= z_hi)
     return 1.0 - r[keep]
 
@@ -76,9 +76,7 @@ def member(run: Path) -> dict:
     c = cfg.contact
     mb, sf = s["modified_bagnold"], s["stress_fit"]
     h = float(mb["h"])
-    with open(run / "analysis" / "profile_mean.csv", newline="") as fh:
-        prof = {k: np.array([float(r[k]) for r in rows]) for rows in [list(csv.DictReader(fh))]
-                for k in ("z", "shear_rate")}  # fmt: skip
+    _, prof = read_csv(run / "analysis" / "profile_mean.csv")
     gdot = float(np.interp(0.5 * h, prof["z"], prof["shear_rate"]))
     ov = overlaps(run, setup["base_top"], 0.25 * h, 0.75 * h)
     depth = s["surface_height"]

@@ -114,6 +114,18 @@ class ThermoWriter:
         self._fh.close()
 
 
+def read_segments(path: str | Path) -> list[dict[str, str]]:
+    """The rows of a run's ``segments.csv`` (:class:`.operations.SegmentLog`) as written,
+    oldest first; none where the file is missing. ``path``: the file or its run directory."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "segments.csv"
+    if not path.exists():
+        return []
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
 def read_thermo(path: str | Path) -> dict[str, np.ndarray]:
     """The thermo series as arrays (the ``phase`` column as strings); the columns the file has
     (a converted LAMMPS series has step, time, phase and the energies)."""

@@ -14,7 +14,6 @@ the checkpoint, the segment log, the snapshot, the progress bar.
 
 from __future__ import annotations
 
-import csv
 import datetime
 import json
 import math
@@ -33,7 +32,7 @@ from .analysis import Regime, judge_until
 from .constants import VERSION
 from .engine import Simulation
 from .files import write_csv
-from .io import ThermoWriter, thermo_row, write_dump
+from .io import ThermoWriter, read_segments, thermo_row, write_dump
 from .measure import ContactClusters, ContactLifetimes, ProfileSampler
 
 
@@ -439,7 +438,7 @@ class SegmentLog(Operation):
 
     def open(self, run: Run) -> None:
         # Rows past this segment's first step belong to a stretch the checkpoint left out.
-        self.rows = [r for r in _read_rows(self.path)
+        self.rows = [r for r in read_segments(self.path)
                      if int(r.get("step_to") or 0) <= run.sim.step]  # fmt: skip
         device = run.sim.engine.device
         self.row = {"segment": len(self.rows), "how": self.how,
@@ -463,13 +462,6 @@ class SegmentLog(Operation):
         write_csv(self.path, rows=[*self.rows, self.row], names=self.NAMES,
                   fmt={"flow_time_from": ".10g", "flow_time_to": ".10g", "wall_s": ".1f",
                        "grain_steps_per_s": ".4g"})  # fmt: skip
-
-
-def _read_rows(path: Path) -> list[dict[str, str]]:
-    if not path.exists():
-        return []
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 def _numba_threads() -> int:
