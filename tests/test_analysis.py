@@ -3,6 +3,7 @@ a known step, the regime rule, and the analyze command."""
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,6 +34,7 @@ from chuteflow.analysis import (
     momentum_balance,
     plug_eq11,
 )
+from chuteflow.analysis.base import normal_inverse
 from chuteflow.analyze import summarize
 from chuteflow.constants import RHO_S
 from chuteflow.results import assign, lookup
@@ -651,6 +653,42 @@ def test_approach_fit_errors_hold_for_a_ke_that_wanders_slowly():
             gap = 1 - true[t >= 200.0].mean() / 10.0
             held += abs(fit.gap.value - gap) < 2 * fit.gap.err
     assert held >= 38, held  # 36 of 40 without the factor
+
+
+def test_one_span_that_extrapolates_wildly_does_not_make_the_gap_s_error():
+    # The quick job's seed 3: its longest span reaches into the mobilisation and fits T of
+    # thousands of tau, a gap of +0.79 +- 3.5. Half the spans' range made the gap's error
+    # 0.40 with it; without that span the spread is the others' (0.004-0.108).
+    data = np.genfromtxt(Path(__file__).parent / "data" / "quick_seed3_flow_ke.csv",
+                         delimiter=",", names=True, skip_header=2)  # fmt: skip
+    fit = ApproachFit().compute(data["time"], data["ke_per_grain"], (199.5, 259.6))
+    seen = [s for s in fit.per_span if s["seen"]]
+    errs = np.array([s["gap_err"] for s in seen])
+    wild = [s for s in seen if s["gap_err"] > 3 * np.median(errs)]
+    assert len(wild) == 1 and wild[0]["gap"] > 0.5 and wild[0]["T"] > 1000
+    rest = [s["gap"] for s in seen if s is not wild[0]]
+    stat = float(np.median(errs))
+    assert fit.gap.value == pytest.approx(np.median([s["gap"] for s in seen]))
+    assert fit.gap.err == pytest.approx(math.hypot(stat, 0.5 * (max(rest) - min(rest))))
+    assert 0.05 < fit.gap.err < 0.15
+    # The state still reads every span: not levelled while one of them says 79 % short.
+    assert fit.state == "approaching" and fit.gap_range[1] > 0.7
+
+
+def test_normal_inverse_keeps_the_small_directions_of_an_ill_scaled_design():
+    # A span 30 relaxation times long: the exponential's column grows to e^30, and the
+    # pseudo-inverse of X'X unscaled drops the constant's direction as round-off (an error
+    # of 0). With the columns scaled it is what the QR factorisation X = QR gives,
+    # R^-1 R^-T, which never forms X'X.
+    n = 40
+    X = np.column_stack([np.ones(n), np.exp(np.linspace(30.0, 0.0, n))])
+    assert np.linalg.pinv(X.T @ X)[0, 0] < 1e-20
+    r_inv = np.linalg.inv(np.linalg.qr(X)[1])
+    want = r_inv @ r_inv.T
+    assert want[0, 0] > 1.0 / n
+    assert normal_inverse(X)[0, 0] == pytest.approx(want[0, 0], rel=1e-6)
+    well = np.column_stack([np.ones(n), np.linspace(0.0, 1.0, n)])
+    assert np.allclose(normal_inverse(well), np.linalg.inv(well.T @ well))
 
 
 def test_the_window_mean_ke_error_holds_for_a_ke_correlated_over_a_quarter_window():

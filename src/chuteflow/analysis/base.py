@@ -56,11 +56,24 @@ def jackknife_se(x: np.ndarray) -> float:
     return float(np.sqrt((n - 1) / n * ((x - x.mean()) ** 2).sum()))
 
 
+def normal_inverse(X: np.ndarray) -> np.ndarray:
+    """(X' X)^-1 of a design or Jacobian ``X`` (the pseudo-inverse where it is singular), with
+    its columns scaled to unit length first: where they differ by many orders of magnitude (an
+    exponential's column grows to e^30 on a span 30 relaxation times long) the pseudo-inverse
+    of the unscaled product drops the small directions as round-off, and an error of 0 comes
+    out."""
+    X = np.asarray(X, float)
+    s = np.linalg.norm(X, axis=0)
+    s = np.where(s > 0, s, 1.0)
+    Xs = X / s
+    return np.linalg.pinv(Xs.T @ Xs) / np.outer(s, s)
+
+
 def linear_fit(X: np.ndarray, y: np.ndarray, with_cov: bool = False) -> tuple[Any, ...]:
     """Least squares y ~ X c: the coefficients, their standard errors (from the residuals'
     variance) and the rms residual; with ``with_cov`` the covariance too."""
     coef, *_ = np.linalg.lstsq(X, y, rcond=None)
     res = y - X @ coef
-    cov = np.linalg.pinv(X.T @ X) * float(res @ res) / max(len(y) - X.shape[1], 1)
+    cov = normal_inverse(X) * float(res @ res) / max(len(y) - X.shape[1], 1)
     out = (coef, np.sqrt(np.abs(np.diag(cov))), float(np.sqrt(np.mean(res**2))))
     return (*out, cov) if with_cov else out

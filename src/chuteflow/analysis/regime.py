@@ -12,7 +12,7 @@ import numpy as np
 
 from ..constants import STEADY_TOL
 from ..results import NAN, Fitted, result
-from .base import Analysis, linear_fit
+from .base import Analysis, linear_fit, normal_inverse
 
 #: KE per grain [m g d] below which a bed counts as arrested (a speed of about 0.014 sqrt(g d)).
 NO_FLOW_KE = 1e-4
@@ -347,9 +347,10 @@ class ApproachFit(Analysis):
     best T is the grid's top (30 spans) shows no curvature: it counts as flat, at its mean, if
     its straight line changes the KE by at most ``tol``, and otherwise as having seen no
     levelling-off. Each result is the median over the spans that saw one; its error adds their
-    spread (half the range) and their median statistical error (from the fit's covariance, the
-    residuals giving the noise, scaled by their lag-1 autocorrelation; for T the Delta chi^2 = 1
-    range) in quadrature. ``state``:
+    spread (:func:`_spread`, weighted by their errors) and their median statistical error (from
+    the fit's covariance, the residuals giving the noise, scaled by their lag-1 autocorrelation;
+    for T the Delta chi^2 = 1 range) in quadrature. ``gap_range``, which the ``levelled`` state
+    reads, spans every span's estimate. ``state``:
 
     - ``levelled``: ``gap_range`` within +-``tol``;
     - ``approaching``: a levelling-off seen on most spans, the gap not known within ``tol``;
@@ -426,9 +427,9 @@ class ApproachFit(Analysis):
             v = np.array([s[key] for s in seen])
             if not np.isfinite(v).any():
                 return NAN, math.nan
-            stat = float(np.nanmedian([err(s) for s in seen]))
-            syst = 0.5 * float(np.nanmax(v) - np.nanmin(v))
-            return Fitted(float(np.nanmedian(v)), math.hypot(stat, syst)), stat
+            e = np.array([err(s) for s in seen], float)
+            stat = float(np.nanmedian(e))
+            return Fitted(float(np.nanmedian(v)), math.hypot(stat, _spread(v, e))), stat
 
         self.ke_inf, _ = summed("ke_inf", lambda s: s["ke_inf_err"])
         self.relaxation_time, _ = summed("T", lambda s: 0.5 * (s["T_hi"] - s["T_lo"]))
@@ -508,6 +509,21 @@ class ApproachFit(Analysis):
                 "window_ke_err": self.window_ke_err}  # fmt: skip
 
 
+def _spread(v: np.ndarray, e: np.ndarray) -> float:
+    """The spans' systematic error: half the range of their estimates ``v``, leaving out those
+    whose own statistical error ``e`` is over 3 times the spans' median error. A span reaching
+    back into the flow's mobilisation can fit a relaxation time of thousands of tau and
+    extrapolate a steady KE several times too large, with an error as large: with it, half
+    the range made the gap's error 0.3-0.4 in 4 of 13 steady runs (reports/replicates), five
+    times the gap's scatter between their realisations."""
+    ok = np.isfinite(v) & np.isfinite(e)
+    if ok.sum() < 2:
+        return 0.0
+    v, e = v[ok], e[ok]
+    v = v[e <= 3.0 * float(np.median(e))]
+    return 0.5 * float(v.max() - v.min()) if v.size >= 2 else 0.0
+
+
 def _longest(spans: list[dict[str, Any]]) -> dict[str, Any]:
     # The longest span fitted: the most window-length stretches for the wander.
     return max(spans, key=lambda s: s["length"])
@@ -572,7 +588,7 @@ def _approach_span(tb: np.ndarray, eb: np.ndarray, ke_w: float, ke_w_err: float,
     T_ok = [r[1] for r in rows if r[0] <= sse[best] + s2]
     # ke_inf's error from the full covariance (T included: extrapolation couples them).
     J = np.column_stack([np.ones_like(tb), -x, -D * x * (tb - tb[-1]) / T**2])
-    dk = math.sqrt(max(np.linalg.pinv(J.T @ J)[0, 0] * s2, 0.0))
+    dk = math.sqrt(max(normal_inverse(J)[0, 0] * s2, 0.0))
     T_lo, T_hi = min(T_ok), max(T_ok)
     seen = True
     if T >= 0.999 * _APPROACH_T[-1] * length:
