@@ -9,6 +9,7 @@ import pytest
 from chuteflow import ConfigError, cli
 from chuteflow.analysis import plug_eq11
 from chuteflow.paper import PLANS, Result, claims
+from chuteflow.paper.claims import depth_slope
 from chuteflow.paper.members import HEIGHTS
 from chuteflow.sweep import default_layout, load_sweep, make_sweep, member_status, read_table
 from chuteflow.sweep import run_sweep as run_sweep_
@@ -282,6 +283,33 @@ def test_claims_verdicts_follow_the_numbers():
     bad = [ph(20, 0, "unstable"), ph(20, 0.1, "steady"), ph(28, 0, "no_flow"),
            ph(28, 0.1, "no_flow")]  # fmt: skip
     assert claims(_fake(bad), pl)[5].verdict == "not held"
+
+
+def test_claim_ii_tells_a_plug_independent_of_depth_from_one_that_scales_with_it():
+    pl = PLANS["laptop"]
+
+    def bed(H, w, err):
+        return ({"geometry.H": H}, ["H"],
+                {"plug_thickness": w, "plug_thickness_err": err, "regime": "steady",
+                 "surface_height": H - 1.0,
+                 "modified_bagnold": {"h": H - 1.0 - w, "h_err": 0.2, "h_from": "fit"}})
+
+    def verdict(ws, err):
+        c = next(c for c in claims(_fake([bed(H, w, err) for H, w in ws]), pl)
+                 if c.claim.startswith("(ii)"))  # fmt: skip
+        return c.verdict, c.numbers
+
+    depths = (16.0, 24.0, 36.0)
+    v, numbers = verdict([(H, 2.0) for H in depths], 0.2)
+    assert v == "held" and "independent of depth" in numbers, numbers
+    # A plug a fifth of the depth: at errors of 2 d one mean fits it (p = 0.36, which the
+    # chi^2 test alone called held), and the slope excludes neither; at 0.2 d it grows.
+    scaled = [(H, 0.2 * (H - 1.0)) for H in depths]
+    v, numbers = verdict(scaled, 2.0)
+    assert v == "inconclusive" and "p = 0.36" in numbers, numbers
+    v, numbers = verdict(scaled, 0.2)
+    assert v == "not held" and "grows with depth" in numbers, numbers
+    assert depth_slope([15.0, 23.0, 35.0], [3.0, 4.6, 7.0], [0.2] * 3)["scaling_slope"] == 0.2
 
 
 def test_claim_iii_reads_omega_against_theta_with_its_errors():

@@ -9,6 +9,7 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -32,8 +33,6 @@ from .plans import Plan
 
 #: How many standard errors make a difference significant.
 SIGNIFICANT = 2.0
-#: The p-value above which plug thicknesses at several H count as one (chi-square test).
-SAME_P = 0.05
 #: The share of the series that must agree for a trend of Omega to hold.
 MOST = 0.75
 #: Flow time a member of this project's sizes needs to be steady from rest (SPEC §9, README).
@@ -155,27 +154,66 @@ def _yield_context(rs: list[Result], key, what: str) -> str:
             "(its fit to the whole profile; 0.5 d where it found none).")
 
 
+def depth_slope(depth: Any, w: Any, err: Any) -> dict[str, Any]:
+    """The plug thickness against the bed's depth: w = w_0 + s x depth by weighted least
+    squares (``err`` the points' errors; the slope's error widened by sqrt(chi^2 / dof) where
+    that exceeds 1), judged against s = 0 (w independent of depth, the paper's claim) and
+    against w / depth at the shallowest bed (a plug that scales with the flow). A chi^2 about
+    one mean cannot tell them apart where the errors are large; the slope says which one the
+    numbers exclude. ``verdict``: "independent of depth" (0 within SIGNIFICANT sigma, the
+    scaling not), "grows with depth" or "falls with depth" (0 beyond it), or "undecided"."""
+    x, y, e = (np.asarray(a, float) for a in (depth, w, err))
+    order = np.argsort(x)
+    x, y, e = x[order], y[order], e[order]
+    X = np.column_stack([np.ones_like(x), x]) / e[:, None]
+    coef, *_ = np.linalg.lstsq(X, y / e, rcond=None)
+    dof = x.size - 2
+    chi2 = float(np.sum(((y - coef[0] - coef[1] * x) / e) ** 2))
+    s = float(coef[1])
+    s_err = math.sqrt(float(np.linalg.inv(X.T @ X)[1, 1]) * max(chi2 / dof if dof > 0 else 1.0,
+                                                                 1.0))  # fmt: skip
+    scaling = float(y[0] / x[0])
+    flat = abs(s) <= SIGNIFICANT * s_err
+    scaled = abs(s - scaling) <= SIGNIFICANT * s_err
+    verdict = ("independent of depth" if flat and not scaled else "undecided" if flat
+               else "grows with depth" if s > 0 else "falls with depth")  # fmt: skip
+    return {"slope": s, "slope_err": s_err, "chi2": chi2, "dof": dof,
+            "scaling_slope": scaling, "verdict": verdict}
+
+
 def plug_independent_of_H(res: list[Result], every: list[Result], pl: Plan) -> Claim:
-    """(ii) w does not depend on H: one weighted mean fits every H (chi-square p > SAME_P)."""
+    """(ii) w does not depend on H: the slope of w against the depth (:func:`depth_slope`) is 0
+    within its errors and a plug proportional to the depth is excluded; "inconclusive" where
+    the errors allow both."""
     name = "(ii) w does not depend on H"
     h_rs = study(every, "H")
     context = (f"H study: {steadiness(h_rs)}. {_plug_context(h_rs)}."
                + _yield_context(h_rs, lambda r: r.size, "H"))
-    hp = [p for p in group(study(res, "H"), lambda r: r.size,
-                           lambda r: r.get("plug_thickness"),
+    steady = study(res, "H")
+    hp = [p for p in group(steady, lambda r: r.size, lambda r: r.get("plug_thickness"),
                            lambda r: r.get("plug_thickness_err")) if finite(p[1])]  # fmt: skip
     if len(hp) < 2:
         return Claim(name, "inconclusive", f"{len(hp)} bed height(s) with a plug", context)
     from scipy.stats import chi2 as chi2_dist
 
+    # The depth is the free surface's height where measured (the nominal H includes the base
+    # and the bed's dilation), the nominal H otherwise.
+    depth = {p[0]: p[1] for p in group(steady, lambda r: r.size,
+                                       lambda r: r.get("surface_height"))}  # fmt: skip
+    x = np.array([depth[p[0]] if finite(depth.get(p[0])) else p[0] for p in hp])
     y = np.array([p[1] for p in hp])
     e = np.array([_err_or_floor(p) for p in hp])
     mean = float(np.sum(y / e**2) / np.sum(1 / e**2))
     chi2 = float(np.sum((y - mean) ** 2 / e**2))
     pval = float(chi2_dist.sf(chi2, len(y) - 1))
-    return Claim(name, "held" if pval > SAME_P else "not held",
+    f = depth_slope(x, y, e)
+    verdict = {"independent of depth": "held", "undecided": "inconclusive"}.get(f["verdict"],
+                                                                              "not held")
+    return Claim(name, verdict,
                  "; ".join(f"H={p[0]:g}: w={p[1]:.1f}+-{p[2]:.1f} d" for p in hp)
-                 + f"; chi2 = {chi2:.1f} for {len(y) - 1} dof, p = {pval:.2g}",
+                 + f"; dw/d(depth) = {f['slope']:+.3f} +- {f['slope_err']:.3f} against 0 and "
+                 f"{f['scaling_slope']:.3f} (w proportional to the depth): {f['verdict']}; "
+                 f"about one mean chi2 = {chi2:.1f} for {len(y) - 1} dof, p = {pval:.2g}",
                  context)  # fmt: skip
 
 
