@@ -36,7 +36,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from chuteflow.files import write_csv  # noqa: E402
 from chuteflow.paper.claims import depth_slope  # noqa: E402
-from chuteflow.paper.members import mean_over_seeds  # noqa: E402
+from chuteflow.paper.members import mean_over_seeds, yield_depth  # noqa: E402
 
 MEASURES = (("plug_thickness", "w, shear rate under 10 % of its peak"),
             ("yield_depth", "modified Bagnold yield point, below the surface"))
@@ -46,18 +46,13 @@ def run_row(run: Path) -> dict:
     """One run's configuration, steadiness and both plug measures [d]."""
     cfg = tomllib.loads((run / "config.toml").read_text())
     s = json.loads((run / "analysis" / "summary.json").read_text())
-    mb, a = s["modified_bagnold"], s.get("approach") or {}
-    top = float(s["surface_height"])
-    yerr = float(mb["h_err"]) if mb.get("h_from") != "surface" else max(mb["h_err"], 0.5)
+    depth, depth_err = yield_depth(s)
     return {"run": run.name, "theta": float(cfg["run"]["theta"]),
             "A": float(cfg["contact"]["A"]), "H": float(cfg["geometry"]["H"]),
-            "seed": int(cfg["run"]["seed"]), "regime": s["regime"],
-            "approach": a.get("state"), "gap": a.get("gap"), "gap_err": a.get("gap_err"),
-            "flow_time": s["until"]["flow_time"], "depth": top,
-            "plug_thickness": float(s["plug_thickness"]),
+            "regime": s["regime"], "approach": (s.get("approach") or {}).get("state"),
+            "depth": float(s["surface_height"]), "plug_thickness": float(s["plug_thickness"]),
             "plug_thickness_err": float(s["plug_thickness_err"]),
-            "plug_method": s["plug_method"], "plug_edge": float(s["plug_edge"]),
-            "yield_depth": top - float(mb["h"]), "yield_depth_err": yerr,
+            "yield_depth": depth, "yield_depth_err": depth_err,
             "eq11": float(s["plug_thickness_eq11"])}
 
 
@@ -96,9 +91,7 @@ def figure(pts: list[dict], fits: dict, path: Path) -> None:
             f = fits.get((theta, A, key))
             if f:
                 xs = np.linspace(0.0, d.max() * 1.05, 2)
-                y0 = np.average([p[key] - f["slope"] * p["depth"] for p in sel],
-                                weights=[p[f"{key}_err"] ** -2 for p in sel])
-                ax.plot(xs, y0 + f["slope"] * xs, color=colour, lw=1)
+                ax.plot(xs, f["intercept"] + f["slope"] * xs, color=colour, lw=1)
                 ax.plot(xs, f["scaling_slope"] * xs, color=colour, lw=0.8, ls=":")
         ax.set_xlim(0, None)
         ax.set_ylim(0, None)

@@ -347,10 +347,10 @@ class ApproachFit(Analysis):
     best T is the grid's top (30 spans) shows no curvature: it counts as flat, at its mean, if
     its straight line changes the KE by at most ``tol``, and otherwise as having seen no
     levelling-off. Each result is the median over the spans that saw one; its error adds their
-    spread (:func:`_spread`, weighted by their errors) and their median statistical error (from
-    the fit's covariance, the residuals giving the noise, scaled by their lag-1 autocorrelation;
-    for T the Delta chi^2 = 1 range) in quadrature. ``gap_range``, which the ``levelled`` state
-    reads, spans every span's estimate. ``state``:
+    spread (:func:`_spread`: half their range, wild spans left out) and their median
+    statistical error (from the fit's covariance, the residuals giving the noise, scaled by
+    their lag-1 autocorrelation; for T the Delta chi^2 = 1 range) in quadrature.
+    ``gap_range``, which the ``levelled`` state reads, spans every span's estimate. ``state``:
 
     - ``levelled``: ``gap_range`` within +-``tol``;
     - ``approaching``: a levelling-off seen on most spans, the gap not known within ``tol``;

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..analysis import plug_eq11
+from ..analysis.base import normal_inverse
 from .members import (
     HEIGHTS,
     Result,
@@ -170,15 +171,15 @@ def depth_slope(depth: Any, w: Any, err: Any) -> dict[str, Any]:
     dof = x.size - 2
     chi2 = float(np.sum(((y - coef[0] - coef[1] * x) / e) ** 2))
     s = float(coef[1])
-    s_err = math.sqrt(float(np.linalg.inv(X.T @ X)[1, 1]) * max(chi2 / dof if dof > 0 else 1.0,
-                                                                 1.0))  # fmt: skip
+    s_err = math.sqrt(float(normal_inverse(X)[1, 1]) * max(chi2 / dof if dof > 0 else 1.0,
+                                                            1.0))  # fmt: skip
     scaling = float(y[0] / x[0])
     flat = abs(s) <= SIGNIFICANT * s_err
     scaled = abs(s - scaling) <= SIGNIFICANT * s_err
     verdict = ("independent of depth" if flat and not scaled else "undecided" if flat
                else "grows with depth" if s > 0 else "falls with depth")  # fmt: skip
-    return {"slope": s, "slope_err": s_err, "chi2": chi2, "dof": dof,
-            "scaling_slope": scaling, "verdict": verdict}
+    return {"intercept": float(coef[0]), "slope": s, "slope_err": s_err, "chi2": chi2,
+            "dof": dof, "scaling_slope": scaling, "verdict": verdict}
 
 
 def plug_independent_of_H(res: list[Result], every: list[Result], pl: Plan) -> Claim:

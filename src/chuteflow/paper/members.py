@@ -81,19 +81,11 @@ class Result:
         return (c, e) if finite(c, e) else None
 
     def yield_depth(self) -> float | None:
-        """How far below the surface the modified Bagnold law's yield point lies [d]: a second
-        plug thickness, from the whole profile's fit rather than a shear-rate threshold (0.5 d,
-        the top half bin, where the fit found none)."""
-        top, h = self.get("surface_height"), self.get("modified_bagnold", "h")
-        return top - h if finite(top, h) else None
+        """:func:`yield_depth` of this member's summary [d]."""
+        return yield_depth(self.s)[0]
 
     def yield_depth_err(self) -> float | None:
-        if self.yield_depth() is None:
-            return None
-        e = self.get("modified_bagnold", "h_err")
-        if self.s.get("modified_bagnold", {}).get("h_from") == "surface":
-            e = max(e or 0.0, 0.5)
-        return e if finite(e) and e > 0 else None
+        return yield_depth(self.s)[1]
 
     def profile(self) -> Profile | None:
         f = self.dir / "analysis" / "profile_mean.csv"
@@ -123,6 +115,21 @@ def lasting_share(r: Result) -> tuple[float | None, float | None]:
     if s is not None:
         return s, r.get("contact_lifetimes", "survival_0.3tau_err")
     return r.get("contact_lifetimes", "fraction_longer_than_0.3tau"), None
+
+
+def yield_depth(s: dict[str, Any]) -> tuple[float | None, float | None]:
+    """How far below the surface the modified Bagnold law's yield point lies [d], and its
+    error, from a run's summary: a second plug thickness, from the whole profile's fit rather
+    than a shear-rate threshold (0.5 d, the top half bin, where the fit found none; its error
+    then at least that). None where the summary has none."""
+    top, h = lookup(s, "surface_height"), lookup(s, "modified_bagnold.h")
+    if not (isinstance(top, (int, float)) and isinstance(h, (int, float)) and finite(top, h)):
+        return None, None
+    e = lookup(s, "modified_bagnold.h_err")
+    e = float(e) if isinstance(e, (int, float)) else None
+    if s.get("modified_bagnold", {}).get("h_from") == "surface":
+        e = max(e or 0.0, 0.5)
+    return float(top - h), (e if finite(e) and e > 0 else None)
 
 
 def study(res: list[Result], name: str) -> list[Result]:
