@@ -9,8 +9,10 @@ import pytest
 from helpers import assert_same_final_state, tiny, whole_and_resumed
 
 from chuteflow import ConfigError, __version__, cli
+from chuteflow.analyze import plug_text, snapshot
 from chuteflow.config import PRESETS, load
 from chuteflow.engine import BlowUpError, Simulation
+from chuteflow.files import read_csv
 from chuteflow.io import read_dump, read_segments, read_thermo
 from chuteflow.measure import read_profiles
 from chuteflow.runner import run_job
@@ -179,6 +181,22 @@ def test_run_writes_series_checkpoint_and_snapshots(tmp_path):
         assert (out / "analysis" / f).exists(), f
     assert set(summary["plug_density"]) >= {"phi_top", "phi_below", "jump", "jump_err"}
     assert 0 < summary["plug_history"]["block"] <= 10.0
+    # The side view: the final state's grains within 1 d of the mid-plane in y, z above base.
+    base_top = json.loads((out / "setup.json").read_text())["base_top"]
+    snap = read_csv(out / "analysis" / "snapshot.csv")[1]
+    y = np.mod(d["y"], cfg.geometry.Ly)
+    near = np.abs(y - 0.5 * cfg.geometry.Ly) <= 1.0
+    assert 0 < near.sum() < d["y"].size and snap["x"].size == near.sum()
+    assert np.allclose(np.sort(snap["z"]), np.sort(d["z"][near] - base_top), atol=1e-5)
+    assert snap["base"].sum() == np.count_nonzero(d["type"][near] == 2)
+    assert np.all(snap["vx"][snap["base"] == 1] == 0) and np.all(np.diff(snap["y"]) >= 0)
+    assert (out / "analysis" / "snapshot.png").stat().st_size > 1000
+    # A run with no final state yet is drawn from its newest snapshot; one with none is not.
+    part = tmp_path / "part"
+    shutil.copytree(out / "dumps", part / "dumps")
+    assert snapshot(part, base_top, cfg.geometry.Lx, cfg.geometry.Ly)["step"] == max(
+        int(f.name.split(".")[1]) for f in dumps)
+    assert snapshot(tmp_path / "none", base_top, cfg.geometry.Lx, cfg.geometry.Ly) is None
     # The windows also as NetCDF, with units: the same numbers as profiles.csv.
     import xarray as xr
 
@@ -345,6 +363,12 @@ def test_analyze_a_run_still_going_and_a_chosen_window(tmp_path, capsys):
     err = rule["ke_per_grain_err"]
     assert (f"KE per grain over the window {rule['ke_per_grain']:.4g}"
             + (f" +- {err:.2g}" if err is not None else "") + " m g d\n") in out_text
+    # The plug in words: thickness, error, edge, how found, eq. 11 (0.05 (1 - 1/e) / (0.01 sin
+    # 24 deg) = 7.8 d for this tiny bed).
+    plug = next(line for line in out_text.splitlines() if line.startswith("plug: the top "))
+    assert f"{s['plug_thickness']:.2f} +- {s['plug_thickness_err']:.2f} d of the " in plug
+    assert f"{s['surface_height']:.1f} d bed" in plug and plug.endswith("eq. 11: 7.8 d")
+    assert plug_text({}) == "plug: not measured"
     assert t0 <= s["steady_window"][0] < s["steady_window"][1] <= t1 + 1e-9
     capsys.readouterr()
     assert cli.main(["analyze", str(out), "--window", "900", "901", "-o", str(tmp_path)]) == 2

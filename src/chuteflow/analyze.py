@@ -39,7 +39,7 @@ from .analysis import (
 from .config import ConfigError, ContactConfig, from_dict, tomllib
 from .constants import RHO_S, STEADY_TOL
 from .files import atomic_write, atomic_write_text, read_csv, write_csv
-from .io import read_thermo
+from .io import read_dump, read_thermo
 from .measure import read_profiles
 from .results import (
     JACKKNIFE_ERRORS,
@@ -86,6 +86,23 @@ def approach_text(a: dict[str, Any] | None) -> str:
     return (f"approach: {a['state']}: the window's KE lies {100 * a['gap']:+.1f} +- "
             f"{100 * a['gap_err']:.1f} % ({100 * lo:+.1f} to {100 * hi:+.1f}) below the "
             f"extrapolated steady {a['ke_inf']:.3g} m g d per grain; {T}{wander}")
+
+
+def plug_text(summary: dict[str, Any]) -> str:
+    """The plug in one line for people: its thickness with its error, the edge's width, how it
+    was found, and eq. 11's bound beside it."""
+    w, h = summary.get("plug_thickness"), summary.get("surface_height")
+    if w is None or h is None:
+        return "plug: not measured"
+    err, edge = summary.get("plug_thickness_err"), summary.get("plug_edge")
+    how = {"volume_fraction_step": "the volume fraction's step",
+           "shear_rate": "the shear rate under 10 % of its peak"}.get(
+               str(summary.get("plug_method")), str(summary.get("plug_method")))
+    eq11 = summary.get("plug_thickness_eq11")
+    return (f"plug: the top {w:.2f}" + (f" +- {err:.2f}" if err is not None else "")
+            + f" d of the {h:.1f} d bed ({how}"
+            + (f"; its edge {edge:.1f} d wide" if edge is not None else "") + ")"
+            + (f"; eq. 11: {eq11:.1f} d" if eq11 is not None else ""))
 
 
 def ke_text(summary: dict[str, Any]) -> str:
@@ -422,6 +439,14 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
                   "and anisotropy (l+ - l-)/(l+ + l-) in the x-z plane, and the contact "
                   "stress's most compressive axis [deg] and ratio (s1 - s2)/(s1 + s2) there")
         figures.contact_fabric(fabric, summary, out / "contact_fabric.png")
+    snap = snapshot(d, base_top, cfg.geometry.Lx, cfg.geometry.Ly)
+    if snap is not None:
+        write_csv(out / "snapshot.csv", {k: snap[k] for k in SNAPSHOT_COLUMNS}, fmt=".6g",
+                  comment=f"the grains drawn in snapshot.png: those of {snap['file']} (step "
+                  f"{snap['step']}) whose centres lie in a slab {snap['slab']:g} d thick about "
+                  "the box's mid-plane in y; x, y [d], z [d above the base], v_x, v_z "
+                  "[sqrt(g d)], base (1: a frozen base grain)")  # fmt: skip
+        figures.snapshot(snap, summary, p, out / "snapshot.png")
     if lifetimes is not None and lifetimes.size:
         edges = np.arange(0.0, max(float(lifetimes.max()), 0.01) + 0.01, 0.01)
         counts, _ = np.histogram(lifetimes - 1e-12, bins=edges)
@@ -655,6 +680,34 @@ def contact_clusters(path: Path, base_top: float, p: Profile, area: float,
         mean_height=float(np.average(z, weights=size)),
     )  # fmt: skip
     return out
+
+
+SNAPSHOT_COLUMNS = ("x", "y", "z", "vx", "vz", "base")
+
+
+def snapshot(run_dir: Path, base_top: float, Lx: float, Ly: float,
+             slab: float = 2.0) -> dict[str, Any] | None:  # fmt: skip
+    """The grains of a run's last state (``final.lammpstrj``, else its newest snapshot in
+    ``dumps/``) whose centres lie within ``slab`` / 2 [d] of the box's mid-plane in y, for a
+    side view: x, y in the box [d], z above the base [d], v_x, v_z [sqrt(g d)], base (1 for a
+    frozen base grain), and the file's name and step. None where the run has no state file."""
+    d = Path(run_dir)
+    path = d / "final.lammpstrj"
+    if not path.exists():
+        dumps = sorted(d.glob("dumps/dump.*.lammpstrj"), key=lambda f: int(f.name.split(".")[1]))
+        if not dumps:
+            return None
+        path = dumps[-1]
+    g = read_dump(path)
+    x, y = np.mod(g["x"], Lx), np.mod(g["y"], Ly)
+    slab = min(slab, Ly)
+    sel = np.abs(y - 0.5 * Ly) <= 0.5 * slab
+    order = np.argsort(y[sel])  # drawn from the back (y = 0 side) to the front
+    pick = np.flatnonzero(sel)[order]
+    return {"x": x[pick], "y": y[pick], "z": g["z"][pick] - base_top, "vx": g["vx"][pick],
+            "vz": g["vz"][pick], "base": (g["type"][pick] == 2).astype(int),
+            "file": str(path.relative_to(d)), "step": int(g["step"]), "slab": float(slab),
+            "Lx": float(Lx)}
 
 
 def _read_halt(d: Path) -> dict[str, Any] | None:

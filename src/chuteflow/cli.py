@@ -187,7 +187,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("sweep", "paper"):
             return _sweep_or_paper(args)
         if args.command == "analyze":
-            from .analyze import analyze_profile, analyze_run, approach_text, errors_text, ke_text
+            from .analyze import (
+                analyze_profile,
+                analyze_run,
+                approach_text,
+                errors_text,
+                ke_text,
+                plug_text,
+            )
             from .results import judged_at_end
 
             if args.profile:
@@ -206,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
             print(ke_text(summary))
+            print(plug_text(summary))
             rule = summary.get("regime_rule") or {}
             if rule.get("reason") and judged_at_end(summary):
                 print(f"regime by the end-of-run rule: {rule['reason']}")
@@ -369,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 130
             import json
 
-            from .analyze import approach_text, errors_text, ke_text
+            from .analyze import approach_text, errors_text, ke_text, plug_text
 
             halt = out / "halt.json"
             if halt.exists():
@@ -381,6 +389,7 @@ def main(argv: list[str] | None = None) -> int:
                 s = json.loads(summary.read_text())
                 print(f"chuteflow: {ke_text(s)}; {approach_text(s.get('approach'))}")
                 print(f"chuteflow: {errors_text(s)}")
+                print(f"chuteflow: {plug_text(s)}; side view in analysis/snapshot.png")
             print(f"chuteflow: results in {out}")
             return 0
     except ConfigError as err:

@@ -287,6 +287,67 @@ def ke_panels(runs: list[tuple[str, dict[str, np.ndarray], dict[str, Any]]],
     plt.close(fig)
 
 
+def snapshot(snap: dict[str, Any], s: dict[str, Any], p: Profile, path: Path) -> None:
+    """A side view of the last state (``analyze.snapshot``: a slab through the box's middle
+    in y), each grain a disc of diameter d coloured by its v_x, the base grey; beside it the
+    same grains' v_x against height over the time-averaged profile, with the free surface and
+    the plug: in a plug the grains move together, at one speed."""
+    from matplotlib.collections import EllipseCollection
+
+    flow = snap["base"] == 0
+    q = _filled(p)
+    vmax = max(float(np.nanmax(q.vx)) if q.vx.size else 0.0,
+               float(np.percentile(snap["vx"][flow], 99)) if flow.any() else 0.0, 1e-9)
+    ztop = float(snap["z"].max()) + 1.0
+    zbot = float(snap["z"].min()) - 1.0
+    width = float(np.clip(6.0 * snap["Lx"] / (ztop - zbot), 1.5, 12.0))
+    fig, ax = plt.subplots(1, 2, figsize=(width + 4.5, 6.5),
+                           gridspec_kw={"width_ratios": [width, 3.5]})  # fmt: skip
+    xy = np.column_stack([snap["x"], snap["z"]])
+    colours = plt.get_cmap("viridis")(np.clip(snap["vx"] / vmax, 0.0, 1.0))
+    colours[~flow] = (0.6, 0.6, 0.6, 1.0)
+    ones = np.ones(len(xy))
+    discs = EllipseCollection(ones, ones, np.zeros(len(xy)), units="xy", offsets=xy,
+                              offset_transform=ax[0].transData, facecolors=colours,
+                              edgecolors="k", linewidths=0.2)  # fmt: skip
+    ax[0].add_collection(discs)
+    ax[0].set_xlim(-0.5, snap["Lx"] + 0.5)
+    ax[0].set_aspect("equal", adjustable="box")
+    ax[0].set_xlabel("x [d] (flow to the right)")
+    ax[0].set_ylabel("z above base [d]")
+    sm = plt.cm.ScalarMappable(cmap="viridis", norm=plt.Normalize(0.0, vmax))
+    fig.colorbar(sm, ax=ax[0], label=r"$v_x$ [$\sqrt{gd}$]", shrink=0.6)
+    ax[1].plot(snap["vx"][flow], snap["z"][flow], ".", ms=2, color="0.5", alpha=0.6,
+               label="these grains")  # fmt: skip
+    ax[1].plot(q.vx, q.z, "C0-", lw=1.5, label="time-averaged profile")
+    ax[1].set_xlabel(r"$v_x$ [$\sqrt{gd}$]")
+    h, w = s.get("surface_height"), s.get("plug_thickness")
+    for a in ax:
+        if h is not None:
+            a.axhline(h, color="k", lw=0.8, ls=":", label="free surface")
+            if w is not None and w > 0:
+                a.axhline(h - w, color="r", lw=1, ls="--", label="plug boundary")
+    for a in ax:
+        a.set_ylim(zbot, ztop)
+    ax[1].legend(fontsize=7, loc="lower right")
+    plug = (f"plug {w:.2f} +- {s.get('plug_thickness_err') or 0:.2f} d" if w is not None
+            else "no plug")
+    fig.tight_layout()
+    ax[0].apply_aspect()  # the side view's box at equal aspect; the profile beside it as tall
+    p0, p1 = ax[0].get_position(), ax[1].get_position()
+    ax[1].set_position((p1.x0, p0.y0, p1.width, p0.height))
+    a = s.get("approach") or {}
+    how = (f"; approach: {a['state']}, the window's KE {100 * a['gap']:+.1f} +- "
+           f"{100 * a['gap_err']:.1f} % below its extrapolated steady value"
+           if a.get("gap") is not None and a.get("gap_err") is not None else "")
+    fig.suptitle(f"{snap['file']} (step {snap['step']}), a {snap['slab']:g} d slab in y: "
+                 f"theta = {s.get('theta')} deg, A = {s.get('A')}, {plug}\nregime "
+                 f"{s.get('regime')}{how}", fontsize=9,
+                 y=p0.y1 + 0.01, va="bottom")  # fmt: skip
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
 def contact_clusters(c: dict[str, Any], s: dict[str, Any], path: Path) -> None:
     """Clusters of long-lived contacts: how many of each size per snapshot, and the fraction of
     each slab's grains that belong to one, against height."""
