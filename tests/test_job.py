@@ -363,9 +363,9 @@ def test_analyze_a_run_still_going_and_a_chosen_window(tmp_path, capsys):
     err = rule["ke_per_grain_err"]
     assert (f"KE per grain over the window {rule['ke_per_grain']:.4g}"
             + (f" +- {err:.2g}" if err is not None else "") + " m g d\n") in out_text
-    # The plug in words: thickness, error, edge, how found, eq. 11 (0.05 (1 - 1/e) / (0.01 sin
-    # 24 deg) = 7.8 d for this tiny bed).
-    plug = next(line for line in out_text.splitlines() if line.startswith("plug: the top "))
+    # The plug in words (the last analysis printed: this window's): thickness, error, edge,
+    # how found, eq. 11 (0.05 (1 - 1/e) / (0.01 sin 24 deg) = 7.8 d for this tiny bed).
+    plug = [line for line in out_text.splitlines() if line.startswith("plug: the top ")][-1]
     assert f"{s['plug_thickness']:.2f} +- {s['plug_thickness_err']:.2f} d of the " in plug
     assert f"{s['surface_height']:.1f} d bed" in plug and plug.endswith("eq. 11: 7.8 d")
     assert plug_text({}) == "plug: not measured"
