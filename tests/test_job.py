@@ -194,8 +194,11 @@ def test_run_writes_series_checkpoint_and_snapshots(tmp_path):
     # A run with no final state yet is drawn from its newest snapshot; one with none is not.
     part = tmp_path / "part"
     shutil.copytree(out / "dumps", part / "dumps")
-    assert snapshot(part, base_top, cfg.geometry.Lx, cfg.geometry.Ly)["step"] == max(
-        int(f.name.split(".")[1]) for f in dumps)
+    steps = sorted(int(f.name.split(".")[1]) for f in dumps)
+    assert snapshot(part, base_top, cfg.geometry.Lx, cfg.geometry.Ly)["step"] == steps[-1]
+    newest = part / "dumps" / f"dump.{steps[-1]}.lammpstrj"  # as LAMMPS leaves one mid-write
+    newest.write_text(newest.read_text()[:-100])
+    assert snapshot(part, base_top, cfg.geometry.Lx, cfg.geometry.Ly)["step"] == steps[-2]
     assert snapshot(tmp_path / "none", base_top, cfg.geometry.Lx, cfg.geometry.Ly) is None
     # The windows also as NetCDF, with units: the same numbers as profiles.csv.
     import xarray as xr

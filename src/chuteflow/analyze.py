@@ -687,18 +687,21 @@ SNAPSHOT_COLUMNS = ("x", "y", "z", "vx", "vz", "base")
 
 def snapshot(run_dir: Path, base_top: float, Lx: float, Ly: float,
              slab: float = 2.0) -> dict[str, Any] | None:  # fmt: skip
-    """The grains of a run's last state (``final.lammpstrj``, else its newest snapshot in
-    ``dumps/``) whose centres lie within ``slab`` / 2 [d] of the box's mid-plane in y, for a
-    side view: x, y in the box [d], z above the base [d], v_x, v_z [sqrt(g d)], base (1 for a
-    frozen base grain), and the file's name and step. None where the run has no state file."""
+    """The grains of a run's last state (``final.lammpstrj``, else the newest snapshot in
+    ``dumps/`` that reads whole) whose centres lie within ``slab`` / 2 [d] of the box's
+    mid-plane in y, for a side view: x, y in the box [d], z above the base [d], v_x, v_z
+    [sqrt(g d)], base (1 for a frozen base grain), and the file's name and step. None where
+    the run has no state file."""
     d = Path(run_dir)
-    path = d / "final.lammpstrj"
-    if not path.exists():
-        dumps = sorted(d.glob("dumps/dump.*.lammpstrj"), key=lambda f: int(f.name.split(".")[1]))
-        if not dumps:
-            return None
-        path = dumps[-1]
-    g = read_dump(path)
+    dumps = sorted(d.glob("dumps/dump.*.lammpstrj"), key=lambda f: int(f.name.split(".")[1]))
+    for path in [d / "final.lammpstrj", *dumps[::-1]]:
+        try:
+            g = read_dump(path)
+            break
+        except (OSError, ValueError, StopIteration):  # none, or one LAMMPS is still writing
+            continue
+    else:
+        return None
     x, y = np.mod(g["x"], Lx), np.mod(g["y"], Ly)
     slab = min(slab, Ly)
     sel = np.abs(y - 0.5 * Ly) <= 0.5 * slab

@@ -309,7 +309,8 @@ def snapshot(snap: dict[str, Any], s: dict[str, Any], p: Profile, path: Path) ->
     ones = np.ones(len(xy))
     discs = EllipseCollection(ones, ones, np.zeros(len(xy)), units="xy", offsets=xy,
                               offset_transform=ax[0].transData, facecolors=colours,
-                              edgecolors="k", linewidths=0.2)  # fmt: skip
+                              edgecolors="k",
+                              linewidths=0.2 if len(xy) < 3000 else 0.0)  # fmt: skip
     ax[0].add_collection(discs)
     ax[0].set_xlim(-0.5, snap["Lx"] + 0.5)
     ax[0].set_aspect("equal", adjustable="box")
@@ -330,8 +331,9 @@ def snapshot(snap: dict[str, Any], s: dict[str, Any], p: Profile, path: Path) ->
     for a in ax:
         a.set_ylim(zbot, ztop)
     ax[1].legend(fontsize=7, loc="lower right")
-    plug = (f"plug {w:.2f} +- {s.get('plug_thickness_err') or 0:.2f} d" if w is not None
-            else "no plug")
+    err = s.get("plug_thickness_err")
+    plug = ("no plug measured" if w is None else f"plug {w:.2f}"
+            + (f" +- {err:.2f}" if err is not None else "") + " d")
     fig.tight_layout()
     ax[0].apply_aspect()  # the side view's box at equal aspect; the profile beside it as tall
     p0, p1 = ax[0].get_position(), ax[1].get_position()
