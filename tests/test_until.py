@@ -337,20 +337,28 @@ def test_resume_of_an_until_steady_run_is_bit_identical(tmp_path):
     assert h["regime"] == "steady" or h["flow_time"] == pytest.approx(0.8)
 
 
-def test_a_continued_run_starts_from_its_parents_final_state(tmp_path):
+def test_a_continued_run_starts_from_its_parents_final_state(tmp_path, capsys):
     whole = run_job(tiny(run={"steps": 3000}), tmp_path / "whole", progress=False, analyze=False)
     parent = run_job(tiny(run={"steps": 2000}), tmp_path / "parent", progress=False,
                      analyze=False)  # fmt: skip
     # The same law: the continuation is the longer run, bit for bit.
     same = tiny(run={"steps": 1000, "start_from": str(parent)})
+    capsys.readouterr()
     child = run_job(same, tmp_path / "child", progress=False, analyze=False)
     assert_same_final_state(whole, child)
     info = json.loads((child / "setup.json").read_text())
     assert info["start_from"] == str(parent.resolve())
     assert info["start_from_flow_time"] == pytest.approx(0.2)
-    # Another A and theta: the grains, velocities and histories as the parent left them.
+    assert info["changed_from_parent"] == {}
+    assert "with its contact law, slope and time step" in capsys.readouterr().err
+    # Another A and theta: the grains, velocities and histories as the parent left them. The
+    # child's law is its own configuration's, not the parent's: what differs is said and kept.
     other = tiny(contact={"A": 0.1}, run={"theta": 22.0, "steps": 0, "start_from": str(parent)})
     ramp = run_job(other, tmp_path / "ramp", progress=False, analyze=False)
+    said = capsys.readouterr().err
+    assert "contact.A = 0.1 (there 0.0), run.theta = 22.0 (there 24.0)" in said, said
+    assert json.loads((ramp / "setup.json").read_text())["changed_from_parent"] == {
+        "contact.A": [0.0, 0.1], "run.theta": [24.0, 22.0]}
     p, pe = Simulation.load(parent / "final.npz")
     c, ce = Simulation.load(ramp / "checkpoint.npz")
     for name in ("positions", "velocities", "angular_velocities"):

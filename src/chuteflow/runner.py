@@ -83,7 +83,12 @@ def run_job(cfg: Config, outdir: str | Path, resume: bool = False, progress: boo
         raise ConfigError(f"run.replicate = {list(cfg.run.replicate)} tiles a parent's final "
                           "state: it needs run.start_from")  # fmt: skip
     if cfg.run.start_from is not None and not resume:
-        _parent(cfg)  # refused before any work
+        d, parent = _parent(cfg)  # refused before any work
+        # The child's law comes from its own configuration, not the parent's: say what differs.
+        changed = physics_changes(parent, cfg)
+        print(f"chuteflow: continuing {d} with " + (", ".join(
+            f"{k} = {new!r} (there {old!r})" for k, (old, new) in changed.items())
+            or "its contact law, slope and time step"), file=sys.stderr)  # fmt: skip
     if cfg.engine.device == "cuda":
         from .engine.cuda import NO_GPU, available
 
@@ -177,6 +182,17 @@ def _operations(cfg: Config, out: Path, ck: Path, sampler: ProfileSampler,
     return ops
 
 
+def physics_changes(parent: Config, cfg: Config) -> dict[str, tuple[Any, Any]]:
+    """The settings of the physics, the contact law (``contact.*``), the slope ``run.theta``
+    and the time step ``run.dt``, in which a continuation ``cfg`` differs from its ``parent``:
+    key -> (the parent's value, this run's)."""
+    old = {f"contact.{k}": v for k, v in parent.contact.model_dump().items()}
+    new = {f"contact.{k}": v for k, v in cfg.contact.model_dump().items()}
+    old.update({"run.theta": parent.run.theta, "run.dt": parent.run.dt})
+    new.update({"run.theta": cfg.run.theta, "run.dt": cfg.run.dt})
+    return {k: (old[k], new[k]) for k in new if old.get(k) != new[k]}
+
+
 def _parent(cfg: Config) -> tuple[Path, Config]:
     """The run that ``run.start_from`` names, checked: finished, and of the same geometry."""
     d = Path(str(cfg.run.start_from))
@@ -262,6 +278,7 @@ def _continue_from(cfg: Config) -> tuple[Simulation, dict, float, tuple[float, f
         sim.set_contact(cfg.contact, cfg.run.dt)
     info = json.loads((d / "setup.json").read_text())
     info.update(start_from=str(d.resolve()), start_time=sim.time,
+                changed_from_parent={k: list(v) for k, v in physics_changes(parent, cfg).items()},
                 start_from_flow_time=(sim.step - int(extra["flow_start"])) * parent.run.dt)
     if (nx, ny) != (1, 1):
         info.update(replicate=[nx, ny], n_base=float(sim.frozen.sum()),
