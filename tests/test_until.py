@@ -12,6 +12,7 @@ from chuteflow import ConfigError
 from chuteflow.analysis import judge_as_it_runs, judge_until, ke_trend, runaway
 from chuteflow.analyze import analyze_run
 from chuteflow.cli import main
+from chuteflow.config import load
 from chuteflow.engine import Simulation
 from chuteflow.files import read_csv
 from chuteflow.io import read_thermo
@@ -351,6 +352,19 @@ def test_a_continued_run_starts_from_its_parents_final_state(tmp_path, capsys):
     assert info["start_from_flow_time"] == pytest.approx(0.2)
     assert info["changed_from_parent"] == {}
     assert "with its contact law, slope and time step" in capsys.readouterr().err
+    # On the command line with no file or preset it builds on the parent's configuration:
+    # the same bit for bit, the geometry and A = 0 the parent's, not the quick preset's.
+    assert main(["run", "--start-from", str(parent), "-o", str(tmp_path / "cli"), "--set",
+                 "run.steps=1000", "--quiet"]) == 0  # fmt: skip
+    assert_same_final_state(whole, tmp_path / "cli")
+    assert "with its contact law, slope and time step" in capsys.readouterr().err
+    assert main(["run", "--start-from", str(parent), "-o", str(tmp_path / "cli2"), "--set",
+                 "contact.A=0.1", "--set", "run.steps=0", "--quiet"]) == 0  # fmt: skip
+    assert "with contact.A = 0.1 (there 0.0)" in capsys.readouterr().err
+    # A preset or a file is what the run is: the quick preset's 10 x 10 x 24 d is refused.
+    assert main(["run", "--preset", "quick", "--start-from", str(parent), "-o",
+                 str(tmp_path / "cli3"), "--quiet"]) == 2  # fmt: skip
+    assert "its geometry" in capsys.readouterr().err and not (tmp_path / "cli3").exists()
     # Another A and theta: the grains, velocities and histories as the parent left them. The
     # child's law is its own configuration's, not the parent's: what differs is said and kept.
     other = tiny(contact={"A": 0.1}, run={"theta": 22.0, "steps": 0, "start_from": str(parent)})
@@ -449,9 +463,18 @@ def test_a_run_may_start_from_its_parent_tiled(tmp_path):
     # On the command line the geometry follows from the parent's.
     assert main(["run", str(parent / "config.toml"), "--start-from", str(parent),
                  "--replicate", "1", "2", "-o", str(tmp_path / "cli"), "--set", "run.steps=0",
-                 "--quiet"]) == 0
+                 "--threads", "1", "--quiet"]) == 0
     cli = json.loads((tmp_path / "cli" / "setup.json").read_text())
     assert cli["replicate"] == [1, 2] and cli["n_flowing"] == 2 * pinfo["n_flowing"]
+    # Continued from the tiled run with its own configuration, the bed is not tiled again, and
+    # the machine is this run's (the parent's --threads 1 is not kept).
+    assert main(["run", "--start-from", str(tmp_path / "cli"), "-o", str(tmp_path / "cli2"),
+                 "--set", "run.steps=0", "--quiet"]) == 0  # fmt: skip
+    cfg2 = load(tmp_path / "cli2" / "config.toml")
+    assert cfg2.run.replicate == (1, 1) and cfg2.engine.threads == 0
+    assert cfg2.geometry == load(tmp_path / "cli" / "config.toml").geometry
+    again = json.loads((tmp_path / "cli2" / "setup.json").read_text())
+    assert again["n_flowing"] == cli["n_flowing"]
     # The geometry must be the parent's tiled; replicate needs a parent.
     with pytest.raises(ConfigError, match="tiled 2 x 1"):
         run_job(tiny(run={"start_from": str(parent), "replicate": (2, 1)}), tmp_path / "bad",

@@ -9,7 +9,16 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .config import PRESETS, Config, ConfigError, apply_overrides, load, tomllib
+from .config import (
+    PRESETS,
+    Config,
+    ConfigError,
+    EngineConfig,
+    RunConfig,
+    apply_overrides,
+    load,
+    tomllib,
+)
 from .rheology import DEFAULT_TERMS, TERMS
 
 
@@ -36,7 +45,7 @@ def _config_from_args(args: argparse.Namespace) -> Config:
         saved = Path(args.output) / "config.toml"
         if saved.exists():
             args.config = str(saved)
-    cfg = load(args.config, args.preset)
+    cfg = _base_config(args)
     if getattr(args, "start_from", None):  # first: --set run.replicate needs it
         cfg = apply_overrides(cfg, {"run.start_from": str(Path(args.start_from).resolve())})
     cfg = _apply_sets(cfg, args.set or [])
@@ -49,6 +58,22 @@ def _config_from_args(args: argparse.Namespace) -> Config:
     if getattr(args, "replicate", None):
         cfg = _replicated(cfg, *args.replicate)
     return cfg
+
+
+def _base_config(args: argparse.Namespace) -> Config:
+    """What a command builds on: its configuration file, else its preset. ``run --start-from
+    DIR`` with neither builds on the parent's own ``DIR/config.toml``: a continuation keeps its
+    parent's law, slope, geometry and run settings unless ``--set`` changes them, less what was
+    the parent's alone (its own ``run.start_from`` and tiling, ``run.replicate`` and
+    ``run.replicate_kick``) and the machine it ran on (``engine.device``, ``engine.threads``)."""
+    parent = Path(args.start_from) / "config.toml" if getattr(args, "start_from", None) else None
+    if args.config is not None or args.preset is not None or parent is None or not parent.exists():
+        return load(args.config, args.preset)  # a missing parent: refused by the runner
+    own, machine = RunConfig(), EngineConfig()
+    return apply_overrides(load(parent), {
+        "run.start_from": None, "run.replicate": list(own.replicate),
+        "run.replicate_kick": own.replicate_kick, "engine.device": machine.device,
+        "engine.threads": machine.threads}, where=f"{parent}:")  # fmt: skip
 
 
 def _replicated(cfg: Config, nx: int, ny: int) -> Config:
@@ -86,8 +111,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="run.until: 'steady' runs until the regime is known (run.max_time at "
                    "most) and averages over the last run.average_time")
     r.add_argument("--start-from", metavar="DIR",
-                   help="run.start_from: continue from that finished run's final state (same "
-                   "geometry; theta, A, kn may differ)")
+                   help="run.start_from: continue from that finished run's final state, with "
+                   "its configuration where no file or --preset is given (--set changes theta, "
+                   "A, kn, ...; the geometry stays)")
     r.add_argument("--replicate", type=int, nargs=2, metavar=("NX", "NY"),
                    help="with --start-from: tile its final state NX x NY times along x and y "
                    "(run.replicate; the geometry follows from the parent's)")
