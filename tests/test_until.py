@@ -12,7 +12,7 @@ from chuteflow import ConfigError
 from chuteflow.analysis import judge_as_it_runs, judge_until, ke_trend, runaway
 from chuteflow.analyze import analyze_run
 from chuteflow.cli import main
-from chuteflow.config import load
+from chuteflow.config import load, tomllib
 from chuteflow.engine import Simulation
 from chuteflow.files import read_csv
 from chuteflow.io import read_thermo
@@ -361,6 +361,10 @@ def test_a_continued_run_starts_from_its_parents_final_state(tmp_path, capsys):
     assert main(["run", "--start-from", str(parent), "-o", str(tmp_path / "cli2"), "--set",
                  "contact.A=0.1", "--set", "run.steps=0", "--quiet"]) == 0  # fmt: skip
     assert "with contact.A = 0.1 (there 0.0)" in capsys.readouterr().err
+    assert main(["config", "--start-from", str(parent), "--set", "contact.A=0.1"]) == 0
+    shown = tomllib.loads(capsys.readouterr().out)
+    assert shown["contact"]["A"] == 0.1 and shown["geometry"]["Lx"] == 5.0
+    assert shown["run"]["start_from"] == str(parent.resolve())
     # A preset or a file is what the run is: the quick preset's 10 x 10 x 24 d is refused.
     assert main(["run", "--preset", "quick", "--start-from", str(parent), "-o",
                  str(tmp_path / "cli3"), "--quiet"]) == 2  # fmt: skip

@@ -120,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
 
     c = sub.add_parser("config", help="print the resolved configuration as TOML")
     common(c)
+    c.add_argument("--start-from", metavar="DIR",
+                   help="the configuration `chuteflow run --start-from DIR` would run")
 
     lm = sub.add_parser("lammps", help="the same configuration under LAMMPS (pip lammps, mpich)")
     lsub = lm.add_subparsers(dest="lammps_command", required=True)
