@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from helpers import assert_same_final_state, ke_series, whole_and_resumed
 
-from chuteflow import ConfigError
+from chuteflow import ConfigError, continuation
 from chuteflow.analysis import judge_as_it_runs, judge_until, ke_trend, runaway
 from chuteflow.analyze import analyze_run
 from chuteflow.cli import main
@@ -365,6 +365,12 @@ def test_a_continued_run_starts_from_its_parents_final_state(tmp_path, capsys):
     shown = tomllib.loads(capsys.readouterr().out)
     assert shown["contact"]["A"] == 0.1 and shown["geometry"]["Lx"] == 5.0
     assert shown["run"]["start_from"] == str(parent.resolve())
+    # The same from Python: the parent's configuration less its own start_from and machine.
+    cfg = continuation(parent, {"contact.A": 0.1})
+    assert cfg.contact.A == 0.1 and cfg.run.start_from == str(parent.resolve())
+    assert cfg.geometry == load(parent / "config.toml").geometry
+    with pytest.raises(ConfigError, match="no run configuration there"):
+        continuation(tmp_path / "nothing")
     # A preset or a file is what the run is: the quick preset's 10 x 10 x 24 d is refused.
     assert main(["run", "--preset", "quick", "--start-from", str(parent), "-o",
                  str(tmp_path / "cli3"), "--quiet"]) == 2  # fmt: skip

@@ -13,9 +13,8 @@ from .config import (
     PRESETS,
     Config,
     ConfigError,
-    EngineConfig,
-    RunConfig,
     apply_overrides,
+    continuation,
     load,
     tomllib,
 )
@@ -61,19 +60,14 @@ def _config_from_args(args: argparse.Namespace) -> Config:
 
 
 def _base_config(args: argparse.Namespace) -> Config:
-    """What a command builds on: its configuration file, else its preset. ``run --start-from
-    DIR`` with neither builds on the parent's own ``DIR/config.toml``: a continuation keeps its
-    parent's law, slope, geometry and run settings unless ``--set`` changes them, less what was
-    the parent's alone (its own ``run.start_from`` and tiling, ``run.replicate`` and
-    ``run.replicate_kick``) and the machine it ran on (``engine.device``, ``engine.threads``)."""
-    parent = Path(args.start_from) / "config.toml" if getattr(args, "start_from", None) else None
-    if args.config is not None or args.preset is not None or parent is None or not parent.exists():
+    """What a command builds on: its configuration file, else its preset; for ``--start-from
+    DIR`` with neither, ``config.continuation(DIR)``: the parent's own configuration, which
+    ``--set`` then changes."""
+    parent = getattr(args, "start_from", None)
+    if args.config is not None or args.preset is not None or parent is None or not (
+            Path(parent) / "config.toml").exists():  # fmt: skip
         return load(args.config, args.preset)  # a missing parent: refused by the runner
-    own, machine = RunConfig(), EngineConfig()
-    return apply_overrides(load(parent), {
-        "run.start_from": None, "run.replicate": list(own.replicate),
-        "run.replicate_kick": own.replicate_kick, "engine.device": machine.device,
-        "engine.threads": machine.threads}, where=f"{parent}:")  # fmt: skip
+    return continuation(parent)
 
 
 def _replicated(cfg: Config, nx: int, ny: int) -> Config:

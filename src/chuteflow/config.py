@@ -505,3 +505,22 @@ def load(path: str | Path | None = None, preset_name: str | None = None) -> Conf
     if preset_name is not None:
         data.setdefault("preset", preset_name)
     return from_dict(data)
+
+
+def continuation(run_dir: str | Path, overrides: dict[str, Any] | None = None) -> Config:
+    """The configuration of a run that continues the finished run in ``run_dir`` from its final
+    state (``run.start_from``): that run's own ``config.toml``, its law, slope, time step,
+    geometry, run and output settings, less what was that run's alone (its own
+    ``run.start_from`` and tiling, ``run.replicate`` and ``run.replicate_kick``) and the
+    machine it ran on (``engine.device``, ``engine.threads``), then ``overrides``
+    (``{"section.key": value}``, as ``apply_overrides``)."""
+    d = Path(run_dir)
+    if not (d / "config.toml").exists():
+        raise ConfigError(f"run.start_from = {str(d)!r}: no run configuration there "
+                          "(config.toml)")  # fmt: skip
+    own, machine = RunConfig(), EngineConfig()
+    cfg = apply_overrides(load(d / "config.toml"), {
+        "run.start_from": str(d.resolve()), "run.replicate": list(own.replicate),
+        "run.replicate_kick": own.replicate_kick, "engine.device": machine.device,
+        "engine.threads": machine.threads}, where=f"{d / 'config.toml'}:")  # fmt: skip
+    return apply_overrides(cfg, overrides or {})
