@@ -41,7 +41,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from chuteflow.analysis import block_means  # noqa: E402
 from chuteflow.config import load  # noqa: E402
 from chuteflow.files import write_csv  # noqa: E402
-from chuteflow.io import read_dump, read_thermo  # noqa: E402
+from chuteflow.io import dump_files, read_dump, read_thermo  # noqa: E402
 
 
 def fluctuations(z: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -108,8 +108,7 @@ def main() -> None:
     nx, ny = setup["replicate"]
     ncopy = nx * ny
     dt = load(run / "config.toml").run.dt
-    dumps = sorted((run / "dumps").glob("dump.*.lammpstrj"), key=lambda p: int(p.suffixes[0][1:]))
-    frames = [frame(p, ncopy, args.top) for p in dumps]
+    frames = [frame(p, ncopy, args.top) for p in dump_files(run)]
     t0 = setup["start_time"]
     t = np.array([f["step"] * dt for f in frames]) - t0
     ke = np.array([f["ke"] for f in frames])

@@ -39,7 +39,7 @@ from .analysis import (
 from .config import ConfigError, ContactConfig, from_dict, tomllib
 from .constants import RHO_S, STEADY_TOL
 from .files import atomic_write, atomic_write_text, read_csv, write_csv
-from .io import read_dump, read_thermo
+from .io import dump_files, read_dump, read_thermo
 from .measure import read_profiles
 from .results import (
     JACKKNIFE_ERRORS,
@@ -693,8 +693,7 @@ def snapshot(run_dir: Path, base_top: float, Lx: float, Ly: float,
     [sqrt(g d)], base (1 for a frozen base grain), and the file's name and step. None where
     the run has no state file."""
     d = Path(run_dir)
-    dumps = sorted(d.glob("dumps/dump.*.lammpstrj"), key=lambda f: int(f.name.split(".")[1]))
-    for path in [d / "final.lammpstrj", *dumps[::-1]]:
+    for path in [d / "final.lammpstrj", *dump_files(d)[::-1]]:
         try:
             g = read_dump(path)
             break

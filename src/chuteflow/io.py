@@ -54,6 +54,13 @@ def write_dump(sim: Simulation, path: str | Path) -> None:
     atomic_write_text(path, dump_text(sim))
 
 
+def dump_files(run_dir: str | Path) -> list[Path]:
+    """A run's snapshots, ``dumps/dump.<step>.lammpstrj`` as ``operations.Dump`` (and LAMMPS)
+    write them, oldest first."""
+    found = Path(run_dir).glob("dumps/dump.*.lammpstrj")
+    return sorted(found, key=lambda f: int(f.name.split(".")[1]))
+
+
 def read_dump(path: str | Path) -> dict[str, np.ndarray | int]:
     """Read a single-frame LAMMPS text dump into arrays keyed by column name (and 'step')."""
     lines = Path(path).read_text().splitlines()
