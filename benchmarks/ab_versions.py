@@ -10,7 +10,9 @@ The state is bench_engine.py's cached flowing chute (``--n``), loaded by each ve
 each version and case are timed in turn, round after round, so that the machine's slow spells
 hit all of them; the table gives each one's best, first quartile and median block in ns per
 grain-step (``--mode step``: ``Simulation.run``, rebuilds included) or per grain and pass
-(``--mode pass``: one pair pass at dt = 0, 1 thread only, as profile_phases.py times it).
+(``--mode pass``: one pair pass at dt = 0, 1 thread only, as profile_phases.py times it) or
+per grain and list rebuild (``--mode rebuild``: steps / 20 rebuilds of the same state a block).
+``--state FILE`` times a saved state instead (a run's ``final.npz``), with the A of ``--A``.
 """
 
 from __future__ import annotations
@@ -64,6 +66,16 @@ def make_block(pkg: str, state: Path, A: float, threads: int, mode: str, steps: 
             return steps * sim.n
 
         return block
+    if mode == "rebuild":
+        rebuilds = max(steps // 20, 1)
+
+        def block() -> int:
+            numba.set_num_threads(threads)
+            for _ in range(rebuilds):
+                sim.backend.rebuild()
+            return rebuilds * sim.n
+
+        return block
     cpu = importlib.import_module(f"{pkg}.engine.cpu")
     integ = importlib.import_module(f"{pkg}.engine.integrator")
     model = importlib.import_module(f"{pkg}.model")
@@ -91,13 +103,17 @@ def main() -> None:
     ap.add_argument("revs", nargs="+", help="git revisions; 'work' is the working tree")
     ap.add_argument("--A", type=float, nargs="+", default=[0.0, 0.8])
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--mode", choices=("step", "pass"), default="step")
+    ap.add_argument("--mode", choices=("step", "pass", "rebuild"), default="step")
     ap.add_argument("--n", type=int, default=6000, help="flowing grains of the state")
     ap.add_argument("--steps", type=int, default=200, help="steps per block")
     ap.add_argument("--rounds", type=int, default=16)
     ap.add_argument("--cache", default=str(ROOT / "benchmarks" / ".cache"))
+    ap.add_argument("--state", type=Path, help="a saved state instead (a run's final.npz, "
+                    "checkpoint.npz): a fast flow rebuilds its list far more often")
     a = ap.parse_args()
-    state = Path(a.cache) / f"flowing_{a.n}.npz"
+    if a.state and not a.state.is_file():
+        ap.error(f"--state: no such file {a.state}")
+    state = a.state or Path(a.cache) / f"flowing_{a.n}.npz"
     if not state.exists():
         flowing_state(a.n, state)  # made once, with the working tree's chuteflow
     threads = [1] if a.mode == "pass" else a.threads
@@ -118,8 +134,10 @@ def main() -> None:
                 times.append((time.perf_counter() - t0) / work * 1e9)
             print(f"round {r + 1}/{a.rounds}", end="\r", flush=True)
     print()
-    unit = "ns per grain-step" if a.mode == "step" else "ns per grain and pass"
-    print(f"{a.n}-grain state, {a.mode} mode, {a.rounds} rounds of {a.steps} steps; {unit}")
+    unit = {"step": "ns per grain-step", "pass": "ns per grain and pass",
+            "rebuild": "ns per grain and rebuild"}[a.mode]
+    name = a.state or f"{a.n}-grain"
+    print(f"{name} state, {a.mode} mode, {a.rounds} rounds of {a.steps} steps; {unit}")
     print(f"{'version':>12} {'A':>5} {'threads':>7} {'best':>7} {'q25':>7} {'median':>7} "
           f"{'best / first':>12}")  # fmt: skip
     first = {}

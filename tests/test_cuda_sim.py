@@ -98,7 +98,7 @@ SCRIPT = textwrap.dedent(
     assert np.allclose(ref.positions, small_pairs.positions, rtol=1e-9, atol=1e-11)
     small_cells = Simulation.from_grains(X, V, device="cuda", **kw).run(1)
     lst = small_cells.backend.list
-    ncell = cell_grid(ref.box, ref.periodic, ref.list_range, X.min(0), X.max(0))[2]
+    ncell = cell_grid(ref.box, ref.periodic, ref.list_range, X)[2]
     assert ncell[2] > 2
     lst.cap_cells = int(ncell[0] * ncell[1]) + 1  # room for one layer of cells only
     lst.pool.bufs.clear()

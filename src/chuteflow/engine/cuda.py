@@ -56,6 +56,7 @@ from .neighbor import (
     cell_grid_into,
     cell_of,
     cell_run,
+    first_run,
     make_scan_run,
     pair_list,
     sort_segment,
@@ -82,6 +83,7 @@ _drift_one = cuda.jit(device=True)(integrator.make_drift(_fma))
 _cell_of = cuda.jit(device=True)(cell_of)
 _cell_grid_into = cuda.jit(device=True)(cell_grid_into)
 _cell_run = cuda.jit(device=True)(cell_run)
+_first_run = cuda.jit(device=True)(first_run)
 _carry_history = cuda.jit(device=True)(carry_history)
 _min_image = cuda.jit(device=True)(min_image_plain)
 _scan_run = cuda.jit(device=True)(make_scan_run(_min_image))
@@ -450,7 +452,7 @@ def _list_rows(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L,
     cap = row_start[i + 1] - base if write else 0
     k = 0
     cx, cy, cz = _cell_of(cell_sorted[i], ncell)
-    for r in range(N_RUNS):
+    for r in range(_first_run(periodic), N_RUNS):
         ja, jb = _cell_run(cx, cy, cz, r, cell_start, ncell, periodic)
         k = _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, nbr, base, k, cap)
     if not write:
@@ -538,7 +540,7 @@ class DeviceList:
         """Capacities for grains at ``x`` (host) with ``npair`` listed pairs: grown, with 25 %
         headroom, where they are too small."""
         sim = self.sim
-        _, _, ncell = cell_grid(sim.box, sim.periodic, sim.list_range, x.min(0), x.max(0))
+        _, _, ncell = cell_grid(sim.box, sim.periodic, sim.list_range, x)
         self.grow(int(np.prod(ncell)) + 1, npair)
 
     def grow(self, cells: int, pairs: int) -> None:

@@ -51,14 +51,30 @@ def cell_grid_into(box, periodic, cs, lohi, most, cgrid, ncell):
 _cell_grid_into = njit(cache=True)(cell_grid_into)
 
 
-def cell_grid(box, periodic, cs: float, xmin, xmax) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The cell grid ``(lo, inv_cs, ncell)`` of :func:`cell_grid_into` for grains spanning
-    ``xmin``-``xmax``, at most MAX_TOTAL_CELLS cells."""
+@njit(cache=True)
+def bounds(x):
+    """The grains' lowest (3) and highest (3) coordinate per axis, as one array (6,) [d].
+    Compiled: numpy's min and max along the first axis of an (N, 3) array took a sixth of a
+    rebuild."""
+    lohi = np.empty(6)
+    for a in range(3):
+        lohi[a] = np.inf
+        lohi[3 + a] = -np.inf
+    for i in range(x.shape[0]):
+        for a in range(3):
+            lohi[a] = min(lohi[a], x[i, a])
+            lohi[3 + a] = max(lohi[3 + a], x[i, a])
+    return lohi
+
+
+def cell_grid(box, periodic, cs: float, x) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cell grid ``(lo, inv_cs, ncell)`` of :func:`cell_grid_into` for grains at ``x``
+    (N, 3) [d], at most MAX_TOTAL_CELLS cells."""
     cgrid = np.zeros(6)
     ncell = np.ones(3, np.int64)
-    lohi = np.concatenate([xmin, xmax]).astype(np.float64)
-    _cell_grid_into(np.asarray(box, np.float64), np.asarray(periodic, np.bool_), float(cs), lohi,
-                    MAX_TOTAL_CELLS, cgrid, ncell)  # fmt: skip
+    _cell_grid_into(np.asarray(box, np.float64), np.asarray(periodic, np.bool_), float(cs),
+                    bounds(np.ascontiguousarray(x, np.float64)), MAX_TOTAL_CELLS, cgrid,
+                    ncell)  # fmt: skip
     return cgrid[:3].copy(), cgrid[3:].copy(), ncell
 
 
@@ -179,6 +195,16 @@ _cell_run = njit(cache=True, inline="always")(cell_run)
 N_RUNS = 18
 
 
+def first_run(periodic):
+    """The first run of cells (``cell_run``'s r) a grain's row scans: with z open, the six runs
+    of the layer below hold only lower cells, so only j < i, and are skipped. Plain, as
+    ``cell_run``."""
+    return 0 if periodic[2] else 6
+
+
+_first_run = njit(cache=True, inline="always")(first_run)
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist2,
                 out):  # fmt: skip
@@ -189,7 +215,7 @@ def _scan_pairs(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L
         k = 0
         row = out[i]
         cx, cy, cz = _cell_of(cell_sorted[i], ncell)
-        for r in range(N_RUNS):
+        for r in range(_first_run(periodic), N_RUNS):
             ja, jb = _cell_run(cx, cy, cz, r, cell_start, ncell, periodic)
             k = _scan_run(i, ja, jb, x, frozen, Lbox, inv_L, rlist2, row, 0, k, row.shape[0])
         counts[i] = k
@@ -384,7 +410,7 @@ def rebuild(grains: Grains, pairs: PairList, space: Space, rlist: float,
     ``(grains, pairs, scratch)`` (the scan's scratch, for the next rebuild)."""
     space.wrap(grains.x, grains.image)
     x = grains.x
-    lo, inv_cs, ncell = cell_grid(space.box, space.periodic, rlist, x.min(axis=0), x.max(axis=0))
+    lo, inv_cs, ncell = cell_grid(space.box, space.periodic, rlist, x)
     order, cell_start, cell_sorted = cell_sort(x, lo, inv_cs, ncell)
     for name in ("x", "v", "w", "f", "t", "frozen", "tag", "image"):
         setattr(grains, name, permute(getattr(grains, name), order))

@@ -32,11 +32,18 @@ class Space:
 
     def wrap(self, x: np.ndarray, image: np.ndarray) -> None:
         """Periodic sides of x back into [0, L), the crossings counted in ``image``."""
-        for a in range(2):
-            if self.periodic[a]:
-                shift = np.floor(x[:, a] / self.box[a])
-                x[:, a] -= shift * self.box[a]
-                image[:, a] += shift.astype(np.int64)
+        _wrap(x, image, self.box, self.periodic)
+
+
+@njit(cache=True)
+def _wrap(x, image, box, periodic):
+    # Compiled: numpy's column operations took a twentieth of a rebuild.
+    for a in range(2):
+        if periodic[a]:
+            for i in range(x.shape[0]):
+                shift = np.floor(x[i, a] / box[a])
+                x[i, a] -= shift * box[a]
+                image[i, a] += np.int64(shift)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
