@@ -1,6 +1,10 @@
 """Engine throughput: grain-steps per second on a dense flowing chute, 1 and 2 threads.
 
-    python benchmarks/bench_engine.py [--n 6000] [--steps 4000] [--threads 1 2]
+    python benchmarks/bench_engine.py [--n 6000] [--steps 4000] [--threads 1 2] [--skin 0.1 0.2]
+    python benchmarks/bench_engine.py --state runs/quick-A0/final.npz --A 0 --skin 0.1 0.2
+
+``--state`` times a saved state instead (a run's ``final.npz``: a fast flow rebuilds its list
+far more often than the dense chute, and its best skin is larger).
 
 The state: a 40 x 10 chute with N flowing grains on a rough base (SPEC §5), settled, tilted to
 theta = 24 deg and run with A = 0 until it flows; the same state is then timed with A = 0 and
@@ -68,12 +72,18 @@ def main() -> None:
     ap.add_argument("--A", type=float, nargs="+", default=[0.0, 0.8])
     ap.add_argument("--skin", type=float, nargs="+", default=[None], help="skins to try [d]")
     ap.add_argument("--cache", default="benchmarks/.cache")
+    ap.add_argument("--state", type=Path, help="a saved state instead of the dense chute")
     args = ap.parse_args()
-
-    base = flowing_state(args.n, Path(args.cache) / f"flowing_{args.n}.npz")
+    if args.state and not args.state.is_file():
+        ap.error(f"--state: no such file {args.state}")
+    if args.state:
+        base = Simulation.load(args.state)[0]
+    else:
+        base = flowing_state(args.n, Path(args.cache) / f"flowing_{args.n}.npz")
     n_flow = int(np.count_nonzero(~base.grains.frozen))
     vx = float(base.grains.v[~base.grains.frozen, 0].mean())
-    print(f"state: {n_flow} flowing + {base.n - n_flow} base grains, 40 x 10, theta = 24 deg, "
+    where = args.state or "40 x 10, theta = 24 deg"
+    print(f"state: {n_flow} flowing + {base.n - n_flow} base grains, {where}, "
           f"mean v_x = {vx:.2f} v0, {base.contact_count() / n_flow:.2f} contacts/grain, "
           f"{base.pairs.npair / n_flow:.2f} list pairs/grain")  # fmt: skip
     print(f"numba {numba.__version__}, {numba.config.NUMBA_NUM_THREADS} threads available")
