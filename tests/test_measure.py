@@ -235,6 +235,65 @@ def test_contact_lifetimes_keep_the_height_of_each_contact():
     assert np.array_equal(lt2.closed_pairs, [-1])
 
 
+def test_slab_contacts_are_every_pair_in_range_with_its_midpoint_in_the_slab():
+    # All pairs by brute force (minimum image) against the list's scan, which skips the rows
+    # that cannot reach the slab (deposits.slab_row): thin slabs through the horizontal pairs'
+    # midpoints (z = 2.5) and the vertical ones' (3.0), the top, and the whole bed.
+    rng = np.random.default_rng(5)
+    lattice = np.stack(np.meshgrid(*(np.arange(k) for k in (6, 6, 8)), indexing="ij"), -1)
+    x = lattice.reshape(-1, 3) + 0.5 + rng.uniform(-0.01, 0.01, (288, 3))
+    sim = Simulation.from_grains(x, box=(6.0, 6.0), gravity=(0, 0, 0))
+    i, j = np.triu_indices(len(x), 1)
+    d = x[i] - x[j]
+    d[:, :2] -= 6.0 * np.rint(d[:, :2] / 6.0)
+    close = (d**2).sum(axis=1) < 1.01**2
+    zmid = x[i, 2] - 0.5 * d[:, 2]
+    for zlo, zhi in ((2.3, 2.7), (2.95, 3.05), (7.4, 9.0), (-math.inf, math.inf)):
+        want = close & (zlo <= zmid) & (zmid <= zhi)
+        keys, z, rij = sim.backend.slab_contacts(zlo, zhi, 1.01**2)
+        assert want.sum() >= 20
+        assert np.array_equal(np.sort(keys), np.sort(i[want] * len(x) + j[want]))
+        assert np.all((zlo <= z) & (z <= zhi))
+        assert np.allclose(np.sort(np.abs(rij[:, 2])), np.sort(np.abs(d[want, 2])), atol=1e-12)
+
+
+def test_contact_tracking_matches_a_plain_record_of_each_contact():
+    # Contacts that come and go at random, in a random order each sample, through the
+    # compiled merge and through a dictionary of open contacts kept by hand.
+    rng = np.random.default_rng(11)
+    dt, pool = 0.01, rng.choice(10_000, 80, replace=False)
+    lt = ContactLifetimes(-math.inf, math.inf, dt)
+    open_, closed, t_last = {}, [], -math.inf
+    present = rng.random(80) < 0.5
+    for s in range(60):
+        t = s * dt
+        present ^= rng.random(80) < 0.15
+        now = rng.permutation(pool[present])
+        z, rij = rng.uniform(0, 9, now.size), rng.normal(size=(now.size, 3))
+        lt.add(t, now, z, rij)
+        up = np.where((rij[:, 2] < 0) | ((rij[:, 2] == 0) & (rij[:, 0] < 0)), -1.0, 1.0)
+        normals = rij * (up / np.sqrt((rij**2).sum(axis=1)))[:, None]
+        seen = dict(zip(now.tolist(), zip(z, normals, strict=True), strict=True))
+        for key in sorted(set(open_) - set(seen)):
+            first, zf, nf, nl = open_.pop(key)
+            if math.isfinite(first):
+                closed.append((t_last - first + dt, first, zf, nf, nl, key))
+        for key, (zk, nk) in seen.items():
+            first, zf, nf, _ = open_.get(key, (t if s else -math.inf, zk, nk, None))
+            open_[key] = (first, zf, nf, nk)
+        t_last = t
+    assert len(closed) > 100
+    dur, start, zf, nf, nl, key = (np.array(c) for c in zip(*closed, strict=True))
+    assert np.array_equal(lt.closed_durations, dur) and np.array_equal(lt.closed_starts, start)
+    assert np.array_equal(lt.closed_heights, zf) and np.array_equal(lt.closed_pairs, key)
+    assert np.allclose(lt.closed_births, nf, rtol=0, atol=1e-15)
+    assert np.allclose(lt.closed_deaths, nl, rtol=0, atol=1e-15)
+    still = sorted(k for k, v in open_.items() if math.isfinite(v[0]))
+    assert np.array_equal(lt.open_pairs, still)
+    assert np.array_equal(lt.open_starts, [open_[k][0] for k in still])
+    assert np.allclose(lt.open_deaths, [open_[k][3] for k in still], rtol=0, atol=1e-15)
+
+
 def test_a_glancing_collision_forms_upstream_and_turns_with_the_shear():
     # The upper grain catches the lower one up 0.8 d above its centre, as in a shear with v_x
     # rising with height: first seen behind it, the normal at 127 deg from +x. A binary

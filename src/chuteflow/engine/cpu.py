@@ -437,6 +437,7 @@ _pair_deposit = njit(cache=True, inline="always", error_model="numpy")(
     )
 )
 _slab_contact = njit(cache=True, inline="always")(deposits.slab_contact)
+_slab_row = njit(cache=True, inline="always")(deposits.slab_row)
 SAMPLE_CHUNKS = 8  # partial sums per sample, added in a fixed order (any thread count)
 
 
@@ -484,6 +485,8 @@ def slab_contacts(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
     n = x.shape[0]
     counts = np.zeros(n, np.int64)
     for i in prange(n):
+        if not _slab_row(x[i, 2], zlo, zhi, r2):
+            continue
         k = 0
         for q in range(row_start[i], row_start[i + 1]):
             dx, dy, dz = min_image(x, i, nbr[q], Lbox, inv_L)
@@ -497,6 +500,8 @@ def slab_contacts(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2):
     zmid = np.empty(start[n])
     rij = np.empty((start[n], 3))
     for i in prange(n):
+        if start[i + 1] == start[i]:
+            continue
         k = start[i]
         for q in range(row_start[i], row_start[i + 1]):
             j = nbr[q]

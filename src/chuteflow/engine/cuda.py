@@ -663,6 +663,7 @@ _pair_deposit = cuda.jit(device=True)(
                                cuda.jit(device=True)(deposits.branch_share), _atomic_add)
 )  # fmt: skip
 _slab_contact = cuda.jit(device=True)(deposits.slab_contact)
+_slab_row = cuda.jit(device=True)(deposits.slab_row)
 
 
 @cuda.jit
@@ -700,6 +701,8 @@ def _slab_keys(x, tag, row_start, nbr, Lbox, inv_L, zlo, zhi, r2, start, keys, z
     n = x.shape[0]
     if i >= n:
         return
+    if not _slab_row(x[i, 2], zlo, zhi, r2):
+        return  # no contact in the slab: its count stays the fill's 0
     k = start[i] if write else 0
     for q in range(row_start[i], row_start[i + 1]):
         j = nbr[q]

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba import njit
 
 from ..constants import LIFETIME_RANGE
 from ..files import write_csv
@@ -17,14 +18,68 @@ if TYPE_CHECKING:
     from ..engine import Simulation
 
 
+@njit(cache=True, inline="always")
+def _unit_normal(rij, k, out, q):
+    # Separation k's unit normal, pointing up, into out[q].
+    dx, dy, dz = rij[k, 0], rij[k, 1], rij[k, 2]
+    up = -1.0 if dz < 0 or (dz == 0 and dx < 0) else 1.0
+    s = up / np.sqrt(dx * dx + dy * dy + dz * dz)
+    out[q, 0], out[q, 1], out[q, 2] = dx * s, dy * s, dz * s
+
+
+@njit(cache=True)
+def _unit_normals(rij):
+    out = np.empty_like(rij)
+    for k in range(rij.shape[0]):
+        _unit_normal(rij, k, out, k)
+    return out
+
+
 def unit_normals(rij: np.ndarray) -> np.ndarray:
     """The unit vectors along separations (M, 3), each pointing up: from the lower grain's
     centre to the upper's (along +x where level), so that a contact's normal does not depend
     on which grain the list names first."""
-    if not rij.size:
-        return np.zeros((0, 3))
-    up = np.where((rij[:, 2] < 0) | ((rij[:, 2] == 0) & (rij[:, 0] < 0)), -1.0, 1.0)
-    return rij * (up / np.sqrt(np.einsum("ij,ij->i", rij, rij)))[:, None]
+    return _unit_normals(np.ascontiguousarray(rij, np.float64).reshape(-1, 3))
+
+
+@njit(cache=True)
+def _merge(keys, first, zfirst, nfirst, now, znow, rij, by_key, t_new):
+    """One sample's contacts (keys ``now``, unique, ``now[by_key]`` sorted) against the tracked ones
+    (``keys``, sorted and unique, with when and where each was first seen and its normal then):
+    the new tracked arrays in key order (a contact not tracked before gets ``t_new``, its height
+    and normal now) and the indices of the tracked contacts that ended, in key order."""
+    m, held = now.shape[0], keys.shape[0]
+    keys_new = np.empty(m, np.int64)
+    first_new = np.empty(m)
+    z_new = np.empty(m)
+    nfirst_new = np.empty((m, 3))
+    nlast = np.empty((m, 3))
+    ended = np.empty(held, np.int64)
+    n_ended = 0
+    p = 0
+    for q in range(m):
+        k = by_key[q]
+        key = now[k]
+        keys_new[q] = key
+        _unit_normal(rij, k, nlast, q)
+        while p < held and keys[p] < key:
+            ended[n_ended] = p
+            n_ended += 1
+            p += 1
+        if p < held and keys[p] == key:
+            first_new[q], z_new[q] = first[p], zfirst[p]
+            nfirst_new[q, 0], nfirst_new[q, 1], nfirst_new[q, 2] = (
+                nfirst[p, 0], nfirst[p, 1], nfirst[p, 2])  # fmt: skip
+            p += 1
+        else:
+            first_new[q], z_new[q] = t_new, znow[k]
+            nfirst_new[q, 0], nfirst_new[q, 1], nfirst_new[q, 2] = (
+                nlast[q, 0], nlast[q, 1], nlast[q, 2])  # fmt: skip
+    while p < held:
+        ended[n_ended] = p
+        n_ended += 1
+        p += 1
+    return keys_new, first_new, z_new, nfirst_new, nlast, ended[:n_ended]
 
 
 Scan = tuple[np.ndarray, np.ndarray, np.ndarray]  # keys, midpoints' heights, separations
@@ -91,32 +146,27 @@ class ContactLifetimes:
     def add(self, t: float, now: np.ndarray, znow: np.ndarray, rij: np.ndarray) -> None:
         """Add one sample at time ``t`` [tau]: the contacts' keys, their midpoints' heights [d]
         and separations (M, 3) [d], in any order."""
-        by_key = np.argsort(now)  # the keys are unique: no order among equals to keep
-        now, znow, nnow = now[by_key], znow[by_key], unit_normals(rij[by_key])
-        # Both key lists are sorted and unique: one search places the tracked contacts among
-        # today's, and today's list, in its order, is the new tracked list.
-        at = np.searchsorted(now, self.keys)
-        held = at < now.size
-        held[held] = now[at[held]] == self.keys[held]
+        # The merge is compiled (it is a probe's main cost; in NumPy it took four times as
+        # long), the sort NumPy's (five times faster than Numba's). The keys are unique: no
+        # order among equals to keep. The first sample's contacts have an unknown start.
+        now = np.ascontiguousarray(now, np.int64)
+        keys, first, zfirst, nfirst, nlast, ended = _merge(
+            self.keys, self.first, self.zfirst, self.nfirst, now,
+            np.ascontiguousarray(znow, np.float64),
+            np.ascontiguousarray(rij, np.float64).reshape(-1, 3), np.argsort(now),
+            t if self.samples else -math.inf)  # fmt: skip
         if self.samples:
-            ended = ~held
             d = self.t_last - self.first[ended] + self.interval
-            seen = np.isfinite(d)
-            self.durations.append(d[seen])
-            self.starts.append(self.first[ended][seen])
-            self.heights.append(self.zfirst[ended][seen])
-            self.births.append(self.nfirst[ended][seen])
-            self.deaths.append(self.nlast[ended][seen])
-            self.pairs.append(self.keys[ended][seen])
-        into = at[held]
-        # unknown start for those open at the first sample
-        first = np.full(now.size, t if self.samples else -math.inf)
-        first[into] = self.first[held]
-        zfirst, nfirst = znow, nnow.copy()  # znow is the sample's own copy; nnow is nlast too
-        zfirst[into] = self.zfirst[held]
-        nfirst[into] = self.nfirst[held]
-        self.keys, self.first, self.zfirst = now, first, zfirst
-        self.nfirst, self.nlast = nfirst, nnow
+            known = np.isfinite(d)
+            seen = ended[known]
+            self.durations.append(d[known])
+            self.starts.append(self.first[seen])
+            self.heights.append(self.zfirst[seen])
+            self.births.append(self.nfirst[seen])
+            self.deaths.append(self.nlast[seen])
+            self.pairs.append(self.keys[seen])
+        self.keys, self.first, self.zfirst = keys, first, zfirst
+        self.nfirst, self.nlast = nfirst, nlast
         self.t_last = t
         self.samples += 1
 

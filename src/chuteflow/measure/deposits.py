@@ -37,6 +37,15 @@ def branch_share(lo, hi, b, dz, b0, b1):
     return (min(hi, (b + 1) * dz) - max(lo, b * dz)) / (hi - lo)
 
 
+def slab_row(zi, zlo, zhi, r2):
+    """Whether grain i at height zi can have a contact (closer than sqrt(r2)) with its midpoint
+    in the slab zlo <= z <= zhi: the midpoint lies within sqrt(r2) / 2 of zi, and the margin
+    here is the whole sqrt(r2), so that rounding never leaves out a row that has one. Rows
+    that cannot are skipped: a thin slab's scan then reads a slab's share of the list."""
+    reach = math.sqrt(r2)
+    return zlo - reach <= zi <= zhi + reach
+
+
 def slab_contact(dx, dy, dz, zi, zlo, zhi, r2):
     """Whether a pair at separation (dx, dy, dz) = r_i - r_j, grain i at height zi, is a contact
     (closer than sqrt(r2)) with its midpoint in the slab zlo <= z <= zhi."""
