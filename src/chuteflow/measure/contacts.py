@@ -20,26 +20,13 @@ if TYPE_CHECKING:
 
 @njit(cache=True, inline="always")
 def _unit_normal(rij, k, out, q):
-    # Separation k's unit normal, pointing up, into out[q].
+    # Separation k's unit normal into out[q], pointing up: from the lower grain's centre to
+    # the upper's (along +x where level), so that it does not depend on which grain the list
+    # names first.
     dx, dy, dz = rij[k, 0], rij[k, 1], rij[k, 2]
     up = -1.0 if dz < 0 or (dz == 0 and dx < 0) else 1.0
     s = up / np.sqrt(dx * dx + dy * dy + dz * dz)
     out[q, 0], out[q, 1], out[q, 2] = dx * s, dy * s, dz * s
-
-
-@njit(cache=True)
-def _unit_normals(rij):
-    out = np.empty_like(rij)
-    for k in range(rij.shape[0]):
-        _unit_normal(rij, k, out, k)
-    return out
-
-
-def unit_normals(rij: np.ndarray) -> np.ndarray:
-    """The unit vectors along separations (M, 3), each pointing up: from the lower grain's
-    centre to the upper's (along +x where level), so that a contact's normal does not depend
-    on which grain the list names first."""
-    return _unit_normals(np.ascontiguousarray(rij, np.float64).reshape(-1, 3))
 
 
 @njit(cache=True)
