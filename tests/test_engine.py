@@ -142,6 +142,7 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
     from chuteflow.engine import cpu
     from chuteflow.engine.integrator import GATHER_KICK_DRIFT, GATHER_ONLY
     from chuteflow.engine.neighbor import reach_chunks
+    from chuteflow.engine.space import min_image
 
     rng = np.random.default_rng(7)
     g = np.stack(np.meshgrid(np.arange(12), np.arange(6), np.arange(8), indexing="ij"), -1)
@@ -164,11 +165,15 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
         assert np.all(np.diff(owner) >= 0)  # contiguous runs: a slab per thread
         acc, hist = np.zeros((sim.n, 12)), p.hist.copy()
         f, t = np.zeros((sim.n, 3)), np.zeros((sim.n, 3))
+        scratch = cpu.pass_scratch(p.row_start, cs, parts)
+        ring = scratch[-1]  # each thread's sums, grain i at row i & (rows - 1)
+        assert ring.shape[1] < sim.n // 2  # a ring, not a row per grain
         cpu.pair_pass(g.x, g.v, g.w, f, t, g.frozen, p.row_start, p.nbr, hist,
                       p.touch.copy(), wrap, cs, owner, acc, sp.Lbox, sp.inv_L,
                       sim.params, sim.gravity, GATHER_ONLY, g.x_ref, sim.half_skin2,
-                      parts, cpu.pass_scratch(p.row_start, cs, parts))  # fmt: skip
-        assert not acc.any()  # every accumulator taken, left zero for the next step
+                      parts, scratch)  # fmt: skip
+        # Every accumulator taken, the ring's and the slab ends' left zero for the next step.
+        assert not acc.any() and not ring.any()
         return f, t, hist
 
     out = [forces(parts, p.wrap) for parts in (1, 2, 3, 7)]
@@ -194,6 +199,20 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
         assert np.array_equal(f, out[0][0]) and np.array_equal(t, out[0][1])
         assert np.array_equal(hist, out[0][2])
     assert np.abs(out[0][0]).max() > 1.0 and np.abs(out[0][2]).max() > 0  # contacts present
+    # The same sums as pair by pair with the law (no chunks, no rings; summed in another order).
+    f_ref, t_ref = np.zeros((sim.n, 3)), np.zeros((sim.n, 3))
+    for i in range(sim.n):
+        for k in range(p.row_start[i], p.row_start[i + 1]):
+            j = p.nbr[k]
+            d = min_image(g.x, i, j, sp.Lbox, sp.inv_L)
+            law = cpu.contact_ij(i, j, k, *d, g.v, g.w, g.frozen, p.hist.copy(), sim.params,
+                                 sim.dt)  # fmt: skip
+            f_ref[i] += law[:3]
+            f_ref[j] -= law[:3]
+            t_ref[i] += law[3:6]
+            t_ref[j] += law[3:6]
+    assert np.allclose(out[0][0], f_ref, rtol=1e-12, atol=1e-9)
+    assert np.allclose(out[0][1], t_ref, rtol=1e-12, atol=1e-9)
     # and pairs across chunk boundaries
     rs = p.row_start
     k_cross = [k for c in range(cs.size - 1) for k in range(rs[cs[c]], rs[cs[c + 1]])

@@ -76,7 +76,7 @@ class CpuBackend:
     def __init__(self, sim: Simulation) -> None:
         self.sim = sim
         self.list_scratch: np.ndarray | None = None  # the list scan's, reused between rebuilds
-        self.acc = np.zeros((sim.n, 12))  # the pass's force sums, zero between steps
+        self.acc = np.zeros((sim.n, 12))  # the pass's sums across slab ends, zero between steps
 
     def rebuild(self) -> None:
         sim = self.sim

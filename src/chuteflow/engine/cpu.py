@@ -4,7 +4,8 @@ Threads share a partition of the cell-sorted grains into chunks that depends on 
 (``neighbor.reach_chunks``): chunk c writes forces to itself and chunk c+1 only, and each grain
 keeps two accumulators, one for its own chunk's rows and one for the chunk before's, so every
 accumulator has a single writer that sums serially. Each thread takes a contiguous run of chunks
-(a slab of the bed). No atomics, no barriers, no per-thread force buffers, and the same sums in
+(a slab of the bed), its accumulators in a ring of rows that holds two chunks (in cache), the
+ones across the slab's ends in a per-grain array. No atomics, no barriers, and the same sums in
 the same order for any number of threads.
 
 A step (SPEC §4, the scheme of LAMMPS fix nve/sphere):
@@ -103,18 +104,35 @@ def chunk_owners(row_start, chunk_start, touch, nthreads):
 IN_D, IN_DV, IN_WS, IN_U, IN_MEFF, N_IN = 0, 3, 6, 9, 12, 13
 IDX_C, IDX_G, N_IDX = 0, 1, 2
 LOW32 = U(0xFFFFFFFF)
+ALL_ROWS = U(0xFFFFFFFFFFFFFFFF)  # the row mask of a per-grain array of sums: grain i at row i
 
 
 @njit(cache=True)
 def pass_scratch(row_start, chunk_start, nthreads):
-    """Scratch for ``pair_pass``, one slab per thread, as long as the longest chunk's pairs."""
+    """Scratch for ``pair_pass``, one slab per thread, as long as the longest chunk's pairs,
+    and each thread's ring of force sums (``ring_rows`` rows of 12, zero)."""
     if row_start[-1] >= 1 << 32:
         raise ValueError("pair_pass packs pair indices in 32 bits: 2^32 listed pairs or more")
     cap = 1
     for c in range(chunk_start.shape[0] - 1):
         cap = max(cap, row_start[chunk_start[c + 1]] - row_start[chunk_start[c]])
     return (np.empty((nthreads, N_IN, cap)), np.empty((nthreads, 6, cap)),
-            np.empty((nthreads, 3, cap)), np.empty((nthreads, N_IDX, cap), np.int64))  # fmt: skip
+            np.empty((nthreads, 3, cap)), np.empty((nthreads, N_IDX, cap), np.int64),
+            np.zeros((nthreads, ring_rows(chunk_start), 12)))  # fmt: skip
+
+
+@njit(cache=True)
+def ring_rows(chunk_start):
+    """Rows of a thread's ring of force sums: a power of two no smaller than any two
+    consecutive chunks, so that grain i's row ``i & (rows - 1)`` is unique among the grains a
+    chunk's rows write to (its own and the next chunk's)."""
+    most = 1
+    for c in range(chunk_start.shape[0] - 1):
+        most = max(most, chunk_start[min(c + 2, chunk_start.shape[0] - 1)] - chunk_start[c])
+    rows = 1
+    while rows < most:
+        rows *= 2
+    return rows
 
 
 # fastmath={"contract"}: fused multiply-adds, as in the law (model._LAW_FLAGS).
@@ -125,44 +143,66 @@ def pair_pass(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_st
     ``mode``, the kick (and drift) done: one pass over the grains per step. Returns the number
     of grains that moved more than half the skin since the last rebuild (GATHER_KICK_DRIFT).
 
-    The law's sums go to ``acc`` (zero before and after): columns 0-5 from the rows of the
-    grain's own chunk, 6-11 from the chunk before. Chunk c's rows reach only chunks c and c+1
+    The law's sums go to 12 columns per grain: 0-5 from the rows of the grain's own chunk,
+    6-11 from the chunk before. Chunk c's rows reach only chunks c and c+1
     (``neighbor.reach_chunks``), so each column block of a grain has one writer chunk, summed
     serially: threads (``owner``, from ``chunk_owners``: contiguous runs of chunks) need no
     atomics and no barriers, and the sums are the same for any number of threads. A thread
     takes chunk c's grains as soon as it has done c's rows if it also did c-1's; the first
     chunk of each thread, whose chunk before is another thread's (and whose positions that
-    thread still reads), is taken after the parallel loop. Histories of pairs not touching are
-    zeroed (given that ``touch[k] = 0`` implies a zero history on entry, as
-    ``state.touch_flags`` makes it); ``touch[k]`` (uint8) is 1 exactly where pair k touched at
-    this pass. ``scratch`` is ``pass_scratch``'s; rows with ``wrap[i] = 0``
-    (``neighbor.wrapped_rows``) need no periodic image; ``params[P_DT]`` is dt for the law and
-    the kick.
+    thread still reads), is taken after the parallel loop. A thread sums into its ring
+    (``scratch``'s last array, grain i at row ``i & (rows - 1)``, ``ring_rows``), which stays
+    in cache: a per-grain array of sums, read, zeroed and written back every step, was a
+    third of a step's memory traffic on large beds. The sums that cross a thread's slab's ends
+    (its first chunk's own, its last chunk's to the next chunk) are moved to ``acc`` (N, 12)
+    as the values they are, for the chunks taken after the loop; both are zero before and
+    after. Histories of pairs not touching are zeroed (given that ``touch[k] = 0`` implies a
+    zero history on entry, as ``state.touch_flags`` makes it); ``touch[k]`` (uint8) is 1
+    exactly where pair k touched at this pass. ``scratch`` is ``pass_scratch``'s; rows with
+    ``wrap[i] = 0`` (``neighbor.wrapped_rows``) need no periodic image; ``params[P_DT]`` is dt
+    for the law and the kick.
     """
     A, rc, dt = params[P_A], params[P_RC], params[P_DT]
     rcut2 = interaction_range2_cpu(A, rc)
-    cin, cout, gap, idx = scratch
+    cin, cout, gap, idx, ring = scratch
+    rmask = U(ring.shape[1] - 1)
     nchunk = chunk_start.shape[0] - 1
     exceed = 0
     for part in prange(nthreads):
+        sums = ring[part]
         for c in range(nchunk):
             if owner[c] == part:
-                _chunk_pairs(chunk_start[c], chunk_start[c + 1], x, v, w, frozen, row_start,
-                             nbr, hist, touch, wrap, acc, Lbox, inv_L, params, rcut2,
-                             cin[part], cout[part], gap[part], idx[part])  # fmt: skip
+                i0, i1 = chunk_start[c], chunk_start[c + 1]
+                _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, sums,
+                             rmask, Lbox, inv_L, params, rcut2, cin[part], cout[part],
+                             gap[part], idx[part])  # fmt: skip
                 if c > 0 and owner[c - 1] == part:
-                    exceed += _gather_kick(chunk_start[c], chunk_start[c + 1], x, v, w, f, t,
-                                           frozen, acc, g, dt, mode, x_ref, half_skin2)  # fmt: skip
+                    exceed += _gather_kick(i0, i1, x, v, w, f, t, frozen, sums, rmask, g, dt,
+                                           mode, x_ref, half_skin2)  # fmt: skip
+                else:
+                    _move_sums(sums, rmask, acc, i0, i1, 0)
+                if c + 1 < nchunk and owner[c + 1] != part:
+                    _move_sums(sums, rmask, acc, i1, chunk_start[c + 2], 6)
     for c in range(nchunk):
         if c == 0 or owner[c - 1] != owner[c]:
             exceed += _gather_kick(chunk_start[c], chunk_start[c + 1], x, v, w, f, t, frozen,
-                                   acc, g, dt, mode, x_ref, half_skin2)  # fmt: skip
+                                   acc, ALL_ROWS, g, dt, mode, x_ref, half_skin2)  # fmt: skip
     return exceed
 
 
+@njit(cache=True, error_model="numpy")
+def _move_sums(sums, rmask, acc, i0, i1, col):
+    # Columns col..col+5 of grains i0..i1-1 from a thread's ring to ``acc``, zeroed behind.
+    for i in range(U(i0), U(i1)):
+        r = i & rmask
+        for m in range(col, col + 6):
+            acc[i, m] = sums[r, m]
+            sums[r, m] = 0.0
+
+
 @njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
-def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc, Lbox, inv_L,
-                 params, rcut2, cin, cout, gap, idx):  # fmt: skip
+def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, sums, rmask, Lbox,
+                 inv_L, params, rcut2, cin, cout, gap, idx):  # fmt: skip
     # Rows i0..i1-1 in five loops, so that the law runs in loops with neither branches nor
     # indirect loads, which LLVM vectorizes (the whole pass is then ~1.5x faster at A = 0 and
     # ~1.7x at A = 0.8 than one loop over pairs with the law inside it).
@@ -201,8 +241,9 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
         for a in range(3):
             hist[k, a] = cin[IN_U + a, q]
         b = 0 if j < U(i1) else 6  # j in this chunk, or in the next one
-        _add_pair(acc, i, 0, j, b, fx, fy, fz, -1.0)  # the force: -F on j
-        _add_pair(acc, i, 3, j, b + 3, tx, ty, tz, 1.0)  # the torque, the same on both
+        ri, rj = i & rmask, j & rmask
+        _add_pair(sums, ri, 0, rj, b, fx, fy, fz, -1.0)  # the force: -F on j
+        _add_pair(sums, ri, 3, rj, b + 3, tx, ty, tz, 1.0)  # the torque, the same on both
     # 5. The gap pairs (A > 0): eq. 6 alone (SPEC §3: no damping or friction in the gap).
     if ng > 0:
         _gap_forces(ng, gap, params[P_A], params[P_L])
@@ -211,19 +252,19 @@ def _chunk_pairs(i0, i1, x, v, w, frozen, row_start, nbr, hist, touch, wrap, acc
             i = ij >> U(32)
             j = ij & LOW32
             b = 0 if j < U(i1) else 6
-            _add_pair(acc, i, 0, j, b, gap[0, q], gap[1, q], gap[2, q], -1.0)
+            _add_pair(sums, i & rmask, 0, j & rmask, b, gap[0, q], gap[1, q], gap[2, q], -1.0)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _add_pair(acc, i, ci, j, cj, ax, ay, az, sj):
-    # (ax, ay, az) to grain i's columns ci.., sj times it to grain j's columns cj.. (sj = +-1:
+def _add_pair(sums, ri, ci, rj, cj, ax, ay, az, sj):
+    # (ax, ay, az) to row ri's columns ci.., sj times it to row rj's columns cj.. (sj = +-1:
     # exact, the same sums as adding or subtracting).
-    acc[i, ci] += ax
-    acc[i, ci + 1] += ay
-    acc[i, ci + 2] += az
-    acc[j, cj] += sj * ax
-    acc[j, cj + 1] += sj * ay
-    acc[j, cj + 2] += sj * az
+    sums[ri, ci] += ax
+    sums[ri, ci + 1] += ay
+    sums[ri, ci + 2] += az
+    sums[rj, cj] += sj * ax
+    sums[rj, cj + 1] += sj * ay
+    sums[rj, cj + 2] += sj * az
 
 
 @njit(cache=True, inline="always", error_model="numpy", fastmath={"contract"})
@@ -310,19 +351,21 @@ def _gap_forces(ng, gap, A, l):
 # takes its chunk (results do not depend on how a run is cut into calls, nor on the thread
 # count), hence the integrator's explicit fused multiply-adds (``integrator``).
 @njit(cache=True, error_model="numpy")
-def _gather_kick(i0, i1, x, v, w, f, t, frozen, acc, g, dt, mode, x_ref, half_skin2):
-    # Grains i0..i1-1: force and torque from ``acc`` (left zero for the next step), then the
-    # kick (and drift) per ``mode``; returns how many moved more than half the skin.
+def _gather_kick(i0, i1, x, v, w, f, t, frozen, sums, rmask, g, dt, mode, x_ref, half_skin2):
+    # Grains i0..i1-1: force and torque from their rows ``i & rmask`` of ``sums`` (left zero
+    # for the next step), then the kick (and drift) per ``mode``; returns how many moved more
+    # than half the skin.
     exceed = 0
     for i in range(U(i0), U(i1)):
-        f0 = acc[i, 0] + acc[i, 6]
-        f1 = acc[i, 1] + acc[i, 7]
-        f2 = acc[i, 2] + acc[i, 8]
-        t0 = acc[i, 3] + acc[i, 9]
-        t1 = acc[i, 4] + acc[i, 10]
-        t2 = acc[i, 5] + acc[i, 11]
+        r = i & rmask
+        f0 = sums[r, 0] + sums[r, 6]
+        f1 = sums[r, 1] + sums[r, 7]
+        f2 = sums[r, 2] + sums[r, 8]
+        t0 = sums[r, 3] + sums[r, 9]
+        t1 = sums[r, 4] + sums[r, 10]
+        t2 = sums[r, 5] + sums[r, 11]
         for m in range(12):
-            acc[i, m] = 0.0
+            sums[r, m] = 0.0
         if mode != GATHER_KICK_DRIFT:
             # Stored only where a call ends (the next call's first half kick and the public
             # ``forces`` read them): mid-run they would be a write stream nobody reads.

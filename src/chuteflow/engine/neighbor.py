@@ -4,8 +4,8 @@ At each rebuild the grains are renumbered in cell order (a stable counting sort)
 close in space are close in memory. The list is a half list in CSR form: row ``i`` holds the
 neighbours ``j > i`` within ``d + rc + skin`` (frozen-frozen pairs are left out). The grains are
 split into chunks whose rows reach only themselves and the next chunk (a function of the list
-only), so that threads sum forces without atomics or per-thread buffers, in a fixed order
-(``reach_chunks``, ``cpu.pair_pass``).
+only), so that threads sum forces without atomics or per-thread copies to add up, in a fixed
+order (``reach_chunks``, ``cpu.pair_pass``).
 
 Periodic sides use the minimum image through ``Lbox`` and ``inv_L`` (both 0 on an open side),
 so that positions may drift out of the box between rebuilds and histories survive wrapping.
@@ -278,8 +278,8 @@ def reach_chunks(n, row_start, nbr):
     """Chunks of consecutive grains whose rows (j > i) write forces only to the chunk itself
     and the next one, so that with two accumulators per grain (own chunk, chunk before) every
     accumulator has one writer (``cpu.pair_pass``): any number of threads, no atomics, no
-    per-thread buffers. Built from the list alone (not the thread count), so the sums are the
-    same for any number of threads.
+    per-thread copies of the forces to add up. Built from the list alone (not the thread
+    count), so the sums are the same for any number of threads.
 
     ``reach[b]`` = the highest grain written by the rows of grains < b. The chain
     ``start[c+2] = reach[start[c+1]] + 1`` enforces the rule; of the first boundaries within
