@@ -205,8 +205,7 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
         for k in range(p.row_start[i], p.row_start[i + 1]):
             j = p.nbr[k]
             d = min_image(g.x, i, j, sp.Lbox, sp.inv_L)
-            law = cpu.contact_ij(i, j, k, *d, g.v, g.w, g.frozen, p.hist.copy(), sim.params,
-                                 sim.dt)  # fmt: skip
+            law = cpu.contact_ij(i, j, k, *d, g.v, g.w, g.frozen, p.hist, sim.params, sim.dt)
             f_ref[i] += law[:3]
             f_ref[j] -= law[:3]
             t_ref[i] += law[3:6]
