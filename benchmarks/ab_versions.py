@@ -65,6 +65,8 @@ def make_block(pkg: str, state: Path, A: float, threads: int, mode: str, steps: 
             sim.run(steps, threads=threads)
             return steps * sim.n
 
+        block.sim = sim  # its rebuilds per 1 000 steps go in the table
+        block.start = (sim.step, sim.n_rebuilds)
         return block
     if mode == "rebuild":
         rebuilds = max(steps // 20, 1)
@@ -85,14 +87,17 @@ def make_block(pkg: str, state: Path, A: float, threads: int, mode: str, steps: 
     held = sim.params.copy()
     held[model.P_DT] = 0.0  # the state does not move between blocks
     passes = max(steps // 10, 1)
+    # The skin test's arguments: x_ref and half the skin squared before 2026-12-25's shear
+    # frame, x_ref, u_ref, s and r2 since.
+    test = ((g.x_ref, sim.half_skin2) if hasattr(sim, "half_skin2")
+            else (g.x_ref, g.u_ref, 0.0, 0.25 * sim.engine.skin**2))  # fmt: skip
 
     def block() -> int:
         numba.set_num_threads(1)
         for _ in range(passes):
             cpu.pair_pass(g.x, g.v, g.w, g.f, g.t, g.frozen, p.row_start, p.nbr, p.hist, p.touch,
                           p.wrap, p.chunk_start, owner, sim.backend.acc, sp.Lbox, sp.inv_L, held,
-                          sim.gravity, integ.GATHER_ONLY, g.x_ref, sim.half_skin2, 1,
-                          scratch)  # fmt: skip
+                          sim.gravity, integ.GATHER_ONLY, *test, 1, scratch)  # fmt: skip
         return passes * sim.n
 
     return block
@@ -139,13 +144,17 @@ def main() -> None:
     name = a.state or f"{a.n}-grain"
     print(f"{name} state, {a.mode} mode, {a.rounds} rounds of {a.steps} steps; {unit}")
     print(f"{'version':>12} {'A':>5} {'threads':>7} {'best':>7} {'q25':>7} {'median':>7} "
-          f"{'best / first':>12}")  # fmt: skip
+          f"{'best / first':>12} {'rebuilds / 1000 steps':>22}")  # fmt: skip
     first = {}
-    for (rev, A, th), _, times in cases:
+    for (rev, A, th), block, times in cases:
         t = np.array(times)
         first.setdefault((A, th), t.min())
+        reb = ""
+        if hasattr(block, "sim"):
+            steps = block.sim.step - block.start[0]
+            reb = f"{1000 * (block.sim.n_rebuilds - block.start[1]) / max(steps, 1):22.2f}"
         print(f"{rev:>12} {A:5.2f} {th:7d} {t.min():7.1f} {np.quantile(t, 0.25):7.1f} "
-              f"{np.median(t):7.1f} {t.min() / first[(A, th)]:12.3f}")  # fmt: skip
+              f"{np.median(t):7.1f} {t.min() / first[(A, th)]:12.3f} {reb}")  # fmt: skip
 
 
 if __name__ == "__main__":

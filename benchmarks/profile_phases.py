@@ -70,7 +70,8 @@ def profile(sim, steps: int, repeats: int) -> dict[str, float]:
     def pairs(mode):
         cpu.pair_pass(g.x, g.v, g.w, g.f, g.t, g.frozen, p.row_start, p.nbr, p.hist, p.touch,
                       p.wrap, p.chunk_start, owner, sim.backend.acc, sp.Lbox, sp.inv_L, held,
-                      sim.gravity, mode, g.x_ref, sim.half_skin2, nt, scratch)  # fmt: skip
+                      sim.gravity, mode, g.x_ref, g.u_ref, 0.0, 0.0025, nt,
+                      scratch)  # fmt: skip
 
     t_pair = best(lambda: pairs(GATHER_ONLY), repeats) / n
     t_gather = best(lambda: pairs(GATHER_KICK_DRIFT), repeats) / n - t_pair

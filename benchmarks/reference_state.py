@@ -1,6 +1,7 @@
 """A reference of the engine's and samplers' results, to show that a refactor changes nothing.
 
     python benchmarks/reference_state.py save OUT.npz      # in each checkout (PYTHONPATH=...)
+    python benchmarks/reference_state.py save OUT.npz fixed  # engine.skin_frame = "fixed"
     python benchmarks/reference_state.py compare A.npz B.npz
 
 ``save`` runs a 10 x 6 x 8 d chute (seed 3, tilted to 24 deg) at A = 0 and 0.8 on 1 and 2
@@ -23,15 +24,16 @@ import numba
 import numpy as np
 
 
-def save(path: str) -> None:
+def save(path: str, skin_frame: str | None = None) -> None:
     from chuteflow import Simulation, preset
     from chuteflow.measure import ContactLifetimes, ProfileSampler
     from chuteflow.setup import build_chute, tilt
 
     out: dict[str, np.ndarray] = {}
     for A in (0.0, 0.8):
+        engine = {} if skin_frame is None else {"skin_frame": skin_frame}  # (none before it)
         cfg = preset("quick", geometry={"Lx": 10.0, "Ly": 6.0, "H": 8.0}, contact={"A": A},
-                     run={"seed": 3, "settle_max_time": 2.0})  # fmt: skip
+                     run={"seed": 3, "settle_max_time": 2.0}, engine=engine)  # fmt: skip
         sim, _ = build_chute(cfg)
         tilt(sim, 24.0)
         with tempfile.TemporaryDirectory() as tmp:
@@ -72,8 +74,8 @@ def compare(a_path: str, b_path: str) -> int:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 3 and sys.argv[1] == "save":
-        save(sys.argv[2])
+    if len(sys.argv) in (3, 4) and sys.argv[1] == "save":
+        save(*sys.argv[2:])
     elif len(sys.argv) == 4 and sys.argv[1] == "compare":
         sys.exit(compare(sys.argv[2], sys.argv[3]))
     else:

@@ -66,6 +66,11 @@ SCRIPT = textwrap.dedent(
     for key in ("row_start", "nbr"):
         assert np.array_equal(getattr(cpu_sim.pairs, key), getattr(gpu_sim.pairs, key)), key
     assert np.allclose(cpu_sim.pairs.hist, gpu_sim.pairs.hist, rtol=1e-9, atol=1e-13)
+    # The skin test's frame (engine.skin), made on the device from its layers of cells, and
+    # the runs' steps since the last rebuild (a run cut into calls there) are the CPU's.
+    assert cpu_sim.pairs.frame[0] > 0 and cpu_sim.ref_step == gpu_sim.ref_step
+    assert np.allclose(cpu_sim.pairs.frame, gpu_sim.pairs.frame, rtol=1e-9, atol=1e-12)
+    assert np.allclose(cpu_sim.grains.u_ref, gpu_sim.grains.u_ref, rtol=1e-9, atol=1e-12)
     assert np.count_nonzero(np.abs(gpu_sim.pairs.hist).sum(1)) > 0  # open contacts carried
     # The CPU pass's flags come back with the histories (a CPU run may take over).
     assert np.all(gpu_sim.pairs.touch >= (gpu_sim.pairs.hist != 0).any(1))

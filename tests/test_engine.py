@@ -170,7 +170,7 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
         assert ring.shape[1] < sim.n // 2  # a ring, not a row per grain
         cpu.pair_pass(g.x, g.v, g.w, f, t, g.frozen, p.row_start, p.nbr, hist,
                       p.touch.copy(), wrap, cs, owner, acc, sp.Lbox, sp.inv_L,
-                      sim.params, sim.gravity, GATHER_ONLY, g.x_ref, sim.half_skin2,
+                      sim.params, sim.gravity, GATHER_ONLY, g.x_ref, g.u_ref, 0.0, 0.0,
                       parts, scratch)  # fmt: skip
         # Every accumulator taken, the ring's and the slab ends' left zero for the next step.
         assert not acc.any() and not ring.any()
@@ -185,7 +185,7 @@ def test_force_chunks_reach_only_the_next_chunk_and_any_split_gives_the_same_for
         cpu.pair_pass(x, v, w, np.zeros((sim.n, 3)), np.zeros((sim.n, 3)), g.frozen,
                       p.row_start, p.nbr, p.hist.copy(), p.touch.copy(), p.wrap, cs,
                       owner, np.zeros((sim.n, 12)), sp.Lbox, sp.inv_L, sim.params,
-                      sim.gravity, GATHER_KICK_DRIFT, g.x_ref, sim.half_skin2, parts,
+                      sim.gravity, GATHER_KICK_DRIFT, g.x_ref, g.u_ref, 0.0, 0.0025, parts,
                       cpu.pass_scratch(p.row_start, cs, parts))  # fmt: skip
         moved.append((x, v, w))
     for m in moved[1:]:
@@ -303,3 +303,82 @@ def test_a_saved_state_continues_with_the_engine_it_is_loaded_with(tmp_path):
                        ({"colour": 1}, "colour")):  # fmt: skip
         with pytest.raises(ConfigError, match=match):
             Simulation.load(tmp_path / "s.npz", **bad)
+
+
+def _sheared_gas(seed=3):
+    # A gas of grains at random heights (no two closer than 1.05 d) over a frozen layer, in a
+    # uniform shear: x velocity 4 z sqrt(g d) / d, little noise. Pairs keep coming within reach
+    # (1.04 d) from beyond the list's (1.14 d) as the shear carries them past each other, and
+    # the plain test rebuilds every ~3 steps (the top moves at 36 sqrt(g d)).
+    rng = np.random.default_rng(seed)
+    base = np.stack(np.meshgrid(np.arange(8), np.arange(8), indexing="ij"), -1).reshape(-1, 2)
+    x = [np.column_stack([base + 0.5, np.full(len(base), 0.5)])]
+    kept = x[0]
+    while len(kept) < 64 + 300:
+        p = rng.uniform([0, 0, 1.5], [8, 8, 9.0])
+        d = kept - p
+        d[:, :2] -= 8.0 * np.rint(d[:, :2] / 8.0)
+        if (d**2).sum(1).min() > 1.05**2:
+            kept = np.vstack([kept, p])
+    frozen = np.arange(len(kept)) < 64
+    v = rng.normal(0.0, 0.01, kept.shape)
+    v[:, 0] += 4.0 * kept[:, 2]
+    v[frozen] = 0.0
+    return kept, v, frozen
+
+
+def _unlisted_in_reach(sim):
+    # Pairs closer than the interaction range (not both frozen) that the list lacks.
+    g, p = sim.grains, sim.pairs
+    d = g.x[:, None, :] - g.x[None, :, :]
+    d -= sim.space.Lbox * np.rint(d * sim.space.inv_L)
+    i, j = np.nonzero(np.triu((d**2).sum(-1) < sim.reach**2, 1))
+    keep = ~(g.frozen[i] & g.frozen[j])
+    listed = set(zip(np.repeat(np.arange(sim.n), np.diff(p.row_start)).tolist(), p.nbr.tolist(),
+                     strict=True))  # fmt: skip
+    return [(a, b) for a, b in zip(i[keep].tolist(), j[keep].tolist(), strict=True)
+            if (a, b) not in listed]  # fmt: skip
+
+
+def test_the_shear_frame_rebuilds_less_and_its_list_always_holds_every_pair_in_reach():
+    x, v, frozen = _sheared_gas()
+    runs = {}
+    closest = np.inf  # how near the shear frame's test lets the bound come to the skin
+    for frame in ("shear", "fixed"):
+        sim = Simulation.from_grains(x, v, frozen=frozen, box=(8.0, 8.0), gravity=(0, 0, 0),
+                                     skin_frame=frame)  # fmt: skip
+        for _ in range(600):
+            sim.run(1)
+            assert not _unlisted_in_reach(sim), (frame, sim.step)
+            if frame == "shear":
+                g, p = sim.grains, sim.pairs
+                s = (sim.step - sim.ref_step) * sim.dt
+                e = g.x - g.x_ref
+                e[:, 0] -= s * g.u_ref
+                shear, base = p.frame
+                E = max(np.sqrt((e**2).sum(1)).max(), s * base)
+                bound = 2 * E + s * shear * (sim.reach + 2 * E)  # skin: |D_i - D_j| <= bound
+                assert bound < sim.engine.skin
+                closest = min(closest, sim.engine.skin - bound)
+        runs[frame] = sim
+    shear, fixed = runs["shear"], runs["fixed"]
+    assert shear.pairs.frame[0] > 3.0  # the profile found the imposed shear (4 / tau)
+    assert shear.n_rebuilds * 3 < fixed.n_rebuilds, (shear.n_rebuilds, fixed.n_rebuilds)
+    assert closest < 0.01, closest  # rebuilt only as the bound neared the skin
+    # The same flow either way, to round-off (the lists differ in time, not in what they hold).
+    for key in ("positions", "velocities", "angular_velocities"):
+        a, b = getattr(shear, key), getattr(fixed, key)
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-10), (key, np.abs(a - b).max())
+
+
+def test_the_skin_test_without_a_frame_is_half_the_skin():
+    from chuteflow.engine import cpu
+
+    for since in (0, 7, 10**6):
+        s, r2 = cpu.skin_test(np.array([0.1, 1.04, 0.0, 0.0]), since, 1e-4)
+        assert r2 == 0.25 * 0.1**2 and s == since * 1e-4
+    # A shear narrows it with time; past the frozen grains' own term it fails at once.
+    _, r2a = cpu.skin_test(np.array([0.1, 1.04, 2.0, 0.0]), 100, 1e-4)
+    _, r2b = cpu.skin_test(np.array([0.1, 1.04, 2.0, 0.0]), 200, 1e-4)
+    assert r2b < r2a < 0.25 * 0.1**2
+    assert cpu.skin_test(np.array([0.1, 1.04, 0.0, 100.0]), 100, 1e-4)[1] == -1.0

@@ -242,6 +242,9 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(tmp_path):
         assert r["device"] == "cpu" and int(r["threads"]) >= 1 and r["processor"]
         assert r["chuteflow"].startswith(__version__) and r["numba"] and r["python"]
         assert float(r["grain_steps_per_s"]) > 0 and float(r["wall_s"]) >= 0
+        assert r["skin_frame"] == "shear"
+    # The list's rebuilds, in the segments of the cut run as in the whole one.
+    assert sum(int(r["rebuilds"]) for r in two) == int(one[0]["rebuilds"]) > 0
 
 
 def _segments(run_dir):

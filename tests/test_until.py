@@ -402,8 +402,11 @@ def test_a_continued_run_starts_from_its_parents_final_state(tmp_path, capsys):
 
 def test_a_replicated_bed_is_its_parent_tiled_and_moves_as_its_copies(tmp_path):
     # A settled bed at 20 deg: dense, its contacts open with histories.
+    # (SPEC §4's skin rule: its rebuilds come within the 400 steps below, before round-off
+    # parts the copies by more than 1e-9 d; the shear frame's come later.)
     parent = run_job(tiny(contact={"A": 0.05}, run={"steps": 2000, "theta": 20.0,
-                                                    "settle_max_time": 8.0}),
+                                                    "settle_max_time": 8.0},
+                          engine={"skin_frame": "fixed"}),
                      tmp_path / "parent", progress=False, analyze=False)  # fmt: skip
     p, _ = Simulation.load(parent / "final.npz")
     n, L = p.n, p.box[:2]

@@ -223,6 +223,12 @@ class EngineConfig(_Section):
     max_overlap: float = Field(
         0.05, gt=0, le=0.5, description="overlap that stops a run as blown up [d]"
     )
+    skin_frame: Literal["shear", "fixed"] = Field(
+        "shear",
+        description="the skin test's frame: 'shear' measures displacements against the mean "
+        "flow's profile at each rebuild (a bound that holds for any flow; far fewer rebuilds in "
+        "a chute), 'fixed' against rest (rebuild once a grain moved skin/2)",
+    )
 
 
 class OutputConfig(_Section):

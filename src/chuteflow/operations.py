@@ -422,12 +422,14 @@ class SegmentLog(Operation):
     """``segments.csv``: a row for each stretch of the flow loop one process ran (a run from its
     tilt, a ``--resume``, an extension), saying how it began, where it ran (device, threads, the
     CPU's or GPU's name, host, software) and what it did (flow steps and time, wall time,
-    grain-steps/s over all grains). The row is rewritten after every checkpoint and at the end,
+    grain-steps/s over all grains, neighbour-list rebuilds under which ``engine.skin_frame``).
+    The row is rewritten after every checkpoint and at the end,
     so the row of a segment that was killed ends at the checkpoint its resume starts from.
     ``config.toml`` names the engine a run was started with; this says what each part ran on."""
 
     NAMES = ("segment", "how", "started_utc", "step_from", "step_to", "flow_time_from",
-             "flow_time_to", "wall_s", "grain_steps_per_s", "n_grains", "device", "threads",
+             "flow_time_to", "wall_s", "grain_steps_per_s", "rebuilds", "skin_frame",
+             "n_grains", "device", "threads",
              "processor", "host", "chuteflow", "numba", "numpy", "python")  # fmt: skip
 
     def __init__(self, path: Path, every: int, how: str) -> None:
@@ -435,6 +437,7 @@ class SegmentLog(Operation):
         self.rows: list[dict[str, Any]] = []
         self.row: dict[str, Any] | None = None
         self.t0 = 0.0
+        self.rebuilds0 = 0
 
     def open(self, run: Run) -> None:
         # Rows past this segment's first step belong to a stretch the checkpoint left out.
@@ -446,10 +449,12 @@ class SegmentLog(Operation):
                     .isoformat(timespec="seconds"),
                     "step_from": run.sim.step, "flow_time_from": run.flow_time,
                     "n_grains": run.sim.n, "device": device,
+                    "skin_frame": run.sim.engine.skin_frame,
                     "threads": 0 if device == "cuda" else _numba_threads(),
                     "processor": _processor(device), "host": platform.node(),
                     **_software()}  # fmt: skip
         self.t0 = time.perf_counter()
+        self.rebuilds0 = run.sim.n_rebuilds
         self.act(run)
 
     def act(self, run: Run) -> None:
@@ -458,7 +463,8 @@ class SegmentLog(Operation):
         wall = time.perf_counter() - self.t0
         steps = run.sim.step - int(self.row["step_from"])
         self.row.update(step_to=run.sim.step, flow_time_to=run.flow_time, wall_s=wall,
-                        grain_steps_per_s=steps * run.sim.n / wall if steps and wall else None)
+                        grain_steps_per_s=steps * run.sim.n / wall if steps and wall else None,
+                        rebuilds=run.sim.n_rebuilds - self.rebuilds0)
         write_csv(self.path, rows=[*self.rows, self.row], names=self.NAMES,
                   fmt={"flow_time_from": ".10g", "flow_time_to": ".10g", "wall_s": ".1f",
                        "grain_steps_per_s": ".4g"})  # fmt: skip

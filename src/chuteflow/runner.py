@@ -16,7 +16,8 @@ Output directory layout::
     settled.npz        state after settling, before tilting
     checkpoint.npz     last good state (atomic; --resume continues from it)
     segments.csv       each stretch of the flow one process ran: how it began, the device,
-                       threads, processor and software, its steps, wall time, grain-steps/s
+                       threads, processor and software, its steps, wall time, grain-steps/s,
+                       list rebuilds
     dumps/dump.<step>.lammpstrj   snapshots (LAMMPS text dump; OVITO, ParaView)
     final.npz, final.lammpstrj    the state at the end
     halt.json          run.until = "steady": the regime, why and when it stopped, the window

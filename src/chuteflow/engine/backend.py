@@ -67,6 +67,12 @@ class Backend(Protocol):
         (host, unsorted, in one order; a separation's sign follows the list's pair order)."""
 
 
+def skin_test(sim: Simulation) -> np.ndarray:
+    """The skin test's constants (``cpu.skin_test``): skin, r_int [d] and the list's frame."""
+    f = sim.pairs.frame
+    return np.array([sim.engine.skin, sim.reach, f[0], f[1]])
+
+
 class CpuBackend:
     """All CPU cores through Numba's threads (``engine.threads``, else Numba's default)."""
 
@@ -81,9 +87,11 @@ class CpuBackend:
     def rebuild(self) -> None:
         sim = self.sim
         sim.grains, sim.pairs, self.list_scratch = rebuild(
-            sim.grains, sim.pairs, sim.space, sim.list_range, self.list_scratch
+            sim.grains, sim.pairs, sim.space, sim.list_range, self.list_scratch,
+            shear=sim.engine.skin_frame == "shear",
         )
         sim.n_rebuilds += 1
+        sim.ref_step = sim.step
         self.host_changed()  # the new list's touch flags are already its histories'
 
     def compute_forces(self) -> None:
@@ -96,7 +104,7 @@ class CpuBackend:
         owner = cpu.chunk_owners(p.row_start, p.chunk_start, p.touch, nt)
         cpu.pair_pass(g.x, g.v, g.w, g.f, g.t, g.frozen, p.row_start, p.nbr, p.hist, p.touch,
                       p.wrap, p.chunk_start, owner, self.acc, sim.space.Lbox, sim.space.inv_L,
-                      held, sim.gravity, GATHER_ONLY, g.x_ref, sim.half_skin2, nt,
+                      held, sim.gravity, GATHER_ONLY, g.x_ref, g.u_ref, 0.0, 0.0, nt,
                       cpu.pass_scratch(p.row_start, p.chunk_start, nt))  # fmt: skip
 
     def advance(self, steps: int) -> None:
@@ -105,15 +113,18 @@ class CpuBackend:
         first_drift = True
         while done < steps:
             g, p, sp = sim.grains, sim.pairs, sim.space
+            since = sim.step + (0 if first_drift else 1) - sim.ref_step  # drifts since the list
             k, mid = cpu.advance(
                 g.x, g.v, g.w, g.f, g.t, g.frozen, p.row_start, p.nbr, p.hist, p.touch, p.wrap,
                 p.chunk_start, self.acc, sp.Lbox, sp.inv_L, sim.params, sim.gravity, g.x_ref,
-                sim.half_skin2, steps - done, first_drift, numba.get_num_threads(),
+                g.u_ref, skin_test(sim), since, steps - done, first_drift,
+                numba.get_num_threads(),
             )  # fmt: skip
             done += k
             sim.step += k
             if mid:
                 self.rebuild()
+                sim.ref_step = sim.step + 1  # built at the next step's drifted positions
                 first_drift = False
             else:
                 first_drift = True

@@ -10,7 +10,7 @@ the same order for any number of threads.
 
 A step (SPEC §4, the scheme of LAMMPS fix nve/sphere):
   1. v += dt/2 (F/m + g), w += dt/2 T/I;  x += dt v          (``kick_drift``)
-  2. rebuild the list if a grain moved more than skin/2       (the driver)
+  2. rebuild the list if the skin test fails (``skin``)       (the driver)
   3. pair forces from the contact law at the new x and the half-step v, w   (``pair_pass``)
   4. F_i, T_i taken from the accumulators; v += dt/2 (F/m + g), w += dt/2 T/I
 Steps 3 and 4 are one pass over the grains, and step 4 is fused with step 1 of the next step.
@@ -49,6 +49,7 @@ from ..model import (
 )
 from . import integrator
 from .integrator import GATHER_HALF_KICK, GATHER_KICK_DRIFT, GATHER_ONLY
+from .skin import skin_r2_cpu
 from .space import min_image
 
 _half_kick = njit(cache=True, inline="always", error_model="numpy")(
@@ -138,10 +139,12 @@ def ring_rows(chunk_start):
 # fastmath={"contract"}: fused multiply-adds, as in the law (model._LAW_FLAGS).
 @njit(parallel=True, cache=True, error_model="numpy", fastmath={"contract"})
 def pair_pass(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_start, owner, acc,
-              Lbox, inv_L, params, g, mode, x_ref, half_skin2, nthreads, scratch):  # fmt: skip
+              Lbox, inv_L, params, g, mode, x_ref, u_ref, s_ref, r2, nthreads,
+              scratch):  # fmt: skip
     """Contact law on every listed pair, then each grain's force and torque taken and, per
     ``mode``, the kick (and drift) done: one pass over the grains per step. Returns the number
-    of grains that moved more than half the skin since the last rebuild (GATHER_KICK_DRIFT).
+    of grains whose drift failed the skin test (GATHER_KICK_DRIFT; ``integrator.drift`` with
+    ``u_ref``, ``s_ref``, ``r2``: ``skin``).
 
     The law's sums go to 12 columns per grain: 0-5 from the rows of the grain's own chunk,
     6-11 from the chunk before. Chunk c's rows reach only chunks c and c+1
@@ -178,7 +181,7 @@ def pair_pass(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_st
                              gap[part], idx[part])  # fmt: skip
                 if c > 0 and owner[c - 1] == part:
                     exceed += _gather_kick(i0, i1, x, v, w, f, t, frozen, sums, rmask, g, dt,
-                                           mode, x_ref, half_skin2)  # fmt: skip
+                                           mode, x_ref, u_ref, s_ref, r2)  # fmt: skip
                 else:
                     _move_sums(sums, rmask, acc, i0, i1, 0)
                 if c + 1 < nchunk and owner[c + 1] != part:
@@ -186,7 +189,8 @@ def pair_pass(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_st
     for c in range(nchunk):
         if c == 0 or owner[c - 1] != owner[c]:
             exceed += _gather_kick(chunk_start[c], chunk_start[c + 1], x, v, w, f, t, frozen,
-                                   acc, ALL_ROWS, g, dt, mode, x_ref, half_skin2)  # fmt: skip
+                                   acc, ALL_ROWS, g, dt, mode, x_ref, u_ref, s_ref,
+                                   r2)  # fmt: skip
     return exceed
 
 
@@ -351,10 +355,11 @@ def _gap_forces(ng, gap, A, l):
 # takes its chunk (results do not depend on how a run is cut into calls, nor on the thread
 # count), hence the integrator's explicit fused multiply-adds (``integrator``).
 @njit(cache=True, error_model="numpy")
-def _gather_kick(i0, i1, x, v, w, f, t, frozen, sums, rmask, g, dt, mode, x_ref, half_skin2):
+def _gather_kick(i0, i1, x, v, w, f, t, frozen, sums, rmask, g, dt, mode, x_ref, u_ref, s_ref,
+                 r2):  # fmt: skip
     # Grains i0..i1-1: force and torque from their rows ``i & rmask`` of ``sums`` (left zero
-    # for the next step), then the kick (and drift) per ``mode``; returns how many moved more
-    # than half the skin.
+    # for the next step), then the kick (and drift) per ``mode``; returns how many failed the
+    # skin test.
     exceed = 0
     for i in range(U(i0), U(i1)):
         r = i & rmask
@@ -385,12 +390,12 @@ def _gather_kick(i0, i1, x, v, w, f, t, frozen, sums, rmask, g, dt, mode, x_ref,
         if mode == GATHER_KICK_DRIFT:
             # The next step's first half kick, separate so rounding matches unfused steps.
             _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-            exceed += _drift(i, x, v, dt, x_ref, half_skin2)
+            exceed += _drift(i, x, v, dt, x_ref, u_ref, s_ref, r2)
     return exceed
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
+def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, u_ref, s_ref, r2):
     """First half kick and drift of a step from stored forces; returns the rebuild count."""
     h = 0.5 * dt
     exceed = 0
@@ -398,14 +403,25 @@ def kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2):
         if frozen[i]:
             continue
         _half_kick(i, v, w, f[i, 0], f[i, 1], f[i, 2], t[i, 0], t[i, 1], t[i, 2], g, h)
-        exceed += _drift(i, x, v, dt, x_ref, half_skin2)
+        exceed += _drift(i, x, v, dt, x_ref, u_ref, s_ref, r2)
     return exceed
 
 
 @njit(cache=True)
+def skin_test(test, since, dt):
+    """``(s, r2)`` of the skin test (``skin``) for positions ``since`` drifts after the
+    rebuild: ``test`` = skin, r_int [d] and the list's frame (shear, base_speed). r2 = -1 where
+    the frozen grains' term alone fails it (every moving grain then fails)."""
+    s = since * dt
+    return s, skin_r2_cpu(test[0], test[1], test[2], test[3], s)
+
+
+@njit(cache=True)
 def advance(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_start, acc, Lbox,
-            inv_L, params, g, x_ref, half_skin2, nsteps, first_drift, nthreads):  # fmt: skip
-    """Run up to ``nsteps`` velocity-Verlet steps on a fixed list.
+            inv_L, params, g, x_ref, u_ref, test, since, nsteps, first_drift,
+            nthreads):  # fmt: skip
+    """Run up to ``nsteps`` velocity-Verlet steps on a fixed list, the positions ``since``
+    drifts after the list was built (``skin_test``'s ``test``).
 
     Returns ``(done, mid)``: ``done`` full steps were completed; if ``mid`` the next step has
     already kicked and drifted and needs a list rebuild before its forces (call again with
@@ -417,14 +433,18 @@ def advance(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_star
     owner = chunk_owners(row_start, chunk_start, touch, nthreads)
     scratch = pass_scratch(row_start, chunk_start, nthreads)
     if first_drift:
-        if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, half_skin2) > 0:
+        since += 1
+        s_ref, r2 = skin_test(test, since, dt)
+        if kick_drift(x, v, w, f, t, frozen, g, dt, x_ref, u_ref, s_ref, r2) > 0:
             return 0, True
     for s in range(nsteps):
         last = s == nsteps - 1
+        since += 1
+        s_ref, r2 = skin_test(test, since, dt)
         exceed = pair_pass(x, v, w, f, t, frozen, row_start, nbr, hist, touch, wrap, chunk_start,
                            owner, acc, Lbox, inv_L, params, g,
-                           GATHER_HALF_KICK if last else GATHER_KICK_DRIFT, x_ref, half_skin2,
-                           nthreads, scratch)  # fmt: skip
+                           GATHER_HALF_KICK if last else GATHER_KICK_DRIFT, x_ref, u_ref, s_ref,
+                           r2, nthreads, scratch)  # fmt: skip
         if last:
             return nsteps, False
         if exceed > 0:

@@ -49,6 +49,7 @@ from . import integrator
 from .backend import CpuBackend
 from .integrator import GATHER_HALF_KICK, GATHER_KICK_DRIFT
 from .neighbor import (
+    MAX_CELLS_PER_SIDE,
     MAX_TOTAL_CELLS,
     N_RUNS,
     carry_history,
@@ -61,6 +62,7 @@ from .neighbor import (
     pair_list,
     sort_segment,
 )
+from .skin import layer_sum, make_frame_velocity, make_skin_r2, profile_from_sums
 from .space import min_image_plain
 
 _cohesive_gpu = cuda.jit(device=True)(make_cohesive_force(cuda.jit(device=True)(exp_neg)))
@@ -80,6 +82,10 @@ def _fma(a, b, c):
 
 _half_kick = cuda.jit(device=True)(integrator.make_half_kick(_fma))
 _drift_one = cuda.jit(device=True)(integrator.make_drift(_fma))
+_skin_r2 = cuda.jit(device=True)(make_skin_r2(_fma))
+_frame_velocity = cuda.jit(device=True)(make_frame_velocity(_fma))
+_layer_sum = cuda.jit(device=True)(layer_sum)
+_profile_from_sums = cuda.jit(device=True)(profile_from_sums)
 _cell_of = cuda.jit(device=True)(cell_of)
 _cell_grid_into = cuda.jit(device=True)(cell_grid_into)
 _cell_run = cuda.jit(device=True)(cell_run)
@@ -116,26 +122,30 @@ def available() -> bool:
 # coarser (a correct list, another numbering than the CPU's) and the next rebuild gets more.
 # Too few pairs: the list is not written, st[ST_DUE] = REBUILD_FAILED makes the queued steps
 # return, and the host fills it again into larger buffers (``DeviceList.refill``).
+# st[ST_REF]: the label of the drift whose positions the list was built at, so that each step
+# knows how long ago that was (the skin test, ``skin``).
 NO_REBUILD = np.iinfo(np.int64).max
 REBUILD_FAILED = -2  # below every step's label
-ST_DUE, ST_NPAIR, ST_FLAGS, ST_NEED_CELLS, ST_NEED_PAIRS = range(5)
+ST_DUE, ST_NPAIR, ST_FLAGS, ST_NEED_CELLS, ST_NEED_PAIRS, ST_REF = range(6)
 FLAG_CELLS, FLAG_PAIRS = 1, 2
 
 # The state is double-buffered: a step reads plane ``s`` of ``grain2`` and ``hist2`` and writes
 # plane ``1 - s``, so that one kernel per step can take every grain's neighbours at time t while
 # it writes each grain's state at t + dt (no thread reads what another writes in the same step).
-# Per grain ``grain2[s]`` (n, 18) = x | v | w | f | t | x_ref; per listed pair ``hist2[s]``
-# (cap, 3), the tangential displacement; the constants ``cst`` = Lbox (3), inv_L (3), params
-# (NPARAM: dt among them, for the law and the kicks), g (3), half_skin2. The rebuild and the
-# samplers see the current plane through views (``set_plane``). Few array arguments:
+# Per grain ``grain2[s]`` (n, 19) = x | v | w | f | t | x_ref | u_ref; per listed pair
+# ``hist2[s]`` (cap, 3), the tangential displacement; the constants ``cst`` = Lbox (3), inv_L
+# (3), params (NPARAM: dt among them, for the law and the kicks), g (3), the skin test's skin
+# and r_int, and the list's frame (shear, base_speed: written by each rebuild). The rebuild and
+# the samplers see the current plane through views (``set_plane``). Few array arguments:
 # numba-cuda's launch costs a few microseconds each.
-G_X, G_V, G_W, G_F, G_T, G_XREF = 0, 3, 6, 9, 12, 15  # columns of grain (kernels: constants)
-N_GRAIN_COLS = 18
-GRAIN = {"x": G_X, "v": G_V, "w": G_W, "f": G_F, "t": G_T, "x_ref": G_XREF}
+G_X, G_V, G_W, G_F, G_T, G_XREF, G_UREF = 0, 3, 6, 9, 12, 15, 18  # columns (kernels: constants)
+N_GRAIN_COLS = 19
+GRAIN = {"x": G_X, "v": G_V, "w": G_W, "f": G_F, "t": G_T, "x_ref": G_XREF}  # (n, 3) each
 NPARAM = 10
 C_LBOX, C_INVL, C_PARAMS = 0, 3, 6
 C_G = C_PARAMS + NPARAM
-C_HALF_SKIN2 = C_G + 3
+C_SKIN, C_REACH, C_SHEAR, C_BASE = C_G + 3, C_G + 4, C_G + 5, C_G + 6
+N_CST = C_BASE + 1
 # An entry of the full list: the listed (half-list) pair k and the other grain j, as k << 32 | j.
 LOW32 = 0xFFFFFFFF
 
@@ -198,8 +208,17 @@ def _step(grain2, frozen, fstart, fent, hist2, cst, s, mode, label, st):
     if mode == GATHER_KICK_DRIFT:
         # The next step's first half kick, separate so rounding matches unfused steps.
         _half_kick(i, v, w, f0, f1, f2, t0, t1, t2, g, h)
-        if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
+        if _drift_tested(i, x, v, x_ref, gb[:, G_UREF], dt, cst, label - st[ST_REF]):
             cuda.atomic.min(st, ST_DUE, label)
+
+
+@cuda.jit(device=True)
+def _drift_tested(i, x, v, x_ref, u_ref, dt, cst, since):
+    # integrator.drift with the skin test of positions ``since`` drifts after the rebuild, as
+    # cpu.skin_test.
+    s = since * dt
+    r2 = _skin_r2(cst[C_SKIN], cst[C_REACH], cst[C_SHEAR], cst[C_BASE], s)
+    return _drift_one(i, x, v, dt, x_ref, u_ref, s, r2)
 
 
 @cuda.jit
@@ -213,7 +232,7 @@ def _kick_drift(grain, frozen, cst, label, st):
     dt = cst[C_PARAMS + P_DT]
     _half_kick(i, v, w, grain[i, G_F], grain[i, G_F + 1], grain[i, G_F + 2], grain[i, G_T],
                grain[i, G_T + 1], grain[i, G_T + 2], cst[C_G:C_G + 3], 0.5 * dt)  # fmt: skip
-    if _drift_one(i, x, v, dt, x_ref, cst[C_HALF_SKIN2]):
+    if _drift_tested(i, x, v, x_ref, grain[:, G_UREF], dt, cst, label - st[ST_REF]):
         cuda.atomic.min(st, ST_DUE, label)
 
 
@@ -240,6 +259,13 @@ def _fill_i64(a, value, m):
     i = cuda.grid(1)
     if i < m:
         a[i] = value
+
+
+@cuda.jit
+def _set_status(st, slot, value):
+    # On the device: a copy from the host would wait for the steps queued before.
+    if cuda.grid(1) == 0:
+        st[slot] = value
 
 
 @cuda.jit
@@ -427,6 +453,43 @@ def _permute_grains(order, cell, grain, image, frozen, tag, grain_new, image_new
 
 
 @cuda.jit
+def _layer_sums(v, frozen, cell_start, ncell, vsum, count):
+    # Each layer of cells' sum of x velocities and grain count (skin.shear_frame), in order.
+    k = cuda.grid(1)
+    if k < ncell[2]:
+        nxy = ncell[0] * ncell[1]
+        i0, i1 = cell_start[k * nxy], cell_start[(k + 1) * nxy]
+        vsum[k] = _layer_sum(i0, i1, v, frozen)
+        count[k] = i1 - i0
+
+
+@cuda.jit
+def _frame_profile(ncell, cgrid, vsum, count, U, cst, st, ref_label, shear):
+    # The profile and its steepest slope into cst (0 for a fixed frame); the rebuild's label.
+    if cuda.grid(1) != 0:
+        return
+    st[ST_REF] = ref_label
+    cst[C_BASE] = 0.0
+    cst[C_SHEAR] = 0.0
+    if shear:
+        cst[C_SHEAR] = _profile_from_sums(vsum, count, ncell[2], U) * cgrid[5]
+
+
+@cuda.jit
+def _frame_grains(grain, frozen, U, ncell, cgrid, cst, shear):
+    # Each grain's reference velocity; the frozen grains' largest |U| (skin.shear_frame).
+    i = cuda.grid(1)
+    if i >= grain.shape[0]:
+        return
+    u = _frame_velocity(grain[i, G_X + 2], U, ncell[2], cgrid[2], cgrid[5]) if shear else 0.0
+    if frozen[i]:
+        grain[i, G_UREF] = 0.0
+        cuda.atomic.max(cst, C_BASE, abs(u))
+    else:
+        grain[i, G_UREF] = u
+
+
+@cuda.jit
 def _list_rows(x, frozen, cell_sorted, cell_start, ncell, periodic, Lbox, inv_L, rlist2,
                row_start, nbr, hist, cap, st, write):  # fmt: skip
     # Pass 1 (write = 0): row lengths into row_start[i + 1]. Pass 2: the rows into nbr, each
@@ -549,8 +612,9 @@ class DeviceList:
         if pairs > self.cap_pairs:
             self.cap_pairs = int(1.25 * pairs) + 16
 
-    def rebuild(self, d: dict, c: dict) -> None:
-        """Rebuild in place of ``d``'s entries (``c``: the constants), all of it queued."""
+    def rebuild(self, d: dict, c: dict, ref_label: int) -> None:
+        """Rebuild in place of ``d``'s entries (``c``: the constants), all of it queued, at
+        the positions of the drift labelled ``ref_label``."""
         sim, n, pool, st = self.sim, self.sim.n, self.pool, d["st"]
         g = _grid_for(n)
         old = (d["row_start"], d["nbr"], d["hist"])  # the transfer's source
@@ -581,6 +645,16 @@ class DeviceList:
             pool.swap(k, d[k])
             d[k] = a
         set_plane(d, 0)
+        # The skin test's frame (skin.shear_frame), from the layers of cells.
+        shear = sim.engine.skin_frame == "shear"
+        vsum = pool.get("layer_vsum", MAX_CELLS_PER_SIDE, np.float64)
+        count = pool.get("layer_count", MAX_CELLS_PER_SIDE)
+        U = pool.get("layer_u", MAX_CELLS_PER_SIDE, np.float64)
+        if shear:
+            _layer_sums[_grid_for(MAX_CELLS_PER_SIDE), THREADS](d["v"], d["frozen"], cell_start,
+                                                              dn, vsum, count)  # fmt: skip
+        _frame_profile[1, 1](dn, cgrid, vsum, count, U, c["cst"], st, ref_label, shear)
+        _frame_grains[g, THREADS](d["grain"], d["frozen"], U, dn, cgrid, c["cst"], shear)
         # Rows: count, prefix sum, fill (each sorted, its histories zeroed), carry histories.
         row_start = pool.get("row_start", n + 1)
         rl2 = sim.list_range * sim.list_range
@@ -752,7 +826,7 @@ class CudaBackend(CpuBackend):
 
     def _upload(self) -> None:
         sim, g, p = self.sim, self.sim.grains, self.sim.pairs
-        grain = np.hstack([getattr(g, k) for k in GRAIN])
+        grain = np.hstack([getattr(g, k) for k in GRAIN] + [g.u_ref[:, None]])
         self.npair = p.npair
         # Pair arrays of the rebuilds' capacity: they join the pool's rotation at the next one.
         self.list.size_for(g.x, self.npair)
@@ -768,17 +842,19 @@ class CudaBackend(CpuBackend):
         grain2 = np.stack([grain, grain])
         self.d.update(grain2=cuda.to_device(grain2), hist2=cuda.to_device(hist2))
         set_plane(self.d, 0)
-        status = np.zeros(5, np.int64)
+        status = np.zeros(6, np.int64)
         status[ST_DUE], status[ST_NPAIR] = NO_REBUILD, self.npair
         self.d["st"] = cuda.to_device(status)
         self.list.reverse(self.d, cap)
         sp = sim.space
-        cst = np.concatenate([sp.Lbox, sp.inv_L, sim.params, sim.gravity, [sim.half_skin2]])
-        assert sim.params.shape == (NPARAM,) and cst.shape == (C_HALF_SKIN2 + 1,)
+        cst = np.concatenate([sp.Lbox, sp.inv_L, sim.params, sim.gravity,
+                              [sim.engine.skin, sim.reach], p.frame])  # fmt: skip
+        assert sim.params.shape == (NPARAM,) and cst.shape == (N_CST,)
         self.cst = cuda.to_device(cst)
         # Views for the samplers and the rebuild, which take the arrays one by one.
         self.c = {"Lbox": self.cst[C_LBOX : C_LBOX + 3], "inv_L": self.cst[C_INVL : C_INVL + 3],
-                  "params": self.cst[C_PARAMS:C_G], "g": self.cst[C_G : C_G + 3]}  # fmt: skip
+                  "params": self.cst[C_PARAMS:C_G], "g": self.cst[C_G : C_G + 3],
+                  "cst": self.cst}  # fmt: skip
         self._list_on_host = True
         self._uploaded = True
         self._step_kernel = None  # specialized for these arrays' types at the first step
@@ -812,8 +888,11 @@ class CudaBackend(CpuBackend):
             for k in ("frozen", "tag", "image"):
                 setattr(g, k, d[k].copy_to_host())
             g.x_ref = np.ascontiguousarray(grain[:, G_XREF : G_XREF + 3])
+            g.u_ref = np.ascontiguousarray(grain[:, G_UREF])
             nbr = d["nbr"][:p].copy_to_host() if p else np.zeros(0, np.int64)
-            sim.pairs = pair_list(g.x, d["row_start"].copy_to_host(), nbr, hist, sim.space)
+            frame = self.cst[C_SHEAR : C_BASE + 1].copy_to_host()
+            sim.pairs = pair_list(g.x, d["row_start"].copy_to_host(), nbr, hist, sim.space,
+                                  frame)  # fmt: skip
             self._list_on_host = True
 
     # --- the samplers' loops on the device: only the sums and keys come back --------------
@@ -862,9 +941,10 @@ class CudaBackend(CpuBackend):
         _slab_keys[g, THREADS](*args, keys, zmid, rij, 1)
         return keys.copy_to_host(), zmid.copy_to_host(), rij.copy_to_host()
 
-    def _device_rebuild(self) -> None:
-        self.list.rebuild(self.d, self.c)
+    def _device_rebuild(self, ref_label: int) -> None:
+        self.list.rebuild(self.d, self.c, ref_label)
         self.sim.n_rebuilds += 1
+        self.sim.ref_step = self.sim.step + 1  # the drifted positions of the step after
         self._list_on_host = False
         self.interval, self.since = self.since, 0
 
@@ -877,7 +957,9 @@ class CudaBackend(CpuBackend):
         self.ensure_uploaded()
         d, sim = self.d, self.sim
         grid = _grid_for(sim.n)
-        # Labels count from the run's first step; the first drift is step -1's.
+        # Labels count from the run's first step; the first drift is step -1's, at positions
+        # sim.step - sim.ref_step drifts after the list's: the list's label is one less.
+        _set_status[1, 1](d["st"], ST_REF, -2 - (sim.step - sim.ref_step))
         _kick_drift[grid, THREADS](d["grain"], d["frozen"], self.cst, -1, d["st"])
         done = queued = 0
         rebuilt = refilled = False
@@ -907,7 +989,7 @@ class CudaBackend(CpuBackend):
             refilled = due == REBUILD_FAILED
             rebuilt = due not in (NO_REBUILD, REBUILD_FAILED)
             if rebuilt:
-                self._device_rebuild()
+                self._device_rebuild(due)
             if done >= steps and not rebuilt:  # (after a rebuild, a read of how it went)
                 break
             queued = min(next_batch(self.batch, self.interval, self.since), steps - done)

@@ -26,16 +26,17 @@ def make_half_kick(fma):
 
 
 def make_drift(fma):
-    def drift(i, x, v, dt, x_ref, half_skin2):
-        """x += dt v for grain i; returns 1 if it is now more than skin/2 from where the
-        neighbour list was built (a rebuild is due), else 0."""
+    def drift(i, x, v, dt, x_ref, u_ref, s, r2):
+        """x += dt v for grain i; returns 1 if its displacement since the list was built, less
+        s u_ref[i] along x (``skin``: the mean flow's, s [tau] after the rebuild), is now above
+        sqrt(r2) (a rebuild is due), else 0."""
         x[i, 0] = fma(dt, v[i, 0], x[i, 0])
         x[i, 1] = fma(dt, v[i, 1], x[i, 1])
         x[i, 2] = fma(dt, v[i, 2], x[i, 2])
-        d0 = x[i, 0] - x_ref[i, 0]
+        d0 = fma(-s, u_ref[i], x[i, 0] - x_ref[i, 0])
         d1 = x[i, 1] - x_ref[i, 1]
         d2 = x[i, 2] - x_ref[i, 2]
-        return 1 if fma(d0, d0, fma(d1, d1, d2 * d2)) > half_skin2 else 0
+        return 1 if fma(d0, d0, fma(d1, d1, d2 * d2)) > r2 else 0
 
     return drift
 

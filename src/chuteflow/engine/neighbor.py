@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .skin import FIXED_FRAME, shear_frame
 from .space import Space, min_image
 from .state import Grains, PairList, touch_flags
 
@@ -393,21 +394,26 @@ def transfer_history(old_row_start, old_nbr, old_hist, new_of_old, row_start, nb
 
 
 def pair_list(x: np.ndarray, row_start: np.ndarray, nbr: np.ndarray, hist: np.ndarray,
-              space: Space) -> PairList:  # fmt: skip
-    """A list (and its histories) for positions ``x``, with its derived arrays."""
+              space: Space, frame: np.ndarray = FIXED_FRAME) -> PairList:  # fmt: skip
+    """A list (and its histories) for positions ``x``, with its derived arrays and the skin
+    test's ``frame`` (``skin.shear_frame``; zeros: the plain test)."""
     row_start = np.ascontiguousarray(row_start, dtype=np.int64)
     nbr = np.ascontiguousarray(nbr, dtype=np.int64)
     hist = np.ascontiguousarray(hist, dtype=np.float64)
     return PairList(row_start=row_start, nbr=nbr, hist=hist, touch=touch_flags(hist),
                     wrap=wrapped_rows(x, row_start, nbr, space.Lbox, space.inv_L),
-                    chunk_start=reach_chunks(x.shape[0], row_start, nbr))  # fmt: skip
+                    chunk_start=reach_chunks(x.shape[0], row_start, nbr),
+                    frame=np.array(frame, dtype=np.float64).reshape(2))  # fmt: skip
 
 
 def rebuild(grains: Grains, pairs: PairList, space: Space, rlist: float,
-            scratch: np.ndarray | None = None) -> tuple[Grains, PairList, np.ndarray]:  # fmt: skip
+            scratch: np.ndarray | None = None, shear: bool = True,
+            ) -> tuple[Grains, PairList, np.ndarray]:  # fmt: skip
     """Wrap the periodic sides, renumber the grains in cell order, build the list within
-    ``rlist`` [d] and carry the contact histories to it. Returns the new
-    ``(grains, pairs, scratch)`` (the scan's scratch, for the next rebuild)."""
+    ``rlist`` [d] and carry the contact histories to it; with ``shear`` the skin test's frame
+    follows the mean flow (``skin.shear_frame``, from the layers of cells), else it is fixed.
+    Returns the new ``(grains, pairs, scratch)`` (the scan's scratch, for the next
+    rebuild)."""
     space.wrap(grains.x, grains.image)
     x = grains.x
     lo, inv_cs, ncell = cell_grid(space.box, space.periodic, rlist, x)
@@ -425,4 +431,10 @@ def rebuild(grains: Grains, pairs: PairList, space: Space, rlist: float,
         transfer_history(pairs.row_start, pairs.nbr, pairs.hist, new_of_old, row_start, nbr,
                          hist)  # fmt: skip
     grains.x_ref = grains.x.copy()
-    return grains, pair_list(grains.x, row_start, nbr, hist, space), scratch
+    frame = FIXED_FRAME
+    grains.u_ref = np.zeros(grains.n)
+    if shear:
+        nxy = int(ncell[0] * ncell[1])
+        grains.u_ref, frame = shear_frame(grains.x, grains.v, grains.frozen, cell_start[::nxy],
+                                          lo[2], inv_cs[2])  # fmt: skip
+    return grains, pair_list(grains.x, row_start, nbr, hist, space, frame), scratch

@@ -20,6 +20,7 @@ from ..model import law_params
 from . import cpu
 from .backend import Backend, CpuBackend
 from .neighbor import pair_list, rebuild
+from .skin import FIXED_FRAME
 from .space import Space
 from .state import Grains, PairList, tile
 
@@ -84,6 +85,7 @@ class Simulation:
             self.n_rebuilds = 0
         else:
             self._grains, self._pairs, self.step, self.n_rebuilds = restore
+        self.ref_step = self.step  # the step whose positions the list was built at (skin)
         self.backend: Backend = make_backend(self)
         if restore is None:
             self.backend.rebuild()
@@ -110,8 +112,7 @@ class Simulation:
         grains that never move (a base). box: (Lx, Ly) [d], needed for periodic sides; x and y
         are periodic per ``periodic``, z is unbounded. gravity: acceleration [g].
         contact: the configuration's names kn, kt, gamma_n, gamma_t, mu, A, l, rc, coulomb_cap,
-        dt, skin;
-        those left out take the paper's defaults.
+        dt, skin, skin_frame; those left out take the paper's defaults.
         """
         pos = np.asarray(positions, dtype=np.float64)
         if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] < 1:
@@ -139,7 +140,8 @@ class Simulation:
             raise ConfigError("box: (Lx, Ly) is required when a side is periodic")
         box = (0.0, 0.0) if box is None else (float(box[0]), float(box[1]))
         dt = float(contact.pop("dt", 1e-4))
-        engine_keys = {k: contact.pop(k) for k in ("skin", "max_overlap") if k in contact}
+        engine_keys = {k: contact.pop(k) for k in ("skin", "max_overlap", "skin_frame")
+                       if k in contact}  # fmt: skip
         engine_keys["device"] = device
         cc = validated(ContactConfig, contact)
         ec = validated(EngineConfig, engine_keys)
@@ -177,9 +179,11 @@ class Simulation:
         pairs = PairList(row_start=row_start, nbr=nbr, hist=hist,
                          touch=np.zeros(nbr.shape[0], np.uint8),
                          wrap=np.zeros(tiled.n, np.uint8),
-                         chunk_start=np.array([0, tiled.n], np.int64))  # fmt: skip
+                         chunk_start=np.array([0, tiled.n], np.int64),
+                         frame=FIXED_FRAME)  # fmt: skip
         # Into cell order, the histories carried to the half list (and their signs with it).
-        tiled, pairs, _ = rebuild(tiled, pairs, space, self.list_range)
+        tiled, pairs, _ = rebuild(tiled, pairs, space, self.list_range,
+                                  shear=self.engine.skin_frame == "shear")  # fmt: skip
         sim = Simulation(tiled.x, tiled.v, tiled.w, tiled.frozen, space.box, space.periodic,
                          self.gravity, self.contact, self.dt, self.engine,
                          restore=(tiled, pairs, self.step, self.n_rebuilds))  # fmt: skip
@@ -340,7 +344,7 @@ class Simulation:
     def _law_changed(self) -> None:
         self.params = law_params(self.contact, self.dt)  # the kernels' array (model.P_*)
         self.list_range = 1.0 + self.contact.rc_value + self.engine.skin  # [d]
-        self.half_skin2 = (0.5 * self.engine.skin) ** 2
+        self.reach = 1.0 + self.contact.rc_value  # r_int of the skin test [d]
 
     def run(self, steps: int, threads: int | None = None) -> Simulation:
         """Advance ``steps`` velocity-Verlet steps (SPEC §4). Returns self."""
@@ -390,6 +394,8 @@ class Simulation:
             periodic=self.periodic,
             dt=np.float64(self.dt),
             n_rebuilds=np.int64(self.n_rebuilds),
+            ref_step=np.int64(self.ref_step),
+            frame=p.frame,
             contact_json=np.array(self.contact.model_dump_json()),
             engine_json=np.array(self.engine.model_dump_json()),
         )
@@ -413,14 +419,18 @@ class Simulation:
         contact = ContactConfig.model_validate_json(str(data.pop("contact_json")))
         saved = EngineConfig.model_validate_json(str(data.pop("engine_json")))
         engine = validated(EngineConfig, {**(engine or saved).model_dump(), **changes})
+        if "u_ref" not in data:  # saved before the shear frame: its list has the plain test
+            data["u_ref"], data["frame"] = np.zeros(data["x"].shape[0]), FIXED_FRAME
         grains = Grains(**{k: np.ascontiguousarray(data.pop(k)) for k in Grains.names()})
         space = Space.make(data.pop("box"), data.pop("periodic").astype(bool))
         pairs = pair_list(grains.x, data.pop("row_start"), data.pop("nbr"), data.pop("hist"),
-                          space)  # fmt: skip
+                          space, data.pop("frame"))  # fmt: skip
         step, n_rebuilds = int(data.pop("step")), int(data.pop("n_rebuilds"))
+        ref_step = int(data.pop("ref_step", step))
         sim = cls(grains.x, grains.v, grains.w, grains.frozen, space.box, space.periodic,
                   data.pop("gravity"), contact, float(data.pop("dt")), engine,
                   restore=(grains, pairs, step, n_rebuilds))  # fmt: skip
+        sim.ref_step = ref_step
         if engine.skin != saved.skin:  # the saved list reaches only the saved skin's range
             sim.backend.rebuild()  # the saved forces stay: they are the saved step's
         return sim, data

@@ -17,7 +17,8 @@ class Grains:
     x [d] (periodic sides wrapped at rebuilds, free to drift out between them), v [sqrt(g d)],
     w [1/tau], f [m g] and t [m g d] (contact force and torque at x, gravity excluded), frozen
     (bool: never moved, a base), tag (original index, int64), image (periodic crossings, int64),
-    x_ref (x at the last rebuild [d], for the skin test).
+    x_ref (x at the last rebuild [d]) and u_ref (the mean flow's x velocity at that height then
+    [sqrt(g d)], 0 for frozen grains), for the skin test (``skin``).
     """
 
     x: np.ndarray
@@ -29,6 +30,7 @@ class Grains:
     tag: np.ndarray
     image: np.ndarray
     x_ref: np.ndarray
+    u_ref: np.ndarray
 
     @classmethod
     def new(cls, x: np.ndarray, v: np.ndarray, w: np.ndarray, frozen: np.ndarray) -> Grains:
@@ -41,7 +43,7 @@ class Grains:
             f=np.zeros((n, 3)), t=np.zeros((n, 3)),
             frozen=np.ascontiguousarray(frozen, dtype=np.bool_).copy(),
             tag=np.arange(n, dtype=np.int64), image=np.zeros((n, 3), dtype=np.int64),
-            x_ref=np.ascontiguousarray(x, dtype=np.float64).copy(),
+            x_ref=np.ascontiguousarray(x, dtype=np.float64).copy(), u_ref=np.zeros(n),
         )  # fmt: skip
         g.v[g.frozen] = 0.0
         g.w[g.frozen] = 0.0
@@ -68,7 +70,9 @@ class PairList:
     row_start[i+1]]``) within d + rc + skin, ``hist`` (pairs, 3) the tangential spring of each
     pair [d]. Derived from them (``neighbor.pair_list``): ``touch`` (uint8, 1 wherever the
     history is nonzero), ``wrap`` (uint8 per row: 1 if a pair of the row needs a periodic image) and
-    ``chunk_start`` (the force chunks of ``neighbor.reach_chunks``)."""
+    ``chunk_start`` (the force chunks of ``neighbor.reach_chunks``). ``frame`` (2,): the skin
+    test's frame of the rebuild that made the list, (shear [1/tau], base_speed [sqrt(g d)])
+    (``skin``; zeros: the plain test)."""
 
     row_start: np.ndarray
     nbr: np.ndarray
@@ -76,6 +80,7 @@ class PairList:
     touch: np.ndarray
     wrap: np.ndarray
     chunk_start: np.ndarray
+    frame: np.ndarray
 
     @classmethod
     def empty(cls, n: int) -> PairList:
@@ -83,7 +88,7 @@ class PairList:
         z = np.zeros(0, np.int64)
         return cls(row_start=np.zeros(n + 1, np.int64), nbr=z, hist=np.zeros((0, 3)),
                    touch=np.zeros(0, np.uint8), wrap=np.zeros(n, np.uint8),
-                   chunk_start=np.array([0, n], np.int64))  # fmt: skip
+                   chunk_start=np.array([0, n], np.int64), frame=np.zeros(2))  # fmt: skip
 
     @property
     def npair(self) -> int:
@@ -135,7 +140,7 @@ def tile(grains: Grains, pairs: PairList, box: np.ndarray, nx: int,
         frozen=rep(grains.frozen),
         tag=(np.arange(nx * ny)[:, None] * n + grains.tag[None]).reshape(-1),
         image=np.zeros((nx * ny * n, 3), np.int64),
-        x_ref=(grains.x_ref[None] + shift[:, None]).reshape(-1, 3),
+        x_ref=(grains.x_ref[None] + shift[:, None]).reshape(-1, 3), u_ref=rep(grains.u_ref),
     )  # fmt: skip
     # The periodic image each pair uses: r_i - r_j - s L is its minimum image, so copy
     # (ix, iy) of i meets copy (ix + sx, iy + sy) of j.
