@@ -6,8 +6,9 @@ together: a list built with range r_int + skin stays complete while no two grain
 differ by the skin. This test measures them against the mean flow instead. At each rebuild the
 bed's layers of cells give a profile U(z) of the mean x velocity (continuous, piecewise linear
 between the layers' centres, its steepest slope ``shear``); grain i's reference velocity is
-u_i = U(z_i) at its height then (0 for frozen grains). After s [tau], with D_i the displacement
-since the rebuild and e_i = D_i - s u_i x̂, any two grains within reach now had
+u_i = U(z_i) at its height then. After s [tau], with D_i the displacement since the rebuild and
+e_i = D_i - s u_i x̂ (a frozen grain's is -s U(z_i), at most s ``base_speed``: its stored u_ref
+is 0, as it is never tested), any two grains within reach now had
 |z_i - z_j| < r_int + 2 E at the rebuild (E = max |e_i|, U has no z part), so
 
     |D_i - D_j| <= |e_i| + |e_j| + s |u_i - u_j| <= 2 E + s shear (r_int + 2 E),
