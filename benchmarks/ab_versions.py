@@ -12,13 +12,15 @@ hit all of them; the table gives each one's best, first quartile and median bloc
 grain-step (``--mode step``: ``Simulation.run``, rebuilds included) or per grain and pass
 (``--mode pass``: one pair pass at dt = 0, 1 thread only, as profile_phases.py times it) or
 per grain and list rebuild (``--mode rebuild``: steps / 20 rebuilds of the same state a block).
-``--state FILE`` times a saved state instead (a run's ``final.npz``), with the A of ``--A``.
+``--state FILE`` times a saved state instead (a run's ``final.npz``), with the A of ``--A``;
+``--skin S ...`` times each version at each list skin (the state loaded with it).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import itertools
 import shutil
 import subprocess
 import sys
@@ -53,10 +55,11 @@ def export(rev: str, into: Path) -> str:
     return name
 
 
-def make_block(pkg: str, state: Path, A: float, threads: int, mode: str, steps: int):
+def make_block(pkg: str, state: Path, A: float, threads: int, mode: str, steps: int,
+               skin: float | None = None):  # fmt: skip
     """A function that runs one timed block and returns the grain-steps it did."""
     sim_mod = importlib.import_module(f"{pkg}.engine.simulation")
-    sim = sim_mod.Simulation.load(state)[0]
+    sim = sim_mod.Simulation.load(state, **({} if skin is None else {"skin": skin}))[0]
     sim.set_contact(sim.contact.model_copy(update={"A": A}))
     sim.run(20, threads=threads)
     if mode == "step":
@@ -112,6 +115,8 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=6000, help="flowing grains of the state")
     ap.add_argument("--steps", type=int, default=200, help="steps per block")
     ap.add_argument("--rounds", type=int, default=16)
+    ap.add_argument("--skin", type=float, nargs="+", default=[None],
+                    help="list skins [d] to time each version at (default: the state's)")
     ap.add_argument("--cache", default=str(ROOT / "benchmarks" / ".cache"))
     ap.add_argument("--state", type=Path, help="a saved state instead (a run's final.npz, "
                     "checkpoint.npz): a fast flow rebuilds its list far more often")
@@ -127,11 +132,11 @@ def main() -> None:
         cases = []
         for rev in a.revs:
             pkg = export(rev, Path(tmp))
-            for A in a.A:
-                for th in threads:
-                    print(f"compiling and warming {rev}, A = {A}, {th} thread(s)", flush=True)
-                    cases.append(((rev, A, th), make_block(pkg, state, A, th, a.mode, a.steps),
-                                  []))  # fmt: skip
+            for A, th, skin in itertools.product(a.A, threads, a.skin):
+                print(f"compiling and warming {rev}, A = {A}, {th} thread(s), skin {skin}",
+                      flush=True)  # fmt: skip
+                block = make_block(pkg, state, A, th, a.mode, a.steps, skin)
+                cases.append(((rev, A, th, skin), block, []))
         for r in range(a.rounds):
             for _, block, times in cases:
                 t0 = time.perf_counter()
@@ -143,17 +148,19 @@ def main() -> None:
             "rebuild": "ns per grain and rebuild"}[a.mode]
     name = a.state or f"{a.n}-grain"
     print(f"{name} state, {a.mode} mode, {a.rounds} rounds of {a.steps} steps; {unit}")
-    print(f"{'version':>12} {'A':>5} {'threads':>7} {'best':>7} {'q25':>7} {'median':>7} "
+    print(f"{'version':>12} {'A':>5} {'threads':>7} {'skin':>5} {'best':>7} {'q25':>7} "
+          f"{'median':>7} "
           f"{'best / first':>12} {'rebuilds / 1000 steps':>22}")  # fmt: skip
     first = {}
-    for (rev, A, th), block, times in cases:
+    for (rev, A, th, skin), block, times in cases:
         t = np.array(times)
         first.setdefault((A, th), t.min())
         reb = ""
         if hasattr(block, "sim"):
             steps = block.sim.step - block.start[0]
             reb = f"{1000 * (block.sim.n_rebuilds - block.start[1]) / max(steps, 1):22.2f}"
-        print(f"{rev:>12} {A:5.2f} {th:7d} {t.min():7.1f} {np.quantile(t, 0.25):7.1f} "
+        sk = "saved" if skin is None else f"{skin:5.3g}"
+        print(f"{rev:>12} {A:5.2f} {th:7d} {sk:>5} {t.min():7.1f} {np.quantile(t, 0.25):7.1f} "
               f"{np.median(t):7.1f} {t.min() / first[(A, th)]:12.3f} {reb}")  # fmt: skip
 
 
