@@ -240,7 +240,7 @@ def phases(x, v, frozen, box, A: float, reps: int, n_spin: int) -> dict[str, flo
     def rebuilds() -> None:
         for _ in range(reps // 10):
             eng.list.rebuild(d, eng.c, -1)
-            sim.ref_step = sim.step  # the device state is the list's (each advance reads it)
+        sim.ref_step = sim.step  # the device state is the list's (each advance reads it)
 
     dev_s, host_s, ok_s = device_time(steps, n_spin)
     dev_r, host_r, ok_r = device_time(rebuilds, n_spin)

@@ -423,14 +423,14 @@ class SegmentLog(Operation):
     tilt, a ``--resume``, an extension), saying how it began, where it ran (device, threads, the
     CPU's or GPU's name, host, software) and what it did (flow steps and time, wall time,
     grain-steps/s over all grains, neighbour-list rebuilds under which ``engine.skin_frame``).
-    The row is rewritten after every checkpoint and at the end,
-    so the row of a segment that was killed ends at the checkpoint its resume starts from.
+    The row is rewritten after every checkpoint and at the end, so the row of a segment that was
+    killed ends at the checkpoint its resume starts from.
     ``config.toml`` names the engine a run was started with; this says what each part ran on."""
 
     NAMES = ("segment", "how", "started_utc", "step_from", "step_to", "flow_time_from",
              "flow_time_to", "wall_s", "grain_steps_per_s", "rebuilds", "skin_frame",
-             "n_grains", "device", "threads",
-             "processor", "host", "chuteflow", "numba", "numpy", "python")  # fmt: skip
+             "n_grains", "device", "threads", "processor", "host", "chuteflow", "numba", "numpy",
+             "python")  # fmt: skip
 
     def __init__(self, path: Path, every: int, how: str) -> None:
         self.path, self.how, self.trigger = path, how, Trigger(every, at_end=True)

@@ -67,7 +67,7 @@ class Backend(Protocol):
         (host, unsorted, in one order; a separation's sign follows the list's pair order)."""
 
 
-def skin_test(sim: Simulation) -> np.ndarray:
+def skin_constants(sim: Simulation) -> np.ndarray:
     """The skin test's constants (``cpu.skin_test``): skin, r_int [d] and the list's frame."""
     f = sim.pairs.frame
     return np.array([sim.engine.skin, sim.reach, f[0], f[1]])
@@ -117,7 +117,7 @@ class CpuBackend:
             k, mid = cpu.advance(
                 g.x, g.v, g.w, g.f, g.t, g.frozen, p.row_start, p.nbr, p.hist, p.touch, p.wrap,
                 p.chunk_start, self.acc, sp.Lbox, sp.inv_L, sim.params, sim.gravity, g.x_ref,
-                g.u_ref, skin_test(sim), since, steps - done, first_drift,
+                g.u_ref, skin_constants(sim), since, steps - done, first_drift,
                 numba.get_num_threads(),
             )  # fmt: skip
             done += k

@@ -431,10 +431,10 @@ def rebuild(grains: Grains, pairs: PairList, space: Space, rlist: float,
         transfer_history(pairs.row_start, pairs.nbr, pairs.hist, new_of_old, row_start, nbr,
                          hist)  # fmt: skip
     grains.x_ref = grains.x.copy()
-    frame = FIXED_FRAME
-    grains.u_ref = np.zeros(grains.n)
     if shear:
         nxy = int(ncell[0] * ncell[1])
         grains.u_ref, frame = shear_frame(grains.x, grains.v, grains.frozen, cell_start[::nxy],
                                           lo[2], inv_cs[2])  # fmt: skip
+    else:
+        grains.u_ref, frame = np.zeros(grains.n), FIXED_FRAME
     return grains, pair_list(grains.x, row_start, nbr, hist, space, frame), scratch

@@ -343,8 +343,8 @@ class Simulation:
 
     def _law_changed(self) -> None:
         self.params = law_params(self.contact, self.dt)  # the kernels' array (model.P_*)
-        self.list_range = 1.0 + self.contact.rc_value + self.engine.skin  # [d]
-        self.reach = 1.0 + self.contact.rc_value  # r_int of the skin test [d]
+        self.reach = 1.0 + self.contact.rc_value  # r_int: the law's reach [d]
+        self.list_range = self.reach + self.engine.skin  # [d]
 
     def run(self, steps: int, threads: int | None = None) -> Simulation:
         """Advance ``steps`` velocity-Verlet steps (SPEC §4). Returns self."""
