@@ -13,6 +13,7 @@ from scipy.optimize import brentq
 
 from chuteflow import cli
 from chuteflow.analysis import (
+    OMEGA_BOUND_CAP,
     ApproachFit,
     BagnoldFit,
     JackknifeErrors,
@@ -28,6 +29,7 @@ from chuteflow.analysis import (
     WindowScatter,
     average_windows,
     bagnold_velocity,
+    kappa_resolved,
     linear_share,
     modified_bagnold_rate,
     modified_bagnold_velocity,
@@ -35,9 +37,9 @@ from chuteflow.analysis import (
     plug_eq11,
 )
 from chuteflow.analysis.base import normal_inverse
-from chuteflow.analyze import summarize
+from chuteflow.analyze import omega_text, settle_omega, summarize
 from chuteflow.constants import RHO_S
-from chuteflow.results import assign, lookup
+from chuteflow.results import Fitted, assign, lookup
 
 THETA = 24.0
 PHI = 0.58
@@ -234,6 +236,10 @@ def test_omega_lower_bound_covers_the_truth_and_bounds_a_bingham_layer():
     assert 5 * truth < lo < OmegaRatio().compute(mod).omega["h/2"].value
     wider = OmegaRatio().lower_bound(mod, (3 * errs[0], *errs[1:]))["h/2"]
     assert 0 < wider < 0.7 * lo
+    # kappa below 0 in nearly every draw: no Bagnold term, the bound is the cap (NumPy's
+    # quantile made NaN of two infinite draws).
+    mod.kappa = Fitted(-5 * mod.kappa.err, mod.kappa.err)
+    assert OmegaRatio().lower_bound(mod)["h/2"] == OMEGA_BOUND_CAP
 
 
 @pytest.mark.parametrize("kappa,beta", [(1.5, 4.0), (1e-3, 6.0), (1e-7, 6.0), (0.0, 6.0),
@@ -294,6 +300,45 @@ def test_linear_share_is_omega_over_one_plus_omega_and_has_an_error_where_omega_
     assert (k < 0).mean() > 0.3
     assert linear_share(-1.0, 6.0, C, 10.0) > 1 and np.isnan(linear_share(-1.0, 1.0, C, 10.0))
     assert linear_share(2.0, 0.0, C, 10.0) == 0.0
+
+
+def test_summary_gives_omega_no_value_where_kappa_is_zero_within_its_error():
+    # A flowing layer with almost no Bagnold term: the fit holds kappa at its bound (1e-8),
+    # where beta / (kappa gdot) is ~1e10. The summary keeps Omega only where kappa exceeds its
+    # error: here its one-sided bound, the linear share near 1 and no linear layer stand for
+    # it; on the law above (kappa 1.5) Omega keeps its value, as does the stress fit's.
+    H, z, w = 40.0, np.arange(0.5, 46, 1.0), 12.0
+    assert kappa_resolved(2.0, 1.0) and kappa_resolved(2.0, None) and kappa_resolved(2.0, math.nan)
+    assert not any(kappa_resolved(k, e) for k, e in ((1.0, 1.0), (1e-8, 10.0), (0.0, None),
+                                                     (-1.0, 0.1), (None, 1.0), (math.nan, 1.0)))
+    for kappa, resolved in ((1e-4, False), (1.5, True)):
+        zl, vl = integrate_law(kappa, 6.0 if kappa < 1 else 4.0, H, w, dz=0.05)
+        vx = np.interp(z, zl, vl) + np.random.default_rng(1).normal(0.0, 0.01, z.size)
+        p = Profile(z=z, phi=bed(z, H), vx=vx, vx_err=np.full(z.size, 0.01))
+        s, objs = summarize(p, THETA, 0.1, 0.01)
+        raw = dict(s["omega"])
+        settle_omega(s, objs)
+        mb = s["modified_bagnold"]
+        assert kappa_resolved(mb["kappa"], mb["kappa_err"]) == resolved
+        if resolved:
+            assert s["omega"] == raw and "linear_layer" in mb
+            assert 0 < s["omega_lower"]["h/2"] < s["omega"]["h/2"]
+            assert omega_text(s).startswith(f"Omega: h/4 {s['omega']['h/4']:.3g} +- ")
+        else:
+            assert raw["h/2"] > 1e6 and mb["kappa"] < 1e-6
+            assert s["omega"] == dict.fromkeys(raw) and s["omega_err"] == dict.fromkeys(raw)
+            assert "linear_layer" not in mb and "linear_layer_err" not in mb
+            assert s["omega_lower"]["h/2"] > 10
+            assert s["linear_share"]["h/2"] == pytest.approx(1.0, abs=0.01)
+            text = omega_text(s)
+            assert f"h/2 > {s['omega_lower']['h/2']:.3g}" in text and "kappa is 0" in text
+    # The stress fit's Omega goes by its own kappa.
+    s = {"modified_bagnold": {"kappa": 2.0, "kappa_err": 0.5}, "omega": {"h/2": 3.0},
+         "stress_fit": {"kappa": 1.0, "kappa_err": 4.0, "omega": {"h/2": 9.0},
+                        "omega_err": {"h/2": 40.0}}}  # fmt: skip
+    settle_omega(s, {})
+    assert s["omega"] == {"h/2": 3.0} and s["stress_fit"]["omega"] == {"h/2": None}
+    assert s["stress_fit"]["omega_err"] == {"h/2": None}
 
 
 def test_free_h_fit_holds_h_at_the_surface_where_there_is_no_plug():

@@ -32,6 +32,7 @@ from .analysis import (
     average_windows,
     cohesion_number,
     flowing_thickness,
+    kappa_resolved,
     momentum_balance,
     plug_eq11,
     scatter_over,
@@ -103,6 +104,33 @@ def plug_text(summary: dict[str, Any]) -> str:
             + f" d of the {h:.1f} d bed ({how}"
             + (f"; its edge {edge:.1f} d wide" if edge is not None else "") + ")"
             + (f"; eq. 11: {eq11:.1f} d" if eq11 is not None else ""))
+
+
+def omega_text(summary: dict[str, Any]) -> str:
+    """Omega (eq. 14) at h/4, h/2, 3h/4 in one line for people: each value with its error, or,
+    where kappa is 0 within its error, the one-sided 95 % bound (``omega_lower``); then the
+    linear share Omega / (1 + Omega), which has a value either way."""
+    om = summary.get("omega") or {}
+    err, low, share, share_err = ((summary.get(k) or {}) for k in (
+        "omega_err", "omega_lower", "linear_share", "linear_share_err"))
+
+    def pm(v: Any, e: Any, fmt: str) -> str:
+        v = 0.0 if e is not None and abs(v) < 1e-3 * e else v  # a fit held at its bound
+        return f"{v:{fmt}}" + (f" +- {e:.2g}" if e is not None else "")
+
+    def one(h: str) -> str:
+        if om.get(h) is not None:
+            return f"{h} {pm(om[h], err.get(h), '.3g')}"
+        return f"{h} > {low[h]:.3g}" if low.get(h) is not None else f"{h} not measured"
+
+    if not om:
+        return "Omega: not measured"
+    bounded = all(om.get(h) is None for h in om) and any(low.get(h) is not None for h in om)
+    return ("Omega: " + ", ".join(one(h) for h in om)
+            + (" (95 %; kappa is 0 within its error)" if bounded else "")
+            + "; Omega / (1 + Omega): " + ", ".join(
+                pm(share[h], share_err.get(h), ".2f") if share.get(h) is not None else "-"
+                for h in om))  # fmt: skip
 
 
 def ke_text(summary: dict[str, Any]) -> str:
@@ -257,6 +285,30 @@ def _widen_ke_error(rule: dict[str, Any], approach: ApproachFit) -> None:
         rule["ke_per_grain_err"] = max(given)
 
 
+def settle_omega(summary: dict[str, Any], objs: dict[str, Any]) -> None:
+    """Omega's bound, and which of Omega's values stand, once the errors are final (in place):
+    ``omega_lower`` from the modified-Bagnold fit drawn with the summary's errors of kappa,
+    beta and h (the larger of the fit's, the jackknife's and the windows'); where kappa is 0
+    within that error (:func:`~chuteflow.analysis.kappa_resolved`) Omega, its error and the
+    fit's ``linear_layer`` (2 beta^2 / (kappa c)) become None, the bound and the linear share
+    standing for them; the same for the stress fit's Omega and its kappa."""
+    mb = summary.get("modified_bagnold") or {}
+    if mb and "omega" in objs:
+        summary["omega_lower"] = clean(objs["omega"].lower_bound(
+            objs["modified_bagnold"], tuple(mb.get(k, math.nan) for k in
+                                            ("kappa_err", "beta_err", "h_err"))))  # fmt: skip
+    sections = [(mb, summary)]
+    if summary.get("stress_fit"):
+        sections.append((summary["stress_fit"], summary["stress_fit"]))
+    for fit, where in sections:
+        if fit and not kappa_resolved(fit.get("kappa"), fit.get("kappa_err")):
+            for name in ("omega", "omega_err"):
+                if isinstance(where.get(name), dict):
+                    where[name] = dict.fromkeys(where[name])
+            for name in ("linear_layer", "linear_layer_err"):
+                fit.pop(name, None)
+
+
 def check_schema(summary: dict[str, Any]) -> None:
     """Refuse a summary with a key outside :data:`chuteflow.results.SCHEMA`."""
     unknown = [k for k in leaves(summary) if k not in KEYS]
@@ -366,10 +418,7 @@ def analyze_run(run_dir: str | Path, outdir: str | Path | None = None,
             summary["window_scatter"] = window_scatter(summary, prof, approach, base_top,
                                                        cfg.run.theta, cfg.contact.A, cfg.contact.l,
                                                        tol)  # fmt: skip
-    mb = summary["modified_bagnold"]
-    summary["omega_lower"] = clean(objs["omega"].lower_bound(
-        objs["modified_bagnold"], tuple(mb.get(k, math.nan) for k in
-                                        ("kappa_err", "beta_err", "h_err"))))  # fmt: skip
+    settle_omega(summary, objs)
     lt_path = d / "contact_lifetimes.csv"
     lt = read_csv(lt_path)[1] if lt_path.exists() else None
     w = objs["plug"].plug_thickness
@@ -757,5 +806,6 @@ def analyze_profile(csv: str | Path, theta: float, A: float, l: float,
     p = Profile(z=get["z"], phi=get["phi"], vx=get["vx"], vx_err=get.get("vx_err"),
                 tau=get.get("tau"), szz=get.get("szz"))  # fmt: skip
     summary, objs = summarize(p, theta, A, l)
+    settle_omega(summary, objs)
     _write(Path(outdir), summary, p, objs, None, theta)
     return summary

@@ -215,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
                 approach_text,
                 errors_text,
                 ke_text,
+                omega_text,
                 plug_text,
             )
             from .results import judged_at_end
@@ -231,11 +232,12 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 raise ConfigError("analyze: give a run directory or --profile FILE.csv")
             keys = ("regime", "surface_height", "plug_thickness", "plug_thickness_err",
-                    "plug_edge", "plug_thickness_eq11", "omega", "linear_share")  # fmt: skip
+                    "plug_edge", "plug_thickness_eq11")  # fmt: skip
             for k in keys:
                 print(f"{k}: {summary.get(k)}")
             print(ke_text(summary))
             print(plug_text(summary))
+            print(omega_text(summary))
             rule = summary.get("regime_rule") or {}
             if rule.get("reason") and judged_at_end(summary):
                 print(f"regime by the end-of-run rule: {rule['reason']}")
@@ -399,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 130
             import json
 
-            from .analyze import approach_text, errors_text, ke_text, plug_text
+            from .analyze import approach_text, errors_text, ke_text, omega_text, plug_text
 
             halt = out / "halt.json"
             if halt.exists():
@@ -412,6 +414,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"chuteflow: {ke_text(s)}; {approach_text(s.get('approach'))}")
                 print(f"chuteflow: {errors_text(s)}")
                 print(f"chuteflow: {plug_text(s)}; side view in analysis/snapshot.png")
+                print(f"chuteflow: {omega_text(s)}")
             print(f"chuteflow: results in {out}")
             return 0
     except ConfigError as err:

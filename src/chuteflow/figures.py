@@ -109,8 +109,12 @@ def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path,
         return math.nan if x is None else float(x)
 
     def line(name: str) -> str:
+        # Where kappa is 0 within its error Omega has no value, only its bound (analyze).
         val, err = s.get(name) or {}, s.get(name + "_err") or {}
-        return ", ".join(f"{k} {num(v):.3g} +- {num(err.get(k)):.2g}" for k, v in val.items())
+        low = (s.get("omega_lower") or {}) if name == "omega" else {}
+        return ", ".join(f"{k} > {low[k]:.3g} (95 %)" if v is None and low.get(k) is not None
+                         else f"{k} {num(v):.3g} +- {num(err.get(k)):.2g}"
+                         for k, v in val.items())  # fmt: skip
 
     fig.suptitle((title + "\n" if title else "") + f"Omega: {line('omega')}\nOmega / (1 + "
                  f"Omega): {line('linear_share')}", fontsize=9)  # fmt: skip

@@ -45,8 +45,8 @@ STATE_SETTINGS: dict[str, tuple[str, ...] | None] = {
 
 
 #: The numbers ``chuteflow replicates`` prints per state point (all are in its files). Omega
-#: itself is not among them: where one realisation's kappa is 0 within its errors, its Omega
-#: (huge, with a huger error) rules the mean and the scatter; the linear share does not.
+#: itself is not among them: where a realisation's kappa is 0 within its errors it has no
+#: Omega (only a bound), so Omega's mean would be over some seeds; the linear share has one.
 HEADLINE = ("until.flow_time", "regime_rule.ke_per_grain", "plug_thickness",
             "modified_bagnold.beta", "linear_share.h/2", "stress_fit.linear_share.h/2",
             "contact_lifetimes.survival_0.3tau")

@@ -167,7 +167,8 @@ SCHEMA: tuple[Key, ...] = (
                                "linear_layer": "d"},
           "modified Bagnold fit, eq. A5 corrected",
           ("kappa", "kappa_err", "beta", "beta_err", "rms_residual", "h", "h_err", "h_from")),
-    *[Key(f"omega.{h}", "1", f"Omega = beta / (kappa gdot) at {h} (eq. 14)", True)
+    *[Key(f"omega.{h}", "1", f"Omega = beta / (kappa gdot) at {h} (eq. 14); None where "
+          "kappa is 0 within its error (omega_lower then bounds it)", True)
       for h in ("h/4", "h/2", "3h/4")],
     *[Key(f"omega_err.{h}", "1", f"error of Omega at {h}", True) for h in ("h/4", "h/2", "3h/4")],
     *[Key(f"omega_lower.{h}", "1", f"Omega > this at {h}, one-sided 95 % (kappa <= 0: inf; "
@@ -183,7 +184,8 @@ SCHEMA: tuple[Key, ...] = (
                          "rms_residual": "m g/d^2"},
           "tau - tau_c = kappa gdot^2 + beta gdot from the measured stress"),
     *[Key(f"stress_fit.omega.{h}", "1", f"Omega at {h} from the stress fit's kappa and beta "
-          "and the measured gdot (independent of the velocity fit)", h == "h/2")
+          "and the measured gdot (independent of the velocity fit); None where its kappa "
+          "is 0 within its error", h == "h/2")
       for h in ("h/4", "h/2", "3h/4")],
     *[Key(f"stress_fit.omega_err.{h}", "1", f"error of the stress fit's Omega at {h}",
           h == "h/2") for h in ("h/4", "h/2", "3h/4")],

@@ -269,8 +269,10 @@ class ModifiedBagnoldFit(Analysis):
     def plot(self, ax: Any = None) -> Any:
         ax = self._axis(ax)
         z = np.linspace(0, self.h, 200)
+        k = self.kappa.value if self.kappa.value > 1e-6 else 0.0  # the fit's bound is 1e-8
         ax.plot(z, self.velocity(z), "r-",
-                label=f"modified, kappa = {self.kappa.value:.3g}, beta = {self.beta.value:.3g}")
+                label=f"modified, kappa = {k:.3g} +- {self.kappa.err:.2g}, beta = "
+                f"{self.beta.value:.3g} +- {self.beta.err:.2g}")
         return ax
 
 
@@ -281,6 +283,18 @@ OMEGA_HEIGHTS = (("h/4", 0.25), ("h/2", 0.5), ("3h/4", 0.75))
 OMEGA_BOUND_CAP = 1e9  # a lower bound of Omega where kappa <= 0 in most draws (JSON has no inf)
 
 
+def kappa_resolved(kappa: float | None, kappa_err: float | None) -> bool:
+    """Whether a fitted Bagnold coefficient ``kappa`` [m/d] lies above 0 by more than its error
+    ``kappa_err`` (not judged, so True for kappa > 0, where the error is unknown). Only then has
+    Omega = beta / (kappa gdot) (eq. 14) a value: where kappa is 0 within its error, Omega is
+    only bounded below (:meth:`OmegaRatio.lower_bound`) and the linear share Omega / (1 +
+    Omega) is what the flow determines; a fit held at its bound kappa = 1e-8 would otherwise
+    report an Omega of ~1e10."""
+    if kappa is None or not math.isfinite(kappa) or kappa <= 0:
+        return False
+    return kappa_err is None or not math.isfinite(kappa_err) or kappa_err < kappa
+
+
 @dataclass
 class OmegaRatio(Analysis):
     """Omega = beta / (kappa gdot) (eq. 14), the linear term's stress against Bagnold's, at
@@ -289,7 +303,9 @@ class OmegaRatio(Analysis):
     to draws with kappa near 0). ``linear_share`` = Omega / (1 + Omega) at the same heights
     (:func:`linear_share`), from the same draws, those with kappa <= 0 included: where kappa
     is 0 within its errors Omega has no value (only ``lower_bound``), the share has one, near
-    1, with an error, and it averages across runs."""
+    1, with an error, and it averages across runs. ``omega`` holds beta / (kappa gdot) as
+    fitted even then (a fit at kappa's bound gives ~1e10): the summary keeps it only where
+    :func:`kappa_resolved` (``analyze.settle_omega``)."""
 
     draws: int = 2000
     seed: int = 0
@@ -353,6 +369,8 @@ class OmegaRatio(Analysis):
             gd = fit.shear_rate(frac * h[ok], k[ok], np.maximum(b[ok], 0.0), h[ok])
             with np.errstate(divide="ignore", invalid="ignore"):
                 om[ok] = np.where(gd > 0, np.maximum(b[ok], 0.0) / (k[ok] * gd), math.inf)
+            # inf as the largest double: NumPy interpolates two infs to NaN.
+            om = np.minimum(om, np.finfo(float).max)
             out[name] = min(float(np.quantile(om, level)), OMEGA_BOUND_CAP)
         return out
 

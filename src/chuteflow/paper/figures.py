@@ -171,7 +171,7 @@ def fig4_plug(res: list[Result], pl: Plan, path: Path, note: str) -> str:
 
 def fig5_fits(res: list[Result], pl: Plan, path: Path, note: str) -> str | None:
     from .. import figures
-    from ..analyze import summarize
+    from ..analyze import settle_omega, summarize
 
     cand = [r for r in study(res, "A") if r.theta == pl.ref_theta]
     if not cand:
@@ -182,6 +182,7 @@ def fig5_fits(res: list[Result], pl: Plan, path: Path, note: str) -> str | None:
         return None
     c = r.m.config.contact
     s, objs = summarize(p, r.theta, c.A, c.l)
+    settle_omega(s, objs)
     figures.fits(p, s, objs, path.with_suffix(".png"),
                  title=f"Fig. 5: A = {c.A:g}, theta = {r.theta:g} ({r.m.name})\n"
                  + textwrap.fill(f"[{note}; {steadiness_note([r])}]", 120))  # fmt: skip

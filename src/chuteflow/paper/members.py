@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis import Profile
+from ..analysis import Profile, kappa_resolved
 from ..files import read_csv
 from ..results import lookup
 from ..sweep import Member, Sweep, load_sweep, member_status
@@ -61,7 +61,7 @@ class Result:
         o, e = self.get("omega", hk), self.get("omega_err", hk)
         k, ke = self.get("modified_bagnold", "kappa"), self.get("modified_bagnold", "kappa_err")
         kb = self.get("bagnold", "kappa")
-        if not finite(o, e, k, ke, kb) or k <= 0 or ke >= k or e >= max(abs(o), 1.0):
+        if not finite(o, e, k, ke, kb) or not kappa_resolved(k, ke) or e >= max(abs(o), 1.0):
             return None
         return o if k >= 0.05 * kb else None
 
