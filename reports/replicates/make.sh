@@ -3,8 +3,8 @@
 # against its scatter between realisations (`chuteflow replicates`). Five seeds of the quick
 # job (10 x 10 x 24 d, 25 deg, A = 0.1), five of the 16 d bed at 26 deg, A = 0.1 of the
 # rheology study, and three of its 24 d bed at 25 deg, A = 0.18. Two lanes of one
-# thread each, the longest runs first; runs already finished are kept. About 2.5 h on 2
-# cores; the quick job's five seeds alone (`quick`: only reports/replicates/quick/), about 1 h.
+# thread each, the longest runs first; runs already finished are kept. About 1 h 40 min on 2
+# cores; the quick job's five seeds alone (`quick`: only reports/replicates/quick/), about 22 min.
 # Usage: bash reports/replicates/make.sh [RUNS_DIR [quick]]   (default: runs)
 # After a change to the analysis: REANALYZE=1 bash reports/replicates/make.sh RUNS_DIR
 # analyses the finished runs again (minutes) before the comparison.
