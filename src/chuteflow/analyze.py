@@ -51,6 +51,7 @@ from .results import (
     judged_at_end,
     leaves,
     lookup,
+    omega_parts,
     units,
 )
 
@@ -109,28 +110,12 @@ def plug_text(summary: dict[str, Any]) -> str:
 def omega_text(summary: dict[str, Any]) -> str:
     """Omega (eq. 14) at h/4, h/2, 3h/4 in one line for people: each value with its error, or,
     where kappa is 0 within its error, the one-sided 95 % bound (``omega_lower``); then the
-    linear share Omega / (1 + Omega), which has a value either way."""
-    om = summary.get("omega") or {}
-    err, low, share, share_err = ((summary.get(k) or {}) for k in (
-        "omega_err", "omega_lower", "linear_share", "linear_share_err"))
-
-    def pm(v: Any, e: Any, fmt: str) -> str:
-        v = 0.0 if e is not None and abs(v) < 1e-3 * e else v  # a fit held at its bound
-        return f"{v:{fmt}}" + (f" +- {e:.2g}" if e is not None else "")
-
-    def one(h: str) -> str:
-        if om.get(h) is not None:
-            return f"{h} {pm(om[h], err.get(h), '.3g')}"
-        return f"{h} > {low[h]:.3g}" if low.get(h) is not None else f"{h} not measured"
-
-    if not om:
+    linear share Omega / (1 + Omega), which has a value either way (:func:`omega_parts`)."""
+    if not summary.get("omega"):
         return "Omega: not measured"
-    bounded = all(om.get(h) is None for h in om) and any(low.get(h) is not None for h in om)
-    return ("Omega: " + ", ".join(one(h) for h in om)
-            + (" (95 %; kappa is 0 within its error)" if bounded else "")
-            + "; Omega / (1 + Omega): " + ", ".join(
-                pm(share[h], share_err.get(h), ".2f") if share.get(h) is not None else "-"
-                for h in om))  # fmt: skip
+    values, shares, bounded = omega_parts(summary)
+    return (f"Omega: {values}" + (" (95 %; kappa is 0 within its error)" if bounded else "")
+            + f"; Omega / (1 + Omega): {shares}")
 
 
 def ke_text(summary: dict[str, Any]) -> str:

@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .analysis import Profile  # noqa: E402
-from .results import law_text  # noqa: E402
+from .results import law_text, omega_parts  # noqa: E402
 
 
 def profiles(p: Profile, s: dict[str, Any], objs: dict[str, Any], theta: float,
@@ -104,20 +104,12 @@ def fits(p: Profile, s: dict[str, Any], objs: dict[str, Any], path: Path,
     ax[1].set_xlabel("z above base [d]")
     ax[1].set_ylabel("residual [$\\sqrt{gd}$]")
     ax[1].legend(fontsize=8)
-    # The summary's errors: the jackknife's where it saw more than the fit (analyze).
-    def num(x: Any) -> float:
-        return math.nan if x is None else float(x)
-
-    def line(name: str) -> str:
-        # Where kappa is 0 within its error Omega has no value, only its bound (analyze).
-        val, err = s.get(name) or {}, s.get(name + "_err") or {}
-        low = (s.get("omega_lower") or {}) if name == "omega" else {}
-        return ", ".join(f"{k} > {low[k]:.3g} (95 %)" if v is None and low.get(k) is not None
-                         else f"{k} {num(v):.3g} +- {num(err.get(k)):.2g}"
-                         for k, v in val.items())  # fmt: skip
-
-    fig.suptitle((title + "\n" if title else "") + f"Omega: {line('omega')}\nOmega / (1 + "
-                 f"Omega): {line('linear_share')}", fontsize=9)  # fmt: skip
+    # The summary's errors: the jackknife's where it saw more than the fit (analyze); where
+    # kappa is 0 within its error Omega has no value, only its bound.
+    values, shares, bounded = omega_parts(s)
+    fig.suptitle((title + "\n" if title else "") + f"Omega: {values}"
+                 + (" (95 %)" if bounded else "") + f"\nOmega / (1 + Omega): {shares}",
+                 fontsize=9)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -43,6 +43,35 @@ def law_text(law: dict[str, Fitted], fmt: str = ".4g") -> str:
                       for t, v in law.items())  # fmt: skip
 
 
+def pm_text(value: float, err: float | None, fmt: str = ".3g") -> str:
+    """``value +- err`` for people; a value under a thousandth of its error (a fit held at
+    its bound, kappa = 1e-8 +- 10) reads 0."""
+    if err is not None and math.isfinite(err) and abs(value) < 1e-3 * err:
+        value = 0.0
+    return f"{value:{fmt}}" + (f" +- {err:.2g}" if err is not None else "")
+
+
+def omega_parts(summary: dict[str, Any]) -> tuple[str, str, bool]:
+    """Omega (eq. 14) at each height of a run's summary, each value with its error or, where
+    kappa is 0 within its error (the value None), its one-sided 95 % bound ``omega_lower``;
+    the linear share Omega / (1 + Omega) at the same heights; and whether every height has
+    only its bound."""
+    om = summary.get("omega") or {}
+    err, low, share, share_err = ((summary.get(k) or {}) for k in (
+        "omega_err", "omega_lower", "linear_share", "linear_share_err"))
+
+    def one(h: str) -> str:
+        if om.get(h) is not None:
+            return f"{h} {pm_text(om[h], err.get(h))}"
+        return f"{h} > {low[h]:.3g}" if low.get(h) is not None else f"{h} not measured"
+
+    bounded = bool(om) and all(om.get(h) is None for h in om) and any(
+        low.get(h) is not None for h in om)
+    shares = ", ".join(pm_text(share[h], share_err.get(h), ".2f")
+                       if share.get(h) is not None else "-" for h in om)  # fmt: skip
+    return ", ".join(one(h) for h in om), shares, bounded
+
+
 class NotComputed(AttributeError):
     """A result of an analysis object was read before its ``compute``."""
 

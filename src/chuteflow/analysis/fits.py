@@ -13,7 +13,7 @@ import numpy as np
 from scipy.optimize import OptimizeWarning, curve_fit
 
 from ..constants import RHO_S
-from ..results import NAN, Fitted, result
+from ..results import NAN, Fitted, pm_text, result
 from .base import MAXFEV, Analysis, linear_fit
 from .profiles import Profile
 
@@ -269,10 +269,9 @@ class ModifiedBagnoldFit(Analysis):
     def plot(self, ax: Any = None) -> Any:
         ax = self._axis(ax)
         z = np.linspace(0, self.h, 200)
-        k = self.kappa.value if self.kappa.value > 1e-6 else 0.0  # the fit's bound is 1e-8
         ax.plot(z, self.velocity(z), "r-",
-                label=f"modified, kappa = {k:.3g} +- {self.kappa.err:.2g}, beta = "
-                f"{self.beta.value:.3g} +- {self.beta.err:.2g}")
+                label=f"modified, kappa = {pm_text(self.kappa.value, self.kappa.err)}, beta = "
+                f"{pm_text(self.beta.value, self.beta.err)}")
         return ax
 
 
