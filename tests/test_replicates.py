@@ -177,6 +177,13 @@ def test_the_replicates_script_makes_the_rheology_studys_beds_as_that_study_does
     quick = _go_lines(reports / "replicates" / "make.sh", tmp_path, "quick")
     assert set(quick) == {"quick", *(f"quick-seed{s}" for s in range(1, 5))}
     assert all(quick[n] == reps[n] for n in quick)
+    # `footprint`: the quick job's seeds on 20 x 20 d beside its 10 x 10 ones
+    wide = _go_lines(reports / "replicates" / "make.sh", tmp_path, "footprint")
+    assert set(wide) == set(quick) | {"quick-L20", *(f"quick-L20-seed{s}" for s in range(1, 4))}
+    area = [("--set", "geometry.Lx=20"), ("--set", "geometry.Ly=20")]
+    for name, args in wide.items():
+        assert args == (sorted([*quick[name.replace("-L20", "")], *area]) if "-L20" in name
+                        else quick[name]), name
 
 
 def test_a_bed_given_by_its_grains_is_labelled_by_them(tmp_path):
@@ -234,3 +241,51 @@ def test_replicates_rows_say_how_far_realisations_scatter_beyond_their_errors(tm
     rep = Replicates().compute([load_realisation(d) for d in runs])
     row = next(r for r in rep.rows if r["key"] == "plug_thickness")
     assert row["beyond_lo"] < 0.5 < row["beyond_hi"] and row["beyond"] > 0.3
+
+
+def test_the_footprint_script_sets_two_footprints_scatters_side_by_side(tmp_path, capsys):
+    import csv
+    import importlib.util
+    from pathlib import Path
+
+    from scipy import stats
+
+    path = Path(__file__).parents[1] / "reports" / "replicates" / "footprint.py"
+    spec = importlib.util.spec_from_file_location("footprint", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    small = [4.0, 4.6, 3.4, 4.0, 4.3]  # sd 0.45
+    large = [4.5, 4.8, 4.2, 4.5]  # sd 0.245, its mean 0.44 above
+    runs = [_run_dir(tmp_path, f"s{k}", p, 0.1, run__seed=k) for k, p in enumerate(small)]
+    runs += [_run_dir(tmp_path, f"w{k}", p, 0.05, run__seed=k, geometry__Lx=20.0,
+                      geometry__Ly=20.0) for k, p in enumerate(large)]  # fmt: skip
+    out = tmp_path / "rep"
+    assert main(["replicates", *map(str, runs[::-1]), "-o", str(out)]) == 0
+    with open(out / "replicates.csv", newline="") as f:
+        table, ratio_area = script.compare(list(csv.DictReader(f)))
+    assert ratio_area == 4.0  # the groups ordered by area, whatever the runs' order
+    row = next(r for r in table if r["key"] == "plug_thickness")
+    sa, sb = np.std(small, ddof=1), np.std(large, ddof=1)
+    assert (row["n_small"], row["n_large"]) == (5, 4)
+    assert row["sd_ratio"] == pytest.approx(sa / sb)
+    assert row["sd_ratio_lo"] < sa / sb < row["sd_ratio_hi"]
+    f = (sa / sb) ** 2
+    assert row["p_equal"] == pytest.approx(2 * stats.f.sf(f, 4, 3))
+    assert row["p_area"] == pytest.approx(2 * min(stats.f.cdf(f / 4, 4, 3), stats.f.sf(f / 4,
+                                                                                      4, 3)))
+    assert row["mean_diff"] == pytest.approx(np.mean(small) - np.mean(large))
+    assert row["p_means"] == pytest.approx(stats.ttest_ind(small, large, equal_var=False).pvalue)
+    assert (row["quoted_small"], row["quoted_large"]) == (0.1, 0.05)
+    # the 68 % interval of the ratio covers the true ratio about 68 % of the time
+    rng = np.random.default_rng(3)
+    hits = 0
+    for _ in range(400):
+        a, b = rng.normal(0, 2.0, 5), rng.normal(0, 1.0, 4)
+        rows = [{"group": g, "key": "x", "unit": "1", "n": str(len(v)), "mean": str(v.mean()),
+                 "sd": str(v.std(ddof=1)), "quoted": ""}
+                for g, v in (("p, 10 x 10 d", a), ("p, 20 x 20 d", b))]  # fmt: skip
+        (r,) = script.compare(rows)[0]
+        hits += r["sd_ratio_lo"] < 2.0 < r["sd_ratio_hi"]
+    assert 0.6 < hits / 400 < 0.76
+    with pytest.raises(ValueError, match="2 needed"):
+        script.compare([{**rows[0], "group": "q, 5 x 5 d"}, *rows])

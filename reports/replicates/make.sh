@@ -5,7 +5,10 @@
 # rheology study, and three of its 24 d bed at 25 deg, A = 0.18. Two lanes of one
 # thread each, the longest runs first; runs already finished are kept. About 1 h 40 min on 2
 # cores; the quick job's five seeds alone (`quick`: only reports/replicates/quick/), about 22 min.
-# Usage: bash reports/replicates/make.sh [RUNS_DIR [quick]]   (default: runs)
+# `footprint`: four seeds of the quick job on a footprint four times larger (20 x 20 d, its own
+# base each), and their comparison with the 10 x 10 seeds (reports/replicates/footprint/): does
+# the scatter between realisations fall with the area? About 1 h 20 min.
+# Usage: bash reports/replicates/make.sh [RUNS_DIR [quick|footprint]]   (default: runs)
 # After a change to the analysis: REANALYZE=1 bash reports/replicates/make.sh RUNS_DIR
 # analyses the finished runs again (minutes) before the comparison.
 set -euo pipefail
@@ -23,6 +26,7 @@ run_one() {  # NAME: make one of the runs named below
   [ "$base" = "$name" ] || seed=(--set "run.seed=${name##*-seed}")
   case $base in
     quick) go "$name" "${one[@]}" "${seed[@]}" ;;
+    quick-L20) go "$name" "${one[@]}" --set geometry.Lx=20 --set geometry.Ly=20 "${seed[@]}" ;;
     h16-th26-A0.1) go "$name" "${one[@]}" "${thin[@]}" "${seed[@]}" ;;
     h24-th25-A0.18) go "$name" "${one[@]}" "${a18[@]}" "${seed[@]}" ;;
   esac
@@ -31,7 +35,10 @@ names=(quick quick-seed1 quick-seed2 quick-seed3 quick-seed4 h16-th26-A0.1 h16-t
        h16-th26-A0.1-seed2 h16-th26-A0.1-seed3 h16-th26-A0.1-seed4 h24-th25-A0.18
        h24-th25-A0.18-seed1 h24-th25-A0.18-seed2)
 queue=("${names[@]:10}" "${names[@]:5:5}" "${names[@]:0:5}")  # the longest first
-[ "$only" != quick ] || queue=("${names[@]:0:5}")
+quick=("${names[@]:0:5}")
+wide=(quick-L20 quick-L20-seed1 quick-L20-seed2 quick-L20-seed3)
+[ "$only" != quick ] || queue=("${quick[@]}")
+[ "$only" != footprint ] || queue=("${wide[@]}" "${quick[@]}")
 claims=$(mktemp -d)  # a lane takes the next run that no lane has claimed: the lanes stay even
 lane() {
   for name in "${queue[@]}"; do
@@ -42,10 +49,16 @@ lane > "$runs/replicates-lane1.log" 2>&1 &
 lane > "$runs/replicates-lane2.log" 2>&1 &
 wait
 rm -rf "$claims"
+if [ "$only" = footprint ]; then
+  mkdir -p "$here/footprint"
+  chuteflow replicates "${wide[@]/#/$runs/}" "${quick[@]/#/$runs/}" -o "$here/footprint" 2>&1 \
+    | tee "$here/footprint/replicates.txt"
+  python "$here/footprint.py" "$here/footprint" | tee "$here/footprint/footprint.txt"
+  exit
+fi
 if [ "$only" != quick ]; then
   chuteflow replicates "${names[@]/#/$runs/}" -o "$here" 2>&1 | tee "$here/replicates.txt"
 fi
 # The quick job's seeds alone: what a user of the README's first command can expect.
 mkdir -p "$here/quick"
-quick=("${names[@]:0:5}")
 chuteflow replicates "${quick[@]/#/$runs/}" -o "$here/quick" 2>&1 | tee "$here/quick/replicates.txt"
