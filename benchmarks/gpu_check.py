@@ -113,7 +113,7 @@ def make_bed(Lx: float, Ly: float, n: int, seed: int = 1):
     from chuteflow.setup import fill, make_base
 
     rng = np.random.default_rng(seed)
-    base = make_base(Lx, Ly, 1.2, rng, EngineConfig(threads=0))
+    base, _ = make_base(Lx, Ly, 1.2, rng, EngineConfig(threads=0))
     grains = fill(base, Lx, Ly, n, rng, spacing=1.02)
     x = np.vstack([base, grains])
     frozen = np.arange(len(x)) < len(base)

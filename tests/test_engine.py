@@ -251,6 +251,21 @@ def test_blow_up_is_diagnosed():
         sim2.check()
 
 
+def test_a_grain_fallen_through_the_base_stops_the_run():
+    base = np.array([[x, y, 0.5] for x in np.arange(0.5, 4) for y in np.arange(0.5, 4)])
+    x = np.vstack([base, [[2.0, 2.0, 3.0]], [[1.0, 1.0, -0.6]]])  # one above, one below
+    frozen = np.arange(len(x)) < len(base)
+    sim = Simulation.from_grains(x, box=(4.0, 4.0), frozen=frozen, gravity=(0.4, 0, -0.9))
+    with pytest.raises(BlowUpError, match="1 grain fell through the base.*z = -0.60"):
+        sim.check()
+    low = int(np.flatnonzero(sim.grains.tag == len(x) - 1)[0])  # the list sorts the grains
+    sim.grains.x[low, 2] = -0.4  # less than a diameter below the base: still at it
+    sim.check()
+    sim.set_gravity((0.0, 0.0, 1.0))  # gravity up: not a chute, nothing to judge
+    sim.grains.x[low, 2] = -5.0
+    sim.check()
+
+
 @pytest.mark.parametrize(
     "kwargs,match",
     [

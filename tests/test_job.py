@@ -3,6 +3,7 @@
 import json
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -134,6 +135,7 @@ def test_setup_gives_rough_base_and_settled_bed_without_overlaps():
     fr = sim.frozen
     x = sim.positions
     assert info["n_flowing"] == cfg.geometry.n_flowing() == np.count_nonzero(~fr)
+    assert info["base_plugs"] == 0  # almost every base: the slice as it is
     # Base: about one diameter thick, about 1.1 grains per d^2 (a random packing's slice).
     assert x[fr, 2].min() >= 0.0 and x[fr, 2].max() < cfg.geometry.base_thickness
     assert 0.8 < fr.sum() / (cfg.geometry.Lx * cfg.geometry.Ly) < 1.5
@@ -142,6 +144,52 @@ def test_setup_gives_rough_base_and_settled_bed_without_overlaps():
     sim.check()
     tilt(sim, 30.0)
     assert sim.gravity == pytest.approx([0.5, 0.0, -np.sqrt(3) / 2])
+
+
+def _square(n, spacing, z=0.5, missing=()):
+    """A square layer of n x n base grains [d], less the sites ``missing`` (i, j)."""
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    keep = np.ones((n, n), bool)
+    for m in missing:
+        keep[m] = False
+    return np.column_stack([(i[keep] + 0.5) * spacing, (j[keep] + 0.5) * spacing,
+                            np.full(keep.sum(), z)])  # fmt: skip
+
+
+def test_a_base_hole_a_grain_fits_through_is_found_and_plugged():
+    from chuteflow.setup import base_exits, plug_base
+
+    # Square layers: the gap between four grains spaced 1 d passes no grain; a missing site
+    # leaves a gap with 1 d to its four neighbours, just wide enough; spaced 0.9 d it is not.
+    for spacing, missing, exits in ((1.0, (), False), (1.0, [(2, 3)], True),
+                                    (0.9, [(2, 3)], False), (1.0, [(0, 5)], True)):
+        base = _square(6, spacing, missing=missing)
+        L = 6 * spacing
+        got = base_exits(base, L, L)
+        assert (got.size > 0) == exits, (spacing, missing)
+        if exits:  # at the missing site, across the periodic side for (0, 5)
+            i, j = missing[0]
+            d = got[:, :2] - [(i + 0.5) * spacing, (j + 0.5) * spacing]
+            d -= L * np.round(d / L)
+            assert np.abs(d).max() < 0.25 and (got[:, 2] == 0).all()
+            plugged, n = plug_base(base, L, L)
+            assert n == 1 and np.array_equal(plugged[:-1], base)
+            assert np.abs(plugged[-1] - [(i + 0.5) * spacing, (j + 0.5) * spacing, 0.0]).max() \
+                < 0.05
+            assert base_exits(plugged, L, L).size == 0
+        else:
+            plugged, n = plug_base(base, L, L)
+            assert n == 0 and plugged is base
+    # The base a grain fell through (tests/data): its hole, and one grain closes it.
+    path = Path(__file__).parent / "data" / "base_20x20_seed0.csv"
+    base = np.loadtxt(path, delimiter=",", skiprows=5)
+    exits = base_exits(base, 20.0, 20.0)
+    assert exits.size and np.abs(exits[:, :2].mean(axis=0) - [9.7, 19.5]).max() < 1.0
+    plugged, n = plug_base(base, 20.0, 20.0)
+    assert n == 1 and base_exits(plugged, 20.0, 20.0).size == 0
+    d = plugged[-1] - base
+    d[:, :2] -= 20.0 * np.round(d[:, :2] / 20.0)
+    assert np.sqrt((d**2).sum(axis=1)).min() > 1.0  # it touches none of the base's grains
 
 
 def test_same_seed_same_run_and_different_seed_different_run():

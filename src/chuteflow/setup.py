@@ -56,13 +56,17 @@ def settle(
 def make_base(
     Lx: float, Ly: float, thickness: float, rng: np.random.Generator, engine: EngineConfig,
     dt: float = 1e-4,
-) -> np.ndarray:  # fmt: skip
-    """Frozen base grains (M, 3) [d]: a slice of a random packing, z from 0 to ``thickness``.
+) -> tuple[np.ndarray, int]:  # fmt: skip
+    """Frozen base grains (M, 3) [d], a slice of a random packing, z from 0 to ``thickness``,
+    and ``n_plugged``.
 
     The packing: frictionless, strongly damped grains poured on a square floor in the periodic
     Lx x Ly box and settled (volume fraction about 0.63); the slice is taken from its bulk, above
     the floor's ordering (SPEC §2). Its areal density is about 1.15 grains per d^2 per d of
-    thickness, which leaves no hole a grain can fall through.
+    thickness. A slice one diameter thick can still hold a hole that a grain falls through
+    (seed 0's 20 x 20 d base did; none of 15 10 x 10 d bases): :func:`plug_base` closes each
+    hole with one more frozen grain at its exit, ``n_plugged`` of them (0 for almost every
+    base, whose grains are then exactly the slice's).
     """
     floor = lattice_sites(Lx, Ly, 0.0, 1, 1.0)
     sites = lattice_sites(Lx, Ly, 1.1, _PACK_LAYERS, 1.05)
@@ -81,7 +85,88 @@ def make_base(
     sel = (pos[:, 2] >= _PACK_SLICE_Z) & (pos[:, 2] < _PACK_SLICE_Z + thickness)
     base = pos[sel]
     base[:, 2] -= _PACK_SLICE_Z
-    return base
+    return plug_base(base, Lx, Ly)
+
+
+def plug_base(base: np.ndarray, Lx: float, Ly: float, h: float = 0.05,
+              max_rounds: int = 20) -> tuple[np.ndarray, int]:  # fmt: skip
+    """The base with every passage of :func:`base_exits` closed, and how many grains that
+    took. Round by round, one frozen grain more at each exit on the plane z = 0, where it is
+    farthest from the base's grains (it overlaps none by more than h d, and sits below the
+    grains that the flow meets), the exits' points taken greedily at least 1 d apart. No
+    random draws: a base without a hole comes back as it is, and the filling after it draws
+    the same numbers.
+    """
+    box = np.array([Lx, Ly])
+
+    def image(d: np.ndarray) -> np.ndarray:
+        d[..., :2] -= box * np.round(d[..., :2] / box)
+        return d
+
+    n0 = base.shape[0]
+    for _ in range(max_rounds):
+        exits = base_exits(base, Lx, Ly, h)
+        if exits.size == 0:
+            return base, base.shape[0] - n0
+        d = image(exits[:, None, :] - base[None, :, :])
+        clear = np.sqrt((d**2).sum(axis=2)).min(axis=1)
+        plugs: list[np.ndarray] = []
+        for k in np.argsort(-clear, kind="stable"):
+            p = exits[k]
+            if all(np.hypot(*image(p - q)[:2]) >= 1.0 for q in plugs):
+                plugs.append(p)
+        base = np.vstack([base, plugs])
+    raise RuntimeError(f"the base still has exits after {max_rounds} rounds of plugs "
+                       f"({base.shape[0] - n0} grains): geometry.base_thickness is too thin "
+                       "for a closed base")
+
+
+def base_exits(base: np.ndarray, Lx: float, Ly: float, h: float = 0.05) -> np.ndarray:
+    """Where a flowing grain (diameter 1 d) could pass down through a frozen base: the (k, 3)
+    points at the base's bottom (z = 0) that a grain's centre can reach from above it while
+    keeping at least 1 - h d from every base grain's centre [d].
+
+    The free space of a grain's centre is voxelised (voxels about h wide, periodic in x and y);
+    a voxel is free at 1 - h d from every centre, so that every path with a clearance of 1 d
+    runs through face-adjacent free voxels (no passage is missed; a narrower one may be
+    reported). The exits are the free voxels of the plane z = 0 in the component of the space
+    above it that holds the top, which no base grain reaches.
+    """
+    from scipy import ndimage
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    nx, ny = max(int(math.ceil(Lx / h)), 1), max(int(math.ceil(Ly / h)), 1)
+    hx, hy = Lx / nx, Ly / ny
+    top = float(base[:, 2].max()) + 1.0 + h if base.size else 1.0
+    nz = int(math.ceil(top / h)) + 1
+    hz = top / (nz - 1)  # the planes z = 0 and z = top are voxel layers
+    d2 = np.full((nx, ny, nz), np.inf, np.float32)
+    rx, ry, rz = int(math.ceil(1 / hx)), int(math.ceil(1 / hy)), int(math.ceil(1 / hz))
+    for cx, cy, cz in base:  # one stamp per base grain: set-up, not a hot path
+        i0, j0, k0 = int(cx // hx), int(cy // hy), int(cz // hz)
+        ii = np.arange(i0 - rx, i0 + rx + 2)
+        jj = np.arange(j0 - ry, j0 + ry + 2)
+        kk = np.arange(max(k0 - rz, 0), min(k0 + rz + 2, nz))
+        ddx = (ii + 0.5) * hx - cx
+        ddy = (jj + 0.5) * hy - cy
+        ddz = kk * hz - cz
+        r2 = ddx[:, None, None] ** 2 + ddy[None, :, None] ** 2 + ddz[None, None, :] ** 2
+        sub = np.ix_(ii % nx, jj % ny, kk)
+        d2[sub] = np.minimum(d2[sub], r2.astype(np.float32))
+    free = d2 >= (1.0 - h) ** 2
+    labels, n = ndimage.label(free)  # face-adjacent; the periodic faces joined below
+    if n == 0:
+        return np.zeros((0, 3))
+    a = np.concatenate([labels[0].ravel(), labels[:, 0].ravel()])
+    b = np.concatenate([labels[-1].ravel(), labels[:, -1].ravel()])
+    both = (a > 0) & (b > 0)
+    graph = coo_matrix((np.ones(int(both.sum())), (a[both], b[both])), shape=(n + 1, n + 1))
+    comp = connected_components(graph, directed=False)[1]
+    merged = comp[labels]
+    top_label = merged[0, 0, -1]  # the top plane: all free, one component
+    i, j = np.nonzero(free[:, :, 0] & (merged[:, :, 0] == top_label))
+    return np.column_stack([(i + 0.5) * hx, (j + 0.5) * hy, np.zeros(i.size)])
 
 
 def fill(
@@ -114,7 +199,7 @@ def build_chute(
     """
     g = cfg.geometry
     rng = np.random.default_rng(cfg.run.seed)
-    base = make_base(g.Lx, g.Ly, g.base_thickness, rng, cfg.engine, cfg.run.dt)
+    base, n_plugged = make_base(g.Lx, g.Ly, g.base_thickness, rng, cfg.engine, cfg.run.dt)
     n = g.n_flowing()
     grains = fill(base, g.Lx, g.Ly, n, rng)
     x = np.vstack([base, grains])
@@ -129,6 +214,7 @@ def build_chute(
     ke = settle(sim, cfg.run.settle_max_time, cfg.run.settle_ke, progress=progress)
     info = {
         "n_base": float(base.shape[0]),
+        "base_plugs": float(n_plugged),
         "n_flowing": float(n),
         "base_top": float(base[:, 2].max()) + 0.5,
         "settle_time": sim.time,

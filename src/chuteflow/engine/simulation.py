@@ -369,6 +369,21 @@ class Simulation:
                 f"or infinite position/velocity (first: grain {int(g.tag[i])}). Reduce "
                 f"run.dt (now {self.dt:g}) or check the contact parameters."
             )
+        if g.frozen.any() and self.gravity[2] < 0:
+            # Below every frozen grain by more than a diameter, falling: through a hole in the
+            # rough base (SPEC §2), never to come back. Its KE would grow without end.
+            floor = float(g.x[g.frozen, 2].min())
+            lost = ~g.frozen & (g.x[:, 2] < floor - 1.0)
+            if lost.any():
+                i = int(np.flatnonzero(lost)[0])
+                raise BlowUpError(
+                    f"step {self.step} (t = {self.time:.4f} tau): {int(lost.sum())} "
+                    f"grain{'s' if lost.sum() > 1 else ''} fell through the base (first: "
+                    f"grain {int(g.tag[i])} at z = {g.x[i, 2]:.2f}, "
+                    f"the base's lowest grain at z = {floor:.2f}): the base has a hole. Bases "
+                    "made by chuteflow.setup.make_base are closed (setup.plug_base); make the "
+                    "chute again from rest."
+                )
         ov = cpu.max_overlap(g.x, p.row_start, p.nbr, self.space.Lbox, self.space.inv_L)
         i = int(np.argmax(ov)) if ov.size else 0
         if ov.size and ov[i] > self.engine.max_overlap:
