@@ -192,6 +192,20 @@ def test_a_base_hole_a_grain_fits_through_is_found_and_plugged():
     assert np.sqrt((d**2).sum(axis=1)).min() > 1.0  # it touches none of the base's grains
 
 
+def test_a_bed_that_did_not_settle_is_named(tmp_path, capsys):
+    from chuteflow.io import ThermoWriter
+    from chuteflow.runner import _pour
+
+    for limit, warned in ((0.05, True), (10.0, False)):
+        cfg = tiny(run={"settle_max_time": limit, "settle_ke": 0.01})
+        thermo = ThermoWriter(tmp_path / f"thermo{limit}.csv")
+        _, info = _pour(cfg, thermo, progress=False)
+        thermo.close()
+        err = capsys.readouterr().err
+        assert (info["settle_ke_per_grain"] >= 0.01) == warned
+        assert ("did not settle within run.settle_max_time" in err) == warned, err
+
+
 def test_same_seed_same_run_and_different_seed_different_run():
     a, _ = build_chute(tiny())
     b, _ = build_chute(tiny())

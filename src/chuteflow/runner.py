@@ -262,9 +262,15 @@ def _pour(cfg: Config, thermo: ThermoWriter, progress: bool) -> tuple[Simulation
         bar.set_postfix_str(f"t={s.time:.2f} tau KE/grain={ke:.3g}", refresh=False)
 
     try:
-        return build_chute(cfg, progress=on_settle)
+        sim, info = build_chute(cfg, progress=on_settle)
     finally:
         bar.close()
+    if info["settle_ke_per_grain"] >= cfg.run.settle_ke:
+        print(f"chuteflow: the bed did not settle within run.settle_max_time = "
+              f"{cfg.run.settle_max_time:g} tau (KE per grain {info['settle_ke_per_grain']:.3g} "
+              f"m g d, run.settle_ke = {cfg.run.settle_ke:g}); it is tilted as it is",
+              file=sys.stderr)  # fmt: skip
+    return sim, info
 
 
 def _continue_from(cfg: Config) -> tuple[Simulation, dict, float, tuple[float, float]]:
