@@ -94,6 +94,8 @@ def plot(table: list[dict[str, float | str]], ratio_area: float, path: Path) -> 
     ax.axvline(math.sqrt(ratio_area), color="C3", ls="--", lw=1,
                label=f"1 / sqrt(area): {math.sqrt(ratio_area):g}")
     ax.set_xscale("log")
+    ax.set_xticks([0.25, 0.5, 1, 2, 4, 8], ["0.25", "0.5", "1", "2", "4", "8"])
+    ax.minorticks_off()
     ax.set_yticks(range(len(shown)), [str(r["key"]) for r in shown], fontsize=7)
     ax.invert_yaxis()
     ax.set_xlabel("scatter between realisations, small footprint / large (68 %)")

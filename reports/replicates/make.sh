@@ -7,7 +7,7 @@
 # cores; the quick job's five seeds alone (`quick`: only reports/replicates/quick/), about 22 min.
 # `footprint`: four seeds of the quick job on a footprint four times larger (20 x 20 d, its own
 # base each), and their comparison with the 10 x 10 seeds (reports/replicates/footprint/): does
-# the scatter between realisations fall with the area? About 1 h 20 min.
+# the scatter between realisations fall with the area? About 1 h 30 min.
 # Usage: bash reports/replicates/make.sh [RUNS_DIR [quick|footprint]]   (default: runs)
 # After a change to the analysis: REANALYZE=1 bash reports/replicates/make.sh RUNS_DIR
 # analyses the finished runs again (minutes) before the comparison.
