@@ -64,9 +64,9 @@ def make_base(
     Lx x Ly box and settled (volume fraction about 0.63); the slice is taken from its bulk, above
     the floor's ordering (SPEC §2). Its areal density is about 1.15 grains per d^2 per d of
     thickness. A slice one diameter thick can still hold a hole that a grain falls through
-    (seed 0's 20 x 20 d base did; none of 15 10 x 10 d bases): :func:`plug_base` closes each
-    hole with one more frozen grain at its exit, ``n_plugged`` of them (0 for almost every
-    base, whose grains are then exactly the slice's).
+    (about one per 3 000 d^2 of base; README, "A closed base"): :func:`plug_base` closes each
+    with frozen grains at its exit, ``n_plugged`` of them (0 for most bases, whose grains are
+    then exactly the slice's).
     """
     floor = lattice_sites(Lx, Ly, 0.0, 1, 1.0)
     sites = lattice_sites(Lx, Ly, 1.1, _PACK_LAYERS, 1.05)
