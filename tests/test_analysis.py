@@ -29,6 +29,7 @@ from chuteflow.analysis import (
     WindowScatter,
     average_windows,
     bagnold_velocity,
+    integrated_time,
     kappa_resolved,
     linear_share,
     modified_bagnold_rate,
@@ -766,6 +767,30 @@ def test_the_window_mean_ke_error_holds_for_a_ke_correlated_over_a_quarter_windo
     appr.wander = 1.0  # a flow whose window-length means wander by 100 %
     _widen_ke_error(rule, appr)
     assert rule["ke_per_grain_err"] == pytest.approx(reg.ke_per_grain)
+
+
+def test_integrated_time_of_a_correlated_ke_is_what_makes_its_means_scatter():
+    # AR(1) noise sampled every 0.1 tau with correlation time tc: T_int = 0.1 (1 + a) / (1 - a)
+    # with a = exp(-0.1 / tc), about 2 tc; white noise: one sample, 0.1 tau.
+    for tc, seeds, t_end in ((0.01, 2, 600.0), (2.0, 4, 600.0), (15.0, 16, 1000.0)):
+        a = math.exp(-0.1 / tc)
+        series = [ke_series(lambda t: np.full(t.size, 3.0), t_end=t_end, noise=0.05, corr=tc,
+                            seed=s)[1] for s in range(seeds)]  # fmt: skip
+        got, lag = integrated_time(series, 0.1)
+        assert got == pytest.approx(0.1 * (1 + a) / (1 - a), rel=0.15), (tc, got)
+        assert 0 < lag * 0.1 < 4 * got  # Sokal's window, 5 T_int / 2 before the correction
+        # each series about its own mean: a level that differs between them is not correlation
+        shifted = [x + 0.5 * k for k, x in enumerate(series)]
+        assert integrated_time(shifted, 0.1)[0] == pytest.approx(got)
+    # the mean of T tau then scatters by sd sqrt(T_int / T) (40 series of 300 tau, tc = 15;
+    # without the correction for each series' own mean, it came to 0.69 of the scatter)
+    runs = [ke_series(lambda t: np.full(t.size, 3.0), t_end=300.0, noise=0.05, corr=15.0,
+                      seed=100 + s)[1] for s in range(40)]  # fmt: skip
+    t_int, _ = integrated_time(runs, 0.1)
+    want = float(np.mean([np.std(x, ddof=1) for x in runs])) * math.sqrt(t_int / 300.0)
+    assert 0.75 * want < float(np.std([x.mean() for x in runs], ddof=1)) < 1.33 * want
+    with pytest.raises(ValueError, match="4 or more"):
+        integrated_time([np.ones(3)], 0.1)
 
 
 def test_approach_fit_measures_how_far_window_means_wander_about_the_approach():

@@ -215,6 +215,28 @@ def test_same_seed_same_run_and_different_seed_different_run():
     assert a.positions.shape != c.positions.shape or not np.allclose(a.positions, c.positions)
 
 
+def test_base_seed_changes_the_base_alone_and_the_pour_draws_what_it_drew(monkeypatch):
+    import chuteflow.setup as setup
+
+    monkeypatch.setattr(setup, "settle", lambda sim, *a, **k: 0.0)  # the states as poured
+    a, _ = build_chute(tiny(run={"seed": 3}))
+    same, _ = build_chute(tiny(run={"seed": 3, "base_seed": 3}))
+    other, _ = build_chute(tiny(run={"seed": 3, "base_seed": 8}))
+    own, _ = build_chute(tiny(run={"seed": 8}))
+    assert np.array_equal(a.positions, same.positions)  # base_seed = seed: the run without it
+    assert np.array_equal(a.velocities, same.velocities)
+    fr = other.frozen
+    assert np.array_equal(other.positions[fr], own.positions[own.frozen])  # seed 8's base
+    assert not np.array_equal(other.positions[fr], a.positions[a.frozen])
+    # seed 3's pour on it: the same sites, jitter and velocities, lifted with the base's top
+    # (by 0 here, the packings not settled)
+    x, y = other.positions[~fr], a.positions[~a.frozen]
+    assert np.array_equal(x[:, :2], y[:, :2])
+    lift = other.positions[fr, 2].max() - a.positions[a.frozen, 2].max()
+    assert np.allclose(x[:, 2] - y[:, 2], lift, atol=1e-12)
+    assert np.array_equal(other.velocities[~fr], a.velocities[~a.frozen])
+
+
 # --- the job -------------------------------------------------------------------------------
 
 

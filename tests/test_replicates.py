@@ -1,5 +1,6 @@
 """Realisations of one state point (chuteflow.replicates) on synthetic run directories."""
 
+import csv
 import json
 import math
 
@@ -184,6 +185,13 @@ def test_the_replicates_script_makes_the_rheology_studys_beds_as_that_study_does
     for name, args in wide.items():
         assert args == (sorted([*quick[name.replace("-L20", "")], *area]) if "-L20" in name
                         else quick[name]), name
+    # `persistence`: each 20 x 20 d seed 200 tau on from its final state, at fixed length
+    long = _go_lines(reports / "replicates" / "make.sh", tmp_path, "persistence")
+    assert set(long) == {f"{n}-long" for n in wide if "-L20" in n}
+    runs = tmp_path / "runs-replicates-persistence"
+    for name, args in long.items():
+        assert args == sorted([("--start-from", f"{runs}/{name.removesuffix('-long')}"),
+                               ("--set", 'run.until="steps"'), ("--set", "run.steps=2000000")])
 
 
 def test_a_bed_given_by_its_grains_is_labelled_by_them(tmp_path):
@@ -289,3 +297,94 @@ def test_the_footprint_script_sets_two_footprints_scatters_side_by_side(tmp_path
     assert 0.6 < hits / 400 < 0.76
     with pytest.raises(ValueError, match="2 needed"):
         script.compare([{**rows[0], "group": "q, 5 x 5 d"}, *rows])
+
+
+def _persistence_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "reports" / "replicates" / "persistence.py"
+    spec = importlib.util.spec_from_file_location("persistence", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    return script
+
+
+def _continued_run(root, name, levels, seed, t_stop=250.0, t_end=450.0, wander=0.05):
+    """A run that stopped steady at ``t_stop`` (window the last 60 tau) and its continuation
+    to ``t_end`` (RUN-long), its KE per grain levels[0] before the stop and levels[1] after,
+    with AR(1) noise of ``wander`` correlated over 15 tau."""
+    from helpers import ke_series
+
+    t, e, _ = ke_series(lambda t: np.where(t <= t_stop, levels[0], levels[1]), t_end=t_end,
+                        noise=wander, corr=15.0, seed=seed)  # fmt: skip
+    parent = _run_dir(root, name, 4.5, 0.1)
+    cont = root / f"{name}-long"
+    cont.mkdir()
+    cfg = preset("quick")
+    cfg = cfg.model_copy(update={"run": cfg.run.model_copy(update={"start_from": str(parent)})})
+    (cont / "config.toml").write_text(cfg.to_toml())
+    for d, sel in ((parent, t <= t_stop + 1e-9), (cont, t > t_stop + 1e-9)):
+        rows = ["step,time,phase,ke_per_grain"] + [f"{round(x * 1e4)},{x:.1f},flow,{float(y)!r}"
+                                                  for x, y in zip(t[sel], e[sel], strict=True)]
+        (d / "thermo.csv").write_text("\n".join(rows) + "\n")
+    win = (t > t_stop - 60.0) & (t <= t_stop + 1e-9)
+    summary = json.loads((parent / "analysis" / "summary.json").read_text())
+    summary.update(steady_window=[t_stop - 60.0, t_stop],
+                   regime_rule={"ke_per_grain": float(e[win].mean()), "ke_per_grain_err": 0.02})
+    (parent / "analysis" / "summary.json").write_text(json.dumps(summary))
+    return parent
+
+
+def test_the_persistence_script_tells_a_level_of_its_own_from_a_wander(tmp_path, capsys):
+    script = _persistence_script()
+    # Levels 3 % apart, a 5 % wander: over 260 tau each run's mean is known to ~1.5 %.
+    own = [_continued_run(tmp_path / "own", f"r{k}", (lv, lv), seed=k)
+           for k, lv in enumerate((2.85, 2.95, 3.05, 3.15))]  # fmt: skip
+    script.main([*map(str, own), "-o", str(tmp_path / "out-own")])
+    text = capsys.readouterr().out
+    assert "keeps a level of its own" in text
+    rows = list(csv.DictReader(open(tmp_path / "out-own" / "persistence.csv")))
+    assert [r["name"] for r in rows] == ["r0", "r1", "r2", "r3"]
+    t_int = float(rows[0]["t_int"])
+    assert 18 < t_int < 45  # 30 tau for AR(1) noise correlated over 15 tau
+    for r, lv in zip(rows, (2.85, 2.95, 3.05, 3.15), strict=True):
+        assert float(r["ke_cont"]) == pytest.approx(lv, abs=3 * float(r["ke_cont_err"]))
+        assert float(r["cont_time"]) == pytest.approx(199.9)
+        assert float(r["ke_cont_err"]) == pytest.approx(
+            float(r["sd"]) * math.sqrt(t_int / float(r["cont_time"])))
+    assert (tmp_path / "out-own" / "persistence.png").stat().st_size > 10_000
+    # One level: the runs' long means agree, over sets of four the chi^2 test is calibrated.
+    rng_seeds = range(100, 124)
+    small_p = 0
+    for s in rng_seeds:
+        runs = [script.load(_continued_run(tmp_path / f"one{s}", f"r{k}", (3.0, 3.0),
+                                           seed=10 * s + k), "-long") for k in range(4)]
+        small_p += script.measure(runs)["between"]["p"] < 0.05
+    assert small_p <= 4, small_p  # 5 % of 24 expected, about 1
+    # A KE still rising after the stop: the continuation above its window in every run.
+    rise = [_continued_run(tmp_path / "rise", f"r{k}", (3.0, 3.3), seed=50 + k)
+            for k in range(4)]
+    m = script.measure([script.load(r, "-long") for r in rise])
+    assert m["rise"] == pytest.approx(0.1, abs=3 * m["rise_err"]) and m["rise"] > 3 * m["rise_err"]
+    # What the script cannot compare, it refuses.
+    with pytest.raises(SystemExit, match="missing"):
+        script.main([str(own[0]), str(_run_dir(tmp_path, "lone", 4.5, 0.1))])
+    with pytest.raises(SystemExit, match="not steady"):
+        bad = _continued_run(tmp_path / "bad", "u", (3.0, 3.0), seed=1)
+        summary = json.loads((bad / "analysis" / "summary.json").read_text())
+        (bad / "analysis" / "summary.json").write_text(json.dumps({**summary,
+                                                                   "regime": "unstable"}))
+        script.main([str(own[0]), str(bad)])
+
+
+def test_a_run_on_another_seeds_base_is_another_realisation_of_the_state_point(tmp_path):
+    from chuteflow.replicates import realisation, state_point
+
+    own = _run_dir(tmp_path, "own", 4.5, 0.1, run__seed=2, run__base_seed=2)
+    other = _run_dir(tmp_path, "other", 4.7, 0.1, run__seed=2, run__base_seed=5)
+    assert realisation(own) == "seed 2"  # base_seed = seed: the run without it
+    assert realisation(other) == "seed 2, the base of seed 5"
+    assert state_point(own) == state_point(other)
+    rep = Replicates().compute([load_realisation(own), load_realisation(other)])
+    assert list(rep.groups.values()) == [["own", "other"]] and not rep.left_out

@@ -8,6 +8,10 @@
 # `footprint`: four seeds of the quick job on a footprint four times larger (20 x 20 d, its own
 # base each), and their comparison with the 10 x 10 seeds (reports/replicates/footprint/): does
 # the scatter between realisations fall with the area? About 1 h 30 min.
+# `persistence` (after `footprint`): each 20 x 20 d seed continued 200 tau at fixed length
+# from its final state, and `persistence.py` on the four long series
+# (reports/replicates/persistence/): is a realisation's KE level its own (the seeds' means
+# stay apart) or a slow wander that a longer average removes? About 1 h 40 min.
 # Usage: bash reports/replicates/make.sh [RUNS_DIR [quick|footprint]]   (default: runs)
 # After a change to the analysis: REANALYZE=1 bash reports/replicates/make.sh RUNS_DIR
 # analyses the finished runs again (minutes) before the comparison.
@@ -23,6 +27,11 @@ thin=(--set geometry.H=16 --set run.theta=26 --set contact.A=0.1 "${depth[@]}")
 a18=(--set run.theta=25 --set contact.A=0.18 "${depth[@]}")
 run_one() {  # NAME: make one of the runs named below
   local name=$1 seed=() base=${1%-seed*}
+  if [ "${name%-long}" != "$name" ]; then  # its parent's final state, 200 tau on
+    go "$name" "${one[@]}" --start-from "$runs/${name%-long}" \
+      --set run.until='"steps"' --set run.steps=2000000
+    return
+  fi
   [ "$base" = "$name" ] || seed=(--set "run.seed=${name##*-seed}")
   case $base in
     quick) go "$name" "${one[@]}" "${seed[@]}" ;;
@@ -39,6 +48,7 @@ quick=("${names[@]:0:5}")
 wide=(quick-L20 quick-L20-seed1 quick-L20-seed2 quick-L20-seed3)
 [ "$only" != quick ] || queue=("${quick[@]}")
 [ "$only" != footprint ] || queue=("${wide[@]}" "${quick[@]}")
+[ "$only" != persistence ] || queue=("${wide[@]/%/-long}")
 claims=$(mktemp -d)  # a lane takes the next run that no lane has claimed: the lanes stay even
 lane() {
   for name in "${queue[@]}"; do
@@ -49,6 +59,12 @@ lane > "$runs/replicates-lane1.log" 2>&1 &
 lane > "$runs/replicates-lane2.log" 2>&1 &
 wait
 rm -rf "$claims"
+if [ "$only" = persistence ]; then
+  mkdir -p "$here/persistence"
+  python "$here/persistence.py" "${wide[@]/#/$runs/}" -o "$here/persistence" \
+    | tee "$here/persistence/persistence.txt"
+  exit
+fi
 if [ "$only" = footprint ]; then
   mkdir -p "$here/footprint"
   chuteflow replicates "${wide[@]/#/$runs/}" "${quick[@]/#/$runs/}" -o "$here/footprint" 2>&1 \

@@ -139,6 +139,12 @@ class RunConfig(_Section):
         1e-4, gt=0, le=10, description="settled when kinetic energy per grain is below [m g d]"
     )
     seed: int = Field(0, ge=0, le=2**63 - 1, description="random seed")
+    base_seed: int | None = Field(
+        None, ge=0, le=2**63 - 1,
+        description="the seed of the rough base alone (None: run.seed's). The pour draws "
+        "run.seed's numbers either way, so runs that differ only in base_seed pour the same "
+        "grains onto different bases, and base_seed = seed is the run without it",
+    )
     until: Literal["steps", "steady"] = Field(
         "steps",
         description="'steps': run run.steps after tilting; 'steady': run until the regime is "

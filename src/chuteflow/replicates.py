@@ -101,14 +101,17 @@ def _parent(run_dir: Path, start_from: str) -> Path | None:
 
 def realisation(run_dir: str | Path) -> str:
     """Which realisation a run is, in words: the seed of the run from rest it descends from by
-    ``run.start_from`` (its base and packing), with the seed of every tiling on the way (the
-    copies' kicks); where an ancestor is not at hand, its directory's name. Runs of one state
-    point and one realisation are one bed, not replicates."""
+    ``run.start_from`` (its base and packing; its base's own where ``run.base_seed`` sets
+    one), with the seed of every tiling on the way (the copies' kicks); where an ancestor is
+    not at hand, its directory's name. Runs of one state point and one realisation are one
+    bed, not replicates."""
     d, tilings = Path(run_dir), []
     for _ in range(1000):
         run = from_dict(tomllib.loads((d / "config.toml").read_text())).run
         if run.start_from is None:
-            return ", ".join([f"seed {run.seed}", *reversed(tilings)])
+            base = ([] if run.base_seed in (None, run.seed) else
+                    [f"the base of seed {run.base_seed}"])  # fmt: skip
+            return ", ".join([f"seed {run.seed}", *base, *reversed(tilings)])
         if tuple(run.replicate) != (1, 1):
             tilings.append(f"tiled {run.replicate[0]} x {run.replicate[1]}, seed {run.seed}")
         parent = _parent(d, str(run.start_from))

@@ -69,11 +69,12 @@ def make_base(
     then exactly the slice's).
     """
     floor = lattice_sites(Lx, Ly, 0.0, 1, 1.0)
-    sites = lattice_sites(Lx, Ly, 1.1, _PACK_LAYERS, 1.05)
-    sites[:, :2] += rng.uniform(-0.05, 0.05, size=(sites.shape[0], 2))
+    sites = _pack_sites(Lx, Ly)
+    jitter, v_sites = base_draws(Lx, Ly, rng)
+    sites[:, :2] += jitter
     x = np.vstack([floor, sites])
     v = np.zeros_like(x)
-    v[floor.shape[0] :] = rng.normal(0.0, 0.3, size=(sites.shape[0], 3))
+    v[floor.shape[0] :] = v_sites
     frozen = np.zeros(x.shape[0], bool)
     frozen[: floor.shape[0]] = True
     sim = Simulation(
@@ -86,6 +87,18 @@ def make_base(
     base = pos[sel]
     base[:, 2] -= _PACK_SLICE_Z
     return plug_base(base, Lx, Ly)
+
+
+def _pack_sites(Lx: float, Ly: float) -> np.ndarray:
+    return lattice_sites(Lx, Ly, 1.1, _PACK_LAYERS, 1.05)
+
+
+def base_draws(Lx: float, Ly: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Every random number :func:`make_base` draws for an Lx x Ly base, in its order: its
+    packing's (n, 2) jitter [d] and (n, 3) velocities [sqrt(g d)] (the settling and the plugs
+    draw none)."""
+    n = _pack_sites(Lx, Ly).shape[0]
+    return rng.uniform(-0.05, 0.05, size=(n, 2)), rng.normal(0.0, 0.3, size=(n, 3))
 
 
 def plug_base(base: np.ndarray, Lx: float, Ly: float, h: float = 0.05,
@@ -194,12 +207,19 @@ def build_chute(
 ) -> tuple[Simulation, dict[str, float]]:
     """Base, filling and settling under gravity normal to the base (SPEC §5.1-2).
 
+    The base draws from ``run.base_seed``'s stream where it is set; the filling and the
+    grains' velocities always draw what they draw after ``run.seed``'s own base.
+
     Returns the settled simulation (gravity still normal) and facts about the set-up. Call
     :func:`tilt` to start the flow.
     """
     g = cfg.geometry
     rng = np.random.default_rng(cfg.run.seed)
-    base, n_plugged = make_base(g.Lx, g.Ly, g.base_thickness, rng, cfg.engine, cfg.run.dt)
+    own = cfg.run.base_seed is None or cfg.run.base_seed == cfg.run.seed
+    base_rng = rng if own else np.random.default_rng(cfg.run.base_seed)
+    base, n_plugged = make_base(g.Lx, g.Ly, g.base_thickness, base_rng, cfg.engine, cfg.run.dt)
+    if not own:  # the pour draws what run.seed's own run draws after its base
+        base_draws(g.Lx, g.Ly, rng)
     n = g.n_flowing()
     grains = fill(base, g.Lx, g.Ly, n, rng)
     x = np.vstack([base, grains])

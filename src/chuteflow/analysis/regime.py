@@ -559,6 +559,38 @@ def mean_with_error(t: np.ndarray, e: np.ndarray, block: float) -> tuple[float, 
     return float(np.mean(e)), err
 
 
+def integrated_time(series: list[np.ndarray], dt: float, c: float = 5.0) -> tuple[float, int]:
+    """The integrated autocorrelation time T_int = dt (1 + 2 sum_k rho_k) [tau] of one or more
+    stationary series sampled every ``dt`` [tau], each about its own mean (so a level that
+    differs between series is not counted as correlation), their autocovariances pooled by
+    pairs. The sum runs to the smallest lag M with M >= c (1 + 2 sum) / 2 (Sokal's window).
+    About its own mean a series of n samples loses the variance of that mean, s^2 T_int /
+    (n dt), from every lag's autocovariance: summed to M that is (2M + 1) / n of T_int, so
+    T_int is the sum divided by 1 - (2M + 1) / n (n the series' mean length; on AR(1) series
+    4 x 260 tau long, correlated over 15 tau, 20 tau without this, 35 +- 21 with it, 30
+    true). The mean of a stretch of length T then has the error sd sqrt(T_int / T) (for an
+    AR(1) series with lag-1 correlation rho, T_int = dt (1 + rho) / (1 - rho)). Returns
+    (T_int, M); a series too short for its window gives M at half its length."""
+    xs = [np.asarray(x, float) - float(np.mean(x)) for x in series if np.size(x) >= 4]
+    if not xs:
+        raise ValueError("integrated_time: no series of 4 or more samples")
+    n_max = max(x.size for x in xs)
+    n_mean = float(np.mean([x.size for x in xs]))
+    cov, pairs = np.zeros(n_max), np.zeros(n_max)
+    for x in xs:
+        f = np.fft.rfft(x, 2 * x.size)
+        cov[: x.size] += np.fft.irfft(f * np.conj(f))[: x.size]
+        pairs[: x.size] += np.arange(x.size, 0, -1)
+    rho = cov / pairs / (cov[0] / pairs[0])
+    total, m = 1.0, n_max // 2
+    for k in range(1, n_max // 2):
+        total += 2.0 * rho[k]
+        if k >= c * total / 2.0:
+            m = k
+            break
+    return float(dt * max(total / (1.0 - (2 * m + 1) / n_mean), 1.0)), m
+
+
 def _approach_span(tb: np.ndarray, eb: np.ndarray, ke_w: float, ke_w_err: float,
                    tol: float) -> dict[str, Any]:  # fmt: skip
     """KE = ke_inf - D exp(-(t - t_end)/T) on one span's block means, T on a grid: the best
