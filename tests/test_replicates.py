@@ -192,6 +192,11 @@ def test_the_replicates_script_makes_the_rheology_studys_beds_as_that_study_does
     for name, args in long.items():
         assert args == sorted([("--start-from", f"{runs}/{name.removesuffix('-long')}"),
                                ("--set", 'run.until="steps"'), ("--set", "run.steps=2000000")])
+    # `crossed`: seed 1's pour on seed 3's base and seed 3's on seed 1's, else as the seeds
+    crossed = _go_lines(reports / "replicates" / "make.sh", tmp_path, "crossed")
+    assert crossed == {f"quick-L20-seed{s}-base{b}": sorted([*wide[f"quick-L20-seed{s}"],
+                                                             ("--set", f"run.base_seed={b}")])
+                       for s, b in ((1, 3), (3, 1))}  # fmt: skip
 
 
 def test_a_bed_given_by_its_grains_is_labelled_by_them(tmp_path):
@@ -388,3 +393,49 @@ def test_a_run_on_another_seeds_base_is_another_realisation_of_the_state_point(t
     assert state_point(own) == state_point(other)
     rep = Replicates().compute([load_realisation(own), load_realisation(other)])
     assert list(rep.groups.values()) == [["own", "other"]] and not rep.left_out
+
+
+def test_the_crossed_script_says_whether_a_level_follows_its_base_or_its_pour(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "reports" / "replicates" / "crossed.py"
+    spec = importlib.util.spec_from_file_location("crossed", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+
+    def run(name, seed, base, ke, plug, slip):
+        d = _run_dir(tmp_path, name, plug, 0.1, run__seed=seed, run__base_seed=base)
+        summary = json.loads((d / "analysis" / "summary.json").read_text())
+        summary.update(regime_rule={"ke_per_grain": ke, "ke_per_grain_err": 0.02},
+                       modified_bagnold={"v_slip": slip, "v_slip_err": 0.01})
+        (d / "analysis" / "summary.json").write_text(json.dumps(summary))
+        return d
+
+    runs = [run("s1", 1, None, 3.10, 4.8, 0.05), run("s3", 3, None, 2.80, 4.4, 0.03),
+            run("s1b3", 1, 3, 2.83, 4.75, 0.031), run("s3b1", 3, 1, 2.95, 4.6, 0.09)]
+    out = tmp_path / "out"
+    script.main([*map(str, runs), "-o", str(out)])
+    rows = {(r["run"], r["number"]): r for r in csv.DictReader(open(out / "crossed.csv"))}
+    ke = rows[("s1b3", "regime_rule.ke_per_grain")]
+    assert (ke["pour_run"], ke["base_run"], ke["follows"]) == ("s1", "s3", "base")
+    assert float(ke["minus_pour_sigma"]) == pytest.approx(-0.27 / math.hypot(0.02, 0.02))
+    assert rows[("s1b3", "plug_thickness")]["follows"] == "pour"  # 4.75: 0.35 d from s3's
+    assert rows[("s3b1", "regime_rule.ke_per_grain")]["follows"] == "neither"
+    assert rows[("s3b1", "modified_bagnold.v_slip")]["follows"] == "neither"
+    assert "follows base" in capsys.readouterr().out
+    # With the wander measured: a continued seed's level is its continuation's, and every
+    # window's error is at least a window's from the wander.
+    pers = tmp_path / "persistence.csv"
+    pers.write_text("name,ke_cont,ke_cont_err,ke_window_err_wander\n"
+                    "s1,3.00,0.02,0.05\ns3,2.90,0.02,0.04\n")
+    script.main([*map(str, runs), "--persistence", str(pers), "-o", str(out)])
+    ke = {r["run"]: r for r in csv.DictReader(open(out / "crossed.csv"))
+          if r["number"] == "regime_rule.ke_per_grain"}  # fmt: skip
+    assert float(ke["s1b3"]["pour_value"]) == 3.00 and float(ke["s1b3"]["err"]) == 0.05
+    assert float(ke["s3b1"]["err"]) == 0.05  # the larger of the wander's windows
+    # 2.83 +- 0.05: 3.2 sigma from its pour's 3.00, 1.3 from its base's 2.90
+    assert ke["s1b3"]["follows"] == "base"
+    assert float(ke["s1b3"]["minus_base_sigma"]) == pytest.approx(-0.07 / math.hypot(0.05, 0.02))
+    with pytest.raises(SystemExit, match="needs both seeds"):
+        script.main([str(runs[0]), str(runs[2]), "-o", str(out)])

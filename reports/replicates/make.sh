@@ -12,6 +12,9 @@
 # from its final state, and `persistence.py` on the four long series
 # (reports/replicates/persistence/): is a realisation's KE level its own (the seeds' means
 # stay apart) or a slow wander that a longer average removes? About 1 h 40 min.
+# `crossed` (after `persistence`): the pours of seeds 1 and 3 at 20 x 20 d (the two furthest
+# apart in KE) each on the other's base (`run.base_seed`), and `crossed.py`: does a
+# realisation's level follow its base or its pour? About 40 min.
 # Usage: bash reports/replicates/make.sh [RUNS_DIR [quick|footprint]]   (default: runs)
 # After a change to the analysis: REANALYZE=1 bash reports/replicates/make.sh RUNS_DIR
 # analyses the finished runs again (minutes) before the comparison.
@@ -26,13 +29,16 @@ depth=(--set run.steady_rule='"approach"' --set run.max_time=600)
 thin=(--set geometry.H=16 --set run.theta=26 --set contact.A=0.1 "${depth[@]}")
 a18=(--set run.theta=25 --set contact.A=0.18 "${depth[@]}")
 run_one() {  # NAME: make one of the runs named below
-  local name=$1 seed=() base=${1%-seed*}
+  local name=$1 seed=() on=() plain=${1%-base*}
   if [ "${name%-long}" != "$name" ]; then  # its parent's final state, 200 tau on
     go "$name" "${one[@]}" --start-from "$runs/${name%-long}" \
       --set run.until='"steps"' --set run.steps=2000000
     return
   fi
-  [ "$base" = "$name" ] || seed=(--set "run.seed=${name##*-seed}")
+  [ "$plain" = "$name" ] || on=(--set "run.base_seed=${name##*-base}")  # NAME-seedS-baseB
+  local base=${plain%-seed*}
+  [ "$base" = "$plain" ] || seed=(--set "run.seed=${plain##*-seed}")
+  seed+=("${on[@]}")
   case $base in
     quick) go "$name" "${one[@]}" "${seed[@]}" ;;
     quick-L20) go "$name" "${one[@]}" --set geometry.Lx=20 --set geometry.Ly=20 "${seed[@]}" ;;
@@ -49,6 +55,8 @@ wide=(quick-L20 quick-L20-seed1 quick-L20-seed2 quick-L20-seed3)
 [ "$only" != quick ] || queue=("${quick[@]}")
 [ "$only" != footprint ] || queue=("${wide[@]}" "${quick[@]}")
 [ "$only" != persistence ] || queue=("${wide[@]/%/-long}")
+crossed=(quick-L20-seed1-base3 quick-L20-seed3-base1)
+[ "$only" != crossed ] || queue=("${crossed[@]}")
 claims=$(mktemp -d)  # a lane takes the next run that no lane has claimed: the lanes stay even
 lane() {
   for name in "${queue[@]}"; do
@@ -59,6 +67,13 @@ lane > "$runs/replicates-lane1.log" 2>&1 &
 lane > "$runs/replicates-lane2.log" 2>&1 &
 wait
 rm -rf "$claims"
+if [ "$only" = crossed ]; then
+  mkdir -p "$here/crossed"
+  python "$here/crossed.py" "${wide[@]/#/$runs/}" "${crossed[@]/#/$runs/}" \
+    --persistence "$here/persistence/persistence.csv" -o "$here/crossed" \
+    | tee "$here/crossed/crossed.txt"
+  exit
+fi
 if [ "$only" = persistence ]; then
   mkdir -p "$here/persistence"
   python "$here/persistence.py" "${wide[@]/#/$runs/}" -o "$here/persistence" \
