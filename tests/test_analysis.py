@@ -787,8 +787,11 @@ def test_integrated_time_of_a_correlated_ke_is_what_makes_its_means_scatter():
     runs = [ke_series(lambda t: np.full(t.size, 3.0), t_end=300.0, noise=0.05, corr=15.0,
                       seed=100 + s)[1] for s in range(40)]  # fmt: skip
     t_int, _ = integrated_time(runs, 0.1)
-    want = float(np.mean([np.std(x, ddof=1) for x in runs])) * math.sqrt(t_int / 300.0)
-    assert 0.75 * want < float(np.std([x.mean() for x in runs], ddof=1)) < 1.33 * want
+    sd = float(np.mean([np.std(x, ddof=1) for x in runs]))
+    seen = float(np.std([x.mean() for x in runs], ddof=1))
+    assert 0.75 * sd * math.sqrt(t_int / 300.0) < seen < 1.33 * sd * math.sqrt(t_int / 300.0)
+    t_raw, _ = integrated_time(runs, 0.1, corrected=False)
+    assert t_raw < t_int and sd * math.sqrt(t_raw / 300.0) < 0.8 * seen
     with pytest.raises(ValueError, match="4 or more"):
         integrated_time([np.ones(3)], 0.1)
 

@@ -192,11 +192,18 @@ def test_the_replicates_script_makes_the_rheology_studys_beds_as_that_study_does
     for name, args in long.items():
         assert args == sorted([("--start-from", f"{runs}/{name.removesuffix('-long')}"),
                                ("--set", 'run.until="steps"'), ("--set", "run.steps=2000000")])
-    # `crossed`: seed 1's pour on seed 3's base and seed 3's on seed 1's, else as the seeds
+    # `crossed`: seed 1's pour on seed 3's base and seed 3's on seed 1's, else as the seeds,
+    # each then 100 tau on
     crossed = _go_lines(reports / "replicates" / "make.sh", tmp_path, "crossed")
-    assert crossed == {f"quick-L20-seed{s}-base{b}": sorted([*wide[f"quick-L20-seed{s}"],
-                                                             ("--set", f"run.base_seed={b}")])
-                       for s, b in ((1, 3), (3, 1))}  # fmt: skip
+    runs = tmp_path / "runs-replicates-crossed"
+    want = {}
+    for s, b in ((1, 3), (3, 1)):
+        name = f"quick-L20-seed{s}-base{b}"
+        want[name] = sorted([*wide[f"quick-L20-seed{s}"], ("--set", f"run.base_seed={b}")])
+        want[f"{name}-long"] = sorted([("--start-from", f"{runs}/{name}"),
+                                       ("--set", 'run.until="steps"'),
+                                       ("--set", "run.steps=1000000")])  # fmt: skip
+    assert crossed == want
 
 
 def test_a_bed_given_by_its_grains_is_labelled_by_them(tmp_path):

@@ -13,8 +13,9 @@
 # (reports/replicates/persistence/): is a realisation's KE level its own (the seeds' means
 # stay apart) or a slow wander that a longer average removes? About 1 h 40 min.
 # `crossed` (after `persistence`): the pours of seeds 1 and 3 at 20 x 20 d (the two furthest
-# apart in KE) each on the other's base (`run.base_seed`), and `crossed.py`: does a
-# realisation's level follow its base or its pour? About 40 min.
+# apart in KE) each on the other's base (`run.base_seed`), each continued 100 tau, then
+# `persistence.py` over the six runs and `crossed.py`: does a realisation's level follow its
+# base or its pour? About 1 h.
 # Usage: bash reports/replicates/make.sh [RUNS_DIR [quick|footprint]]   (default: runs)
 # After a change to the analysis: REANALYZE=1 bash reports/replicates/make.sh RUNS_DIR
 # analyses the finished runs again (minutes) before the comparison.
@@ -30,9 +31,11 @@ thin=(--set geometry.H=16 --set run.theta=26 --set contact.A=0.1 "${depth[@]}")
 a18=(--set run.theta=25 --set contact.A=0.18 "${depth[@]}")
 run_one() {  # NAME: make one of the runs named below
   local name=$1 seed=() on=() plain=${1%-base*}
-  if [ "${name%-long}" != "$name" ]; then  # its parent's final state, 200 tau on
+  if [ "${name%-long}" != "$name" ]; then  # its parent's final state, 200 tau on (100 crossed)
+    local steps=2000000
+    [ "$plain" = "$name" ] || steps=1000000
     go "$name" "${one[@]}" --start-from "$runs/${name%-long}" \
-      --set run.until='"steps"' --set run.steps=2000000
+      --set run.until='"steps"' --set run.steps=$steps
     return
   fi
   [ "$plain" = "$name" ] || on=(--set "run.base_seed=${name##*-base}")  # NAME-seedS-baseB
@@ -41,7 +44,8 @@ run_one() {  # NAME: make one of the runs named below
   seed+=("${on[@]}")
   case $base in
     quick) go "$name" "${one[@]}" "${seed[@]}" ;;
-    quick-L20) go "$name" "${one[@]}" --set geometry.Lx=20 --set geometry.Ly=20 "${seed[@]}" ;;
+    quick-L20) go "$name" "${one[@]}" --set geometry.Lx=20 --set geometry.Ly=20 "${seed[@]}"
+               [ "$plain" = "$name" ] || run_one "$name-long" ;;  # a crossed run: then on
     h16-th26-A0.1) go "$name" "${one[@]}" "${thin[@]}" "${seed[@]}" ;;
     h24-th25-A0.18) go "$name" "${one[@]}" "${a18[@]}" "${seed[@]}" ;;
   esac
@@ -68,10 +72,12 @@ lane > "$runs/replicates-lane2.log" 2>&1 &
 wait
 rm -rf "$claims"
 if [ "$only" = crossed ]; then
-  mkdir -p "$here/crossed"
-  python "$here/crossed.py" "${wide[@]/#/$runs/}" "${crossed[@]/#/$runs/}" \
-    --persistence "$here/persistence/persistence.csv" -o "$here/crossed" \
-    | tee "$here/crossed/crossed.txt"
+  mkdir -p "$here/crossed/persistence"
+  six=("${wide[@]/#/$runs/}" "${crossed[@]/#/$runs/}")
+  python "$here/persistence.py" "${six[@]}" -o "$here/crossed/persistence" \
+    | tee "$here/crossed/persistence/persistence.txt"
+  python "$here/crossed.py" "${six[@]}" --persistence "$here/crossed/persistence/persistence.csv" \
+    -o "$here/crossed" | tee "$here/crossed/crossed.txt"
   exit
 fi
 if [ "$only" = persistence ]; then

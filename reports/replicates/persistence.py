@@ -86,6 +86,7 @@ def measure(runs: list[dict]) -> dict:
         r.update(ke_cont=float(e[cont].mean()), cont_time=float(t[-1] - r["t_cont"]),
                  sd=float(np.std(b, ddof=1)))
     t_int, lag = integrated_time(spans, SAMPLE)
+    t_raw, _ = integrated_time(spans, SAMPLE, corrected=False)
     window = float(np.median([r["window"][1] - r["window"][0] for r in runs]))
     sd = float(np.sqrt(np.mean([r["sd"] ** 2 for r in runs])))
     for r in runs:
@@ -102,7 +103,15 @@ def measure(runs: list[dict]) -> dict:
     rel = (y - wm) / wm
     rel_err = np.array([math.hypot(r["ke_cont_err"], r["ke_window_err_wander"])
                         for r in runs]) / wm  # fmt: skip
-    out = {"t_int": t_int, "t_int_lag": lag * SAMPLE, "sd": sd, "window": window,
+    # The plain sum, a lower bound: with it the runs' errors are smaller and chi^2 larger.
+    chi2_raw = chi2 * t_int / t_raw
+    # A check of T_int itself: each run's window against its continuation, in sigmas, has an
+    # rms of 1 where the errors from T_int are right.
+    z = np.array([r["cont_minus_window_sigma"] for r in runs])
+    out = {"t_int": t_int, "t_int_raw": t_raw, "t_int_lag": lag * SAMPLE,
+           "p_raw": error_ratio(chi2_raw, len(runs) - 1)["p"], "sd": sd, "window": window,
+           "z_rms": float(np.sqrt(np.mean(z**2))),
+           "z_rms_raw": float(np.sqrt(np.mean(z**2) * t_int / t_raw)),
            "window_err_wander": sd * math.sqrt(t_int / window),
            "window_err_quoted": float(np.median([r["ke_window_err"] for r in runs])),
            "window_sd_between": float(np.std(wm, ddof=1)),
@@ -126,7 +135,8 @@ def report(runs: list[dict], m: dict) -> str:
     lines = [f"{len(runs)} runs, each continued {min(r['cont_time'] for r in runs):.0f}-"
              f"{max(r['cont_time'] for r in runs):.0f} tau after its window",
              f"wander: sd of {SAMPLE:g} tau means {m['sd']:.3g} m g d per grain, T_int "
-             f"{m['t_int']:.1f} tau (window {m['t_int_lag']:.0f} tau)",
+             f"{m['t_int']:.1f} tau (window {m['t_int_lag']:.0f} tau; the plain sum, biased "
+             f"low, {m['t_int_raw']:.1f})",
              f"a {m['window']:.0f} tau window's mean: error {m['window_err_wander']:.3g} from "
              f"the wander; the windows quote {m['window_err_quoted']:.3g} (median); the seeds' "
              f"window means scatter by {m['window_sd_between']:.3g}",
@@ -139,10 +149,13 @@ def report(runs: list[dict], m: dict) -> str:
                      f"{r['cont_minus_window']:+.3f} ({r['cont_minus_window_sigma']:+.1f})")
     b, s = m["between"], m["beyond"]
     lines += ["", f"continuation over window: {100 * m['rise']:+.1f} +- "
-                  f"{100 * m['rise_err']:.1f} % (mean over runs)",
+                  f"{100 * m['rise_err']:.1f} % (mean over runs); rms of cont - window "
+                  f"{m['z_rms']:.2f} sigma (1 if T_int is right; {m['z_rms_raw']:.2f} with the "
+                  "plain sum's)",
               f"continuations' means: sd {m['cont_sd_between']:.3g} between runs, errors "
               f"{m['cont_err']:.3g} (median); chi^2 {m['chi2']:.2f} on {m['dof']} dof, p = "
-              f"{b['p']:.3g}; scatter beyond the wander {s[0]:.3g} (68 %: {s[1]:.3g}-{s[2]:.3g})",
+              f"{b['p']:.3g} (with the plain sum's T_int {m['p_raw']:.3g}); scatter beyond "
+              f"the wander {s[0]:.3g} (68 %: {s[1]:.3g}-{s[2]:.3g})",
               f"correlation of window and continuation means across runs: "
               f"r = {m['r_window_cont']:.2f}",
               "verdict: " + ("the continuations' means differ beyond their wander: each "

@@ -559,7 +559,8 @@ def mean_with_error(t: np.ndarray, e: np.ndarray, block: float) -> tuple[float, 
     return float(np.mean(e)), err
 
 
-def integrated_time(series: list[np.ndarray], dt: float, c: float = 5.0) -> tuple[float, int]:
+def integrated_time(series: list[np.ndarray], dt: float, c: float = 5.0,
+                    corrected: bool = True) -> tuple[float, int]:  # fmt: skip
     """The integrated autocorrelation time T_int = dt (1 + 2 sum_k rho_k) [tau] of one or more
     stationary series sampled every ``dt`` [tau], each about its own mean (so a level that
     differs between series is not counted as correlation), their autocovariances pooled by
@@ -569,8 +570,10 @@ def integrated_time(series: list[np.ndarray], dt: float, c: float = 5.0) -> tupl
     T_int is the sum divided by 1 - (2M + 1) / n (n the series' mean length; on AR(1) series
     4 x 260 tau long, correlated over 15 tau, 20 tau without this, 35 +- 21 with it, 30
     true). The mean of a stretch of length T then has the error sd sqrt(T_int / T) (for an
-    AR(1) series with lag-1 correlation rho, T_int = dt (1 + rho) / (1 - rho)). Returns
-    (T_int, M); a series too short for its window gives M at half its length."""
+    AR(1) series with lag-1 correlation rho, T_int = dt (1 + rho) / (1 - rho)).
+    ``corrected=False``: the plain sum, biased low. Where 2M + 1 nears n the correction grows
+    large and uncertain: the series are too short for their correlation. Returns (T_int,
+    M); a series too short for its window gives M at half its length."""
     xs = [np.asarray(x, float) - float(np.mean(x)) for x in series if np.size(x) >= 4]
     if not xs:
         raise ValueError("integrated_time: no series of 4 or more samples")
@@ -588,7 +591,8 @@ def integrated_time(series: list[np.ndarray], dt: float, c: float = 5.0) -> tupl
         if k >= c * total / 2.0:
             m = k
             break
-    return float(dt * max(total / (1.0 - (2 * m + 1) / n_mean), 1.0)), m
+    factor = 1.0 / (1.0 - (2 * m + 1) / n_mean) if corrected else 1.0
+    return float(dt * max(total * factor, 1.0)), m
 
 
 def _approach_span(tb: np.ndarray, eb: np.ndarray, ke_w: float, ke_w_err: float,
