@@ -439,10 +439,13 @@ def test_the_crossed_script_says_whether_a_level_follows_its_base_or_its_pour(tm
     script.main([*map(str, runs), "--persistence", str(pers), "-o", str(out)])
     ke = {r["run"]: r for r in csv.DictReader(open(out / "crossed.csv"))
           if r["number"] == "regime_rule.ke_per_grain"}  # fmt: skip
-    assert float(ke["s1b3"]["pour_value"]) == 3.00 and float(ke["s1b3"]["err"]) == 0.05
-    assert float(ke["s3b1"]["err"]) == 0.05  # the larger of the wander's windows
-    # 2.83 +- 0.05: 3.2 sigma from its pour's 3.00, 1.3 from its base's 2.90
+    wander = math.sqrt((0.05**2 + 0.04**2) / 2)  # the windows' rms, above their quoted 0.02
+    assert float(ke["s1b3"]["pour_value"]) == 3.00
+    assert float(ke["s1b3"]["err"]) == pytest.approx(wander)
+    assert float(ke["s3b1"]["err"]) == pytest.approx(wander)
+    # 2.83 +- 0.045: 3.4 sigma from its pour's 3.00, 1.4 from its base's 2.90
     assert ke["s1b3"]["follows"] == "base"
-    assert float(ke["s1b3"]["minus_base_sigma"]) == pytest.approx(-0.07 / math.hypot(0.05, 0.02))
+    assert float(ke["s1b3"]["minus_base_sigma"]) == pytest.approx(-0.07 / math.hypot(wander,
+                                                                                    0.02))
     with pytest.raises(SystemExit, match="needs both seeds"):
         script.main([str(runs[0]), str(runs[2]), "-o", str(out)])

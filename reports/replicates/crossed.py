@@ -5,11 +5,11 @@ filling, velocities and so its packing's history) on another seed's base.
 Per crossed run (seed S's pour on seed B's base) its numbers are set against those of the run
 of seed S on its own base (the same pour) and of seed B (the same base): the differences, each
 in units of their errors. The KE's error is the larger of the window's quoted one and, with
-``--persistence`` (the ``persistence.csv`` of ``persistence.py``), that of a window-length mean
-from the measured wander; where a seed's own run was continued there, its continuation's mean
-(unchosen by the stopping rule, 200 tau) stands for its level. A level that follows the base
-lies near seed B's and far from seed S's. Writes ``crossed.csv`` (a row per crossed run and
-number).
+``--persistence`` (the ``persistence.csv`` of ``persistence.py``), that of a window-length
+mean from the measured wander (its rms over the runs there); where a run was continued there,
+its continuation's mean (unchosen by the stopping rule) stands for its level. A level that
+follows the base lies near seed B's and far from seed S's. Writes ``crossed.csv`` (a row per
+crossed run and number).
 
 Usage: python reports/replicates/crossed.py RUN [RUN ...] [--persistence CSV] [-o OUT]
 """
@@ -61,7 +61,9 @@ def with_persistence(runs: list[dict], path: Path | None) -> None:
     rows = {r["name"]: r for r in csv.DictReader(open(path, newline=""))}
     if not rows:
         raise SystemExit(f"crossed: {path} has no runs")
-    wander = max(float(r["ke_window_err_wander"]) for r in rows.values())
+    # A window's error from the wander, its rms over the continued runs (their pooled sd).
+    wander = math.sqrt(sum(float(r["ke_window_err_wander"]) ** 2 for r in rows.values())
+                       / len(rows))  # fmt: skip
     for r in runs:
         v, e = r[KE]
         if r["name"] in rows:

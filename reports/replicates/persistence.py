@@ -136,7 +136,8 @@ def report(runs: list[dict], m: dict) -> str:
              f"{max(r['cont_time'] for r in runs):.0f} tau after its window",
              f"wander: sd of {SAMPLE:g} tau means {m['sd']:.3g} m g d per grain, T_int "
              f"{m['t_int']:.1f} tau (window {m['t_int_lag']:.0f} tau; the plain sum, biased "
-             f"low, {m['t_int_raw']:.1f})",
+             f"low, {m['t_int_raw']:.1f}: the correction x{m['t_int'] / m['t_int_raw']:.1f}, "
+             "uncertain where large)",
              f"a {m['window']:.0f} tau window's mean: error {m['window_err_wander']:.3g} from "
              f"the wander; the windows quote {m['window_err_quoted']:.3g} (median); the seeds' "
              f"window means scatter by {m['window_sd_between']:.3g}",
