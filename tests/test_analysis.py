@@ -27,6 +27,7 @@ from chuteflow.analysis import (
     StressFit,
     StressRheology,
     WindowScatter,
+    autocorrelation,
     average_windows,
     bagnold_velocity,
     integrated_time,
@@ -778,6 +779,8 @@ def test_integrated_time_of_a_correlated_ke_is_what_makes_its_means_scatter():
                             seed=s)[1] for s in range(seeds)]  # fmt: skip
         got, lag = integrated_time(series, 0.1)
         assert got == pytest.approx(0.1 * (1 + a) / (1 - a), rel=0.15), (tc, got)
+        rho = autocorrelation(series)
+        assert rho[0] == pytest.approx(1.0) and rho[1] == pytest.approx(a, abs=0.05)
         assert 0 < lag * 0.1 < 4 * got  # Sokal's window, 5 T_int / 2 before the correction
         # each series about its own mean: a level that differs between them is not correlation
         shifted = [x + 0.5 * k for k, x in enumerate(series)]

@@ -89,12 +89,12 @@ def compare(runs: list[dict]) -> list[dict]:
         for k in NUMBERS:
             (v, e), (vp, ep), (vb, eb) = r[k], pour[k], base[k]
             dp, db = v - vp, v - vb
+            sp, sb = dp / math.hypot(e, ep), db / math.hypot(e, eb)
             out.append({"run": r["name"], "number": k, "value": v, "err": e,
                         "pour_run": pour["name"], "pour_value": vp, "pour_err": ep,
                         "base_run": base["name"], "base_value": vb, "base_err": eb,
-                        "minus_pour": dp, "minus_pour_sigma": dp / math.hypot(e, ep),
-                        "minus_base": db, "minus_base_sigma": db / math.hypot(e, eb),
-                        "follows": follows(dp / math.hypot(e, ep), db / math.hypot(e, eb))})
+                        "minus_pour": dp, "minus_pour_sigma": sp, "minus_base": db,
+                        "minus_base_sigma": sb, "follows": follows(sp, sb)})
     return out
 
 

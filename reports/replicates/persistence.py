@@ -38,9 +38,9 @@ import numpy as np
 import tomllib
 from scipy import stats
 
-from chuteflow.analysis import block_means, integrated_time
+from chuteflow.analysis import autocorrelation, block_means, integrated_time
 from chuteflow.io import read_thermo
-from chuteflow.replicates import error_ratio, realisation_sd
+from chuteflow.replicates import cochran_q, error_ratio, realisation_sd
 
 #: The series is cut into means over this many tau before its autocorrelation is measured.
 SAMPLE = 1.0
@@ -67,12 +67,12 @@ def load(run: Path, suffix: str) -> dict:
         raise SystemExit(f"persistence: {cont} does not continue {run} (start_from {parent})")
     t0, e0 = flow_series(run)
     t1, e1 = flow_series(cont)
+    after = t1 > t0[-1]
     rule = summary["regime_rule"]
     w = [float(x) for x in summary["steady_window"]]
     return {"name": run.name, "window": w, "ke_window": float(rule["ke_per_grain"]),
             "ke_window_err": float(rule["ke_per_grain_err"]), "t_cont": float(t1[0]),
-            "time": np.concatenate([t0, t1[t1 > t0[-1]]]),
-            "ke": np.concatenate([e0, e1[t1 > t0[-1]]])}
+            "time": np.concatenate([t0, t1[after]]), "ke": np.concatenate([e0, e1[after]])}
 
 
 def measure(runs: list[dict]) -> dict:
@@ -92,17 +92,15 @@ def measure(runs: list[dict]) -> dict:
     for r in runs:
         r["ke_cont_err"] = r["sd"] * math.sqrt(t_int / r["cont_time"])
         r["ke_window_err_wander"] = r["sd"] * math.sqrt(t_int / window)
-        d = r["ke_cont"] - r["ke_window"]
-        r["cont_minus_window"] = d
-        r["cont_minus_window_sigma"] = d / math.hypot(r["ke_cont_err"], r["ke_window_err_wander"])
+        r["cont_minus_window"] = r["ke_cont"] - r["ke_window"]
+        r["cont_minus_window_err"] = math.hypot(r["ke_cont_err"], r["ke_window_err_wander"])
+        r["cont_minus_window_sigma"] = r["cont_minus_window"] / r["cont_minus_window_err"]
     y = np.array([r["ke_cont"] for r in runs])
     ey = np.array([r["ke_cont_err"] for r in runs])
-    w = 1.0 / ey**2
-    chi2 = float((w * (y - (w * y).sum() / w.sum()) ** 2).sum())
+    chi2 = cochran_q(y, ey)
     wm = np.array([r["ke_window"] for r in runs])
     rel = (y - wm) / wm
-    rel_err = np.array([math.hypot(r["ke_cont_err"], r["ke_window_err_wander"])
-                        for r in runs]) / wm  # fmt: skip
+    rel_err = np.array([r["cont_minus_window_err"] for r in runs]) / wm
     # The plain sum, a lower bound: with it the runs' errors are smaller and chi^2 larger.
     chi2_raw = chi2 * t_int / t_raw
     # A check of T_int itself: each run's window against its continuation, in sigmas, has an
@@ -121,12 +119,8 @@ def measure(runs: list[dict]) -> dict:
            "rise_err": float(np.sqrt((rel_err**2).sum()) / rel.size),
            "r_window_cont": float(stats.pearsonr(wm, y).statistic) if len(runs) > 2
            else math.nan}  # fmt: skip
-    # The pooled autocorrelation itself, for the figure and acf.csv.
-    xs = [b - b.mean() for b in spans]
-    n = min(x.size for x in xs) // 2
-    acf = np.array([np.mean([(x[: x.size - k] @ x[k:]) / (x.size - k) for x in xs]) for k in
-                    range(n)])  # fmt: skip
-    out["acf"] = acf / acf[0]
+    # The autocorrelation that T_int sums, for the figure and acf.csv, to half the shortest.
+    out["acf"] = autocorrelation(spans)[: min(b.size for b in spans) // 2]
     return out
 
 

@@ -163,8 +163,9 @@ def _number(summary: dict[str, Any], key: str) -> float:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
 
 
-def _q(y: np.ndarray, e: np.ndarray, s: float) -> float:
-    """Generalised Cochran Q: chi^2 about the weighted mean with weights 1 / (e^2 + s^2)."""
+def cochran_q(y: np.ndarray, e: np.ndarray, s: float = 0.0) -> float:
+    """Generalised Cochran Q: chi^2 of values ``y`` about their weighted mean with weights
+    1 / (e^2 + s^2) (``s`` = 0: each value's own error ``e``)."""
     w = 1.0 / (e**2 + s * s)
     return float((w * (y - (w * y).sum() / w.sum()) ** 2).sum())
 
@@ -189,11 +190,11 @@ def realisation_sd(y: np.ndarray, e: np.ndarray, level: float = 0.68) -> tuple[f
     big = 10.0 * (float(np.ptp(y)) + float(e.max()))
 
     def solve(target: float) -> float:
-        if _q(y, e, 0.0) <= target:
+        if cochran_q(y, e) <= target:
             return 0.0
-        if _q(y, e, big) > target:
+        if cochran_q(y, e, big) > target:
             return math.inf
-        return float(brentq(lambda s: _q(y, e, s) - target, 0.0, big, xtol=1e-12 * big))
+        return float(brentq(lambda s: cochran_q(y, e, s) - target, 0.0, big, xtol=1e-12 * big))
 
     lo_q, hi_q = _chi2_interval(dof, level)
     return solve(float(dof)), solve(float(lo_q)), solve(float(hi_q))
@@ -206,7 +207,7 @@ def _scatter(y: np.ndarray, e: np.ndarray) -> dict[str, Any]:
            "quoted": float(np.median(e[ok])) if ok.any() else math.nan}
     out["ratio"] = out["sd"] / out["quoted"] if ok.any() else math.nan
     if ok.all():
-        out["chi2"] = _q(y, e, 0.0)
+        out["chi2"] = cochran_q(y, e)
         out["dof"] = int(y.size - 1)
         out["beyond"], out["beyond_lo"], out["beyond_hi"] = realisation_sd(y, e)
     return out

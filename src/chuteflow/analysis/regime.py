@@ -559,6 +559,22 @@ def mean_with_error(t: np.ndarray, e: np.ndarray, block: float) -> tuple[float, 
     return float(np.mean(e)), err
 
 
+def autocorrelation(series: list[np.ndarray]) -> np.ndarray:
+    """rho_k for k = 0 .. n - 1 (n the longest series) of one or more series, each about its
+    own mean, their autocovariances pooled by pairs (the series of 4 or more samples; rho_0
+    = 1): what :func:`integrated_time` sums."""
+    xs = [np.asarray(x, float) - float(np.mean(x)) for x in series if np.size(x) >= 4]
+    if not xs:
+        raise ValueError("no series of 4 or more samples")
+    n_max = max(x.size for x in xs)
+    cov, pairs = np.zeros(n_max), np.zeros(n_max)
+    for x in xs:
+        f = np.fft.rfft(x, 2 * x.size)
+        cov[: x.size] += np.fft.irfft(f * np.conj(f))[: x.size]
+        pairs[: x.size] += np.arange(x.size, 0, -1)
+    return cov / pairs / (cov[0] / pairs[0])
+
+
 def integrated_time(series: list[np.ndarray], dt: float, c: float = 5.0,
                     corrected: bool = True) -> tuple[float, int]:  # fmt: skip
     """The integrated autocorrelation time T_int = dt (1 + 2 sum_k rho_k) [tau] of one or more
@@ -574,17 +590,9 @@ def integrated_time(series: list[np.ndarray], dt: float, c: float = 5.0,
     ``corrected=False``: the plain sum, biased low. Where 2M + 1 nears n the correction grows
     large and uncertain: the series are too short for their correlation. Returns (T_int,
     M); a series too short for its window gives M at half its length."""
-    xs = [np.asarray(x, float) - float(np.mean(x)) for x in series if np.size(x) >= 4]
-    if not xs:
-        raise ValueError("integrated_time: no series of 4 or more samples")
-    n_max = max(x.size for x in xs)
-    n_mean = float(np.mean([x.size for x in xs]))
-    cov, pairs = np.zeros(n_max), np.zeros(n_max)
-    for x in xs:
-        f = np.fft.rfft(x, 2 * x.size)
-        cov[: x.size] += np.fft.irfft(f * np.conj(f))[: x.size]
-        pairs[: x.size] += np.arange(x.size, 0, -1)
-    rho = cov / pairs / (cov[0] / pairs[0])
+    rho = autocorrelation(series)
+    n_max = rho.size
+    n_mean = float(np.mean([np.size(x) for x in series if np.size(x) >= 4]))
     total, m = 1.0, n_max // 2
     for k in range(1, n_max // 2):
         total += 2.0 * rho[k]
